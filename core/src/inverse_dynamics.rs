@@ -1,0 +1,370 @@
+//! Closed-form inverse dynamics of the paper (section III-D): the action that brings the next
+//! latent state toward a target.
+//!
+//! Each method solves, for one model step `dt`,
+//!
+//! ```text
+//! min_{a_t, z_{t+1}}  1/2 ||z_T - z_{t+1}||^2 + beta/2 ||a_t||^2
+//! s.t.                z_{t+1} = z_t + (A z_t + B a_t + c) dt
+//! ```
+//!
+//! whose solution is `a_t = B^T (B B^T + beta/dt^2 I)^-1 ((z_T - z_t)/dt - A z_t - c)`
+//! ([`LinearDynamics::least_effort_action`]). The methods differ in where `A`, `B`, `c` come from:
+//!
+//! - [`Method::LocallyLinear`] (LL): `h_fcnnLL(z_t)` predicts them;
+//! - [`Method::NeuralJacobian`] (NJ, the default): linearise `h_fcnnNL` at `(z_{t-1}, a_{t-1})`,
+//!   `A = I/dt + J_z`, `B = J_a`, `c = -A z_{t-1} - B a_{t-1}`;
+//! - [`Method::NegativeGradient`] (NG): no closed form of the optimum; the action is
+//!   `-alpha d/da ||z_t + h(z_t, a) dt - z_T||^2` at `a = 0`.
+//!
+//! `B B^T + beta/dt^2 I` is 3 x 3 and symmetric positive definite for `beta > 0`; it is solved by
+//! Cholesky, and a singular system (only possible with `beta = 0` and rank-deficient `B`) gives
+//! `None` rather than a huge action.
+
+use std::fmt;
+use std::str::FromStr;
+
+use nalgebra::{Matrix3, SMatrix};
+
+use crate::network::{LocallyLinearDynamics, NonLinearDynamics};
+use crate::{ACTION_DIM, Action, LATENT_DIM, Latent};
+
+/// The three inverse dynamics of the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Method {
+    /// Neural-network Jacobian (NJ): linearised `h_fcnnNL` one model step back. Needs NL dynamics.
+    NeuralJacobian,
+    /// Locally linear (LL): `A`, `B`, `c` from `h_fcnnLL`. Needs LL dynamics.
+    LocallyLinear,
+    /// Negative gradient (NG) of the predicted distance at `a = 0`. Needs NL dynamics.
+    NegativeGradient,
+}
+
+impl Method {
+    /// Short name as written in files and configuration: `NJ`, `LL`, `NG`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::NeuralJacobian => "NJ",
+            Method::LocallyLinear => "LL",
+            Method::NegativeGradient => "NG",
+        }
+    }
+
+    /// Whether this method runs on non-linear (`true`) or locally linear (`false`) dynamics.
+    pub fn needs_nonlinear_dynamics(self) -> bool {
+        !matches!(self, Method::LocallyLinear)
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A name that is not `NJ`, `LL` or `NG`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown inverse dynamics method {0:?}; expected one of NJ, LL, NG")]
+pub struct UnknownMethod(pub String);
+
+impl FromStr for Method {
+    type Err = UnknownMethod;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "NJ" | "nj" => Ok(Method::NeuralJacobian),
+            "LL" | "ll" => Ok(Method::LocallyLinear),
+            "NG" | "ng" => Ok(Method::NegativeGradient),
+            other => Err(UnknownMethod(other.to_owned())),
+        }
+    }
+}
+
+/// Linear (or linearised) latent dynamics `z_dot = A z + B a + c`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinearDynamics {
+    /// `A`, 3 x 3.
+    pub a: Matrix3<f64>,
+    /// `B`, 3 x 6.
+    pub b: SMatrix<f64, LATENT_DIM, ACTION_DIM>,
+    /// `c`, 3.
+    pub c: Latent,
+}
+
+impl LinearDynamics {
+    /// `z_{t+1} = z_t + (A z_t + B a_t + c) dt`.
+    #[inline]
+    pub fn predict(&self, z_t: &Latent, a_t: &Action, dt: f64) -> Latent {
+        z_t + (self.a * z_t + self.b * a_t + self.c) * dt
+    }
+
+    /// The minimiser of `1/2 ||z_T - z_{t+1}||^2 + beta/2 ||a||^2` under [`Self::predict`]:
+    /// `B^T (B B^T + beta/dt^2 I)^-1 ((z_T - z_t)/dt - A z_t - c)`. `None` when the 3 x 3 system
+    /// is singular or the result is not finite.
+    #[inline]
+    pub fn least_effort_action(
+        &self,
+        z_t: &Latent,
+        z_target: &Latent,
+        dt: f64,
+        beta: f64,
+    ) -> Option<Action> {
+        let m = self.b * self.b.transpose() + Matrix3::identity() * (beta / (dt * dt));
+        let rhs = (z_target - z_t) / dt - self.a * z_t - self.c;
+        let y = m.cholesky()?.solve(&rhs);
+        let a = self.b.transpose() * y;
+        a.iter().all(|v| v.is_finite()).then_some(a)
+    }
+}
+
+/// The inputs every method may use: `f_id(z_T, z_t, z_{t-1}, a_{t-1}, dt)` of the paper.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Query {
+    /// Target `z_T`.
+    pub z_target: Latent,
+    /// Current latent state `z_t`.
+    pub z_t: Latent,
+    /// Latent state one model step back, `z_{t-1}`.
+    pub z_prev: Latent,
+    /// Action over the previous model step, `a_{t-1}`.
+    pub a_prev: Action,
+    /// Model step (s).
+    pub dt: f64,
+    /// Action regulariser `beta` (LL, NJ).
+    pub beta: f64,
+    /// Gradient scale `alpha` (NG).
+    pub alpha: f64,
+}
+
+/// NJ: the linearisation of `h_fcnnNL` at `(z_{t-1}, a_{t-1})` in the paper's `A_bar`, `B_bar`,
+/// `c_bar` form.
+#[inline]
+pub fn neural_jacobian_dynamics(
+    nl: &NonLinearDynamics,
+    z_prev: &Latent,
+    a_prev: &Action,
+    dt: f64,
+) -> LinearDynamics {
+    let lin = nl.linearize(z_prev, a_prev);
+    let a = Matrix3::identity() / dt + lin.j_z;
+    let b = lin.j_a;
+    LinearDynamics {
+        a,
+        b,
+        c: -(a * z_prev) - b * a_prev,
+    }
+}
+
+/// NJ action (paper eq. for `a_{t,ID}` under the linearised non-linear dynamics).
+#[inline]
+pub fn neural_jacobian(nl: &NonLinearDynamics, q: &Query) -> Option<Action> {
+    neural_jacobian_dynamics(nl, &q.z_prev, &q.a_prev, q.dt).least_effort_action(
+        &q.z_t,
+        &q.z_target,
+        q.dt,
+        q.beta,
+    )
+}
+
+/// LL action.
+#[inline]
+pub fn locally_linear(ll: &LocallyLinearDynamics, q: &Query) -> Option<Action> {
+    ll.matrices(&q.z_t)
+        .least_effort_action(&q.z_t, &q.z_target, q.dt, q.beta)
+}
+
+/// NG action: `-alpha * 2 dt J_a(z_t, 0)^T (z_t + h(z_t, 0) dt - z_T)`.
+#[inline]
+pub fn negative_gradient(nl: &NonLinearDynamics, q: &Query) -> Option<Action> {
+    let lin = nl.linearize(&q.z_t, &Action::zeros());
+    let residual = q.z_t + lin.z_dot * q.dt - q.z_target;
+    let a = -(lin.j_a.transpose() * residual) * (2.0 * q.dt * q.alpha);
+    a.iter().all(|v| v.is_finite()).then_some(a)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::network::tests::TestRng;
+    use nalgebra::{DMatrix, DVector};
+
+    /// The KKT system of the paper's constrained problem, solved densely with LU:
+    /// unknowns `[a (6); z1 (3); lambda (3)]`.
+    fn kkt_solution(
+        lin: &LinearDynamics,
+        z_t: &Latent,
+        z_target: &Latent,
+        dt: f64,
+        beta: f64,
+    ) -> Action {
+        let mut k = DMatrix::<f64>::zeros(12, 12);
+        let mut r = DVector::<f64>::zeros(12);
+        // dL/da = beta a - dt B^T lambda = 0
+        for i in 0..6 {
+            k[(i, i)] = beta;
+            for j in 0..3 {
+                k[(i, 9 + j)] = -dt * lin.b[(j, i)];
+            }
+        }
+        // dL/dz1 = z1 - z_T + lambda = 0
+        for i in 0..3 {
+            k[(6 + i, 6 + i)] = 1.0;
+            k[(6 + i, 9 + i)] = 1.0;
+            r[6 + i] = z_target[i];
+        }
+        // constraint: z1 - dt B a = z_t + dt (A z_t + c)
+        let rhs = z_t + (lin.a * z_t + lin.c) * dt;
+        for i in 0..3 {
+            k[(9 + i, 6 + i)] = 1.0;
+            for j in 0..6 {
+                k[(9 + i, j)] = -dt * lin.b[(i, j)];
+            }
+            r[9 + i] = rhs[i];
+        }
+        let x = k
+            .lu()
+            .solve(&r)
+            .expect("KKT system is regular for beta > 0");
+        Action::from_fn(|i, _| x[i])
+    }
+
+    fn rel_err(a: &Action, b: &Action) -> f64 {
+        (a - b).norm() / b.norm().max(1e-300)
+    }
+
+    fn query(rng: &mut TestRng, beta: f64) -> Query {
+        Query {
+            z_target: rng.vec(1.0),
+            z_t: rng.vec(1.0),
+            z_prev: rng.vec(1.0),
+            a_prev: rng.vec(0.2),
+            dt: 0.31,
+            beta,
+            alpha: 1.0,
+        }
+    }
+
+    #[test]
+    fn nj_equals_the_kkt_minimiser() {
+        let mut rng = TestRng(21);
+        for _ in 0..50 {
+            let nl = rng.nl();
+            let q = query(&mut rng, 0.1);
+            let lin = neural_jacobian_dynamics(&nl, &q.z_prev, &q.a_prev, q.dt);
+            let ours = neural_jacobian(&nl, &q).expect("regular");
+            let kkt = kkt_solution(&lin, &q.z_t, &q.z_target, q.dt, q.beta);
+            assert!(rel_err(&ours, &kkt) < 1e-6, "{ours} vs {kkt}");
+        }
+    }
+
+    #[test]
+    fn ll_equals_the_kkt_minimiser() {
+        let mut rng = TestRng(22);
+        for _ in 0..50 {
+            let ll = rng.ll();
+            let q = query(&mut rng, 0.1);
+            let lin = ll.matrices(&q.z_t);
+            let ours = locally_linear(&ll, &q).expect("regular");
+            let kkt = kkt_solution(&lin, &q.z_t, &q.z_target, q.dt, q.beta);
+            assert!(rel_err(&ours, &kkt) < 1e-6, "{ours} vs {kkt}");
+        }
+    }
+
+    /// A second independent route: plain gradient descent on the unconstrained objective.
+    #[test]
+    fn ll_equals_gradient_descent_optimum() {
+        let mut rng = TestRng(23);
+        let ll = rng.ll();
+        let q = query(&mut rng, 0.5);
+        let lin = ll.matrices(&q.z_t);
+        let objective_grad = |a: &Action| {
+            let z1 = lin.predict(&q.z_t, a, q.dt);
+            lin.b.transpose() * (z1 - q.z_target) * q.dt + a * q.beta
+        };
+        // Step size below 2 / L with L = dt^2 ||B||^2 + beta.
+        let l = q.dt * q.dt * lin.b.norm_squared() + q.beta;
+        let mut a = Action::zeros();
+        for _ in 0..200_000 {
+            a -= objective_grad(&a) / l;
+        }
+        let ours = locally_linear(&ll, &q).expect("regular");
+        assert!(rel_err(&ours, &a) < 1e-6, "{ours} vs {a}");
+    }
+
+    #[test]
+    fn nj_linearisation_matches_the_paper_discretisation() {
+        // z_{t+1} = z_t + (I/dt + J_z) dt (z_t - z_{t-1}) + J_a dt (a_t - a_{t-1})
+        let mut rng = TestRng(24);
+        let nl = rng.nl();
+        let q = query(&mut rng, 0.1);
+        let a_t: Action = rng.vec(0.3);
+        let lin = nl.linearize(&q.z_prev, &q.a_prev);
+        let paper = q.z_t
+            + (Matrix3::identity() / q.dt + lin.j_z) * q.dt * (q.z_t - q.z_prev)
+            + lin.j_a * q.dt * (a_t - q.a_prev);
+        let ours =
+            neural_jacobian_dynamics(&nl, &q.z_prev, &q.a_prev, q.dt).predict(&q.z_t, &a_t, q.dt);
+        assert!((paper - ours).amax() < 1e-12);
+    }
+
+    #[test]
+    fn with_no_regularisation_one_step_reaches_the_target() {
+        let mut rng = TestRng(25);
+        for _ in 0..20 {
+            let nl = rng.nl();
+            let q = query(&mut rng, 0.0);
+            let lin = neural_jacobian_dynamics(&nl, &q.z_prev, &q.a_prev, q.dt);
+            assert!(lin.b.rank(1e-9) == 3, "random B is full rank");
+            let a = neural_jacobian(&nl, &q).expect("full rank");
+            let z1 = lin.predict(&q.z_t, &a, q.dt);
+            assert!((z1 - q.z_target).amax() < 1e-9, "{z1} vs {}", q.z_target);
+
+            let ll = rng.ll();
+            let lin = ll.matrices(&q.z_t);
+            let a = locally_linear(&ll, &q).expect("full rank");
+            assert!((lin.predict(&q.z_t, &a, q.dt) - q.z_target).amax() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn singular_systems_give_none_not_huge_actions() {
+        let lin = LinearDynamics {
+            a: Matrix3::zeros(),
+            b: SMatrix::zeros(),
+            c: Latent::zeros(),
+        };
+        assert!(
+            lin.least_effort_action(&Latent::zeros(), &Latent::new(1.0, 0.0, 0.0), 0.31, 0.0)
+                .is_none()
+        );
+        // With beta > 0 the same system is regular and asks for no action.
+        let a = lin
+            .least_effort_action(&Latent::zeros(), &Latent::new(1.0, 0.0, 0.0), 0.31, 0.1)
+            .expect("regular");
+        assert_eq!(a, Action::zeros());
+    }
+
+    #[test]
+    fn ng_is_a_descent_direction() {
+        let mut rng = TestRng(26);
+        for _ in 0..20 {
+            let nl = rng.nl();
+            let q = query(&mut rng, 0.1);
+            let d = |a: &Action| (nl.predict(&q.z_t, a, q.dt) - q.z_target).norm_squared();
+            let a = negative_gradient(&nl, &q).expect("finite");
+            let eps = 1e-4 / a.norm().max(1e-12);
+            assert!(d(&(a * eps)) < d(&Action::zeros()));
+        }
+    }
+
+    #[test]
+    fn method_names_round_trip() {
+        for m in [
+            Method::NeuralJacobian,
+            Method::LocallyLinear,
+            Method::NegativeGradient,
+        ] {
+            assert_eq!(m.as_str().parse::<Method>(), Ok(m));
+        }
+        assert!("XX".parse::<Method>().is_err());
+    }
+}

@@ -1,0 +1,46 @@
+//! The pure core of learned tactile servoing (Sutanto et al., "Learning Latent Space Dynamics for
+//! Tactile Servoing").
+//!
+//! Everything in this crate is math over fixed-size [`nalgebra`] types: no I/O, no clocks, no
+//! threads, no inter-process communication. The daemon, the simulator and the trainer wrap it.
+//!
+//! - [`filter`]: the 1 Hz Butterworth low-pass, causal for the live loop and zero-phase offline;
+//! - [`network`]: inference of the encoder, decoder and the two latent dynamics networks;
+//! - [`inverse_dynamics`]: the closed-form actions of the paper (LL, NG, NJ);
+//! - [`frames`]: end-effector twist to base twist and back;
+//! - [`servo`]: the per-cycle step of the daemon, one pure function over an explicit state;
+//! - [`model`]: the model file (safetensors) with every network and its metadata.
+//!
+//! Shapes follow the paper: 19 electrodes, a 3-D latent state `z` (x, y: skin map; z: pressure)
+//! and a 6-D action `a` (linear then angular velocity of the end effector in its own frame).
+
+pub mod filter;
+pub mod frames;
+pub mod inverse_dynamics;
+pub mod model;
+pub mod network;
+pub mod servo;
+
+use nalgebra::{SVector, Vector3, Vector6};
+
+/// Number of sensing electrodes of a (classic) BioTac, and the length of a tactile reading.
+pub const N_ELECTRODES: usize = 19;
+/// Dimension of the latent state `z`.
+pub const LATENT_DIM: usize = 3;
+/// Dimension of an action: the end-effector twist `[v; w]`.
+pub const ACTION_DIM: usize = 6;
+
+/// A tactile reading, one value per electrode (raw counts, tared or filtered, as the name says).
+pub type Reading = SVector<f64, N_ELECTRODES>;
+/// A latent state `z = f_enc(s)`.
+pub type Latent = Vector3<f64>;
+/// An action: twist `[v_x, v_y, v_z, w_x, w_y, w_z]` (m/s, rad/s).
+pub type Action = Vector6<f64>;
+
+/// Contact pressure of a tared reading, `p = -mean(s)` (the paper, section IV-A).
+///
+/// Electrode impedance rises when the conductive fluid thins under contact, so a pressed
+/// electrode reads below its offset and `p` is positive in contact.
+pub fn pressure(tared: &Reading) -> f64 {
+    -tared.sum() / N_ELECTRODES as f64
+}

@@ -1,0 +1,726 @@
+//! The per-cycle servo step of the daemon (DESIGN.md section 3, steps 1-7), as one pure function
+//! over an explicit state.
+//!
+//! Each tactile sample goes through: offset subtraction, the causal 1 Hz low-pass, contact
+//! pressure, the encoder, inverse dynamics against the target (with `z_{t-1}` and `a_{t-1}`
+//! taken one model step back from a ring buffer), speed and acceleration limits and the dead-band,
+//! and the conversion of the end-effector twist to the base frame.
+//!
+//! [`step`] allocates nothing, takes no lock, reads no clock and logs nothing; the same inputs
+//! from the same state give bit-identical outputs. Faults (a non-finite input, an inverse
+//! dynamics with no solution) give a zero twist and say why in [`CycleOutput::mode`].
+
+use nalgebra::Matrix3;
+use thiserror::Error;
+
+use crate::filter::CausalLowPass;
+use crate::frames;
+use crate::inverse_dynamics::{self, Method, Query};
+use crate::model::{Dynamics, MAX_STEP_SAMPLES, Model};
+use crate::{Action, Latent, Reading, pressure};
+
+/// Depth of the history ring: more than [`MAX_STEP_SAMPLES`] entries.
+pub const HISTORY: usize = MAX_STEP_SAMPLES as usize + 1;
+
+/// Limits and tuning of the servo (from the daemon configuration).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServoParams {
+    /// Tactile sample period (s), for the acceleration limits.
+    pub period_s: f64,
+    /// Largest linear speed commanded (m/s).
+    pub max_linear_speed: f64,
+    /// Largest angular speed commanded (rad/s).
+    pub max_angular_speed: f64,
+    /// Largest change of linear velocity per second (m/s^2).
+    pub max_linear_accel: f64,
+    /// Largest change of angular velocity per second (rad/s^2).
+    pub max_angular_accel: f64,
+    /// Latent distance to the target under which the target counts as reached (zero twist).
+    pub deadband: f64,
+    /// Inverse dynamics to use instead of the model's own (for baselines), if any.
+    pub method: Option<Method>,
+}
+
+impl Default for ServoParams {
+    fn default() -> Self {
+        Self {
+            period_s: 0.01,
+            max_linear_speed: 0.02,
+            max_angular_speed: 0.5,
+            max_linear_accel: 0.2,
+            max_angular_accel: 5.0,
+            deadband: 0.02,
+            method: None,
+        }
+    }
+}
+
+/// A servo parameter out of range.
+#[derive(Debug, Error, Clone, PartialEq)]
+#[error("servo parameter `{name}` = {value} is out of range; expected {expected}")]
+pub struct ParamError {
+    /// Which parameter.
+    pub name: &'static str,
+    /// Its value.
+    pub value: f64,
+    /// The allowed range.
+    pub expected: &'static str,
+}
+
+impl ServoParams {
+    /// Every limit finite and positive, the dead-band finite and not negative.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        for (name, value) in [
+            ("period_s", self.period_s),
+            ("max_linear_speed", self.max_linear_speed),
+            ("max_angular_speed", self.max_angular_speed),
+            ("max_linear_accel", self.max_linear_accel),
+            ("max_angular_accel", self.max_angular_accel),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ParamError {
+                    name,
+                    value,
+                    expected: "a finite number > 0",
+                });
+            }
+        }
+        if !(self.deadband.is_finite() && self.deadband >= 0.0) {
+            return Err(ParamError {
+                name: "deadband",
+                value: self.deadband,
+                expected: "a finite number >= 0",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What the servo did this cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ServoMode {
+    /// In contact, but disabled or without a target: zero twist.
+    Idle,
+    /// Pressure below the model's contact threshold: zero twist.
+    NoContact,
+    /// Moving toward the target.
+    Servoing,
+    /// Within the dead-band of the target: zero twist.
+    TargetReached,
+    /// Zero twist because of the fault named.
+    Fault(Fault),
+}
+
+/// Why a cycle commanded zero twist although it could have servoed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fault {
+    /// A raw reading, `R_e` or the target was not finite.
+    NonFiniteInput,
+    /// The inverse dynamics had no (finite) solution.
+    NoSolution,
+    /// The requested method does not fit the model's dynamics (NJ, NG need NL; LL needs LL).
+    MethodMismatch,
+}
+
+/// Inputs of one cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleInput {
+    /// Raw electrode counts.
+    pub raw: Reading,
+    /// End-effector orientation in the base frame, from the latest robot state.
+    pub r_e: Matrix3<f64>,
+    /// Target latent state, if any.
+    pub target: Option<Latent>,
+    /// Whether servoing is enabled.
+    pub enabled: bool,
+}
+
+/// Outputs of one cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleOutput {
+    /// Twist command in the base frame (what is sent to the robot).
+    pub twist_base: Action,
+    /// The same in the end-effector frame (the model's action).
+    pub twist_ee: Action,
+    /// Latent state of this sample.
+    pub latent: Latent,
+    /// Contact pressure `p` of the filtered reading (counts).
+    pub pressure: f64,
+    /// Latent distance to the target, if there is one.
+    pub latent_error: Option<f64>,
+    /// What the servo did.
+    pub mode: ServoMode,
+    /// Whether a speed or acceleration limit changed the action.
+    pub limited: bool,
+}
+
+/// Everything the servo carries from one cycle to the next. Fixed size, no heap.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServoState {
+    offsets: Reading,
+    filter: CausalLowPass,
+    filtered: Reading,
+    z_hist: [Latent; HISTORY],
+    a_hist: [Action; HISTORY],
+    head: usize,
+    history_valid: bool,
+    last_command: Action,
+}
+
+impl ServoState {
+    /// A fresh state with the given electrode offsets (raw counts at rest).
+    pub fn new(offsets: Reading) -> Self {
+        Self {
+            offsets,
+            filter: CausalLowPass::paper(),
+            filtered: Reading::zeros(),
+            z_hist: [Latent::zeros(); HISTORY],
+            a_hist: [Action::zeros(); HISTORY],
+            head: 0,
+            history_valid: false,
+            last_command: Action::zeros(),
+        }
+    }
+
+    /// Replace the offsets (after a calibration); the filter restarts from the next sample.
+    pub fn set_offsets(&mut self, offsets: Reading) {
+        self.offsets = offsets;
+        self.filter.reset();
+        self.history_valid = false;
+    }
+
+    /// The offsets in use.
+    pub fn offsets(&self) -> &Reading {
+        &self.offsets
+    }
+
+    /// The last tared, filtered reading (what a "capture the current reading" target uses).
+    pub fn filtered(&self) -> &Reading {
+        &self.filtered
+    }
+
+    /// The last commanded end-effector twist.
+    pub fn last_command(&self) -> &Action {
+        &self.last_command
+    }
+
+    /// Forget the motion history (after a model swap: old latent states mean nothing to a new
+    /// encoder); the next in-contact cycle refills it.
+    pub fn reset_history(&mut self) {
+        self.history_valid = false;
+        self.last_command = Action::zeros();
+    }
+
+    fn back(&self, k: usize) -> usize {
+        (self.head + HISTORY - k) % HISTORY
+    }
+
+    fn push(&mut self, z: Latent, a: Action) {
+        self.z_hist[self.head] = z;
+        self.a_hist[self.head] = a;
+        self.head = (self.head + 1) % HISTORY;
+    }
+
+    /// `z_{t-1}` (the latent state `k` cycles ago) and `a_{t-1}` (the mean command over those `k`
+    /// cycles, as the trainer averages the twist over a step).
+    fn one_step_back(&self, k: usize) -> (Latent, Action) {
+        let mut sum = Action::zeros();
+        for j in 1..=k {
+            sum += self.a_hist[self.back(j)];
+        }
+        (self.z_hist[self.back(k)], sum / k as f64)
+    }
+}
+
+/// Mean of readings taken off contact: the offsets of [`ServoState::new`]. Fixed size.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct OffsetEstimator {
+    sum: Reading,
+    count: u32,
+}
+
+impl OffsetEstimator {
+    /// Add one raw reading; non-finite readings are refused (`false`).
+    pub fn push(&mut self, raw: &Reading) -> bool {
+        if !raw.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        self.sum += raw;
+        self.count += 1;
+        true
+    }
+
+    /// How many readings were added.
+    pub fn count(&self) -> u32 {
+        self.count
+    }
+
+    /// The mean, once at least one reading was added.
+    pub fn offsets(&self) -> Option<Reading> {
+        (self.count > 0).then(|| self.sum / f64::from(self.count))
+    }
+}
+
+/// Scale `v` (3 components from `start`) to at most `max` norm; returns whether it was scaled.
+#[inline]
+fn clamp3(v: &mut Action, start: usize, max: f64) -> bool {
+    let n = v.fixed_rows::<3>(start).norm();
+    if n > max {
+        let s = max / n;
+        v.fixed_rows_mut::<3>(start).scale_mut(s);
+        true
+    } else {
+        false
+    }
+}
+
+/// Speed limits, then acceleration limits against the last command. Since the last command
+/// obeyed the speed limits, moving toward the speed-limited action keeps obeying them.
+#[inline]
+fn limit(desired: Action, last: &Action, p: &ServoParams) -> (Action, bool) {
+    let mut a = desired;
+    let mut limited = clamp3(&mut a, 0, p.max_linear_speed);
+    limited |= clamp3(&mut a, 3, p.max_angular_speed);
+    let mut delta = a - last;
+    let mut dl = clamp3(&mut delta, 0, p.max_linear_accel * p.period_s);
+    dl |= clamp3(&mut delta, 3, p.max_angular_accel * p.period_s);
+    (last + delta, limited | dl)
+}
+
+/// One servo cycle. See the module documentation.
+pub fn step(
+    model: &Model,
+    params: &ServoParams,
+    state: &mut ServoState,
+    input: &CycleInput,
+) -> CycleOutput {
+    let finite_input = input.raw.iter().all(|v| v.is_finite())
+        && input.r_e.iter().all(|v| v.is_finite())
+        && input.target.is_none_or(|t| t.iter().all(|v| v.is_finite()));
+    if !finite_input {
+        // Keep the filter and history untouched: one bad sample must not poison them.
+        state.last_command = Action::zeros();
+        return CycleOutput {
+            twist_base: Action::zeros(),
+            twist_ee: Action::zeros(),
+            latent: state.z_hist[state.back(1)],
+            pressure: pressure(&state.filtered),
+            latent_error: None,
+            mode: ServoMode::Fault(Fault::NonFiniteInput),
+            limited: false,
+        };
+    }
+
+    // 1-2. offsets, causal low-pass
+    let tared = input.raw - state.offsets;
+    state.filtered = state.filter.step(&tared);
+    // 3. pressure
+    let p = pressure(&state.filtered);
+    // 4. encoder
+    let z = model.encode(&state.filtered);
+    let latent_error = input.target.map(|t| (t - z).norm());
+
+    let in_contact = p >= model.meta.contact_threshold;
+    let mut limited = false;
+    let (mode, command) = if !in_contact {
+        state.history_valid = false;
+        (ServoMode::NoContact, Action::zeros())
+    } else {
+        if !state.history_valid {
+            // Contact begins: the finger was at rest here, as far as the model can know.
+            state.z_hist = [z; HISTORY];
+            state.a_hist = [Action::zeros(); HISTORY];
+            state.history_valid = true;
+        }
+        match (input.enabled, input.target, latent_error) {
+            (true, Some(target), Some(err)) => {
+                if err <= params.deadband {
+                    (ServoMode::TargetReached, Action::zeros())
+                } else {
+                    // 5. inverse dynamics
+                    let k = model.meta.step_samples as usize;
+                    let (z_prev, a_prev) = state.one_step_back(k);
+                    let q = Query {
+                        z_target: target,
+                        z_t: z,
+                        z_prev,
+                        a_prev,
+                        dt: model.dt(),
+                        beta: model.meta.beta,
+                        alpha: model.meta.ng_alpha,
+                    };
+                    let method = params.method.unwrap_or(model.meta.inverse_dynamics);
+                    let action = match (method, &model.dynamics) {
+                        (Method::NeuralJacobian, Dynamics::NonLinear(nl)) => {
+                            inverse_dynamics::neural_jacobian(nl, &q).ok_or(Fault::NoSolution)
+                        }
+                        (Method::NegativeGradient, Dynamics::NonLinear(nl)) => {
+                            inverse_dynamics::negative_gradient(nl, &q).ok_or(Fault::NoSolution)
+                        }
+                        (Method::LocallyLinear, Dynamics::LocallyLinear(ll)) => {
+                            inverse_dynamics::locally_linear(ll, &q).ok_or(Fault::NoSolution)
+                        }
+                        _ => Err(Fault::MethodMismatch),
+                    };
+                    match action {
+                        // 6. safety limits
+                        Ok(desired) => {
+                            let (a, l) = limit(desired, &state.last_command, params);
+                            limited = l;
+                            (ServoMode::Servoing, a)
+                        }
+                        Err(f) => (ServoMode::Fault(f), Action::zeros()),
+                    }
+                }
+            }
+            _ => (ServoMode::Idle, Action::zeros()),
+        }
+    };
+    if in_contact {
+        state.push(z, command);
+    }
+    state.last_command = command;
+
+    // 7. frame conversion
+    let twist_base = frames::ee_to_base(&input.r_e, &command);
+    CycleOutput {
+        twist_base,
+        twist_ee: command,
+        latent: z,
+        pressure: p,
+        latent_error,
+        mode,
+        limited,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::DynamicsKind;
+    use crate::model::testing::random_model;
+    use nalgebra::Rotation3;
+
+    const OFFSET: f64 = 2500.0;
+
+    /// A contact that presses and slides: electrodes dip below their offset by a bump that
+    /// travels along the electrode index.
+    fn raw_at(k: usize) -> Reading {
+        let t = k as f64 * 0.01;
+        let centre = 9.0 + 6.0 * (0.3 * t).sin();
+        let depth = if (k / 700) % 4 == 3 {
+            0.0
+        } else {
+            120.0 + 60.0 * (0.5 * t).cos()
+        };
+        Reading::from_fn(|i, _| {
+            OFFSET - depth * (-((i as f64 - centre) / 3.0).powi(2)).exp() + ((k * 7 + i) % 5) as f64
+        })
+    }
+
+    fn r_e_at(k: usize) -> Matrix3<f64> {
+        Rotation3::from_euler_angles(0.1, 0.2 + k as f64 * 1e-4, -0.3).into_inner()
+    }
+
+    fn run(model: &Model, params: &ServoParams, n: usize) -> Vec<CycleOutput> {
+        let mut state = ServoState::new(Reading::from_element(OFFSET));
+        (0..n)
+            .map(|k| {
+                let input = CycleInput {
+                    raw: raw_at(k),
+                    r_e: r_e_at(k),
+                    target: Some(Latent::new(0.3, -0.2, 0.5)),
+                    enabled: true,
+                };
+                step(model, params, &mut state, &input)
+            })
+            .collect()
+    }
+
+    fn bits(o: &CycleOutput) -> Vec<u64> {
+        o.twist_base
+            .iter()
+            .chain(o.twist_ee.iter())
+            .chain(o.latent.iter())
+            .chain([o.pressure, o.latent_error.unwrap_or(-1.0)].iter())
+            .map(|v| v.to_bits())
+            .collect()
+    }
+
+    #[test]
+    fn identical_input_gives_bit_identical_output_over_10000_cycles() {
+        for kind in [DynamicsKind::NonLinear, DynamicsKind::LocallyLinear] {
+            let model = random_model(9, kind);
+            let params = ServoParams::default();
+            let a = run(&model, &params, 10_000);
+            let b = run(&model, &params, 10_000);
+            let mut modes = std::collections::HashSet::new();
+            for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+                assert_eq!(bits(x), bits(y), "cycle {k}");
+                assert_eq!(x.mode, y.mode, "cycle {k}");
+                modes.insert(format!("{:?}", x.mode));
+            }
+            // The run must exercise the interesting paths, or the test shows little.
+            assert!(
+                modes.contains("Servoing") && modes.contains("NoContact"),
+                "{kind}: {modes:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn limits_hold_on_every_cycle() {
+        let model = random_model(10, DynamicsKind::NonLinear);
+        let params = ServoParams::default();
+        let out = run(&model, &params, 5000);
+        let mut last = Action::zeros();
+        let mut limited = 0;
+        for o in &out {
+            let t = &o.twist_ee;
+            assert!(t.fixed_rows::<3>(0).norm() <= params.max_linear_speed * (1.0 + 1e-12));
+            assert!(t.fixed_rows::<3>(3).norm() <= params.max_angular_speed * (1.0 + 1e-12));
+            if o.mode == ServoMode::Servoing {
+                let d = t - last;
+                assert!(
+                    d.fixed_rows::<3>(0).norm()
+                        <= params.max_linear_accel * params.period_s * (1.0 + 1e-9)
+                );
+                assert!(
+                    d.fixed_rows::<3>(3).norm()
+                        <= params.max_angular_accel * params.period_s * (1.0 + 1e-9)
+                );
+            } else {
+                assert_eq!(*t, Action::zeros(), "{:?} must command zero", o.mode);
+            }
+            limited += usize::from(o.limited);
+            last = *t;
+        }
+        assert!(limited > 0, "limits never engaged: the test shows nothing");
+    }
+
+    /// With limits out of the way, the servo's action is exactly NJ on the history it kept:
+    /// `z_{t-1}` is the latent state `k` cycles back and `a_{t-1}` the mean command since.
+    #[test]
+    fn servo_uses_one_model_step_of_history() {
+        let model = random_model(11, DynamicsKind::NonLinear);
+        let Dynamics::NonLinear(nl) = &model.dynamics else {
+            unreachable!()
+        };
+        let params = ServoParams {
+            max_linear_speed: 1e9,
+            max_angular_speed: 1e9,
+            max_linear_accel: 1e12,
+            max_angular_accel: 1e12,
+            deadband: 0.0,
+            ..ServoParams::default()
+        };
+        let out = run(&model, &params, 600);
+        let k = model.meta.step_samples as usize;
+        let target = Latent::new(0.3, -0.2, 0.5);
+        let mut checked = 0;
+        for t in k..out.len() {
+            let window = &out[t - k..t];
+            if out[t].mode != ServoMode::Servoing
+                || window.iter().any(|o| o.mode != ServoMode::Servoing)
+            {
+                continue;
+            }
+            let a_prev = window.iter().map(|o| o.twist_ee).sum::<Action>() / k as f64;
+            let q = Query {
+                z_target: target,
+                z_t: out[t].latent,
+                z_prev: out[t - k].latent,
+                a_prev,
+                dt: model.dt(),
+                beta: model.meta.beta,
+                alpha: model.meta.ng_alpha,
+            };
+            let expected = inverse_dynamics::neural_jacobian(nl, &q).expect("regular");
+            assert!(
+                (expected - out[t].twist_ee).amax() <= 1e-12 * expected.amax().max(1.0),
+                "cycle {t}"
+            );
+            checked += 1;
+        }
+        assert!(checked > 100, "only {checked} cycles checked");
+    }
+
+    #[test]
+    fn no_contact_deadband_disabled_and_faults_give_zero() {
+        let model = random_model(12, DynamicsKind::NonLinear);
+        let params = ServoParams::default();
+        let offsets = Reading::from_element(OFFSET);
+        let press = Reading::from_element(OFFSET - 200.0);
+        let base = CycleInput {
+            raw: press,
+            r_e: Matrix3::identity(),
+            target: None,
+            enabled: true,
+        };
+
+        // At rest (no pressure) the servo never moves.
+        let mut s = ServoState::new(offsets);
+        let o = step(
+            &model,
+            &params,
+            &mut s,
+            &CycleInput {
+                raw: offsets,
+                ..base
+            },
+        );
+        assert_eq!(
+            (o.mode, o.twist_base),
+            (ServoMode::NoContact, Action::zeros())
+        );
+
+        // In contact without a target: idle.
+        let mut s = ServoState::new(offsets);
+        let o = step(&model, &params, &mut s, &base);
+        assert_eq!((o.mode, o.twist_base), (ServoMode::Idle, Action::zeros()));
+
+        // Target at the current latent state: reached.
+        let z = o.latent;
+        let o = step(
+            &model,
+            &params,
+            &mut s,
+            &CycleInput {
+                target: Some(z),
+                ..base
+            },
+        );
+        assert_eq!(
+            (o.mode, o.twist_base),
+            (ServoMode::TargetReached, Action::zeros())
+        );
+
+        // Disabled with a far target: idle.
+        let far = Some(z + Latent::new(1.0, 0.0, 0.0));
+        let o = step(
+            &model,
+            &params,
+            &mut s,
+            &CycleInput {
+                target: far,
+                enabled: false,
+                ..base
+            },
+        );
+        assert_eq!(o.mode, ServoMode::Idle);
+
+        // Enabled with a far target: moves.
+        let o = step(
+            &model,
+            &params,
+            &mut s,
+            &CycleInput {
+                target: far,
+                ..base
+            },
+        );
+        assert_eq!(o.mode, ServoMode::Servoing);
+        assert!(o.twist_base.norm() > 0.0);
+
+        // NaN anywhere: zero twist, state untouched.
+        let before = s.clone();
+        let mut nan_raw = press;
+        nan_raw[4] = f64::NAN;
+        for bad in [
+            CycleInput {
+                raw: nan_raw,
+                target: far,
+                ..base
+            },
+            CycleInput {
+                r_e: Matrix3::from_element(f64::NAN),
+                target: far,
+                ..base
+            },
+            CycleInput {
+                target: Some(Latent::new(f64::INFINITY, 0.0, 0.0)),
+                ..base
+            },
+        ] {
+            let o = step(&model, &params, &mut s, &bad);
+            assert_eq!(
+                (o.mode, o.twist_base),
+                (ServoMode::Fault(Fault::NonFiniteInput), Action::zeros())
+            );
+        }
+        assert_eq!(s.filtered(), before.filtered());
+
+        // A method that does not fit the model: fault, zero.
+        let ll_params = ServoParams {
+            method: Some(Method::LocallyLinear),
+            ..params
+        };
+        let o = step(
+            &model,
+            &ll_params,
+            &mut s,
+            &CycleInput {
+                target: far,
+                ..base
+            },
+        );
+        assert_eq!(
+            (o.mode, o.twist_base),
+            (ServoMode::Fault(Fault::MethodMismatch), Action::zeros())
+        );
+
+        // NG on the same NL model is fine.
+        let ng = ServoParams {
+            method: Some(Method::NegativeGradient),
+            ..params
+        };
+        let o = step(
+            &model,
+            &ng,
+            &mut s,
+            &CycleInput {
+                target: far,
+                ..base
+            },
+        );
+        assert_eq!(o.mode, ServoMode::Servoing);
+    }
+
+    #[test]
+    fn frame_conversion_uses_r_e() {
+        let model = random_model(13, DynamicsKind::NonLinear);
+        let params = ServoParams::default();
+        let r = Rotation3::from_euler_angles(0.4, -0.7, 1.1).into_inner();
+        let mut s = ServoState::new(Reading::from_element(OFFSET));
+        let input = CycleInput {
+            raw: Reading::from_element(OFFSET - 200.0),
+            r_e: r,
+            target: Some(Latent::new(2.0, 2.0, 2.0)),
+            enabled: true,
+        };
+        let o = step(&model, &params, &mut s, &input);
+        assert_eq!(o.mode, ServoMode::Servoing);
+        assert!((frames::base_to_ee(&r, &o.twist_base) - o.twist_ee).amax() < 1e-15);
+    }
+
+    #[test]
+    fn offsets_and_params_are_checked() {
+        let mut est = OffsetEstimator::default();
+        assert_eq!(est.offsets(), None);
+        assert!(est.push(&Reading::from_element(10.0)));
+        assert!(est.push(&Reading::from_element(20.0)));
+        assert!(!est.push(&Reading::from_element(f64::NAN)));
+        assert_eq!(est.offsets(), Some(Reading::from_element(15.0)));
+        assert!(ServoParams::default().validate().is_ok());
+        let bad = ServoParams {
+            max_linear_speed: -1.0,
+            ..ServoParams::default()
+        };
+        assert_eq!(bad.validate().map_err(|e| e.name), Err("max_linear_speed"));
+        let bad = ServoParams {
+            deadband: f64::NAN,
+            ..ServoParams::default()
+        };
+        assert!(bad.validate().is_err());
+    }
+}
