@@ -1,1 +1,449 @@
-//! stub
+//! The wire contract of the tactile servo: every message that crosses a process boundary, the
+//! names of the iceoryx2 services that carry them, and small helpers to open those services.
+//!
+//! Every message is `#[repr(C)]`, fixed-size, self-contained (no pointers), [`ZeroCopySend`] and
+//! has a stable `#[type_name]` (`tactile::…`), so a Python or C++ peer that declares the same
+//! layout opens the same service. `README.md` beside this crate gives every byte offset; the test
+//! `tests/layout.rs` pins them. Padding is explicit (`_reserved` fields, always zero) so no byte
+//! in shared memory is uninitialised.
+//!
+//! Conventions:
+//! - timestamps are `CLOCK_MONOTONIC` nanoseconds (one clock for all processes on a machine);
+//! - twists are `[v_x, v_y, v_z, w_x, w_y, w_z]` in m/s and rad/s;
+//! - rotation matrices are row-major, `r[3 * row + col]`;
+//! - strings are UTF-8 in fixed byte arrays, padded with NUL bytes ([`FixedText`]).
+//!
+//! This crate depends on no crate of the project: a driver for real hardware needs only this.
+
+use iceoryx2::prelude::*;
+
+mod names;
+mod text;
+
+pub use names::{PrefixError, ServiceNames};
+pub use text::FixedText;
+
+/// Number of BioTac sensing electrodes in a [`TactileSample`].
+pub const N_ELECTRODES: usize = 19;
+/// Number of arm joints in a [`RobotState`].
+pub const N_JOINTS: usize = 7;
+/// Tactile sampling rate (Hz).
+pub const TACTILE_RATE_HZ: u32 = 100;
+/// Robot state and control rate (Hz).
+pub const ROBOT_RATE_HZ: u32 = 300;
+/// Largest model file a [`ModelUpdate`] carries (bytes).
+pub const MODEL_CAPACITY: usize = 64 * 1024;
+/// Largest path in a [`ControlRequest`] (bytes of UTF-8).
+pub const PATH_CAPACITY: usize = 256;
+/// Largest message in a [`ControlResponse`] (bytes of UTF-8).
+pub const MESSAGE_CAPACITY: usize = 192;
+
+/// One reading of the tactile sensor, published at [`TACTILE_RATE_HZ`] by the driver (or the
+/// simulator). Service: [`ServiceNames::tactile_sample`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tactile::TactileSample")]
+pub struct TactileSample {
+    /// Increments by one per sample; a gap means samples were lost.
+    pub seq: u64,
+    /// When the sample was taken (monotonic ns).
+    pub timestamp_ns: u64,
+    /// Raw 12-bit electrode counts (0..=4095), electrode `i + 1` at index `i`.
+    pub counts: [u16; N_ELECTRODES],
+    /// Zero.
+    pub _reserved: u16,
+}
+
+/// Arm state, published at [`ROBOT_RATE_HZ`]. Service: [`ServiceNames::robot_state`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tactile::RobotState")]
+pub struct RobotState {
+    /// Increments by one per state.
+    pub seq: u64,
+    /// When the state was measured (monotonic ns).
+    pub timestamp_ns: u64,
+    /// Joint positions (rad), joint 1 first.
+    pub joint_positions: [f64; N_JOINTS],
+    /// End-effector (finger frame) position in the base frame (m).
+    pub ee_position: [f64; 3],
+    /// End-effector orientation `R_e` in the base frame, row-major.
+    pub ee_rotation: [f64; 9],
+}
+
+/// A velocity command for the arm, published by the daemon once per tactile sample.
+/// Service: [`ServiceNames::twist_command`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tactile::TwistCommand")]
+pub struct TwistCommand {
+    /// Increments by one per command.
+    pub seq: u64,
+    /// When the command was published (monotonic ns).
+    pub timestamp_ns: u64,
+    /// `seq` of the tactile sample this command answers.
+    pub sample_seq: u64,
+    /// `timestamp_ns` of that sample (so a receiver measures sample-to-command latency).
+    pub sample_timestamp_ns: u64,
+    /// End-effector twist in the base frame (m/s, rad/s).
+    pub twist: [f64; 6],
+    /// The daemon's [`ServoStateCode`] when it sent this.
+    pub state: u32,
+    /// Zero.
+    pub _reserved: u32,
+}
+
+/// States of the daemon's servo, as carried in [`ServoStatus::state`] and
+/// [`TwistCommand::state`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ServoStateCode {
+    /// Running but not servoing (disabled or no target).
+    Idle = 0,
+    /// Moving toward the target.
+    Servoing = 1,
+    /// Pressure below the contact threshold: zero twist.
+    NoContact = 2,
+    /// Within the dead-band of the target: zero twist.
+    TargetReached = 3,
+    /// Zero twist because of a fault; [`ServoStatus::reason`] says which.
+    Fault = 4,
+}
+
+impl ServoStateCode {
+    /// Decode a wire value.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Some(match v {
+            0 => Self::Idle,
+            1 => Self::Servoing,
+            2 => Self::NoContact,
+            3 => Self::TargetReached,
+            4 => Self::Fault,
+            _ => return None,
+        })
+    }
+}
+
+/// The daemon's status, published after each command. Service: [`ServiceNames::servo_status`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tactile::ServoStatus")]
+pub struct ServoStatus {
+    /// Increments by one per status.
+    pub seq: u64,
+    /// When the status was published (monotonic ns).
+    pub timestamp_ns: u64,
+    /// The tactile sample of this cycle.
+    pub sample_seq: u64,
+    /// [`ServoStateCode`].
+    pub state: u32,
+    /// Why the daemon is in this state: a daemon-defined code, 0 = none (see the daemon's docs).
+    pub reason: u32,
+    /// Latent state of this cycle.
+    pub latent: [f64; 3],
+    /// Target latent state (meaningful when `has_target` is 1).
+    pub target: [f64; 3],
+    /// Distance from latent to target (NaN without a target).
+    pub latent_error: f64,
+    /// Contact pressure `p` (counts).
+    pub pressure: f64,
+    /// The twist command of this cycle (base frame).
+    pub twist: [f64; 6],
+    /// 1 when a target is set.
+    pub has_target: u8,
+    /// 1 when servoing is enabled.
+    pub enabled: u8,
+    /// Zero.
+    pub _reserved: [u8; 6],
+    /// Cycles run since start.
+    pub cycles: u64,
+    /// Deadline misses (samples or robot state late) since start.
+    pub deadline_misses: u64,
+    /// Samples refused (out of range, out of order) since start.
+    pub rejected_samples: u64,
+    /// State changes since start.
+    pub state_changes: u64,
+    /// Compute time of this cycle (ns).
+    pub compute_ns: u64,
+    /// Sample timestamp to command publication of this cycle (ns).
+    pub latency_ns: u64,
+    /// Content hash (SHA-256) of the model in use; zero when none is loaded.
+    pub model_hash: [u8; 32],
+}
+
+/// Kinds of [`ControlRequest`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ControlKind {
+    /// Target = the current (tared, filtered) reading's latent state.
+    SetTargetCapture = 1,
+    /// Target = the latent state of [`ControlRequest::reading`].
+    SetTargetReading = 2,
+    /// Target = [`ControlRequest::latent`].
+    SetTargetLatent = 3,
+    /// Forget the target.
+    ClearTarget = 4,
+    /// Start servoing toward the target.
+    Enable = 5,
+    /// Stop servoing (zero twist).
+    Disable = 6,
+    /// Re-estimate electrode offsets (refused in contact).
+    Calibrate = 7,
+    /// Load the model file at [`ControlRequest::path`].
+    LoadModel = 8,
+    /// Report the model in use.
+    ModelInfo = 9,
+    /// Report statistics.
+    Stats = 10,
+}
+
+impl ControlKind {
+    /// Decode a wire value.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Some(match v {
+            1 => Self::SetTargetCapture,
+            2 => Self::SetTargetReading,
+            3 => Self::SetTargetLatent,
+            4 => Self::ClearTarget,
+            5 => Self::Enable,
+            6 => Self::Disable,
+            7 => Self::Calibrate,
+            8 => Self::LoadModel,
+            9 => Self::ModelInfo,
+            10 => Self::Stats,
+            _ => return None,
+        })
+    }
+}
+
+/// A request to the daemon's control service ([`ServiceNames::control`], request-response).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tactile::ControlRequest")]
+pub struct ControlRequest {
+    /// Chosen by the client, echoed in the response.
+    pub request_id: u64,
+    /// [`ControlKind`].
+    pub kind: u32,
+    /// Zero.
+    pub _reserved: u32,
+    /// Target latent state for [`ControlKind::SetTargetLatent`].
+    pub latent: [f64; 3],
+    /// Tared, filtered reading for [`ControlKind::SetTargetReading`] (counts).
+    pub reading: [f64; N_ELECTRODES],
+    /// Model file path for [`ControlKind::LoadModel`].
+    pub path: FixedText<PATH_CAPACITY>,
+}
+
+impl ControlRequest {
+    /// A request of `kind` with every other field zero.
+    pub fn new(request_id: u64, kind: ControlKind) -> Self {
+        Self {
+            request_id,
+            kind: kind as u32,
+            _reserved: 0,
+            latent: [0.0; 3],
+            reading: [0.0; N_ELECTRODES],
+            path: FixedText::empty(),
+        }
+    }
+}
+
+/// Outcome of a [`ControlRequest`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ControlStatus {
+    /// Done.
+    Ok = 0,
+    /// Refused; [`ControlResponse::message`] says why, nothing changed.
+    Refused = 1,
+    /// Failed while doing it; nothing changed.
+    Error = 2,
+}
+
+impl ControlStatus {
+    /// Decode a wire value.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Some(match v {
+            0 => Self::Ok,
+            1 => Self::Refused,
+            2 => Self::Error,
+            _ => return None,
+        })
+    }
+}
+
+/// The daemon's answer to a [`ControlRequest`]; model and statistics fields are filled for every
+/// kind (the daemon's view at the time of the answer).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tactile::ControlResponse")]
+pub struct ControlResponse {
+    /// The request's id.
+    pub request_id: u64,
+    /// The request's kind.
+    pub kind: u32,
+    /// [`ControlStatus`].
+    pub status: u32,
+    /// Human-readable outcome: what was done, or why not and what to do.
+    pub message: FixedText<MESSAGE_CAPACITY>,
+    /// Content hash of the model in use (zero: none).
+    pub model_hash: [u8; 32],
+    /// Model dynamics: 1 = NL, 2 = LL, 0 = no model.
+    pub model_dynamics: u32,
+    /// Model inverse dynamics: 1 = NJ, 2 = LL, 3 = NG, 0 = no model.
+    pub model_method: u32,
+    /// Model step (samples).
+    pub model_step_samples: u32,
+    /// Zero.
+    pub _reserved: u32,
+    /// Model `beta`.
+    pub model_beta: f64,
+    /// Model contact threshold (counts).
+    pub model_contact_threshold: f64,
+    /// Model latent range, minimum per axis.
+    pub model_latent_min: [f64; 3],
+    /// Model latent range, maximum per axis.
+    pub model_latent_max: [f64; 3],
+    /// Current target (NaN when none).
+    pub target: [f64; 3],
+    /// Cycles run.
+    pub cycles: u64,
+    /// Deadline misses.
+    pub deadline_misses: u64,
+    /// Samples refused.
+    pub rejected_samples: u64,
+    /// Compute time percentiles p50, p99, p99.9, max (ns).
+    pub compute_ns: [u64; 4],
+    /// Sample-to-command latency percentiles p50, p99, p99.9, max (ns).
+    pub latency_ns: [u64; 4],
+}
+
+/// A new model for the daemon, published by the trainer ([`ServiceNames::model_update`]).
+///
+/// The daemon applies it only if `len` fits, the SHA-256 of `bytes[..len]` equals `sha256`, and
+/// the model file parses and validates; a half-written or damaged update is never applied.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tactile::ModelUpdate")]
+pub struct ModelUpdate {
+    /// Increments by one per update from one publisher.
+    pub seq: u64,
+    /// When it was published (monotonic ns).
+    pub timestamp_ns: u64,
+    /// Bytes used in `bytes`.
+    pub len: u32,
+    /// Zero.
+    pub _reserved: u32,
+    /// SHA-256 of `bytes[..len]` (of the file, not the model's content hash).
+    pub sha256: [u8; 32],
+    /// The model file (safetensors), `len` bytes, the rest zero.
+    pub bytes: [u8; MODEL_CAPACITY],
+}
+
+/// What only a simulator knows, for evaluation; never read by the daemon.
+/// Service: [`ServiceNames::ground_truth`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tactile::GroundTruth")]
+pub struct GroundTruth {
+    /// Increments by one per message.
+    pub seq: u64,
+    /// Simulation time (monotonic ns in real-time mode, simulated ns in lockstep).
+    pub timestamp_ns: u64,
+    /// The tactile sample this truth belongs to.
+    pub sample_seq: u64,
+    /// 1 when the skin touches the handle.
+    pub in_contact: u32,
+    /// Number of separate contact regions (0 when not in contact).
+    pub contact_regions: u32,
+    /// Contact point on the outer skin, finger frame (m); centroid of the main region.
+    pub contact_point: [f64; 3],
+    /// Outward skin normal at the contact point, finger frame.
+    pub contact_normal: [f64; 3],
+    /// Total normal force (N).
+    pub normal_force: f64,
+    /// Largest penetration of skin into the handle (m).
+    pub penetration: f64,
+}
+
+/// Reads a payload type's stable name, as peers must declare it.
+pub fn type_name_of<T: ZeroCopySend>() -> &'static str {
+    // SAFETY: `type_name` is only unsafe to *implement* (it must be unique and stable); calling
+    // it has no preconditions.
+    unsafe { <T as ZeroCopySend>::type_name() }
+}
+
+/// Open (or create) a publish-subscribe service for `T` with this project's quality of service:
+/// no history, `buffer` samples per subscriber, safe overflow (a slow subscriber loses the
+/// oldest, the publisher never blocks), up to `max_publishers` and 16 subscribers.
+pub fn pubsub<T: ZeroCopySend + std::fmt::Debug + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    buffer: usize,
+    max_publishers: usize,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    IpcError,
+> {
+    let service_name = ServiceName::new(name).map_err(|e| IpcError::Name {
+        name: name.to_owned(),
+        reason: format!("{e:?}"),
+    })?;
+    node.service_builder(&service_name)
+        .publish_subscribe::<T>()
+        .history_size(0)
+        .subscriber_max_buffer_size(buffer)
+        .enable_safe_overflow(true)
+        .max_publishers(max_publishers)
+        .max_subscribers(16)
+        .open_or_create()
+        .map_err(|e| IpcError::Service {
+            name: name.to_owned(),
+            reason: format!("{e:?}"),
+        })
+}
+
+/// Open (or create) an event service (the wake-up that goes with a publish-subscribe service).
+pub fn event(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+    let service_name = ServiceName::new(name).map_err(|e| IpcError::Name {
+        name: name.to_owned(),
+        reason: format!("{e:?}"),
+    })?;
+    node.service_builder(&service_name)
+        .event()
+        .max_notifiers(16)
+        .max_listeners(16)
+        .open_or_create()
+        .map_err(|e| IpcError::Service {
+            name: name.to_owned(),
+            reason: format!("{e:?}"),
+        })
+}
+
+/// Failure to open a service.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// The name is not a valid iceoryx2 service name.
+    #[error("service name {name:?} is invalid ({reason}); check the configured prefix")]
+    Name {
+        /// The name.
+        name: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// The service exists with other settings or types, or shared memory failed.
+    #[error(
+        "cannot open service {name:?} ({reason}); another process may use the same prefix with a \
+         different version of the wire contract, or stale shared memory is left: see ipc/README.md"
+    )]
+    Service {
+        /// The name.
+        name: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+}

@@ -1,0 +1,218 @@
+//! Every message crosses real iceoryx2 shared memory intact, under a prefix of this test's own,
+//! and the services are gone once their last port is dropped.
+
+use std::fmt::Debug;
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use tactile_ipc::*;
+
+fn unique_prefix(test: &str) -> ServiceNames {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    ServiceNames::new(&format!("test-ipc/{test}-{}-{nanos}", std::process::id()))
+        .expect("valid prefix")
+}
+
+fn node() -> Node<ipc::Service> {
+    NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .expect("node")
+}
+
+fn round_trip<T: ZeroCopySend + Copy + Debug + PartialEq + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    msg: T,
+) {
+    let service = pubsub::<T>(node, name, 4, 1).expect("service");
+    let subscriber = service.subscriber_builder().create().expect("subscriber");
+    let publisher = service.publisher_builder().create().expect("publisher");
+    publisher.update_connections().expect("connections");
+    publisher.send_copy(msg).expect("send");
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        if let Some(sample) = subscriber.receive().expect("receive") {
+            assert_eq!(*sample, msg, "{name}");
+            return;
+        }
+        assert!(Instant::now() < deadline, "{name}: nothing received");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+fn exists(name: &str, pattern: MessagingPattern) -> bool {
+    ipc::Service::does_exist(
+        &ServiceName::new(name).expect("name"),
+        Config::global_config(),
+        pattern,
+    )
+    .expect("query")
+}
+
+#[test]
+fn every_message_round_trips_and_services_are_removed_after_use() {
+    let names = unique_prefix("round-trip");
+    {
+        let node = node();
+        let mut counts = [0u16; N_ELECTRODES];
+        for (i, c) in counts.iter_mut().enumerate() {
+            *c = 2000 + i as u16 * 77;
+        }
+        round_trip(
+            &node,
+            &names.tactile_sample(),
+            TactileSample {
+                seq: 7,
+                timestamp_ns: 123_456_789,
+                counts,
+                _reserved: 0,
+            },
+        );
+        round_trip(
+            &node,
+            &names.robot_state(),
+            RobotState {
+                seq: 1,
+                timestamp_ns: 2,
+                joint_positions: [0.1, -0.2, 0.3, 1.4, -0.5, 0.6, -0.7],
+                ee_position: [0.5, -0.25, 0.125],
+                ee_rotation: [1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
+            },
+        );
+        round_trip(
+            &node,
+            &names.twist_command(),
+            TwistCommand {
+                seq: 3,
+                timestamp_ns: 4,
+                sample_seq: 7,
+                sample_timestamp_ns: 123_456_789,
+                twist: [0.01, -0.02, 0.0, 0.1, 0.0, -0.3],
+                state: ServoStateCode::Servoing as u32,
+                _reserved: 0,
+            },
+        );
+        let truth = GroundTruth {
+            seq: 9,
+            timestamp_ns: 10,
+            sample_seq: 7,
+            in_contact: 1,
+            contact_regions: 1,
+            contact_point: [0.001, -0.004, -0.006],
+            contact_normal: [0.0, -0.6, -0.8],
+            normal_force: 1.5,
+            penetration: 0.0008,
+        };
+        round_trip(&node, &names.ground_truth(), truth);
+
+        let mut update = ModelUpdate {
+            seq: 1,
+            timestamp_ns: 5,
+            len: 3,
+            _reserved: 0,
+            sha256: [0xab; 32],
+            bytes: [0; MODEL_CAPACITY],
+        };
+        update.bytes[..3].copy_from_slice(b"abc");
+        update.bytes[MODEL_CAPACITY - 1] = 0x5a;
+        round_trip(&node, &names.model_update(), update);
+
+        // Request-response for the control service.
+        let control = node
+            .service_builder(&ServiceName::new(&names.control()).expect("name"))
+            .request_response::<ControlRequest, ControlResponse>()
+            .open_or_create()
+            .expect("control service");
+        let server = control.server_builder().create().expect("server");
+        let client = control.client_builder().create().expect("client");
+        let mut request = ControlRequest::new(42, ControlKind::LoadModel);
+        request.path = FixedText::new("/tmp/model.safetensors").expect("fits");
+        let pending = client.send_copy(request).expect("request");
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let active = loop {
+            if let Some(active) = server.receive().expect("receive") {
+                break active;
+            }
+            assert!(Instant::now() < deadline, "no request arrived");
+            std::thread::sleep(Duration::from_millis(1));
+        };
+        assert_eq!(*active, request);
+        assert_eq!(active.path.as_str(), Ok("/tmp/model.safetensors"));
+        let response = ControlResponse {
+            request_id: 42,
+            kind: ControlKind::LoadModel as u32,
+            status: ControlStatus::Refused as u32,
+            message: FixedText::truncated("file not found: /tmp/model.safetensors"),
+            model_hash: [0; 32],
+            model_dynamics: 0,
+            model_method: 0,
+            model_step_samples: 0,
+            _reserved: 0,
+            model_beta: 0.0,
+            model_contact_threshold: 0.0,
+            model_latent_min: [0.0; 3],
+            model_latent_max: [0.0; 3],
+            target: [0.25, -0.5, 1.0],
+            cycles: 1,
+            deadline_misses: 0,
+            rejected_samples: 0,
+            compute_ns: [1, 2, 3, 4],
+            latency_ns: [5, 6, 7, 8],
+        };
+        active.send_copy(response).expect("respond");
+        let got = loop {
+            if let Some(r) = pending.receive().expect("receive") {
+                break *r;
+            }
+            assert!(Instant::now() < deadline, "no response arrived");
+            std::thread::sleep(Duration::from_millis(1));
+        };
+        assert_eq!(got, response);
+
+        // The control service is alive while its ports are; the sample service's ports were
+        // dropped at the end of its round trip, and the service with them.
+        assert!(exists(&names.control(), MessagingPattern::RequestResponse));
+        assert!(!exists(
+            &names.tactile_sample(),
+            MessagingPattern::PublishSubscribe
+        ));
+    }
+    // Everything dropped: no service of this prefix is left behind.
+    for name in names.all() {
+        for pattern in [
+            MessagingPattern::PublishSubscribe,
+            MessagingPattern::RequestResponse,
+        ] {
+            assert!(!exists(&name, pattern), "{name} ({pattern:?}) left behind");
+        }
+    }
+}
+
+#[test]
+fn the_event_service_wakes_a_listener() {
+    let names = unique_prefix("event");
+    let node = node();
+    let service = event(&node, &names.tactile_sample()).expect("event service");
+    let listener = service.listener_builder().create().expect("listener");
+    let notifier = service.notifier_builder().create().expect("notifier");
+    notifier.notify().expect("notify");
+    let woken = listener
+        .timed_wait(|_| {}, Duration::from_secs(5))
+        .expect("wait");
+    assert!(woken > 0, "listener not woken");
+}
+
+#[test]
+fn a_different_payload_type_on_the_same_name_is_refused() {
+    let names = unique_prefix("mismatch");
+    let node = node();
+    let _samples = pubsub::<TactileSample>(&node, &names.tactile_sample(), 4, 1).expect("first");
+    let err =
+        pubsub::<RobotState>(&node, &names.tactile_sample(), 4, 1).expect_err("type mismatch");
+    assert!(err.to_string().contains(&names.tactile_sample()), "{err}");
+}
