@@ -1,1 +1,168 @@
-//! stub
+//! Typed TOML configuration for every process of the tactile servo: `tactiled` ([`DaemonConfig`]),
+//! `tactile-sim` ([`SimConfig`]), `tactile-train` ([`TrainerConfig`]) and `tactilectl`
+//! ([`ClientConfig`]).
+//!
+//! Every section has serde defaults (an empty file is a valid configuration), refuses unknown
+//! keys, and is validated after parsing. Every error names the file, line and column, the key,
+//! and what is allowed:
+//!
+//! ```text
+//! config/daemon.toml:12:20: servo.max_linear_speed = 5: out of range; allowed 0 < value <= 1 (m/s)
+//! ```
+//!
+//! # Where a process finds its file
+//!
+//! [`locate`] gives the search order: the path given on the command line (`--config`), else the
+//! path in the environment variable `TACTILE_<PROCESS>_CONFIG` (for example
+//! `TACTILE_DAEMON_CONFIG`), else `/etc/tactile/<process>.toml` if it exists, else the built-in
+//! defaults. [`to_toml`] prints the effective configuration (each binary has a command for it).
+
+mod client;
+mod daemon;
+mod error;
+mod sim;
+mod trainer;
+mod validate;
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+pub use client::ClientConfig;
+pub use daemon::{
+    DaemonConfig, LogLevel, LoggingSection, ModelSection, RealtimeSection, ServoSection,
+    StatusSection,
+};
+pub use error::{ConfigError, ErrorKind};
+pub use sim::{
+    ArmSection, HandleSection, SimConfig, SimMode, SimSection, SkinGeometry, SkinSection,
+};
+pub use trainer::{
+    DataSection, DynamicsName, FilterMode, GeodesicSection, LossWeights, MethodName, TrainerConfig,
+    TrainingSection,
+};
+pub use validate::{Check, Violation};
+
+/// The shared `[ipc]` section: where the services live.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IpcSection {
+    /// Prefix of every service name, so several systems (or parallel tests) share a machine.
+    pub prefix: String,
+}
+
+impl Default for IpcSection {
+    fn default() -> Self {
+        Self {
+            prefix: "tactile".into(),
+        }
+    }
+}
+
+impl IpcSection {
+    fn check(&self, c: &mut Check) {
+        // The same rule as `tactile_ipc::ServiceNames::new` (config does not depend on ipc, by
+        // the workspace's dependency rule); that constructor checks again at start-up.
+        let p = &self.prefix;
+        let ok = !p.is_empty()
+            && p.len() <= 64
+            && p.chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.' | '/'))
+            && !p.starts_with('/')
+            && !p.ends_with('/')
+            && !p.contains("//");
+        c.require(
+            "ipc.prefix",
+            ok,
+            p,
+            "1 to 64 characters from A-Z a-z 0-9 _ - . / without a leading, trailing or doubled '/'",
+        );
+    }
+}
+
+/// A configuration file type: parse, then validate.
+pub trait Config: DeserializeOwned + Serialize + Default {
+    /// The process name used in [`locate`] (`daemon`, `sim`, `trainer`, `client`).
+    const PROCESS: &'static str;
+    /// Record every out-of-range value.
+    fn check(&self, c: &mut Check);
+}
+
+/// Parse and validate configuration text; `origin` names it in errors (a path, or `<defaults>`).
+pub fn parse<T: Config>(text: &str, origin: &str) -> Result<T, ConfigError> {
+    let value: T = toml::from_str(text).map_err(|e| ConfigError::from_toml(&e, text, origin))?;
+    let mut check = Check::default();
+    value.check(&mut check);
+    match check.into_first() {
+        None => Ok(value),
+        Some(v) => Err(ConfigError::from_violation(v, text, origin)),
+    }
+}
+
+/// Read, parse and validate a configuration file.
+pub fn load<T: Config>(path: &Path) -> Result<T, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::io(path, &e))?;
+    parse(&text, &path.display().to_string())
+}
+
+/// Where a configuration came from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Source {
+    /// A file, and why it was chosen.
+    File {
+        /// The file.
+        path: PathBuf,
+        /// `--config`, the environment variable's name, or the system path.
+        chosen_by: String,
+    },
+    /// No file: built-in defaults.
+    Defaults,
+}
+
+/// The search order of the module documentation: `explicit` (from `--config`), then
+/// `TACTILE_<PROCESS>_CONFIG`, then `/etc/tactile/<process>.toml` if it exists, else defaults.
+pub fn locate<T: Config>(explicit: Option<&Path>) -> Source {
+    if let Some(p) = explicit {
+        return Source::File {
+            path: p.to_owned(),
+            chosen_by: "--config".into(),
+        };
+    }
+    let var = format!("TACTILE_{}_CONFIG", T::PROCESS.to_ascii_uppercase());
+    if let Some(p) = std::env::var_os(&var).filter(|v| !v.is_empty()) {
+        return Source::File {
+            path: PathBuf::from(p),
+            chosen_by: var,
+        };
+    }
+    let system = PathBuf::from(format!("/etc/tactile/{}.toml", T::PROCESS));
+    if system.is_file() {
+        return Source::File {
+            path: system,
+            chosen_by: "system default location".into(),
+        };
+    }
+    Source::Defaults
+}
+
+/// [`locate`], then [`load`] (or the defaults).
+pub fn resolve<T: Config>(explicit: Option<&Path>) -> Result<(T, Source), ConfigError> {
+    let source = locate::<T>(explicit);
+    let config = match &source {
+        Source::File { path, .. } => load(path)?,
+        Source::Defaults => T::default(),
+    };
+    Ok((config, source))
+}
+
+/// The configuration as TOML (every key, defaults included): what a process actually runs with.
+pub fn to_toml<T: Config>(config: &T) -> String {
+    // Serialising plain structs of numbers, strings and arrays cannot fail; should a future type
+    // make it fail, the message says so instead of panicking.
+    toml::to_string_pretty(config)
+        .unwrap_or_else(|e| format!("# cannot print configuration: {e}\n"))
+}
+
+#[cfg(test)]
+mod tests;

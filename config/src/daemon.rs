@@ -1,0 +1,255 @@
+//! `tactiled`'s configuration.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+use tactile_core::inverse_dynamics::Method;
+use tactile_core::servo::ServoParams;
+
+use crate::trainer::MethodName;
+use crate::{Check, Config, IpcSection};
+
+/// `tactiled`'s configuration file.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// Services.
+    pub ipc: IpcSection,
+    /// The model to load at start-up.
+    pub model: ModelSection,
+    /// Servo limits.
+    pub servo: ServoSection,
+    /// Real-time scheduling and deadlines.
+    pub realtime: RealtimeSection,
+    /// Status publication.
+    pub status: StatusSection,
+    /// Logging.
+    pub logging: LoggingSection,
+}
+
+/// `[model]`.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelSection {
+    /// Model file loaded at start-up; none: wait for `tactilectl model load` or a publish.
+    pub path: Option<PathBuf>,
+    /// Inverse dynamics to use instead of the model's own (`NJ`, `LL`, `NG`).
+    pub inverse_dynamics: Option<MethodName>,
+}
+
+/// `[servo]`: limits enforced whatever the model or target says.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServoSection {
+    /// Largest linear speed (m/s).
+    pub max_linear_speed: f64,
+    /// Largest angular speed (rad/s).
+    pub max_angular_speed: f64,
+    /// Largest linear acceleration (m/s^2).
+    pub max_linear_accel: f64,
+    /// Largest angular acceleration (rad/s^2).
+    pub max_angular_accel: f64,
+    /// Latent distance at which the target counts as reached.
+    pub deadband: f64,
+    /// Off-contact samples averaged by a calibration.
+    pub calibration_samples: u32,
+    /// Targets outside the model's latent range widened by this fraction of its span are refused.
+    pub target_range_margin: f64,
+    /// Largest `max |R^T R - I|` accepted in a robot state's `R_e`.
+    pub max_rotation_error: f64,
+}
+
+impl Default for ServoSection {
+    fn default() -> Self {
+        let p = ServoParams::default();
+        Self {
+            max_linear_speed: p.max_linear_speed,
+            max_angular_speed: p.max_angular_speed,
+            max_linear_accel: p.max_linear_accel,
+            max_angular_accel: p.max_angular_accel,
+            deadband: p.deadband,
+            calibration_samples: 100,
+            target_range_margin: 0.25,
+            max_rotation_error: 1e-3,
+        }
+    }
+}
+
+impl ServoSection {
+    /// The servo step's parameters for a tactile period.
+    pub fn params(&self, period_s: f64, method: Option<Method>) -> ServoParams {
+        ServoParams {
+            period_s,
+            max_linear_speed: self.max_linear_speed,
+            max_angular_speed: self.max_angular_speed,
+            max_linear_accel: self.max_linear_accel,
+            max_angular_accel: self.max_angular_accel,
+            deadband: self.deadband,
+            method,
+        }
+    }
+}
+
+/// `[realtime]`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeSection {
+    /// Ask for SCHED_FIFO (a warning, not an error, when the system refuses).
+    pub sched_fifo: bool,
+    /// SCHED_FIFO priority.
+    pub priority: u8,
+    /// CPU to pin the loop thread to; none: not pinned.
+    pub cpu: Option<u16>,
+    /// `mlockall` the process.
+    pub lock_memory: bool,
+    /// A sample or robot state later than this many periods is a deadline miss.
+    pub deadline_periods: f64,
+    /// Sleep until this long before a sample is due, then poll (µs); 0: wait on the event only.
+    pub wake_lead_us: u32,
+}
+
+impl Default for RealtimeSection {
+    fn default() -> Self {
+        Self {
+            sched_fifo: true,
+            priority: 80,
+            cpu: None,
+            lock_memory: true,
+            deadline_periods: 1.5,
+            wake_lead_us: 300,
+        }
+    }
+}
+
+/// `[status]`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StatusSection {
+    /// Publish a status every this many cycles.
+    pub every_cycles: u32,
+}
+
+impl Default for StatusSection {
+    fn default() -> Self {
+        Self { every_cycles: 1 }
+    }
+}
+
+/// Log verbosity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogLevel {
+    /// Errors only.
+    Error,
+    /// And warnings.
+    Warn,
+    /// And information (default).
+    #[default]
+    Info,
+    /// And debugging.
+    Debug,
+    /// Everything.
+    Trace,
+}
+
+/// `[logging]`.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoggingSection {
+    /// Verbosity (`RUST_LOG` overrides it).
+    pub level: LogLevel,
+}
+
+impl Config for DaemonConfig {
+    const PROCESS: &'static str = "daemon";
+
+    fn check(&self, c: &mut Check) {
+        self.ipc.check(c);
+        let s = &self.servo;
+        c.float(
+            "servo.max_linear_speed",
+            s.max_linear_speed,
+            0.0,
+            false,
+            1.0,
+            "m/s",
+        );
+        c.float(
+            "servo.max_angular_speed",
+            s.max_angular_speed,
+            0.0,
+            false,
+            10.0,
+            "rad/s",
+        );
+        c.float(
+            "servo.max_linear_accel",
+            s.max_linear_accel,
+            0.0,
+            false,
+            20.0,
+            "m/s^2",
+        );
+        c.float(
+            "servo.max_angular_accel",
+            s.max_angular_accel,
+            0.0,
+            false,
+            200.0,
+            "rad/s^2",
+        );
+        c.float(
+            "servo.deadband",
+            s.deadband,
+            0.0,
+            true,
+            10.0,
+            "latent units",
+        );
+        c.int(
+            "servo.calibration_samples",
+            s.calibration_samples,
+            1,
+            100_000,
+        );
+        c.float(
+            "servo.target_range_margin",
+            s.target_range_margin,
+            0.0,
+            true,
+            10.0,
+            "fraction of the latent span",
+        );
+        c.float(
+            "servo.max_rotation_error",
+            s.max_rotation_error,
+            0.0,
+            false,
+            0.1,
+            "",
+        );
+        let r = &self.realtime;
+        c.int("realtime.priority", r.priority, 1, 99);
+        if let Some(cpu) = r.cpu {
+            c.int("realtime.cpu", cpu, 0, 1023);
+        }
+        c.float(
+            "realtime.deadline_periods",
+            r.deadline_periods,
+            1.0,
+            true,
+            10.0,
+            "tactile periods",
+        );
+        c.int("realtime.wake_lead_us", r.wake_lead_us, 0, 9_000);
+        c.int("status.every_cycles", self.status.every_cycles, 1, 1000);
+        if let Some(p) = &self.model.path {
+            c.require(
+                "model.path",
+                !p.as_os_str().is_empty(),
+                "\"\"",
+                "a path to a model file, or no key at all",
+            );
+        }
+    }
+}

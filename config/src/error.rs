@@ -1,0 +1,168 @@
+//! Errors that say what, where and what to do.
+
+use std::fmt;
+use std::ops::Range;
+use std::path::Path;
+
+use toml::de::{DeTable, DeValue};
+
+use crate::validate::Violation;
+
+/// What went wrong.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ErrorKind {
+    /// The file could not be read.
+    Io,
+    /// Not TOML, an unknown key or a value of the wrong type.
+    Syntax,
+    /// A value out of its allowed range.
+    Range,
+}
+
+/// A configuration error with its location.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigError {
+    /// What went wrong.
+    pub kind: ErrorKind,
+    /// The file (or `<defaults>`).
+    pub origin: String,
+    /// 1-based line, 0 when unknown.
+    pub line: usize,
+    /// 1-based column (in characters), 0 when unknown.
+    pub column: usize,
+    /// Dotted key path, when known.
+    pub key: Option<String>,
+    /// The explanation, with what is allowed.
+    pub message: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.origin)?;
+        if self.line > 0 {
+            write!(f, ":{}:{}", self.line, self.column)?;
+        }
+        write!(f, ": ")?;
+        if let Some(k) = &self.key {
+            write!(f, "{k}: ")?;
+        }
+        write!(f, "{}", self.message)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// 1-based line and column of byte `offset` in `text`.
+pub(crate) fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let offset = offset.min(text.len());
+    let mut start = offset;
+    while !text.is_char_boundary(start) {
+        start -= 1;
+    }
+    let before = &text[..start];
+    let line = before.matches('\n').count() + 1;
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    (line, before[line_start..].chars().count() + 1)
+}
+
+/// The dotted path of the deepest key whose key or value contains `offset`.
+fn key_at(table: &DeTable<'_>, offset: usize, prefix: &str) -> Option<String> {
+    for (k, v) in table.iter() {
+        let path = if prefix.is_empty() {
+            k.get_ref().to_string()
+        } else {
+            format!("{prefix}.{}", k.get_ref())
+        };
+        let inside = |r: Range<usize>| r.start <= offset && offset < r.end.max(r.start + 1);
+        if let DeValue::Table(t) = v.get_ref()
+            && let Some(deeper) = key_at(t, offset, &path)
+        {
+            return Some(deeper);
+        }
+        if inside(k.span()) || inside(v.span()) {
+            return Some(path);
+        }
+    }
+    None
+}
+
+/// The span of the value at a dotted path, or of the nearest table on the way.
+fn span_of(table: &DeTable<'_>, key: &str) -> Option<Range<usize>> {
+    let mut current = table;
+    let mut best = None;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let (k, v) = current.iter().find(|(k, _)| k.get_ref() == part)?;
+        best = Some(if i + 1 == parts.len() {
+            v.span()
+        } else {
+            k.span()
+        });
+        match v.get_ref() {
+            DeValue::Table(t) if i + 1 < parts.len() => current = t,
+            _ => break,
+        }
+    }
+    best
+}
+
+impl ConfigError {
+    pub(crate) fn io(path: &Path, e: &std::io::Error) -> Self {
+        Self {
+            kind: ErrorKind::Io,
+            origin: path.display().to_string(),
+            line: 0,
+            column: 0,
+            key: None,
+            message: format!(
+                "cannot read the configuration file ({e}); check the path given with --config or \
+                 the TACTILE_*_CONFIG variable"
+            ),
+        }
+    }
+
+    pub(crate) fn from_toml(e: &toml::de::Error, text: &str, origin: &str) -> Self {
+        let (line, column, key) = match e.span() {
+            Some(span) => {
+                let (l, c) = line_col(text, span.start);
+                let key = DeTable::parse(text)
+                    .ok()
+                    .and_then(|t| key_at(t.get_ref(), span.start, ""));
+                (l, c, key)
+            }
+            None => (0, 0, None),
+        };
+        Self {
+            kind: ErrorKind::Syntax,
+            origin: origin.to_owned(),
+            line,
+            column,
+            key,
+            message: e.message().trim().to_owned(),
+        }
+    }
+
+    pub(crate) fn from_violation(v: Violation, text: &str, origin: &str) -> Self {
+        let located = DeTable::parse(text)
+            .ok()
+            .and_then(|t| span_of(t.get_ref(), &v.key))
+            .map(|s| line_col(text, s.start));
+        let (line, column) = located.unwrap_or((0, 0));
+        let default_note = if located.is_none() {
+            " (value from the defaults)"
+        } else {
+            ""
+        };
+        Self {
+            kind: ErrorKind::Range,
+            origin: origin.to_owned(),
+            line,
+            column,
+            key: Some(v.key.clone()),
+            message: format!(
+                "value {}{default_note} is out of range; allowed {}",
+                v.value, v.allowed
+            ),
+        }
+    }
+}

@@ -1,0 +1,198 @@
+//! `tactile-sim`'s configuration.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Check, Config, IpcSection};
+
+/// `tactile-sim`'s configuration file.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    /// Services.
+    pub ipc: IpcSection,
+    /// Clock and rates.
+    pub sim: SimSection,
+    /// The tactile skin.
+    pub skin: SkinSection,
+    /// The drawer handle.
+    pub handle: HandleSection,
+    /// The arm.
+    pub arm: ArmSection,
+}
+
+/// How simulated time advances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SimMode {
+    /// Its own absolute-deadline clock, like hardware.
+    #[default]
+    Realtime,
+    /// Advance when the command for the last sample arrives (deterministic, faster than real time).
+    Lockstep,
+}
+
+/// `[sim]`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimSection {
+    /// Clock mode.
+    pub mode: SimMode,
+    /// Seed of every random choice (noise, drift, offsets).
+    pub seed: u64,
+    /// Tactile sampling rate (Hz).
+    pub tactile_rate_hz: u32,
+    /// Robot state and control rate (Hz).
+    pub robot_rate_hz: u32,
+    /// No fresh command for this many control periods: zero velocity.
+    pub watchdog_periods: u32,
+}
+
+impl Default for SimSection {
+    fn default() -> Self {
+        Self {
+            mode: SimMode::Realtime,
+            seed: 1,
+            tactile_rate_hz: 100,
+            robot_rate_hz: 300,
+            watchdog_periods: 2,
+        }
+    }
+}
+
+/// Skin geometry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SkinGeometry {
+    /// BioTac: cylinder with a hemispherical tip, 19 electrodes.
+    #[default]
+    Biotac,
+    /// A hemispherical dome.
+    Dome,
+    /// A flat pad.
+    Pad,
+}
+
+/// `[skin]`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SkinSection {
+    /// Geometry.
+    pub geometry: SkinGeometry,
+    /// Standard deviation of electrode noise (counts).
+    pub noise_counts: f64,
+    /// Rate of the slow thermal drift of offsets (counts per second, standard deviation).
+    pub drift_counts_per_s: f64,
+    /// Smallest resting offset (counts).
+    pub offset_min: u16,
+    /// Largest resting offset (counts).
+    pub offset_max: u16,
+}
+
+impl Default for SkinSection {
+    fn default() -> Self {
+        Self {
+            geometry: SkinGeometry::Biotac,
+            noise_counts: 2.0,
+            drift_counts_per_s: 0.05,
+            offset_min: 2000,
+            offset_max: 3500,
+        }
+    }
+}
+
+/// `[handle]`: a fixed horizontal cylinder.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HandleSection {
+    /// Radius (m).
+    pub radius: f64,
+    /// A point on the axis, base frame (m).
+    pub position: [f64; 3],
+    /// Axis direction, base frame (need not be unit length; must be horizontal).
+    pub axis: [f64; 3],
+}
+
+impl Default for HandleSection {
+    fn default() -> Self {
+        Self {
+            radius: 0.012,
+            position: [0.55, 0.0, 0.25],
+            axis: [0.0, 1.0, 0.0],
+        }
+    }
+}
+
+/// `[arm]`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ArmSection {
+    /// Joint positions at start (rad).
+    pub initial_joints: [f64; 7],
+    /// Damping of the damped least-squares twist tracking.
+    pub dls_damping: f64,
+}
+
+impl Default for ArmSection {
+    fn default() -> Self {
+        Self {
+            initial_joints: [0.0, 0.6, 0.0, 1.6, 0.0, -0.6, 0.0],
+            dls_damping: 0.01,
+        }
+    }
+}
+
+impl Config for SimConfig {
+    const PROCESS: &'static str = "sim";
+
+    fn check(&self, c: &mut Check) {
+        self.ipc.check(c);
+        let s = &self.sim;
+        c.int("sim.tactile_rate_hz", s.tactile_rate_hz, 1, 10_000);
+        c.int("sim.robot_rate_hz", s.robot_rate_hz, 1, 10_000);
+        c.require(
+            "sim.robot_rate_hz",
+            s.robot_rate_hz >= s.tactile_rate_hz,
+            s.robot_rate_hz,
+            format!("at least sim.tactile_rate_hz ({})", s.tactile_rate_hz),
+        );
+        c.int("sim.watchdog_periods", s.watchdog_periods, 1, 1000);
+        let k = &self.skin;
+        c.float(
+            "skin.noise_counts",
+            k.noise_counts,
+            0.0,
+            true,
+            200.0,
+            "counts",
+        );
+        c.float(
+            "skin.drift_counts_per_s",
+            k.drift_counts_per_s,
+            0.0,
+            true,
+            100.0,
+            "counts/s",
+        );
+        c.int("skin.offset_min", k.offset_min, 0, 4095);
+        c.int("skin.offset_max", k.offset_max, 0, 4095);
+        c.require(
+            "skin.offset_max",
+            k.offset_max >= k.offset_min,
+            k.offset_max,
+            format!("at least skin.offset_min ({})", k.offset_min),
+        );
+        let h = &self.handle;
+        c.float("handle.radius", h.radius, 0.0, false, 0.2, "m");
+        c.finite_array("handle.position", &h.position, 2.0, "m");
+        c.finite_array("handle.axis", &h.axis, 1e3, "direction");
+        let norm = h.axis.iter().map(|v| v * v).sum::<f64>().sqrt();
+        c.require(
+            "handle.axis",
+            norm > 1e-9 && (h.axis[2] / norm).abs() < 1e-6,
+            format!("{:?}", h.axis),
+            "a horizontal direction (z component 0, not all zero)",
+        );
+        c.finite_array("arm.initial_joints", &self.arm.initial_joints, 5.0, "rad");
+        c.float("arm.dls_damping", self.arm.dls_damping, 0.0, false, 1.0, "");
+    }
+}

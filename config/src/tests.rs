@@ -1,0 +1,169 @@
+use std::path::PathBuf;
+
+use super::*;
+
+fn example(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(name)
+}
+
+#[test]
+fn example_files_parse_and_equal_the_defaults() {
+    // The examples document the defaults, so they must say exactly what the code does.
+    assert_eq!(
+        load::<DaemonConfig>(&example("daemon.toml")).expect("daemon.toml"),
+        DaemonConfig::default()
+    );
+    assert_eq!(
+        load::<SimConfig>(&example("sim.toml")).expect("sim.toml"),
+        SimConfig::default()
+    );
+    assert_eq!(
+        load::<TrainerConfig>(&example("trainer.toml")).expect("trainer.toml"),
+        TrainerConfig::default()
+    );
+    assert_eq!(
+        load::<ClientConfig>(&example("client.toml")).expect("client.toml"),
+        ClientConfig::default()
+    );
+}
+
+fn round_trip<T: Config + PartialEq + std::fmt::Debug>() {
+    let text = to_toml(&T::default());
+    let back: T = parse(&text, "<printed>").unwrap_or_else(|e| panic!("{e}\n{text}"));
+    assert_eq!(back, T::default());
+    // An empty file is the defaults too.
+    assert_eq!(parse::<T>("", "<empty>").expect("empty"), T::default());
+}
+
+#[test]
+fn printed_configuration_parses_back() {
+    round_trip::<DaemonConfig>();
+    round_trip::<SimConfig>();
+    round_trip::<TrainerConfig>();
+    round_trip::<ClientConfig>();
+}
+
+#[test]
+fn an_unknown_key_names_file_line_column_and_key() {
+    let text = "[servo]\nmax_linear_speed = 0.01\nmax_speed = 3\n";
+    let e = parse::<DaemonConfig>(text, "d.toml").expect_err("unknown key");
+    assert_eq!(e.kind, ErrorKind::Syntax);
+    assert_eq!((e.line, e.column), (3, 1), "{e}");
+    assert_eq!(e.key.as_deref(), Some("servo.max_speed"));
+    assert!(
+        e.message.contains("max_speed") && e.message.contains("max_linear_speed"),
+        "{e}"
+    );
+    assert!(
+        e.to_string().starts_with("d.toml:3:1: servo.max_speed: "),
+        "{e}"
+    );
+}
+
+#[test]
+fn an_unknown_section_is_refused() {
+    let e =
+        parse::<ClientConfig>("[ipcc]\nprefix = \"x\"\n", "c.toml").expect_err("unknown section");
+    assert_eq!(e.line, 1, "{e}");
+    assert!(e.message.contains("ipcc"), "{e}");
+}
+
+#[test]
+fn a_wrong_type_names_the_key() {
+    let text = "[realtime]\npriority = \"high\"\n";
+    let e = parse::<DaemonConfig>(text, "d.toml").expect_err("wrong type");
+    assert_eq!(e.kind, ErrorKind::Syntax);
+    assert_eq!((e.line, e.column), (2, 12), "{e}");
+    assert_eq!(e.key.as_deref(), Some("realtime.priority"));
+}
+
+#[test]
+fn an_out_of_range_value_names_key_position_and_range() {
+    let text = "[servo]\n  max_linear_speed = 5.0\n";
+    let e = parse::<DaemonConfig>(text, "d.toml").expect_err("range");
+    assert_eq!(e.kind, ErrorKind::Range);
+    assert_eq!(e.key.as_deref(), Some("servo.max_linear_speed"));
+    assert_eq!((e.line, e.column), (2, 22), "{e}");
+    assert!(e.message.contains("0 < value <= 1 (m/s)"), "{e}");
+
+    let text = "[training.weights]\nmds = -1.0\n";
+    let e = parse::<TrainerConfig>(text, "t.toml").expect_err("range");
+    assert_eq!(e.key.as_deref(), Some("training.weights.mds"));
+    assert_eq!((e.line, e.column), (2, 7), "{e}");
+
+    // Dotted keys and inline tables locate too.
+    let text = "handle = { radius = 0.5 }\n";
+    let e = parse::<SimConfig>(text, "s.toml").expect_err("range");
+    assert_eq!(e.key.as_deref(), Some("handle.radius"));
+    assert_eq!((e.line, e.column), (1, 21), "{e}");
+}
+
+#[test]
+fn cross_field_rules_are_checked() {
+    let e = parse::<SimConfig>("[skin]\noffset_min = 3000\noffset_max = 2500\n", "s")
+        .expect_err("order");
+    assert_eq!(e.key.as_deref(), Some("skin.offset_max"));
+    assert_eq!(e.line, 3);
+    let e = parse::<SimConfig>("[handle]\naxis = [0.0, 0.0, 1.0]\n", "s").expect_err("vertical");
+    assert_eq!(e.key.as_deref(), Some("handle.axis"));
+    let e = parse::<TrainerConfig>("[data]\nsplit = [0.5, 0.2, 0.2]\n", "t").expect_err("sum");
+    assert_eq!(e.key.as_deref(), Some("data.split"));
+    let e = parse::<TrainerConfig>("[training]\ndynamics = \"LL\"\n", "t").expect_err("NJ on LL");
+    assert_eq!(e.key.as_deref(), Some("training.inverse_dynamics"));
+    // The violated key is absent from the file: the error says the value is a default.
+    assert_eq!(e.line, 0);
+    assert!(e.message.contains("default"), "{e}");
+    assert!(
+        parse::<TrainerConfig>(
+            "[training]\ndynamics = \"LL\"\ninverse_dynamics = \"LL\"\n",
+            "t"
+        )
+        .is_ok()
+    );
+    let e = parse::<TrainerConfig>("[data]\nstep_samples = [31, 64]\n", "t").expect_err("too long");
+    assert_eq!(e.key.as_deref(), Some("data.step_samples"));
+    let e = parse::<DaemonConfig>("[ipc]\nprefix = \"/bad\"\n", "d").expect_err("prefix");
+    assert_eq!(e.key.as_deref(), Some("ipc.prefix"));
+}
+
+#[test]
+fn not_toml_is_a_syntax_error_with_a_position() {
+    let e = parse::<DaemonConfig>("[servo\nmax_linear_speed = 1\n", "d.toml").expect_err("syntax");
+    assert_eq!(e.kind, ErrorKind::Syntax);
+    assert_eq!(e.line, 1);
+}
+
+#[test]
+fn a_missing_file_names_the_file() {
+    let e =
+        load::<DaemonConfig>(std::path::Path::new("/nonexistent/tactiled.toml")).expect_err("io");
+    assert_eq!(e.kind, ErrorKind::Io);
+    assert!(
+        e.to_string().starts_with("/nonexistent/tactiled.toml: "),
+        "{e}"
+    );
+}
+
+#[test]
+fn an_explicit_path_comes_first() {
+    let p = example("client.toml");
+    let (cfg, source) = resolve::<ClientConfig>(Some(&p)).expect("loads");
+    assert_eq!(cfg, ClientConfig::default());
+    assert_eq!(
+        source,
+        Source::File {
+            path: p,
+            chosen_by: "--config".into()
+        }
+    );
+}
+
+#[test]
+fn servo_section_maps_to_core_params_that_validate() {
+    let cfg = DaemonConfig::default();
+    let p = cfg
+        .servo
+        .params(0.01, cfg.model.inverse_dynamics.map(Into::into));
+    assert!(p.validate().is_ok());
+    assert_eq!(p.max_linear_speed, cfg.servo.max_linear_speed);
+}

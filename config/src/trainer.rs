@@ -1,0 +1,314 @@
+//! `tactile-train`'s configuration.
+
+use serde::{Deserialize, Serialize};
+use tactile_core::inverse_dynamics::Method;
+use tactile_core::model::{DynamicsKind, MAX_STEP_SAMPLES};
+
+use crate::{Check, Config, IpcSection};
+
+/// An inverse dynamics method as written in files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+pub enum MethodName {
+    /// Neural-network Jacobian.
+    NJ,
+    /// Locally linear.
+    LL,
+    /// Negative gradient.
+    NG,
+}
+
+impl From<MethodName> for Method {
+    fn from(m: MethodName) -> Self {
+        match m {
+            MethodName::NJ => Method::NeuralJacobian,
+            MethodName::LL => Method::LocallyLinear,
+            MethodName::NG => Method::NegativeGradient,
+        }
+    }
+}
+
+/// A latent dynamics variant as written in files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+pub enum DynamicsName {
+    /// Non-linear (`h_fcnnNL`).
+    #[default]
+    NL,
+    /// Locally linear (`h_fcnnLL`).
+    LL,
+}
+
+impl From<DynamicsName> for DynamicsKind {
+    fn from(d: DynamicsName) -> Self {
+        match d {
+            DynamicsName::NL => DynamicsKind::NonLinear,
+            DynamicsName::LL => DynamicsKind::LocallyLinear,
+        }
+    }
+}
+
+/// `tactile-train`'s configuration file.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainerConfig {
+    /// Services.
+    pub ipc: IpcSection,
+    /// Preprocessing.
+    pub data: DataSection,
+    /// Geodesic distances.
+    pub geodesic: GeodesicSection,
+    /// Training.
+    pub training: TrainingSection,
+}
+
+/// How recordings are low-pass filtered.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FilterMode {
+    /// Forward-backward, no lag (default).
+    #[default]
+    ZeroPhase,
+    /// Forward only, as the live loop filters.
+    Causal,
+}
+
+/// `[data]`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DataSection {
+    /// Model steps (samples) of the training tuples.
+    pub step_samples: Vec<u32>,
+    /// Model step the servo runs at (samples).
+    pub servo_step_samples: u32,
+    /// Low-pass filtering of recordings.
+    pub filter: FilterMode,
+    /// Cutoff of the low-pass (Hz).
+    pub cutoff_hz: f64,
+    /// Pressure `p` below which a sample is off contact (counts).
+    pub contact_threshold: f64,
+    /// Train / validation / test fractions.
+    pub split: [f64; 3],
+    /// Seed of the split.
+    pub seed: u64,
+}
+
+impl Default for DataSection {
+    fn default() -> Self {
+        Self {
+            step_samples: vec![29, 30, 31, 32, 33],
+            servo_step_samples: 31,
+            filter: FilterMode::ZeroPhase,
+            cutoff_hz: 1.0,
+            contact_threshold: 10.0,
+            split: [0.85, 0.075, 0.075],
+            seed: 0,
+        }
+    }
+}
+
+/// `[geodesic]`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GeodesicSection {
+    /// Nearest neighbours in the graph (the paper's M).
+    pub neighbours: u32,
+    /// Points per geodesic matrix (the paper's N').
+    pub bin_size: u32,
+    /// Worker threads; 0: one per core.
+    pub threads: u32,
+}
+
+impl Default for GeodesicSection {
+    fn default() -> Self {
+        Self {
+            neighbours: 18,
+            bin_size: 2310,
+            threads: 0,
+        }
+    }
+}
+
+/// `[training.weights]`: the paper's loss weights.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LossWeights {
+    /// `w_AER`.
+    pub aer: f64,
+    /// `w_MDS`.
+    pub mds: f64,
+    /// `w_CDP`.
+    pub cdp: f64,
+    /// `w_LFD`.
+    pub lfd: f64,
+    /// `w_ID`.
+    pub id: f64,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self {
+            aer: 100.0,
+            mds: 2e7,
+            cdp: 2e7,
+            lfd: 1e8,
+            id: 1e7,
+        }
+    }
+}
+
+/// `[training]`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainingSection {
+    /// Latent dynamics variant.
+    pub dynamics: DynamicsName,
+    /// Inverse dynamics trained through `L_ID` and written as the model's default.
+    pub inverse_dynamics: MethodName,
+    /// Iterations.
+    pub iterations: u64,
+    /// Batch size.
+    pub batch_size: u32,
+    /// Chained prediction steps (`C_train`).
+    pub chain: u32,
+    /// RMSProp learning rate of both optimizers.
+    pub learning_rate: f64,
+    /// RMSProp decay.
+    pub rmsprop_decay: f64,
+    /// `beta` of the inverse dynamics.
+    pub beta: f64,
+    /// Impose latent structure (`L_MDS`, `L_CDP`).
+    pub lat_struct: bool,
+    /// Train through `L_ID`.
+    pub id_loss: bool,
+    /// Seed of initialisation and batches.
+    pub seed: u64,
+    /// Write a checkpoint every this many iterations; 0: only at the end.
+    pub checkpoint_every: u64,
+    /// Loss weights.
+    pub weights: LossWeights,
+}
+
+impl Default for TrainingSection {
+    fn default() -> Self {
+        Self {
+            dynamics: DynamicsName::NL,
+            inverse_dynamics: MethodName::NJ,
+            iterations: 200_000,
+            batch_size: 128,
+            chain: 2,
+            learning_rate: 1e-3,
+            rmsprop_decay: 0.9,
+            beta: 0.1,
+            lat_struct: true,
+            id_loss: true,
+            seed: 0,
+            checkpoint_every: 10_000,
+            weights: LossWeights::default(),
+        }
+    }
+}
+
+impl Config for TrainerConfig {
+    const PROCESS: &'static str = "trainer";
+
+    fn check(&self, c: &mut Check) {
+        self.ipc.check(c);
+        let d = &self.data;
+        c.require(
+            "data.step_samples",
+            !d.step_samples.is_empty()
+                && d.step_samples
+                    .iter()
+                    .all(|s| (1..=MAX_STEP_SAMPLES).contains(s)),
+            format!("{:?}", d.step_samples),
+            format!("a non-empty list of steps, each 1..={MAX_STEP_SAMPLES} samples"),
+        );
+        c.int(
+            "data.servo_step_samples",
+            d.servo_step_samples,
+            1,
+            MAX_STEP_SAMPLES,
+        );
+        c.float(
+            "data.cutoff_hz",
+            d.cutoff_hz,
+            0.0,
+            false,
+            49.0,
+            "Hz, below the 50 Hz Nyquist frequency",
+        );
+        c.float(
+            "data.contact_threshold",
+            d.contact_threshold,
+            0.0,
+            true,
+            4095.0,
+            "counts",
+        );
+        let sum: f64 = d.split.iter().sum();
+        c.require(
+            "data.split",
+            d.split
+                .iter()
+                .all(|f| f.is_finite() && (0.0..=1.0).contains(f))
+                && d.split[0] > 0.0
+                && (sum - 1.0).abs() < 1e-9,
+            format!("{:?}", d.split),
+            "three fractions in [0, 1], training > 0, adding up to 1",
+        );
+        let g = &self.geodesic;
+        c.int("geodesic.neighbours", g.neighbours, 2, 256);
+        c.int("geodesic.bin_size", g.bin_size, 3, 100_000);
+        c.require(
+            "geodesic.bin_size",
+            g.bin_size > g.neighbours,
+            g.bin_size,
+            format!("more than geodesic.neighbours ({})", g.neighbours),
+        );
+        c.int("geodesic.threads", g.threads, 0, 1024);
+        let t = &self.training;
+        let kind: DynamicsKind = t.dynamics.into();
+        let method: Method = t.inverse_dynamics.into();
+        c.require(
+            "training.inverse_dynamics",
+            method.needs_nonlinear_dynamics() == (kind == DynamicsKind::NonLinear),
+            method,
+            format!("a method for {kind} dynamics (NL: NJ or NG; LL: LL)"),
+        );
+        c.int("training.iterations", t.iterations, 1, 100_000_000);
+        c.int("training.batch_size", t.batch_size, 1, 65_536);
+        c.int("training.chain", t.chain, 1, 16);
+        c.float(
+            "training.learning_rate",
+            t.learning_rate,
+            0.0,
+            false,
+            1.0,
+            "",
+        );
+        c.float(
+            "training.rmsprop_decay",
+            t.rmsprop_decay,
+            0.0,
+            false,
+            0.999_999,
+            "",
+        );
+        c.float("training.beta", t.beta, 0.0, true, 1e3, "");
+        c.int(
+            "training.checkpoint_every",
+            t.checkpoint_every,
+            0,
+            100_000_000,
+        );
+        let w = &t.weights;
+        for (k, v) in [
+            ("training.weights.aer", w.aer),
+            ("training.weights.mds", w.mds),
+            ("training.weights.cdp", w.cdp),
+            ("training.weights.lfd", w.lfd),
+            ("training.weights.id", w.id),
+        ] {
+            c.float(k, v, 0.0, true, 1e12, "");
+        }
+    }
+}
