@@ -54,7 +54,7 @@ impl Biquad {
             cutoff_hz,
             nyquist_hz,
         };
-        if !(cutoff_hz > 0.0 && cutoff_hz < nyquist_hz) || !sample_rate_hz.is_finite() {
+        if !(cutoff_hz > 0.0 && cutoff_hz < nyquist_hz && sample_rate_hz.is_finite()) {
             return Err(err);
         }
         let fs = Hertz::<f64>::from_hz(sample_rate_hz).map_err(|_| err.clone())?;

@@ -24,7 +24,7 @@
 //! missing or malformed metadata, and a hash that does not match are each an error naming the
 //! tensor or key and what was expected. The crate does no I/O: read the file's bytes yourself.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::fmt;
 
 use nalgebra::SVector;
@@ -71,6 +71,9 @@ impl fmt::Display for DynamicsKind {
 }
 
 /// The latent forward dynamics network of a model.
+// Inline weights keep inference free of pointer chasing; a model is held once (behind an `Arc`
+// in the daemon), so the size difference between the variants costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Dynamics {
     /// Non-linear: `z_dot = h_fcnnNL([z; a])`.
@@ -464,9 +467,13 @@ impl Model {
         let tensors = self.tensors();
         let meta = self.metadata();
         let hash = hex(&Self::hash_of(&tensors, &meta));
-        let mut info: HashMap<String, String> =
-            meta.into_iter().map(|(k, v)| (k.to_owned(), v)).collect();
-        info.insert("content_hash".into(), hash);
+        // Collected into whichever map type this build of `safetensors` takes (it differs
+        // between its `std` and `alloc` features).
+        let info = meta
+            .into_iter()
+            .map(|(k, v)| (k.to_owned(), v))
+            .chain([("content_hash".to_owned(), hash)])
+            .collect();
         let bytes: Vec<Vec<u8>> = tensors
             .iter()
             .map(|t| t.values.iter().flat_map(|v| v.to_le_bytes()).collect())
@@ -490,11 +497,15 @@ impl Model {
         let st = SafeTensors::deserialize(bytes).map_err(|e| ModelError::Format(e.to_string()))?;
         let (_, header) =
             SafeTensors::read_metadata(bytes).map_err(|e| ModelError::Format(e.to_string()))?;
-        let empty = HashMap::new();
-        let info = header.metadata().as_ref().unwrap_or(&empty);
+        let info: BTreeMap<&str, &str> = header
+            .metadata()
+            .iter()
+            .flatten()
+            .map(|(k, v)| (k.as_str(), v.as_str()))
+            .collect();
         let get = |key: &'static str, expected: &'static str| {
             info.get(key)
-                .map(String::as_str)
+                .copied()
                 .ok_or(ModelError::MissingMeta { key, expected })
         };
         let format = get("format", FORMAT)?;
@@ -549,7 +560,10 @@ impl Model {
             contact_threshold: num("contact_threshold", "a pressure in counts")?,
             latent_min: triple("latent_min")?,
             latent_max: triple("latent_max")?,
-            description: info.get("description").cloned().unwrap_or_default(),
+            description: info
+                .get("description")
+                .map(|d| (*d).to_owned())
+                .unwrap_or_default(),
         };
 
         let mut reader = TensorReader {
@@ -677,7 +691,7 @@ impl TensorReader<'_, '_> {
 
 /// Rewrite the JSON header of a safetensors file with its keys sorted.
 ///
-/// `safetensors::serialize` takes the metadata as a `HashMap` and writes it in the map's (random)
+/// `safetensors::serialize` takes the metadata as a hash map and writes it in the map's (random)
 /// order, so two writes of one model would differ in bytes. A model file is committed and
 /// compared by bytes, so the header is re-emitted through `serde_json`'s sorted map; the data
 /// section, and so every offset in the header, is unchanged. The header stays padded with spaces
@@ -722,7 +736,7 @@ fn canonical_header(bytes: Vec<u8>) -> Result<Vec<u8>, ModelError> {
         field(&mut json, k, v)?;
     }
     json.push(b'}');
-    while json.len() % 8 != 0 {
+    while !json.len().is_multiple_of(8) {
         json.push(b' ');
     }
     let mut out = Vec::with_capacity(8 + json.len() + bytes.len() - 8 - n);
@@ -866,11 +880,16 @@ mod tests {
     fn rewrite(
         bytes: &[u8],
         edit_tensor: impl Fn(&str, Dtype, Vec<usize>, Vec<u8>) -> Option<(Dtype, Vec<usize>, Vec<u8>)>,
-        edit_meta: impl Fn(&mut HashMap<String, String>),
+        edit_meta: impl Fn(&mut BTreeMap<String, String>),
     ) -> Vec<u8> {
         let st = SafeTensors::deserialize(bytes).expect("valid input");
         let (_, header) = SafeTensors::read_metadata(bytes).expect("valid");
-        let mut meta = header.metadata().clone().expect("has metadata");
+        let mut meta: BTreeMap<String, String> = header
+            .metadata()
+            .iter()
+            .flatten()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
         edit_meta(&mut meta);
         let kept: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = st
             .tensors()
@@ -889,7 +908,7 @@ mod tests {
                 )
             })
             .collect();
-        safetensors::serialize(views, Some(meta)).expect("serialises")
+        safetensors::serialize(views, Some(meta.into_iter().collect())).expect("serialises")
     }
 
     fn keep(_: &str, d: Dtype, s: Vec<usize>, b: Vec<u8>) -> Option<(Dtype, Vec<usize>, Vec<u8>)> {

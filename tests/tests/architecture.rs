@@ -1,0 +1,69 @@
+//! The dependency rules of ARCHITECTURE.md, checked on the real dependency graph.
+
+use tactile_tests::normal_dependencies;
+
+/// Crates that do I/O, threads or IPC, and must never reach the pure core.
+const NOT_IN_CORE: &[&str] = &[
+    "iceoryx2",
+    "candle-core",
+    "candle-nn",
+    "tempfile",
+    "tokio",
+    "mio",
+    "rustix",
+    "libc",
+    "memmap2",
+    "mcap",
+    "tracing",
+];
+
+const OURS: &[&str] = &[
+    "tactile-core",
+    "tactile-ipc",
+    "tactile-config",
+    "tactile-hil-sim",
+    "tactile-trainer",
+    "tactile-daemon",
+    "tactile-client",
+    "tactile-tests",
+];
+
+#[test]
+fn core_depends_on_no_io_crate() {
+    let deps = normal_dependencies("tactile-core", None).expect("cargo tree");
+    assert!(
+        deps.iter().any(|d| d == "nalgebra"),
+        "the graph looks wrong: {deps:?}"
+    );
+    for bad in NOT_IN_CORE {
+        assert!(
+            !deps.iter().any(|d| d == bad),
+            "tactile-core depends on {bad}: {deps:?}"
+        );
+    }
+}
+
+#[test]
+fn leaf_crates_depend_on_none_of_ours() {
+    for leaf in ["tactile-core", "tactile-ipc"] {
+        let deps = normal_dependencies(leaf, None).expect("cargo tree");
+        for ours in OURS {
+            assert!(!deps.iter().any(|d| d == ours), "{leaf} depends on {ours}");
+        }
+    }
+}
+
+#[test]
+fn config_depends_on_core_only_among_ours() {
+    let deps = normal_dependencies("tactile-config", None).expect("cargo tree");
+    for ours in OURS.iter().filter(|o| **o != "tactile-core") {
+        assert!(
+            !deps.iter().any(|d| d == ours),
+            "tactile-config depends on {ours}"
+        );
+    }
+    assert!(
+        !deps.iter().any(|d| d == "iceoryx2"),
+        "tactile-config pulls in iceoryx2"
+    );
+}
