@@ -13,6 +13,26 @@
 //!
 //! Shapes follow the paper: 19 electrodes, a 3-D latent state `z` (x, y: skin map; z: pressure)
 //! and a 6-D action `a` (linear then angular velocity of the end effector in its own frame).
+//!
+//! ```
+//! use nalgebra::Matrix3;
+//! use tactile_core::model::{DynamicsKind, testing::random_model};
+//! use tactile_core::servo::{CycleInput, ServoMode, ServoParams, ServoState, step};
+//! use tactile_core::{Latent, Reading};
+//!
+//! // A model normally comes from a file: `Model::from_safetensors(&std::fs::read(path)?)?`.
+//! let model = random_model(1, DynamicsKind::NonLinear);
+//! let params = ServoParams::default();
+//! let mut state = ServoState::new(Reading::from_element(2500.0)); // offsets (counts)
+//! let out = step(&model, &params, &mut state, &CycleInput {
+//!     raw: Reading::from_element(2300.0), // one sample (counts): pressed 200 counts
+//!     r_e: Matrix3::identity(),           // from the latest robot state
+//!     target: Some(Latent::new(2.0, -1.0, 0.5)),
+//!     enabled: true,
+//! });
+//! assert_eq!(out.mode, ServoMode::Servoing);
+//! assert!(out.twist_base.fixed_rows::<3>(0).norm() <= params.max_linear_speed);
+//! ```
 
 pub mod filter;
 pub mod frames;
