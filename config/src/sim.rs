@@ -45,6 +45,8 @@ pub struct SimSection {
     pub robot_rate_hz: u32,
     /// No fresh command for this many control periods: zero velocity.
     pub watchdog_periods: u32,
+    /// Lockstep: advance anyway when no command answers the last sample within this (ms).
+    pub lockstep_timeout_ms: u32,
 }
 
 impl Default for SimSection {
@@ -55,6 +57,7 @@ impl Default for SimSection {
             tactile_rate_hz: 100,
             robot_rate_hz: 300,
             watchdog_periods: 2,
+            lockstep_timeout_ms: 100,
         }
     }
 }
@@ -116,7 +119,7 @@ impl Default for HandleSection {
     fn default() -> Self {
         Self {
             radius: 0.012,
-            position: [0.55, 0.0, 0.25],
+            position: [0.75, 0.0, 0.53],
             axis: [0.0, 1.0, 0.0],
         }
     }
@@ -155,7 +158,14 @@ impl Config for SimConfig {
             s.robot_rate_hz,
             format!("at least sim.tactile_rate_hz ({})", s.tactile_rate_hz),
         );
+        c.require(
+            "sim.robot_rate_hz",
+            s.tactile_rate_hz == 0 || s.robot_rate_hz % s.tactile_rate_hz == 0,
+            s.robot_rate_hz,
+            format!("a whole multiple of sim.tactile_rate_hz ({})", s.tactile_rate_hz),
+        );
         c.int("sim.watchdog_periods", s.watchdog_periods, 1, 1000);
+        c.int("sim.lockstep_timeout_ms", s.lockstep_timeout_ms, 1, 60_000);
         let k = &self.skin;
         c.float(
             "skin.noise_counts",

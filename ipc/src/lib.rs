@@ -69,6 +69,11 @@ pub struct RobotState {
     pub ee_position: [f64; 3],
     /// End-effector orientation `R_e` in the base frame, row-major.
     pub ee_rotation: [f64; 9],
+    /// Joint velocities (rad/s) over the last control period.
+    pub joint_velocities: [f64; N_JOINTS],
+    /// End-effector twist actually executed over the last control period, base frame
+    /// (`J q_dot`; m/s, rad/s). In a demonstration this is the demonstrator's motion.
+    pub ee_twist: [f64; 6],
 }
 
 /// A velocity command for the arm, published by the daemon once per tactile sample.
@@ -365,6 +370,115 @@ pub struct GroundTruth {
     pub normal_force: f64,
     /// Largest penetration of skin into the handle (m).
     pub penetration: f64,
+}
+
+/// Kinds of [`SimControlRequest`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum SimControlKind {
+    /// Back to the configured initial state (arm, offsets, clock keep running).
+    Reset = 1,
+    /// Move the finger to [`SimControlRequest::position`] / [`SimControlRequest::rotation`]
+    /// (base frame) at once.
+    PlacePose = 2,
+    /// Put the finger in contact with the handle at skin location
+    /// [`SimControlRequest::skin_location`] with normal force [`SimControlRequest::force`].
+    PlaceContact = 3,
+    /// Run demonstration number [`SimControlRequest::demo`] of the scripted set (the demonstrator
+    /// moves the arm; twist commands are ignored until it ends).
+    RunDemo = 4,
+    /// Stop a running demonstration where it is.
+    StopDemo = 5,
+    /// Report the current ground truth and status only.
+    Status = 6,
+}
+
+impl SimControlKind {
+    /// Decode a wire value.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Some(match v {
+            1 => Self::Reset,
+            2 => Self::PlacePose,
+            3 => Self::PlaceContact,
+            4 => Self::RunDemo,
+            5 => Self::StopDemo,
+            6 => Self::Status,
+            _ => return None,
+        })
+    }
+}
+
+/// A request to the simulator's control service ([`ServiceNames::sim_control`],
+/// request-response). Only a simulator serves it; a real driver does not.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tactile::SimControlRequest")]
+pub struct SimControlRequest {
+    /// Chosen by the client, echoed in the response.
+    pub request_id: u64,
+    /// [`SimControlKind`].
+    pub kind: u32,
+    /// Demonstration index for [`SimControlKind::RunDemo`].
+    pub demo: u32,
+    /// Finger position, base frame (m), for [`SimControlKind::PlacePose`].
+    pub position: [f64; 3],
+    /// Finger orientation, base frame, row-major, for [`SimControlKind::PlacePose`].
+    pub rotation: [f64; 9],
+    /// Skin coordinates `(u, v)` for [`SimControlKind::PlaceContact`] (meaning per geometry:
+    /// see `hil_sim/README.md`).
+    pub skin_location: [f64; 2],
+    /// Normal force (N) for [`SimControlKind::PlaceContact`].
+    pub force: f64,
+}
+
+impl SimControlRequest {
+    /// A request of `kind` with every other field zero (rotation identity).
+    pub fn new(request_id: u64, kind: SimControlKind) -> Self {
+        Self {
+            request_id,
+            kind: kind as u32,
+            demo: 0,
+            position: [0.0; 3],
+            rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            skin_location: [0.0; 2],
+            force: 0.0,
+        }
+    }
+}
+
+/// The simulator's answer to a [`SimControlRequest`], with its state after the request.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tactile::SimControlResponse")]
+pub struct SimControlResponse {
+    /// The request's id.
+    pub request_id: u64,
+    /// The request's kind.
+    pub kind: u32,
+    /// [`ControlStatus`].
+    pub status: u32,
+    /// What was done, or why not and what to do.
+    pub message: FixedText<MESSAGE_CAPACITY>,
+    /// Ground truth now.
+    pub truth: GroundTruth,
+    /// Finger pose now (see [`RobotState`]).
+    pub robot: RobotState,
+    /// Simulated time (ns since start).
+    pub sim_time_ns: u64,
+    /// Tactile samples published.
+    pub tactile_samples: u64,
+    /// Control periods in which the watchdog zeroed the velocity (no fresh command).
+    pub watchdog_trips: u64,
+    /// Control periods in which a joint limit stopped a joint.
+    pub limit_hits: u64,
+    /// Tactile period jitter (|actual - nominal wake-up|) p50, p99, max (ns); real-time mode only.
+    pub jitter_ns: [u64; 3],
+    /// Ticks that started more than one period late (real-time mode).
+    pub overruns: u64,
+    /// 1 while a demonstration runs.
+    pub demo_running: u32,
+    /// 1 in lockstep mode, 0 in real time.
+    pub lockstep: u32,
 }
 
 /// Reads a payload type's stable name, as peers must declare it.

@@ -95,8 +95,14 @@ impl ServiceNames {
         self.name("sim/ground_truth")
     }
 
+    /// [`crate::SimControlRequest`] / [`crate::SimControlResponse`], request-response
+    /// (simulator only).
+    pub fn sim_control(&self) -> String {
+        self.name("sim/control")
+    }
+
     /// Every name, for listing and clean-up.
-    pub fn all(&self) -> [String; 7] {
+    pub fn all(&self) -> [String; 8] {
         [
             self.tactile_sample(),
             self.robot_state(),
@@ -105,6 +111,7 @@ impl ServiceNames {
             self.control(),
             self.model_update(),
             self.ground_truth(),
+            self.sim_control(),
         ]
     }
 }

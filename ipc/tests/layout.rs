@@ -36,14 +36,16 @@ fn message_layouts_are_pinned() {
     );
     layout!(
         RobotState,
-        168,
+        272,
         8,
         [
             (seq, 0),
             (timestamp_ns, 8),
             (joint_positions, 16),
             (ee_position, 72),
-            (ee_rotation, 96)
+            (ee_rotation, 96),
+            (joint_velocities, 168),
+            (ee_twist, 224)
         ]
     );
     layout!(
@@ -155,6 +157,41 @@ fn message_layouts_are_pinned() {
             (penetration, 88)
         ]
     );
+    layout!(
+        SimControlRequest,
+        136,
+        8,
+        [
+            (request_id, 0),
+            (kind, 8),
+            (demo, 12),
+            (position, 16),
+            (rotation, 40),
+            (skin_location, 112),
+            (force, 128)
+        ]
+    );
+    layout!(
+        SimControlResponse,
+        648,
+        8,
+        [
+            (request_id, 0),
+            (kind, 8),
+            (status, 12),
+            (message, 16),
+            (truth, 208),
+            (robot, 304),
+            (sim_time_ns, 576),
+            (tactile_samples, 584),
+            (watchdog_trips, 592),
+            (limit_hits, 600),
+            (jitter_ns, 608),
+            (overruns, 632),
+            (demo_running, 640),
+            (lockstep, 644)
+        ]
+    );
 }
 
 #[test]
@@ -170,6 +207,14 @@ fn type_names_are_stable() {
     );
     assert_eq!(type_name_of::<ModelUpdate>(), "tactile::ModelUpdate");
     assert_eq!(type_name_of::<GroundTruth>(), "tactile::GroundTruth");
+    assert_eq!(
+        type_name_of::<SimControlRequest>(),
+        "tactile::SimControlRequest"
+    );
+    assert_eq!(
+        type_name_of::<SimControlResponse>(),
+        "tactile::SimControlResponse"
+    );
 }
 
 #[test]
@@ -194,4 +239,9 @@ fn enum_codes_are_pinned() {
         assert_eq!(ControlStatus::from_u32(v).map(|k| k as u32), Some(v));
     }
     assert_eq!(ControlStatus::from_u32(3), None);
+    for v in 1..=6 {
+        assert_eq!(SimControlKind::from_u32(v).map(|k| k as u32), Some(v));
+    }
+    assert_eq!(SimControlKind::from_u32(0), None);
+    assert_eq!(SimControlKind::from_u32(7), None);
 }

@@ -82,6 +82,8 @@ fn every_message_round_trips_and_services_are_removed_after_use() {
                 joint_positions: [0.1, -0.2, 0.3, 1.4, -0.5, 0.6, -0.7],
                 ee_position: [0.5, -0.25, 0.125],
                 ee_rotation: [1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
+                joint_velocities: [0.01, 0.02, -0.03, 0.04, 0.0, 0.0, 0.5],
+                ee_twist: [0.001, 0.0, -0.002, 0.1, 0.0, 0.0],
             },
         );
         round_trip(

@@ -1,0 +1,13 @@
+//! The hardware-in-the-loop simulator: a BioTac (or another skin) on a Barrett WAM touching a
+//! drawer handle, the scripted demonstrator, and the services a real driver would offer.
+//!
+//! The modules follow the physical chain: [`skin`] (geometry), [`contact`] (skin against the
+//! handle), [`sensor`] (pressure to electrode counts), [`arm`] (kinematics and twist tracking);
+//! [`world`] puts them together on one clock, [`demo`] moves the arm as a demonstrator would, and
+//! [`serve`] offers it all over iceoryx2. `hil_sim/README.md` gives the model and its constants.
+
+pub mod arm;
+pub mod contact;
+pub mod sensor;
+pub mod skin;
+pub mod world;

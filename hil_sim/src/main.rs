@@ -1,0 +1,2 @@
+//! `tactile-sim`.
+fn main() {}
