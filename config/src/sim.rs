@@ -160,9 +160,12 @@ impl Config for SimConfig {
         );
         c.require(
             "sim.robot_rate_hz",
-            s.tactile_rate_hz == 0 || s.robot_rate_hz % s.tactile_rate_hz == 0,
+            s.tactile_rate_hz == 0 || s.robot_rate_hz.is_multiple_of(s.tactile_rate_hz),
             s.robot_rate_hz,
-            format!("a whole multiple of sim.tactile_rate_hz ({})", s.tactile_rate_hz),
+            format!(
+                "a whole multiple of sim.tactile_rate_hz ({})",
+                s.tactile_rate_hz
+            ),
         );
         c.int("sim.watchdog_periods", s.watchdog_periods, 1, 1000);
         c.int("sim.lockstep_timeout_ms", s.lockstep_timeout_ms, 1, 60_000);

@@ -10,7 +10,7 @@
 
 use std::f64::consts::FRAC_PI_2;
 
-use nalgebra::{Isometry3, Matrix3, Matrix6, SMatrix, SVector, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix6, SMatrix, SVector, Translation3, UnitQuaternion, Vector3};
 
 /// Joint vector.
 pub type Joints = SVector<f64, 7>;
@@ -29,13 +29,41 @@ struct Dh {
 
 /// Rows of Table 5 (a, alpha, d); theta is the joint position.
 const DH: [Dh; 7] = [
-    Dh { a: 0.0, alpha: -FRAC_PI_2, d: 0.0 },
-    Dh { a: 0.0, alpha: FRAC_PI_2, d: 0.0 },
-    Dh { a: 0.045, alpha: -FRAC_PI_2, d: 0.55 },
-    Dh { a: -0.045, alpha: FRAC_PI_2, d: 0.0 },
-    Dh { a: 0.0, alpha: -FRAC_PI_2, d: 0.30 },
-    Dh { a: 0.0, alpha: FRAC_PI_2, d: 0.0 },
-    Dh { a: 0.0, alpha: 0.0, d: 0.06 },
+    Dh {
+        a: 0.0,
+        alpha: -FRAC_PI_2,
+        d: 0.0,
+    },
+    Dh {
+        a: 0.0,
+        alpha: FRAC_PI_2,
+        d: 0.0,
+    },
+    Dh {
+        a: 0.045,
+        alpha: -FRAC_PI_2,
+        d: 0.55,
+    },
+    Dh {
+        a: -0.045,
+        alpha: FRAC_PI_2,
+        d: 0.0,
+    },
+    Dh {
+        a: 0.0,
+        alpha: -FRAC_PI_2,
+        d: 0.30,
+    },
+    Dh {
+        a: 0.0,
+        alpha: FRAC_PI_2,
+        d: 0.0,
+    },
+    Dh {
+        a: 0.0,
+        alpha: 0.0,
+        d: 0.06,
+    },
 ];
 
 /// Height of the shoulder (J1/J2 intersection) above the mounting surface (m).
@@ -66,9 +94,9 @@ fn dh_transform(row: &Dh, q: f64) -> Isometry3<f64> {
 
 /// The tool transform: flange to finger frame.
 pub fn tool_transform() -> Isometry3<f64> {
-    // Columns are the finger axes in flange coordinates: x_f = z_7, y_f = y_7, z_f = -x_7.
-    let r = Matrix3::new(0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0);
-    let rot = UnitQuaternion::from_matrix(&r);
+    // The finger axes in flange coordinates are x_f = z_7, y_f = y_7, z_f = -x_7: the matrix
+    // [[0, 0, -1], [0, 1, 0], [1, 0, 0]], a rotation of -90 degrees about the flange's y axis.
+    let rot = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -FRAC_PI_2);
     Isometry3::from_parts(Translation3::new(0.0, 0.0, TOOL_OFFSET), rot)
 }
 
@@ -94,10 +122,10 @@ pub fn jacobian(q: &Joints) -> (Jacobian, Isometry3<f64>) {
     let f = frames(q);
     let pe = f[8].translation.vector;
     let mut j = Jacobian::zeros();
-    for i in 0..7 {
+    for (i, frame) in f.iter().take(7).enumerate() {
         // Joint i + 1 turns about the z axis of the frame before it.
-        let z = f[i].rotation * Vector3::z();
-        let o = f[i].translation.vector;
+        let z = frame.rotation * Vector3::z();
+        let o = frame.translation.vector;
         let v = z.cross(&(pe - o));
         j.fixed_view_mut::<3, 1>(0, i).copy_from(&v);
         j.fixed_view_mut::<3, 1>(3, i).copy_from(&z);
@@ -251,16 +279,17 @@ pub fn inverse_kinematics(seed: &Joints, goal: &Isometry3<f64>) -> Result<Joints
 }
 
 fn split_norms(e: &Twist) -> (f64, f64) {
-    (
-        e.fixed_rows::<3>(0).norm(),
-        e.fixed_rows::<3>(3).norm(),
-    )
+    (e.fixed_rows::<3>(0).norm(), e.fixed_rows::<3>(3).norm())
 }
 
 fn clamp_to_limits(mut q: Joints) -> Joints {
     for i in 0..7 {
         let (lo, hi) = JOINT_LIMITS[i];
-        q[i] = if q[i].is_finite() { q[i].clamp(lo, hi) } else { 0.0_f64.clamp(lo, hi) };
+        q[i] = if q[i].is_finite() {
+            q[i].clamp(lo, hi)
+        } else {
+            0.0_f64.clamp(lo, hi)
+        };
     }
     q
 }
@@ -272,6 +301,53 @@ mod tests {
 
     fn q(v: [f64; 7]) -> Joints {
         Joints::from_column_slice(&v)
+    }
+
+    #[test]
+    fn the_tool_maps_finger_axes_onto_the_flange() {
+        let r = tool_transform().rotation;
+        assert!((r * Vector3::x() - Vector3::z()).norm() < 1e-12);
+        assert!((r * Vector3::y() - Vector3::y()).norm() < 1e-12);
+        assert!((r * Vector3::z() + Vector3::x()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn the_dh_table_matches_the_published_file() {
+        let text = include_str!("../data/wam7_dh.txt");
+        let rows: Vec<Vec<String>> = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.starts_with('#') && !l.is_empty())
+            .map(|l| l.split_whitespace().map(str::to_owned).collect())
+            .collect();
+        let angle = |s: &str| match s {
+            "-pi/2" => -FRAC_PI_2,
+            "+pi/2" => FRAC_PI_2,
+            "0" => 0.0,
+            other => panic!("angle {other}"),
+        };
+        let dh_rows: Vec<_> = rows
+            .iter()
+            .filter(|r| r.len() >= 5 && r[4].starts_with('q'))
+            .collect();
+        assert_eq!(dh_rows.len(), 7);
+        for (i, r) in dh_rows.iter().enumerate() {
+            assert_eq!(r[1].parse::<f64>().expect("a"), DH[i].a, "a{}", i + 1);
+            assert_eq!(angle(&r[2]), DH[i].alpha, "alpha{}", i + 1);
+            assert_eq!(r[3].parse::<f64>().expect("d"), DH[i].d, "d{}", i + 1);
+        }
+        let limit_rows: Vec<_> = rows
+            .iter()
+            .filter(|r| r.len() == 5 && r[2].starts_with('('))
+            .collect();
+        assert_eq!(limit_rows.len(), 7);
+        for (i, r) in limit_rows.iter().enumerate() {
+            assert_eq!(r[1].parse::<f64>().expect("lo"), JOINT_LIMITS[i].0);
+            assert_eq!(
+                r[3].trim_start_matches('+').parse::<f64>().expect("hi"),
+                JOINT_LIMITS[i].1
+            );
+        }
     }
 
     #[test]
@@ -293,7 +369,10 @@ mod tests {
         // frame 3 origin at (0.045, 0, 0.346 + 0.55); joint 4 with a4 = -0.045, alpha4 = +pi/2.
         let f = frames(&q([0.0, 0.0, 0.0, FRAC_PI_2, 0.0, 0.0, 0.0]));
         let p3 = f[3].translation.vector;
-        assert!((p3 - Vector3::new(0.045, 0.0, BASE_HEIGHT + 0.55)).norm() < 1e-12, "{p3}");
+        assert!(
+            (p3 - Vector3::new(0.045, 0.0, BASE_HEIGHT + 0.55)).norm() < 1e-12,
+            "{p3}"
+        );
         // After joint 4 (rotated pi/2 about z3 = world -y... computed by the chain itself):
         let p4 = f[4].translation.vector;
         // a4 cos(q4) along x3, a4 sin(q4) along y3: x3 = world x, y3 = world -z? Check only the
@@ -303,7 +382,10 @@ mod tests {
         let p5 = f[5].translation.vector;
         assert!(((p5 - p4).norm() - 0.30).abs() < 1e-12);
         // With the elbow at 90 deg the forearm is horizontal.
-        assert!((p5.z - p4.z).abs() < 1e-12, "forearm not horizontal: {p4} {p5}");
+        assert!(
+            (p5.z - p4.z).abs() < 1e-12,
+            "forearm not horizontal: {p4} {p5}"
+        );
     }
 
     #[test]
@@ -325,7 +407,12 @@ mod tests {
                 let w = (pp.rotation * pm.rotation.inverse()).scaled_axis() / (2.0 * h);
                 let col = j.column(i);
                 for k in 0..3 {
-                    assert!((col[k] - v[k]).abs() < 1e-7, "J[{k},{i}] {} vs {}", col[k], v[k]);
+                    assert!(
+                        (col[k] - v[k]).abs() < 1e-7,
+                        "J[{k},{i}] {} vs {}",
+                        col[k],
+                        v[k]
+                    );
                     assert!((col[k + 3] - w[k]).abs() < 1e-7);
                 }
             }
@@ -349,7 +436,8 @@ mod tests {
 
     #[test]
     fn unreachable_pose_is_an_error() {
-        let goal = Isometry3::from_parts(Translation3::new(2.0, 0.0, 0.3), UnitQuaternion::identity());
+        let goal =
+            Isometry3::from_parts(Translation3::new(2.0, 0.0, 0.3), UnitQuaternion::identity());
         let err = inverse_kinematics(&Joints::zeros(), &goal).unwrap_err();
         assert!(err.position_error_m > 0.5, "{err}");
         assert!(err.to_string().contains("unreachable"));
@@ -357,7 +445,10 @@ mod tests {
 
     #[test]
     fn twist_tracking_error_is_small_and_limits_hold() {
-        let goal = Isometry3::from_parts(Translation3::new(0.756, 0.0, 0.57), UnitQuaternion::identity());
+        let goal = Isometry3::from_parts(
+            Translation3::new(0.756, 0.0, 0.57),
+            UnitQuaternion::identity(),
+        );
         let q0 = inverse_kinematics(&q([0.0, 0.6, 0.0, 1.6, 0.0, -0.6, 0.0]), &goal).expect("ik");
         let mut arm = Arm::new(q0, 0.01);
         let dt = 1.0 / 300.0;

@@ -183,7 +183,10 @@ impl ContactSolver {
         let mut force = 0.0;
         for a in 0..self.active.len() {
             let root = find(&mut self.parent, a as u32);
-            let k = match roots[..self.region_force.len()].iter().position(|&x| x == root) {
+            let k = match roots[..self.region_force.len()]
+                .iter()
+                .position(|&x| x == root)
+            {
                 Some(k) => k,
                 None => {
                     regions += 1;
@@ -204,7 +207,10 @@ impl ContactSolver {
             .region_force
             .iter()
             .enumerate()
-            .fold((0, f64::MIN), |best, (k, &f)| if f > best.1 { (k, f) } else { best })
+            .fold(
+                (0, f64::MIN),
+                |best, (k, &f)| if f > best.1 { (k, f) } else { best },
+            )
             .0;
         let main_root = roots[main];
         let mut centroid = Vector3::zeros();
@@ -284,12 +290,17 @@ mod tests {
             assert!(c.force > last, "force not increasing at {d}");
             last = c.force;
             // F = k pi sqrt(R1 R2) d^2 for crossed cylinders under a Winkler layer.
-            let analytic = STIFFNESS * std::f64::consts::PI * (BIOTAC_RADIUS * 0.012).sqrt() * d * d;
+            let analytic =
+                STIFFNESS * std::f64::consts::PI * (BIOTAC_RADIUS * 0.012).sqrt() * d * d;
             let rel = (c.force - analytic).abs() / analytic;
             assert!(rel < 0.12, "depth {d}: {} N vs {analytic} N", c.force);
             assert!((c.penetration - d).abs() < 5e-5);
             // The contact sits under the pressed point.
-            assert!((c.point - Vector3::new(-0.006, 0.0, -BIOTAC_RADIUS)).norm() < 3e-4, "{}", c.point);
+            assert!(
+                (c.point - Vector3::new(-0.006, 0.0, -BIOTAC_RADIUS)).norm() < 3e-4,
+                "{}",
+                c.point
+            );
         }
         let at_1mm = solver.compute(&skin, &pose(0.001), &h).force;
         assert!((2.0..5.0).contains(&at_1mm), "{at_1mm} N at 1 mm");

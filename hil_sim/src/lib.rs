@@ -7,7 +7,10 @@
 //! [`serve`] offers it all over iceoryx2. `hil_sim/README.md` gives the model and its constants.
 
 pub mod arm;
+pub mod cli;
 pub mod contact;
+pub mod demo;
 pub mod sensor;
+pub mod serve;
 pub mod skin;
 pub mod world;

@@ -189,7 +189,11 @@ mod tests {
                 last_force = c.force;
                 let drop = sensor.response(solver.active());
                 for i in 0..N_SITES {
-                    assert!(drop[i] >= last[i], "electrode {} at ({x}, {roll}) step {k}", i + 1);
+                    assert!(
+                        drop[i] >= last[i],
+                        "electrode {} at ({x}, {roll}) step {k}",
+                        i + 1
+                    );
                     assert!(drop[i] <= SATURATION);
                 }
                 last = drop;
@@ -221,7 +225,14 @@ mod tests {
             let b = sensor.response(solver.active());
             for (l, r) in pairs {
                 let scale = a[l].abs().max(1.0);
-                assert!((a[l] - b[r]).abs() / scale < 0.03, "E{} {} vs E{} {}", l + 1, a[l], r + 1, b[r]);
+                assert!(
+                    (a[l] - b[r]).abs() / scale < 0.03,
+                    "E{} {} vs E{} {}",
+                    l + 1,
+                    a[l],
+                    r + 1,
+                    b[r]
+                );
             }
             // 8 and 9 mirror each other too.
             assert!((a[7] - b[8]).abs() / a[7].abs().max(1.0) < 0.03);

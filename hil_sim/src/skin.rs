@@ -172,6 +172,41 @@ impl Skin {
         (self.bound_center, self.bound_radius)
     }
 
+    /// The deepest penetration of the outer skin into `handle` (a cylinder given in the finger
+    /// frame by a point `c`, a unit axis `u` and radius `r`), from the analytic shape where there
+    /// is one (capsule, sphere) and from the point cloud for the pad; negative when apart.
+    pub fn max_penetration(&self, c: &Vector3<f64>, u: &Vector3<f64>, r: f64) -> f64 {
+        match self.geometry {
+            SkinGeometry::Biotac => {
+                // The outer skin is the capsule of radius BIOTAC_RADIUS around the segment
+                // from (BIOTAC_BACK, 0, 0) to the origin (the back end is not a hemisphere, but
+                // the handle never reaches behind the skin in practice).
+                let d = line_segment_distance(
+                    c,
+                    u,
+                    &Vector3::new(BIOTAC_BACK, 0.0, 0.0),
+                    &Vector3::zeros(),
+                );
+                r + BIOTAC_RADIUS - d
+            }
+            SkinGeometry::Dome => {
+                let w = -c;
+                let along = w.dot(u);
+                let d = (w.norm_squared() - along * along).max(0.0).sqrt();
+                r + DOME_RADIUS - d
+            }
+            SkinGeometry::Pad => self
+                .points
+                .iter()
+                .map(|p| {
+                    let w = p.position - c;
+                    let along = w.dot(u);
+                    r - (w.norm_squared() - along * along).max(0.0).sqrt()
+                })
+                .fold(f64::MIN, f64::max),
+        }
+    }
+
     /// Total skin area (m^2).
     pub fn area(&self) -> f64 {
         self.points.iter().map(|p| p.area).sum()
@@ -312,6 +347,35 @@ pub fn geometry_name(g: SkinGeometry) -> &'static str {
         SkinGeometry::Dome => "dome",
         SkinGeometry::Pad => "pad",
     }
+}
+
+/// Distance between the line through `c` along unit `u` and the segment `a`-`b`.
+fn line_segment_distance(
+    c: &Vector3<f64>,
+    u: &Vector3<f64>,
+    a: &Vector3<f64>,
+    b: &Vector3<f64>,
+) -> f64 {
+    // Distance from a point on the segment to the line is convex in the segment parameter:
+    // minimise it by golden-section search (exact enough, and no special cases).
+    let dist = |s: f64| {
+        let p = a + (b - a) * s;
+        let w = p - c;
+        let along = w.dot(u);
+        (w.norm_squared() - along * along).max(0.0).sqrt()
+    };
+    let (mut lo, mut hi) = (0.0, 1.0);
+    let g = 0.618_033_988_749_895;
+    for _ in 0..60 {
+        let m1 = hi - g * (hi - lo);
+        let m2 = lo + g * (hi - lo);
+        if dist(m1) < dist(m2) {
+            hi = m2;
+        } else {
+            lo = m1;
+        }
+    }
+    dist(0.5 * (lo + hi))
 }
 
 fn unit_or(v: &Vector3<f64>, fallback: Vector3<f64>) -> Vector3<f64> {
@@ -541,7 +605,11 @@ mod tests {
             // Cylinder electrodes are 5.08 mm from the axis.
             if s.position.x < 0.0 {
                 let r = (s.position.y.powi(2) + s.position.z.powi(2)).sqrt();
-                assert!((r - BIOTAC_CORE_RADIUS).abs() < 1e-4, "electrode {}: r {r}", i + 1);
+                assert!(
+                    (r - BIOTAC_CORE_RADIUS).abs() < 1e-4,
+                    "electrode {}: r {r}",
+                    i + 1
+                );
             }
         }
         // Electrode 1 and 11 mirror each other in y.

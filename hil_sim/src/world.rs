@@ -50,7 +50,9 @@ pub enum SimError {
         geometry: &'static str,
     },
     /// A pose with NaN, infinity, or a matrix that is not a rotation.
-    #[error("{what} is not a valid pose ({why}); send a finite position and an orthonormal rotation")]
+    #[error(
+        "{what} is not a valid pose ({why}); send a finite position and an orthonormal rotation"
+    )]
     BadPose {
         /// Which input.
         what: &'static str,
@@ -171,7 +173,7 @@ impl World {
 
     /// Whether the current tick reads the sensor.
     pub fn is_sample_tick(&self) -> bool {
-        self.tick % self.ticks_per_sample == 0
+        self.tick.is_multiple_of(self.ticks_per_sample)
     }
 
     /// Tactile samples taken.
@@ -196,8 +198,7 @@ impl World {
         let dt = self.robot_dt();
         let before = self.arm.clone();
         let mut done = self.arm.track(xi, dt);
-        let c = self.probe.compute(&self.skin, &self.arm.pose(), &self.handle);
-        if c.penetration > SKIN_THICKNESS {
+        if self.penetration_at(&self.arm.pose()) > SKIN_THICKNESS {
             self.arm = before;
             self.arm.set_joints(*self.arm.joints());
             self.blocked_steps += 1;
@@ -208,8 +209,15 @@ impl World {
         done
     }
 
-    /// The robot state now, stamped `timestamp_ns`.
+    /// The robot state now, stamped `timestamp_ns`, taking the next sequence number.
     pub fn robot_state(&mut self, timestamp_ns: u64) -> RobotState {
+        let s = self.peek_robot_state(timestamp_ns);
+        self.robot_seq += 1;
+        s
+    }
+
+    /// The robot state now, with the sequence number the next [`World::robot_state`] will take.
+    pub fn peek_robot_state(&self, timestamp_ns: u64) -> RobotState {
         let pose = self.arm.pose();
         let r = pose.rotation.to_rotation_matrix();
         let m = r.matrix();
@@ -226,7 +234,7 @@ impl World {
         let mut tw = [0.0; 6];
         tw.copy_from_slice(self.executed.as_slice());
         let p = pose.translation.vector;
-        let s = RobotState {
+        RobotState {
             seq: self.robot_seq,
             timestamp_ns,
             joint_positions: joints,
@@ -234,9 +242,7 @@ impl World {
             ee_rotation: rot,
             joint_velocities: qd,
             ee_twist: tw,
-        };
-        self.robot_seq += 1;
-        s
+        }
     }
 
     /// Read the sensor now: the sample and the ground truth that goes with it.
@@ -309,6 +315,14 @@ impl World {
         ))
     }
 
+    /// The deepest penetration of the skin into the handle at `pose` (m; negative when apart).
+    pub fn penetration_at(&self, pose: &Isometry3<f64>) -> f64 {
+        let inv = pose.inverse();
+        let c = (inv * nalgebra::Point3::from(self.handle.point)).coords;
+        let u = inv.rotation * self.handle.axis.into_inner();
+        self.skin.max_penetration(&c, &u, self.handle.radius)
+    }
+
     /// Normal force at a pose (N), without moving the arm.
     pub fn force_at(&mut self, pose: &Isometry3<f64>) -> Contact {
         self.probe.compute(&self.skin, pose, &self.handle)
@@ -371,15 +385,23 @@ impl World {
 
     /// Back to the initial joints (the clock and sequence numbers go on).
     pub fn reset(&mut self) {
-        self.arm.set_joints(Joints::from(self.cfg.arm.initial_joints));
+        self.arm
+            .set_joints(Joints::from(self.cfg.arm.initial_joints));
         self.executed = Twist::zeros();
         self.contact = self.force_at(&self.arm.pose());
     }
 }
 
 /// A pose from wire fields, checked: finite, and `rotation` (row-major) orthonormal with det 1.
-pub fn pose_from_wire(position: &[f64; 3], rotation: &[f64; 9]) -> Result<Isometry3<f64>, SimError> {
-    if !position.iter().chain(rotation.iter()).all(|v| v.is_finite()) {
+pub fn pose_from_wire(
+    position: &[f64; 3],
+    rotation: &[f64; 9],
+) -> Result<Isometry3<f64>, SimError> {
+    if !position
+        .iter()
+        .chain(rotation.iter())
+        .all(|v| v.is_finite())
+    {
         return Err(SimError::BadPose {
             what: "the requested pose",
             why: "NaN or infinite entries".into(),
@@ -394,7 +416,10 @@ pub fn pose_from_wire(position: &[f64; 3], rotation: &[f64; 9]) -> Result<Isomet
         });
     }
     let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
-    Ok(Isometry3::from_parts(Translation3::from(Vector3::from(*position)), r))
+    Ok(Isometry3::from_parts(
+        Translation3::from(Vector3::from(*position)),
+        r,
+    ))
 }
 
 #[cfg(test)]
@@ -417,7 +442,10 @@ mod tests {
             for (v, force) in [(0.0, 1.0), (0.3, 2.5)] {
                 w.place_contact(u, v, force).expect("place");
                 let (_, truth) = w.sample(0);
-                assert!((truth.normal_force - force).abs() < 0.02 * force, "{g:?}: {truth:?}");
+                assert!(
+                    (truth.normal_force - force).abs() < 0.02 * force,
+                    "{g:?}: {truth:?}"
+                );
                 let want = w.skin().location(u, v).expect("location").point;
                 if g != SkinGeometry::Pad {
                     let got = Vector3::from(truth.contact_point);
@@ -430,15 +458,26 @@ mod tests {
     #[test]
     fn nonsense_requests_are_refused() {
         let mut w = world(SkinGeometry::Biotac);
-        assert!(matches!(w.place_contact(-0.006, 0.0, -1.0), Err(SimError::Force { .. })));
-        assert!(matches!(w.place_contact(-0.006, 0.0, 1e4), Err(SimError::Force { .. })));
-        assert!(matches!(w.place_contact(1.0, 0.0, 1.0), Err(SimError::Location(_))));
+        assert!(matches!(
+            w.place_contact(-0.006, 0.0, -1.0),
+            Err(SimError::Force { .. })
+        ));
+        assert!(matches!(
+            w.place_contact(-0.006, 0.0, 1e4),
+            Err(SimError::Force { .. })
+        ));
+        assert!(matches!(
+            w.place_contact(1.0, 0.0, 1.0),
+            Err(SimError::Location(_))
+        ));
         let inside = w.pose_for(-0.006, 0.0, 0.004, 0.0).expect("pose");
         let e = w.place_pose(&inside).unwrap_err();
         assert!(e.to_string().contains("inside the finger"), "{e}");
         let far = Isometry3::translation(3.0, 0.0, 0.5);
         assert!(matches!(w.place_pose(&far), Err(SimError::Unreachable(_))));
-        assert!(pose_from_wire(&[0.0, 0.0, f64::NAN], &[1., 0., 0., 0., 1., 0., 0., 0., 1.]).is_err());
+        assert!(
+            pose_from_wire(&[0.0, 0.0, f64::NAN], &[1., 0., 0., 0., 1., 0., 0., 0., 1.]).is_err()
+        );
         assert!(pose_from_wire(&[0.0; 3], &[2., 0., 0., 0., 1., 0., 0., 0., 1.]).is_err());
         // A handle configured through the finger at its initial pose is refused at start.
         let mut cfg = SimConfig::default();

@@ -17,6 +17,7 @@
 
 use iceoryx2::prelude::*;
 
+pub mod clock;
 mod names;
 mod text;
 

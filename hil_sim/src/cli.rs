@@ -1,0 +1,406 @@
+//! The `tactile-sim` command line; `main` only calls [`run`].
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use iceoryx2::prelude::*;
+use tactile_config::{SimConfig, SimMode, SkinGeometry};
+use tactile_ipc::{
+    ControlStatus, ServiceNames, SimControlKind, SimControlRequest, SimControlResponse,
+};
+use tactile_recording::{DemoSegment, Header, Motion as RecMotion, Record, Writer};
+
+use crate::demo::{self, Event, Motion, N_DEMOS};
+use crate::serve::{self, Limits};
+use crate::world::World;
+
+/// Hardware-in-the-loop simulator: a BioTac (or a dome or pad skin) on a Barrett WAM touching a
+/// drawer handle, serving the same iceoryx2 services a real driver would.
+#[derive(Debug, Parser)]
+#[command(name = "tactile-sim", version, about)]
+pub struct Cli {
+    /// Configuration file (else $TACTILE_SIM_CONFIG, else /etc/tactile/sim.toml, else defaults).
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    /// Skin geometry (overrides skin.geometry).
+    #[arg(long, global = true)]
+    geometry: Option<Geometry>,
+    /// Seed of every random choice (overrides sim.seed).
+    #[arg(long, global = true)]
+    seed: Option<u64>,
+    /// Service name prefix (overrides ipc.prefix).
+    #[arg(long, global = true)]
+    prefix: Option<String>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Geometry {
+    Biotac,
+    Dome,
+    Pad,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Mode {
+    Realtime,
+    Lockstep,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Write the demonstration set to an MCAP recording, faster than real time.
+    Demos {
+        /// Output file (.mcap).
+        #[arg(long)]
+        out: PathBuf,
+        /// Contact time per demonstration relative to the paper's (1 = about 55,000 in-contact
+        /// samples over the set).
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        /// Only these demonstrations (indices 0..49, comma separated); default all.
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<u32>,
+    },
+    /// Serve the simulator live over iceoryx2 until Ctrl-C (or a limit).
+    Run {
+        /// Clock (overrides sim.mode).
+        #[arg(long)]
+        mode: Option<Mode>,
+        /// Stop after this much simulated time (s).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Stop after this many tactile samples.
+        #[arg(long)]
+        samples: Option<u64>,
+    },
+    /// Send one request to a running simulator's control service and print the answer.
+    Ctl {
+        #[command(subcommand)]
+        request: CtlRequest,
+        /// Give up after this many milliseconds without an answer.
+        #[arg(long, default_value_t = 2000)]
+        timeout_ms: u64,
+    },
+    /// Print the effective configuration (every key, defaults included).
+    Config,
+}
+
+#[derive(Debug, Subcommand)]
+enum CtlRequest {
+    /// Status and ground truth.
+    Status,
+    /// Back to the initial joints.
+    Reset,
+    /// Put skin location (u, v) on the handle with a force (N).
+    PlaceContact {
+        /// Skin coordinate u (see hil_sim/README.md).
+        #[arg(allow_hyphen_values = true)]
+        u: f64,
+        /// Skin coordinate v.
+        #[arg(allow_hyphen_values = true)]
+        v: f64,
+        /// Normal force (N).
+        force: f64,
+    },
+    /// Move the finger to a position (m, base frame) with the rotation "identity" (finger along
+    /// base x, pad down).
+    PlacePose {
+        /// x (m).
+        #[arg(allow_hyphen_values = true)]
+        x: f64,
+        /// y (m).
+        #[arg(allow_hyphen_values = true)]
+        y: f64,
+        /// z (m).
+        #[arg(allow_hyphen_values = true)]
+        z: f64,
+    },
+    /// Run demonstration N of the set.
+    Demo {
+        /// Index, 0..49.
+        index: u32,
+    },
+    /// Stop a running demonstration.
+    StopDemo,
+}
+
+/// Parse the command line and run it.
+pub fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    init_logging();
+    let cfg = effective_config(&cli)?;
+    match &cli.command {
+        Command::Config => {
+            print!("{}", tactile_config::to_toml(&cfg));
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Demos { out, scale, only } => demos(&cfg, out, *scale, only),
+        Command::Run {
+            mode,
+            seconds,
+            samples,
+        } => {
+            let mut cfg = cfg.clone();
+            if let Some(m) = mode {
+                cfg.sim.mode = match m {
+                    Mode::Realtime => SimMode::Realtime,
+                    Mode::Lockstep => SimMode::Lockstep,
+                };
+            }
+            let stop = Arc::new(AtomicBool::new(false));
+            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                signal_hook::flag::register(sig, Arc::clone(&stop))
+                    .context("installing signal handlers")?;
+            }
+            let report = serve::run(
+                &cfg,
+                &stop,
+                Limits {
+                    max_samples: *samples,
+                    max_seconds: *seconds,
+                },
+            )?;
+            println!(
+                "tactile-sim: {} samples, {} ticks, {} commands ({} refused), {} watchdog trips, \
+                 {} lockstep timeouts, {} overruns, tactile jitter p50 {} us p99 {} us max {} us, \
+                 {} control requests",
+                report.samples,
+                report.ticks,
+                report.commands,
+                report.refused_commands,
+                report.watchdog_trips,
+                report.lockstep_timeouts,
+                report.overruns,
+                report.jitter_ns[0] / 1000,
+                report.jitter_ns[1] / 1000,
+                report.jitter_ns[2] / 1000,
+                report.control_requests
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Ctl {
+            request,
+            timeout_ms,
+        } => ctl(&cfg, request, Duration::from_millis(*timeout_ms)),
+    }
+}
+
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("TACTILE_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// The configuration file with the command line's overrides, validated again as a whole.
+fn effective_config(cli: &Cli) -> anyhow::Result<SimConfig> {
+    let (mut cfg, _source) = tactile_config::resolve::<SimConfig>(cli.config.as_deref())?;
+    if let Some(g) = cli.geometry {
+        cfg.skin.geometry = match g {
+            Geometry::Biotac => SkinGeometry::Biotac,
+            Geometry::Dome => SkinGeometry::Dome,
+            Geometry::Pad => SkinGeometry::Pad,
+        };
+    }
+    if let Some(s) = cli.seed {
+        cfg.sim.seed = s;
+    }
+    if let Some(p) = &cli.prefix {
+        cfg.ipc.prefix = p.clone();
+    }
+    Ok(tactile_config::parse(
+        &tactile_config::to_toml(&cfg),
+        "<configuration with command-line overrides>",
+    )?)
+}
+
+fn demos(
+    cfg: &SimConfig,
+    out: &std::path::Path,
+    scale: f64,
+    only: &[u32],
+) -> anyhow::Result<ExitCode> {
+    if !(scale.is_finite() && scale > 0.0 && scale <= 10.0) {
+        bail!("--scale {scale} is out of range; allowed 0 < scale <= 10 (1 = paper scale)");
+    }
+    if let Some(bad) = only.iter().find(|i| **i >= N_DEMOS) {
+        bail!(
+            "--only {bad}: there is no such demonstration; the set has {N_DEMOS}, numbered from 0"
+        );
+    }
+    let indices: Vec<u32> = if only.is_empty() {
+        (0..N_DEMOS).collect()
+    } else {
+        only.to_vec()
+    };
+    let mut world = World::new(cfg)?;
+    // Start above the first demonstration's area, like a person who has just grabbed the arm.
+    let header = Header {
+        producer: format!("tactile-sim demos {}", env!("CARGO_PKG_VERSION")),
+        seed: Some(cfg.sim.seed),
+        config_toml: tactile_config::to_toml(cfg),
+        extra: [
+            ("scale".to_owned(), format!("{scale}")),
+            ("geometry".to_owned(), world.skin().name().to_owned()),
+            ("demos".to_owned(), format!("{indices:?}")),
+        ]
+        .into_iter()
+        .collect(),
+    };
+    let mut writer = Writer::create(out, &header)
+        .with_context(|| format!("creating the recording {}", out.display()))?;
+    let started = Instant::now();
+    let stats = demo::run(
+        &mut world,
+        indices.iter().copied(),
+        scale,
+        cfg.sim.seed,
+        |e| match e {
+            Event::Sample(s, t) => {
+                writer.write(&Record::Tactile(s))?;
+                writer.write(&Record::Truth(t))
+            }
+            Event::Robot(r) => writer.write(&Record::Robot(r)),
+            Event::Segment(seg) => writer.write(&Record::Segment(DemoSegment {
+                demo: seg.id.index,
+                motion: match seg.id.motion {
+                    Motion::Rotation => RecMotion::Rotation,
+                    Motion::Translation => RecMotion::Translation,
+                },
+                sub_part: seg.id.sub_part,
+                repetition: seg.id.repetition,
+                start_ns: seg.start_ns,
+                end_ns: seg.end_ns,
+                contact_samples: seg.contact_samples,
+            })),
+        },
+    )?;
+    writer
+        .finish()
+        .with_context(|| format!("finishing the recording {}", out.display()))?;
+    let wall = started.elapsed().as_secs_f64();
+    let size = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
+    println!(
+        "tactile-sim demos: {} demonstrations, {} tactile samples ({} in contact), {} robot states, \
+         {:.1} s simulated in {:.2} s ({:.0}x real time); tracking error max {:.2} mm / {:.3} rad; \
+         {} ({:.1} MB)",
+        stats.demos,
+        stats.tactile_samples,
+        stats.contact_samples,
+        stats.robot_states,
+        stats.sim_seconds,
+        wall,
+        stats.sim_seconds / wall.max(1e-9),
+        stats.max_position_error * 1e3,
+        stats.max_rotation_error,
+        out.display(),
+        size as f64 / 1e6
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn ctl(cfg: &SimConfig, request: &CtlRequest, timeout: Duration) -> anyhow::Result<ExitCode> {
+    let names = ServiceNames::new(&cfg.ipc.prefix)?;
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+    let name = ServiceName::new(&names.sim_control()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let service = node
+        .service_builder(&name)
+        .request_response::<SimControlRequest, SimControlResponse>()
+        .open()
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "no simulator is serving {} ({e:?}); start one with `tactile-sim run` (same --prefix)",
+                names.sim_control()
+            )
+        })?;
+    let client = service
+        .client_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("control client: {e:?}"))?;
+    let mut req = SimControlRequest::new(1, SimControlKind::Status);
+    match request {
+        CtlRequest::Status => {}
+        CtlRequest::Reset => req.kind = SimControlKind::Reset as u32,
+        CtlRequest::PlaceContact { u, v, force } => {
+            req.kind = SimControlKind::PlaceContact as u32;
+            req.skin_location = [*u, *v];
+            req.force = *force;
+        }
+        CtlRequest::PlacePose { x, y, z } => {
+            req.kind = SimControlKind::PlacePose as u32;
+            req.position = [*x, *y, *z];
+        }
+        CtlRequest::Demo { index } => {
+            req.kind = SimControlKind::RunDemo as u32;
+            req.demo = *index;
+        }
+        CtlRequest::StopDemo => req.kind = SimControlKind::StopDemo as u32,
+    }
+    let pending = client
+        .send_copy(req)
+        .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
+    let deadline = Instant::now() + timeout;
+    let resp = loop {
+        if let Some(r) = pending
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving the answer: {e:?}"))?
+        {
+            break *r;
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "no answer from the simulator within {timeout:?}; is it running with this prefix?"
+            );
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let status = ControlStatus::from_u32(resp.status);
+    let t = &resp.truth;
+    println!(
+        "{}: {}\n  sim time {:.3} s, samples {}, contact {} (regions {}), force {:.3} N, point \
+         [{:.4}, {:.4}, {:.4}] m, finger at [{:.4}, {:.4}, {:.4}] m\n  watchdog trips {}, limit \
+         hits {}, jitter p50/p99/max {}/{}/{} us, overruns {}, demo running {}, lockstep {}",
+        match status {
+            Some(ControlStatus::Ok) => "ok",
+            Some(ControlStatus::Refused) => "refused",
+            _ => "error",
+        },
+        resp.message.as_str().unwrap_or("<not UTF-8>"),
+        resp.sim_time_ns as f64 * 1e-9,
+        resp.tactile_samples,
+        t.in_contact,
+        t.contact_regions,
+        t.normal_force,
+        t.contact_point[0],
+        t.contact_point[1],
+        t.contact_point[2],
+        resp.robot.ee_position[0],
+        resp.robot.ee_position[1],
+        resp.robot.ee_position[2],
+        resp.watchdog_trips,
+        resp.limit_hits,
+        resp.jitter_ns[0] / 1000,
+        resp.jitter_ns[1] / 1000,
+        resp.jitter_ns[2] / 1000,
+        resp.overruns,
+        resp.demo_running,
+        resp.lockstep
+    );
+    Ok(if status == Some(ControlStatus::Ok) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
+}

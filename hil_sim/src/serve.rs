@@ -1,0 +1,555 @@
+//! `tactile-sim run`: the simulated hardware live over iceoryx2, as a real driver would serve it.
+//!
+//! Streams: tactile samples (with the event that wakes the daemon) at the tactile rate, robot
+//! state at the robot rate, ground truth with every sample; twist commands are taken from the
+//! twist service; the control service resets, places the finger, runs a demonstration and reports
+//! status. Two clocks:
+//!
+//! - **real time**: robot ticks on an absolute-deadline clock (`clock_nanosleep`, no drift); the
+//!   wake-up error of each tactile tick is the jitter, kept in an HDR histogram and reported in
+//!   every control response and at exit; a tick that starts more than one period late is an
+//!   overrun. Time stamps are `CLOCK_MONOTONIC`.
+//! - **lockstep**: after each sample the simulator waits for the command that answers it (its
+//!   `sample_seq`) or for the configured timeout, then advances one tactile period at once. Time
+//!   stamps are simulated time, so a run is a pure function of the commands it receives.
+//!
+//! The watchdog: a command older than `watchdog_periods` tactile periods (the daemon commands once
+//! per sample) is stale, and the arm gets zero velocity; each fall into staleness is a trip.
+//! Commands with a non-finite value, or faster than [`MAX_LINEAR_SPEED`] / [`MAX_ANGULAR_SPEED`],
+//! are refused and counted; the last good command stays in force until it goes stale.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use hdrhistogram::Histogram;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use tactile_config::{SimConfig, SimMode};
+use tactile_ipc::clock::{monotonic_ns, sleep_until_ns};
+use tactile_ipc::{
+    ControlStatus, FixedText, GroundTruth, RobotState, ServiceNames, SimControlKind,
+    SimControlRequest, SimControlResponse, TactileSample, TwistCommand,
+};
+
+use crate::arm::Twist;
+use crate::demo::{DemoId, Script};
+use crate::world::{SimError, World, pose_from_wire};
+
+/// Fastest linear speed a command may ask for (m/s); faster commands are refused.
+pub const MAX_LINEAR_SPEED: f64 = 0.5;
+/// Fastest angular speed a command may ask for (rad/s).
+pub const MAX_ANGULAR_SPEED: f64 = 3.0;
+
+/// When to stop.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Limits {
+    /// Stop after this many tactile samples.
+    pub max_samples: Option<u64>,
+    /// Stop after this much simulated time (s).
+    pub max_seconds: Option<f64>,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Report {
+    /// Robot ticks.
+    pub ticks: u64,
+    /// Tactile samples published.
+    pub samples: u64,
+    /// Commands applied.
+    pub commands: u64,
+    /// Commands refused (non-finite or too fast).
+    pub refused_commands: u64,
+    /// Falls into staleness of the command stream.
+    pub watchdog_trips: u64,
+    /// Real time: ticks that started more than a period late.
+    pub overruns: u64,
+    /// Lockstep: samples after which no answering command came within the timeout.
+    pub lockstep_timeouts: u64,
+    /// Tactile-period jitter p50, p99, max (ns), real time only.
+    pub jitter_ns: [u64; 3],
+    /// Control requests served.
+    pub control_requests: u64,
+}
+
+/// Why `run` could not start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// The world refused the configuration.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// iceoryx2 failed.
+    #[error("iceoryx2: {0}")]
+    Ipc(String),
+}
+
+fn ipc_err(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> ServeError + '_ {
+    move |e| ServeError::Ipc(format!("{what}: {e:?}"))
+}
+
+/// Remove what processes killed earlier left in shared memory (iceoryx2's dead-node API), so no
+/// restart needs a manual clean-up. Returns how many dead nodes were cleaned.
+pub fn clean_dead_nodes() -> usize {
+    let mut cleaned = 0;
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            cleaned += 1;
+        }
+        CallbackProgression::Continue
+    });
+    cleaned
+}
+
+type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
+type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+
+struct Ports {
+    _node: Node<ipc::Service>,
+    tactile: Pub<TactileSample>,
+    tactile_wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    robot: Pub<RobotState>,
+    truth: Pub<GroundTruth>,
+    twist: Sub<TwistCommand>,
+    twist_wake: iceoryx2::port::listener::Listener<ipc::Service>,
+    control:
+        iceoryx2::port::server::Server<ipc::Service, SimControlRequest, (), SimControlResponse, ()>,
+}
+
+impl Ports {
+    fn open(names: &ServiceNames) -> Result<Self, ServeError> {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| ipc_err("node")(&e))?;
+        let e = |w: &'static str| {
+            move |err: tactile_ipc::IpcError| ServeError::Ipc(format!("{w}: {err}"))
+        };
+        let tactile = tactile_ipc::pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)
+            .map_err(e("tactile service"))?
+            .publisher_builder()
+            .create()
+            .map_err(|x| ipc_err("tactile publisher")(&x))?;
+        let tactile_wake = tactile_ipc::event(&node, &names.tactile_sample())
+            .map_err(e("tactile event"))?
+            .notifier_builder()
+            .create()
+            .map_err(|x| ipc_err("tactile notifier")(&x))?;
+        let robot = tactile_ipc::pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)
+            .map_err(e("robot state service"))?
+            .publisher_builder()
+            .create()
+            .map_err(|x| ipc_err("robot publisher")(&x))?;
+        let truth = tactile_ipc::pubsub::<GroundTruth>(&node, &names.ground_truth(), 64, 2)
+            .map_err(e("ground truth service"))?
+            .publisher_builder()
+            .create()
+            .map_err(|x| ipc_err("ground truth publisher")(&x))?;
+        let twist = tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
+            .map_err(e("twist service"))?
+            .subscriber_builder()
+            .create()
+            .map_err(|x| ipc_err("twist subscriber")(&x))?;
+        let twist_wake = tactile_ipc::event(&node, &names.twist_command())
+            .map_err(e("twist event"))?
+            .listener_builder()
+            .create()
+            .map_err(|x| ipc_err("twist listener")(&x))?;
+        let control_name =
+            ServiceName::new(&names.sim_control()).map_err(|x| ipc_err("control name")(&x))?;
+        let control = node
+            .service_builder(&control_name)
+            .request_response::<SimControlRequest, SimControlResponse>()
+            .open_or_create()
+            .map_err(|x| ipc_err("control service")(&x))?
+            .server_builder()
+            .create()
+            .map_err(|x| ipc_err("control server")(&x))?;
+        Ok(Self {
+            _node: node,
+            tactile,
+            tactile_wake,
+            robot,
+            truth,
+            twist,
+            twist_wake,
+            control,
+        })
+    }
+}
+
+/// The simulator's live state around the world.
+struct Live {
+    world: World,
+    lockstep: bool,
+    seed: u64,
+    cmd: Twist,
+    /// Time of the last good command (ns, on the run's clock); `None`: never.
+    cmd_time: Option<u64>,
+    stale: bool,
+    stale_after_ns: u64,
+    last_sample_seq: Option<u64>,
+    demo: Option<(Script, f64)>,
+    jitter: Histogram<u64>,
+    report: Report,
+}
+
+impl Live {
+    fn status(&self, resp: &mut SimControlResponse, now: u64) {
+        let (p50, p99, max) = if self.jitter.is_empty() {
+            (0, 0, 0)
+        } else {
+            (
+                self.jitter.value_at_quantile(0.5),
+                self.jitter.value_at_quantile(0.99),
+                self.jitter.max(),
+            )
+        };
+        resp.truth = self
+            .world
+            .truth(self.world.tactile_samples().saturating_sub(1), now);
+        resp.robot = self.world.peek_robot_state(now);
+        resp.sim_time_ns = self.world.time_ns();
+        resp.tactile_samples = self.world.tactile_samples();
+        resp.watchdog_trips = self.report.watchdog_trips;
+        resp.limit_hits = self.world.arm().limit_hits;
+        resp.jitter_ns = [p50, p99, max];
+        resp.overruns = self.report.overruns;
+        resp.demo_running = u32::from(self.demo.is_some());
+        resp.lockstep = u32::from(self.lockstep);
+    }
+
+    fn handle(&mut self, req: &SimControlRequest, now: u64) -> SimControlResponse {
+        self.report.control_requests += 1;
+        let mut resp = SimControlResponse {
+            request_id: req.request_id,
+            kind: req.kind,
+            status: ControlStatus::Ok as u32,
+            message: FixedText::empty(),
+            truth: self.world.truth(0, now),
+            robot: RobotState {
+                seq: 0,
+                timestamp_ns: now,
+                joint_positions: [0.0; 7],
+                ee_position: [0.0; 3],
+                ee_rotation: [0.0; 9],
+                joint_velocities: [0.0; 7],
+                ee_twist: [0.0; 6],
+            },
+            sim_time_ns: 0,
+            tactile_samples: 0,
+            watchdog_trips: 0,
+            limit_hits: 0,
+            jitter_ns: [0; 3],
+            overruns: 0,
+            demo_running: 0,
+            lockstep: 0,
+        };
+        let outcome: Result<String, (ControlStatus, String)> = match SimControlKind::from_u32(
+            req.kind,
+        ) {
+            None => Err((
+                ControlStatus::Refused,
+                format!(
+                    "unknown request kind {}; see ipc/README.md for SimControlKind",
+                    req.kind
+                ),
+            )),
+            Some(SimControlKind::Reset) => {
+                self.demo = None;
+                self.world.reset();
+                self.forget_command();
+                Ok("reset to the initial joints".into())
+            }
+            Some(SimControlKind::PlacePose) => pose_from_wire(&req.position, &req.rotation)
+                .and_then(|goal| self.world.place_pose(&goal))
+                .map(|()| {
+                    self.demo = None;
+                    self.forget_command();
+                    "finger placed at the pose".into()
+                })
+                .map_err(|e| (ControlStatus::Refused, e.to_string())),
+            Some(SimControlKind::PlaceContact) => {
+                let [u, v] = req.skin_location;
+                self.world
+                    .place_contact(u, v, req.force)
+                    .map(|()| {
+                        self.demo = None;
+                        self.forget_command();
+                        format!(
+                            "finger in contact at (u, v) = ({u}, {v}) with {} N",
+                            req.force
+                        )
+                    })
+                    .map_err(|e| (ControlStatus::Refused, e.to_string()))
+            }
+            Some(SimControlKind::RunDemo) => match DemoId::nth(req.demo) {
+                None => Err((
+                    ControlStatus::Refused,
+                    format!(
+                        "there is no demonstration {}; the set has 49, numbered from 0",
+                        req.demo
+                    ),
+                )),
+                Some(id) => match Script::new(&mut self.world, id, 1.0, self.seed) {
+                    Ok(script) => {
+                        let d = script.duration();
+                        self.demo = Some((script, 0.0));
+                        Ok(format!(
+                            "demonstration {} ({} sub-part {} repetition {}) running for {d:.1} s; \
+                             twist commands are ignored until it ends",
+                            id.index,
+                            id.motion.as_str(),
+                            id.sub_part,
+                            id.repetition
+                        ))
+                    }
+                    Err(e) => Err((ControlStatus::Error, e.to_string())),
+                },
+            },
+            Some(SimControlKind::StopDemo) => {
+                let was = self.demo.take().is_some();
+                Ok(if was {
+                    "demonstration stopped"
+                } else {
+                    "no demonstration was running"
+                }
+                .into())
+            }
+            Some(SimControlKind::Status) => Ok("status".into()),
+        };
+        match outcome {
+            Ok(msg) => resp.message = FixedText::truncated(&msg),
+            Err((status, msg)) => {
+                resp.status = status as u32;
+                resp.message = FixedText::truncated(&msg);
+            }
+        }
+        self.status(&mut resp, now);
+        resp
+    }
+
+    fn forget_command(&mut self) {
+        self.cmd = Twist::zeros();
+        self.cmd_time = None;
+        self.stale = true;
+    }
+
+    fn take_command(&mut self, c: &TwistCommand, now: u64) -> bool {
+        let t = Twist::from_column_slice(&c.twist);
+        let ok = t.iter().all(|v| v.is_finite())
+            && t.fixed_rows::<3>(0).norm() <= MAX_LINEAR_SPEED
+            && t.fixed_rows::<3>(3).norm() <= MAX_ANGULAR_SPEED;
+        if ok {
+            self.cmd = t;
+            self.cmd_time = Some(now);
+            self.stale = false;
+            self.report.commands += 1;
+        } else {
+            self.report.refused_commands += 1;
+        }
+        ok
+    }
+
+    /// The twist for this tick: the demonstrator's, or the fresh command, or zero.
+    fn twist_now(&mut self, now: u64) -> Twist {
+        let dt = self.world.robot_dt();
+        if let Some((script, t)) = &mut self.demo {
+            match script.twist(&self.world, *t, dt) {
+                Ok(Some(xi)) => {
+                    *t += dt;
+                    return xi;
+                }
+                Ok(None) | Err(_) => {
+                    self.demo = None;
+                    return Twist::zeros();
+                }
+            }
+        }
+        let fresh = self
+            .cmd_time
+            .is_some_and(|t| now.saturating_sub(t) <= self.stale_after_ns);
+        if fresh {
+            self.cmd
+        } else {
+            if !self.stale && self.cmd_time.is_some() {
+                self.report.watchdog_trips += 1;
+            }
+            self.stale = true;
+            Twist::zeros()
+        }
+    }
+}
+
+/// Serve the simulator until `stop` is set or a limit is reached.
+pub fn run(cfg: &SimConfig, stop: &Arc<AtomicBool>, limits: Limits) -> Result<Report, ServeError> {
+    let names = ServiceNames::new(&cfg.ipc.prefix).map_err(|e| ServeError::Ipc(e.to_string()))?;
+    let cleaned = clean_dead_nodes();
+    if cleaned > 0 {
+        tracing::info!(
+            cleaned,
+            "removed stale iceoryx2 resources of dead processes"
+        );
+    }
+    let world = World::new(cfg)?;
+    let ports = Ports::open(&names)?;
+    let tactile_period_ns = 1_000_000_000 / u64::from(cfg.sim.tactile_rate_hz);
+    let mut live = Live {
+        world,
+        lockstep: cfg.sim.mode == SimMode::Lockstep,
+        seed: cfg.sim.seed,
+        cmd: Twist::zeros(),
+        cmd_time: None,
+        stale: true,
+        stale_after_ns: tactile_period_ns * u64::from(cfg.sim.watchdog_periods),
+        last_sample_seq: None,
+        demo: None,
+        jitter: Histogram::new_with_bounds(1, 10_000_000_000, 3)
+            .map_err(|e| ServeError::Ipc(format!("histogram: {e}")))?,
+        report: Report::default(),
+    };
+    let start = monotonic_ns();
+    let timeout_ns = u64::from(cfg.sim.lockstep_timeout_ms) * 1_000_000;
+    tracing::info!(prefix = %cfg.ipc.prefix, mode = ?cfg.sim.mode, "tactile-sim serving");
+    while !stop.load(Ordering::Relaxed) {
+        let k = live.world.tick();
+        if let Some(n) = limits.max_samples
+            && live.world.tactile_samples() >= n
+            && live.world.is_sample_tick()
+        {
+            break;
+        }
+        if let Some(s) = limits.max_seconds
+            && live.world.time_ns() as f64 * 1e-9 >= s
+        {
+            break;
+        }
+        let now = if live.lockstep {
+            live.world.time_ns()
+        } else {
+            let deadline = start + live.world.time_of_tick(k);
+            sleep_until_ns(deadline);
+            let woke = monotonic_ns();
+            let late = woke.saturating_sub(deadline);
+            if live.world.is_sample_tick() {
+                let _ = live.jitter.record(late.max(1));
+            }
+            if late > 1_000_000_000 / u64::from(cfg.sim.robot_rate_hz) {
+                live.report.overruns += 1;
+            }
+            woke
+        };
+        // Commands and control requests that arrived since the last tick.
+        drain(&ports, &mut live, now)?;
+        if live.world.is_sample_tick() {
+            let (sample, truth) = live.world.sample(now);
+            live.last_sample_seq = Some(sample.seq);
+            ports
+                .tactile
+                .send_copy(sample)
+                .map_err(|e| ipc_err("send sample")(&e))?;
+            let _ = ports.tactile_wake.notify();
+            ports
+                .truth
+                .send_copy(truth)
+                .map_err(|e| ipc_err("send truth")(&e))?;
+            live.report.samples += 1;
+            if live.lockstep {
+                wait_for_answer(&ports, &mut live, sample.seq, now, timeout_ns, stop)?;
+            }
+        }
+        let xi = live.twist_now(now);
+        live.world.step(&xi);
+        let state = live.world.robot_state(if live.lockstep {
+            live.world.time_ns()
+        } else {
+            monotonic_ns()
+        });
+        ports
+            .robot
+            .send_copy(state)
+            .map_err(|e| ipc_err("send state")(&e))?;
+        live.report.ticks += 1;
+        if k.is_multiple_of(300) {
+            // Late subscribers (a daemon started after us) are connected here, off the hot path.
+            let _ = ports.tactile.update_connections();
+            let _ = ports.robot.update_connections();
+            let _ = ports.truth.update_connections();
+        }
+    }
+    if !live.jitter.is_empty() {
+        live.report.jitter_ns = [
+            live.jitter.value_at_quantile(0.5),
+            live.jitter.value_at_quantile(0.99),
+            live.jitter.max(),
+        ];
+    }
+    Ok(live.report)
+}
+
+fn drain(ports: &Ports, live: &mut Live, now: u64) -> Result<(), ServeError> {
+    while let Some(c) = ports
+        .twist
+        .receive()
+        .map_err(|e| ipc_err("receive twist")(&e))?
+    {
+        live.take_command(&c, now);
+    }
+    while let Some(active) = ports
+        .control
+        .receive()
+        .map_err(|e| ipc_err("receive control")(&e))?
+    {
+        let resp = live.handle(&active, now);
+        // A client that left before its answer is not our failure.
+        let _ = active.send_copy(resp);
+    }
+    Ok(())
+}
+
+/// Lockstep: wait until the command answering `seq` arrives, or the timeout (wall clock).
+fn wait_for_answer(
+    ports: &Ports,
+    live: &mut Live,
+    seq: u64,
+    now: u64,
+    timeout_ns: u64,
+    stop: &Arc<AtomicBool>,
+) -> Result<(), ServeError> {
+    let give_up = monotonic_ns() + timeout_ns;
+    loop {
+        while let Some(c) = ports
+            .twist
+            .receive()
+            .map_err(|e| ipc_err("receive twist")(&e))?
+        {
+            let answers = c.sample_seq == seq;
+            live.take_command(&c, now);
+            if answers {
+                return Ok(());
+            }
+        }
+        while let Some(active) = ports
+            .control
+            .receive()
+            .map_err(|e| ipc_err("receive control")(&e))?
+        {
+            let resp = live.handle(&active, now);
+            let _ = active.send_copy(resp);
+        }
+        // During a demonstration nobody commands: do not wait.
+        if live.demo.is_some() {
+            return Ok(());
+        }
+        let left = give_up.saturating_sub(monotonic_ns());
+        if left == 0 || stop.load(Ordering::Relaxed) {
+            live.report.lockstep_timeouts += 1;
+            return Ok(());
+        }
+        let _ = ports
+            .twist_wake
+            .timed_wait(|_| {}, Duration::from_nanos(left.min(1_000_000)));
+    }
+}

@@ -1,0 +1,319 @@
+//! `tactile-sim run` as a real process over real shared memory: lockstep determinism, the control
+//! service, the watchdog and the real-time jitter report. Each test has its own service prefix.
+
+use std::io::Write;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use tactile_ipc::*;
+
+fn prefix(test: &str) -> ServiceNames {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    ServiceNames::new(&format!("test-sim/{test}-{}-{nanos}", std::process::id())).expect("prefix")
+}
+
+fn node() -> Node<ipc::Service> {
+    NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .expect("node")
+}
+
+/// A config file for the simulator under `names`.
+fn config(dir: &tempfile::TempDir, names: &ServiceNames, extra: &str) -> std::path::PathBuf {
+    let path = dir.path().join("sim.toml");
+    let mut f = std::fs::File::create(&path).expect("config");
+    writeln!(
+        f,
+        "[ipc]\nprefix = \"{}\"\n[sim]\nlockstep_timeout_ms = 5000\n{extra}",
+        names.prefix()
+    )
+    .expect("write");
+    path
+}
+
+fn spawn(cfg: &std::path::Path, args: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_tactile-sim"))
+        .arg("--config")
+        .arg(cfg)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn tactile-sim")
+}
+
+fn finish(child: Child) -> String {
+    let out = child.wait_with_output().expect("wait");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "tactile-sim failed: {stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+/// Play the daemon in lockstep: answer each sample with a twist that depends on its sequence
+/// number, and collect what the simulator sent.
+fn lockstep_run(test: &str, samples: u64) -> (Vec<TactileSample>, Vec<RobotState>, String) {
+    let names = prefix(test);
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = config(&dir, &names, "mode = \"lockstep\"\nseed = 11");
+    let node = node();
+    let sample_sub = pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)
+        .expect("service")
+        .subscriber_builder()
+        .create()
+        .expect("sub");
+    let state_sub = pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)
+        .expect("service")
+        .subscriber_builder()
+        .create()
+        .expect("sub");
+    let twist_pub = pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
+        .expect("service")
+        .publisher_builder()
+        .create()
+        .expect("pub");
+    let n = samples.to_string();
+    let child = spawn(&cfg, &["run", "--samples", &n]);
+    let mut got = Vec::new();
+    let mut states = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut seq = 0u64;
+    while (got.len() as u64) < samples {
+        assert!(
+            Instant::now() < deadline,
+            "only {} samples arrived",
+            got.len()
+        );
+        while let Some(s) = state_sub.receive().expect("receive") {
+            states.push(*s);
+        }
+        let Some(s) = sample_sub.receive().expect("receive") else {
+            std::thread::sleep(Duration::from_micros(200));
+            continue;
+        };
+        let s = *s;
+        got.push(s);
+        // Down toward the handle slowly, then roll: a deterministic function of the sample.
+        let k = s.seq as f64;
+        let twist = [0.0, 0.0, -0.01, 0.2 * (k * 0.05).sin(), 0.0, 0.0];
+        twist_pub.update_connections().expect("connections");
+        twist_pub
+            .send_copy(TwistCommand {
+                seq,
+                timestamp_ns: s.timestamp_ns,
+                sample_seq: s.seq,
+                sample_timestamp_ns: s.timestamp_ns,
+                twist,
+                state: ServoStateCode::Servoing as u32,
+                _reserved: 0,
+            })
+            .expect("send");
+        seq += 1;
+    }
+    let out = finish(child);
+    while let Some(s) = state_sub.receive().expect("receive") {
+        states.push(*s);
+    }
+    (got, states, out)
+}
+
+#[test]
+fn lockstep_runs_are_deterministic() {
+    let (a, sa, out_a) = lockstep_run("lockstep-a", 200);
+    let (b, sb, out_b) = lockstep_run("lockstep-b", 200);
+    assert!(out_a.contains(" 0 lockstep timeouts"), "{out_a}");
+    assert!(out_b.contains(" 0 lockstep timeouts"), "{out_b}");
+    assert_eq!(a.len(), 200);
+    assert_eq!(a, b, "same seed and commands, different samples");
+    // Sample time stamps are simulated: exactly one tactile period apart.
+    for w in a.windows(2) {
+        assert_eq!(w[1].seq, w[0].seq + 1);
+        assert_eq!(w[1].timestamp_ns - w[0].timestamp_ns, 10_000_000);
+    }
+    let common = sa.len().min(sb.len());
+    assert!(common > 500, "{} robot states", common);
+    assert_eq!(&sa[..common], &sb[..common]);
+    // The commands moved the arm: it rolled and went down.
+    let first = sa.first().expect("state");
+    let last = &sa[common - 1];
+    assert!(
+        last.ee_position[2] < first.ee_position[2] - 0.01,
+        "{first:?} {last:?}"
+    );
+}
+
+fn request(
+    client: &iceoryx2::port::client::Client<
+        ipc::Service,
+        SimControlRequest,
+        (),
+        SimControlResponse,
+        (),
+    >,
+    req: SimControlRequest,
+) -> SimControlResponse {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        // A request sent before the simulator's server exists reaches no one: send again until
+        // an answer comes (every request of these tests may be repeated).
+        let pending = client.send_copy(req).expect("send");
+        let retry = Instant::now() + Duration::from_millis(300);
+        while Instant::now() < retry {
+            if let Some(r) = pending.receive().expect("receive") {
+                return *r;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        assert!(Instant::now() < deadline, "no answer");
+    }
+}
+
+fn control_client(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+) -> iceoryx2::port::client::Client<ipc::Service, SimControlRequest, (), SimControlResponse, ()> {
+    node.service_builder(&ServiceName::new(&names.sim_control()).expect("name"))
+        .request_response::<SimControlRequest, SimControlResponse>()
+        .open_or_create()
+        .expect("control service")
+        .client_builder()
+        .create()
+        .expect("client")
+}
+
+#[test]
+fn the_control_service_places_refuses_and_reports() {
+    let names = prefix("control");
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = config(&dir, &names, "");
+    let node = node();
+    let client = control_client(&node, &names);
+    let child = spawn(&cfg, &["run", "--seconds", "2.5"]);
+
+    let status = request(&client, SimControlRequest::new(1, SimControlKind::Status));
+    assert_eq!(status.status, ControlStatus::Ok as u32);
+    assert_eq!(status.lockstep, 0);
+
+    let mut place = SimControlRequest::new(2, SimControlKind::PlaceContact);
+    place.skin_location = [-0.006, 0.3];
+    place.force = 2.0;
+    let r = request(&client, place);
+    assert_eq!(
+        r.status,
+        ControlStatus::Ok as u32,
+        "{:?}",
+        r.message.as_str()
+    );
+    assert_eq!(r.truth.in_contact, 1);
+    assert!(
+        (r.truth.normal_force - 2.0).abs() < 0.05,
+        "{}",
+        r.truth.normal_force
+    );
+
+    for (kind, set, why) in [
+        (SimControlKind::PlaceContact, 0usize, "Force"),
+        (SimControlKind::PlacePose, 1, "unreachable"),
+        (SimControlKind::PlacePose, 2, "not a rotation"),
+        (SimControlKind::RunDemo, 3, "no demonstration"),
+    ] {
+        let mut req = SimControlRequest::new(3, kind);
+        match set {
+            0 => {
+                req.skin_location = [-0.006, 0.0];
+                req.force = -1.0;
+            }
+            1 => req.position = [3.0, 0.0, 0.5],
+            2 => {
+                req.position = [0.75, 0.0, 0.6];
+                req.rotation[0] = 2.0;
+            }
+            _ => req.demo = 99,
+        }
+        let r = request(&client, req);
+        assert_eq!(r.status, ControlStatus::Refused as u32, "{why}");
+        let msg = r.message.as_str().unwrap_or("");
+        assert!(
+            msg.to_lowercase().contains(&why.to_lowercase()),
+            "{why}: {msg}"
+        );
+    }
+    // Unknown kinds are refused too.
+    let mut odd = SimControlRequest::new(4, SimControlKind::Status);
+    odd.kind = 77;
+    assert_eq!(request(&client, odd).status, ControlStatus::Refused as u32);
+
+    // After a second of real time the jitter of the tactile clock is measured.
+    std::thread::sleep(Duration::from_millis(1200));
+    let r = request(&client, SimControlRequest::new(5, SimControlKind::Status));
+    assert!(r.tactile_samples > 50, "{}", r.tactile_samples);
+    assert!(
+        r.jitter_ns[2] > 0 && r.jitter_ns[0] <= r.jitter_ns[1] && r.jitter_ns[1] <= r.jitter_ns[2]
+    );
+    let out = finish(child);
+    assert!(out.contains("tactile jitter p50"), "{out}");
+}
+
+#[test]
+fn the_watchdog_stops_the_arm_when_commands_stop() {
+    let names = prefix("watchdog");
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = config(&dir, &names, "");
+    let node = node();
+    let twist_pub = pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
+        .expect("service")
+        .publisher_builder()
+        .create()
+        .expect("pub");
+    let state_sub = pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)
+        .expect("service")
+        .subscriber_builder()
+        .create()
+        .expect("sub");
+    let client = control_client(&node, &names);
+    let child = spawn(&cfg, &["run", "--seconds", "2.0"]);
+    let _ = request(&client, SimControlRequest::new(1, SimControlKind::Status));
+    // Command upward motion at 100 Hz for 0.3 s, then fall silent.
+    for seq in 0..30 {
+        twist_pub.update_connections().expect("connections");
+        twist_pub
+            .send_copy(TwistCommand {
+                seq,
+                timestamp_ns: clock::monotonic_ns(),
+                sample_seq: 0,
+                sample_timestamp_ns: 0,
+                twist: [0.0, 0.0, 0.02, 0.0, 0.0, 0.0],
+                state: ServoStateCode::Servoing as u32,
+                _reserved: 0,
+            })
+            .expect("send");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let r = request(&client, SimControlRequest::new(2, SimControlKind::Status));
+    assert!(r.watchdog_trips >= 1, "no watchdog trip");
+    // Once stale, the arm stands still.
+    let mut last = None;
+    while let Some(s) = state_sub.receive().expect("receive") {
+        last = Some(*s);
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let mut moved = 0.0_f64;
+    while let Some(s) = state_sub.receive().expect("receive") {
+        if let Some(l) = last {
+            moved = moved.max((s.ee_position[2] - l.ee_position[2]).abs());
+        }
+        assert!(s.ee_twist.iter().all(|v| *v == 0.0), "{:?}", s.ee_twist);
+    }
+    assert!(moved < 1e-9, "arm moved {moved} m after the watchdog");
+    let _ = finish(child);
+}

@@ -1,0 +1,208 @@
+//! MCAP recordings of the tactile servo's streams: the one file format that the simulator
+//! writes its demonstrations in, the trainer records live streams in and reads back, and the
+//! daemon's flight recorder will write.
+//!
+//! # Why this format
+//!
+//! - **MCAP** is an open, self-describing container for timestamped messages: Foxglove opens it
+//!   for plotting, Python's `mcap` package reads it, and `mcap` (the CLI) inspects, filters and
+//!   recovers it. No peer needs this crate.
+//! - **JSON messages with a JSON Schema per topic**: the message on `/robot/state` is the
+//!   [`tactile_ipc::RobotState`] with its fields by name, so a notebook reads a recording with
+//!   `json.loads` and no layout table. `f64` values are printed with the shortest representation
+//!   that parses back to the same bits, so a recording loses no precision (checked by the tests).
+//!   A number that is not finite (NaN, ±infinity) is `null`, read back as NaN.
+//! - **zstd chunks of about 256 KiB**: the JSON compresses about 2.4x, and a file cut short
+//!   (a killed process, a full disk) loses at most the chunk being written. [`Writer::flush`]
+//!   ends a chunk early, so a flight recorder can bound what a crash loses.
+//! - **Byte-for-byte deterministic**: the same writes give the same file, so a simulator run is
+//!   reproducible down to its recording and a test can compare hashes. (This is why the
+//!   container is written by this crate: the `mcap` crate's writer orders its summary by
+//!   `HashMap` iteration. The `mcap` crate reads this crate's files in the tests.)
+//!
+//! # Reading
+//!
+//! [`Recording::read`] returns every record in file order. A file that is truncated or has a
+//! damaged chunk is not an error: the records before the damage come back with
+//! [`Recording::damage`] saying at which byte and why the rest is unreadable. Topics this crate
+//! does not know are skipped, so a later version can add topics without breaking old readers. A
+//! message on a known topic that does not match the schema *is* an error, naming the topic, the
+//! message and the field.
+//!
+//! ```no_run
+//! use tactile_recording::{Header, Record, Recording, Writer};
+//! # fn sample() -> tactile_ipc::TactileSample { unimplemented!() }
+//! # fn main() -> Result<(), tactile_recording::RecordingError> {
+//! let path = std::path::Path::new("demos.mcap");
+//! let header = Header { producer: "tactile-sim demos 0.1.0".into(), ..Header::default() };
+//! let mut writer = Writer::create(path, &header)?;
+//! writer.write(&Record::Tactile(sample()))?;
+//! writer.finish()?;
+//!
+//! let recording = Recording::read(path)?;
+//! assert!(recording.damage.is_none());
+//! println!("{:?}", recording.counts());
+//! # Ok(()) }
+//! ```
+//!
+//! `README.md` beside this crate gives every topic's JSON fields with units, a Python example
+//! and the Foxglove steps.
+
+mod container;
+mod error;
+mod json;
+mod read;
+mod write;
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use tactile_ipc::{GroundTruth, RobotState, ServoStatus, TactileSample, TwistCommand};
+
+pub use error::RecordingError;
+pub use read::{Damage, Recording};
+pub use write::Writer;
+
+/// The topic names, one per [`Record`] variant.
+pub mod topics {
+    /// [`crate::Record::Tactile`]: [`tactile_ipc::TactileSample`].
+    pub const TACTILE_SAMPLE: &str = "/tactile/sample";
+    /// [`crate::Record::Robot`]: [`tactile_ipc::RobotState`].
+    pub const ROBOT_STATE: &str = "/robot/state";
+    /// [`crate::Record::Twist`]: [`tactile_ipc::TwistCommand`].
+    pub const ROBOT_TWIST: &str = "/robot/twist";
+    /// [`crate::Record::Truth`]: [`tactile_ipc::GroundTruth`].
+    pub const GROUND_TRUTH: &str = "/sim/ground_truth";
+    /// [`crate::Record::Status`]: [`tactile_ipc::ServoStatus`].
+    pub const SERVO_STATUS: &str = "/servo/status";
+    /// [`crate::Record::Segment`]: [`crate::DemoSegment`].
+    pub const DEMO_SEGMENT: &str = "/demo/segment";
+    /// All of them, in channel-id order (channel 1 first).
+    pub const ALL: [&str; 6] = [
+        TACTILE_SAMPLE,
+        ROBOT_STATE,
+        ROBOT_TWIST,
+        GROUND_TRUTH,
+        SERVO_STATUS,
+        DEMO_SEGMENT,
+    ];
+}
+
+/// The format this crate writes, stored under the key `format` of the `tactile` metadata record.
+/// It changes only when an old reader could not read the new files (a changed field); adding a
+/// topic does not change it, since readers skip unknown topics.
+pub const FORMAT: &str = "tactile-recording/1";
+
+/// One message on one topic.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Record {
+    /// A tactile sample, topic `/tactile/sample`.
+    Tactile(TactileSample),
+    /// A robot state, topic `/robot/state`.
+    Robot(RobotState),
+    /// A twist command, topic `/robot/twist`.
+    Twist(TwistCommand),
+    /// The simulator's ground truth, topic `/sim/ground_truth`.
+    Truth(GroundTruth),
+    /// The daemon's status, topic `/servo/status`.
+    Status(ServoStatus),
+    /// The end of one demonstration, topic `/demo/segment`.
+    Segment(DemoSegment),
+}
+
+impl Record {
+    /// The record's topic (one of [`topics::ALL`]).
+    pub fn topic(&self) -> &'static str {
+        self.kind().topic()
+    }
+
+    /// The record's MCAP log time (and publish time): its `timestamp_ns`, or for a
+    /// [`DemoSegment`] its `end_ns`.
+    pub fn log_time_ns(&self) -> u64 {
+        match self {
+            Record::Tactile(m) => m.timestamp_ns,
+            Record::Robot(m) => m.timestamp_ns,
+            Record::Twist(m) => m.timestamp_ns,
+            Record::Truth(m) => m.timestamp_ns,
+            Record::Status(m) => m.timestamp_ns,
+            Record::Segment(m) => m.end_ns,
+        }
+    }
+
+    /// The MCAP message's sequence field: the low 32 bits of the message's `seq`, or for a
+    /// [`DemoSegment`] its `demo` index. (The full `seq` is in the JSON.)
+    fn sequence(&self) -> u32 {
+        let seq = match self {
+            Record::Tactile(m) => m.seq,
+            Record::Robot(m) => m.seq,
+            Record::Twist(m) => m.seq,
+            Record::Truth(m) => m.seq,
+            Record::Status(m) => m.seq,
+            Record::Segment(m) => u64::from(m.demo),
+        };
+        // Truncation intended: MCAP's sequence is 32 bits.
+        seq as u32
+    }
+
+    fn kind(&self) -> json::Kind {
+        match self {
+            Record::Tactile(_) => json::Kind::Tactile,
+            Record::Robot(_) => json::Kind::Robot,
+            Record::Twist(_) => json::Kind::Twist,
+            Record::Truth(_) => json::Kind::Truth,
+            Record::Status(_) => json::Kind::Status,
+            Record::Segment(_) => json::Kind::Segment,
+        }
+    }
+}
+
+/// Kind of motion a demonstration teaches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Motion {
+    /// A rotation demonstration (JSON `"rotation"`).
+    Rotation,
+    /// A translation demonstration (JSON `"translation"`).
+    Translation,
+}
+
+/// One demonstration of the scripted demonstrator, written when it ends (its log time is
+/// `end_ns`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DemoSegment {
+    /// 0-based index of the demonstration over the whole set.
+    pub demo: u32,
+    /// Kind of motion.
+    pub motion: Motion,
+    /// Sub-part of the motion (0-based).
+    pub sub_part: u32,
+    /// Repetition of that sub-part (0-based).
+    pub repetition: u32,
+    /// Simulated time the demonstration starts, when the approach begins (ns).
+    pub start_ns: u64,
+    /// Simulated time it ends, after release (ns); also the record's log time.
+    pub end_ns: u64,
+    /// Tactile samples in contact during the demonstration.
+    pub contact_samples: u64,
+}
+
+/// What a recording is and how it was made, stored as the MCAP metadata record named `tactile`
+/// (keys `producer`, `seed` when set, `config_toml`, `format`, and the `extra` keys as they are).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Header {
+    /// Who wrote the file, with version, e.g. `tactile-sim demos 0.1.0`.
+    pub producer: String,
+    /// The random seed of the run, when there is one (stored in decimal).
+    pub seed: Option<u64>,
+    /// The producer's effective configuration, as TOML.
+    pub config_toml: String,
+    /// Anything else worth keeping; keys must not be `producer`, `seed`, `config_toml` or
+    /// `format`.
+    pub extra: BTreeMap<String, String>,
+}
+
+/// Metadata keys the header stores itself.
+pub(crate) const RESERVED_KEYS: [&str; 4] = ["producer", "seed", "config_toml", "format"];
+
+/// Name of the metadata record that holds the [`Header`].
+pub(crate) const METADATA_NAME: &str = "tactile";
