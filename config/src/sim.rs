@@ -43,7 +43,8 @@ pub struct SimSection {
     pub tactile_rate_hz: u32,
     /// Robot state and control rate (Hz).
     pub robot_rate_hz: u32,
-    /// No fresh command for this many control periods: zero velocity.
+    /// No fresh command for this many command periods (tactile periods: the daemon commands once
+    /// per sample): zero velocity.
     pub watchdog_periods: u32,
     /// Lockstep: advance anyway when no command answers the last sample within this (ms).
     pub lockstep_timeout_ms: u32,

@@ -151,14 +151,20 @@ impl ContactSolver {
         let points = skin.points();
         let mut deepest = 0.0_f64;
         let mut area = 0.0;
-        for (i, sp) in points.iter().enumerate() {
-            let d = r - dist_to_axis(&sp.position);
-            if d > 0.0 {
-                let f = STIFFNESS * d * sp.area;
-                self.slot[i] = self.active.len() as u32;
-                self.active.push((i as u32, f));
-                deepest = deepest.max(d);
-                area += sp.area;
+        for cl in skin.clusters() {
+            if dist_to_axis(&cl.center) > r + cl.radius {
+                continue;
+            }
+            for i in cl.start as usize..cl.end as usize {
+                let sp = &points[i];
+                let d = r - dist_to_axis(&sp.position);
+                if d > 0.0 {
+                    let f = STIFFNESS * d * sp.area;
+                    self.slot[i] = self.active.len() as u32;
+                    self.active.push((i as u32, f));
+                    deepest = deepest.max(d);
+                    area += sp.area;
+                }
             }
         }
         if self.active.is_empty() {

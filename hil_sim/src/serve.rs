@@ -26,7 +26,7 @@ use hdrhistogram::Histogram;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use tactile_config::{SimConfig, SimMode};
-use tactile_ipc::clock::{monotonic_ns, sleep_until_ns};
+use tactile_ipc::clock::{monotonic_ns, precise_timers, sleep_until_ns};
 use tactile_ipc::{
     ControlStatus, FixedText, GroundTruth, RobotState, ServiceNames, SimControlKind,
     SimControlRequest, SimControlResponse, TactileSample, TwistCommand,
@@ -410,6 +410,9 @@ pub fn run(cfg: &SimConfig, stop: &Arc<AtomicBool>, limits: Limits) -> Result<Re
             .map_err(|e| ServeError::Ipc(format!("histogram: {e}")))?,
         report: Report::default(),
     };
+    if !live.lockstep && !precise_timers() {
+        tracing::warn!("cannot reduce the timer slack (prctl); tactile jitter will be higher");
+    }
     let start = monotonic_ns();
     let timeout_ns = u64::from(cfg.sim.lockstep_timeout_ms) * 1_000_000;
     tracing::info!(prefix = %cfg.ipc.prefix, mode = ?cfg.sim.mode, "tactile-sim serving");

@@ -101,6 +101,23 @@ pub struct LocationError {
     pub geometry: &'static str,
 }
 
+/// A run of surface points close together, with a sphere holding them all: the contact
+/// computation skips whole clusters far from the handle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cluster {
+    /// First point index.
+    pub start: u32,
+    /// One past the last point index.
+    pub end: u32,
+    /// Centre of the bounding sphere.
+    pub center: Vector3<f64>,
+    /// Its radius.
+    pub radius: f64,
+}
+
+/// Edge of the cubes the points are grouped by into clusters (m).
+const CLUSTER_CELL: f64 = 0.003;
+
 /// A skin: surface points with their neighbours, sensing sites, and its shape.
 #[derive(Debug, Clone)]
 pub struct Skin {
@@ -110,6 +127,7 @@ pub struct Skin {
     adj_start: Vec<u32>,
     adj: Vec<u32>,
     sites: [Site; N_SITES],
+    clusters: Vec<Cluster>,
     bound_center: Vector3<f64>,
     bound_radius: f64,
 }
@@ -117,11 +135,38 @@ pub struct Skin {
 impl Skin {
     /// Build a skin of `geometry`.
     pub fn new(geometry: SkinGeometry) -> Self {
-        let (points, sites) = match geometry {
+        let (mut points, sites) = match geometry {
             SkinGeometry::Biotac => (biotac_points(), biotac_sites()),
             SkinGeometry::Dome => (dome_points(), dome_sites()),
             SkinGeometry::Pad => (pad_points(), pad_sites()),
         };
+        let cell = |p: &SurfacePoint| {
+            let c = p.position / CLUSTER_CELL;
+            (c.x.floor() as i64, c.y.floor() as i64, c.z.floor() as i64)
+        };
+        points.sort_by_key(cell);
+        let mut clusters = Vec::new();
+        let mut start = 0;
+        while start < points.len() {
+            let key = cell(&points[start]);
+            let mut end = start + 1;
+            while end < points.len() && cell(&points[end]) == key {
+                end += 1;
+            }
+            let run = &points[start..end];
+            let center = run.iter().map(|p| p.position).sum::<Vector3<f64>>() / run.len() as f64;
+            let radius = run
+                .iter()
+                .map(|p| (p.position - center).norm())
+                .fold(0.0, f64::max);
+            clusters.push(Cluster {
+                start: start as u32,
+                end: end as u32,
+                center,
+                radius,
+            });
+            start = end;
+        }
         let (adj_start, adj) = neighbours(&points, 1.8 * SPACING);
         let n = points.len() as f64;
         let bound_center = points.iter().map(|p| p.position).sum::<Vector3<f64>>() / n;
@@ -135,9 +180,15 @@ impl Skin {
             adj_start,
             adj,
             sites,
+            clusters,
             bound_center,
             bound_radius,
         }
+    }
+
+    /// The clusters of nearby points, covering every point once.
+    pub fn clusters(&self) -> &[Cluster] {
+        &self.clusters
     }
 
     /// The geometry.
@@ -631,6 +682,15 @@ mod tests {
             };
             let rel = (skin.area() - expected).abs() / expected;
             assert!(rel < 0.01, "{g:?}: area {} vs {expected}", skin.area());
+            // The clusters cover every point once and hold their points.
+            let mut covered = 0;
+            for c in skin.clusters() {
+                for p in &skin.points()[c.start as usize..c.end as usize] {
+                    assert!((p.position - c.center).norm() <= c.radius + 1e-12);
+                }
+                covered += (c.end - c.start) as usize;
+            }
+            assert_eq!(covered, skin.points().len());
             // Every point has neighbours, and projects onto itself.
             for (i, p) in skin.points().iter().enumerate() {
                 assert!(!skin.neighbours(i).is_empty(), "{g:?}: point {i} alone");

@@ -45,6 +45,13 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// Ask the kernel to wake this thread at its deadlines without the default 50 µs timer slack
+/// (Linux coalesces the wake-ups of normal threads by that much). Returns whether it took.
+pub fn precise_timers() -> bool {
+    // SAFETY: PR_SET_TIMERSLACK takes one integer argument and affects only the calling thread.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) == 0 }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -58,5 +65,6 @@ mod tests {
         assert!(b >= deadline, "woke before the deadline");
         // A deadline in the past returns at once (no assertion on how fast: only that it does).
         sleep_until_ns(a);
+        assert!(precise_timers());
     }
 }

@@ -21,6 +21,7 @@ const OURS: &[&str] = &[
     "tactile-core",
     "tactile-ipc",
     "tactile-config",
+    "tactile-recording",
     "tactile-hil-sim",
     "tactile-trainer",
     "tactile-daemon",
@@ -66,4 +67,33 @@ fn config_depends_on_core_only_among_ours() {
         !deps.iter().any(|d| d == "iceoryx2"),
         "tactile-config pulls in iceoryx2"
     );
+}
+
+#[test]
+fn recording_depends_on_ipc_only_among_ours() {
+    let deps = normal_dependencies("tactile-recording", None).expect("cargo tree");
+    assert!(deps.iter().any(|d| d == "tactile-ipc"), "{deps:?}");
+    for ours in OURS.iter().filter(|o| **o != "tactile-ipc") {
+        assert!(
+            !deps.iter().any(|d| d == ours),
+            "tactile-recording depends on {ours}"
+        );
+    }
+}
+
+#[test]
+fn process_crates_never_depend_on_each_other() {
+    const PROCESSES: &[&str] = &[
+        "tactile-hil-sim",
+        "tactile-trainer",
+        "tactile-daemon",
+        "tactile-client",
+    ];
+    let members = tactile_tests::workspace_members().expect("cargo metadata");
+    for p in PROCESSES.iter().filter(|p| members.iter().any(|m| m == *p)) {
+        let deps = normal_dependencies(p, None).expect("cargo tree");
+        for other in PROCESSES.iter().filter(|o| *o != p) {
+            assert!(!deps.iter().any(|d| d == other), "{p} depends on {other}");
+        }
+    }
 }
