@@ -155,8 +155,9 @@ impl ContactSolver {
             if dist_to_axis(&cl.center) > r + cl.radius {
                 continue;
             }
-            for i in cl.start as usize..cl.end as usize {
-                let sp = &points[i];
+            let first = cl.start as usize;
+            for (k, sp) in points[first..cl.end as usize].iter().enumerate() {
+                let i = first + k;
                 let d = r - dist_to_axis(&sp.position);
                 if d > 0.0 {
                     let f = STIFFNESS * d * sp.area;
