@@ -4,6 +4,9 @@
 //!
 //! `cargo bench -p tactile-hil-sim --bench sim`
 
+// criterion's macros generate undocumented public items.
+#![allow(missing_docs)]
+
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
