@@ -88,21 +88,6 @@ fn ipc_err(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> ServeError + '_ {
     move |e| ServeError::Ipc(format!("{what}: {e:?}"))
 }
 
-/// Remove what processes killed earlier left in shared memory (iceoryx2's dead-node API), so no
-/// restart needs a manual clean-up. Returns how many dead nodes were cleaned.
-pub fn clean_dead_nodes() -> usize {
-    let mut cleaned = 0;
-    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
-        if let NodeState::Dead(view) = state
-            && view.try_remove_stale_resources().is_ok()
-        {
-            cleaned += 1;
-        }
-        CallbackProgression::Continue
-    });
-    cleaned
-}
-
 type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
 type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
@@ -386,7 +371,7 @@ impl Live {
 /// Serve the simulator until `stop` is set or a limit is reached.
 pub fn run(cfg: &SimConfig, stop: &Arc<AtomicBool>, limits: Limits) -> Result<Report, ServeError> {
     let names = ServiceNames::new(&cfg.ipc.prefix).map_err(|e| ServeError::Ipc(e.to_string()))?;
-    let cleaned = clean_dead_nodes();
+    let cleaned = tactile_ipc::clean_dead_nodes();
     if cleaned > 0 {
         tracing::info!(
             cleaned,

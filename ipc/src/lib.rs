@@ -130,6 +130,57 @@ impl ServoStateCode {
     }
 }
 
+/// Why the daemon is in its state: the `reason` of [`ServoStatus`] (and of the daemon's logs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ServoReason {
+    /// Nothing to say.
+    None = 0,
+    /// No model loaded.
+    NoModel = 1,
+    /// Estimating offsets (at start-up or after `calibrate`).
+    Calibrating = 2,
+    /// No tactile sample within the deadline.
+    SampleDeadline = 3,
+    /// No robot state, or the latest is older than the deadline.
+    RobotStateStale = 4,
+    /// The robot state's `R_e` is not a rotation.
+    BadRotation = 5,
+    /// A sample, `R_e` or target was not finite.
+    NonFiniteInput = 6,
+    /// The inverse dynamics had no solution.
+    NoSolution = 7,
+    /// The configured inverse dynamics does not fit the model's dynamics.
+    MethodMismatch = 8,
+    /// Servoing is disabled.
+    Disabled = 9,
+    /// Enabled, but no target is set.
+    NoTarget = 10,
+    /// The sample was refused (out of range, repeated or out of order).
+    RejectedSample = 11,
+}
+
+impl ServoReason {
+    /// A short description, for logs and the client.
+    pub fn describe(code: u32) -> &'static str {
+        match code {
+            0 => "none",
+            1 => "no model loaded",
+            2 => "calibrating offsets",
+            3 => "tactile sample deadline missed",
+            4 => "robot state missing or stale",
+            5 => "R_e is not a rotation",
+            6 => "non-finite input",
+            7 => "inverse dynamics has no solution",
+            8 => "inverse dynamics does not fit the model",
+            9 => "disabled",
+            10 => "no target",
+            11 => "sample refused",
+            _ => "unknown",
+        }
+    }
+}
+
 /// The daemon's status, published after each command. Service: [`ServiceNames::servo_status`].
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -143,7 +194,7 @@ pub struct ServoStatus {
     pub sample_seq: u64,
     /// [`ServoStateCode`].
     pub state: u32,
-    /// Why the daemon is in this state: a daemon-defined code, 0 = none (see the daemon's docs).
+    /// Why the daemon is in this state: a [`ServoReason`] code, 0 = none.
     pub reason: u32,
     /// Latent state of this cycle.
     pub latent: [f64; 3],
@@ -537,6 +588,22 @@ pub fn event(
             name: name.to_owned(),
             reason: format!("{e:?}"),
         })
+}
+
+/// Remove what processes killed earlier left in shared memory (iceoryx2's dead-node API), so no
+/// restart needs a manual clean-up. Every long-running process calls it at start-up. Returns
+/// how many dead nodes were cleaned.
+pub fn clean_dead_nodes() -> usize {
+    let mut cleaned = 0;
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            cleaned += 1;
+        }
+        CallbackProgression::Continue
+    });
+    cleaned
 }
 
 /// Failure to open a service.

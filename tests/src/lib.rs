@@ -83,3 +83,49 @@ pub fn workspace_members() -> Result<Vec<String>, String> {
         })
         .unwrap_or_default())
 }
+
+/// The path of a workspace binary (`tactile-sim`, `tactiled`, `tactilectl`), built first if
+/// needed (once per test process), in the profile the tests run in.
+pub fn binary(name: &str) -> Result<PathBuf, String> {
+    static BUILT: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    let built = BUILT.get_or_init(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.current_dir(workspace_root())
+            .args(["build", "--offline", "--bins"]);
+        for p in ["tactile-hil-sim", "tactile-daemon", "tactile-client"] {
+            if workspace_members().is_ok_and(|m| m.iter().any(|x| x == p)) {
+                cmd.args(["-p", p]);
+            }
+        }
+        if !cfg!(debug_assertions) {
+            cmd.arg("--release");
+        }
+        let out = cmd
+            .output()
+            .map_err(|e| format!("cannot run cargo build: {e}"))?;
+        if out.status.success() {
+            Ok(())
+        } else {
+            Err(format!(
+                "cargo build failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            ))
+        }
+    });
+    built.clone()?;
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| workspace_root().join("target"));
+    let profile = if cfg!(debug_assertions) {
+        "debug"
+    } else {
+        "release"
+    };
+    let path = target.join(profile).join(name);
+    if path.is_file() {
+        Ok(path)
+    } else {
+        Err(format!("{} was not built", path.display()))
+    }
+}

@@ -1,0 +1,22 @@
+//! `tactilectl`, the command-line client of the tactile servo daemon `tactiled`.
+//!
+//! It talks to the daemon over the two services of the wire contract ([`tactile_ipc`]): the
+//! control service ([`tactile_ipc::ServiceNames::control`], one
+//! [`ControlRequest`](tactile_ipc::ControlRequest) answered by one
+//! [`ControlResponse`](tactile_ipc::ControlResponse)) and the status stream
+//! ([`tactile_ipc::ServiceNames::servo_status`], [`ServoStatus`](tactile_ipc::ServoStatus)).
+//!
+//! The pieces are separate so they can be tested without a daemon:
+//! - [`client`]: [`Client`] sends one request and waits for its answer; [`StatusReader`] reads
+//!   the status stream; [`ClientError`] says what went wrong and which exit code that is;
+//! - [`format`](mod@format): pure functions that turn a response or a status into text or JSON;
+//! - [`target`]: parsing and checking a target reading file;
+//! - [`cli`]: the command line; `main` only calls [`run`].
+
+pub mod cli;
+pub mod client;
+pub mod format;
+pub mod target;
+
+pub use cli::run;
+pub use client::{Client, ClientError, StatusReader};

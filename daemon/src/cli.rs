@@ -1,0 +1,244 @@
+//! The `tactiled` command line and start-up; `main` only calls [`run`].
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use anyhow::Context;
+use clap::Parser;
+use tactile_config::{DaemonConfig, LogLevel, Source};
+use tactile_core::inverse_dynamics::Method;
+use tactile_ipc::ServiceNames;
+
+use crate::control::{Control, ControlPorts, load_model_file};
+use crate::rt::{Rt, RtPorts, RtRings, RtSettings};
+use crate::shared::{COMMANDS, REPORTS};
+use crate::system;
+
+/// The real-time tactile servo daemon: reads tactile samples and robot state over iceoryx2,
+/// runs the learned servo at 100 Hz, publishes twist commands and status. Run it under systemd
+/// (daemon/tactiled.service) or in a terminal; stop it with SIGTERM or Ctrl-C, reload its
+/// configuration with SIGHUP. Drive it with `tactilectl`.
+#[derive(Debug, Parser)]
+#[command(name = "tactiled", version, about)]
+pub struct Cli {
+    /// Configuration file (else $TACTILE_DAEMON_CONFIG, else /etc/tactile/daemon.toml, else
+    /// defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Service name prefix (overrides ipc.prefix).
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Model file to load at start-up (overrides model.path).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Print the effective configuration (or the error) and exit.
+    #[arg(long)]
+    check_config: bool,
+}
+
+fn effective(cli: &Cli) -> anyhow::Result<(DaemonConfig, Option<PathBuf>)> {
+    let (mut cfg, source) = tactile_config::resolve::<DaemonConfig>(cli.config.as_deref())?;
+    if let Some(p) = &cli.prefix {
+        cfg.ipc.prefix = p.clone();
+    }
+    if let Some(m) = &cli.model {
+        cfg.model.path = Some(m.clone());
+    }
+    let cfg = tactile_config::parse(
+        &tactile_config::to_toml(&cfg),
+        "<configuration with command-line overrides>",
+    )?;
+    let path = match source {
+        Source::File { path, .. } => Some(path),
+        Source::Defaults => None,
+    };
+    Ok((cfg, path))
+}
+
+fn init_logging(level: LogLevel) {
+    use tracing_subscriber::prelude::*;
+    let name = match level {
+        LogLevel::Error => "error",
+        LogLevel::Warn => "warn",
+        LogLevel::Info => "info",
+        LogLevel::Debug => "debug",
+        LogLevel::Trace => "trace",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(name));
+    // Under systemd, stderr is connected to the journal (JOURNAL_STREAM): log to journald
+    // natively, with levels and fields; otherwise plain lines on stderr.
+    let journald = std::env::var_os("JOURNAL_STREAM")
+        .is_some()
+        .then(|| tracing_journald::layer().ok())
+        .flatten();
+    let registry = tracing_subscriber::registry().with(filter);
+    let _ = match journald {
+        Some(layer) => registry.with(layer).try_init(),
+        None => registry
+            .with(
+                tracing_subscriber::fmt::layer()
+                    .with_writer(std::io::stderr)
+                    .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr())),
+            )
+            .try_init(),
+    };
+}
+
+/// Parse the command line, start the two threads, run until SIGTERM.
+pub fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    let (cfg, config_path) = match effective(&cli) {
+        Ok(c) => c,
+        Err(e) if cli.check_config => {
+            eprintln!("tactiled: configuration refused: {e:#}");
+            return Ok(ExitCode::from(2));
+        }
+        Err(e) => return Err(e),
+    };
+    if cli.check_config {
+        print!("{}", tactile_config::to_toml(&cfg));
+        return Ok(ExitCode::SUCCESS);
+    }
+    init_logging(cfg.logging.level);
+    let names = ServiceNames::new(&cfg.ipc.prefix)?;
+    let cleaned = tactile_ipc::clean_dead_nodes();
+    if cleaned > 0 {
+        tracing::info!(
+            cleaned,
+            "removed stale iceoryx2 resources of dead processes"
+        );
+    }
+    let method = cfg.model.inverse_dynamics.map(Method::from);
+    let model = match &cfg.model.path {
+        Some(p) => {
+            let loaded = load_model_file(p, method).map_err(anyhow::Error::msg)?;
+            tracing::info!(path = %p.display(), "model loaded");
+            Some(loaded)
+        }
+        None => {
+            tracing::warn!(
+                "no model configured (model.path): the servo stays idle until `tactilectl model load` or `tactile-train publish`"
+            );
+            None
+        }
+    };
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let reload = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&reload))
+        .context("installing the SIGHUP handler")?;
+
+    let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(COMMANDS);
+    let (rep_tx, rep_rx) = rtrb::RingBuffer::new(REPORTS);
+    let (gar_tx, gar_rx) = rtrb::RingBuffer::new(8);
+    let progress = Arc::new(AtomicU64::new(0));
+    let period_ns = 1_000_000_000 / u64::from(tactile_ipc::TACTILE_RATE_HZ);
+    let settings = RtSettings {
+        period_ns,
+        deadline_ns: (cfg.realtime.deadline_periods * period_ns as f64) as u64,
+        wake_lead_ns: u64::from(cfg.realtime.wake_lead_us) * 1000,
+        status_every: u64::from(cfg.status.every_cycles),
+        max_rotation_error: cfg.servo.max_rotation_error,
+        calibration_samples: cfg.servo.calibration_samples,
+    };
+    let params = cfg.servo.params(period_ns as f64 * 1e-9, method);
+    let rt_model = model.as_ref().map(|l| (Box::new(l.model.clone()), l.hash));
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
+    let rt_cfg = cfg.realtime.clone();
+    let rt_names = names.clone();
+    let rt_stop = Arc::clone(&stop);
+    let rt_progress = Arc::clone(&progress);
+    let rt = std::thread::Builder::new()
+        .name("tactiled-rt".into())
+        .spawn(move || -> Result<(), String> {
+            let mut warnings = Vec::new();
+            if let Some(cpu) = rt_cfg.cpu
+                && let Err(e) = system::pin_to_cpu(cpu)
+            {
+                warnings.push(e);
+            }
+            if rt_cfg.sched_fifo
+                && let Err(e) = system::sched_fifo(rt_cfg.priority)
+            {
+                warnings.push(e);
+            }
+            let _ = tactile_ipc::clock::precise_timers();
+            let ports = match RtPorts::open(&rt_names) {
+                Ok(p) => p,
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e.to_string()));
+                    return Err(e.to_string());
+                }
+            };
+            if rt_cfg.lock_memory
+                && let Err(e) = system::lock_memory()
+            {
+                warnings.push(e);
+            }
+            let _ = ready_tx.send(if warnings.is_empty() {
+                Ok(())
+            } else {
+                Err(format!("warn:{}", warnings.join("; ")))
+            });
+            let rings = RtRings {
+                commands: cmd_rx,
+                reports: rep_tx,
+                garbage: gar_tx,
+            };
+            let mut rt = Rt::new(ports, settings, rings, rt_progress, params, rt_model);
+            rt.run(&rt_stop).map_err(|e| e.to_string())
+        })
+        .context("starting the real-time thread")?;
+    match ready_rx.recv() {
+        Ok(Ok(())) => {
+            tracing::info!("real-time loop running with SCHED_FIFO and locked memory as configured")
+        }
+        Ok(Err(w)) if w.starts_with("warn:") => {
+            tracing::warn!("real-time loop running without: {}", &w[5..]);
+        }
+        Ok(Err(e)) => anyhow::bail!("the real-time loop could not start: {e}"),
+        Err(_) => anyhow::bail!("the real-time loop stopped during start-up"),
+    }
+
+    let ports = ControlPorts::open(&names)?;
+    let mut control = Control::new(
+        cfg.clone(),
+        config_path,
+        ports,
+        cmd_tx,
+        rep_rx,
+        gar_rx,
+        model,
+        Arc::clone(&progress),
+    )?;
+    let _ = sd_notify::notify(
+        false,
+        &[
+            sd_notify::NotifyState::Ready,
+            sd_notify::NotifyState::Status("serving"),
+        ],
+    );
+    tracing::info!(prefix = %cfg.ipc.prefix, "tactiled ready");
+    let served = control.run(&stop, &reload);
+    stop.store(true, Ordering::Relaxed);
+    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping]);
+    let looped = rt
+        .join()
+        .map_err(|_| anyhow::anyhow!("the real-time thread panicked"))?;
+    served?;
+    looped.map_err(anyhow::Error::msg)?;
+    if let Some(rss) = system::rss_bytes() {
+        tracing::info!(
+            rss_mb = rss as f64 / 1e6,
+            "tactiled stopped (zero twist sent)"
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}

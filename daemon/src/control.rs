@@ -1,0 +1,638 @@
+//! The control thread: everything that may allocate, block or log, beside the real-time loop.
+//!
+//! It serves the control service (request-response), takes model updates, keeps the latest
+//! cycle report and the HDR histograms of compute time and latency, logs state changes, reloads
+//! the configuration on SIGHUP, pings the systemd watchdog while the loop turns, and frees the
+//! models the loop has replaced. Requests are validated here; what the loop must do is queued as
+//! a [`Cmd`], so a request never delays a cycle.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use hdrhistogram::Histogram;
+use iceoryx2::prelude::*;
+use rtrb::{Consumer, Producer};
+use sha2::{Digest, Sha256};
+use tactile_config::DaemonConfig;
+use tactile_core::inverse_dynamics::Method;
+use tactile_core::model::{Dynamics, DynamicsKind, Model};
+use tactile_core::{Latent, Reading};
+use tactile_ipc::{
+    ControlKind, ControlRequest, ControlResponse, ControlStatus, FixedText, MODEL_CAPACITY,
+    ModelUpdate, ServiceNames,
+};
+
+use crate::shared::{Cmd, CycleReport, Reason};
+
+type Server = iceoryx2::port::server::Server<ipc::Service, ControlRequest, (), ControlResponse, ()>;
+type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+
+/// The control thread's ports.
+pub struct ControlPorts {
+    _node: Node<ipc::Service>,
+    server: Server,
+    updates: Sub<ModelUpdate>,
+}
+
+impl ControlPorts {
+    /// Open the control and model-update services under `names`.
+    pub fn open(names: &ServiceNames) -> anyhow::Result<Self> {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+        let name = ServiceName::new(&names.control()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let server = node
+            .service_builder(&name)
+            .request_response::<ControlRequest, ControlResponse>()
+            .open_or_create()
+            .map_err(|e| anyhow::anyhow!("control service {}: {e:?}", names.control()))?
+            .server_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("control server: {e:?}"))?;
+        let updates = tactile_ipc::pubsub::<ModelUpdate>(&node, &names.model_update(), 2, 4)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("model update subscriber: {e:?}"))?;
+        Ok(Self {
+            _node: node,
+            server,
+            updates,
+        })
+    }
+}
+
+/// A model that passed every check, with its content hash.
+#[derive(Debug, Clone)]
+pub struct Loaded {
+    /// The model.
+    pub model: Model,
+    /// Its content hash.
+    pub hash: [u8; 32],
+}
+
+/// Parse and check a model file's bytes against what this daemon runs (`method` override).
+pub fn check_model(bytes: &[u8], method: Option<Method>) -> Result<Loaded, String> {
+    let model = Model::from_safetensors(bytes).map_err(|e| e.to_string())?;
+    model.validate().map_err(|e| e.to_string())?;
+    let method = method.unwrap_or(model.meta.inverse_dynamics);
+    let fits = matches!(
+        (method, model.dynamics.kind()),
+        (
+            Method::NeuralJacobian | Method::NegativeGradient,
+            DynamicsKind::NonLinear
+        ) | (Method::LocallyLinear, DynamicsKind::LocallyLinear)
+    );
+    if !fits {
+        return Err(format!(
+            "the model has {} dynamics, which the {} inverse dynamics cannot use (NJ and NG need \
+             NL, LL needs LL); train the other variant or change model.inverse_dynamics",
+            model.dynamics.kind().as_str(),
+            method.as_str()
+        ));
+    }
+    let hash = model.content_hash();
+    Ok(Loaded { model, hash })
+}
+
+/// Read and check a model file.
+pub fn load_model_file(path: &Path, method: Option<Method>) -> Result<Loaded, String> {
+    let bytes = std::fs::read(path)
+        .map_err(|e| format!("cannot read model file {}: {e}", path.display()))?;
+    check_model(&bytes, method).map_err(|e| format!("model file {}: {e}", path.display()))
+}
+
+fn hex(h: &[u8; 32]) -> String {
+    h.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The control thread's state.
+pub struct Control {
+    cfg: DaemonConfig,
+    config_path: Option<PathBuf>,
+    ports: ControlPorts,
+    commands: Producer<Cmd>,
+    reports: Consumer<CycleReport>,
+    garbage: Consumer<Box<Model>>,
+    model: Option<Loaded>,
+    /// The target, and the reading it came from (re-encoded when the model changes).
+    target: Option<(Latent, Option<Reading>)>,
+    last: Option<CycleReport>,
+    compute: Histogram<u64>,
+    latency: Histogram<u64>,
+    progress: Arc<AtomicU64>,
+    refused_updates: u64,
+}
+
+impl Control {
+    /// The control thread's state; `model` is what the loop starts with.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        cfg: DaemonConfig,
+        config_path: Option<PathBuf>,
+        ports: ControlPorts,
+        commands: Producer<Cmd>,
+        reports: Consumer<CycleReport>,
+        garbage: Consumer<Box<Model>>,
+        model: Option<Loaded>,
+        progress: Arc<AtomicU64>,
+    ) -> anyhow::Result<Self> {
+        let hist = || Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3);
+        Ok(Self {
+            cfg,
+            config_path,
+            ports,
+            commands,
+            reports,
+            garbage,
+            model,
+            target: None,
+            last: None,
+            compute: hist()?,
+            latency: hist()?,
+            progress,
+            refused_updates: 0,
+        })
+    }
+
+    fn method(&self) -> Option<Method> {
+        self.cfg.model.inverse_dynamics.map(Method::from)
+    }
+
+    /// Serve until `stop`; reload the configuration when `reload` is set.
+    pub fn run(&mut self, stop: &AtomicBool, reload: &AtomicBool) -> anyhow::Result<()> {
+        let mut watchdog_usec = 0u64;
+        let watchdog = sd_notify::watchdog_enabled(false, &mut watchdog_usec);
+        let ping_every = Duration::from_micros(watchdog_usec / 2);
+        let mut last_ping = Instant::now();
+        let mut last_progress = self.progress.load(Ordering::Relaxed);
+        let mut last_status_note = Instant::now();
+        while !stop.load(Ordering::Relaxed) {
+            self.drain_reports();
+            while let Ok(old) = self.garbage.pop() {
+                drop(old);
+            }
+            while let Some(active) = self
+                .ports
+                .server
+                .receive()
+                .map_err(|e| anyhow::anyhow!("control receive: {e:?}"))?
+            {
+                let resp = self.handle(&active);
+                let _ = active.send_copy(resp);
+            }
+            while let Some(update) = self
+                .ports
+                .updates
+                .receive()
+                .map_err(|e| anyhow::anyhow!("model update receive: {e:?}"))?
+            {
+                self.apply_update(&update);
+            }
+            if reload.swap(false, Ordering::Relaxed) {
+                self.reload();
+            }
+            if watchdog && last_ping.elapsed() >= ping_every {
+                let now = self.progress.load(Ordering::Relaxed);
+                if now != last_progress {
+                    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Watchdog]);
+                    last_progress = now;
+                }
+                last_ping = Instant::now();
+            }
+            if last_status_note.elapsed() >= Duration::from_secs(5) {
+                last_status_note = Instant::now();
+                let _ = sd_notify::notify(
+                    false,
+                    &[sd_notify::NotifyState::Status(&self.status_line())],
+                );
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(())
+    }
+
+    fn status_line(&self) -> String {
+        match &self.last {
+            None => "waiting for tactile samples".into(),
+            Some(r) => format!(
+                "state {} ({}), {} cycles, {} misses, {} rejected",
+                state_name(r.state),
+                Reason::describe(r.reason),
+                r.cycles,
+                r.misses,
+                r.rejected
+            ),
+        }
+    }
+
+    fn drain_reports(&mut self) {
+        while let Ok(r) = self.reports.pop() {
+            if r.compute_ns > 0 {
+                let _ = self.compute.record(r.compute_ns);
+            }
+            if r.latency_ns > 0 {
+                let _ = self.latency.record(r.latency_ns);
+            }
+            if let Some(prev) = &self.last {
+                if (prev.state, prev.reason) != (r.state, r.reason) {
+                    tracing::info!(
+                        state = state_name(r.state),
+                        reason = Reason::describe(r.reason),
+                        sample = r.sample_seq,
+                        "state change"
+                    );
+                }
+                if r.misses > prev.misses {
+                    tracing::warn!(misses = r.misses, "deadline missed: zero twist sent");
+                }
+                if r.rejected > prev.rejected {
+                    tracing::warn!(rejected = r.rejected, "sample refused");
+                }
+                if r.gaps > prev.gaps {
+                    tracing::warn!(lost = r.gaps - prev.gaps, "samples lost (sequence gap)");
+                }
+                if r.calibrations > prev.calibrations {
+                    tracing::info!("offsets calibrated");
+                }
+            }
+            self.last = Some(r);
+        }
+    }
+
+    fn send(&mut self, cmd: Cmd) -> Result<(), (ControlStatus, String)> {
+        self.commands.push(cmd).map_err(|_| {
+            (
+                ControlStatus::Error,
+                "the servo loop is not taking commands (its queue is full); is it running?".into(),
+            )
+        })
+    }
+
+    fn swap(&mut self, loaded: Loaded) -> Result<(), (ControlStatus, String)> {
+        self.send(Cmd::SwapModel(Box::new(loaded.model.clone()), loaded.hash))?;
+        // A target given as a reading keeps its meaning under a new encoder; a latent point
+        // does not and is cleared.
+        let keep = match self.target.take() {
+            Some((_, Some(reading))) => {
+                let z = loaded.model.encode(&reading);
+                self.send(Cmd::SetTarget(z))?;
+                Some((z, Some(reading)))
+            }
+            Some((_, None)) => {
+                self.send(Cmd::ClearTarget)?;
+                None
+            }
+            None => None,
+        };
+        self.target = keep;
+        tracing::info!(hash = %hex(&loaded.hash), "model swapped in");
+        self.model = Some(loaded);
+        Ok(())
+    }
+
+    fn apply_update(&mut self, u: &ModelUpdate) {
+        let len = u.len as usize;
+        let outcome = if len == 0 || len > MODEL_CAPACITY {
+            Err(format!("length {len} outside 1..={MODEL_CAPACITY}"))
+        } else {
+            let bytes = &u.bytes[..len];
+            let digest: [u8; 32] = Sha256::digest(bytes).into();
+            if digest != u.sha256 {
+                Err("SHA-256 of the bytes does not match: a damaged or half-written update".into())
+            } else {
+                check_model(bytes, self.method())
+            }
+        };
+        match outcome {
+            Ok(loaded) => {
+                if let Err((_, why)) = self.swap(loaded) {
+                    tracing::error!(%why, "model update not applied");
+                }
+            }
+            Err(why) => {
+                self.refused_updates += 1;
+                tracing::error!(seq = u.seq, %why, "model update refused; the old model keeps running");
+            }
+        }
+    }
+
+    fn reload(&mut self) {
+        let Some(path) = self.config_path.clone() else {
+            tracing::info!("SIGHUP: no configuration file in use; nothing to reload");
+            return;
+        };
+        match tactile_config::load::<DaemonConfig>(&path) {
+            Err(e) => tracing::error!("SIGHUP: configuration refused, keeping the old one: {e}"),
+            Ok(new) => {
+                if new.ipc != self.cfg.ipc
+                    || new.realtime != self.cfg.realtime
+                    || new.status != self.cfg.status
+                {
+                    tracing::warn!(
+                        "SIGHUP: [ipc], [realtime] and [status] change only at a restart; applying [servo] and [model]"
+                    );
+                }
+                let period = 1.0 / f64::from(tactile_ipc::TACTILE_RATE_HZ);
+                let params = new
+                    .servo
+                    .params(period, new.model.inverse_dynamics.map(Method::from));
+                if self.send(Cmd::Params(params)).is_ok() {
+                    tracing::info!(path = %path.display(), "SIGHUP: configuration reloaded");
+                }
+                self.cfg = new;
+            }
+        }
+    }
+
+    fn handle(&mut self, req: &ControlRequest) -> ControlResponse {
+        let mut resp = self.response(req.request_id, req.kind);
+        let outcome = match ControlKind::from_u32(req.kind) {
+            None => Err((
+                ControlStatus::Refused,
+                format!(
+                    "unknown request kind {}; see ipc/README.md for ControlKind",
+                    req.kind
+                ),
+            )),
+            Some(kind) => self.serve(kind, req),
+        };
+        match outcome {
+            Ok(msg) => resp.message = FixedText::truncated(&msg),
+            Err((status, msg)) => {
+                resp.status = status as u32;
+                resp.message = FixedText::truncated(&msg);
+            }
+        }
+        // Fields reflect the state after the request.
+        let after = self.response(req.request_id, req.kind);
+        resp.model_hash = after.model_hash;
+        resp.model_dynamics = after.model_dynamics;
+        resp.model_method = after.model_method;
+        resp.model_step_samples = after.model_step_samples;
+        resp.model_beta = after.model_beta;
+        resp.model_contact_threshold = after.model_contact_threshold;
+        resp.model_latent_min = after.model_latent_min;
+        resp.model_latent_max = after.model_latent_max;
+        resp.target = after.target;
+        resp
+    }
+
+    fn check_target(&self, z: &Latent) -> Result<(), (ControlStatus, String)> {
+        let Some(m) = &self.model else {
+            return Err((
+                ControlStatus::Refused,
+                "no model is loaded; load one first (tactilectl model load PATH)".into(),
+            ));
+        };
+        if !z.iter().all(|v| v.is_finite()) {
+            return Err((ControlStatus::Refused, "the target is not finite".into()));
+        }
+        if !m
+            .model
+            .latent_in_range(z, self.cfg.servo.target_range_margin)
+        {
+            return Err((
+                ControlStatus::Refused,
+                format!(
+                    "target [{:.3}, {:.3}, {:.3}] is outside the model's latent range [{:.3}..{:.3}, \
+                     {:.3}..{:.3}, {:.3}..{:.3}] widened by {} of its span",
+                    z.x,
+                    z.y,
+                    z.z,
+                    m.model.meta.latent_min[0],
+                    m.model.meta.latent_max[0],
+                    m.model.meta.latent_min[1],
+                    m.model.meta.latent_max[1],
+                    m.model.meta.latent_min[2],
+                    m.model.meta.latent_max[2],
+                    self.cfg.servo.target_range_margin
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn serve(
+        &mut self,
+        kind: ControlKind,
+        req: &ControlRequest,
+    ) -> Result<String, (ControlStatus, String)> {
+        match kind {
+            ControlKind::SetTargetCapture => {
+                let Some(r) = self.last else {
+                    return Err((
+                        ControlStatus::Refused,
+                        "no tactile sample has arrived yet".into(),
+                    ));
+                };
+                if r.reason == Reason::Calibrating as u32 {
+                    return Err((
+                        ControlStatus::Refused,
+                        "offsets are still being calibrated; try again in a second".into(),
+                    ));
+                }
+                if self.model.is_none() {
+                    return Err((
+                        ControlStatus::Refused,
+                        "no model is loaded; load one first (tactilectl model load PATH)".into(),
+                    ));
+                }
+                if !r.in_contact {
+                    return Err((
+                        ControlStatus::Refused,
+                        format!(
+                            "not in contact (pressure {:.1} counts is below the model's threshold); touch the target first",
+                            r.pressure
+                        ),
+                    ));
+                }
+                let reading = Reading::from_column_slice(&r.filtered);
+                let z = Latent::from(r.latent);
+                self.check_target(&z)?;
+                self.send(Cmd::SetTarget(z))?;
+                self.target = Some((z, Some(reading)));
+                Ok(format!(
+                    "target captured at latent [{:.3}, {:.3}, {:.3}]",
+                    z.x, z.y, z.z
+                ))
+            }
+            ControlKind::SetTargetReading => {
+                let reading = Reading::from_column_slice(&req.reading);
+                if !reading.iter().all(|v| v.is_finite()) {
+                    return Err((
+                        ControlStatus::Refused,
+                        "the reading has non-finite values".into(),
+                    ));
+                }
+                let Some(m) = &self.model else {
+                    return Err((
+                        ControlStatus::Refused,
+                        "no model is loaded; load one first (tactilectl model load PATH)".into(),
+                    ));
+                };
+                let z = m.model.encode(&reading);
+                self.check_target(&z)?;
+                self.send(Cmd::SetTarget(z))?;
+                self.target = Some((z, Some(reading)));
+                Ok(format!(
+                    "target set from the reading: latent [{:.3}, {:.3}, {:.3}]",
+                    z.x, z.y, z.z
+                ))
+            }
+            ControlKind::SetTargetLatent => {
+                let z = Latent::from(req.latent);
+                self.check_target(&z)?;
+                self.send(Cmd::SetTarget(z))?;
+                self.target = Some((z, None));
+                Ok(format!(
+                    "target set at latent [{:.3}, {:.3}, {:.3}]",
+                    z.x, z.y, z.z
+                ))
+            }
+            ControlKind::ClearTarget => {
+                self.send(Cmd::ClearTarget)?;
+                self.target = None;
+                Ok("target cleared".into())
+            }
+            ControlKind::Enable => {
+                self.send(Cmd::Enable(true))?;
+                Ok(if self.target.is_some() {
+                    "enabled: servoing toward the target"
+                } else {
+                    "enabled; set a target to start servoing"
+                }
+                .into())
+            }
+            ControlKind::Disable => {
+                self.send(Cmd::Enable(false))?;
+                Ok("disabled: zero twist".into())
+            }
+            ControlKind::Calibrate => {
+                match &self.last {
+                    None => {
+                        return Err((
+                            ControlStatus::Refused,
+                            "no tactile sample has arrived yet".into(),
+                        ));
+                    }
+                    Some(r) if r.in_contact => {
+                        return Err((
+                            ControlStatus::Refused,
+                            format!(
+                                "in contact (pressure {:.1} counts): lift the finger off before calibrating",
+                                r.pressure
+                            ),
+                        ));
+                    }
+                    _ => {}
+                }
+                let n = self.cfg.servo.calibration_samples;
+                self.send(Cmd::Calibrate(n))?;
+                Ok(format!(
+                    "calibrating offsets over the next {n} samples (zero twist meanwhile)"
+                ))
+            }
+            ControlKind::LoadModel => {
+                let path = req
+                    .path
+                    .as_str()
+                    .map_err(|_| (ControlStatus::Refused, "the path is not UTF-8".to_string()))?;
+                if path.is_empty() {
+                    return Err((ControlStatus::Refused, "no path given".into()));
+                }
+                let loaded = load_model_file(Path::new(path), self.method())
+                    .map_err(|e| (ControlStatus::Refused, e))?;
+                let h = hex(&loaded.hash);
+                self.swap(loaded)?;
+                Ok(format!("model {h} loaded from {path}"))
+            }
+            ControlKind::ModelInfo => Ok(match &self.model {
+                Some(m) => format!("model {} ({})", hex(&m.hash), m.model.meta.description),
+                None => "no model loaded".into(),
+            }),
+            ControlKind::Stats => Ok(format!(
+                "{} cycles, {} deadline misses, {} samples refused, {} model updates refused",
+                self.last.map_or(0, |r| r.cycles),
+                self.last.map_or(0, |r| r.misses),
+                self.last.map_or(0, |r| r.rejected),
+                self.refused_updates
+            )),
+        }
+    }
+
+    fn response(&self, request_id: u64, kind: u32) -> ControlResponse {
+        let pct = |h: &Histogram<u64>| {
+            if h.is_empty() {
+                [0; 4]
+            } else {
+                [
+                    h.value_at_quantile(0.5),
+                    h.value_at_quantile(0.99),
+                    h.value_at_quantile(0.999),
+                    h.max(),
+                ]
+            }
+        };
+        let (hash, dynamics, method, step, beta, threshold, lo, hi) = match &self.model {
+            Some(m) => {
+                let meta = &m.model.meta;
+                let method = self.method().unwrap_or(meta.inverse_dynamics);
+                (
+                    m.hash,
+                    match m.model.dynamics {
+                        Dynamics::NonLinear(_) => 1,
+                        Dynamics::LocallyLinear(_) => 2,
+                    },
+                    match method {
+                        Method::NeuralJacobian => 1,
+                        Method::LocallyLinear => 2,
+                        Method::NegativeGradient => 3,
+                    },
+                    meta.step_samples,
+                    meta.beta,
+                    meta.contact_threshold,
+                    meta.latent_min,
+                    meta.latent_max,
+                )
+            }
+            None => ([0; 32], 0, 0, 0, 0.0, 0.0, [0.0; 3], [0.0; 3]),
+        };
+        let t = self.target.map_or([f64::NAN; 3], |(z, _)| [z.x, z.y, z.z]);
+        ControlResponse {
+            request_id,
+            kind,
+            status: ControlStatus::Ok as u32,
+            message: FixedText::empty(),
+            model_hash: hash,
+            model_dynamics: dynamics,
+            model_method: method,
+            model_step_samples: step,
+            _reserved: 0,
+            model_beta: beta,
+            model_contact_threshold: threshold,
+            model_latent_min: lo,
+            model_latent_max: hi,
+            target: t,
+            cycles: self.last.map_or(0, |r| r.cycles),
+            deadline_misses: self.last.map_or(0, |r| r.misses),
+            rejected_samples: self.last.map_or(0, |r| r.rejected),
+            compute_ns: pct(&self.compute),
+            latency_ns: pct(&self.latency),
+        }
+    }
+}
+
+/// Lower-case name of a [`tactile_ipc::ServoStateCode`].
+pub fn state_name(code: u32) -> &'static str {
+    match tactile_ipc::ServoStateCode::from_u32(code) {
+        Some(tactile_ipc::ServoStateCode::Idle) => "idle",
+        Some(tactile_ipc::ServoStateCode::Servoing) => "servoing",
+        Some(tactile_ipc::ServoStateCode::NoContact) => "no-contact",
+        Some(tactile_ipc::ServoStateCode::TargetReached) => "target-reached",
+        Some(tactile_ipc::ServoStateCode::Fault) => "fault",
+        None => "unknown",
+    }
+}

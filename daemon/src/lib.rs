@@ -1,0 +1,14 @@
+//! `tactiled`: the real-time tactile servo daemon.
+//!
+//! Two threads. The **real-time thread** ([`rt`]) is woken by each tactile sample and runs
+//! `core`'s servo step (DESIGN.md §3 steps 1-8) with no allocation, lock or log call; where the
+//! system allows it runs with SCHED_FIFO, pinned, with memory locked. The **control thread**
+//! ([`control`]) serves the control service and model updates, keeps the statistics, logs,
+//! reloads the configuration on SIGHUP and pings the systemd watchdog. They talk through
+//! wait-free rings ([`shared`]). `daemon/README.md` is the operator's guide.
+
+pub mod cli;
+pub mod control;
+pub mod rt;
+pub mod shared;
+pub mod system;

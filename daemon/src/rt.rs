@@ -1,0 +1,617 @@
+//! The real-time loop: one thread, woken by each tactile sample, running DESIGN.md §3 steps 1-8.
+//!
+//! Per turn: apply the commands the control thread queued, take the newest robot state, wait for
+//! the next sample, run `core`'s servo step, publish the twist (and wake the driver), publish the
+//! status, hand a report to the control thread. Nothing on this path allocates, locks or logs: the
+//! ports are created before the loop, the rings are pre-allocated, a replaced model is handed back
+//! to be freed elsewhere, and `tests/no_alloc.rs` counts the allocations of many turns (zero).
+//!
+//! **Waiting.** A blocking wake-up through the event costs about 100 µs on a VM (DESIGN.md §6);
+//! the loop knows when the next sample is due (one period after the last one arrived), so it
+//! sleeps on an absolute deadline until `wake_lead` before that, polls until a little after it,
+//! and only then falls back to the event until the deadline (`deadline_periods` periods after the
+//! last sample). With `wake_lead_us = 0` it waits on the event alone.
+//!
+//! **Deadlines.** No sample within the deadline: zero twist (answering the last sample), a miss is
+//! counted, the state is fault / sample deadline, and every further period without a sample counts
+//! another. A robot state older than the deadline relative to the sample (both time stamps come
+//! from the driver, so this holds in lockstep simulation too) is also a miss: zero twist, fault /
+//! robot state stale. When inputs return the servo resumes by itself.
+//!
+//! **Samples refused.** A count above 4095, or a sequence number not above the last one (repeat,
+//! reordering; except right after a deadline miss, when a restarted driver may count anew), is
+//! refused and counted; the daemon answers it with zero twist so a lockstep peer
+//! is not left waiting. Gaps in the sequence are counted and the sample is used.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use nalgebra::Matrix3;
+use rtrb::{Consumer, Producer};
+use tactile_core::model::Model;
+use tactile_core::servo::{
+    self, CycleInput, Fault, OffsetEstimator, ServoMode, ServoParams, ServoState,
+};
+use tactile_core::{Latent, Reading};
+use tactile_ipc::clock::{monotonic_ns, sleep_until_ns};
+use tactile_ipc::{
+    N_ELECTRODES, RobotState, ServiceNames, ServoStateCode, ServoStatus, TactileSample,
+    TwistCommand,
+};
+
+use crate::shared::{Cmd, CycleReport, Reason};
+
+/// Largest valid electrode count (12-bit converter).
+pub const MAX_COUNT: u16 = 4095;
+
+type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
+type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+
+/// Failure of the loop's transport.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2 ({what}): {why}")]
+pub struct RtError {
+    what: &'static str,
+    why: String,
+}
+
+fn err(what: &'static str) -> impl Fn(&dyn std::fmt::Debug) -> RtError {
+    move |e| RtError {
+        what,
+        why: format!("{e:?}"),
+    }
+}
+
+/// The loop thread's ports (iceoryx2 ports are not `Send`: they are made on that thread).
+pub struct RtPorts {
+    _node: Node<ipc::Service>,
+    samples: Sub<TactileSample>,
+    sample_wake: iceoryx2::port::listener::Listener<ipc::Service>,
+    robot: Sub<RobotState>,
+    twist: Pub<TwistCommand>,
+    twist_wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    status: Pub<ServoStatus>,
+}
+
+impl RtPorts {
+    /// Open every service the loop uses under `names`.
+    pub fn open(names: &ServiceNames) -> Result<Self, RtError> {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| err("node")(&e))?;
+        let ipc_err = |what: &'static str| {
+            move |e: tactile_ipc::IpcError| RtError {
+                what,
+                why: e.to_string(),
+            }
+        };
+        let samples = tactile_ipc::pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)
+            .map_err(ipc_err("tactile samples"))?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err("sample subscriber")(&e))?;
+        let sample_wake = tactile_ipc::event(&node, &names.tactile_sample())
+            .map_err(ipc_err("tactile event"))?
+            .listener_builder()
+            .create()
+            .map_err(|e| err("sample listener")(&e))?;
+        let robot = tactile_ipc::pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)
+            .map_err(ipc_err("robot state"))?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err("robot subscriber")(&e))?;
+        let twist = tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
+            .map_err(ipc_err("twist"))?
+            .publisher_builder()
+            .create()
+            .map_err(|e| err("twist publisher")(&e))?;
+        let twist_wake = tactile_ipc::event(&node, &names.twist_command())
+            .map_err(ipc_err("twist event"))?
+            .notifier_builder()
+            .create()
+            .map_err(|e| err("twist notifier")(&e))?;
+        let status = tactile_ipc::pubsub::<ServoStatus>(&node, &names.servo_status(), 16, 1)
+            .map_err(ipc_err("status"))?
+            .publisher_builder()
+            .create()
+            .map_err(|e| err("status publisher")(&e))?;
+        Ok(Self {
+            _node: node,
+            samples,
+            sample_wake,
+            robot,
+            twist,
+            twist_wake,
+            status,
+        })
+    }
+}
+
+/// Timing and limits of the loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RtSettings {
+    /// Tactile period (ns).
+    pub period_ns: u64,
+    /// Later than this after the last sample is a miss (ns).
+    pub deadline_ns: u64,
+    /// Sleep until this long before a sample is due, then poll (ns); 0: event only.
+    pub wake_lead_ns: u64,
+    /// Publish a status every this many cycles.
+    pub status_every: u64,
+    /// Largest accepted `R_e` error.
+    pub max_rotation_error: f64,
+    /// Off-contact samples of the start-up calibration.
+    pub calibration_samples: u32,
+}
+
+/// The ends of the rings the loop holds.
+pub struct RtRings {
+    /// Commands from the control thread.
+    pub commands: Consumer<Cmd>,
+    /// Reports to the control thread.
+    pub reports: Producer<CycleReport>,
+    /// Replaced models, to be freed by the control thread.
+    pub garbage: Producer<Box<Model>>,
+}
+
+/// What one turn did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Turn {
+    /// A sample was served.
+    Cycle,
+    /// The deadline passed without a sample.
+    Miss,
+    /// No sample has ever arrived; waited a little.
+    Waiting,
+}
+
+/// The loop's state.
+pub struct Rt {
+    ports: RtPorts,
+    set: RtSettings,
+    rings: RtRings,
+    progress: Arc<AtomicU64>,
+    model: Option<Box<Model>>,
+    model_hash: [u8; 32],
+    held_garbage: Option<Box<Model>>,
+    params: ServoParams,
+    servo: ServoState,
+    target: Option<Latent>,
+    enabled: bool,
+    calibration: Option<(OffsetEstimator, u32)>,
+    last_arrival: Option<u64>,
+    last_seq: Option<u64>,
+    last_sample_ts: u64,
+    robot: Option<RobotState>,
+    state: u32,
+    reason: u32,
+    report: CycleReport,
+    twist_seq: u64,
+    status_seq: u64,
+}
+
+impl Rt {
+    /// A loop over `ports`, starting with a calibration of the offsets.
+    pub fn new(
+        ports: RtPorts,
+        set: RtSettings,
+        rings: RtRings,
+        progress: Arc<AtomicU64>,
+        params: ServoParams,
+        model: Option<(Box<Model>, [u8; 32])>,
+    ) -> Self {
+        let (model, model_hash) = match model {
+            Some((m, h)) => (Some(m), h),
+            None => (None, [0; 32]),
+        };
+        Self {
+            ports,
+            set,
+            rings,
+            progress,
+            model,
+            model_hash,
+            held_garbage: None,
+            params,
+            servo: ServoState::new(Reading::zeros()),
+            target: None,
+            enabled: false,
+            calibration: Some((OffsetEstimator::default(), set.calibration_samples)),
+            last_arrival: None,
+            last_seq: None,
+            last_sample_ts: 0,
+            robot: None,
+            state: ServoStateCode::Idle as u32,
+            reason: Reason::Calibrating as u32,
+            report: CycleReport {
+                cycles: 0,
+                sample_seq: 0,
+                state: ServoStateCode::Idle as u32,
+                reason: Reason::Calibrating as u32,
+                latent: [0.0; 3],
+                pressure: 0.0,
+                in_contact: false,
+                filtered: [0.0; N_ELECTRODES],
+                compute_ns: 0,
+                latency_ns: 0,
+                misses: 0,
+                rejected: 0,
+                gaps: 0,
+                state_changes: 0,
+                calibrations: 0,
+                swaps: 0,
+                dropped_reports: 0,
+                enabled: false,
+                has_target: false,
+            },
+            twist_seq: 0,
+            status_seq: 0,
+        }
+    }
+
+    /// Run turns until `stop` is set; then command zero twist once more.
+    pub fn run(&mut self, stop: &AtomicBool) -> Result<(), RtError> {
+        while !stop.load(Ordering::Relaxed) {
+            self.turn()?;
+            // Progress is every turn, served or not: the watchdog pings while the loop turns.
+            self.progress.fetch_add(1, Ordering::Relaxed);
+        }
+        self.shutdown();
+        Ok(())
+    }
+
+    /// Command zero twist (on exit).
+    pub fn shutdown(&mut self) {
+        let seq = self.last_seq.unwrap_or(0);
+        let ts = self.last_sample_ts;
+        self.publish_twist(seq, ts, [0.0; 6], ServoStateCode::Idle as u32);
+    }
+
+    /// One turn: commands, robot state, wait for a sample (or its deadline), serve it.
+    pub fn turn(&mut self) -> Result<Turn, RtError> {
+        self.apply_commands();
+        self.drain_robot()?;
+        self.release_garbage();
+        let Some(sample) = self.wait_sample()? else {
+            return match self.last_arrival {
+                None => Ok(Turn::Waiting),
+                Some(_) => {
+                    self.miss();
+                    Ok(Turn::Miss)
+                }
+            };
+        };
+        self.cycle(&sample);
+        Ok(Turn::Cycle)
+    }
+
+    fn apply_commands(&mut self) {
+        while let Ok(cmd) = self.rings.commands.pop() {
+            match cmd {
+                Cmd::SetTarget(z) => self.target = Some(z),
+                Cmd::ClearTarget => self.target = None,
+                Cmd::Enable(on) => self.enabled = on,
+                Cmd::Calibrate(n) => {
+                    self.calibration = Some((OffsetEstimator::default(), n.max(1)));
+                }
+                Cmd::SwapModel(m, hash) => {
+                    self.model_hash = hash;
+                    if let Some(old) = self.model.replace(m) {
+                        self.hand_back(old);
+                    }
+                    // Old latent states mean nothing to a new encoder.
+                    self.servo.reset_history();
+                    self.report.swaps += 1;
+                }
+                Cmd::Params(p) => self.params = p,
+            }
+        }
+    }
+
+    fn hand_back(&mut self, old: Box<Model>) {
+        if let Err(rtrb::PushError::Full(old)) = self.rings.garbage.push(old) {
+            // The control thread frees within a millisecond; hold one until it has room.
+            if let Some(older) = self.held_garbage.replace(old) {
+                // Two swaps faster than the control thread runs: free here (never in practice).
+                drop(older);
+            }
+        }
+    }
+
+    fn release_garbage(&mut self) {
+        if let Some(old) = self.held_garbage.take() {
+            self.hand_back(old);
+        }
+    }
+
+    fn drain_robot(&mut self) -> Result<(), RtError> {
+        while let Some(s) = self
+            .ports
+            .robot
+            .receive()
+            .map_err(|e| err("robot receive")(&e))?
+        {
+            self.robot = Some(*s);
+        }
+        Ok(())
+    }
+
+    fn receive(&mut self) -> Result<Option<TactileSample>, RtError> {
+        Ok(self
+            .ports
+            .samples
+            .receive()
+            .map_err(|e| err("sample receive")(&e))?
+            .map(|s| *s))
+    }
+
+    fn wait_sample(&mut self) -> Result<Option<TactileSample>, RtError> {
+        if let Some(s) = self.receive()? {
+            return Ok(Some(s));
+        }
+        let Some(last) = self.last_arrival else {
+            // Nothing yet from the driver: wait on the event, a little at a time.
+            let _ = self
+                .ports
+                .sample_wake
+                .timed_wait(|_| {}, Duration::from_millis(10));
+            return self.receive();
+        };
+        let due = last + self.set.period_ns;
+        let deadline = last + self.set.deadline_ns;
+        if self.set.wake_lead_ns > 0 {
+            sleep_until_ns(due.saturating_sub(self.set.wake_lead_ns));
+            let poll_until = (due + self.set.wake_lead_ns).min(deadline);
+            loop {
+                if let Some(s) = self.receive()? {
+                    return Ok(Some(s));
+                }
+                if monotonic_ns() >= poll_until {
+                    break;
+                }
+                std::hint::spin_loop();
+            }
+        }
+        loop {
+            let now = monotonic_ns();
+            if now >= deadline {
+                return self.receive();
+            }
+            let left = Duration::from_nanos((deadline - now).min(2_000_000));
+            let _ = self.ports.sample_wake.timed_wait(|_| {}, left);
+            if let Some(s) = self.receive()? {
+                return Ok(Some(s));
+            }
+        }
+    }
+
+    fn set_state(&mut self, state: ServoStateCode, reason: Reason) {
+        let (s, r) = (state as u32, reason as u32);
+        if (s, r) != (self.state, self.reason) {
+            self.state = s;
+            self.reason = r;
+            self.report.state_changes += 1;
+        }
+    }
+
+    fn miss(&mut self) {
+        let now = monotonic_ns();
+        self.report.misses += 1;
+        self.set_state(ServoStateCode::Fault, Reason::SampleDeadline);
+        // The next miss is one period later.
+        self.last_arrival = Some(now.saturating_sub(self.set.deadline_ns) + self.set.period_ns);
+        self.servo.reset_history();
+        let seq = self.last_seq.unwrap_or(0);
+        let ts = self.last_sample_ts;
+        self.publish_twist(seq, ts, [0.0; 6], self.state);
+        self.finish_cycle(seq, ts, [0.0; 6], 0, None);
+    }
+
+    fn cycle(&mut self, sample: &TactileSample) {
+        let arrival = monotonic_ns();
+        self.last_arrival = Some(arrival);
+        // After the input was lost, a driver that restarted counts from anywhere: take its
+        // sequence as new.
+        if self.reason == Reason::SampleDeadline as u32 {
+            self.last_seq = None;
+        }
+        let fresh = self.last_seq.is_none_or(|last| sample.seq > last);
+        let in_range = sample.counts.iter().all(|c| *c <= MAX_COUNT);
+        if !fresh || !in_range {
+            self.report.rejected += 1;
+            self.set_state(ServoStateCode::Fault, Reason::RejectedSample);
+            self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
+            self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
+            return;
+        }
+        if let Some(last) = self.last_seq
+            && sample.seq > last + 1
+        {
+            self.report.gaps += sample.seq - last - 1;
+        }
+        self.last_seq = Some(sample.seq);
+        self.last_sample_ts = sample.timestamp_ns;
+        let raw = Reading::from_fn(|i, _| f64::from(sample.counts[i]));
+
+        // Calibration: average off-contact readings, zero twist meanwhile.
+        if let Some((est, left)) = &mut self.calibration {
+            est.push(&raw);
+            *left = left.saturating_sub(1);
+            if *left == 0 {
+                if let Some(off) = est.offsets() {
+                    self.servo.set_offsets(off);
+                    self.report.calibrations += 1;
+                }
+                self.calibration = None;
+            }
+            self.set_state(ServoStateCode::Idle, Reason::Calibrating);
+            self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
+            self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
+            return;
+        }
+
+        // The robot state: present, fresh relative to the sample, R_e a rotation.
+        let robot_ok = self.robot.as_ref().is_some_and(|r| {
+            sample.timestamp_ns.saturating_sub(r.timestamp_ns) <= self.set.deadline_ns
+        });
+        let r_e = self
+            .robot
+            .as_ref()
+            .map(|r| Matrix3::from_row_slice(&r.ee_rotation))
+            .unwrap_or_else(Matrix3::identity);
+        if !robot_ok {
+            self.report.misses += 1;
+            self.set_state(ServoStateCode::Fault, Reason::RobotStateStale);
+            self.servo.reset_history();
+            self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
+            self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
+            return;
+        }
+        if tactile_core::frames::rotation_error(&r_e) > self.set.max_rotation_error {
+            self.set_state(ServoStateCode::Fault, Reason::BadRotation);
+            self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
+            self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
+            return;
+        }
+        let Some(model) = self.model.as_deref() else {
+            self.set_state(ServoStateCode::Idle, Reason::NoModel);
+            self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
+            self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
+            return;
+        };
+
+        let input = CycleInput {
+            raw,
+            r_e,
+            target: self.target,
+            enabled: self.enabled,
+        };
+        let t0 = monotonic_ns();
+        let out = servo::step(model, &self.params, &mut self.servo, &input);
+        let compute = monotonic_ns().saturating_sub(t0);
+        let (state, reason) = match out.mode {
+            ServoMode::Idle => (
+                ServoStateCode::Idle,
+                if !self.enabled {
+                    Reason::Disabled
+                } else if self.target.is_none() {
+                    Reason::NoTarget
+                } else {
+                    Reason::None
+                },
+            ),
+            ServoMode::NoContact => (ServoStateCode::NoContact, Reason::None),
+            ServoMode::Servoing => (ServoStateCode::Servoing, Reason::None),
+            ServoMode::TargetReached => (ServoStateCode::TargetReached, Reason::None),
+            ServoMode::Fault(Fault::NonFiniteInput) => {
+                (ServoStateCode::Fault, Reason::NonFiniteInput)
+            }
+            ServoMode::Fault(Fault::NoSolution) => (ServoStateCode::Fault, Reason::NoSolution),
+            ServoMode::Fault(Fault::MethodMismatch) => {
+                (ServoStateCode::Fault, Reason::MethodMismatch)
+            }
+        };
+        let in_contact = out.pressure >= model.meta.contact_threshold;
+        self.set_state(state, reason);
+        let mut twist = [0.0; 6];
+        twist.copy_from_slice(out.twist_base.as_slice());
+        self.publish_twist(sample.seq, sample.timestamp_ns, twist, self.state);
+        self.report.latent = [out.latent.x, out.latent.y, out.latent.z];
+        self.report.pressure = out.pressure;
+        self.report.in_contact = in_contact;
+        let mut filtered = [0.0; N_ELECTRODES];
+        filtered.copy_from_slice(self.servo.filtered().as_slice());
+        self.report.filtered = filtered;
+        self.finish_cycle(
+            sample.seq,
+            sample.timestamp_ns,
+            twist,
+            compute,
+            out.latent_error,
+        );
+    }
+
+    fn publish_twist(&mut self, sample_seq: u64, sample_ts: u64, twist: [f64; 6], state: u32) {
+        let cmd = TwistCommand {
+            seq: self.twist_seq,
+            timestamp_ns: monotonic_ns(),
+            sample_seq,
+            sample_timestamp_ns: sample_ts,
+            twist,
+            state,
+            _reserved: 0,
+        };
+        self.twist_seq += 1;
+        // A full or absent subscriber is not the loop's problem: the driver's watchdog stops.
+        let _ = self.ports.twist.send_copy(cmd);
+        let _ = self.ports.twist_wake.notify();
+    }
+
+    fn finish_cycle(
+        &mut self,
+        sample_seq: u64,
+        sample_ts: u64,
+        twist: [f64; 6],
+        compute_ns: u64,
+        latent_error: Option<f64>,
+    ) {
+        let now = monotonic_ns();
+        // Latency only when the sample is stamped on this machine's monotonic clock (not in
+        // lockstep simulation, whose stamps are simulated time).
+        let latency = if sample_ts > 0 && sample_ts <= now && now - sample_ts < 1_000_000_000 {
+            now - sample_ts
+        } else {
+            0
+        };
+        let r = &mut self.report;
+        r.cycles += 1;
+        r.sample_seq = sample_seq;
+        r.state = self.state;
+        r.reason = self.reason;
+        r.compute_ns = compute_ns;
+        r.latency_ns = latency;
+        r.enabled = self.enabled;
+        r.has_target = self.target.is_some();
+        if r.cycles.is_multiple_of(self.set.status_every) {
+            let t = self
+                .target
+                .unwrap_or_else(|| Latent::from_element(f64::NAN));
+            let status = ServoStatus {
+                seq: self.status_seq,
+                timestamp_ns: now,
+                sample_seq,
+                state: r.state,
+                reason: r.reason,
+                latent: r.latent,
+                target: [t.x, t.y, t.z],
+                latent_error: latent_error.unwrap_or(f64::NAN),
+                pressure: r.pressure,
+                twist,
+                has_target: u8::from(self.target.is_some()),
+                enabled: u8::from(self.enabled),
+                _reserved: [0; 6],
+                cycles: r.cycles,
+                deadline_misses: r.misses,
+                rejected_samples: r.rejected,
+                state_changes: r.state_changes,
+                compute_ns,
+                latency_ns: latency,
+                model_hash: self.model_hash,
+            };
+            self.status_seq += 1;
+            let _ = self.ports.status.send_copy(status);
+        }
+        if self.rings.reports.push(*r).is_err() {
+            self.report.dropped_reports += 1;
+        }
+        if self.report.cycles.is_multiple_of(128) {
+            // New subscribers (a restarted driver, a client) are connected here.
+            let _ = self.ports.twist.update_connections();
+            let _ = self.ports.status.update_connections();
+        }
+    }
+}

@@ -1,0 +1,210 @@
+//! The real-time path's own code allocates nothing: a counting global allocator around many turns
+//! of the loop over real iceoryx2 shared memory (a driver in this process publishes samples and
+//! robot states; the loop serves them, servoing toward a target with a model loaded, and swaps the
+//! model mid-run). Locks are not used by the loop's code; the only blocking call on its path is
+//! the wait for the next sample.
+//!
+//! One allocation per published message is iceoryx2's, not ours: in 0.10 every `loan` (and so
+//! every `send_copy`) creates a 48-byte reference-counted `ChunkMutSharedState`
+//! (`iceoryx2/src/sample_mut_uninit.rs`), freed when the sample is sent; no publisher API avoids
+//! it (upstream's allocator integration, eclipse-iceoryx/iceoryx2#1833, is not released). The
+//! test therefore counts exactly: allocations must equal the messages the loop published (two
+//! per turn: twist and status), so any allocation of the daemon's own code fails it.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use tactile_core::Latent;
+use tactile_core::model::DynamicsKind;
+use tactile_core::model::testing::random_model;
+use tactile_core::servo::ServoParams;
+use tactile_daemon::rt::{Rt, RtPorts, RtRings, RtSettings, Turn};
+use tactile_daemon::shared::Cmd;
+use tactile_ipc::*;
+
+struct Counting;
+
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+static FREES: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards to the system allocator, only counting.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as ours.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        FREES.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as ours.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as ours.
+        unsafe { System.realloc(ptr, layout, new) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn the_loop_allocates_nothing_of_its_own_per_turn() {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    let names = ServiceNames::new(&format!(
+        "test-daemon/noalloc-{}-{nanos}",
+        std::process::id()
+    ))
+    .expect("prefix");
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .expect("node");
+    let samples = pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)
+        .expect("service")
+        .publisher_builder()
+        .create()
+        .expect("pub");
+    let states = pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)
+        .expect("service")
+        .publisher_builder()
+        .create()
+        .expect("pub");
+    let twists = pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
+        .expect("service")
+        .subscriber_builder()
+        .create()
+        .expect("sub");
+
+    let ports = RtPorts::open(&names).expect("ports");
+    let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::new(64);
+    let (rep_tx, mut rep_rx) = rtrb::RingBuffer::new(256);
+    let (gar_tx, mut gar_rx) = rtrb::RingBuffer::new(8);
+    let set = RtSettings {
+        period_ns: 10_000_000,
+        deadline_ns: 15_000_000,
+        wake_lead_ns: 0,
+        status_every: 1,
+        max_rotation_error: 1e-3,
+        calibration_samples: 5,
+    };
+    let model = random_model(3, DynamicsKind::NonLinear);
+    let hash = model.content_hash();
+    let mut rt = Rt::new(
+        ports,
+        set,
+        RtRings {
+            commands: cmd_rx,
+            reports: rep_tx,
+            garbage: gar_tx,
+        },
+        Arc::new(AtomicU64::new(0)),
+        ServoParams::default(),
+        Some((Box::new(model), hash)),
+    );
+    cmd_tx
+        .push(Cmd::SetTarget(Latent::new(0.1, -0.1, 0.5)))
+        .map_err(|_| ())
+        .expect("push");
+    cmd_tx
+        .push(Cmd::Enable(true))
+        .map_err(|_| ())
+        .expect("push");
+    samples.update_connections().expect("connections");
+    states.update_connections().expect("connections");
+
+    let mut allocs_in_turns = 0;
+    let mut frees_in_turns = 0;
+    let mut measured = 0usize;
+    let mut states_seen = [0usize; 5];
+    let total = 600u64;
+    for k in 0..total {
+        // A contact that presses and slides after the calibration.
+        let mut counts = [2500u16; N_ELECTRODES];
+        if k >= 5 {
+            for (i, c) in counts.iter_mut().enumerate() {
+                let centre = 9.0 + 6.0 * (0.02 * k as f64).sin();
+                let dip = 150.0 * (-((i as f64 - centre) / 3.0).powi(2)).exp();
+                *c = (2500.0 - dip) as u16;
+            }
+        }
+        let ts = 1_000_000_000 + k * 10_000_000;
+        states
+            .send_copy(RobotState {
+                seq: k,
+                timestamp_ns: ts,
+                joint_positions: [0.0; 7],
+                ee_position: [0.7, 0.0, 0.55],
+                ee_rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                joint_velocities: [0.0; 7],
+                ee_twist: [0.0; 6],
+            })
+            .expect("state");
+        samples
+            .send_copy(TactileSample {
+                seq: k,
+                timestamp_ns: ts,
+                counts,
+                _reserved: 0,
+            })
+            .expect("sample");
+        if k == 300 {
+            // A model swap mid-run: the new box is made here, the old one comes back to be freed.
+            let m = random_model(4, DynamicsKind::NonLinear);
+            let h = m.content_hash();
+            cmd_tx
+                .push(Cmd::SwapModel(Box::new(m), h))
+                .map_err(|_| ())
+                .expect("push");
+            cmd_tx
+                .push(Cmd::SetTarget(Latent::new(0.0, 0.0, 0.5)))
+                .map_err(|_| ())
+                .expect("push");
+        }
+        let before = (
+            ALLOCS.load(Ordering::Relaxed),
+            FREES.load(Ordering::Relaxed),
+        );
+        let turn = rt.turn().expect("turn");
+        let after = (
+            ALLOCS.load(Ordering::Relaxed),
+            FREES.load(Ordering::Relaxed),
+        );
+        // The first turns connect ports and fill iceoryx2's internal tables.
+        if k >= 20 {
+            allocs_in_turns += after.0 - before.0;
+            frees_in_turns += after.1 - before.1;
+            measured += 1;
+        }
+        assert_eq!(turn, Turn::Cycle, "turn {k}");
+        while let Ok(r) = rep_rx.pop() {
+            states_seen[r.state as usize] += 1;
+        }
+        while let Ok(old) = gar_rx.pop() {
+            drop(old);
+        }
+        while twists.receive().expect("twist").is_some() {}
+    }
+    // Exactly iceoryx2's one per published message (twist + status per turn), nothing of ours;
+    // the replaced model is freed by the test (the control thread's role), not in the turn.
+    assert_eq!(
+        allocs_in_turns,
+        2 * measured,
+        "allocations in {measured} turns beyond iceoryx2's one per published message"
+    );
+    assert_eq!(frees_in_turns, 2 * measured, "frees in {measured} turns");
+    // The loop really servoed (not only idled) on the way.
+    assert!(
+        states_seen[ServoStateCode::Servoing as usize]
+            + states_seen[ServoStateCode::TargetReached as usize]
+            > 100,
+        "{states_seen:?}"
+    );
+}
