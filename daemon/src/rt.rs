@@ -7,7 +7,8 @@
 //! to be freed elsewhere, and `tests/no_alloc.rs` counts the allocations of many turns (zero).
 //!
 //! **Waiting.** A blocking wake-up through the event costs about 100 µs on a VM (DESIGN.md §6);
-//! the loop knows when the next sample is due (one period after the last one arrived), so it
+//! the loop knows when the next sample is due (one period after the last one was taken, by its
+//! time stamp; in lockstep simulation, whose stamps are simulated, it waits on the event), so it
 //! sleeps on an absolute deadline until `wake_lead` before that, polls until a little after it,
 //! and only then falls back to the event until the deadline (`deadline_periods` periods after the
 //! last sample). With `wake_lead_us = 0` it waits on the event alone.
@@ -361,9 +362,16 @@ impl Rt {
                 .timed_wait(|_| {}, Duration::from_millis(10));
             return self.receive();
         };
-        let due = last + self.set.period_ns;
         let deadline = last + self.set.deadline_ns;
-        if self.set.wake_lead_ns > 0 {
+        // When the next sample is due: one period after the last one was *taken* (its time
+        // stamp), not after it arrived, or one late wake-up would make every later one as late.
+        // Stamps on another clock (lockstep simulation) give no schedule: wait on the event.
+        let now = monotonic_ns();
+        let stamped_here = self.last_sample_ts > 0
+            && self.last_sample_ts <= now
+            && now - self.last_sample_ts < 1_000_000_000;
+        if self.set.wake_lead_ns > 0 && stamped_here {
+            let due = self.last_sample_ts + self.set.period_ns;
             sleep_until_ns(due.saturating_sub(self.set.wake_lead_ns));
             let poll_until = (due + self.set.wake_lead_ns).min(deadline);
             loop {
