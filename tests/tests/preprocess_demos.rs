@@ -1,0 +1,116 @@
+//! The trainer's preprocessing on the simulator's demonstrations: offsets, contact segments,
+//! end-effector actions and the split agree with what the simulator knows.
+
+use std::io::Cursor;
+
+use tactile_config::{DataSection, SimConfig};
+use tactile_hil_sim::demo::{self, Event, Motion};
+use tactile_hil_sim::world::World;
+use tactile_recording::{DemoSegment, Header, Motion as RecMotion, Record, Recording, Writer};
+use tactile_trainer::preprocess::{Split, preprocess};
+
+fn demos(indices: &[u32], scale: f64) -> (Recording, u64) {
+    let cfg = SimConfig::default();
+    let mut world = World::new(&cfg).expect("world");
+    let mut w = Writer::new(Cursor::new(Vec::new()), &Header::default()).expect("writer");
+    let mut truth_contact = 0;
+    demo::run(&mut world, indices.iter().copied(), scale, 9, |e| match e {
+        Event::Sample(s, t) => {
+            truth_contact += u64::from(t.in_contact);
+            w.write(&Record::Tactile(s))?;
+            w.write(&Record::Truth(t))
+        }
+        Event::Robot(r) => w.write(&Record::Robot(r)),
+        Event::Segment(s) => w.write(&Record::Segment(DemoSegment {
+            demo: s.id.index,
+            motion: match s.id.motion {
+                Motion::Rotation => RecMotion::Rotation,
+                Motion::Translation => RecMotion::Translation,
+            },
+            sub_part: s.id.sub_part,
+            repetition: s.id.repetition,
+            start_ns: s.start_ns,
+            end_ns: s.end_ns,
+            contact_samples: s.contact_samples,
+        })),
+    })
+    .expect("demos");
+    let bytes = w.finish().expect("finish").into_inner();
+    (Recording::from_bytes(&bytes).expect("read"), truth_contact)
+}
+
+#[test]
+fn preprocessing_finds_each_contact_and_the_motion_of_each_demonstration() {
+    let set: Vec<u32> = vec![0, 4, 9, 13, 18, 22, 27, 33, 38, 44];
+    let (rec, truth_contact) = demos(&set, 0.3);
+    let data = preprocess(&rec, &DataSection::default()).expect("preprocess");
+    // One contact segment per demonstration.
+    assert_eq!(data.segments.len(), set.len(), "{:?}", data.segments);
+    let contact: usize = data.segments.iter().map(|s| s.end - s.start).sum();
+    let rel = (contact as f64 - truth_contact as f64).abs() / truth_contact as f64;
+    println!("in contact: {contact} by pressure, {truth_contact} by ground truth");
+    // The threshold misses the lightest part of each touch and release, and the 1 Hz filter
+    // (rise time ~0.3 s) delays both edges: about 0.1 s per edge of each contact.
+    assert!(rel < 0.3, "{contact} vs {truth_contact}");
+    // Off contact the tared readings are near zero (offsets right, drift followed).
+    let off: Vec<_> = data
+        .samples
+        .iter()
+        .filter(|s| s.segment.is_none())
+        .collect();
+    let mean_off = off.iter().map(|s| s.pressure).sum::<f64>() / off.len() as f64;
+    assert!(mean_off.abs() < 3.0, "mean off-contact pressure {mean_off}");
+    // Rotation demonstrations (0..21) roll about the finger x axis; translation ones slide
+    // along it: the end-effector-frame actions say so.
+    for (k, seg) in data.segments.iter().enumerate() {
+        let (mut w_x, mut v_x, mut rest) = (0.0, 0.0, 0.0);
+        for s in &data.samples[seg.start..seg.end] {
+            w_x += s.twist_ee[3].abs();
+            v_x += s.twist_ee[0].abs();
+            rest += s.twist_ee[4].abs() + s.twist_ee[5].abs();
+        }
+        if set[k] < 21 {
+            assert!(
+                w_x > 3.0 * rest,
+                "demo {}: w_x {w_x} vs others {rest}",
+                set[k]
+            );
+        } else {
+            assert!(v_x > 0.0, "demo {}", set[k]);
+        }
+    }
+    // Tuples at every step, inside their segment, and every split used.
+    for step in [29, 30, 31, 32, 33] {
+        assert!(data.tuples.iter().any(|t| t.step == step));
+    }
+    for t in &data.tuples {
+        let seg = data.samples[t.index[1]].segment.expect("in contact");
+        assert_eq!(data.samples[t.index[0]].segment, Some(seg));
+        assert_eq!(data.samples[t.index[2]].segment, Some(seg));
+    }
+    for split in [Split::Train, Split::Validation, Split::Test] {
+        assert!(!data.tuples_of(split).is_empty(), "{split:?} has no tuples");
+    }
+}
+
+#[test]
+fn recordings_that_cannot_train_are_refused_with_the_reason() {
+    let (rec, _) = demos(&[0], 0.05);
+    let mut no_robot = rec.clone();
+    no_robot.records.retain(|r| !matches!(r, Record::Robot(_)));
+    let e = preprocess(&no_robot, &DataSection::default()).unwrap_err();
+    assert!(e.to_string().contains("no robot states"), "{e}");
+    let mut short = rec.clone();
+    short.records.truncate(50);
+    let e = preprocess(&short, &DataSection::default()).unwrap_err();
+    assert!(e.to_string().contains("tactile samples"), "{e}");
+    let cfg = DataSection {
+        contact_threshold: 1e6,
+        ..DataSection::default()
+    };
+    let e = preprocess(&rec, &cfg).unwrap_err();
+    assert!(e.to_string().contains("contact threshold"), "{e}");
+    // One demonstration is one segment: validation and test cannot both have one.
+    let e = preprocess(&rec, &DataSection::default()).unwrap_err();
+    assert!(e.to_string().contains("split is empty"), "{e}");
+}

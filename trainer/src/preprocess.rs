@@ -1,0 +1,418 @@
+//! From a recording to training data (DESIGN.md §4, the paper's section III-A):
+//!
+//! 1. **Offsets** from off-contact samples. Contact lowers every reading, so the resting level
+//!    is the typical reading when nothing touches: a first estimate is the per-electrode median
+//!    of the recording's first samples (a demonstration starts off contact); with it each sample
+//!    is classified, and every off-contact stretch then gives fresh offsets for the contact that
+//!    follows it, which follows the sensor's slow thermal drift.
+//! 2. **Low-pass** at the configured cutoff (1 Hz): zero-phase forward-backward by default (no
+//!    lag against the actions), or causal like the live loop (an option, to measure which serves
+//!    the closed loop better).
+//! 3. **Pressure** `p = -mean(s)` and **segmentation**: the contact segments are the maximal runs
+//!    with `p` at or above the contact threshold (the zero crossings of `p - threshold`); samples
+//!    below it are excluded.
+//! 4. **Actions**: the end-effector twist of every robot state (executed, base frame) turned into
+//!    the end-effector frame with that state's `R_e`, averaged over each model step.
+//! 5. **Tuples** `(s_{t-1}, a_{t-1}, s_t, a_t, s_{t+1})` at each configured step (29 to 33
+//!    samples), all three samples inside one segment.
+//! 6. **Split** 85 / 7.5 / 7.5 by segment, seeded: the samples of one contact never straddle the
+//!    split, so validation and test measure generalisation, not interpolation.
+
+use nalgebra::{Matrix3, Vector3};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use tactile_config::{DataSection, FilterMode};
+use tactile_core::filter::{Biquad, CausalLowPass, zero_phase};
+use tactile_core::{N_ELECTRODES, Reading};
+use tactile_recording::{Record, Recording};
+
+/// Samples at the start of a recording whose median is the first offset estimate.
+pub const FIRST_OFFSET_SAMPLES: usize = 50;
+/// Off-contact samples needed before a stretch gives fresh offsets.
+pub const MIN_OFF_CONTACT: usize = 20;
+/// Padding of the zero-phase filter (samples).
+const PAD: usize = 100;
+
+/// One tactile sample after preprocessing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Sequence number in the recording.
+    pub seq: u64,
+    /// Time stamp (ns).
+    pub timestamp_ns: u64,
+    /// Tared, filtered reading (counts).
+    pub reading: [f64; N_ELECTRODES],
+    /// `p = -mean(reading)`.
+    pub pressure: f64,
+    /// Contact segment, or `None` below the threshold.
+    pub segment: Option<u32>,
+    /// Mean end-effector twist (end-effector frame) from this sample to the next one.
+    pub twist_ee: [f64; 6],
+}
+
+/// A training tuple: indices into [`Dataset::samples`] and the actions over its two steps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tuple {
+    /// Model step (samples).
+    pub step: u32,
+    /// `t - step`, `t`, `t + step`.
+    pub index: [usize; 3],
+    /// `a_{t-1}`: mean end-effector twist over `[t - step, t)`.
+    pub a_prev: [f64; 6],
+    /// `a_t`: mean end-effector twist over `[t, t + step)`.
+    pub a_t: [f64; 6],
+}
+
+/// Which split.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Split {
+    /// Training.
+    Train,
+    /// Validation.
+    Validation,
+    /// Test.
+    Test,
+}
+
+/// A contact segment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Segment {
+    /// First sample index.
+    pub start: usize,
+    /// One past the last.
+    pub end: usize,
+    /// Its split.
+    pub split: Split,
+}
+
+/// Everything training needs from one recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    /// Every tactile sample, in order.
+    pub samples: Vec<Sample>,
+    /// Contact segments.
+    pub segments: Vec<Segment>,
+    /// Tuples, in order of `t`.
+    pub tuples: Vec<Tuple>,
+}
+
+impl Dataset {
+    /// Indices of the in-contact samples of `split`.
+    pub fn contact_samples(&self, split: Split) -> Vec<usize> {
+        self.segments
+            .iter()
+            .filter(|s| s.split == split)
+            .flat_map(|s| s.start..s.end)
+            .collect()
+    }
+
+    /// The tuples of `split`.
+    pub fn tuples_of(&self, split: Split) -> Vec<&Tuple> {
+        self.tuples
+            .iter()
+            .filter(|t| {
+                self.samples[t.index[1]]
+                    .segment
+                    .is_some_and(|s| self.segments[s as usize].split == split)
+            })
+            .collect()
+    }
+}
+
+/// Why a recording gave no training data.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PreprocessError {
+    /// Not enough tactile samples.
+    #[error(
+        "the recording has {found} tactile samples; at least {needed} are needed (is it a \
+         recording of tactile-sim demos or tactile-train record?)"
+    )]
+    TooFewSamples {
+        /// Found.
+        found: usize,
+        /// Needed.
+        needed: usize,
+    },
+    /// No robot states, so no actions.
+    #[error("the recording has no robot states on /robot/state: actions cannot be computed")]
+    NoRobotStates,
+    /// No contact at all.
+    #[error(
+        "no sample reaches the contact threshold of {threshold} counts (largest pressure \
+         {largest:.1}); lower data.contact_threshold or check the recording"
+    )]
+    NoContact {
+        /// Threshold.
+        threshold: f64,
+        /// Largest pressure seen.
+        largest: f64,
+    },
+    /// A split came out empty.
+    #[error(
+        "the {split} split is empty ({segments} contact segments in all); record more \
+         demonstrations or change data.split"
+    )]
+    EmptySplit {
+        /// Which.
+        split: &'static str,
+        /// Segments available.
+        segments: usize,
+    },
+    /// A configuration value that makes no sense here.
+    #[error("{0}")]
+    Config(String),
+}
+
+/// Preprocess `rec` with the `[data]` settings.
+pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, PreprocessError> {
+    let tactile: Vec<_> = rec
+        .records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Tactile(s) => Some(*s),
+            _ => None,
+        })
+        .collect();
+    let robot: Vec<_> = rec
+        .records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Robot(s) => Some(*s),
+            _ => None,
+        })
+        .collect();
+    let needed =
+        FIRST_OFFSET_SAMPLES + 2 * cfg.step_samples.iter().copied().max().unwrap_or(31) as usize;
+    if tactile.len() < needed {
+        return Err(PreprocessError::TooFewSamples {
+            found: tactile.len(),
+            needed,
+        });
+    }
+    if robot.is_empty() {
+        return Err(PreprocessError::NoRobotStates);
+    }
+    let n = tactile.len();
+    let raw: Vec<Reading> = tactile
+        .iter()
+        .map(|s| Reading::from_fn(|i, _| f64::from(s.counts[i])))
+        .collect();
+
+    // 1. Offsets: first estimate, classification, then per off-contact stretch.
+    let first = median_reading(&raw[..FIRST_OFFSET_SAMPLES.min(n)]);
+    let threshold = cfg.contact_threshold;
+    let off: Vec<bool> = raw
+        .iter()
+        .map(|r| tactile_core::pressure(&(r - first)) < 0.5 * threshold)
+        .collect();
+    let mut offsets = vec![first; n];
+    let mut current = first;
+    let mut i = 0;
+    while i < n {
+        if off[i] {
+            let j = (i..n).find(|&j| !off[j]).unwrap_or(n);
+            if j - i >= MIN_OFF_CONTACT {
+                // Mean of the stretch without its edges (the finger may still be lifting).
+                let a = i + (j - i) / 4;
+                let b = j - (j - i) / 4;
+                current = raw[a..b].iter().sum::<Reading>() / (b - a) as f64;
+            }
+            for o in &mut offsets[i..j] {
+                *o = current;
+            }
+            i = j;
+        } else {
+            offsets[i] = current;
+            i += 1;
+        }
+    }
+    let tared: Vec<Reading> = raw.iter().zip(&offsets).map(|(r, o)| r - o).collect();
+
+    // 2. Low-pass per electrode.
+    let coeffs =
+        Biquad::butterworth_low_pass(f64::from(tactile_ipc::TACTILE_RATE_HZ), cfg.cutoff_hz)
+            .map_err(|e| PreprocessError::Config(format!("data.cutoff_hz: {e}")))?;
+    let filtered: Vec<Reading> = match cfg.filter {
+        FilterMode::ZeroPhase => {
+            let mut out = tared.clone();
+            let mut column = vec![0.0; n];
+            for e in 0..N_ELECTRODES {
+                for (c, r) in column.iter_mut().zip(&tared) {
+                    *c = r[e];
+                }
+                zero_phase(&coeffs, &mut column, PAD);
+                for (o, c) in out.iter_mut().zip(&column) {
+                    o[e] = *c;
+                }
+            }
+            out
+        }
+        FilterMode::Causal => {
+            let mut f = CausalLowPass::new(coeffs);
+            tared.iter().map(|r| f.step(r)).collect()
+        }
+    };
+
+    // 3. Pressure and segments.
+    let pressure: Vec<f64> = filtered.iter().map(tactile_core::pressure).collect();
+    let largest = pressure.iter().copied().fold(f64::MIN, f64::max);
+    let mut segments = Vec::new();
+    let mut seg_of = vec![None; n];
+    let mut i = 0;
+    while i < n {
+        if pressure[i] >= threshold {
+            let j = (i..n).find(|&j| pressure[j] < threshold).unwrap_or(n);
+            for s in &mut seg_of[i..j] {
+                *s = Some(segments.len() as u32);
+            }
+            segments.push(Segment {
+                start: i,
+                end: j,
+                split: Split::Train,
+            });
+            i = j;
+        } else {
+            i += 1;
+        }
+    }
+    if segments.is_empty() {
+        return Err(PreprocessError::NoContact { threshold, largest });
+    }
+
+    // 4. Actions: mean end-effector twist between consecutive samples.
+    let twist_ee = per_sample_twists(&tactile, &robot);
+    let samples: Vec<Sample> = (0..n)
+        .map(|i| {
+            let mut reading = [0.0; N_ELECTRODES];
+            reading.copy_from_slice(filtered[i].as_slice());
+            Sample {
+                seq: tactile[i].seq,
+                timestamp_ns: tactile[i].timestamp_ns,
+                reading,
+                pressure: pressure[i],
+                segment: seg_of[i],
+                twist_ee: twist_ee[i],
+            }
+        })
+        .collect();
+
+    // 5. Tuples within one segment.
+    let mut tuples = Vec::new();
+    for seg in &segments {
+        for t in seg.start..seg.end {
+            for &k in &cfg.step_samples {
+                let k = k as usize;
+                if t < seg.start + k || t + k >= seg.end {
+                    continue;
+                }
+                tuples.push(Tuple {
+                    step: k as u32,
+                    index: [t - k, t, t + k],
+                    a_prev: mean_twist(&samples[t - k..t]),
+                    a_t: mean_twist(&samples[t..t + k]),
+                });
+            }
+        }
+    }
+
+    // 6. Split by segment.
+    let mut order: Vec<usize> = (0..segments.len()).collect();
+    order.shuffle(&mut ChaCha8Rng::seed_from_u64(cfg.seed));
+    let total: usize = segments.iter().map(|s| s.end - s.start).sum();
+    let train_until = cfg.split[0] * total as f64;
+    let val_until = (cfg.split[0] + cfg.split[1]) * total as f64;
+    let mut acc = 0usize;
+    for &k in &order {
+        let len = segments[k].end - segments[k].start;
+        let mid = acc as f64 + len as f64 / 2.0;
+        segments[k].split = if mid < train_until {
+            Split::Train
+        } else if mid < val_until {
+            Split::Validation
+        } else {
+            Split::Test
+        };
+        acc += len;
+    }
+    for (split, name) in [
+        (Split::Train, "training"),
+        (Split::Validation, "validation"),
+        (Split::Test, "test"),
+    ] {
+        if !segments.iter().any(|s| s.split == split) {
+            return Err(PreprocessError::EmptySplit {
+                split: name,
+                segments: segments.len(),
+            });
+        }
+    }
+    Ok(Dataset {
+        samples,
+        segments,
+        tuples,
+    })
+}
+
+fn median_reading(rs: &[Reading]) -> Reading {
+    Reading::from_fn(|e, _| {
+        let mut v: Vec<f64> = rs.iter().map(|r| r[e]).collect();
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(0.0)
+    })
+}
+
+fn mean_twist(samples: &[Sample]) -> [f64; 6] {
+    let mut out = [0.0; 6];
+    for s in samples {
+        for (o, v) in out.iter_mut().zip(&s.twist_ee) {
+            *o += v;
+        }
+    }
+    let n = samples.len().max(1) as f64;
+    out.map(|v| v / n)
+}
+
+/// For each tactile sample, the mean end-effector twist (end-effector frame) of the robot states
+/// stamped after it and up to the next sample (the motion that happens over that period).
+fn per_sample_twists(
+    tactile: &[tactile_ipc::TactileSample],
+    robot: &[tactile_ipc::RobotState],
+) -> Vec<[f64; 6]> {
+    let mut out = vec![[0.0; 6]; tactile.len()];
+    let mut r = 0;
+    for i in 0..tactile.len() {
+        let t0 = tactile[i].timestamp_ns;
+        let t1 = tactile.get(i + 1).map_or(u64::MAX, |s| s.timestamp_ns);
+        while r < robot.len() && robot[r].timestamp_ns <= t0 {
+            r += 1;
+        }
+        let mut sum = [0.0; 6];
+        let mut count = 0;
+        let mut k = r;
+        while k < robot.len() && robot[k].timestamp_ns <= t1 {
+            let rot = Matrix3::from_row_slice(&robot[k].ee_rotation).transpose();
+            let v = rot
+                * Vector3::new(
+                    robot[k].ee_twist[0],
+                    robot[k].ee_twist[1],
+                    robot[k].ee_twist[2],
+                );
+            let w = rot
+                * Vector3::new(
+                    robot[k].ee_twist[3],
+                    robot[k].ee_twist[4],
+                    robot[k].ee_twist[5],
+                );
+            for (s, x) in sum.iter_mut().zip([v.x, v.y, v.z, w.x, w.y, w.z]) {
+                *s += x;
+            }
+            count += 1;
+            k += 1;
+        }
+        if count > 0 {
+            out[i] = sum.map(|v| v / f64::from(count));
+        }
+    }
+    out
+}
