@@ -93,7 +93,12 @@ pub fn binary(name: &str) -> Result<PathBuf, String> {
         let mut cmd = Command::new(cargo);
         cmd.current_dir(workspace_root())
             .args(["build", "--offline", "--bins"]);
-        for p in ["tactile-hil-sim", "tactile-daemon", "tactile-client"] {
+        for p in [
+            "tactile-hil-sim",
+            "tactile-daemon",
+            "tactile-client",
+            "tactile-trainer",
+        ] {
             if workspace_members().is_ok_and(|m| m.iter().any(|x| x == p)) {
                 cmd.args(["-p", p]);
             }

@@ -261,10 +261,7 @@ fn check_finite(
     points: &[[f64; 3]],
     index_of: impl Fn(usize) -> usize,
 ) -> Result<(), GeodesicError> {
-    match points
-        .iter()
-        .position(|p| !p.iter().all(|c| c.is_finite()))
-    {
+    match points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
         Some(position) => Err(GeodesicError::NonFinitePoint {
             index: index_of(position),
             point: points[position],
@@ -340,7 +337,7 @@ fn connect_components(points: &[[f64; 3]], graph: Graph) -> (Graph, usize) {
     let mut joined = vec![false; n];
     // For each vertex outside: distance to the joined part and the joined vertex reaching it.
     let mut best = vec![(f64::INFINITY, 0usize); n];
-    let mut add = |component: usize, joined: &mut [bool], best: &mut [(f64, usize)]| {
+    let add = |component: usize, joined: &mut [bool], best: &mut [(f64, usize)]| {
         for &m in &members[component] {
             joined[m] = true;
         }
@@ -736,7 +733,10 @@ mod tests {
     #[test]
     fn split_bins_keeps_a_half_bin_and_drops_less() {
         let bins = split_bins(25, 10, 1);
-        assert_eq!(bins.iter().map(Vec::len).collect::<Vec<_>>(), vec![10, 10, 5]);
+        assert_eq!(
+            bins.iter().map(Vec::len).collect::<Vec<_>>(),
+            vec![10, 10, 5]
+        );
         let mut all: Vec<usize> = bins.concat();
         all.sort_unstable();
         assert_eq!(all, (0..25).collect::<Vec<_>>());
