@@ -247,6 +247,18 @@ fn the_control_service_places_refuses_and_reports() {
             "{why}: {msg}"
         );
     }
+    // A demonstration runs live and can be stopped.
+    let mut demo = SimControlRequest::new(6, SimControlKind::RunDemo);
+    demo.demo = 3;
+    let r = request(&client, demo);
+    assert_eq!(r.status, ControlStatus::Ok as u32, "{:?}", r.message.as_str());
+    assert_eq!(r.demo_running, 1);
+    std::thread::sleep(Duration::from_millis(200));
+    let r = request(&client, SimControlRequest::new(7, SimControlKind::StopDemo));
+    assert_eq!(r.status, ControlStatus::Ok as u32);
+    assert_eq!(r.demo_running, 0);
+    assert!(r.message.as_str().unwrap_or("").contains("stopped"));
+
     // Unknown kinds are refused too.
     let mut odd = SimControlRequest::new(4, SimControlKind::Status);
     odd.kind = 77;
