@@ -251,7 +251,12 @@ fn the_control_service_places_refuses_and_reports() {
     let mut demo = SimControlRequest::new(6, SimControlKind::RunDemo);
     demo.demo = 3;
     let r = request(&client, demo);
-    assert_eq!(r.status, ControlStatus::Ok as u32, "{:?}", r.message.as_str());
+    assert_eq!(
+        r.status,
+        ControlStatus::Ok as u32,
+        "{:?}",
+        r.message.as_str()
+    );
     assert_eq!(r.demo_running, 1);
     std::thread::sleep(Duration::from_millis(200));
     let r = request(&client, SimControlRequest::new(7, SimControlKind::StopDemo));

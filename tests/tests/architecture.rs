@@ -97,3 +97,12 @@ fn process_crates_never_depend_on_each_other() {
         }
     }
 }
+
+#[test]
+fn the_daemon_does_not_link_candle() {
+    let deps = normal_dependencies("tactile-daemon", None).expect("cargo tree");
+    assert!(deps.iter().any(|d| d == "tactile-core"), "{deps:?}");
+    for bad in ["candle-core", "candle-nn"] {
+        assert!(!deps.iter().any(|d| d == bad), "tactile-daemon links {bad}");
+    }
+}

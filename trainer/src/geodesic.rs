@@ -13,7 +13,7 @@
 //! 1. [`split_bins`]: shuffle the point indices with a seeded [`ChaCha8Rng`] and cut them into
 //!    bins of `bin_size`. The last, partial bin is kept (smaller) if it holds at least half a bin,
 //!    and dropped otherwise: a bin much smaller than the others has fewer points per area, so its
-//!    graph paths are coarser, and the dropped points are under `bin_size / 2` of `N`.
+//!    graph paths are coarser, and fewer than `bin_size / 2` points are left out.
 //! 2. [`knn_graph`]: the symmetric k-nearest-neighbour graph of one bin's points (an edge where
 //!    either point is among the other's `k` nearest, weighted by the Euclidean distance), with a
 //!    [`kiddo::ImmutableKdTree`], which also copes with many equal points.
@@ -28,10 +28,12 @@
 //!    so the result does not depend on the thread count), then `(d_ij + d_ji) / 2`, stored as a
 //!    row-major `f32` matrix ([`Bin::distances`]).
 //!
-//! Cost: one bin is `N'` Dijkstra runs over about `N' (M + M/4)` edges, a fraction of a second in
-//! release builds; the matrices are the memory (`N'^2` `f32`, 21 MB for 2310 points, about 0.5 GB
-//! for the paper's 24 bins). [`bin_geodesics`] returns all bins at once; a caller that wants one
-//! bin in memory at a time uses [`split_bins`] and [`bin_distances`] itself.
+//! Cost: one bin is `N'` Dijkstra runs over `N'` vertices and at most `N' M` edges, about a
+//! second of one core in a release build for the paper's sizes (so the paper's 55,431 points,
+//! 23 full bins and a kept last bin of 2301, take well under a minute on two cores). The
+//! matrices are the memory: `N'^2` `f32`, 21 MB for 2310 points, about 0.5 GB for 24 bins.
+//! [`bin_geodesics`] returns all bins at once; a caller that wants one bin in memory at a time
+//! uses [`split_bins`] and [`bin_distances`] itself.
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
@@ -489,11 +491,10 @@ fn all_pairs(graph: &Graph, threads: usize) -> Vec<f32> {
             // thread works too, so the matrix is complete either way.
             let _ = std::thread::Builder::new()
                 .name(format!("geodesic-{w}"))
-                .spawn_scoped(scope, &work);
+                .spawn_scoped(scope, work);
         }
         work();
     });
-    drop(tasks);
     for i in 0..n {
         matrix[i * n + i] = 0.0;
         for j in i + 1..n {
