@@ -84,9 +84,24 @@ pub fn workspace_members() -> Result<Vec<String>, String> {
         .unwrap_or_default())
 }
 
-/// The path of a workspace binary (`tactile-sim`, `tactiled`, `tactilectl`), built first if
-/// needed (once per test process), in the profile the tests run in.
+/// The path of a workspace binary (`tactile-sim`, `tactiled`, `tactilectl`, `tactile-train`) in
+/// the profile the tests run in. `cargo test --workspace` (the README's test command) has just
+/// built every binary, so an existing one is used as it is; only a missing one is built (once
+/// per test process). Building here when they exist would resolve features differently from the
+/// test build and rebuild half the dependency tree.
 pub fn binary(name: &str) -> Result<PathBuf, String> {
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| workspace_root().join("target"));
+    let profile = if cfg!(debug_assertions) {
+        "debug"
+    } else {
+        "release"
+    };
+    let existing = target.join(profile).join(name);
+    if existing.is_file() {
+        return Ok(existing);
+    }
     static BUILT: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
     let built = BUILT.get_or_init(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
