@@ -29,11 +29,14 @@
 //! message on a known topic that does not match the schema *is* an error, naming the topic, the
 //! message and the field.
 //!
-//! ```no_run
+//! ```
 //! use tactile_recording::{Header, Record, Recording, Writer};
-//! # fn sample() -> tactile_ipc::TactileSample { unimplemented!() }
+//! # fn sample() -> tactile_ipc::TactileSample {
+//! #     tactile_ipc::TactileSample { seq: 0, timestamp_ns: 1, counts: [2500; 19], _reserved: 0 }
+//! # }
 //! # fn main() -> Result<(), tactile_recording::RecordingError> {
-//! let path = std::path::Path::new("demos.mcap");
+//! let path = std::env::temp_dir().join(format!("doc-{}.mcap", std::process::id()));
+//! let path = path.as_path();
 //! let header = Header { producer: "tactile-sim demos 0.1.0".into(), ..Header::default() };
 //! let mut writer = Writer::create(path, &header)?;
 //! writer.write(&Record::Tactile(sample()))?;
@@ -42,6 +45,7 @@
 //! let recording = Recording::read(path)?;
 //! assert!(recording.damage.is_none());
 //! println!("{:?}", recording.counts());
+//! # let _ = std::fs::remove_file(path);
 //! # Ok(()) }
 //! ```
 //!

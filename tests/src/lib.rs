@@ -134,18 +134,9 @@ pub fn binary(name: &str) -> Result<PathBuf, String> {
         }
     });
     built.clone()?;
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| workspace_root().join("target"));
-    let profile = if cfg!(debug_assertions) {
-        "debug"
+    if existing.is_file() {
+        Ok(existing)
     } else {
-        "release"
-    };
-    let path = target.join(profile).join(name);
-    if path.is_file() {
-        Ok(path)
-    } else {
-        Err(format!("{} was not built", path.display()))
+        Err(format!("{} was not built", existing.display()))
     }
 }
