@@ -50,6 +50,15 @@ enum Command {
         /// The recording (.mcap).
         recording: PathBuf,
     },
+    /// Send a model file to a running tactiled over iceoryx2 and report whether it was
+    /// accepted. Example: `tactile-train publish models/nj.safetensors`.
+    Publish {
+        /// The model file (safetensors, as `tactile-train train` writes it).
+        model: PathBuf,
+        /// Seconds to wait for the daemon's answer.
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
+    },
     /// Print the effective configuration.
     Config,
 }
@@ -109,6 +118,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Command::Publish { model, timeout } => crate::publish::run(&cfg, model, *timeout),
         Command::Prepare { recording } => {
             let rec = Recording::read(recording)
                 .with_context(|| format!("reading {}", recording.display()))?;

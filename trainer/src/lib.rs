@@ -10,4 +10,5 @@ pub mod cli;
 pub mod geodesic;
 pub mod nets;
 pub mod preprocess;
+pub mod publish;
 pub mod record;
