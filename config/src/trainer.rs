@@ -127,7 +127,12 @@ impl Default for GeodesicSection {
     }
 }
 
-/// `[training.weights]`: the paper's loss weights.
+/// `[training.weights]`: the paper's loss weights, converted to our units. The paper's
+/// `w_MDS = w_CDP = 2e7` and `w_LFD = 1e8` weigh squared latent errors; our latent unit is a
+/// centimetre (`training.latent_per_metre = 100`), so the same weights on squared metres are
+/// `1e4` times smaller: `2e3` and `1e4`. `w_AER = 100` is unchanged (normalised readings).
+/// `w_ID` is `100`, not the paper's `1e7`: our `L_ID` is a mean of `O(1)` terms, and `1e7`
+/// would leave `L_LFD` no say (the paper asks for weights that make the terms comparable).
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LossWeights {
@@ -147,10 +152,10 @@ impl Default for LossWeights {
     fn default() -> Self {
         Self {
             aer: 100.0,
-            mds: 2e7,
-            cdp: 2e7,
-            lfd: 1e8,
-            id: 1e7,
+            mds: 2e3,
+            cdp: 2e3,
+            lfd: 1e4,
+            id: 100.0,
         }
     }
 }
@@ -171,6 +176,9 @@ pub struct TrainingSection {
     pub chain: u32,
     /// RMSProp learning rate of both optimizers.
     pub learning_rate: f64,
+    /// Learning rate at the last iteration: the rate decays exponentially from
+    /// `learning_rate` to this over `iterations` (0 or equal: constant).
+    pub final_learning_rate: f64,
     /// RMSProp decay.
     pub rmsprop_decay: f64,
     /// `beta` of the inverse dynamics.
@@ -183,6 +191,16 @@ pub struct TrainingSection {
     pub seed: u64,
     /// Write a checkpoint every this many iterations; 0: only at the end.
     pub checkpoint_every: u64,
+    /// Latent x-y units per metre of skin geodesic (100: the latent x-y is in centimetres,
+    /// so latent states are of order one, which suits RMSProp's absolute step sizes).
+    pub latent_per_metre: f64,
+    /// Latent units per pressure count: `L_CDP` pulls the latent z toward
+    /// `p * latent_pressure_scale`, so that pressure and the x-y geodesics have comparable
+    /// ranges (1e-2: 100 counts, a firm touch, is one latent unit, as 1 cm of skin is).
+    pub latent_pressure_scale: f64,
+    /// Tuples whose demonstrated action `a_t` is shorter than this (m/s and rad/s together)
+    /// have no direction and are left out of `L_ID`.
+    pub min_action_norm: f64,
     /// Loss weights.
     pub weights: LossWeights,
 }
@@ -196,12 +214,16 @@ impl Default for TrainingSection {
             batch_size: 128,
             chain: 2,
             learning_rate: 1e-3,
+            final_learning_rate: 1e-5,
             rmsprop_decay: 0.9,
             beta: 0.1,
             lat_struct: true,
             id_loss: true,
             seed: 0,
             checkpoint_every: 10_000,
+            latent_per_metre: 100.0,
+            latent_pressure_scale: 1e-2,
+            min_action_norm: 1e-4,
             weights: LossWeights::default(),
         }
     }
@@ -275,7 +297,6 @@ impl Config for TrainerConfig {
             format!("a method for {kind} dynamics (NL: NJ or NG; LL: LL)"),
         );
         c.int("training.iterations", t.iterations, 1, 100_000_000);
-        c.int("training.batch_size", t.batch_size, 1, 65_536);
         c.int("training.chain", t.chain, 1, 16);
         c.float(
             "training.learning_rate",
@@ -284,6 +305,14 @@ impl Config for TrainerConfig {
             false,
             1.0,
             "",
+        );
+        c.require(
+            "training.final_learning_rate",
+            t.final_learning_rate.is_finite()
+                && t.final_learning_rate >= 0.0
+                && t.final_learning_rate <= t.learning_rate,
+            t.final_learning_rate,
+            "0 <= value <= training.learning_rate",
         );
         c.float(
             "training.rmsprop_decay",
@@ -300,6 +329,31 @@ impl Config for TrainerConfig {
             0,
             100_000_000,
         );
+        c.float(
+            "training.latent_per_metre",
+            t.latent_per_metre,
+            0.0,
+            false,
+            1e6,
+            "latent units per metre",
+        );
+        c.float(
+            "training.latent_pressure_scale",
+            t.latent_pressure_scale,
+            0.0,
+            false,
+            1.0,
+            "latent units per count",
+        );
+        c.float(
+            "training.min_action_norm",
+            t.min_action_norm,
+            0.0,
+            true,
+            10.0,
+            "",
+        );
+        c.int("training.batch_size", t.batch_size, 2, 65_536);
         let w = &t.weights;
         for (k, v) in [
             ("training.weights.aer", w.aer),

@@ -17,6 +17,7 @@ use tactile_recording::{DemoSegment, Header, Motion as RecMotion, Record, Writer
 
 use crate::demo::{self, Event, Motion, N_DEMOS};
 use crate::serve::{self, Limits};
+use crate::skin::{self, Skin};
 use crate::world::World;
 
 /// Hardware-in-the-loop simulator: a BioTac (or a dome or pad skin) on a Barrett WAM touching a
@@ -244,18 +245,7 @@ fn demos(
     };
     let mut world = World::new(cfg)?;
     // Start above the first demonstration's area, like a person who has just grabbed the arm.
-    let header = Header {
-        producer: format!("tactile-sim demos {}", env!("CARGO_PKG_VERSION")),
-        seed: Some(cfg.sim.seed),
-        config_toml: tactile_config::to_toml(cfg),
-        extra: [
-            ("scale".to_owned(), format!("{scale}")),
-            ("geometry".to_owned(), world.skin().name().to_owned()),
-            ("demos".to_owned(), format!("{indices:?}")),
-        ]
-        .into_iter()
-        .collect(),
-    };
+    let header = demos_header(cfg, world.skin(), scale, &indices);
     let mut writer = Writer::create(out, &header)
         .with_context(|| format!("creating the recording {}", out.display()))?;
     let started = Instant::now();
@@ -306,6 +296,26 @@ fn demos(
         size as f64 / 1e6
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// The header `tactile-sim demos` writes: producer, seed, configuration, and the extra keys
+/// `scale`, `geometry`, `demos` (the indices) and the sensor geometry of
+/// [`skin::header_entries`] (`skin.geometry`, `skin.electrodes`, `skin.points`).
+pub fn demos_header(cfg: &SimConfig, skin: &Skin, scale: f64, indices: &[u32]) -> Header {
+    let mut extra: std::collections::BTreeMap<String, String> = [
+        ("scale".to_owned(), format!("{scale}")),
+        ("geometry".to_owned(), skin.name().to_owned()),
+        ("demos".to_owned(), format!("{indices:?}")),
+    ]
+    .into_iter()
+    .collect();
+    extra.extend(skin::header_entries(skin));
+    Header {
+        producer: format!("tactile-sim demos {}", env!("CARGO_PKG_VERSION")),
+        seed: Some(cfg.sim.seed),
+        config_toml: tactile_config::to_toml(cfg),
+        extra,
+    }
 }
 
 fn ctl(cfg: &SimConfig, request: &CtlRequest, timeout: Duration) -> anyhow::Result<ExitCode> {
@@ -403,4 +413,32 @@ fn ctl(cfg: &SimConfig, request: &CtlRequest, timeout: Duration) -> anyhow::Resu
     } else {
         ExitCode::from(2)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_demos_header_describes_the_sensor() {
+        let cfg = SimConfig::default();
+        let skin = Skin::new(cfg.skin.geometry);
+        let h = demos_header(&cfg, &skin, 0.5, &[0, 3]);
+        for key in [
+            "scale",
+            "geometry",
+            "demos",
+            skin::HEADER_GEOMETRY,
+            skin::HEADER_ELECTRODES,
+            skin::HEADER_POINTS,
+        ] {
+            assert!(
+                h.extra.contains_key(key),
+                "no {key} in {:?}",
+                h.extra.keys()
+            );
+        }
+        assert_eq!(h.extra["geometry"], h.extra[skin::HEADER_GEOMETRY]);
+        assert_eq!(h.extra["demos"], "[0, 3]");
+    }
 }

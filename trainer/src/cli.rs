@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
-use tactile_config::TrainerConfig;
+use tactile_config::{DynamicsName, MethodName, TrainerConfig};
 use tactile_ipc::ServiceNames;
 use tactile_recording::{Header, Recording};
 
@@ -49,6 +49,80 @@ enum Command {
     Prepare {
         /// The recording (.mcap).
         recording: PathBuf,
+    },
+    /// Train a model on a recording and write the model file (the paper's training: 200,000
+    /// iterations by default). Example:
+    /// `tactile-train train demos.mcap --out models/nj.safetensors`.
+    Train {
+        /// The recording (.mcap), e.g. from `tactile-sim demos`.
+        recording: PathBuf,
+        /// The model file to write (safetensors). Written only when training finishes.
+        #[arg(long)]
+        out: PathBuf,
+        /// Checkpoint file (default: OUT.ckpt).
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        /// Continue from the checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// Iterations (overrides training.iterations).
+        #[arg(long)]
+        iterations: Option<u64>,
+        /// Latent dynamics (overrides training.dynamics): NL (with NJ inverse dynamics) or LL.
+        #[arg(long, value_parser = ["NL", "LL"])]
+        dynamics: Option<String>,
+        /// Train without latent structure (no L_MDS, no L_CDP).
+        #[arg(long)]
+        no_lat_struct: bool,
+        /// Train without the inverse-dynamics loss L_ID.
+        #[arg(long)]
+        no_id_loss: bool,
+        /// Seed (overrides training.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Write the running losses as JSON lines to this file.
+        #[arg(long)]
+        metrics: Option<PathBuf>,
+        /// Iterations between metric lines.
+        #[arg(long, default_value_t = 100)]
+        log_every: u64,
+        /// No progress bar (log lines instead); the default when stderr is not a terminal.
+        #[arg(long)]
+        no_progress: bool,
+    },
+    /// Evaluate a model on a recording as the paper does (AE and MDS NMSE, chained
+    /// predictions, inverse-dynamics cosine distances). Example:
+    /// `tactile-train eval models/nj.safetensors demos.mcap --json`.
+    Eval {
+        /// The model file.
+        model: PathBuf,
+        /// The recording (.mcap); the same configuration as training gives the same split.
+        recording: PathBuf,
+        /// Print JSON instead of tables.
+        #[arg(long)]
+        json: bool,
+        /// Siamese pairs for the MDS NMSE.
+        #[arg(long, default_value_t = 10_000)]
+        pairs: usize,
+        /// Longest chained prediction (C_test).
+        #[arg(long, default_value_t = 3)]
+        chain: usize,
+    },
+    /// Train the variants the paper compares (NL/LL, with and without latent structure and
+    /// L_ID), evaluate each, and write PNG figures and a claim-by-claim markdown table into
+    /// DIR. Example: `tactile-train report demos.mcap --out report/ --iterations 20000`.
+    Report {
+        /// The recording (.mcap).
+        recording: PathBuf,
+        /// Output directory (report.md, *.png, models/, eval/).
+        #[arg(long)]
+        out: PathBuf,
+        /// Iterations per variant (overrides training.iterations).
+        #[arg(long)]
+        iterations: Option<u64>,
+        /// Reuse models already in OUT/models made with the same settings.
+        #[arg(long)]
+        reuse: bool,
     },
     /// Send a model file to a running tactiled over iceoryx2 and report whether it was
     /// accepted. Example: `tactile-train publish models/nj.safetensors`.
@@ -115,6 +189,146 @@ pub fn run() -> anyhow::Result<ExitCode> {
             for (topic, n) in &report.counts {
                 let lost = report.gaps.get(topic).copied().unwrap_or(0);
                 println!("{topic}: {n} messages, {lost} missing from the sequence");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Train {
+            recording,
+            out,
+            checkpoint,
+            resume,
+            iterations,
+            dynamics,
+            no_lat_struct,
+            no_id_loss,
+            seed,
+            metrics,
+            log_every,
+            no_progress,
+        } => {
+            let mut cfg = cfg.clone();
+            let t = &mut cfg.training;
+            if let Some(n) = iterations {
+                t.iterations = *n;
+            }
+            if let Some(d) = dynamics {
+                let (kind, method) = if d == "LL" {
+                    (DynamicsName::LL, MethodName::LL)
+                } else {
+                    (DynamicsName::NL, MethodName::NJ)
+                };
+                t.dynamics = kind;
+                t.inverse_dynamics = method;
+            }
+            if *no_lat_struct {
+                t.lat_struct = false;
+            }
+            if *no_id_loss {
+                t.id_loss = false;
+            }
+            if let Some(s) = seed {
+                t.seed = *s;
+            }
+            let cfg: TrainerConfig = tactile_config::parse(
+                &tactile_config::to_toml(&cfg),
+                "<configuration with command-line overrides>",
+            )?;
+            let stop = Arc::new(AtomicBool::new(false));
+            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                signal_hook::flag::register(sig, Arc::clone(&stop))
+                    .context("installing signal handlers")?;
+            }
+            let started = std::time::Instant::now();
+            let prep = crate::pipeline::prepare(recording, &cfg)?;
+            tracing::info!(
+                seconds = started.elapsed().as_secs_f64(),
+                samples = prep.dataset.samples.len(),
+                contact = prep.data.train_samples.len(),
+                tuples = prep.data.train_tuples.len(),
+                bins = prep.data.bins.len(),
+                "prepared"
+            );
+            let opts = crate::pipeline::RunOptions {
+                out: out.clone(),
+                checkpoint: checkpoint.clone().unwrap_or_else(|| {
+                    let mut p = out.clone().into_os_string();
+                    p.push(".ckpt");
+                    PathBuf::from(p)
+                }),
+                resume: *resume,
+                metrics: metrics.clone(),
+                log_every: *log_every,
+                progress: !*no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+            };
+            match crate::pipeline::train(&prep, &cfg, &opts, &stop)? {
+                None => Ok(ExitCode::from(130)),
+                Some(s) => {
+                    println!(
+                        "{}: {} iterations ({} in this run, {:.2} ms per iteration), model {}",
+                        out.display(),
+                        s.iterations,
+                        s.ran,
+                        1e3 * s.seconds / s.ran.max(1) as f64,
+                        s.model_hash
+                    );
+                    println!(
+                        "running losses: AER {:.4} MDS {:.3e} CDP {:.3e} LFD {:.3e} ID {:.4}",
+                        s.losses.aer, s.losses.mds, s.losses.cdp, s.losses.lfd, s.losses.id
+                    );
+                    Ok(ExitCode::SUCCESS)
+                }
+            }
+        }
+        Command::Eval {
+            model,
+            recording,
+            json,
+            pairs,
+            chain,
+        } => {
+            let bytes = std::fs::read(model)
+                .with_context(|| format!("reading the model {}", model.display()))?;
+            let m = tactile_core::model::Model::from_safetensors(&bytes)
+                .with_context(|| format!("the model {}", model.display()))?;
+            let prep = crate::pipeline::prepare(recording, &cfg)?;
+            let opts = crate::eval::EvalOptions {
+                mds_pairs: *pairs,
+                chain: *chain,
+                step_samples: m.meta.step_samples as usize,
+                seed: cfg.data.seed,
+                latent_per_metre: cfg.training.latent_per_metre,
+            };
+            let e = crate::eval::evaluate(&m, &prep, &opts)?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&e)?);
+            } else {
+                print!("{}", crate::eval::to_text(&e));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Report {
+            recording,
+            out,
+            iterations,
+            reuse,
+        } => {
+            let mut cfg = cfg.clone();
+            if let Some(n) = iterations {
+                cfg.training.iterations = *n;
+            }
+            let cfg: TrainerConfig = tactile_config::parse(
+                &tactile_config::to_toml(&cfg),
+                "<configuration with command-line overrides>",
+            )?;
+            let stop = Arc::new(AtomicBool::new(false));
+            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                signal_hook::flag::register(sig, Arc::clone(&stop))
+                    .context("installing signal handlers")?;
+            }
+            let prep = crate::pipeline::prepare(recording, &cfg)?;
+            let files = crate::compare::run(&prep, &cfg, out, &stop, *reuse)?;
+            for f in files {
+                println!("{}", f.display());
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -7,8 +7,15 @@
 //! training loop, evaluation, reports and publishing follow.
 
 pub mod cli;
+pub mod compare;
+pub mod contact;
+pub mod eval;
+pub mod files;
 pub mod geodesic;
 pub mod nets;
+pub mod pipeline;
 pub mod preprocess;
 pub mod publish;
 pub mod record;
+pub mod report;
+pub mod train;

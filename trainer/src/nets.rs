@@ -81,7 +81,7 @@ impl Linear {
 
     /// `x W^T + b` for `x` of shape `(N, in)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)
+        x.matmul(&self.weight.t()?)? + repeat_rows(&self.bias, x.dim(0)?)?
     }
 
     /// The weight, `(out, in)`.
@@ -156,11 +156,11 @@ impl BatchNorm {
             if n < 2 {
                 bail!("batch norm in training mode needs a batch of at least 2, got {n}");
             }
-            let mean = x.mean_keepdim(0)?;
-            let centred = x.broadcast_sub(&mean)?;
-            let var = centred.sqr()?.mean_keepdim(0)?;
+            let mean = column_mean(x)?;
+            let centred = (x - repeat_rows(&mean, n)?)?;
+            let var = column_mean(&centred.sqr()?)?;
             let scale = ((var.affine(1.0, eps)?.sqrt()?.recip()?).squeeze(0)? * &self.gamma)?;
-            let y = centred.broadcast_mul(&scale)?.broadcast_add(&self.beta)?;
+            let y = ((centred * repeat_rows(&scale, n)?)? + repeat_rows(&self.beta, n)?)?;
             let m = self.config.momentum;
             let unbiased = n as f64 / (n as f64 - 1.0);
             let new_mean = (self.running_mean.as_tensor().affine(1.0 - m, 0.0)?
@@ -276,14 +276,14 @@ impl Hidden {
         self.bn.fold(&self.linear.export::<I, O>(name)?)
     }
 
-    fn buffers(&self, prefix: &str, out: &mut Vec<(String, Tensor)>) {
+    fn buffers(&self, prefix: &str, out: &mut Vec<(String, Var)>) {
         out.push((
             format!("{prefix}.bn.running_mean"),
-            self.bn.running_mean.as_detached_tensor(),
+            self.bn.running_mean.clone(),
         ));
         out.push((
             format!("{prefix}.bn.running_var"),
-            self.bn.running_var.as_detached_tensor(),
+            self.bn.running_var.clone(),
         ));
     }
 }
@@ -327,7 +327,7 @@ impl Mlp3 {
         self.out.forward(&h)
     }
 
-    fn buffers(&self) -> Vec<(String, Tensor)> {
+    fn buffers(&self) -> Vec<(String, Var)> {
         let mut out = Vec::new();
         for (i, layer) in self.hidden.iter().enumerate() {
             layer.buffers(&format!("{}.{i}", self.prefix), &mut out);
@@ -375,7 +375,7 @@ impl Encoder {
 
     /// The running statistics, named `encoder.<i>.bn.running_{mean,var}`.
     pub fn buffers(&self) -> Vec<(String, Tensor)> {
-        self.0.buffers()
+        detached(self.0.buffers())
     }
 
     /// `core`'s encoder, batch normalisation folded in.
@@ -425,7 +425,7 @@ impl Decoder {
 
     /// The running statistics, named `decoder.<i>.bn.running_{mean,var}`.
     pub fn buffers(&self) -> Vec<(String, Tensor)> {
-        self.0.buffers()
+        detached(self.0.buffers())
     }
 
     /// `core`'s decoder, batch normalisation folded in.
@@ -488,20 +488,25 @@ impl NonLinearDynamics {
         let x = Tensor::cat(&[z, a], D::Minus1)?;
         let (t, scale) = self.hidden.forward_with_scale(&x, train)?;
         let z_dot = self.out.forward(&t)?;
+        let n = t.dim(0)?;
         let d = t.sqr()?.affine(-1.0, 1.0)?; // (N, 15)
-        // W_out diag(d): (1, 3, 15) * (N, 1, 15).
-        let wd = self
-            .out
-            .weight
-            .unsqueeze(0)?
-            .broadcast_mul(&d.unsqueeze(1)?)?;
         // diag(s) W_hidden: (15, 9).
         let w_eff = self
             .hidden
             .linear
             .weight
             .broadcast_mul(&scale.unsqueeze(1)?)?;
-        let j = wd.broadcast_matmul(&w_eff)?; // (N, 3, 9)
+        // J_n = W_out diag(d_n) W_eff = sum_k d_nk outer(W_out[:, k], W_eff[k, :]): one matmul
+        // of d with the 15 outer products (15, 27). Broadcasting over the batch instead would
+        // make candle reduce over the batch dimension in the backward pass, which is slow.
+        let outer = self
+            .out
+            .weight
+            .t()?
+            .unsqueeze(2)?
+            .broadcast_mul(&w_eff.unsqueeze(1)?)? // (15, 3, 9)
+            .reshape((NL_HIDDEN, LATENT_DIM * NL_INPUT))?;
+        let j = d.matmul(&outer)?.reshape((n, LATENT_DIM, NL_INPUT))?;
         Ok(NlLinearization {
             z_dot,
             j_z: j.narrow(2, 0, LATENT_DIM)?,
@@ -521,6 +526,10 @@ impl NonLinearDynamics {
 
     /// The running statistics, named `dynamics_nl.hidden.bn.running_{mean,var}`.
     pub fn buffers(&self) -> Vec<(String, Tensor)> {
+        detached(self.buffer_vars())
+    }
+
+    fn buffer_vars(&self) -> Vec<(String, Var)> {
         let mut out = Vec::new();
         self.hidden.buffers("dynamics_nl.hidden", &mut out);
         out
@@ -614,7 +623,7 @@ impl LocallyLinearDynamics {
 
     /// The running statistics, named `dynamics_ll.<i>.bn.running_{mean,var}`.
     pub fn buffers(&self) -> Vec<(String, Tensor)> {
-        self.0.buffers()
+        detached(self.0.buffers())
     }
 
     /// `core`'s network, batch normalisation folded in.
@@ -708,9 +717,18 @@ impl Networks {
 
     /// Every running statistic, by name.
     pub fn buffers(&self) -> Vec<(String, Tensor)> {
-        let mut out = self.encoder.buffers();
-        out.extend(self.decoder.buffers());
-        out.extend(self.dynamics.buffers());
+        detached(self.buffer_vars())
+    }
+
+    /// Every running statistic, by name, as the variable that holds it (to restore a
+    /// checkpoint).
+    pub fn buffer_vars(&self) -> Vec<(String, Var)> {
+        let mut out = self.encoder.0.buffers();
+        out.extend(self.decoder.0.buffers());
+        out.extend(match &self.dynamics {
+            Dynamics::NonLinear(nl) => nl.buffer_vars(),
+            Dynamics::LocallyLinear(ll) => ll.0.buffers(),
+        });
         out
     }
 
@@ -767,6 +785,31 @@ fn seeded_param(vb: &VarBuilder, shape: &[usize], name: &str, values: Vec<f64>) 
     let value = Tensor::from_vec(values, shape, vb.device())?.to_dtype(vb.dtype())?;
     Var::from_tensor(&t)?.set(&value)?;
     Ok(t)
+}
+
+/// `v` (`F` values) repeated over `n` rows, `(n, F)`, as the product of a column of ones and
+/// `v`: its gradient is then a matrix product as well. candle computes the gradient of a
+/// broadcast over the batch by a reduction over the first dimension, which its CPU backend does
+/// element by element with index arithmetic, several times slower than the whole rest of a
+/// training step for these small layers.
+pub fn repeat_rows(v: &Tensor, n: usize) -> Result<Tensor> {
+    let f = v.elem_count();
+    let ones = Tensor::ones((n, 1), v.dtype(), v.device())?;
+    ones.matmul(&v.reshape((1, f))?)
+}
+
+/// Column means of `x` `(N, F)` as `(1, F)`, by a matrix product (see [`repeat_rows`] for why
+/// not `mean_keepdim(0)`).
+pub fn column_mean(x: &Tensor) -> Result<Tensor> {
+    let n = x.dim(0)?;
+    let w = Tensor::full(1.0 / n as f64, (1, n), x.device())?.to_dtype(x.dtype())?;
+    w.matmul(x)
+}
+
+fn detached(vars: Vec<(String, Var)>) -> Vec<(String, Tensor)> {
+    vars.into_iter()
+        .map(|(name, v)| (name, v.as_detached_tensor()))
+        .collect()
 }
 
 fn to_f64_vec(t: &Tensor) -> Result<Vec<f64>> {

@@ -362,7 +362,8 @@ fn median_reading(rs: &[Reading]) -> Reading {
     })
 }
 
-fn mean_twist(samples: &[Sample]) -> [f64; 6] {
+/// The mean of [`Sample::twist_ee`] over `samples` (an action over a step); zeros if empty.
+pub fn mean_twist(samples: &[Sample]) -> [f64; 6] {
     let mut out = [0.0; 6];
     for s in samples {
         for (o, v) in out.iter_mut().zip(&s.twist_ee) {

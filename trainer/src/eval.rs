@@ -1,0 +1,383 @@
+//! The paper's evaluation (section IV) of one trained model, computed with `core`'s inference
+//! (the functions the daemon runs), on a prepared recording.
+//!
+//! - **AE reconstruction NMSE** per split: mean over electrodes of the mean squared error of
+//!   `f_dec(f_enc(s))` divided by the variance of `s` (contact samples of the split).
+//! - **MDS NMSE**: on random Siamese pairs from the geodesic bins (any split), the squared error
+//!   of the latent x-y distance against the approximate geodesic, divided by the geodesics'
+//!   variance.
+//! - **Chained-prediction NMSE** against chain length `1..=C_test` on the test split at the
+//!   servo step: from `z_t = f_enc(s_t)`, predict `c` steps with the demonstrated actions and
+//!   compare with `f_enc(s_{t+c})`; NMSE averaged over the latent dimensions.
+//! - **Inverse-dynamics cosine distance** on the test split's tuples at the servo step, for each
+//!   method the model supports (NL: NJ, NG; LL: LL), rotational (last three action components)
+//!   and translational (first three) separately, weighted by the ground truth's norm, in the
+//!   paper's three settings: `fwddynpred` (target `f(z_t, a_t)`), `AEpred` (target
+//!   `f_enc(s_{t+1})`), and `fwddynpred vs AEpred` (the two actions against each other).
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tactile_core::inverse_dynamics::{
+    Method, Query, locally_linear, negative_gradient, neural_jacobian,
+};
+use tactile_core::model::{Dynamics, Model};
+use tactile_core::{Action, Latent, Reading};
+
+use crate::pipeline::Prepared;
+use crate::preprocess::{Split, mean_twist};
+
+/// Evaluation settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EvalOptions {
+    /// Siamese pairs for the MDS NMSE (the paper: 10,000).
+    pub mds_pairs: usize,
+    /// Longest chain (`C_test`, the paper: 3).
+    pub chain: usize,
+    /// Model step of chains and inverse dynamics (samples; the paper tests at 31).
+    pub step_samples: usize,
+    /// Seed of the pair sampling.
+    pub seed: u64,
+    /// Latent x-y units per metre of geodesic (`training.latent_per_metre`).
+    pub latent_per_metre: f64,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self {
+            mds_pairs: 10_000,
+            chain: 3,
+            step_samples: 31,
+            seed: 0,
+            latent_per_metre: 100.0,
+        }
+    }
+}
+
+/// One value per split.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PerSplit {
+    /// Training split.
+    pub train: f64,
+    /// Validation split.
+    pub validation: f64,
+    /// Test split.
+    pub test: f64,
+}
+
+/// Cosine distances of one method in one setting.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct IdScore {
+    /// `NJ`, `NG` or `LL`.
+    pub method: String,
+    /// `fwddynpred`, `AEpred` or `fwddynpred vs AEpred`.
+    pub setting: String,
+    /// Weighted cosine distance of the rotational part.
+    pub rotational: f64,
+    /// Weighted cosine distance of the translational part.
+    pub translational: f64,
+    /// Tuples used.
+    pub tuples: usize,
+}
+
+/// Everything [`evaluate`] measures.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Evaluation {
+    /// The model's content hash.
+    pub model_hash: String,
+    /// AE reconstruction NMSE.
+    pub ae_nmse: PerSplit,
+    /// MDS NMSE.
+    pub mds_nmse: f64,
+    /// Pairs it was measured on.
+    pub mds_pairs: usize,
+    /// Chained-prediction NMSE, index 0 = one step.
+    pub chain_nmse: Vec<f64>,
+    /// Chains per length.
+    pub chains: usize,
+    /// Inverse dynamics.
+    pub inverse_dynamics: Vec<IdScore>,
+}
+
+/// Evaluate `model` on `prep`.
+///
+/// # Errors
+///
+/// When a split has no contact samples, the test split has no chain or tuple at the step, or
+/// the bins have no pair: the measure would be undefined.
+pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::Result<Evaluation> {
+    let ds = &prep.dataset;
+    let encode = |i: usize| model.encode(&Reading::from_column_slice(&ds.samples[i].reading));
+
+    // AE reconstruction.
+    let ae = |split: Split| -> anyhow::Result<f64> {
+        let idx = ds.contact_samples(split);
+        if idx.is_empty() {
+            anyhow::bail!("the {split:?} split has no contact samples to evaluate on");
+        }
+        let truth: Vec<Reading> = idx
+            .iter()
+            .map(|&i| Reading::from_column_slice(&ds.samples[i].reading))
+            .collect();
+        let pred: Vec<Reading> = truth
+            .iter()
+            .map(|s| model.decode(&model.encode(s)))
+            .collect();
+        Ok(nmse(&truth, &pred))
+    };
+    let ae_nmse = PerSplit {
+        train: ae(Split::Train)?,
+        validation: ae(Split::Validation)?,
+        test: ae(Split::Test)?,
+    };
+
+    // MDS.
+    let bins = &prep.data.bins;
+    let sizes: Vec<usize> = bins.iter().map(|b| b.len()).collect();
+    let total: usize = sizes.iter().sum();
+    if bins.is_empty() || sizes.iter().all(|&n| n < 2) {
+        anyhow::bail!("the geodesic bins hold no pair to evaluate MDS on");
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let mut d_err = Vec::with_capacity(opts.mds_pairs);
+    let mut g_all = Vec::with_capacity(opts.mds_pairs);
+    while g_all.len() < opts.mds_pairs {
+        let mut r = rng.random_range(0..total);
+        let mut b = 0;
+        while r >= sizes[b] {
+            r -= sizes[b];
+            b += 1;
+        }
+        let bin = &bins[b];
+        if bin.len() < 2 {
+            continue;
+        }
+        let ka = r;
+        let kb = rng.random_range(0..bin.len());
+        if ka == kb {
+            continue;
+        }
+        let Some(g) = bin.distance(ka, kb) else {
+            continue;
+        };
+        let g = f64::from(g) * opts.latent_per_metre;
+        let (za, zb) = (encode(bin.indices[ka]), encode(bin.indices[kb]));
+        let d = ((za[0] - zb[0]).powi(2) + (za[1] - zb[1]).powi(2)).sqrt();
+        d_err.push((d - g).powi(2));
+        g_all.push(g);
+    }
+    let mds_nmse = mean(&d_err) / variance(&g_all).max(f64::MIN_POSITIVE);
+
+    // Chains on the test split at the servo step.
+    let k = opts.step_samples;
+    let dt = k as f64 / prep.data.sample_rate_hz;
+    let c_max = opts.chain.max(1);
+    let mut truth: Vec<Vec<Latent>> = vec![Vec::new(); c_max];
+    let mut pred: Vec<Vec<Latent>> = vec![Vec::new(); c_max];
+    for seg in ds.segments.iter().filter(|s| s.split == Split::Test) {
+        let mut t = seg.start;
+        while t + c_max * k < seg.end {
+            let mut z = encode(t);
+            for c in 0..c_max {
+                let a =
+                    Action::from_column_slice(&mean_twist(&ds.samples[t + c * k..t + (c + 1) * k]));
+                z = model.dynamics.predict(&z, &a, dt);
+                pred[c].push(z);
+                truth[c].push(encode(t + (c + 1) * k));
+            }
+            t += 3;
+        }
+    }
+    if truth[0].is_empty() {
+        anyhow::bail!(
+            "the test split has no contact segment longer than {} samples: no chain to evaluate",
+            c_max * k
+        );
+    }
+    let chain_nmse = (0..c_max).map(|c| nmse(&truth[c], &pred[c])).collect();
+    let chains = truth[0].len();
+
+    // Inverse dynamics.
+    let methods: Vec<Method> = match &model.dynamics {
+        Dynamics::NonLinear(_) => vec![Method::NeuralJacobian, Method::NegativeGradient],
+        Dynamics::LocallyLinear(_) => vec![Method::LocallyLinear],
+    };
+    let tuples: Vec<_> = ds
+        .tuples_of(Split::Test)
+        .into_iter()
+        .filter(|t| t.step as usize == k)
+        .collect();
+    if tuples.is_empty() {
+        anyhow::bail!("the test split has no tuple at the step of {k} samples");
+    }
+    let mut inverse_dynamics = Vec::new();
+    for method in methods {
+        let mut acc = [CosAcc::default(), CosAcc::default(), CosAcc::default()];
+        for t in &tuples {
+            let z_t = encode(t.index[1]);
+            let a_t = Action::from_column_slice(&t.a_t);
+            let q = |target: Latent| Query {
+                z_target: target,
+                z_t,
+                z_prev: encode(t.index[0]),
+                a_prev: Action::from_column_slice(&t.a_prev),
+                dt,
+                beta: model.meta.beta,
+                alpha: model.meta.ng_alpha,
+            };
+            let solve = |q: &Query| match (&model.dynamics, method) {
+                (Dynamics::NonLinear(nl), Method::NeuralJacobian) => neural_jacobian(nl, q),
+                (Dynamics::NonLinear(nl), Method::NegativeGradient) => negative_gradient(nl, q),
+                (Dynamics::LocallyLinear(ll), Method::LocallyLinear) => locally_linear(ll, q),
+                _ => None,
+            };
+            let fwd = solve(&q(model.dynamics.predict(&z_t, &a_t, dt)));
+            let aep = solve(&q(encode(t.index[2])));
+            if let Some(f) = &fwd {
+                acc[0].add(f, &a_t, &a_t);
+            }
+            if let Some(a) = &aep {
+                acc[1].add(a, &a_t, &a_t);
+            }
+            if let (Some(f), Some(a)) = (&fwd, &aep) {
+                acc[2].add(f, a, &a_t);
+            }
+        }
+        for (setting, a) in ["fwddynpred", "AEpred", "fwddynpred vs AEpred"]
+            .iter()
+            .zip(&acc)
+        {
+            inverse_dynamics.push(IdScore {
+                method: method.as_str().to_owned(),
+                setting: (*setting).to_owned(),
+                rotational: a.rot(),
+                translational: a.trans(),
+                tuples: a.n,
+            });
+        }
+    }
+
+    Ok(Evaluation {
+        model_hash: model.content_hash_hex(),
+        ae_nmse,
+        mds_nmse,
+        mds_pairs: g_all.len(),
+        chain_nmse,
+        chains,
+        inverse_dynamics,
+    })
+}
+
+/// Weighted cosine distances, rotational and translational.
+#[derive(Debug, Default, Clone, Copy)]
+struct CosAcc {
+    rot: [f64; 2],
+    trans: [f64; 2],
+    n: usize,
+}
+
+impl CosAcc {
+    /// Compare `a` with `b`, weighted by the norms of the parts of `truth`.
+    fn add(&mut self, a: &Action, b: &Action, truth: &Action) {
+        let part = |v: &Action, r: std::ops::Range<usize>| {
+            nalgebra::Vector3::new(v[r.start], v[r.start + 1], v[r.start + 2])
+        };
+        for (acc, r) in [(&mut self.trans, 0..3), (&mut self.rot, 3..6)] {
+            let (pa, pb, w) = (
+                part(a, r.clone()),
+                part(b, r.clone()),
+                part(truth, r).norm(),
+            );
+            let den = pa.norm() * pb.norm();
+            if den > 0.0 && w > 0.0 {
+                acc[0] += w * (1.0 - pa.dot(&pb) / den);
+                acc[1] += w;
+            }
+        }
+        self.n += 1;
+    }
+
+    fn rot(&self) -> f64 {
+        self.rot[0] / self.rot[1]
+    }
+
+    fn trans(&self) -> f64 {
+        self.trans[0] / self.trans[1]
+    }
+}
+
+/// Mean over dimensions of (MSE / variance of the truth), skipping constant dimensions.
+fn nmse<const N: usize>(
+    truth: &[nalgebra::SVector<f64, N>],
+    pred: &[nalgebra::SVector<f64, N>],
+) -> f64 {
+    let mut sum = 0.0;
+    let mut dims = 0;
+    for d in 0..N {
+        let t: Vec<f64> = truth.iter().map(|v| v[d]).collect();
+        let var = variance(&t);
+        if var <= 0.0 {
+            continue;
+        }
+        let mse = truth
+            .iter()
+            .zip(pred)
+            .map(|(a, b)| (a[d] - b[d]).powi(2))
+            .sum::<f64>()
+            / truth.len() as f64;
+        sum += mse / var;
+        dims += 1;
+    }
+    if dims == 0 {
+        f64::NAN
+    } else {
+        sum / dims as f64
+    }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn variance(v: &[f64]) -> f64 {
+    let m = mean(v);
+    v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len().max(1) as f64
+}
+
+/// A human-readable rendering of `e`.
+pub fn to_text(e: &Evaluation) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let _ = writeln!(s, "model {}", e.model_hash);
+    let _ = writeln!(
+        s,
+        "AE reconstruction NMSE: train {:.4}, validation {:.4}, test {:.4}",
+        e.ae_nmse.train, e.ae_nmse.validation, e.ae_nmse.test
+    );
+    let _ = writeln!(s, "MDS NMSE: {:.4} on {} pairs", e.mds_nmse, e.mds_pairs);
+    let chain: Vec<String> = e
+        .chain_nmse
+        .iter()
+        .enumerate()
+        .map(|(i, v)| format!("{}: {v:.4}", i + 1))
+        .collect();
+    let _ = writeln!(
+        s,
+        "chained prediction NMSE (test, {} chains): {}",
+        e.chains,
+        chain.join(", ")
+    );
+    let _ = writeln!(s, "inverse dynamics, weighted cosine distance (test):");
+    let _ = writeln!(
+        s,
+        "  {:<6} {:<22} {:>10} {:>13} {:>7}",
+        "method", "setting", "rotational", "translational", "tuples"
+    );
+    for r in &e.inverse_dynamics {
+        let _ = writeln!(
+            s,
+            "  {:<6} {:<22} {:>10.4} {:>13.4} {:>7}",
+            r.method, r.setting, r.rotational, r.translational, r.tuples
+        );
+    }
+    s
+}

@@ -1,0 +1,840 @@
+//! The training loop of the paper (section III, IV-A): two RMSProp optimizers over
+//! `L_totalAE = w_AER L_AER + w_MDS L_MDS + w_CDP L_CDP` (encoder and decoder) and
+//! `L_totalDyn = w_LFD L_LFD + w_ID L_ID` (the dynamics network), batch normalisation, chained
+//! predictions, checkpoints that resume bit for bit, and the export to `core`'s model file.
+//!
+//! # One iteration
+//!
+//! Three batches of `batch_size` are drawn (from a generator seeded by the training seed and
+//! the iteration number, so a resumed run draws what an uninterrupted one would):
+//!
+//! - AE samples `s` (training split, in contact) for `L_AER` and `L_CDP`;
+//! - Siamese pairs `(s_a, s_b)` from one geodesic bin (both in the training split) for `L_MDS`;
+//! - tuples `(s_{t-1}, a_{t-1}, s_t, a_t, s_{t+1})` for `L_LFD` and `L_ID`.
+//!
+//! The AE and Siamese readings go through the encoder as one batch (so batch normalisation sees
+//! one batch). The tuples' latent states are encoded in eval mode (running statistics, which is
+//! what `core` computes at run time) and detached: `L_totalDyn` trains the dynamics network
+//! only, as the paper's two optimizers do.
+//!
+//! # Losses (means over the batch, not sums: the weights then do not depend on the batch size)
+//!
+//! - `L_AER = mean ||f_dec(f_enc(s)) - s||^2` on normalised readings;
+//! - `L_MDS = mean (||z_a,xy - z_b,xy|| - g_ab)^2`, `g` the approximate geodesic in latent
+//!   units (`latent_per_metre` per metre: centimetres by default);
+//! - `L_CDP = mean (z_z - p * latent_pressure_scale)^2`;
+//! - `L_LFD = mean (||ẑ_t - z_t||^2 + ||ẑ_{t+1} - z_{t+1}||^2)`, with `ẑ_t = f(z_{t-1}, a_{t-1})`
+//!   and `ẑ_{t+1} = f(ẑ_t, a_t)` (`C_train = 2`: the second prediction starts from the first);
+//! - `L_ID = mean ||a_ID / ||a_ID|| - a_t / ||a_t|| ||^2` with
+//!   `a_ID = f_id(z_T = z_{t+1}, z_t, z_{t-1}, a_{t-1})` by NJ (NL dynamics) or LL, over tuples
+//!   whose `||a_t||` is at least `min_action_norm`.
+//!
+//! The 3 x 3 system of the inverse dynamics is symmetric positive definite; candle has no
+//! batched solve, so it is inverted by its adjugate ([`least_effort_actions`]).
+//!
+//! # Weights
+//!
+//! Latent units are centimetres of skin (x-y) and hundreds of counts (pressure): latent states
+//! of order one, which RMSProp's absolute step sizes need (in metres, a learning rate of 1e-3
+//! jitters the dynamics by more than the motion it should predict). The paper's weights on
+//! squared latent errors are converted to these units (`w_MDS = w_CDP = 2e3`, `w_LFD = 1e4`,
+//! i.e. `2e7` and `1e8` per square metre); `w_AER = 100` is the paper's. Its `w_ID = 1e7` is
+//! not: our `L_ID` is a mean of `O(1)` terms and would drown `L_LFD`; `w_ID = 100` makes the
+//! two comparable, as the paper asks (see `tactile_config::LossWeights`).
+//!
+//! # RMSProp
+//!
+//! Not in candle; written here on the host (`v = rho v + (1 - rho) g^2`,
+//! `w -= lr g / (sqrt(v) + eps)`): the state is plain `f64` vectors, never part of a graph, so
+//! nothing grows from step to step, and checkpoints store it as it is.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use anyhow::{Context, bail};
+use candle_core::backprop::GradStore;
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tactile_config::TrainingSection;
+use tactile_core::model::{DynamicsKind, Model, ModelMeta};
+use tactile_core::network::InputNormalization;
+use tactile_core::{ACTION_DIM, LATENT_DIM, N_ELECTRODES, Reading};
+
+use crate::geodesic::Bin;
+use crate::nets::{BatchNormConfig, Dynamics, Networks};
+use crate::preprocess::{Dataset, Split, Tuple};
+
+/// RMSProp's `eps`.
+const RMSPROP_EPS: f64 = 1e-10;
+/// Added under the square roots of norms, so that a zero distance or action has a gradient.
+const NORM_EPS: f64 = 1e-12;
+/// Smallest per-electrode scale of the input normalisation (counts): an electrode that never
+/// moves is not blown up.
+const MIN_SCALE: f64 = 1.0;
+
+/// What training reads, gathered once from a dataset and its geodesic bins.
+#[derive(Debug, Clone)]
+pub struct TrainingData {
+    /// Input normalisation (mean and standard deviation of the training split's contact
+    /// readings).
+    pub norm: InputNormalization,
+    /// Normalised readings of every sample of the dataset (same indices).
+    pub x: Vec<[f64; N_ELECTRODES]>,
+    /// `L_CDP`'s target for every sample.
+    pub pressure_target: Vec<f64>,
+    /// Training-split contact samples.
+    pub train_samples: Vec<usize>,
+    /// Training-split tuples.
+    pub train_tuples: Vec<Tuple>,
+    /// Geodesic bins; their `indices` are sample indices.
+    pub bins: Vec<Bin>,
+    /// For each bin, the positions (within the bin) of its training-split samples.
+    pub bin_train: Vec<Vec<u32>>,
+    /// Cumulative number of training pairs of the bins (to draw a bin by its share).
+    bin_cumulative: Vec<f64>,
+    /// Sampling rate (Hz), for `dt`.
+    pub sample_rate_hz: f64,
+    /// Latent x-y units per metre of geodesic.
+    pub latent_per_metre: f64,
+}
+
+impl TrainingData {
+    /// Gather what training needs. `bins` must index `data.samples` (map the geodesic bins'
+    /// point indices to sample indices first).
+    pub fn new(
+        data: &Dataset,
+        bins: Vec<Bin>,
+        cfg: &TrainingSection,
+        sample_rate_hz: f64,
+    ) -> anyhow::Result<Self> {
+        let train_samples = data.contact_samples(Split::Train);
+        if train_samples.len() < 2 {
+            bail!(
+                "the training split has {} contact samples; at least 2 are needed",
+                train_samples.len()
+            );
+        }
+        let train_tuples: Vec<Tuple> = data.tuples_of(Split::Train).into_iter().copied().collect();
+        if train_tuples.len() < 2 {
+            bail!(
+                "the training split has {} tuples; at least 2 are needed (longer contact \
+                 segments, or shorter data.step_samples)",
+                train_tuples.len()
+            );
+        }
+        let norm = normalization(data, &train_samples);
+        let x = data
+            .samples
+            .iter()
+            .map(|s| {
+                let r = norm.apply(&Reading::from_column_slice(&s.reading));
+                let mut out = [0.0; N_ELECTRODES];
+                out.copy_from_slice(r.as_slice());
+                out
+            })
+            .collect();
+        let pressure_target = data
+            .samples
+            .iter()
+            .map(|s| s.pressure * cfg.latent_pressure_scale)
+            .collect();
+        let is_train: Vec<bool> = {
+            let mut v = vec![false; data.samples.len()];
+            for &i in &train_samples {
+                v[i] = true;
+            }
+            v
+        };
+        let mut bin_train = Vec::with_capacity(bins.len());
+        let mut bin_cumulative = Vec::with_capacity(bins.len());
+        let mut total = 0.0;
+        for (b, bin) in bins.iter().enumerate() {
+            let members: Vec<u32> = bin
+                .indices
+                .iter()
+                .enumerate()
+                .filter(|&(_, &i)| {
+                    if i >= data.samples.len() {
+                        return false;
+                    }
+                    is_train[i]
+                })
+                .map(|(k, _)| k as u32)
+                .collect();
+            if let Some(&bad) = bin.indices.iter().find(|&&i| i >= data.samples.len()) {
+                bail!(
+                    "geodesic bin {b} names sample {bad}, past the {} samples",
+                    data.samples.len()
+                );
+            }
+            let n = members.len() as f64;
+            total += n * (n - 1.0).max(0.0);
+            bin_cumulative.push(total);
+            bin_train.push(members);
+        }
+        if cfg.lat_struct && total <= 0.0 {
+            bail!(
+                "no geodesic bin holds two training samples, so L_MDS has no pairs: use a larger \
+                 recording, a larger geodesic.bin_size, or --no-lat-struct"
+            );
+        }
+        Ok(Self {
+            norm,
+            x,
+            pressure_target,
+            train_samples,
+            train_tuples,
+            bins,
+            bin_train,
+            bin_cumulative,
+            sample_rate_hz,
+            latent_per_metre: cfg.latent_per_metre,
+        })
+    }
+}
+
+/// Mean and standard deviation per electrode of the given samples' readings.
+fn normalization(data: &Dataset, samples: &[usize]) -> InputNormalization {
+    let n = samples.len().max(1) as f64;
+    let mut mean = Reading::zeros();
+    for &i in samples {
+        mean += Reading::from_column_slice(&data.samples[i].reading);
+    }
+    mean /= n;
+    let mut var = Reading::zeros();
+    for &i in samples {
+        let d = Reading::from_column_slice(&data.samples[i].reading) - mean;
+        var += d.component_mul(&d);
+    }
+    var /= n;
+    InputNormalization {
+        mean,
+        scale: var.map(|v| v.sqrt().max(MIN_SCALE)),
+    }
+}
+
+/// The losses of one iteration (unweighted) and the two weighted totals.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Losses {
+    /// `L_AER`.
+    pub aer: f64,
+    /// `L_MDS` (0 without latent structure).
+    pub mds: f64,
+    /// `L_CDP` (0 without latent structure).
+    pub cdp: f64,
+    /// `L_LFD`.
+    pub lfd: f64,
+    /// `L_ID` (0 without the ID loss).
+    pub id: f64,
+    /// `L_totalAE`.
+    pub total_ae: f64,
+    /// `L_totalDyn`.
+    pub total_dyn: f64,
+}
+
+impl Losses {
+    /// The first loss that is not finite, by name.
+    pub fn non_finite(&self) -> Option<&'static str> {
+        [
+            ("L_AER", self.aer),
+            ("L_MDS", self.mds),
+            ("L_CDP", self.cdp),
+            ("L_LFD", self.lfd),
+            ("L_ID", self.id),
+        ]
+        .into_iter()
+        .find(|(_, v)| !v.is_finite())
+        .map(|(n, _)| n)
+    }
+
+    /// `self * (1 - k) + other * k`, for running averages.
+    pub fn blend(&self, other: &Self, k: f64) -> Self {
+        let m = |a: f64, b: f64| a * (1.0 - k) + b * k;
+        Self {
+            aer: m(self.aer, other.aer),
+            mds: m(self.mds, other.mds),
+            cdp: m(self.cdp, other.cdp),
+            lfd: m(self.lfd, other.lfd),
+            id: m(self.id, other.id),
+            total_ae: m(self.total_ae, other.total_ae),
+            total_dyn: m(self.total_dyn, other.total_dyn),
+        }
+    }
+}
+
+/// One RMSProp optimizer over a set of variables.
+#[derive(Debug, Clone)]
+struct RmsProp {
+    vars: Vec<(String, Var)>,
+    square_avg: Vec<Vec<f64>>,
+}
+
+impl RmsProp {
+    fn new(vars: Vec<(String, Var)>) -> Self {
+        let square_avg = vars
+            .iter()
+            .map(|(_, v)| vec![0.0; v.elem_count()])
+            .collect();
+        Self { vars, square_avg }
+    }
+
+    fn step(&mut self, grads: &GradStore, lr: f64, decay: f64) -> candle_core::Result<()> {
+        for ((_, var), avg) in self.vars.iter().zip(&mut self.square_avg) {
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            let g = g.flatten_all()?.to_vec1::<f64>()?;
+            let mut w = var.as_tensor().flatten_all()?.to_vec1::<f64>()?;
+            for ((w, g), v) in w.iter_mut().zip(&g).zip(avg.iter_mut()) {
+                *v = decay * *v + (1.0 - decay) * g * g;
+                *w -= lr * g / (v.sqrt() + RMSPROP_EPS);
+            }
+            var.set(&Tensor::from_vec(w, var.shape(), var.device())?)?;
+        }
+        Ok(())
+    }
+}
+
+/// Networks, optimizers and the iteration count: everything a checkpoint holds.
+pub struct Trainer {
+    cfg: TrainingSection,
+    kind: DynamicsKind,
+    varmap: VarMap,
+    nets: Networks,
+    ae: RmsProp,
+    dynamics: RmsProp,
+    iteration: u64,
+    device: Device,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("kind", &self.kind)
+            .field("iteration", &self.iteration)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Host buffers of one iteration's batches.
+struct Batch {
+    /// Encoder inputs of `L_totalAE`: AE rows, then MDS a rows and MDS b rows.
+    x: Vec<f64>,
+    /// Tuple rows t-1, t, t+1.
+    x_tuples: Vec<f64>,
+    x_ae: Vec<f64>,
+    p: Vec<f64>,
+    g: Vec<f64>,
+    a_prev: Vec<f64>,
+    a_t: Vec<f64>,
+    a_t_unit: Vec<f64>,
+    id_weight: Vec<f64>,
+    dt: Vec<f64>,
+}
+
+impl Trainer {
+    /// Fresh networks of `cfg.dynamics`, initialised from `cfg.seed`.
+    pub fn new(cfg: &TrainingSection) -> anyhow::Result<Self> {
+        let device = Device::Cpu;
+        let kind = DynamicsKind::from(cfg.dynamics);
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F64, &device);
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let nets = Networks::new(kind, &vb, BatchNormConfig::default(), &mut rng)?;
+        let mut all: Vec<(String, Var)> = varmap
+            .data()
+            .lock()
+            .map_err(|_| anyhow::anyhow!("the variable map's lock is poisoned"))?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        all.sort_by(|a, b| a.0.cmp(&b.0));
+        let (dyn_vars, ae_vars): (Vec<_>, Vec<_>) = all
+            .into_iter()
+            .partition(|(k, _)| k.starts_with("dynamics"));
+        Ok(Self {
+            cfg: cfg.clone(),
+            kind,
+            varmap,
+            nets,
+            ae: RmsProp::new(ae_vars),
+            dynamics: RmsProp::new(dyn_vars),
+            iteration: 0,
+            device,
+        })
+    }
+
+    /// The learning rate of the next iteration: exponential decay from `learning_rate` to
+    /// `final_learning_rate` over `iterations`.
+    pub fn learning_rate(&self) -> f64 {
+        let (lr0, lr1) = (self.cfg.learning_rate, self.cfg.final_learning_rate);
+        if lr1 <= 0.0 || lr1 >= lr0 || self.cfg.iterations <= 1 {
+            return lr0;
+        }
+        let f = (self.iteration as f64 / (self.cfg.iterations - 1) as f64).min(1.0);
+        lr0 * (lr1 / lr0).powf(f)
+    }
+
+    /// Iterations done so far.
+    pub fn iteration(&self) -> u64 {
+        self.iteration
+    }
+
+    /// The networks.
+    pub fn networks(&self) -> &Networks {
+        &self.nets
+    }
+
+    /// The training settings.
+    pub fn config(&self) -> &TrainingSection {
+        &self.cfg
+    }
+
+    fn draw(&self, data: &TrainingData) -> Batch {
+        let n = self.cfg.batch_size as usize;
+        let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
+        rng.set_stream(self.iteration + 1);
+        let mut x = Vec::with_capacity(3 * n * N_ELECTRODES);
+        let mut x_ae = Vec::with_capacity(n * N_ELECTRODES);
+        let mut p = Vec::with_capacity(n);
+        for _ in 0..n {
+            let i = data.train_samples[rng.random_range(0..data.train_samples.len())];
+            x.extend_from_slice(&data.x[i]);
+            x_ae.extend_from_slice(&data.x[i]);
+            p.push(data.pressure_target[i]);
+        }
+        let mut g = Vec::with_capacity(n);
+        if self.cfg.lat_struct {
+            let total = data.bin_cumulative.last().copied().unwrap_or(0.0);
+            let mut b_rows = Vec::with_capacity(n * N_ELECTRODES);
+            for _ in 0..n {
+                let r = rng.random_range(0.0..total);
+                let b = data.bin_cumulative.partition_point(|&c| c <= r);
+                let b = b.min(data.bins.len() - 1);
+                let members = &data.bin_train[b];
+                let ka = members[rng.random_range(0..members.len())] as usize;
+                let mut kb = ka;
+                while kb == ka {
+                    kb = members[rng.random_range(0..members.len())] as usize;
+                }
+                let bin = &data.bins[b];
+                x.extend_from_slice(&data.x[bin.indices[ka]]);
+                b_rows.extend_from_slice(&data.x[bin.indices[kb]]);
+                g.push(f64::from(bin.distance(ka, kb).unwrap_or(0.0)) * data.latent_per_metre);
+            }
+            x.extend_from_slice(&b_rows);
+        }
+        let mut rows = [
+            Vec::with_capacity(n * N_ELECTRODES),
+            Vec::with_capacity(n * N_ELECTRODES),
+            Vec::with_capacity(n * N_ELECTRODES),
+        ];
+        let mut a_prev = Vec::with_capacity(n * ACTION_DIM);
+        let mut a_t = Vec::with_capacity(n * ACTION_DIM);
+        let mut a_t_unit = Vec::with_capacity(n * ACTION_DIM);
+        let mut id_weight = Vec::with_capacity(n);
+        let mut dt = Vec::with_capacity(n);
+        for _ in 0..n {
+            let t = &data.train_tuples[rng.random_range(0..data.train_tuples.len())];
+            for (row, &i) in rows.iter_mut().zip(&t.index) {
+                row.extend_from_slice(&data.x[i]);
+            }
+            a_prev.extend_from_slice(&t.a_prev);
+            a_t.extend_from_slice(&t.a_t);
+            let norm = t.a_t.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if norm >= self.cfg.min_action_norm && norm > 0.0 {
+                a_t_unit.extend(t.a_t.iter().map(|v| v / norm));
+                id_weight.push(1.0);
+            } else {
+                a_t_unit.extend([0.0; ACTION_DIM]);
+                id_weight.push(0.0);
+            }
+            dt.push(f64::from(t.step) / data.sample_rate_hz);
+        }
+        let used: f64 = id_weight.iter().sum();
+        if used > 0.0 {
+            id_weight.iter_mut().for_each(|w| *w /= used);
+        }
+        let mut x_tuples = Vec::with_capacity(3 * n * N_ELECTRODES);
+        for row in rows {
+            x_tuples.extend(row);
+        }
+        Batch {
+            x,
+            x_tuples,
+            x_ae,
+            p,
+            g,
+            a_prev,
+            a_t,
+            a_t_unit,
+            id_weight,
+            dt,
+        }
+    }
+
+    /// One iteration: draw the batches, compute the losses, step both optimizers.
+    ///
+    /// # Errors
+    ///
+    /// A candle error, or a non-finite loss (divergence); the parameters are then left as they
+    /// were before this step.
+    pub fn step(&mut self, data: &TrainingData) -> anyhow::Result<Losses> {
+        let b = self.draw(data);
+        let n = self.cfg.batch_size as usize;
+        let dev = &self.device;
+        let w = &self.cfg.weights;
+        let rows = b.x.len() / N_ELECTRODES;
+        let x = Tensor::from_vec(b.x, (rows, N_ELECTRODES), dev)?;
+        let z = self.nets.encoder.forward_t(&x, true)?;
+        // The tuples' latent states: eval mode (what `core` will compute), no gradient.
+        let rows_t = b.x_tuples.len() / N_ELECTRODES;
+        let x_t = Tensor::from_vec(b.x_tuples, (rows_t, N_ELECTRODES), dev)?;
+        let zt = self.nets.encoder.forward_t(&x_t, false)?.detach();
+
+        // Auto-encoder losses.
+        let z_ae = z.narrow(0, 0, n)?;
+        let x_ae = Tensor::from_vec(b.x_ae, (n, N_ELECTRODES), dev)?;
+        let recon = self.nets.decoder.forward_t(&z_ae, true)?;
+        let l_aer = (recon - x_ae)?.sqr()?.sum(1)?.mean(0)?;
+        let mut total_ae = l_aer.affine(w.aer, 0.0)?;
+        let mut l_mds_v = 0.0;
+        let mut l_cdp_v = 0.0;
+        if self.cfg.lat_struct {
+            let p = Tensor::from_vec(b.p, (n, 1), dev)?;
+            let l_cdp = (z_ae.narrow(1, 2, 1)? - p)?.sqr()?.mean_all()?;
+            let za = z.narrow(0, n, n)?.narrow(1, 0, 2)?;
+            let zb = z.narrow(0, 2 * n, n)?.narrow(1, 0, 2)?;
+            let g = Tensor::from_vec(b.g, (n, 1), dev)?;
+            let d = (za - zb)?
+                .sqr()?
+                .sum_keepdim(1)?
+                .affine(1.0, NORM_EPS)?
+                .sqrt()?;
+            let l_mds = (d - g)?.sqr()?.mean_all()?;
+            l_mds_v = l_mds.to_scalar::<f64>()?;
+            l_cdp_v = l_cdp.to_scalar::<f64>()?;
+            total_ae = ((total_ae + l_mds.affine(w.mds, 0.0)?)? + l_cdp.affine(w.cdp, 0.0)?)?;
+        }
+
+        // Dynamics losses on the detached latent states.
+        let z0 = zt.narrow(0, 0, n)?;
+        let z1 = zt.narrow(0, n, n)?;
+        let z2 = zt.narrow(0, 2 * n, n)?;
+        let a0 = Tensor::from_vec(b.a_prev, (n, ACTION_DIM), dev)?;
+        let a1 = Tensor::from_vec(b.a_t, (n, ACTION_DIM), dev)?;
+        let dt = Tensor::from_vec(b.dt, (n, 1), dev)?;
+        let (z1_hat, a_id) = match &self.nets.dynamics {
+            Dynamics::NonLinear(nl) => {
+                let lin = nl.linearize_t(&z0, &a0, true)?;
+                let z1_hat = (&z0 + lin.z_dot.broadcast_mul(&dt)?)?;
+                let a_id = if self.cfg.id_loss {
+                    // NJ: A = I/dt + J_z, B = J_a, c = -A z0 - B a0, so
+                    // (z_T - z_t)/dt - A z_t - c = (z2 - 2 z1 + z0)/dt - J_z (z1 - z0) + J_a a0.
+                    let dz = (&z1 - &z0)?;
+                    let r = ((&z2 - z1.affine(2.0, 0.0)?)? + &z0)?.broadcast_div(&dt)?;
+                    let r = (r - lin.j_z.matmul(&dz.unsqueeze(2)?)?.squeeze(2)?)?;
+                    let r = (r + lin.j_a.matmul(&a0.unsqueeze(2)?)?.squeeze(2)?)?;
+                    Some(least_effort_actions(&lin.j_a, &r, &dt, self.cfg.beta)?)
+                } else {
+                    None
+                };
+                (z1_hat, a_id)
+            }
+            Dynamics::LocallyLinear(ll) => {
+                // One pass for z0 (prediction) and z1 (inverse dynamics).
+                let both = Tensor::cat(&[&z0, &z1], 0)?;
+                let m = ll.matrices_t(&both, true)?;
+                let (a0m, a1m) = (m.a.narrow(0, 0, n)?, m.a.narrow(0, n, n)?);
+                let (b0m, b1m) = (m.b.narrow(0, 0, n)?, m.b.narrow(0, n, n)?);
+                let (c0, c1) = (m.c.narrow(0, 0, n)?, m.c.narrow(0, n, n)?);
+                let z_dot = ((a0m.matmul(&z0.unsqueeze(2)?)?.squeeze(2)?
+                    + b0m.matmul(&a0.unsqueeze(2)?)?.squeeze(2)?)?
+                    + c0)?;
+                let z1_hat = (&z0 + z_dot.broadcast_mul(&dt)?)?;
+                let a_id = if self.cfg.id_loss {
+                    let r = (&z2 - &z1)?.broadcast_div(&dt)?;
+                    let r = ((r - a1m.matmul(&z1.unsqueeze(2)?)?.squeeze(2)?)? - c1)?;
+                    Some(least_effort_actions(&b1m, &r, &dt, self.cfg.beta)?)
+                } else {
+                    None
+                };
+                (z1_hat, a_id)
+            }
+        };
+        let mut l_lfd = (&z1_hat - &z1)?.sqr()?.sum(1)?.mean(0)?;
+        if self.cfg.chain >= 2 {
+            let z_dot2 = match &self.nets.dynamics {
+                Dynamics::NonLinear(nl) => nl.z_dot_t(&z1_hat, &a1, true)?,
+                Dynamics::LocallyLinear(ll) => ll.z_dot_t(&z1_hat, &a1, true)?,
+            };
+            let z2_hat = (&z1_hat + z_dot2.broadcast_mul(&dt)?)?;
+            l_lfd = (l_lfd + (z2_hat - &z2)?.sqr()?.sum(1)?.mean(0)?)?;
+        }
+        let mut total_dyn = l_lfd.affine(w.lfd, 0.0)?;
+        let mut l_id_v = 0.0;
+        if let Some(a_id) = a_id {
+            let norm = a_id.sqr()?.sum_keepdim(1)?.affine(1.0, NORM_EPS)?.sqrt()?;
+            let unit = a_id.broadcast_div(&norm)?;
+            let target = Tensor::from_vec(b.a_t_unit, (n, ACTION_DIM), dev)?;
+            let weight = Tensor::from_vec(b.id_weight, n, dev)?;
+            let l_id = ((unit - target)?.sqr()?.sum(1)? * weight)?.sum_all()?;
+            l_id_v = l_id.to_scalar::<f64>()?;
+            total_dyn = (total_dyn + l_id.affine(w.id, 0.0)?)?;
+        }
+
+        let losses = Losses {
+            aer: l_aer.to_scalar::<f64>()?,
+            mds: l_mds_v,
+            cdp: l_cdp_v,
+            lfd: l_lfd.to_scalar::<f64>()?,
+            id: l_id_v,
+            total_ae: total_ae.to_scalar::<f64>()?,
+            total_dyn: total_dyn.to_scalar::<f64>()?,
+        };
+        if let Some(which) = losses.non_finite() {
+            bail!(
+                "iteration {}: {which} is not finite (the run diverged); lower \
+                 training.learning_rate or check the recording",
+                self.iteration + 1
+            );
+        }
+        let g_ae = total_ae.backward()?;
+        let g_dyn = total_dyn.backward()?;
+        let (lr, decay) = (self.learning_rate(), self.cfg.rmsprop_decay);
+        self.ae.step(&g_ae, lr, decay)?;
+        self.dynamics.step(&g_dyn, lr, decay)?;
+        self.iteration += 1;
+        Ok(losses)
+    }
+
+    /// `core`'s model: networks with batch normalisation folded in, `meta` as given but for the
+    /// latent range (measured on `data`'s training samples) and `ng_alpha` (scaled so that NG
+    /// actions are as long as the demonstrated ones on the training tuples).
+    pub fn export(&self, data: &TrainingData, mut meta: ModelMeta) -> anyhow::Result<Model> {
+        let mut model = self.nets.export(meta.clone(), data.norm.clone())?;
+        let mut lo = [f64::INFINITY; LATENT_DIM];
+        let mut hi = [f64::NEG_INFINITY; LATENT_DIM];
+        for &i in &data.train_samples {
+            let z = model.encode(&Reading::from_column_slice(&data.samples_reading(i)));
+            for k in 0..LATENT_DIM {
+                lo[k] = lo[k].min(z[k]);
+                hi[k] = hi[k].max(z[k]);
+            }
+        }
+        meta.latent_min = lo;
+        meta.latent_max = hi;
+        meta.ng_alpha = ng_alpha(&model, data, meta.dt());
+        model.meta = meta;
+        model
+            .validate()
+            .context("the trained model does not validate")?;
+        Ok(model)
+    }
+
+    /// Save everything needed to resume to `path` (written to a temporary file beside it and
+    /// renamed, so `path` is never half written). `fingerprint` identifies the training data.
+    pub fn save_checkpoint(&self, path: &Path, fingerprint: &str) -> anyhow::Result<()> {
+        let mut map: HashMap<String, Tensor> = HashMap::new();
+        for (name, var) in self.ae.vars.iter().chain(&self.dynamics.vars) {
+            map.insert(format!("param.{name}"), var.as_detached_tensor());
+        }
+        for (name, var) in self.nets.buffer_vars() {
+            map.insert(format!("buffer.{name}"), var.as_detached_tensor());
+        }
+        for opt in [&self.ae, &self.dynamics] {
+            for ((name, var), avg) in opt.vars.iter().zip(&opt.square_avg) {
+                map.insert(
+                    format!("rmsprop.{name}"),
+                    Tensor::from_vec(avg.clone(), var.shape(), &self.device)?,
+                );
+            }
+        }
+        map.insert(
+            "state.iteration".into(),
+            Tensor::from_vec(vec![self.iteration as f64], 1, &self.device)?,
+        );
+        let ident = checkpoint_identity(&self.cfg, fingerprint);
+        let bytes = ident.into_bytes();
+        let len = bytes.len();
+        map.insert(
+            "state.identity".into(),
+            Tensor::from_vec(bytes, len, &self.device)?,
+        );
+        let tmp = crate::files::temporary_path(path);
+        candle_core::safetensors::save(&map, &tmp)
+            .with_context(|| format!("writing the checkpoint {}", tmp.display()))?;
+        crate::files::commit(&tmp, path)
+    }
+
+    /// Restore a checkpoint written by [`Self::save_checkpoint`] with the same training
+    /// settings (but for `iterations` and `checkpoint_every`) and data `fingerprint`.
+    pub fn load_checkpoint(&mut self, path: &Path, fingerprint: &str) -> anyhow::Result<()> {
+        let map = candle_core::safetensors::load(path, &self.device).with_context(|| {
+            format!(
+                "reading the checkpoint {} (delete it to start afresh)",
+                path.display()
+            )
+        })?;
+        let get = |name: &str| -> anyhow::Result<&Tensor> {
+            map.get(name).with_context(|| {
+                format!(
+                    "checkpoint {}: no tensor {name}; it is not a checkpoint of this trainer",
+                    path.display()
+                )
+            })
+        };
+        let ident = get("state.identity")?.to_vec1::<u8>()?;
+        let want = checkpoint_identity(&self.cfg, fingerprint);
+        if ident != want.as_bytes() {
+            bail!(
+                "checkpoint {} was made with other training settings or another recording; \
+                 resume with the same ones, or delete it to start afresh\n  checkpoint: {}\n  \
+                 now:        {}",
+                path.display(),
+                String::from_utf8_lossy(&ident).replace('\n', " "),
+                want.replace('\n', " ")
+            );
+        }
+        let set = |name: String, var: &Var| -> anyhow::Result<()> {
+            let t = get(&name)?;
+            if t.shape() != var.shape() {
+                bail!(
+                    "checkpoint {}: {name} has shape {:?}, expected {:?}",
+                    path.display(),
+                    t.dims(),
+                    var.dims()
+                );
+            }
+            var.set(&t.to_dtype(DType::F64)?)?;
+            Ok(())
+        };
+        for (name, var) in self.ae.vars.iter().chain(&self.dynamics.vars) {
+            set(format!("param.{name}"), var)?;
+        }
+        for (name, var) in self.nets.buffer_vars() {
+            set(format!("buffer.{name}"), &var)?;
+        }
+        for opt in [&mut self.ae, &mut self.dynamics] {
+            for ((name, _), avg) in opt.vars.iter().zip(opt.square_avg.iter_mut()) {
+                let t = get(&format!("rmsprop.{name}"))?;
+                let v = t.flatten_all()?.to_vec1::<f64>()?;
+                if v.len() != avg.len() {
+                    bail!(
+                        "checkpoint {}: rmsprop.{name} has {} values, expected {}",
+                        path.display(),
+                        v.len(),
+                        avg.len()
+                    );
+                }
+                *avg = v;
+            }
+        }
+        let it = get("state.iteration")?.to_vec1::<f64>()?;
+        self.iteration = it.first().copied().unwrap_or(0.0) as u64;
+        Ok(())
+    }
+
+    /// The variable map (every trainable parameter by name).
+    pub fn varmap(&self) -> &VarMap {
+        &self.varmap
+    }
+}
+
+impl TrainingData {
+    fn samples_reading(&self, i: usize) -> [f64; N_ELECTRODES] {
+        let r = self.norm.invert(&Reading::from_column_slice(&self.x[i]));
+        let mut out = [0.0; N_ELECTRODES];
+        out.copy_from_slice(r.as_slice());
+        out
+    }
+}
+
+/// What must match for a checkpoint to resume: the training settings but for the run length,
+/// and the data.
+fn checkpoint_identity(cfg: &TrainingSection, fingerprint: &str) -> String {
+    let mut c = cfg.clone();
+    c.iterations = 0;
+    c.checkpoint_every = 0;
+    format!(
+        "data {fingerprint}\n{}",
+        toml::to_string(&c).unwrap_or_default()
+    )
+}
+
+/// `ng_alpha` such that the median NG action on the training tuples (target the encoded next
+/// state) is as long as the median demonstrated action. 1 when it cannot be measured (LL
+/// models, or no gradient).
+fn ng_alpha(model: &Model, data: &TrainingData, dt: f64) -> f64 {
+    use tactile_core::inverse_dynamics::{Query, negative_gradient};
+    use tactile_core::model::Dynamics as CoreDynamics;
+    let CoreDynamics::NonLinear(nl) = &model.dynamics else {
+        return 1.0;
+    };
+    let mut ratios = Vec::new();
+    for t in data.train_tuples.iter().step_by(7).take(4000) {
+        let enc = |i: usize| model.encode(&Reading::from_column_slice(&data.samples_reading(i)));
+        let q = Query {
+            z_target: enc(t.index[2]),
+            z_t: enc(t.index[1]),
+            z_prev: enc(t.index[0]),
+            a_prev: tactile_core::Action::from_column_slice(&t.a_prev),
+            dt,
+            beta: model.meta.beta,
+            alpha: 1.0,
+        };
+        let demo = t.a_t.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if let Some(a) = negative_gradient(nl, &q) {
+            let len = a.norm();
+            if len > 1e-12 && demo > 0.0 {
+                ratios.push(demo / len);
+            }
+        }
+    }
+    if ratios.is_empty() {
+        return 1.0;
+    }
+    ratios.sort_by(f64::total_cmp);
+    ratios[ratios.len() / 2]
+}
+
+/// `B^T (B B^T + beta/dt^2 I)^-1 r` for a batch: `b` `(N, 3, 6)`, `r` `(N, 3)`, `dt` `(N, 1)`;
+/// the symmetric 3 x 3 system inverted by its adjugate (differentiable; candle has no batched
+/// solve). Equals `core`'s [`tactile_core::inverse_dynamics::LinearDynamics::least_effort_action`].
+pub fn least_effort_actions(
+    b: &Tensor,
+    r: &Tensor,
+    dt: &Tensor,
+    beta: f64,
+) -> candle_core::Result<Tensor> {
+    let n = b.dim(0)?;
+    let bbt = b.matmul(&b.transpose(1, 2)?)?; // (N, 3, 3)
+    let lambda = dt.sqr()?.recip()?.affine(beta, 0.0)?; // (N, 1)
+    let m = bbt.reshape((n, 9))?;
+    let col = |k: usize| m.narrow(1, k, 1);
+    let (a, bb, c) = (col(0)?, col(1)?, col(2)?);
+    let (d, e, f) = (col(4)?, col(5)?, col(8)?);
+    let a = (a + &lambda)?;
+    let d = (d + &lambda)?;
+    let f = (f + &lambda)?;
+    // Cofactors of the symmetric [[a b c] [b d e] [c e f]].
+    let k11 = ((&d * &f)? - e.sqr()?)?;
+    let k12 = ((&c * &e)? - (&bb * &f)?)?;
+    let k13 = ((&bb * &e)? - (&c * &d)?)?;
+    let k22 = ((&a * &f)? - c.sqr()?)?;
+    let k23 = ((&bb * &c)? - (&a * &e)?)?;
+    let k33 = ((&a * &d)? - bb.sqr()?)?;
+    let det = (((&a * &k11)? + (&bb * &k12)?)? + (&c * &k13)?)?;
+    let adj = Tensor::cat(&[&k11, &k12, &k13, &k12, &k22, &k23, &k13, &k23, &k33], 1)?
+        .reshape((n, 3, 3))?;
+    let y = adj
+        .matmul(&r.unsqueeze(2)?)?
+        .squeeze(2)?
+        .broadcast_div(&det)?; // (N, 3)
+    b.transpose(1, 2)?.matmul(&y.unsqueeze(2)?)?.squeeze(2)
+}
+
+// The adjugate in `least_effort_actions` is written for a 3-D latent space.
+const _: () = assert!(LATENT_DIM == 3);
