@@ -127,6 +127,17 @@ impl Default for GeodesicSection {
     }
 }
 
+/// Floating-point precision of training (the model file is always `f64`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    /// Single precision: about a third faster on the CPU for these small networks.
+    #[default]
+    F32,
+    /// Double precision, as `core` computes (parity tests use it).
+    F64,
+}
+
 /// `[training.weights]`: the paper's loss weights, converted to our units. The paper's
 /// `w_MDS = w_CDP = 2e7` and `w_LFD = 1e8` weigh squared latent errors; our latent unit is a
 /// centimetre (`training.latent_per_metre = 100`), so the same weights on squared metres are
@@ -189,6 +200,8 @@ pub struct TrainingSection {
     pub id_loss: bool,
     /// Seed of initialisation and batches.
     pub seed: u64,
+    /// Precision of the training computation.
+    pub precision: Precision,
     /// Write a checkpoint every this many iterations; 0: only at the end.
     pub checkpoint_every: u64,
     /// Latent x-y units per metre of skin geodesic (100: the latent x-y is in centimetres,
@@ -220,6 +233,7 @@ impl Default for TrainingSection {
             lat_struct: true,
             id_loss: true,
             seed: 0,
+            precision: Precision::default(),
             checkpoint_every: 10_000,
             latent_per_metre: 100.0,
             latent_pressure_scale: 1e-2,

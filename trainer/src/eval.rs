@@ -1,8 +1,11 @@
 //! The paper's evaluation (section IV) of one trained model, computed with `core`'s inference
 //! (the functions the daemon runs), on a prepared recording.
 //!
-//! - **AE reconstruction NMSE** per split: mean over electrodes of the mean squared error of
-//!   `f_dec(f_enc(s))` divided by the variance of `s` (contact samples of the split).
+//! - **AE reconstruction NMSE** per split: the mean squared error of `f_dec(f_enc(s))`
+//!   summed over the electrodes, divided by the variance of `s` summed over the electrodes
+//!   (contact samples of the split). Pooled rather than averaged per electrode: an electrode
+//!   that a split's few segments barely touch has almost no variance there, and its ratio would
+//!   swamp the others.
 //! - **MDS NMSE**: on random Siamese pairs from the geodesic bins (any split), the squared error
 //!   of the latent x-y distance against the approximate geodesic, divided by the geodesics'
 //!   variance.
@@ -122,7 +125,7 @@ pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::R
             .iter()
             .map(|s| model.decode(&model.encode(s)))
             .collect();
-        Ok(nmse(&truth, &pred))
+        Ok(pooled_nmse(&truth, &pred))
     };
     let ae_nmse = PerSplit {
         train: ae(Split::Train)?,
@@ -332,6 +335,25 @@ fn nmse<const N: usize>(
     } else {
         sum / dims as f64
     }
+}
+
+/// MSE summed over dimensions divided by the variance summed over dimensions.
+fn pooled_nmse<const N: usize>(
+    truth: &[nalgebra::SVector<f64, N>],
+    pred: &[nalgebra::SVector<f64, N>],
+) -> f64 {
+    let (mut err, mut var) = (0.0, 0.0);
+    for d in 0..N {
+        let t: Vec<f64> = truth.iter().map(|v| v[d]).collect();
+        var += variance(&t);
+        err += truth
+            .iter()
+            .zip(pred)
+            .map(|(a, b)| (a[d] - b[d]).powi(2))
+            .sum::<f64>()
+            / truth.len().max(1) as f64;
+    }
+    if var > 0.0 { err / var } else { f64::NAN }
 }
 
 fn mean(v: &[f64]) -> f64 {

@@ -1,10 +1,17 @@
 //! The learning half of the paper: recordings to a trained model.
 //!
-//! This crate is built in parts (the trainer issue); so far: [`record`] (live streams to a
-//! recording), [`preprocess`] (offsets, filtering, segmentation, training tuples, the split),
-//! [`geodesic`] (approximate skin geodesics on the estimated contact points) and [`nets`] (the
-//! paper's networks in candle, with BatchNorm folded into `core`'s layers at export). The
-//! training loop, evaluation, reports and publishing follow.
+//! - [`record`]: live streams to a recording;
+//! - [`preprocess`]: offsets, filtering, segmentation, training tuples, the split;
+//! - [`contact`]: contact points estimated from electrode values and the recorded sensor
+//!   geometry;
+//! - [`geodesic`]: approximate skin geodesics on the estimated contact points;
+//! - [`nets`]: the paper's networks in candle, BatchNorm folded into `core`'s layers at export;
+//! - [`train`]: the training loop (losses, two RMSProp optimizers, checkpoints, export);
+//! - [`pipeline`]: recording file to model file;
+//! - [`eval`]: the paper's evaluation of a model;
+//! - [`report`] and [`compare`]: the variants the paper compares, figures and claims;
+//! - [`publish`]: a model file to a running daemon;
+//! - [`files`]: output files that are never half written.
 
 pub mod cli;
 pub mod compare;

@@ -3,6 +3,13 @@
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    // candle sizes its thread pool from RAYON_NUM_THREADS; on these small matrices extra
+    // threads cost more than they give (DESIGN.md, pitfalls), so one thread unless the user
+    // asks for more.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: the first statement of `main`, before any other thread exists.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
     match tactile_trainer::cli::run() {
         Ok(code) => code,
         Err(e) => {

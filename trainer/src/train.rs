@@ -285,13 +285,17 @@ impl RmsProp {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let g = g.flatten_all()?.to_vec1::<f64>()?;
-            let mut w = var.as_tensor().flatten_all()?.to_vec1::<f64>()?;
+            let g = g.flatten_all()?.to_dtype(DType::F64)?.to_vec1::<f64>()?;
+            let mut w = var
+                .as_tensor()
+                .flatten_all()?
+                .to_dtype(DType::F64)?
+                .to_vec1::<f64>()?;
             for ((w, g), v) in w.iter_mut().zip(&g).zip(avg.iter_mut()) {
                 *v = decay * *v + (1.0 - decay) * g * g;
                 *w -= lr * g / (v.sqrt() + RMSPROP_EPS);
             }
-            var.set(&Tensor::from_vec(w, var.shape(), var.device())?)?;
+            var.set(&Tensor::from_vec(w, var.shape(), var.device())?.to_dtype(var.dtype())?)?;
         }
         Ok(())
     }
@@ -307,6 +311,7 @@ pub struct Trainer {
     dynamics: RmsProp,
     iteration: u64,
     device: Device,
+    dtype: DType,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -340,7 +345,11 @@ impl Trainer {
         let device = Device::Cpu;
         let kind = DynamicsKind::from(cfg.dynamics);
         let varmap = VarMap::new();
-        let vb = VarBuilder::from_varmap(&varmap, DType::F64, &device);
+        let dtype = match cfg.precision {
+            tactile_config::Precision::F32 => DType::F32,
+            tactile_config::Precision::F64 => DType::F64,
+        };
+        let vb = VarBuilder::from_varmap(&varmap, dtype, &device);
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         let nets = Networks::new(kind, &vb, BatchNormConfig::default(), &mut rng)?;
         let mut all: Vec<(String, Var)> = varmap
@@ -363,6 +372,7 @@ impl Trainer {
             dynamics: RmsProp::new(dyn_vars),
             iteration: 0,
             device,
+            dtype,
         })
     }
 
@@ -485,37 +495,43 @@ impl Trainer {
         let b = self.draw(data);
         let n = self.cfg.batch_size as usize;
         let dev = &self.device;
+        let dtype = self.dtype;
+        let tensor = |v: Vec<f64>, shape: (usize, usize)| -> candle_core::Result<Tensor> {
+            Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
+        };
+        let scalar =
+            |t: &Tensor| -> candle_core::Result<f64> { t.to_dtype(DType::F64)?.to_scalar::<f64>() };
         let w = &self.cfg.weights;
         let rows = b.x.len() / N_ELECTRODES;
-        let x = Tensor::from_vec(b.x, (rows, N_ELECTRODES), dev)?;
+        let x = tensor(b.x, (rows, N_ELECTRODES))?;
         let z = self.nets.encoder.forward_t(&x, true)?;
         // The tuples' latent states: eval mode (what `core` will compute), no gradient.
         let rows_t = b.x_tuples.len() / N_ELECTRODES;
-        let x_t = Tensor::from_vec(b.x_tuples, (rows_t, N_ELECTRODES), dev)?;
+        let x_t = tensor(b.x_tuples, (rows_t, N_ELECTRODES))?;
         let zt = self.nets.encoder.forward_t(&x_t, false)?.detach();
 
         // Auto-encoder losses.
         let z_ae = z.narrow(0, 0, n)?;
-        let x_ae = Tensor::from_vec(b.x_ae, (n, N_ELECTRODES), dev)?;
+        let x_ae = tensor(b.x_ae, (n, N_ELECTRODES))?;
         let recon = self.nets.decoder.forward_t(&z_ae, true)?;
         let l_aer = (recon - x_ae)?.sqr()?.sum(1)?.mean(0)?;
         let mut total_ae = l_aer.affine(w.aer, 0.0)?;
         let mut l_mds_v = 0.0;
         let mut l_cdp_v = 0.0;
         if self.cfg.lat_struct {
-            let p = Tensor::from_vec(b.p, (n, 1), dev)?;
+            let p = tensor(b.p, (n, 1))?;
             let l_cdp = (z_ae.narrow(1, 2, 1)? - p)?.sqr()?.mean_all()?;
             let za = z.narrow(0, n, n)?.narrow(1, 0, 2)?;
             let zb = z.narrow(0, 2 * n, n)?.narrow(1, 0, 2)?;
-            let g = Tensor::from_vec(b.g, (n, 1), dev)?;
+            let g = tensor(b.g, (n, 1))?;
             let d = (za - zb)?
                 .sqr()?
                 .sum_keepdim(1)?
                 .affine(1.0, NORM_EPS)?
                 .sqrt()?;
             let l_mds = (d - g)?.sqr()?.mean_all()?;
-            l_mds_v = l_mds.to_scalar::<f64>()?;
-            l_cdp_v = l_cdp.to_scalar::<f64>()?;
+            l_mds_v = scalar(&l_mds)?;
+            l_cdp_v = scalar(&l_cdp)?;
             total_ae = ((total_ae + l_mds.affine(w.mds, 0.0)?)? + l_cdp.affine(w.cdp, 0.0)?)?;
         }
 
@@ -523,21 +539,15 @@ impl Trainer {
         let z0 = zt.narrow(0, 0, n)?;
         let z1 = zt.narrow(0, n, n)?;
         let z2 = zt.narrow(0, 2 * n, n)?;
-        let a0 = Tensor::from_vec(b.a_prev, (n, ACTION_DIM), dev)?;
-        let a1 = Tensor::from_vec(b.a_t, (n, ACTION_DIM), dev)?;
-        let dt = Tensor::from_vec(b.dt, (n, 1), dev)?;
+        let a0 = tensor(b.a_prev, (n, ACTION_DIM))?;
+        let a1 = tensor(b.a_t, (n, ACTION_DIM))?;
+        let dt = tensor(b.dt, (n, 1))?;
         let (z1_hat, a_id) = match &self.nets.dynamics {
             Dynamics::NonLinear(nl) => {
                 let lin = nl.linearize_t(&z0, &a0, true)?;
                 let z1_hat = (&z0 + lin.z_dot.broadcast_mul(&dt)?)?;
                 let a_id = if self.cfg.id_loss {
-                    // NJ: A = I/dt + J_z, B = J_a, c = -A z0 - B a0, so
-                    // (z_T - z_t)/dt - A z_t - c = (z2 - 2 z1 + z0)/dt - J_z (z1 - z0) + J_a a0.
-                    let dz = (&z1 - &z0)?;
-                    let r = ((&z2 - z1.affine(2.0, 0.0)?)? + &z0)?.broadcast_div(&dt)?;
-                    let r = (r - lin.j_z.matmul(&dz.unsqueeze(2)?)?.squeeze(2)?)?;
-                    let r = (r + lin.j_a.matmul(&a0.unsqueeze(2)?)?.squeeze(2)?)?;
-                    Some(least_effort_actions(&lin.j_a, &r, &dt, self.cfg.beta)?)
+                    Some(nj_actions(&lin, &z0, &a0, &z1, &z2, &dt, self.cfg.beta)?)
                 } else {
                     None
                 };
@@ -578,21 +588,21 @@ impl Trainer {
         if let Some(a_id) = a_id {
             let norm = a_id.sqr()?.sum_keepdim(1)?.affine(1.0, NORM_EPS)?.sqrt()?;
             let unit = a_id.broadcast_div(&norm)?;
-            let target = Tensor::from_vec(b.a_t_unit, (n, ACTION_DIM), dev)?;
-            let weight = Tensor::from_vec(b.id_weight, n, dev)?;
-            let l_id = ((unit - target)?.sqr()?.sum(1)? * weight)?.sum_all()?;
-            l_id_v = l_id.to_scalar::<f64>()?;
+            let target = tensor(b.a_t_unit, (n, ACTION_DIM))?;
+            let weight = tensor(b.id_weight, (n, 1))?;
+            let l_id = ((unit - target)?.sqr()?.sum_keepdim(1)? * weight)?.sum_all()?;
+            l_id_v = scalar(&l_id)?;
             total_dyn = (total_dyn + l_id.affine(w.id, 0.0)?)?;
         }
 
         let losses = Losses {
-            aer: l_aer.to_scalar::<f64>()?,
+            aer: scalar(&l_aer)?,
             mds: l_mds_v,
             cdp: l_cdp_v,
-            lfd: l_lfd.to_scalar::<f64>()?,
+            lfd: scalar(&l_lfd)?,
             id: l_id_v,
-            total_ae: total_ae.to_scalar::<f64>()?,
-            total_dyn: total_dyn.to_scalar::<f64>()?,
+            total_ae: scalar(&total_ae)?,
+            total_dyn: scalar(&total_dyn)?,
         };
         if let Some(which) = losses.non_finite() {
             bail!(
@@ -708,7 +718,7 @@ impl Trainer {
                     var.dims()
                 );
             }
-            var.set(&t.to_dtype(DType::F64)?)?;
+            var.set(&t.to_dtype(var.dtype())?)?;
             Ok(())
         };
         for (name, var) in self.ae.vars.iter().chain(&self.dynamics.vars) {
@@ -720,7 +730,7 @@ impl Trainer {
         for opt in [&mut self.ae, &mut self.dynamics] {
             for ((name, _), avg) in opt.vars.iter().zip(opt.square_avg.iter_mut()) {
                 let t = get(&format!("rmsprop.{name}"))?;
-                let v = t.flatten_all()?.to_vec1::<f64>()?;
+                let v = t.flatten_all()?.to_dtype(DType::F64)?.to_vec1::<f64>()?;
                 if v.len() != avg.len() {
                     bail!(
                         "checkpoint {}: rmsprop.{name} has {} values, expected {}",
@@ -798,6 +808,29 @@ fn ng_alpha(model: &Model, data: &TrainingData, dt: f64) -> f64 {
     }
     ratios.sort_by(f64::total_cmp);
     ratios[ratios.len() / 2]
+}
+
+/// The NJ inverse dynamics for a batch, as `L_ID` trains it: the linearisation `lin` of
+/// `h_fcnnNL` at `(z0, a0)` gives `A = I/dt + J_z`, `B = J_a`, `c = -A z0 - B a0`, and the
+/// action toward `z2` from `z1` is [`least_effort_actions`] of
+/// `(z2 - z1)/dt - A z1 - c = (z2 - 2 z1 + z0)/dt - J_z (z1 - z0) + J_a a0`.
+/// All `(N, 3)` but `a0` `(N, 6)` and `dt` `(N, 1)`. In eval mode this is `core`'s
+/// [`tactile_core::inverse_dynamics::neural_jacobian`] with `z_prev = z0`, `z_t = z1`,
+/// `z_target = z2`.
+pub fn nj_actions(
+    lin: &crate::nets::NlLinearization,
+    z0: &Tensor,
+    a0: &Tensor,
+    z1: &Tensor,
+    z2: &Tensor,
+    dt: &Tensor,
+    beta: f64,
+) -> candle_core::Result<Tensor> {
+    let dz = (z1 - z0)?;
+    let r = ((z2 - z1.affine(2.0, 0.0)?)? + z0)?.broadcast_div(dt)?;
+    let r = (r - lin.j_z.matmul(&dz.unsqueeze(2)?)?.squeeze(2)?)?;
+    let r = (r + lin.j_a.matmul(&a0.unsqueeze(2)?)?.squeeze(2)?)?;
+    least_effort_actions(&lin.j_a, &r, dt, beta)
 }
 
 /// `B^T (B B^T + beta/dt^2 I)^-1 r` for a batch: `b` `(N, 3, 6)`, `r` `(N, 3)`, `dt` `(N, 1)`;

@@ -1,0 +1,358 @@
+//! Training on a small simulated recording: losses finite and improving, the model readable by
+//! `core`, checkpoints that resume exactly, divergence and bad inputs stopping with a message
+//! and no model file, and the NJ action of `L_ID` equal to `core`'s.
+//!
+//! The recording is made in process as `tactile-sim demos` makes it (ten demonstrations at a
+//! fifth of the paper's contact time), once per test binary.
+
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, OnceLock};
+
+use candle_core::{DType, Device, Tensor};
+use tactile_config::{SimConfig, TrainerConfig};
+use tactile_core::inverse_dynamics::{Query, neural_jacobian};
+use tactile_core::model::{Dynamics as CoreDynamics, Model};
+use tactile_core::{Action, Latent, Reading};
+use tactile_hil_sim::demo::{self, Event, Motion};
+use tactile_hil_sim::world::World;
+use tactile_recording::{DemoSegment, Motion as RecMotion, Record, Writer};
+use tactile_trainer::eval::{EvalOptions, evaluate};
+use tactile_trainer::nets::Dynamics;
+use tactile_trainer::pipeline::{MetricLine, RunOptions, prepare, train};
+use tactile_trainer::train::{Trainer, nj_actions};
+
+const DEMOS: [u32; 10] = [0, 3, 8, 15, 20, 24, 29, 33, 40, 46];
+
+fn recording_bytes() -> &'static [u8] {
+    static BYTES: OnceLock<Vec<u8>> = OnceLock::new();
+    BYTES.get_or_init(|| {
+        let cfg = SimConfig::default();
+        let mut world = World::new(&cfg).expect("world");
+        let scale = 0.2;
+        let header = tactile_hil_sim::cli::demos_header(&cfg, world.skin(), scale, &DEMOS);
+        let mut w = Writer::new(Cursor::new(Vec::new()), &header).expect("writer");
+        demo::run(
+            &mut world,
+            DEMOS.iter().copied(),
+            scale,
+            cfg.sim.seed,
+            |e| match e {
+                Event::Sample(s, t) => {
+                    w.write(&Record::Tactile(s))?;
+                    w.write(&Record::Truth(t))
+                }
+                Event::Robot(r) => w.write(&Record::Robot(r)),
+                Event::Segment(s) => w.write(&Record::Segment(DemoSegment {
+                    demo: s.id.index,
+                    motion: match s.id.motion {
+                        Motion::Rotation => RecMotion::Rotation,
+                        Motion::Translation => RecMotion::Translation,
+                    },
+                    sub_part: s.id.sub_part,
+                    repetition: s.id.repetition,
+                    start_ns: s.start_ns,
+                    end_ns: s.end_ns,
+                    contact_samples: s.contact_samples,
+                })),
+            },
+        )
+        .expect("demos");
+        w.finish().expect("finish").into_inner()
+    })
+}
+
+/// The small configuration CI trains: bins of 400 points, a 60/20/20 split.
+fn small_config(iterations: u64) -> TrainerConfig {
+    let mut cfg = TrainerConfig::default();
+    cfg.geodesic.bin_size = 400;
+    cfg.data.split = [0.6, 0.2, 0.2];
+    cfg.training.iterations = iterations;
+    cfg.training.batch_size = 64;
+    cfg.training.checkpoint_every = 0;
+    cfg
+}
+
+fn write_recording(dir: &Path) -> PathBuf {
+    let path = dir.join("demos.mcap");
+    std::fs::write(&path, recording_bytes()).expect("write recording");
+    path
+}
+
+fn run_options(dir: &Path) -> RunOptions {
+    RunOptions {
+        out: dir.join("model.safetensors"),
+        checkpoint: dir.join("model.ckpt"),
+        resume: false,
+        metrics: Some(dir.join("metrics.jsonl")),
+        log_every: 10,
+        progress: false,
+    }
+}
+
+#[test]
+fn a_small_run_improves_finite_losses_and_writes_a_model_core_reads() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rec = write_recording(dir.path());
+    let cfg = small_config(400);
+    let prep = prepare(&rec, &cfg).expect("prepare");
+    let opts = run_options(dir.path());
+    let stop = Arc::new(AtomicBool::new(false));
+    let summary = train(&prep, &cfg, &opts, &stop)
+        .expect("train")
+        .expect("not interrupted");
+    assert_eq!(summary.iterations, 400);
+
+    let lines: Vec<MetricLine> = std::fs::read_to_string(dir.path().join("metrics.jsonl"))
+        .expect("metrics")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("metric line"))
+        .collect();
+    assert_eq!(lines.len(), 40);
+    for l in &lines {
+        assert!(l.losses.non_finite().is_none(), "{l:?}");
+    }
+    let (first, last) = (&lines[0].losses, &lines[lines.len() - 1].losses);
+    println!("first {first:?}\nlast  {last:?}");
+    assert!(
+        last.total_ae < 0.5 * first.total_ae,
+        "{first:?} -> {last:?}"
+    );
+    assert!(
+        last.total_dyn < 0.5 * first.total_dyn,
+        "{first:?} -> {last:?}"
+    );
+    assert!(last.aer < first.aer && last.mds < first.mds && last.lfd < first.lfd);
+
+    let bytes = std::fs::read(&opts.out).expect("model file");
+    let model = Model::from_safetensors(&bytes).expect("core reads the model");
+    assert_eq!(model.content_hash_hex(), summary.model_hash);
+    assert!(opts.checkpoint.exists());
+
+    let e = evaluate(
+        &model,
+        &prep,
+        &EvalOptions {
+            mds_pairs: 2000,
+            ..EvalOptions::default()
+        },
+    )
+    .expect("evaluate");
+    println!("{}", tactile_trainer::eval::to_text(&e));
+    let all = [
+        e.ae_nmse.train,
+        e.ae_nmse.validation,
+        e.ae_nmse.test,
+        e.mds_nmse,
+    ]
+    .into_iter()
+    .chain(e.chain_nmse.iter().copied())
+    .chain(
+        e.inverse_dynamics
+            .iter()
+            .flat_map(|s| [s.rotational, s.translational]),
+    );
+    for v in all {
+        assert!(v.is_finite(), "{e:?}");
+    }
+    assert_eq!(e.chain_nmse.len(), 3);
+    assert_eq!(e.inverse_dynamics.len(), 6, "NJ and NG in three settings");
+}
+
+#[test]
+fn a_resumed_run_is_the_uninterrupted_run() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rec = write_recording(dir.path());
+    let cfg = small_config(40);
+    let prep = prepare(&rec, &cfg).expect("prepare");
+
+    let mut straight = Trainer::new(&cfg.training).expect("trainer");
+    let mut straight_losses = Vec::new();
+    for _ in 0..40 {
+        straight_losses.push(straight.step(&prep.data).expect("step"));
+    }
+
+    let ckpt = dir.path().join("half.ckpt");
+    let mut first = Trainer::new(&cfg.training).expect("trainer");
+    for _ in 0..20 {
+        first.step(&prep.data).expect("step");
+    }
+    first
+        .save_checkpoint(&ckpt, &prep.fingerprint)
+        .expect("save");
+    drop(first);
+    let mut second = Trainer::new(&cfg.training).expect("trainer");
+    second
+        .load_checkpoint(&ckpt, &prep.fingerprint)
+        .expect("load");
+    assert_eq!(second.iteration(), 20);
+    let mut resumed_losses = Vec::new();
+    for _ in 0..20 {
+        resumed_losses.push(second.step(&prep.data).expect("step"));
+    }
+    assert_eq!(&straight_losses[20..], &resumed_losses[..]);
+    let a = straight
+        .export(&prep.data, tactile_trainer::pipeline::model_meta(&cfg, "x"))
+        .expect("export");
+    let b = second
+        .export(&prep.data, tactile_trainer::pipeline::model_meta(&cfg, "x"))
+        .expect("export");
+    assert_eq!(a.content_hash(), b.content_hash(), "bit-identical models");
+
+    // Another seed (other settings) or another recording refuses the checkpoint.
+    let mut other = cfg.training.clone();
+    other.seed = 7;
+    let mut t = Trainer::new(&other).expect("trainer");
+    let e = t
+        .load_checkpoint(&ckpt, &prep.fingerprint)
+        .expect_err("other settings");
+    assert!(
+        format!("{e:#}").contains("other training settings"),
+        "{e:#}"
+    );
+    let mut t = Trainer::new(&cfg.training).expect("trainer");
+    let e = t
+        .load_checkpoint(&ckpt, "another-recording")
+        .expect_err("other data");
+    assert!(format!("{e:#}").contains("another recording"), "{e:#}");
+    // A damaged checkpoint is an error naming it.
+    std::fs::write(&ckpt, b"not a checkpoint").expect("write");
+    let e = t
+        .load_checkpoint(&ckpt, &prep.fingerprint)
+        .expect_err("damaged");
+    assert!(format!("{e:#}").contains("half.ckpt"), "{e:#}");
+}
+
+#[test]
+fn a_diverging_run_stops_with_the_iteration_and_leaves_no_model() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rec = write_recording(dir.path());
+    let cfg = small_config(50);
+    let mut prep = prepare(&rec, &cfg).expect("prepare");
+    for x in &mut prep.data.x {
+        x[0] = f64::NAN;
+    }
+    let opts = run_options(dir.path());
+    let stop = Arc::new(AtomicBool::new(false));
+    let e = train(&prep, &cfg, &opts, &stop).expect_err("diverges");
+    let msg = format!("{e:#}");
+    assert!(
+        msg.contains("iteration 1") && msg.contains("not finite"),
+        "{msg}"
+    );
+    assert!(msg.contains("no model written"), "{msg}");
+    assert!(!opts.out.exists(), "no model file");
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .expect("dir")
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("model.safetensors"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn bad_recordings_and_settings_stop_with_what_and_where() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rec = write_recording(dir.path());
+    let cfg = small_config(10);
+    let err = |path: &Path, cfg: &TrainerConfig| {
+        format!("{:#}", prepare(path, cfg).expect_err("refused"))
+    };
+
+    let missing = dir.path().join("missing.mcap");
+    let m = err(&missing, &cfg);
+    assert!(m.contains("missing.mcap"), "{m}");
+
+    let truncated = dir.path().join("truncated.mcap");
+    let bytes = recording_bytes();
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).expect("write");
+    let m = err(&truncated, &cfg);
+    assert!(m.contains("truncated.mcap") && m.contains("damaged"), "{m}");
+
+    let junk = dir.path().join("junk.mcap");
+    std::fs::write(&junk, b"this is not an MCAP file at all").expect("write");
+    let m = err(&junk, &cfg);
+    assert!(m.contains("junk.mcap"), "{m}");
+
+    let mut empty_split = cfg.clone();
+    empty_split.data.split = [1.0, 0.0, 0.0];
+    let m = err(&rec, &empty_split);
+    assert!(m.contains("split is empty"), "{m}");
+
+    let mut big_bin = cfg.clone();
+    big_bin.geodesic.bin_size = 1_000_000;
+    let m = err(&rec, &big_bin);
+    assert!(m.contains("bin_size"), "{m}");
+}
+
+/// `core`'s NJ action equals the one `L_ID` is computed from (eval mode, same networks).
+#[test]
+fn the_nj_action_of_the_id_loss_is_cores() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rec = write_recording(dir.path());
+    let mut cfg = small_config(30);
+    cfg.training.precision = tactile_config::Precision::F64;
+    let prep = prepare(&rec, &cfg).expect("prepare");
+    let mut trainer = Trainer::new(&cfg.training).expect("trainer");
+    for _ in 0..30 {
+        trainer.step(&prep.data).expect("step");
+    }
+    let model = trainer
+        .export(&prep.data, tactile_trainer::pipeline::model_meta(&cfg, "x"))
+        .expect("export");
+    let CoreDynamics::NonLinear(core_nl) = &model.dynamics else {
+        panic!("NL model expected");
+    };
+    let Dynamics::NonLinear(nl) = &trainer.networks().dynamics else {
+        panic!("NL networks expected");
+    };
+    let tuples: Vec<_> = prep.data.train_tuples.iter().take(1000).collect();
+    let n = tuples.len();
+    let enc = |i: usize| {
+        model.encode(&Reading::from_column_slice(
+            &prep.dataset.samples[i].reading,
+        ))
+    };
+    let mut zs = [Vec::new(), Vec::new(), Vec::new()];
+    let (mut a0, mut dt) = (Vec::new(), Vec::new());
+    for t in &tuples {
+        for (k, z) in zs.iter_mut().enumerate() {
+            z.extend(enc(t.index[k]).iter().copied());
+        }
+        a0.extend(t.a_prev);
+        dt.push(f64::from(t.step) / 100.0);
+    }
+    let dev = Device::Cpu;
+    let tensor =
+        |v: &Vec<f64>, w: usize| Tensor::from_vec(v.clone(), (n, w), &dev).expect("tensor");
+    let (z0, z1, z2) = (tensor(&zs[0], 3), tensor(&zs[1], 3), tensor(&zs[2], 3));
+    let (a0t, dtt) = (tensor(&a0, 6), tensor(&dt, 1));
+    let lin = nl.linearize_t(&z0, &a0t, false).expect("linearize");
+    let ours = nj_actions(&lin, &z0, &a0t, &z1, &z2, &dtt, cfg.training.beta)
+        .expect("nj")
+        .to_dtype(DType::F64)
+        .expect("dtype")
+        .to_vec2::<f64>()
+        .expect("vec");
+    let mut worst: f64 = 0.0;
+    for (k, t) in tuples.iter().enumerate() {
+        let q = Query {
+            z_target: Latent::from_column_slice(&zs[2][3 * k..3 * k + 3]),
+            z_t: Latent::from_column_slice(&zs[1][3 * k..3 * k + 3]),
+            z_prev: Latent::from_column_slice(&zs[0][3 * k..3 * k + 3]),
+            a_prev: Action::from_column_slice(&t.a_prev),
+            dt: dt[k],
+            beta: cfg.training.beta,
+            alpha: 1.0,
+        };
+        let core = neural_jacobian(core_nl, &q).expect("core NJ");
+        for j in 0..6 {
+            let scale = core[j].abs().max(1.0);
+            worst = worst.max((ours[k][j] - core[j]).abs() / scale);
+        }
+    }
+    println!("largest NJ difference over {n} tuples: {worst:.2e}");
+    assert!(worst < 1e-6, "{worst}");
+}
