@@ -249,31 +249,7 @@ fn demos(
     let mut writer = Writer::create(out, &header)
         .with_context(|| format!("creating the recording {}", out.display()))?;
     let started = Instant::now();
-    let stats = demo::run(
-        &mut world,
-        indices.iter().copied(),
-        scale,
-        cfg.sim.seed,
-        |e| match e {
-            Event::Sample(s, t) => {
-                writer.write(&Record::Tactile(s))?;
-                writer.write(&Record::Truth(t))
-            }
-            Event::Robot(r) => writer.write(&Record::Robot(r)),
-            Event::Segment(seg) => writer.write(&Record::Segment(DemoSegment {
-                demo: seg.id.index,
-                motion: match seg.id.motion {
-                    Motion::Rotation => RecMotion::Rotation,
-                    Motion::Translation => RecMotion::Translation,
-                },
-                sub_part: seg.id.sub_part,
-                repetition: seg.id.repetition,
-                start_ns: seg.start_ns,
-                end_ns: seg.end_ns,
-                contact_samples: seg.contact_samples,
-            })),
-        },
-    )?;
+    let stats = write_demos(&mut world, &indices, scale, cfg.sim.seed, &mut writer)?;
     writer
         .finish()
         .with_context(|| format!("finishing the recording {}", out.display()))?;
@@ -296,6 +272,48 @@ fn demos(
         size as f64 / 1e6
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Run the demonstrations `indices` at `scale` in `world` and write every sample, ground truth,
+/// robot state and segment to `writer`, as `tactile-sim demos` does (tests and benchmarks make
+/// their recordings with it, in memory).
+pub fn write_demos<W: std::io::Write + std::io::Seek>(
+    world: &mut World,
+    indices: &[u32],
+    scale: f64,
+    seed: u64,
+    writer: &mut Writer<W>,
+) -> anyhow::Result<demo::DemoStats> {
+    let stats = demo::run(world, indices.iter().copied(), scale, seed, |e| match e {
+        Event::Sample(s, t) => {
+            writer.write(&Record::Tactile(s))?;
+            writer.write(&Record::Truth(t))
+        }
+        Event::Robot(r) => writer.write(&Record::Robot(r)),
+        Event::Segment(seg) => writer.write(&Record::Segment(DemoSegment {
+            demo: seg.id.index,
+            motion: match seg.id.motion {
+                Motion::Rotation => RecMotion::Rotation,
+                Motion::Translation => RecMotion::Translation,
+            },
+            sub_part: seg.id.sub_part,
+            repetition: seg.id.repetition,
+            start_ns: seg.start_ns,
+            end_ns: seg.end_ns,
+            contact_samples: seg.contact_samples,
+        })),
+    })?;
+    Ok(stats)
+}
+
+/// The demonstrations `indices` at `scale` on `cfg`'s skin as the bytes of a recording file
+/// (header and records exactly as `tactile-sim demos` writes them).
+pub fn demos_recording(cfg: &SimConfig, indices: &[u32], scale: f64) -> anyhow::Result<Vec<u8>> {
+    let mut world = World::new(cfg)?;
+    let header = demos_header(cfg, world.skin(), scale, indices);
+    let mut writer = Writer::new(std::io::Cursor::new(Vec::new()), &header)?;
+    write_demos(&mut world, indices, scale, cfg.sim.seed, &mut writer)?;
+    Ok(writer.finish()?.into_inner())
 }
 
 /// The header `tactile-sim demos` writes: producer, seed, configuration, and the extra keys

@@ -7,14 +7,12 @@
 //! trainer sees only what a file gives it. Run with `-- --nocapture` for the figures.
 
 use std::collections::HashMap;
-use std::io::Cursor;
 
 use nalgebra::Vector3;
 use tactile_config::{DataSection, SimConfig, SkinGeometry};
 use tactile_core::N_ELECTRODES;
-use tactile_hil_sim::demo::{self, Event, Motion};
 use tactile_hil_sim::world::World;
-use tactile_recording::{DemoSegment, Header, Motion as RecMotion, Record, Recording, Writer};
+use tactile_recording::{Header, Record, Recording};
 use tactile_trainer::contact::{ContactError, KEY_ELECTRODES, KEY_GEOMETRY, KEY_POINTS, SkinModel};
 use tactile_trainer::preprocess::preprocess;
 
@@ -23,37 +21,11 @@ use tactile_trainer::preprocess::preprocess;
 fn demos(geometry: SkinGeometry, indices: &[u32], scale: f64) -> (Recording, World) {
     let mut cfg = SimConfig::default();
     cfg.skin.geometry = geometry;
-    let mut world = World::new(&cfg).expect("world");
-    let header = tactile_hil_sim::cli::demos_header(&cfg, world.skin(), scale, indices);
-    let mut w = Writer::new(Cursor::new(Vec::new()), &header).expect("writer");
-    demo::run(
-        &mut world,
-        indices.iter().copied(),
-        scale,
-        cfg.sim.seed,
-        |e| match e {
-            Event::Sample(s, t) => {
-                w.write(&Record::Tactile(s))?;
-                w.write(&Record::Truth(t))
-            }
-            Event::Robot(r) => w.write(&Record::Robot(r)),
-            Event::Segment(s) => w.write(&Record::Segment(DemoSegment {
-                demo: s.id.index,
-                motion: match s.id.motion {
-                    Motion::Rotation => RecMotion::Rotation,
-                    Motion::Translation => RecMotion::Translation,
-                },
-                sub_part: s.id.sub_part,
-                repetition: s.id.repetition,
-                start_ns: s.start_ns,
-                end_ns: s.end_ns,
-                contact_samples: s.contact_samples,
-            })),
-        },
+    let bytes = tactile_hil_sim::cli::demos_recording(&cfg, indices, scale).expect("demos");
+    (
+        Recording::from_bytes(&bytes).expect("read"),
+        World::new(&cfg).expect("world"),
     )
-    .expect("demos");
-    let bytes = w.finish().expect("finish").into_inner();
-    (Recording::from_bytes(&bytes).expect("read"), world)
 }
 
 fn stats(mut e: Vec<f64>) -> (f64, f64, f64) {

@@ -5,7 +5,6 @@
 //! The recording is made in process as `tactile-sim demos` makes it (ten demonstrations at a
 //! fifth of the paper's contact time), once per test binary.
 
-use std::io::Cursor;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, OnceLock};
@@ -15,9 +14,6 @@ use tactile_config::{SimConfig, TrainerConfig};
 use tactile_core::inverse_dynamics::{Query, neural_jacobian};
 use tactile_core::model::{Dynamics as CoreDynamics, Model};
 use tactile_core::{Action, Latent, Reading};
-use tactile_hil_sim::demo::{self, Event, Motion};
-use tactile_hil_sim::world::World;
-use tactile_recording::{DemoSegment, Motion as RecMotion, Record, Writer};
 use tactile_trainer::eval::{EvalOptions, evaluate};
 use tactile_trainer::nets::Dynamics;
 use tactile_trainer::pipeline::{MetricLine, RunOptions, prepare, train};
@@ -28,38 +24,8 @@ const DEMOS: [u32; 10] = [0, 3, 8, 15, 20, 24, 29, 33, 40, 46];
 fn recording_bytes() -> &'static [u8] {
     static BYTES: OnceLock<Vec<u8>> = OnceLock::new();
     BYTES.get_or_init(|| {
-        let cfg = SimConfig::default();
-        let mut world = World::new(&cfg).expect("world");
-        let scale = 0.2;
-        let header = tactile_hil_sim::cli::demos_header(&cfg, world.skin(), scale, &DEMOS);
-        let mut w = Writer::new(Cursor::new(Vec::new()), &header).expect("writer");
-        demo::run(
-            &mut world,
-            DEMOS.iter().copied(),
-            scale,
-            cfg.sim.seed,
-            |e| match e {
-                Event::Sample(s, t) => {
-                    w.write(&Record::Tactile(s))?;
-                    w.write(&Record::Truth(t))
-                }
-                Event::Robot(r) => w.write(&Record::Robot(r)),
-                Event::Segment(s) => w.write(&Record::Segment(DemoSegment {
-                    demo: s.id.index,
-                    motion: match s.id.motion {
-                        Motion::Rotation => RecMotion::Rotation,
-                        Motion::Translation => RecMotion::Translation,
-                    },
-                    sub_part: s.id.sub_part,
-                    repetition: s.id.repetition,
-                    start_ns: s.start_ns,
-                    end_ns: s.end_ns,
-                    contact_samples: s.contact_samples,
-                })),
-            },
-        )
-        .expect("demos");
-        w.finish().expect("finish").into_inner()
+        tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, 0.2)
+            .expect("demonstrations")
     })
 }
 
