@@ -140,3 +140,78 @@ pub fn binary(name: &str) -> Result<PathBuf, String> {
         Err(format!("{} was not built", existing.display()))
     }
 }
+
+/// A child process of a test, killed (SIGKILL) when dropped, so a failing test leaves no
+/// daemon or simulator behind.
+#[derive(Debug)]
+pub struct Proc(pub Option<std::process::Child>);
+
+impl Proc {
+    /// Start the workspace binary `bin` with `args`, stdout and stderr piped.
+    ///
+    /// # Panics
+    ///
+    /// When the binary cannot be built or started (a test helper).
+    #[allow(clippy::panic)]
+    pub fn spawn(bin: &str, args: &[&str]) -> Self {
+        let path = binary(bin).unwrap_or_else(|e| panic!("{e}"));
+        let child = std::process::Command::new(path)
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {bin}: {e}"));
+        Self(Some(child))
+    }
+
+    /// The child's process id (0 once it is gone).
+    pub fn pid(&self) -> i32 {
+        self.0.as_ref().map_or(0, |c| c.id() as i32)
+    }
+
+    /// Send signal `sig` to the child.
+    pub fn signal(&self, sig: i32) {
+        let pid = self.pid();
+        if pid > 0 {
+            // SAFETY: sending a signal to our own child.
+            unsafe {
+                libc::kill(pid, sig);
+            }
+        }
+    }
+
+    /// SIGKILL and reap.
+    pub fn kill9(&mut self) {
+        if let Some(c) = &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        self.0 = None;
+    }
+
+    /// SIGTERM and wait: (exit code, stderr).
+    ///
+    /// # Panics
+    ///
+    /// When the child was already stopped or cannot be waited for.
+    #[allow(clippy::panic)]
+    pub fn stop(&mut self) -> (Option<i32>, String) {
+        self.signal(libc::SIGTERM);
+        let Some(child) = self.0.take() else {
+            panic!("stop: the process was already stopped");
+        };
+        let out = child
+            .wait_with_output()
+            .unwrap_or_else(|e| panic!("waiting for the child: {e}"));
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill9();
+    }
+}

@@ -5,7 +5,7 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -14,7 +14,7 @@ use sha2::{Digest, Sha256};
 use tactile_core::model::DynamicsKind;
 use tactile_core::model::testing::random_model;
 use tactile_ipc::*;
-use tactile_tests::binary;
+use tactile_tests::{Proc, binary};
 
 fn prefix(test: &str) -> ServiceNames {
     let nanos = std::time::SystemTime::now()
@@ -29,60 +29,6 @@ fn node() -> Node<ipc::Service> {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .expect("node")
-}
-
-struct Proc(Option<Child>);
-
-impl Proc {
-    fn spawn(bin: &str, args: &[&str]) -> Self {
-        let child = Command::new(binary(bin).expect("binary"))
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("spawn");
-        Self(Some(child))
-    }
-
-    fn pid(&self) -> i32 {
-        self.0.as_ref().map_or(0, |c| c.id() as i32)
-    }
-
-    fn signal(&self, sig: i32) {
-        // SAFETY: sending a signal to our own child.
-        unsafe {
-            libc::kill(self.pid(), sig);
-        }
-    }
-
-    fn kill9(&mut self) {
-        if let Some(c) = &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        self.0 = None;
-    }
-
-    /// SIGTERM and wait: (exit code, stderr).
-    fn stop(&mut self) -> (Option<i32>, String) {
-        self.signal(libc::SIGTERM);
-        let out = self
-            .0
-            .take()
-            .expect("running")
-            .wait_with_output()
-            .expect("wait");
-        (
-            out.status.code(),
-            String::from_utf8_lossy(&out.stderr).into_owned(),
-        )
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        self.kill9();
-    }
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {

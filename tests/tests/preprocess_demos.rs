@@ -1,42 +1,24 @@
 //! The trainer's preprocessing on the simulator's demonstrations: offsets, contact segments,
 //! end-effector actions and the split agree with what the simulator knows.
 
-use std::io::Cursor;
-
 use tactile_config::{DataSection, SimConfig};
-use tactile_hil_sim::demo::{self, Event, Motion};
-use tactile_hil_sim::world::World;
-use tactile_recording::{DemoSegment, Header, Motion as RecMotion, Record, Recording, Writer};
+use tactile_recording::{Record, Recording};
 use tactile_trainer::preprocess::{Split, preprocess};
 
 fn demos(indices: &[u32], scale: f64) -> (Recording, u64) {
-    let cfg = SimConfig::default();
-    let mut world = World::new(&cfg).expect("world");
-    let mut w = Writer::new(Cursor::new(Vec::new()), &Header::default()).expect("writer");
-    let mut truth_contact = 0;
-    demo::run(&mut world, indices.iter().copied(), scale, 9, |e| match e {
-        Event::Sample(s, t) => {
-            truth_contact += u64::from(t.in_contact);
-            w.write(&Record::Tactile(s))?;
-            w.write(&Record::Truth(t))
-        }
-        Event::Robot(r) => w.write(&Record::Robot(r)),
-        Event::Segment(s) => w.write(&Record::Segment(DemoSegment {
-            demo: s.id.index,
-            motion: match s.id.motion {
-                Motion::Rotation => RecMotion::Rotation,
-                Motion::Translation => RecMotion::Translation,
-            },
-            sub_part: s.id.sub_part,
-            repetition: s.id.repetition,
-            start_ns: s.start_ns,
-            end_ns: s.end_ns,
-            contact_samples: s.contact_samples,
-        })),
-    })
-    .expect("demos");
-    let bytes = w.finish().expect("finish").into_inner();
-    (Recording::from_bytes(&bytes).expect("read"), truth_contact)
+    let mut cfg = SimConfig::default();
+    cfg.sim.seed = 9;
+    let bytes = tactile_hil_sim::cli::demos_recording(&cfg, indices, scale).expect("demos");
+    let rec = Recording::from_bytes(&bytes).expect("read");
+    let truth_contact = rec
+        .records
+        .iter()
+        .map(|r| match r {
+            Record::Truth(t) => u64::from(t.in_contact),
+            _ => 0,
+        })
+        .sum();
+    (rec, truth_contact)
 }
 
 #[test]

@@ -5,13 +5,13 @@
 //! own service prefix and temporary directory, and kills its processes when it ends.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use tactile_core::model::DynamicsKind;
 use tactile_core::model::testing::random_model;
 use tactile_ipc::ServiceNames;
-use tactile_tests::binary;
+use tactile_tests::{Proc, binary};
 
 fn prefix(test: &str) -> ServiceNames {
     let nanos = std::time::SystemTime::now()
@@ -23,49 +23,6 @@ fn prefix(test: &str) -> ServiceNames {
         std::process::id()
     ))
     .expect("prefix")
-}
-
-/// A child process, killed when dropped (as in `daemon_sim.rs`).
-struct Proc(Option<Child>);
-
-impl Proc {
-    fn spawn(bin: &str, args: &[&str]) -> Self {
-        let child = Command::new(binary(bin).expect("binary"))
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("spawn");
-        Self(Some(child))
-    }
-
-    fn kill9(&mut self) {
-        if let Some(c) = &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        self.0 = None;
-    }
-
-    /// SIGTERM and wait: (exit code, stderr).
-    fn stop(&mut self) -> (Option<i32>, String) {
-        let child = self.0.take().expect("running");
-        // SAFETY: sending a signal to our own child.
-        unsafe {
-            libc::kill(child.id() as i32, libc::SIGTERM);
-        }
-        let out = child.wait_with_output().expect("wait");
-        (
-            out.status.code(),
-            String::from_utf8_lossy(&out.stderr).into_owned(),
-        )
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        self.kill9();
-    }
 }
 
 fn model_file(dir: &Path, seed: u64, kind: DynamicsKind) -> (PathBuf, [u8; 32]) {

@@ -147,6 +147,24 @@ fn init_logging() {
         .try_init();
 }
 
+/// A flag that SIGINT and SIGTERM set.
+fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    Ok(stop)
+}
+
+/// `cfg` after command-line overrides, checked as a configuration file would be.
+fn checked(cfg: &TrainerConfig) -> anyhow::Result<TrainerConfig> {
+    Ok(tactile_config::parse(
+        &tactile_config::to_toml(cfg),
+        "<configuration with command-line overrides>",
+    )?)
+}
+
 /// Parse the command line and run it.
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
@@ -155,10 +173,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
     if let Some(p) = &cli.prefix {
         cfg.ipc.prefix = p.clone();
     }
-    let cfg: TrainerConfig = tactile_config::parse(
-        &tactile_config::to_toml(&cfg),
-        "<configuration with command-line overrides>",
-    )?;
+    let cfg = checked(&cfg)?;
     match &cli.command {
         Command::Config => {
             print!("{}", tactile_config::to_toml(&cfg));
@@ -170,11 +185,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 Some(s) => bail!("--seconds {s}: give a positive number of seconds"),
                 None => None,
             };
-            let stop = Arc::new(AtomicBool::new(false));
-            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-                signal_hook::flag::register(sig, Arc::clone(&stop))
-                    .context("installing signal handlers")?;
-            }
+            let stop = stop_flag()?;
             let names = ServiceNames::new(&cfg.ipc.prefix)?;
             let header = Header {
                 producer: format!("tactile-train record {}", env!("CARGO_PKG_VERSION")),
@@ -229,15 +240,8 @@ pub fn run() -> anyhow::Result<ExitCode> {
             if let Some(s) = seed {
                 t.seed = *s;
             }
-            let cfg: TrainerConfig = tactile_config::parse(
-                &tactile_config::to_toml(&cfg),
-                "<configuration with command-line overrides>",
-            )?;
-            let stop = Arc::new(AtomicBool::new(false));
-            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-                signal_hook::flag::register(sig, Arc::clone(&stop))
-                    .context("installing signal handlers")?;
-            }
+            let cfg = checked(&cfg)?;
+            let stop = stop_flag()?;
             let started = std::time::Instant::now();
             let prep = crate::pipeline::prepare(recording, &cfg)?;
             tracing::info!(
@@ -316,15 +320,8 @@ pub fn run() -> anyhow::Result<ExitCode> {
             if let Some(n) = iterations {
                 cfg.training.iterations = *n;
             }
-            let cfg: TrainerConfig = tactile_config::parse(
-                &tactile_config::to_toml(&cfg),
-                "<configuration with command-line overrides>",
-            )?;
-            let stop = Arc::new(AtomicBool::new(false));
-            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-                signal_hook::flag::register(sig, Arc::clone(&stop))
-                    .context("installing signal handlers")?;
-            }
+            let cfg = checked(&cfg)?;
+            let stop = stop_flag()?;
             let prep = crate::pipeline::prepare(recording, &cfg)?;
             let files = crate::compare::run(&prep, &cfg, out, &stop, *reuse)?;
             for f in files {
