@@ -263,7 +263,7 @@ impl Hidden {
         let (y, scale) = self
             .bn
             .forward_with_scale(&self.linear.forward(x)?, train)?;
-        Ok((y.tanh()?, scale))
+        Ok((y.apply_op1(FastTanh)?, scale))
     }
 
     /// `tanh(BN(W x + b))`.
@@ -804,6 +804,79 @@ pub fn column_mean(x: &Tensor) -> Result<Tensor> {
     let n = x.dim(0)?;
     let w = Tensor::full(1.0 / n as f64, (1, n), x.device())?.to_dtype(x.dtype())?;
     w.matmul(x)
+}
+
+/// `tanh` as a candle operation with a cheaper forward pass than candle's own, which calls
+/// libm's `tanh`/`tanhf` (through `expm1`) element by element: that was a quarter of a training
+/// step. Here `tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1))`, and below `|x| < 0.05` (where that
+/// form cancels) its Taylor series to `x^9`. Error: below 1e-15 in `f64`, 2 ulp in `f32` (test
+/// `fast_tanh_matches_std`); `core`'s inference uses `std` `tanh`, and the parity test holds. The
+/// backward pass is `grad (1 - tanh^2)` from the result, as candle's.
+#[derive(Debug, Clone, Copy)]
+pub struct FastTanh;
+
+/// See [`FastTanh`].
+#[inline]
+pub fn fast_tanh_f64(x: f64) -> f64 {
+    let a = x.abs();
+    if a < 0.05 {
+        let x2 = x * x;
+        // x - x^3/3 + 2x^5/15 - 17x^7/315 + 62x^9/2835
+        x * (1.0
+            + x2 * (-1.0 / 3.0 + x2 * (2.0 / 15.0 + x2 * (-17.0 / 315.0 + x2 * (62.0 / 2835.0)))))
+    } else if a > 20.0 {
+        x.signum()
+    } else {
+        (1.0 - 2.0 / ((2.0 * a).exp() + 1.0)).copysign(x)
+    }
+}
+
+/// See [`FastTanh`].
+#[inline]
+pub fn fast_tanh_f32(x: f32) -> f32 {
+    let a = x.abs();
+    if a < 0.05 {
+        let x2 = x * x;
+        x * (1.0 + x2 * (-1.0 / 3.0 + x2 * (2.0 / 15.0 + x2 * (-17.0 / 315.0))))
+    } else if a > 10.0 {
+        x.signum()
+    } else {
+        (1.0 - 2.0 / ((2.0 * a).exp() + 1.0)).copysign(x)
+    }
+}
+
+impl candle_core::CustomOp1 for FastTanh {
+    fn name(&self) -> &'static str {
+        "fast-tanh"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &candle_core::CpuStorage,
+        layout: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        use candle_core::CpuStorage;
+        let Some((start, end)) = layout.contiguous_offsets() else {
+            bail!("fast-tanh: the input must be contiguous");
+        };
+        let out = match storage {
+            CpuStorage::F64(v) => {
+                CpuStorage::F64(v[start..end].iter().map(|&x| fast_tanh_f64(x)).collect())
+            }
+            CpuStorage::F32(v) => {
+                CpuStorage::F32(v[start..end].iter().map(|&x| fast_tanh_f32(x)).collect())
+            }
+            other => bail!(
+                "fast-tanh: {:?} is not supported (f32 and f64 are)",
+                candle_core::backend::BackendStorage::dtype(other)
+            ),
+        };
+        Ok((out, layout.shape().clone()))
+    }
+
+    fn bwd(&self, _arg: &Tensor, res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some((grad_res * res.sqr()?.affine(-1.0, 1.0)?)?))
+    }
 }
 
 fn detached(vars: Vec<(String, Var)>) -> Vec<(String, Tensor)> {

@@ -307,3 +307,23 @@ fn exported_networks_make_a_valid_model_file() {
         }
     }
 }
+
+/// The trainer's `tanh` ([`tactile_trainer::nets::FastTanh`]) against `std`'s, which `core`
+/// uses: within 1e-15 in `f64` and 3e-7 in `f32` over [-30, 30].
+#[test]
+fn fast_tanh_matches_std() {
+    use tactile_trainer::nets::{fast_tanh_f32, fast_tanh_f64};
+    let (mut worst64, mut worst32) = (0.0f64, 0.0f64);
+    for i in -300_000..=300_000 {
+        let x = f64::from(i) * 1e-4;
+        worst64 = worst64.max((fast_tanh_f64(x) - x.tanh()).abs());
+        let xf = x as f32;
+        worst32 = worst32.max((f64::from(fast_tanh_f32(xf)) - f64::from(xf).tanh()).abs());
+    }
+    println!("fast tanh: largest error {worst64:.2e} (f64), {worst32:.2e} (f32)");
+    assert!(worst64 < 1e-15, "{worst64}");
+    assert!(worst32 < 3e-7, "{worst32}");
+    // Odd, and exact at 0.
+    assert_eq!(fast_tanh_f64(0.0), 0.0);
+    assert_eq!(fast_tanh_f64(-0.3), -fast_tanh_f64(0.3));
+}
