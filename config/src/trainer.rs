@@ -142,6 +142,8 @@ pub enum Precision {
 /// `w_MDS = w_CDP = 2e7` and `w_LFD = 1e8` weigh squared latent errors; our latent unit is a
 /// centimetre (`training.latent_per_metre = 100`), so the same weights on squared metres are
 /// `1e4` times smaller: `2e3` and `1e4`. `w_AER = 100` is unchanged (normalised readings).
+/// `w_MDS` is five times that, `1e4`: at `2e3` the MDS NMSE stayed at 0.030 after 200,000
+/// iterations, above the paper's 0.02 (trainer/README.md).
 /// `w_ID` is `100`, not the paper's `1e7`: our `L_ID` is a mean of `O(1)` terms, and `1e7`
 /// would leave `L_LFD` no say (the paper asks for weights that make the terms comparable).
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
@@ -163,7 +165,7 @@ impl Default for LossWeights {
     fn default() -> Self {
         Self {
             aer: 100.0,
-            mds: 2e3,
+            mds: 1e4,
             cdp: 2e3,
             lfd: 1e4,
             id: 100.0,

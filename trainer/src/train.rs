@@ -38,7 +38,8 @@
 //! of order one, which RMSProp's absolute step sizes need (in metres, a learning rate of 1e-3
 //! jitters the dynamics by more than the motion it should predict). The paper's weights on
 //! squared latent errors are converted to these units (`w_MDS = w_CDP = 2e3`, `w_LFD = 1e4`,
-//! i.e. `2e7` and `1e8` per square metre); `w_AER = 100` is the paper's. Its `w_ID = 1e7` is
+//! i.e. `2e7` and `1e8` per square metre), and `w_MDS` then raised to `1e4` to reach the
+//! paper's MDS NMSE; `w_AER = 100` is the paper's. Its `w_ID = 1e7` is
 //! not: our `L_ID` is a mean of `O(1)` terms and would drown `L_LFD`; `w_ID = 100` makes the
 //! two comparable, as the paper asks (see `tactile_config::LossWeights`).
 //!
