@@ -152,24 +152,19 @@ impl TrainingData {
         let mut bin_cumulative = Vec::with_capacity(bins.len());
         let mut total = 0.0;
         for (b, bin) in bins.iter().enumerate() {
-            let members: Vec<u32> = bin
-                .indices
-                .iter()
-                .enumerate()
-                .filter(|&(_, &i)| {
-                    if i >= data.samples.len() {
-                        return false;
-                    }
-                    is_train[i]
-                })
-                .map(|(k, _)| k as u32)
-                .collect();
             if let Some(&bad) = bin.indices.iter().find(|&&i| i >= data.samples.len()) {
                 bail!(
                     "geodesic bin {b} names sample {bad}, past the {} samples",
                     data.samples.len()
                 );
             }
+            let members: Vec<u32> = bin
+                .indices
+                .iter()
+                .enumerate()
+                .filter(|&(_, &i)| is_train[i])
+                .map(|(k, _)| k as u32)
+                .collect();
             let n = members.len() as f64;
             total += n * (n - 1.0).max(0.0);
             bin_cumulative.push(total);
