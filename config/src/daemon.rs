@@ -51,6 +51,8 @@ pub struct ServoSection {
     pub max_angular_accel: f64,
     /// Latent distance at which the target counts as reached.
     pub deadband: f64,
+    /// Weight of the pressure error against the contact-location error in the servo objective.
+    pub pressure_weight: f64,
     /// Off-contact samples averaged by a calibration.
     pub calibration_samples: u32,
     /// Targets outside the model's latent range widened by this fraction of its span are refused.
@@ -68,6 +70,7 @@ impl Default for ServoSection {
             max_linear_accel: p.max_linear_accel,
             max_angular_accel: p.max_angular_accel,
             deadband: p.deadband,
+            pressure_weight: p.pressure_weight,
             calibration_samples: 100,
             target_range_margin: 0.25,
             max_rotation_error: 1e-3,
@@ -86,6 +89,7 @@ impl ServoSection {
             max_angular_accel: self.max_angular_accel,
             deadband: self.deadband,
             method,
+            pressure_weight: self.pressure_weight,
         }
     }
 }
@@ -205,6 +209,14 @@ impl Config for DaemonConfig {
             true,
             10.0,
             "latent units",
+        );
+        c.float(
+            "servo.pressure_weight",
+            s.pressure_weight,
+            0.0,
+            false,
+            1000.0,
+            "",
         );
         c.int(
             "servo.calibration_samples",

@@ -108,10 +108,27 @@ impl LinearDynamics {
         dt: f64,
         beta: f64,
     ) -> Option<Action> {
-        let m = self.b * self.b.transpose() + Matrix3::identity() * (beta / (dt * dt));
-        let rhs = (z_target - z_t) / dt - self.a * z_t - self.c;
+        self.weighted_least_effort_action(z_t, z_target, dt, beta, &Latent::repeat(1.0))
+    }
+
+    /// The same with the latent error weighted per dimension: the minimiser of
+    /// `1/2 ||W (z_T - z_{t+1})||^2 + beta/2 ||a||^2`, `W = diag(w)`, which is the paper's
+    /// problem in the coordinates `W z`: `(W B)^T (W B B^T W + beta/dt^2 I)^-1 W r` with `r` the
+    /// unweighted right-hand side. `w = (1, 1, 1)` is the paper's.
+    #[inline]
+    pub fn weighted_least_effort_action(
+        &self,
+        z_t: &Latent,
+        z_target: &Latent,
+        dt: f64,
+        beta: f64,
+        w: &Latent,
+    ) -> Option<Action> {
+        let wb = SMatrix::<f64, LATENT_DIM, ACTION_DIM>::from_fn(|i, j| w[i] * self.b[(i, j)]);
+        let m = wb * wb.transpose() + Matrix3::identity() * (beta / (dt * dt));
+        let rhs = ((z_target - z_t) / dt - self.a * z_t - self.c).component_mul(w);
         let y = m.cholesky()?.solve(&rhs);
-        let a = self.b.transpose() * y;
+        let a = wb.transpose() * y;
         a.iter().all(|v| v.is_finite()).then_some(a)
     }
 }
@@ -133,6 +150,9 @@ pub struct Query {
     pub beta: f64,
     /// Gradient scale `alpha` (NG).
     pub alpha: f64,
+    /// Weight of each latent dimension in the distance to the target (the paper: all 1);
+    /// see [`LinearDynamics::weighted_least_effort_action`].
+    pub weights: Latent,
 }
 
 /// NJ: the linearisation of `h_fcnnNL` at `(z_{t-1}, a_{t-1})` in the paper's `A_bar`, `B_bar`,
@@ -157,11 +177,12 @@ pub fn neural_jacobian_dynamics(
 /// NJ action (paper eq. for `a_{t,ID}` under the linearised non-linear dynamics).
 #[inline]
 pub fn neural_jacobian(nl: &NonLinearDynamics, q: &Query) -> Option<Action> {
-    neural_jacobian_dynamics(nl, &q.z_prev, &q.a_prev, q.dt).least_effort_action(
+    neural_jacobian_dynamics(nl, &q.z_prev, &q.a_prev, q.dt).weighted_least_effort_action(
         &q.z_t,
         &q.z_target,
         q.dt,
         q.beta,
+        &q.weights,
     )
 }
 
@@ -169,14 +190,15 @@ pub fn neural_jacobian(nl: &NonLinearDynamics, q: &Query) -> Option<Action> {
 #[inline]
 pub fn locally_linear(ll: &LocallyLinearDynamics, q: &Query) -> Option<Action> {
     ll.matrices(&q.z_t)
-        .least_effort_action(&q.z_t, &q.z_target, q.dt, q.beta)
+        .weighted_least_effort_action(&q.z_t, &q.z_target, q.dt, q.beta, &q.weights)
 }
 
-/// NG action: `-alpha * 2 dt J_a(z_t, 0)^T (z_t + h(z_t, 0) dt - z_T)`.
+/// NG action: `-alpha * 2 dt J_a(z_t, 0)^T W^2 (z_t + h(z_t, 0) dt - z_T)`, `W = diag(weights)`.
 #[inline]
 pub fn negative_gradient(nl: &NonLinearDynamics, q: &Query) -> Option<Action> {
     let lin = nl.linearize(&q.z_t, &Action::zeros());
-    let residual = q.z_t + lin.z_dot * q.dt - q.z_target;
+    let w2 = q.weights.component_mul(&q.weights);
+    let residual = (q.z_t + lin.z_dot * q.dt - q.z_target).component_mul(&w2);
     let a = -(lin.j_a.transpose() * residual) * (2.0 * q.dt * q.alpha);
     a.iter().all(|v| v.is_finite()).then_some(a)
 }
@@ -240,6 +262,7 @@ mod tests {
             dt: 0.31,
             beta,
             alpha: 1.0,
+            weights: Latent::repeat(1.0),
         }
     }
 
@@ -322,6 +345,35 @@ mod tests {
             let lin = ll.matrices(&q.z_t);
             let a = locally_linear(&ll, &q).expect("full rank");
             assert!((lin.predict(&q.z_t, &a, q.dt) - q.z_target).amax() < 1e-9);
+        }
+    }
+
+    /// The weighted problem is the paper's problem in the coordinates `W z`.
+    #[test]
+    fn weighted_action_is_the_paper_action_in_scaled_coordinates() {
+        let mut rng = TestRng(5);
+        for _ in 0..50 {
+            let nl = rng.nl();
+            let q = query(&mut rng, 0.1);
+            let w = Latent::new(1.0, 1.0, 0.3);
+            let lin = neural_jacobian_dynamics(&nl, &q.z_prev, &q.a_prev, q.dt);
+            let wm = Matrix3::from_diagonal(&w);
+            let wi = Matrix3::from_diagonal(&w.map(|x| 1.0 / x));
+            let scaled = LinearDynamics {
+                a: wm * lin.a * wi,
+                b: wm * lin.b,
+                c: wm * lin.c,
+            };
+            let expected = scaled
+                .least_effort_action(&(wm * q.z_t), &(wm * q.z_target), q.dt, q.beta)
+                .expect("regular");
+            let ours = neural_jacobian(&nl, &Query { weights: w, ..q }).expect("regular");
+            assert!(rel_err(&ours, &expected) < 1e-9, "{ours} vs {expected}");
+            let unweighted = neural_jacobian(&nl, &q).expect("regular");
+            assert!(
+                rel_err(&ours, &unweighted) > 1e-6,
+                "the weight changed nothing"
+            );
         }
     }
 

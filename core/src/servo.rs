@@ -39,18 +39,22 @@ pub struct ServoParams {
     pub deadband: f64,
     /// Inverse dynamics to use instead of the model's own (for baselines), if any.
     pub method: Option<Method>,
+    /// Weight of the latent pressure error against the latent contact-location error in the
+    /// inverse dynamics' objective (the paper: 1). See ARCHITECTURE.md, "servo objective".
+    pub pressure_weight: f64,
 }
 
 impl Default for ServoParams {
     fn default() -> Self {
         Self {
             period_s: 0.01,
-            max_linear_speed: 0.02,
-            max_angular_speed: 0.5,
+            max_linear_speed: 0.005,
+            max_angular_speed: 0.1,
             max_linear_accel: 0.2,
             max_angular_accel: 5.0,
             deadband: 0.02,
             method: None,
+            pressure_weight: 0.3,
         }
     }
 }
@@ -84,6 +88,13 @@ impl ServoParams {
                     expected: "a finite number > 0",
                 });
             }
+        }
+        if !(self.pressure_weight.is_finite() && self.pressure_weight > 0.0) {
+            return Err(ParamError {
+                name: "pressure_weight",
+                value: self.pressure_weight,
+                expected: "a finite number > 0",
+            });
         }
         if !(self.deadband.is_finite() && self.deadband >= 0.0) {
             return Err(ParamError {
@@ -348,6 +359,7 @@ pub fn step(
                         dt: model.dt(),
                         beta: model.meta.beta,
                         alpha: model.meta.ng_alpha,
+                        weights: Latent::new(1.0, 1.0, params.pressure_weight),
                     };
                     let method = params.method.unwrap_or(model.meta.inverse_dynamics);
                     let action = match (method, &model.dynamics) {
@@ -534,6 +546,7 @@ mod tests {
                 dt: model.dt(),
                 beta: model.meta.beta,
                 alpha: model.meta.ng_alpha,
+                weights: Latent::new(1.0, 1.0, params.pressure_weight),
             };
             let expected = inverse_dynamics::neural_jacobian(nl, &q).expect("regular");
             assert!(

@@ -14,14 +14,10 @@ use sha2::{Digest, Sha256};
 use tactile_core::model::DynamicsKind;
 use tactile_core::model::testing::random_model;
 use tactile_ipc::*;
-use tactile_tests::{Proc, binary};
+use tactile_tests::{Proc, binary, unique_prefix};
 
 fn prefix(test: &str) -> ServiceNames {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    ServiceNames::new(&format!("test-e2e/{test}-{}-{nanos}", std::process::id())).expect("prefix")
+    ServiceNames::new(&unique_prefix("test-e2e", test)).expect("prefix")
 }
 
 fn node() -> Node<ipc::Service> {

@@ -11,18 +11,10 @@ use std::time::{Duration, Instant};
 use tactile_core::model::DynamicsKind;
 use tactile_core::model::testing::random_model;
 use tactile_ipc::ServiceNames;
-use tactile_tests::{Proc, binary};
+use tactile_tests::{Proc, binary, unique_prefix};
 
 fn prefix(test: &str) -> ServiceNames {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    ServiceNames::new(&format!(
-        "test-publish/{test}-{}-{nanos}",
-        std::process::id()
-    ))
-    .expect("prefix")
+    ServiceNames::new(&unique_prefix("test-publish", test)).expect("prefix")
 }
 
 fn model_file(dir: &Path, seed: u64, kind: DynamicsKind) -> (PathBuf, [u8; 32]) {

@@ -282,6 +282,10 @@ pub fn train(
         }
         if t.checkpoint_every > 0 && it % t.checkpoint_every == 0 && it < total {
             trainer.save_checkpoint(&opts.checkpoint, &prep.fingerprint)?;
+            // What the checkpoint holds, the metrics file shows (for `tail -f` too).
+            if let Some(m) = &mut metrics {
+                m.flush()?;
+            }
         }
     }
     if let Some(m) = &mut metrics {

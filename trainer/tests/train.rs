@@ -312,6 +312,7 @@ fn the_nj_action_of_the_id_loss_is_cores() {
             dt: dt[k],
             beta: cfg.training.beta,
             alpha: 1.0,
+            weights: Latent::repeat(1.0),
         };
         let core = neural_jacobian(core_nl, &q).expect("core NJ");
         for j in 0..6 {
