@@ -59,6 +59,9 @@ fn effective(cli: &Cli) -> anyhow::Result<(DaemonConfig, Option<PathBuf>)> {
 
 fn init_logging(level: LogLevel) {
     use tracing_subscriber::prelude::*;
+    // iceoryx2's own log: errors only (it warns on every start that no iceoryx2 config file
+    // exists, which is how this project runs); IOX2_LOG_LEVEL overrides.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let name = match level {
         LogLevel::Error => "error",
         LogLevel::Warn => "warn",

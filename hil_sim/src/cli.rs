@@ -15,6 +15,7 @@ use tactile_ipc::{
 };
 use tactile_recording::{DemoSegment, Header, Motion as RecMotion, Record, Writer};
 
+use crate::closed_loop;
 use crate::demo::{self, Event, Motion, N_DEMOS};
 use crate::serve::{self, Limits};
 use crate::skin::{self, Skin};
@@ -88,6 +89,34 @@ enum Command {
         /// Give up after this many milliseconds without an answer.
         #[arg(long, default_value_t = 2000)]
         timeout_ms: u64,
+    },
+    /// The learned servo in closed loop: start this simulator, tactiled with MODEL and
+    /// tactilectl as separate processes, run seeded trials (capture a target contact, move the
+    /// finger elsewhere, servo) and score them from ground truth. Example:
+    /// `tactile-sim eval --trials 100 --json`
+    Eval {
+        /// Trials (even: rotation targets, odd: translation targets).
+        #[arg(long, default_value_t = 20)]
+        trials: u32,
+        /// The model tactiled runs.
+        #[arg(long, default_value = "models/default.safetensors")]
+        model: PathBuf,
+        /// Inverse dynamics instead of the model's own.
+        #[arg(long, value_parser = ["NJ", "LL", "NG"])]
+        inverse_dynamics: Option<String>,
+        /// Clock of the simulator: lockstep (as fast as the loop runs, deterministic) or real
+        /// time (as on hardware).
+        #[arg(long, default_value = "lockstep")]
+        mode: Mode,
+        /// Servo time per trial (s of simulated time).
+        #[arg(long, default_value_t = 10.0)]
+        timeout: f64,
+        /// Success tolerance on the contact point (mm).
+        #[arg(long, default_value_t = 2.0)]
+        tolerance_mm: f64,
+        /// Print JSON (trials and summaries) instead of the table.
+        #[arg(long)]
+        json: bool,
     },
     /// Print the effective configuration (every key, defaults included).
     Config,
@@ -190,10 +219,91 @@ pub fn run() -> anyhow::Result<ExitCode> {
             request,
             timeout_ms,
         } => ctl(&cfg, request, Duration::from_millis(*timeout_ms)),
+        Command::Eval {
+            trials,
+            model,
+            inverse_dynamics,
+            mode,
+            timeout,
+            tolerance_mm,
+            json,
+        } => {
+            let mut sim = cfg.clone();
+            sim.sim.mode = match mode {
+                Mode::Realtime => SimMode::Realtime,
+                Mode::Lockstep => SimMode::Lockstep,
+            };
+            let opts = closed_loop::EvalOptions {
+                trials: *trials,
+                seed: cfg.sim.seed,
+                model: model.clone(),
+                inverse_dynamics: inverse_dynamics.clone(),
+                timeout_s: *timeout,
+                tolerance_mm: *tolerance_mm,
+                sim,
+            };
+            eval(&opts, *json)
+        }
     }
 }
 
+fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    eprintln!(
+        "tactile-sim eval: {} trials of {} s with {}{}, {:?} clock; Ctrl-C stops after the trial \
+         under way",
+        opts.trials,
+        opts.timeout_s,
+        opts.model.display(),
+        opts.inverse_dynamics
+            .as_deref()
+            .map_or_else(String::new, |m| format!(" ({m})")),
+        opts.sim.sim.mode
+    );
+    let trials = closed_loop::evaluate(opts, &stop, |t| {
+        eprintln!(
+            "trial {:>3} {:<11} {:>6.2} mm -> {:>6.2} mm  {}",
+            t.index,
+            t.motion,
+            t.start_error_mm,
+            t.final_error_mm,
+            if t.success { "ok" } else { "failed" }
+        );
+    })?;
+    let interrupted = stop.load(std::sync::atomic::Ordering::Relaxed);
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "model": opts.model,
+                "inverse_dynamics": opts.inverse_dynamics,
+                "geometry": opts.sim.skin.geometry,
+                "seed": opts.seed,
+                "timeout_s": opts.timeout_s,
+                "tolerance_mm": opts.tolerance_mm,
+                "interrupted": interrupted,
+                "summary": closed_loop::summarize(&trials),
+                "trials": trials,
+            })
+        );
+    } else {
+        print!("{}", closed_loop::table(&trials, opts.tolerance_mm));
+    }
+    Ok(if interrupted {
+        ExitCode::from(130)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
 fn init_logging() {
+    // iceoryx2's own log: errors only (it warns on every start that no iceoryx2 config file
+    // exists, which is how this project runs); IOX2_LOG_LEVEL overrides.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let filter = tracing_subscriber::EnvFilter::try_from_env("TACTILE_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let _ = tracing_subscriber::fmt()

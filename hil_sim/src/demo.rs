@@ -101,19 +101,23 @@ impl DemoId {
 
 /// The ranges a demonstration set covers on a skin, in skin coordinates `(u, v)`.
 #[derive(Debug, Clone, Copy)]
-struct Ranges {
-    /// Rotation: stations along `u`, sweep across `v`.
-    rot_u: [f64; 2],
-    rot_v: [f64; 2],
-    /// Translation: stations across `v`, sweep along `u`.
-    tr_v: [f64; 2],
-    tr_u: [f64; 2],
-    /// Nominal sweep speeds: rotation along `v` (per s), translation along `u` (per s).
-    rot_speed: f64,
-    tr_speed: f64,
+pub struct Ranges {
+    /// Rotation: stations along `u`.
+    pub rot_u: [f64; 2],
+    /// Rotation: sweep across `v`.
+    pub rot_v: [f64; 2],
+    /// Translation: stations across `v`.
+    pub tr_v: [f64; 2],
+    /// Translation: sweep along `u`.
+    pub tr_u: [f64; 2],
+    /// Nominal sweep speed of rotation along `v` (per s).
+    pub rot_speed: f64,
+    /// Nominal sweep speed of translation along `u` (per s).
+    pub tr_speed: f64,
 }
 
-fn ranges(g: SkinGeometry) -> Ranges {
+/// The ranges the demonstration set covers on skin `g`.
+pub fn ranges(g: SkinGeometry) -> Ranges {
     match g {
         SkinGeometry::Biotac => Ranges {
             rot_u: [-0.016, 0.006],

@@ -8,6 +8,7 @@
 
 pub mod arm;
 pub mod cli;
+pub mod closed_loop;
 pub mod contact;
 pub mod demo;
 pub mod sensor;

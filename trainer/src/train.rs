@@ -64,7 +64,7 @@ use tactile_core::network::InputNormalization;
 use tactile_core::{ACTION_DIM, LATENT_DIM, N_ELECTRODES, Reading};
 
 use crate::geodesic::Bin;
-use crate::nets::{BatchNormConfig, Dynamics, Networks};
+use crate::nets::{BatchNormConfig, Decoder, Dynamics, Networks};
 use crate::preprocess::{Dataset, Split, Tuple};
 
 /// RMSProp's `eps`.
@@ -335,6 +335,174 @@ struct Batch {
     dt: Vec<f64>,
 }
 
+/// What `L_totalAE` needs beyond the networks: the encoder's training-mode output for the AE
+/// rows, then the MDS a and b rows, and their host targets.
+struct AeInputs {
+    z: Tensor,
+    x_ae: Vec<f64>,
+    p: Vec<f64>,
+    g: Vec<f64>,
+}
+
+/// What `L_totalDyn` needs: the tuples' detached latent states (rows t-1, t, t+1) and the
+/// actions, targets and steps.
+struct DynInputs {
+    zt: Tensor,
+    a_prev: Vec<f64>,
+    a_t: Vec<f64>,
+    a_t_unit: Vec<f64>,
+    id_weight: Vec<f64>,
+    dt: Vec<f64>,
+}
+
+/// `L_totalAE`'s values and gradients.
+struct AePass {
+    aer: f64,
+    mds: f64,
+    cdp: f64,
+    total: f64,
+    grads: GradStore,
+}
+
+/// `L_totalDyn`'s values and gradients.
+struct DynPass {
+    lfd: f64,
+    id: f64,
+    total: f64,
+    grads: GradStore,
+}
+
+fn scalar(t: &Tensor) -> candle_core::Result<f64> {
+    t.to_dtype(DType::F64)?.to_scalar::<f64>()
+}
+
+/// `L_totalAE = w_AER L_AER + w_MDS L_MDS + w_CDP L_CDP`, its values and gradients.
+fn ae_pass(
+    cfg: &TrainingSection,
+    decoder: &Decoder,
+    inp: AeInputs,
+    n: usize,
+    dev: &Device,
+    dtype: DType,
+) -> candle_core::Result<AePass> {
+    let tensor = |v: Vec<f64>, shape: (usize, usize)| -> candle_core::Result<Tensor> {
+        Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
+    };
+    let w = &cfg.weights;
+    let z = inp.z;
+    let z_ae = z.narrow(0, 0, n)?;
+    let x_ae = tensor(inp.x_ae, (n, N_ELECTRODES))?;
+    let recon = decoder.forward_t(&z_ae, true)?;
+    let l_aer = (recon - x_ae)?.sqr()?.sum(1)?.mean(0)?;
+    let mut total = l_aer.affine(w.aer, 0.0)?;
+    let mut l_mds_v = 0.0;
+    let mut l_cdp_v = 0.0;
+    if cfg.lat_struct {
+        let p = tensor(inp.p, (n, 1))?;
+        let l_cdp = (z_ae.narrow(1, 2, 1)? - p)?.sqr()?.mean_all()?;
+        let za = z.narrow(0, n, n)?.narrow(1, 0, 2)?;
+        let zb = z.narrow(0, 2 * n, n)?.narrow(1, 0, 2)?;
+        let g = tensor(inp.g, (n, 1))?;
+        let d = (za - zb)?
+            .sqr()?
+            .sum_keepdim(1)?
+            .affine(1.0, NORM_EPS)?
+            .sqrt()?;
+        let l_mds = (d - g)?.sqr()?.mean_all()?;
+        l_mds_v = scalar(&l_mds)?;
+        l_cdp_v = scalar(&l_cdp)?;
+        total = ((total + l_mds.affine(w.mds, 0.0)?)? + l_cdp.affine(w.cdp, 0.0)?)?;
+    }
+    Ok(AePass {
+        aer: scalar(&l_aer)?,
+        mds: l_mds_v,
+        cdp: l_cdp_v,
+        total: scalar(&total)?,
+        grads: total.backward()?,
+    })
+}
+
+/// `L_totalDyn = w_LFD L_LFD + w_ID L_ID` on the detached latent states, its values and
+/// gradients.
+fn dyn_pass(
+    cfg: &TrainingSection,
+    dynamics: &Dynamics,
+    inp: DynInputs,
+    n: usize,
+    dev: &Device,
+    dtype: DType,
+) -> candle_core::Result<DynPass> {
+    let tensor = |v: Vec<f64>, shape: (usize, usize)| -> candle_core::Result<Tensor> {
+        Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
+    };
+    let w = &cfg.weights;
+    let zt = inp.zt;
+    let z0 = zt.narrow(0, 0, n)?;
+    let z1 = zt.narrow(0, n, n)?;
+    let z2 = zt.narrow(0, 2 * n, n)?;
+    let a0 = tensor(inp.a_prev, (n, ACTION_DIM))?;
+    let a1 = tensor(inp.a_t, (n, ACTION_DIM))?;
+    let dt = tensor(inp.dt, (n, 1))?;
+    let (z1_hat, a_id) = match dynamics {
+        Dynamics::NonLinear(nl) => {
+            let lin = nl.linearize_t(&z0, &a0, true)?;
+            let z1_hat = (&z0 + lin.z_dot.broadcast_mul(&dt)?)?;
+            let a_id = if cfg.id_loss {
+                Some(nj_actions(&lin, &z0, &a0, &z1, &z2, &dt, cfg.beta)?)
+            } else {
+                None
+            };
+            (z1_hat, a_id)
+        }
+        Dynamics::LocallyLinear(ll) => {
+            // One pass for z0 (prediction) and z1 (inverse dynamics).
+            let both = Tensor::cat(&[&z0, &z1], 0)?;
+            let m = ll.matrices_t(&both, true)?;
+            let (a0m, a1m) = (m.a.narrow(0, 0, n)?, m.a.narrow(0, n, n)?);
+            let (b0m, b1m) = (m.b.narrow(0, 0, n)?, m.b.narrow(0, n, n)?);
+            let (c0, c1) = (m.c.narrow(0, 0, n)?, m.c.narrow(0, n, n)?);
+            let z_dot = ((a0m.matmul(&z0.unsqueeze(2)?)?.squeeze(2)?
+                + b0m.matmul(&a0.unsqueeze(2)?)?.squeeze(2)?)?
+                + c0)?;
+            let z1_hat = (&z0 + z_dot.broadcast_mul(&dt)?)?;
+            let a_id = if cfg.id_loss {
+                let r = (&z2 - &z1)?.broadcast_div(&dt)?;
+                let r = ((r - a1m.matmul(&z1.unsqueeze(2)?)?.squeeze(2)?)? - c1)?;
+                Some(least_effort_actions(&b1m, &r, &dt, cfg.beta)?)
+            } else {
+                None
+            };
+            (z1_hat, a_id)
+        }
+    };
+    let mut l_lfd = (&z1_hat - &z1)?.sqr()?.sum(1)?.mean(0)?;
+    if cfg.chain >= 2 {
+        let z_dot2 = match dynamics {
+            Dynamics::NonLinear(nl) => nl.z_dot_t(&z1_hat, &a1, true)?,
+            Dynamics::LocallyLinear(ll) => ll.z_dot_t(&z1_hat, &a1, true)?,
+        };
+        let z2_hat = (&z1_hat + z_dot2.broadcast_mul(&dt)?)?;
+        l_lfd = (l_lfd + (z2_hat - &z2)?.sqr()?.sum(1)?.mean(0)?)?;
+    }
+    let mut total = l_lfd.affine(w.lfd, 0.0)?;
+    let mut l_id_v = 0.0;
+    if let Some(a_id) = a_id {
+        let norm = a_id.sqr()?.sum_keepdim(1)?.affine(1.0, NORM_EPS)?.sqrt()?;
+        let unit = a_id.broadcast_div(&norm)?;
+        let target = tensor(inp.a_t_unit, (n, ACTION_DIM))?;
+        let weight = tensor(inp.id_weight, (n, 1))?;
+        let l_id = ((unit - target)?.sqr()?.sum_keepdim(1)? * weight)?.sum_all()?;
+        l_id_v = scalar(&l_id)?;
+        total = (total + l_id.affine(w.id, 0.0)?)?;
+    }
+    Ok(DynPass {
+        lfd: scalar(&l_lfd)?,
+        id: l_id_v,
+        total: scalar(&total)?,
+        grads: total.backward()?,
+    })
+}
+
 impl Trainer {
     /// Fresh networks of `cfg.dynamics`, initialised from `cfg.seed`.
     pub fn new(cfg: &TrainingSection) -> anyhow::Result<Self> {
@@ -490,14 +658,10 @@ impl Trainer {
     pub fn step(&mut self, data: &TrainingData) -> anyhow::Result<Losses> {
         let b = self.draw(data);
         let n = self.cfg.batch_size as usize;
-        let dev = &self.device;
-        let dtype = self.dtype;
+        let (dev, dtype) = (&self.device, self.dtype);
         let tensor = |v: Vec<f64>, shape: (usize, usize)| -> candle_core::Result<Tensor> {
             Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
         };
-        let scalar =
-            |t: &Tensor| -> candle_core::Result<f64> { t.to_dtype(DType::F64)?.to_scalar::<f64>() };
-        let w = &self.cfg.weights;
         let rows = b.x.len() / N_ELECTRODES;
         let x = tensor(b.x, (rows, N_ELECTRODES))?;
         let z = self.nets.encoder.forward_t(&x, true)?;
@@ -506,99 +670,43 @@ impl Trainer {
         let x_t = tensor(b.x_tuples, (rows_t, N_ELECTRODES))?;
         let zt = self.nets.encoder.forward_t(&x_t, false)?.detach();
 
-        // Auto-encoder losses.
-        let z_ae = z.narrow(0, 0, n)?;
-        let x_ae = tensor(b.x_ae, (n, N_ELECTRODES))?;
-        let recon = self.nets.decoder.forward_t(&z_ae, true)?;
-        let l_aer = (recon - x_ae)?.sqr()?.sum(1)?.mean(0)?;
-        let mut total_ae = l_aer.affine(w.aer, 0.0)?;
-        let mut l_mds_v = 0.0;
-        let mut l_cdp_v = 0.0;
-        if self.cfg.lat_struct {
-            let p = tensor(b.p, (n, 1))?;
-            let l_cdp = (z_ae.narrow(1, 2, 1)? - p)?.sqr()?.mean_all()?;
-            let za = z.narrow(0, n, n)?.narrow(1, 0, 2)?;
-            let zb = z.narrow(0, 2 * n, n)?.narrow(1, 0, 2)?;
-            let g = tensor(b.g, (n, 1))?;
-            let d = (za - zb)?
-                .sqr()?
-                .sum_keepdim(1)?
-                .affine(1.0, NORM_EPS)?
-                .sqrt()?;
-            let l_mds = (d - g)?.sqr()?.mean_all()?;
-            l_mds_v = scalar(&l_mds)?;
-            l_cdp_v = scalar(&l_cdp)?;
-            total_ae = ((total_ae + l_mds.affine(w.mds, 0.0)?)? + l_cdp.affine(w.cdp, 0.0)?)?;
-        }
-
-        // Dynamics losses on the detached latent states.
-        let z0 = zt.narrow(0, 0, n)?;
-        let z1 = zt.narrow(0, n, n)?;
-        let z2 = zt.narrow(0, 2 * n, n)?;
-        let a0 = tensor(b.a_prev, (n, ACTION_DIM))?;
-        let a1 = tensor(b.a_t, (n, ACTION_DIM))?;
-        let dt = tensor(b.dt, (n, 1))?;
-        let (z1_hat, a_id) = match &self.nets.dynamics {
-            Dynamics::NonLinear(nl) => {
-                let lin = nl.linearize_t(&z0, &a0, true)?;
-                let z1_hat = (&z0 + lin.z_dot.broadcast_mul(&dt)?)?;
-                let a_id = if self.cfg.id_loss {
-                    Some(nj_actions(&lin, &z0, &a0, &z1, &z2, &dt, self.cfg.beta)?)
-                } else {
-                    None
-                };
-                (z1_hat, a_id)
-            }
-            Dynamics::LocallyLinear(ll) => {
-                // One pass for z0 (prediction) and z1 (inverse dynamics).
-                let both = Tensor::cat(&[&z0, &z1], 0)?;
-                let m = ll.matrices_t(&both, true)?;
-                let (a0m, a1m) = (m.a.narrow(0, 0, n)?, m.a.narrow(0, n, n)?);
-                let (b0m, b1m) = (m.b.narrow(0, 0, n)?, m.b.narrow(0, n, n)?);
-                let (c0, c1) = (m.c.narrow(0, 0, n)?, m.c.narrow(0, n, n)?);
-                let z_dot = ((a0m.matmul(&z0.unsqueeze(2)?)?.squeeze(2)?
-                    + b0m.matmul(&a0.unsqueeze(2)?)?.squeeze(2)?)?
-                    + c0)?;
-                let z1_hat = (&z0 + z_dot.broadcast_mul(&dt)?)?;
-                let a_id = if self.cfg.id_loss {
-                    let r = (&z2 - &z1)?.broadcast_div(&dt)?;
-                    let r = ((r - a1m.matmul(&z1.unsqueeze(2)?)?.squeeze(2)?)? - c1)?;
-                    Some(least_effort_actions(&b1m, &r, &dt, self.cfg.beta)?)
-                } else {
-                    None
-                };
-                (z1_hat, a_id)
-            }
+        // From here on the two totals share no variable and no tensor with a gradient (`zt` is
+        // detached), so their forward and backward passes run on two threads; each pass is
+        // sequential in itself, so the result is the same bit for bit as running them one after
+        // the other (the determinism tests check it for any thread count).
+        let ae_inputs = AeInputs {
+            z,
+            x_ae: b.x_ae,
+            p: b.p,
+            g: b.g,
         };
-        let mut l_lfd = (&z1_hat - &z1)?.sqr()?.sum(1)?.mean(0)?;
-        if self.cfg.chain >= 2 {
-            let z_dot2 = match &self.nets.dynamics {
-                Dynamics::NonLinear(nl) => nl.z_dot_t(&z1_hat, &a1, true)?,
-                Dynamics::LocallyLinear(ll) => ll.z_dot_t(&z1_hat, &a1, true)?,
-            };
-            let z2_hat = (&z1_hat + z_dot2.broadcast_mul(&dt)?)?;
-            l_lfd = (l_lfd + (z2_hat - &z2)?.sqr()?.sum(1)?.mean(0)?)?;
-        }
-        let mut total_dyn = l_lfd.affine(w.lfd, 0.0)?;
-        let mut l_id_v = 0.0;
-        if let Some(a_id) = a_id {
-            let norm = a_id.sqr()?.sum_keepdim(1)?.affine(1.0, NORM_EPS)?.sqrt()?;
-            let unit = a_id.broadcast_div(&norm)?;
-            let target = tensor(b.a_t_unit, (n, ACTION_DIM))?;
-            let weight = tensor(b.id_weight, (n, 1))?;
-            let l_id = ((unit - target)?.sqr()?.sum_keepdim(1)? * weight)?.sum_all()?;
-            l_id_v = scalar(&l_id)?;
-            total_dyn = (total_dyn + l_id.affine(w.id, 0.0)?)?;
-        }
-
+        let dyn_inputs = DynInputs {
+            zt,
+            a_prev: b.a_prev,
+            a_t: b.a_t,
+            a_t_unit: b.a_t_unit,
+            id_weight: b.id_weight,
+            dt: b.dt,
+        };
+        let cfg = &self.cfg;
+        let nets = &self.nets;
+        let (ae, dynamics) = std::thread::scope(|s| {
+            let dyn_thread = s.spawn(|| dyn_pass(cfg, &nets.dynamics, dyn_inputs, n, dev, dtype));
+            let ae = ae_pass(cfg, &nets.decoder, ae_inputs, n, dev, dtype);
+            let dynamics = dyn_thread.join().unwrap_or_else(|_| {
+                Err(candle_core::Error::Msg("the dynamics pass panicked".into()))
+            });
+            (ae, dynamics)
+        });
+        let (ae, dynamics) = (ae?, dynamics?);
         let losses = Losses {
-            aer: scalar(&l_aer)?,
-            mds: l_mds_v,
-            cdp: l_cdp_v,
-            lfd: scalar(&l_lfd)?,
-            id: l_id_v,
-            total_ae: scalar(&total_ae)?,
-            total_dyn: scalar(&total_dyn)?,
+            aer: ae.aer,
+            mds: ae.mds,
+            cdp: ae.cdp,
+            lfd: dynamics.lfd,
+            id: dynamics.id,
+            total_ae: ae.total,
+            total_dyn: dynamics.total,
         };
         if let Some(which) = losses.non_finite() {
             bail!(
@@ -607,11 +715,9 @@ impl Trainer {
                 self.iteration + 1
             );
         }
-        let g_ae = total_ae.backward()?;
-        let g_dyn = total_dyn.backward()?;
         let (lr, decay) = (self.learning_rate(), self.cfg.rmsprop_decay);
-        self.ae.step(&g_ae, lr, decay)?;
-        self.dynamics.step(&g_dyn, lr, decay)?;
+        self.ae.step(&ae.grads, lr, decay)?;
+        self.dynamics.step(&dynamics.grads, lr, decay)?;
         self.iteration += 1;
         Ok(losses)
     }

@@ -1,0 +1,695 @@
+//! `tactile-sim eval`: the learned servo in closed loop, scored by the simulator's ground truth.
+//!
+//! Three kinds of process, as on a real robot: the simulator (`tactile-sim run`, lockstep or
+//! real time), the daemon (`tactiled` with the model under test) and the client (`tactilectl`,
+//! one process per request), all under a service prefix of their own. This process starts them,
+//! places the finger through the simulator's control service, asks the daemon for targets through
+//! `tactilectl`, and reads the simulator's ground truth to score each trial.
+//!
+//! A trial: put the finger on a random contact location (inside what the demonstrations cover),
+//! let the 1 Hz filter settle, capture that reading as the target, put the finger on a start
+//! location in contact elsewhere (the same roll angle and another place along the finger for a
+//! translation trial, the same place along the finger and another roll angle for a rotation
+//! trial), enable the servo and run for the timeout. Scores: the distance between the true
+//! contact point and the target's (in the finger frame, mm: the chord, which is within 2 % of the
+//! geodesic on the skin for the distances that matter here), the final force error, the time
+//! after which the error stayed within the tolerance, and success (within the tolerance at the
+//! timeout, having converged before it).
+//!
+//! The children are stopped (SIGTERM, then SIGKILL after two seconds) and the temporary
+//! directory removed when this process ends, also on Ctrl-C, which ends the evaluation after the
+//! trial under way and prints what was measured.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use iceoryx2::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use tactile_config::{SimConfig, SimMode};
+use tactile_ipc::{
+    ControlStatus, GroundTruth, ServiceNames, SimControlKind, SimControlRequest, SimControlResponse,
+};
+
+use crate::demo::ranges;
+
+/// Samples (at 100 Hz) given to the 1 Hz filter after each placement.
+const SETTLE_SAMPLES: u64 = 300;
+
+/// What to evaluate and how.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Trials; even ones are rotation trials, odd ones translation trials.
+    pub trials: u32,
+    /// Seed of the trials' locations and forces.
+    pub seed: u64,
+    /// The model file the daemon runs.
+    pub model: PathBuf,
+    /// Inverse dynamics instead of the model's own (`NJ`, `LL`, `NG`).
+    pub inverse_dynamics: Option<String>,
+    /// Servo time per trial (s of simulated time).
+    pub timeout_s: f64,
+    /// Success tolerance on the contact point (mm).
+    pub tolerance_mm: f64,
+    /// The simulator's configuration (geometry, seed, clock); its prefix is replaced.
+    pub sim: SimConfig,
+}
+
+/// One trial's outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct Trial {
+    /// Trial number.
+    pub index: u32,
+    /// `rotation` or `translation`.
+    pub motion: &'static str,
+    /// Target skin location `(u, v)`.
+    pub target: [f64; 2],
+    /// Start skin location `(u, v)`.
+    pub start: [f64; 2],
+    /// Pressing force of both placements (N).
+    pub force_n: f64,
+    /// Contact error when the servo was enabled (mm).
+    pub start_error_mm: f64,
+    /// Contact error at the timeout (mm).
+    pub final_error_mm: f64,
+    /// Smallest contact error seen (mm).
+    pub best_error_mm: f64,
+    /// Force at the timeout minus the target's (N).
+    pub force_error_n: f64,
+    /// Simulated time after which the error stayed within the tolerance (s); none if it did
+    /// not end within it.
+    pub converged_s: Option<f64>,
+    /// Within the tolerance at the timeout.
+    pub success: bool,
+    /// The finger lost contact with the handle at some point.
+    pub lost_contact: bool,
+}
+
+/// Per motion type: trials, successes and medians.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// `rotation`, `translation` or `all`.
+    pub motion: &'static str,
+    /// Trials.
+    pub trials: usize,
+    /// Successful trials.
+    pub successes: usize,
+    /// Median start error (mm).
+    pub median_start_error_mm: f64,
+    /// Median final error (mm).
+    pub median_final_error_mm: f64,
+    /// Median time to converge of the successful trials (s).
+    pub median_converged_s: Option<f64>,
+}
+
+/// Summaries for rotation, translation and all trials.
+pub fn summarize(trials: &[Trial]) -> Vec<Summary> {
+    let median = |mut v: Vec<f64>| -> Option<f64> {
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        Some(if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        })
+    };
+    ["rotation", "translation", "all"]
+        .into_iter()
+        .map(|motion| {
+            let t: Vec<&Trial> = trials
+                .iter()
+                .filter(|t| motion == "all" || t.motion == motion)
+                .collect();
+            Summary {
+                motion,
+                trials: t.len(),
+                successes: t.iter().filter(|t| t.success).count(),
+                median_start_error_mm: median(t.iter().map(|t| t.start_error_mm).collect())
+                    .unwrap_or(f64::NAN),
+                median_final_error_mm: median(t.iter().map(|t| t.final_error_mm).collect())
+                    .unwrap_or(f64::NAN),
+                median_converged_s: median(t.iter().filter_map(|t| t.converged_s).collect()),
+            }
+        })
+        .collect()
+}
+
+/// The table `tactile-sim eval` prints.
+pub fn table(trials: &[Trial], tolerance_mm: f64) -> String {
+    let mut s = String::new();
+    s.push_str(
+        "trial motion       target (u mm, v rad)  start (u mm, v rad)   error start -> end (mm)  \
+         converged  force err  result\n",
+    );
+    for t in trials {
+        s.push_str(&format!(
+            "{:>5} {:<12} ({:>6.1}, {:>5.2})        ({:>6.1}, {:>5.2})        {:>6.2} -> {:>6.2}         \
+             {:>9}  {:>+7.2} N  {}\n",
+            t.index,
+            t.motion,
+            t.target[0] * 1e3,
+            t.target[1],
+            t.start[0] * 1e3,
+            t.start[1],
+            t.start_error_mm,
+            t.final_error_mm,
+            t.converged_s
+                .map_or_else(|| "-".to_owned(), |c| format!("{c:.2} s")),
+            t.force_error_n,
+            match (t.success, t.lost_contact) {
+                (true, _) => "ok",
+                (false, true) => "FAILED (lost contact)",
+                (false, false) => "FAILED",
+            }
+        ));
+    }
+    s.push_str(&format!(
+        "\nsuccess = within {tolerance_mm} mm at the timeout\n"
+    ));
+    for m in summarize(trials) {
+        if m.trials == 0 {
+            continue;
+        }
+        s.push_str(&format!(
+            "{:<12} {:>3}/{:<3} succeeded ({:>5.1} %), median error {:.2} -> {:.2} mm, median time to \
+             converge {}\n",
+            m.motion,
+            m.successes,
+            m.trials,
+            100.0 * m.successes as f64 / m.trials as f64,
+            m.median_start_error_mm,
+            m.median_final_error_mm,
+            m.median_converged_s
+                .map_or_else(|| "-".to_owned(), |c| format!("{c:.2} s"))
+        ));
+    }
+    s
+}
+
+/// A child process, stopped with SIGTERM (SIGKILL after two seconds) when dropped.
+struct ChildGuard {
+    name: &'static str,
+    child: Option<Child>,
+}
+
+impl ChildGuard {
+    fn spawn(name: &'static str, mut cmd: Command) -> anyhow::Result<Self> {
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("starting {name}"))?;
+        Ok(Self {
+            name,
+            child: Some(child),
+        })
+    }
+
+    /// Fail if the child has exited.
+    fn check(&mut self) -> anyhow::Result<()> {
+        if let Some(c) = &mut self.child
+            && let Some(status) = c.try_wait()?
+        {
+            self.child = None;
+            bail!("{} exited ({status}); its messages are above", self.name);
+        }
+        Ok(())
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let Some(mut c) = self.child.take() else {
+            return;
+        };
+        // SAFETY: signalling our own child.
+        unsafe {
+            libc::kill(c.id() as i32, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = c.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+}
+
+/// A directory removed when dropped.
+struct TempDir(PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A workspace binary next to this one (`tactiled`, `tactilectl`).
+fn sibling(name: &str) -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating tactile-sim")?;
+    let p = exe.with_file_name(name);
+    if !p.is_file() {
+        bail!(
+            "{name} is not next to {} ; build it: cargo build --release -p tactile-hil-sim \
+             -p tactile-daemon -p tactile-client",
+            exe.display()
+        );
+    }
+    Ok(p)
+}
+
+type TruthSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, GroundTruth, ()>;
+type SimClient =
+    iceoryx2::port::client::Client<ipc::Service, SimControlRequest, (), SimControlResponse, ()>;
+
+/// The three processes and this process's ports.
+struct Rig<'a> {
+    names: ServiceNames,
+    ctl: PathBuf,
+    sim: ChildGuard,
+    daemon: ChildGuard,
+    truth: TruthSub,
+    sim_client: SimClient,
+    last: Option<GroundTruth>,
+    stop: &'a AtomicBool,
+    _node: Node<ipc::Service>,
+    _dir: TempDir,
+}
+
+impl<'a> Rig<'a> {
+    fn start(opts: &EvalOptions, stop: &'a AtomicBool) -> anyhow::Result<Self> {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.subsec_nanos())
+            .unwrap_or(0);
+        let prefix = format!("eval-{}-{nanos}", std::process::id());
+        let names = ServiceNames::new(&prefix)?;
+        let dir = TempDir(std::env::temp_dir().join(format!("tactile-{prefix}")));
+        std::fs::create_dir_all(&dir.0).with_context(|| format!("creating {}", dir.0.display()))?;
+
+        let mut sim_cfg = opts.sim.clone();
+        sim_cfg.ipc.prefix = prefix.clone();
+        if sim_cfg.sim.mode == SimMode::Lockstep {
+            sim_cfg.sim.lockstep_timeout_ms = sim_cfg.sim.lockstep_timeout_ms.max(2000);
+        }
+        let sim_path = dir.0.join("sim.toml");
+        std::fs::write(&sim_path, tactile_config::to_toml(&sim_cfg))?;
+        let model = std::fs::canonicalize(&opts.model).with_context(|| {
+            format!(
+                "the model {} (the shipped one is models/default.safetensors)",
+                opts.model.display()
+            )
+        })?;
+        let mut daemon_toml = format!(
+            "[ipc]\nprefix = \"{prefix}\"\n[model]\npath = {}\n",
+            toml_string(&model)
+        );
+        if let Some(m) = &opts.inverse_dynamics {
+            daemon_toml.push_str(&format!("inverse_dynamics = \"{m}\"\n"));
+        }
+        daemon_toml.push_str(
+            "[servo]\ncalibration_samples = 20\n[realtime]\nsched_fifo = false\nlock_memory = false\n\
+             [logging]\nlevel = \"warn\"\n",
+        );
+        let daemon_path = dir.0.join("daemon.toml");
+        std::fs::write(&daemon_path, daemon_toml)?;
+
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+        let truth = tactile_ipc::pubsub::<GroundTruth>(&node, &names.ground_truth(), 64, 2)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("ground truth subscriber: {e:?}"))?;
+
+        let exe = std::env::current_exe().context("locating tactile-sim")?;
+        let mut cmd = Command::new(exe);
+        cmd.arg("--config").arg(&sim_path).arg("run");
+        cmd.env("TACTILE_LOG", "warn");
+        let sim = ChildGuard::spawn("tactile-sim run", cmd)?;
+        let mut cmd = Command::new(sibling("tactiled")?);
+        cmd.arg("--config").arg(&daemon_path);
+        let daemon = ChildGuard::spawn("tactiled", cmd)?;
+
+        // The simulator's control service appears once it runs.
+        let service_name = ServiceName::new(&names.sim_control())
+            .map_err(|e| anyhow::anyhow!("service name: {e:?}"))?;
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let service = loop {
+            match node
+                .service_builder(&service_name)
+                .request_response::<SimControlRequest, SimControlResponse>()
+                .open()
+            {
+                Ok(s) => break s,
+                Err(e) if Instant::now() > deadline => {
+                    bail!("the simulator did not start within 20 s: {e:?}")
+                }
+                Err(_) => std::thread::sleep(Duration::from_millis(20)),
+            }
+        };
+        let sim_client = service
+            .client_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("simulator control client: {e:?}"))?;
+        let mut rig = Self {
+            names,
+            ctl: sibling("tactilectl")?,
+            sim,
+            daemon,
+            truth,
+            sim_client,
+            last: None,
+            stop,
+            _node: node,
+            _dir: dir,
+        };
+        // The daemon answers every sample (zero twist while idle), so lockstep time runs once it
+        // is up; the offsets are taken off contact, where the arm starts.
+        rig.advance(50)?;
+        rig.ctl(&["calibrate"])?;
+        rig.advance(50)?;
+        Ok(rig)
+    }
+
+    /// Let `samples` tactile periods pass; the last ground truth.
+    fn advance(&mut self, samples: u64) -> anyhow::Result<GroundTruth> {
+        let start = self.last.map_or(0, |t| t.sample_seq);
+        let deadline = Instant::now() + Duration::from_secs(30 + samples / 20);
+        loop {
+            while let Some(t) = self
+                .truth
+                .receive()
+                .map_err(|e| anyhow::anyhow!("receiving ground truth: {e:?}"))?
+            {
+                self.last = Some(*t);
+            }
+            if let Some(t) = self.last
+                && t.sample_seq >= start + samples
+            {
+                return Ok(t);
+            }
+            if Instant::now() > deadline {
+                self.sim.check()?;
+                self.daemon.check()?;
+                bail!(
+                    "the simulator did not advance {samples} samples within {} s",
+                    30 + samples / 20
+                );
+            }
+            if self.stop.load(Ordering::Relaxed) {
+                bail!("interrupted");
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+
+    /// `tactilectl --prefix P ARGS`.
+    fn ctl(&mut self, args: &[&str]) -> anyhow::Result<()> {
+        let out = Command::new(&self.ctl)
+            .args(["--prefix", self.names.prefix()])
+            .args(args)
+            .output()
+            .context("running tactilectl")?;
+        if !out.status.success() {
+            self.daemon.check()?;
+            bail!(
+                "tactilectl {}: {}",
+                args.join(" "),
+                String::from_utf8_lossy(&out.stderr).trim()
+            );
+        }
+        Ok(())
+    }
+
+    /// A simulator control request; its answer (refusals are errors).
+    fn sim_request(&mut self, req: SimControlRequest) -> anyhow::Result<SimControlResponse> {
+        let pending = self
+            .sim_client
+            .send_copy(req)
+            .map_err(|e| anyhow::anyhow!("sending to the simulator: {e:?}"))?;
+        let deadline = Instant::now() + Duration::from_secs(5);
+        loop {
+            if let Some(r) = pending
+                .receive()
+                .map_err(|e| anyhow::anyhow!("the simulator's answer: {e:?}"))?
+            {
+                let r = *r;
+                if ControlStatus::from_u32(r.status) != Some(ControlStatus::Ok) {
+                    bail!(
+                        "the simulator refused: {}",
+                        r.message.as_str().unwrap_or("<not UTF-8>")
+                    );
+                }
+                return Ok(r);
+            }
+            if Instant::now() > deadline {
+                self.sim.check()?;
+                bail!("no answer from the simulator within 5 s");
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Put skin location `uv` on the handle at `force` and let the filter settle.
+    fn place(&mut self, uv: [f64; 2], force: f64) -> anyhow::Result<GroundTruth> {
+        let mut req = SimControlRequest::new(1, SimControlKind::PlaceContact);
+        req.skin_location = uv;
+        req.force = force;
+        self.sim_request(req)?;
+        let t = self.advance(SETTLE_SAMPLES)?;
+        if t.in_contact != 1 {
+            bail!("not in contact after placing at {uv:?}");
+        }
+        Ok(t)
+    }
+}
+
+fn toml_string(p: &Path) -> String {
+    let s = p.display().to_string();
+    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
+}
+
+fn distance_mm(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt()
+        * 1e3
+}
+
+/// Draw trial `i`'s motion, target, start and force.
+fn draw(
+    rng: &mut ChaCha8Rng,
+    i: u32,
+    opts: &EvalOptions,
+) -> (&'static str, [f64; 2], [f64; 2], f64) {
+    let r = ranges(opts.sim.skin.geometry);
+    // Keep a margin inside the demonstrated ranges: the model knows nothing beyond them.
+    let inner = |[lo, hi]: [f64; 2], f: f64| {
+        let m = (hi - lo) * f;
+        [lo + m, hi - m]
+    };
+    let pick = |rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]| rng.random_range(lo..=hi);
+    let force = rng.random_range(1.5..=2.5);
+    if i.is_multiple_of(2) {
+        let u = pick(rng, inner(r.rot_u, 0.15));
+        let [lo, hi] = inner(r.rot_v, 0.15);
+        // A sixth of the demonstrated roll (0.4 rad on the BioTac: about 3 mm of skin).
+        let (target, start) = apart(rng, lo, hi, (r.rot_v[1] - r.rot_v[0]) / 6.0);
+        ("rotation", [u, target], [u, start], force)
+    } else {
+        let v = pick(rng, inner(r.tr_v, 0.15));
+        let [lo, hi] = inner(r.tr_u, 0.1);
+        // A fifth of the demonstrated swipe (4 mm on the BioTac).
+        let (target, start) = apart(rng, lo, hi, (r.tr_u[1] - r.tr_u[0]) / 5.0);
+        ("translation", [target, v], [start, v], force)
+    }
+}
+
+/// Two values in `[lo, hi]` at least `min_gap` and at most twice that apart.
+fn apart(rng: &mut ChaCha8Rng, lo: f64, hi: f64, min_gap: f64) -> (f64, f64) {
+    let gap = rng.random_range(min_gap..=(2.0 * min_gap).min(hi - lo));
+    let target = rng.random_range(lo..=(hi - gap));
+    let start = target + gap;
+    if rng.random_bool(0.5) {
+        (target, start)
+    } else {
+        (start, target)
+    }
+}
+
+/// Run the evaluation; `progress` sees each trial as it ends. Stops early (with the trials so
+/// far) when `stop` is set.
+pub fn evaluate(
+    opts: &EvalOptions,
+    stop: &AtomicBool,
+    mut progress: impl FnMut(&Trial),
+) -> anyhow::Result<Vec<Trial>> {
+    if !(opts.timeout_s.is_finite() && opts.timeout_s > 0.0) {
+        bail!(
+            "--timeout must be a positive number of seconds, not {}",
+            opts.timeout_s
+        );
+    }
+    let mut rig = Rig::start(opts, stop)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let mut trials = Vec::new();
+    let steps = (opts.timeout_s * 10.0).round() as u64;
+    for i in 0..opts.trials {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        if let Err(e) = rig.sim.check().and_then(|()| rig.daemon.check()) {
+            return Err(e.context(format!("before trial {i}")));
+        }
+        // A target the daemon cannot capture (the reading below the model's contact threshold
+        // at that place and force) is drawn again; so is a start within the tolerance.
+        let mut attempt = 0;
+        let (motion, target, start, force, goal) = loop {
+            attempt += 1;
+            let (motion, target, start, force) = draw(&mut rng, i, opts);
+            let goal = rig
+                .place(target, force)
+                .with_context(|| format!("trial {i}: placing the target"))?;
+            match rig.ctl(&["target", "capture"]) {
+                Ok(()) => break (motion, target, start, force, goal),
+                Err(e) if attempt < 20 => {
+                    tracing::debug!("trial {i}: target redrawn: {e:#}");
+                }
+                Err(e) => return Err(e.context(format!("trial {i}: 20 targets refused"))),
+            }
+        };
+        let from = rig.place(start, force)?;
+        let e0 = distance_mm(&from.contact_point, &goal.contact_point);
+        rig.ctl(&["enable"])?;
+        let mut now = from;
+        let (mut best, mut converged, mut lost) = (e0, None, false);
+        for k in 1..=steps {
+            now = match rig.advance(10) {
+                Ok(t) => t,
+                Err(_) if stop.load(Ordering::Relaxed) => break,
+                Err(e) => return Err(e),
+            };
+            let e = distance_mm(&now.contact_point, &goal.contact_point);
+            lost |= now.in_contact != 1;
+            best = best.min(e);
+            if now.in_contact == 1 && e <= opts.tolerance_mm {
+                converged.get_or_insert(k as f64 * 0.1);
+            } else {
+                converged = None;
+            }
+        }
+        rig.ctl(&["disable"])?;
+        rig.ctl(&["target", "clear"])?;
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let e1 = distance_mm(&now.contact_point, &goal.contact_point);
+        let trial = Trial {
+            index: i,
+            motion,
+            target,
+            start,
+            force_n: force,
+            start_error_mm: e0,
+            final_error_mm: if now.in_contact == 1 { e1 } else { f64::NAN },
+            best_error_mm: best,
+            force_error_n: now.normal_force - goal.normal_force,
+            converged_s: converged,
+            success: converged.is_some(),
+            lost_contact: lost,
+        };
+        progress(&trial);
+        trials.push(trial);
+    }
+    Ok(trials)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn opts() -> EvalOptions {
+        EvalOptions {
+            trials: 0,
+            seed: 1,
+            model: PathBuf::new(),
+            inverse_dynamics: None,
+            timeout_s: 10.0,
+            tolerance_mm: 2.0,
+            sim: SimConfig::default(),
+        }
+    }
+
+    #[test]
+    fn trials_stay_inside_the_demonstrations_and_start_away_from_the_target() {
+        let o = opts();
+        let r = ranges(o.sim.skin.geometry);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for i in 0..200 {
+            let (motion, target, start, force) = draw(&mut rng, i, &o);
+            assert!((1.5..=2.5).contains(&force));
+            let inside = |x: f64, [lo, hi]: [f64; 2]| lo <= x && x <= hi;
+            if motion == "rotation" {
+                assert_eq!(target[0], start[0], "rotation trials keep u");
+                assert!(inside(target[0], r.rot_u) && inside(target[1], r.rot_v));
+                assert!(inside(start[1], r.rot_v));
+                assert!((target[1] - start[1]).abs() >= (r.rot_v[1] - r.rot_v[0]) / 6.0 - 1e-12);
+            } else {
+                assert_eq!(target[1], start[1], "translation trials keep v");
+                assert!(inside(target[0], r.tr_u) && inside(start[0], r.tr_u));
+                assert!(inside(target[1], r.tr_v));
+                assert!((target[0] - start[0]).abs() >= (r.tr_u[1] - r.tr_u[0]) / 5.0 - 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn summaries_count_and_take_medians_per_motion() {
+        let trial = |motion, e0, e1, ok: bool| Trial {
+            index: 0,
+            motion,
+            target: [0.0; 2],
+            start: [0.0; 2],
+            force_n: 2.0,
+            start_error_mm: e0,
+            final_error_mm: e1,
+            best_error_mm: e1,
+            force_error_n: 0.0,
+            converged_s: ok.then_some(1.0),
+            success: ok,
+            lost_contact: false,
+        };
+        let t = [
+            trial("rotation", 4.0, 3.0, false),
+            trial("translation", 6.0, 0.5, true),
+            trial("translation", 8.0, 1.5, true),
+            trial("translation", 5.0, 2.5, false),
+        ];
+        let s = summarize(&t);
+        assert_eq!((s[0].trials, s[0].successes), (1, 0));
+        assert_eq!(s[0].median_converged_s, None);
+        assert_eq!((s[1].trials, s[1].successes), (3, 2));
+        assert_eq!(s[1].median_final_error_mm, 1.5);
+        assert_eq!(s[1].median_start_error_mm, 6.0);
+        assert_eq!((s[2].trials, s[2].successes), (4, 2));
+        assert_eq!(s[2].median_final_error_mm, 2.0);
+        let text = table(&t, 2.0);
+        assert!(text.contains("translation    2/3"), "{text}");
+        assert!(text.contains("FAILED"), "{text}");
+    }
+}
