@@ -8,7 +8,7 @@
 # (`tactile-sim demos`, seeded), train the paper configuration (200,000 iterations, seeded),
 # evaluate it. Training is deterministic for any thread count, so the rebuilt model's SHA-256
 # equals the committed one's and its evaluation equals models/default.eval.json; a difference is
-# reported and the exit code is 1. About 15-20 minutes on a 2-core machine.
+# reported and the exit code is 1. About 11 minutes on a 2-core machine (plus the build).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 

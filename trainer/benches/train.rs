@@ -16,6 +16,10 @@ use tactile_config::{DynamicsName, MethodName, Precision, SimConfig, TrainerConf
 use tactile_trainer::pipeline::prepare;
 use tactile_trainer::train::Trainer;
 
+// The allocator `tactile-train` runs with (trainer/src/main.rs).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn bench(c: &mut Criterion) {
     // candle reads this when it first runs an operation (see trainer/src/main.rs).
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {

@@ -2,6 +2,12 @@
 
 use std::process::ExitCode;
 
+// candle allocates a fresh buffer for every tensor of every step (thousands per iteration);
+// under glibc's malloc that was a quarter of a training step (perf), and the two threads of a
+// step contended on its arenas. mimalloc's thread-local free lists take most of that away.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     // candle sizes its thread pool from RAYON_NUM_THREADS; on these small matrices extra
     // threads cost more than they give (DESIGN.md, pitfalls), so one thread unless the user
