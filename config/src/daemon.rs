@@ -45,6 +45,8 @@ pub struct ServoSection {
     pub max_linear_speed: f64,
     /// Largest angular speed (rad/s).
     pub max_angular_speed: f64,
+    /// Largest speed along the pad's normal, the end-effector z axis (m/s).
+    pub max_normal_speed: f64,
     /// Largest linear acceleration (m/s^2).
     pub max_linear_accel: f64,
     /// Largest angular acceleration (rad/s^2).
@@ -53,6 +55,10 @@ pub struct ServoSection {
     pub deadband: f64,
     /// Weight of the pressure error against the contact-location error in the servo objective.
     pub pressure_weight: f64,
+    /// Pressure hold: normal speed per latent unit of pressure error (m/s); 0 = off.
+    pub pressure_gain: f64,
+    /// Scale of each action component (v_x, v_y, v_z, w_x, w_y, w_z) in the effort term.
+    pub action_scale: [f64; 6],
     /// Off-contact samples averaged by a calibration.
     pub calibration_samples: u32,
     /// Targets outside the model's latent range widened by this fraction of its span are refused.
@@ -67,10 +73,13 @@ impl Default for ServoSection {
         Self {
             max_linear_speed: p.max_linear_speed,
             max_angular_speed: p.max_angular_speed,
+            max_normal_speed: p.max_normal_speed,
             max_linear_accel: p.max_linear_accel,
             max_angular_accel: p.max_angular_accel,
             deadband: p.deadband,
             pressure_weight: p.pressure_weight,
+            pressure_gain: p.pressure_gain,
+            action_scale: p.action_scale,
             calibration_samples: 100,
             target_range_margin: 0.25,
             max_rotation_error: 1e-3,
@@ -85,11 +94,14 @@ impl ServoSection {
             period_s,
             max_linear_speed: self.max_linear_speed,
             max_angular_speed: self.max_angular_speed,
+            max_normal_speed: self.max_normal_speed,
             max_linear_accel: self.max_linear_accel,
             max_angular_accel: self.max_angular_accel,
             deadband: self.deadband,
             method,
             pressure_weight: self.pressure_weight,
+            pressure_gain: self.pressure_gain,
+            action_scale: self.action_scale,
         }
     }
 }
@@ -195,6 +207,14 @@ impl Config for DaemonConfig {
             "m/s^2",
         );
         c.float(
+            "servo.max_normal_speed",
+            s.max_normal_speed,
+            0.0,
+            false,
+            1.0,
+            "m/s",
+        );
+        c.float(
             "servo.max_angular_accel",
             s.max_angular_accel,
             0.0,
@@ -218,6 +238,17 @@ impl Config for DaemonConfig {
             1000.0,
             "",
         );
+        c.float(
+            "servo.pressure_gain",
+            s.pressure_gain,
+            0.0,
+            true,
+            1.0,
+            "m/s per latent unit",
+        );
+        for v in s.action_scale {
+            c.float("servo.action_scale", v, 0.0, false, 1000.0, "each element");
+        }
         c.int(
             "servo.calibration_samples",
             s.calibration_samples,

@@ -124,11 +124,29 @@ impl LinearDynamics {
         beta: f64,
         w: &Latent,
     ) -> Option<Action> {
-        let wb = SMatrix::<f64, LATENT_DIM, ACTION_DIM>::from_fn(|i, j| w[i] * self.b[(i, j)]);
+        self.scaled_least_effort_action(z_t, z_target, dt, beta, w, &Action::repeat(1.0))
+    }
+
+    /// The same with the action measured in units `s` per component: the minimiser of
+    /// `1/2 ||W (z_T - z_{t+1})||^2 + beta/2 ||S^-1 a||^2`, `S = diag(s)`, so a component with a
+    /// small `s` is expensive (`a = S a'` with `a'` the weighted problem's action for `B S`).
+    /// `s = 1` is [`Self::weighted_least_effort_action`].
+    #[inline]
+    pub fn scaled_least_effort_action(
+        &self,
+        z_t: &Latent,
+        z_target: &Latent,
+        dt: f64,
+        beta: f64,
+        w: &Latent,
+        s: &Action,
+    ) -> Option<Action> {
+        let wb =
+            SMatrix::<f64, LATENT_DIM, ACTION_DIM>::from_fn(|i, j| w[i] * self.b[(i, j)] * s[j]);
         let m = wb * wb.transpose() + Matrix3::identity() * (beta / (dt * dt));
         let rhs = ((z_target - z_t) / dt - self.a * z_t - self.c).component_mul(w);
         let y = m.cholesky()?.solve(&rhs);
-        let a = wb.transpose() * y;
+        let a = (wb.transpose() * y).component_mul(s);
         a.iter().all(|v| v.is_finite()).then_some(a)
     }
 }
@@ -153,6 +171,9 @@ pub struct Query {
     /// Weight of each latent dimension in the distance to the target (the paper: all 1);
     /// see [`LinearDynamics::weighted_least_effort_action`].
     pub weights: Latent,
+    /// Scale of each action component in the effort term (the paper: all 1); see
+    /// [`LinearDynamics::scaled_least_effort_action`]. Not used by NG.
+    pub action_scale: Action,
 }
 
 /// NJ: the linearisation of `h_fcnnNL` at `(z_{t-1}, a_{t-1})` in the paper's `A_bar`, `B_bar`,
@@ -177,20 +198,27 @@ pub fn neural_jacobian_dynamics(
 /// NJ action (paper eq. for `a_{t,ID}` under the linearised non-linear dynamics).
 #[inline]
 pub fn neural_jacobian(nl: &NonLinearDynamics, q: &Query) -> Option<Action> {
-    neural_jacobian_dynamics(nl, &q.z_prev, &q.a_prev, q.dt).weighted_least_effort_action(
+    neural_jacobian_dynamics(nl, &q.z_prev, &q.a_prev, q.dt).scaled_least_effort_action(
         &q.z_t,
         &q.z_target,
         q.dt,
         q.beta,
         &q.weights,
+        &q.action_scale,
     )
 }
 
 /// LL action.
 #[inline]
 pub fn locally_linear(ll: &LocallyLinearDynamics, q: &Query) -> Option<Action> {
-    ll.matrices(&q.z_t)
-        .weighted_least_effort_action(&q.z_t, &q.z_target, q.dt, q.beta, &q.weights)
+    ll.matrices(&q.z_t).scaled_least_effort_action(
+        &q.z_t,
+        &q.z_target,
+        q.dt,
+        q.beta,
+        &q.weights,
+        &q.action_scale,
+    )
 }
 
 /// NG action: `-alpha * 2 dt J_a(z_t, 0)^T W^2 (z_t + h(z_t, 0) dt - z_T)`, `W = diag(weights)`.
@@ -263,6 +291,7 @@ mod tests {
             beta,
             alpha: 1.0,
             weights: Latent::repeat(1.0),
+            action_scale: Action::repeat(1.0),
         }
     }
 
@@ -348,7 +377,8 @@ mod tests {
         }
     }
 
-    /// The weighted problem is the paper's problem in the coordinates `W z`.
+    /// The weighted problem is the paper's problem in the coordinates `W z` (and, with action
+    /// scales, `S^-1 a`).
     #[test]
     fn weighted_action_is_the_paper_action_in_scaled_coordinates() {
         let mut rng = TestRng(5);
@@ -369,6 +399,30 @@ mod tests {
                 .expect("regular");
             let ours = neural_jacobian(&nl, &Query { weights: w, ..q }).expect("regular");
             assert!(rel_err(&ours, &expected) < 1e-9, "{ours} vs {expected}");
+            // Action scales: the problem in `a' = S^-1 a` with `B S`.
+            let sc = Action::from_column_slice(&[1.0, 0.3, 1.0, 2.0, 0.3, 0.5]);
+            let sm = nalgebra::SMatrix::<f64, 6, 6>::from_diagonal(&sc);
+            let scaled_b = LinearDynamics {
+                b: scaled.b * sm,
+                ..scaled
+            };
+            let expected_s = sm
+                * scaled_b
+                    .least_effort_action(&(wm * q.z_t), &(wm * q.z_target), q.dt, q.beta)
+                    .expect("regular");
+            let ours_s = neural_jacobian(
+                &nl,
+                &Query {
+                    weights: w,
+                    action_scale: sc,
+                    ..q
+                },
+            )
+            .expect("regular");
+            assert!(
+                rel_err(&ours_s, &expected_s) < 1e-9,
+                "{ours_s} vs {expected_s}"
+            );
             let unweighted = neural_jacobian(&nl, &q).expect("regular");
             assert!(
                 rel_err(&ours, &unweighted) > 1e-6,

@@ -31,6 +31,8 @@ pub struct ServoParams {
     pub max_linear_speed: f64,
     /// Largest angular speed commanded (rad/s).
     pub max_angular_speed: f64,
+    /// Largest speed along the end-effector z axis, the pad's normal (m/s).
+    pub max_normal_speed: f64,
     /// Largest change of linear velocity per second (m/s^2).
     pub max_linear_accel: f64,
     /// Largest change of angular velocity per second (rad/s^2).
@@ -42,6 +44,13 @@ pub struct ServoParams {
     /// Weight of the latent pressure error against the latent contact-location error in the
     /// inverse dynamics' objective (the paper: 1). See ARCHITECTURE.md, "servo objective".
     pub pressure_weight: f64,
+    /// Pressure hold (m/s per latent unit of pressure error); 0: off, the paper's servo. When
+    /// on, the motion along the end-effector z axis (the pad's normal) is
+    /// `-pressure_gain * (z_T,p - z_p)` instead of the inverse dynamics' own.
+    pub pressure_gain: f64,
+    /// Scale of each action component `(v_x, v_y, v_z, w_x, w_y, w_z)` in the inverse
+    /// dynamics' effort term (the paper: all 1): components with a small scale cost more.
+    pub action_scale: [f64; 6],
 }
 
 impl Default for ServoParams {
@@ -49,12 +58,15 @@ impl Default for ServoParams {
         Self {
             period_s: 0.01,
             max_linear_speed: 0.005,
-            max_angular_speed: 0.1,
+            max_angular_speed: 0.3,
+            max_normal_speed: 0.002,
             max_linear_accel: 0.2,
             max_angular_accel: 5.0,
             deadband: 0.02,
             method: None,
             pressure_weight: 0.3,
+            pressure_gain: 0.01,
+            action_scale: [1.0, 0.3, 1.0, 1.0, 0.3, 0.3],
         }
     }
 }
@@ -78,6 +90,7 @@ impl ServoParams {
             ("period_s", self.period_s),
             ("max_linear_speed", self.max_linear_speed),
             ("max_angular_speed", self.max_angular_speed),
+            ("max_normal_speed", self.max_normal_speed),
             ("max_linear_accel", self.max_linear_accel),
             ("max_angular_accel", self.max_angular_accel),
         ] {
@@ -94,6 +107,24 @@ impl ServoParams {
                 name: "pressure_weight",
                 value: self.pressure_weight,
                 expected: "a finite number > 0",
+            });
+        }
+        if let Some(&value) = self
+            .action_scale
+            .iter()
+            .find(|v| !(v.is_finite() && **v > 0.0))
+        {
+            return Err(ParamError {
+                name: "action_scale",
+                value,
+                expected: "six finite numbers > 0",
+            });
+        }
+        if !(self.pressure_gain.is_finite() && self.pressure_gain >= 0.0) {
+            return Err(ParamError {
+                name: "pressure_gain",
+                value: self.pressure_gain,
+                expected: "a finite number >= 0",
             });
         }
         if !(self.deadband.is_finite() && self.deadband >= 0.0) {
@@ -290,7 +321,14 @@ fn clamp3(v: &mut Action, start: usize, max: f64) -> bool {
 #[inline]
 fn limit(desired: Action, last: &Action, p: &ServoParams) -> (Action, bool) {
     let mut a = desired;
-    let mut limited = clamp3(&mut a, 0, p.max_linear_speed);
+    // Motion along the end-effector z axis (the pad's normal) first: the skin's compliance is a
+    // millimetre or two, and the 1 Hz filter reports pressure a few tenths of a second late.
+    let mut limited = false;
+    if a[2].abs() > p.max_normal_speed {
+        a[2] = a[2].signum() * p.max_normal_speed;
+        limited = true;
+    }
+    limited |= clamp3(&mut a, 0, p.max_linear_speed);
     limited |= clamp3(&mut a, 3, p.max_angular_speed);
     let mut delta = a - last;
     let mut dl = clamp3(&mut delta, 0, p.max_linear_accel * p.period_s);
@@ -360,6 +398,7 @@ pub fn step(
                         beta: model.meta.beta,
                         alpha: model.meta.ng_alpha,
                         weights: Latent::new(1.0, 1.0, params.pressure_weight),
+                        action_scale: Action::from_column_slice(&params.action_scale),
                     };
                     let method = params.method.unwrap_or(model.meta.inverse_dynamics);
                     let action = match (method, &model.dynamics) {
@@ -376,7 +415,13 @@ pub fn step(
                     };
                     match action {
                         // 6. safety limits
-                        Ok(desired) => {
+                        Ok(mut desired) => {
+                            // Optional pressure hold: the motion along the pad's normal comes
+                            // from the latent pressure error instead of the inverse dynamics
+                            // (the pad faces -z, so pressing is -z).
+                            if params.pressure_gain > 0.0 {
+                                desired[2] = -params.pressure_gain * (target[2] - z[2]);
+                            }
                             let (a, l) = limit(desired, &state.last_command, params);
                             limited = l;
                             (ServoMode::Servoing, a)
@@ -510,6 +555,46 @@ mod tests {
         assert!(limited > 0, "limits never engaged: the test shows nothing");
     }
 
+    /// With the pressure hold on, the normal component is the pressure loop's, the others NJ's.
+    #[test]
+    fn the_pressure_hold_sets_the_normal_speed_from_the_pressure_error() {
+        let model = random_model(11, DynamicsKind::NonLinear);
+        let free = ServoParams {
+            max_linear_speed: 1e9,
+            max_angular_speed: 1e9,
+            max_normal_speed: 1e9,
+            max_linear_accel: 1e12,
+            max_angular_accel: 1e12,
+            deadband: 0.0,
+            pressure_gain: 0.0,
+            ..ServoParams::default()
+        };
+        let hold = ServoParams {
+            pressure_gain: 0.05,
+            ..free
+        };
+        let target = Latent::new(0.3, -0.2, 0.5);
+        let (a, b) = (run(&model, &free, 300), run(&model, &hold, 300));
+        let mut checked = 0;
+        for (x, y) in a.iter().zip(&b) {
+            if x.mode != ServoMode::Servoing || y.mode != ServoMode::Servoing {
+                continue;
+            }
+            assert_eq!(y.twist_ee[2], -0.05 * (target[2] - y.latent[2]));
+            checked += 1;
+        }
+        assert!(checked > 100, "only {checked} cycles checked");
+        // Same inputs until the first command, so the first servoing cycle agrees elsewhere.
+        let first = a
+            .iter()
+            .zip(&b)
+            .find(|(x, _)| x.mode == ServoMode::Servoing)
+            .expect("servoing");
+        for j in [0, 1, 3, 4, 5] {
+            assert_eq!(first.0.twist_ee[j], first.1.twist_ee[j], "component {j}");
+        }
+    }
+
     /// With limits out of the way, the servo's action is exactly NJ on the history it kept:
     /// `z_{t-1}` is the latent state `k` cycles back and `a_{t-1}` the mean command since.
     #[test]
@@ -523,7 +608,10 @@ mod tests {
             max_angular_speed: 1e9,
             max_linear_accel: 1e12,
             max_angular_accel: 1e12,
+            max_normal_speed: 1e9,
             deadband: 0.0,
+            // The NJ action exactly: no pressure hold replacing its normal component.
+            pressure_gain: 0.0,
             ..ServoParams::default()
         };
         let out = run(&model, &params, 600);
@@ -547,6 +635,7 @@ mod tests {
                 beta: model.meta.beta,
                 alpha: model.meta.ng_alpha,
                 weights: Latent::new(1.0, 1.0, params.pressure_weight),
+                action_scale: Action::from_column_slice(&params.action_scale),
             };
             let expected = inverse_dynamics::neural_jacobian(nl, &q).expect("regular");
             assert!(

@@ -117,6 +117,14 @@ enum Command {
         /// Print JSON (trials and summaries) instead of the table.
         #[arg(long)]
         json: bool,
+        /// Write every servo cycle (daemon status with the ground truth of its sample) to this
+        /// file as JSON lines.
+        #[arg(long)]
+        trace: Option<PathBuf>,
+        /// A `[servo]` setting of the daemon under test, `KEY=VALUE` (repeatable), e.g.
+        /// `--servo pressure_weight=1`; tactiled checks it as it checks its configuration.
+        #[arg(long, value_name = "KEY=VALUE")]
+        servo: Vec<String>,
     },
     /// Print the effective configuration (every key, defaults included).
     Config,
@@ -227,6 +235,8 @@ pub fn run() -> anyhow::Result<ExitCode> {
             timeout,
             tolerance_mm,
             json,
+            trace,
+            servo,
         } => {
             let mut sim = cfg.clone();
             sim.sim.mode = match mode {
@@ -241,6 +251,16 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 timeout_s: *timeout,
                 tolerance_mm: *tolerance_mm,
                 sim,
+                trace: trace.clone(),
+                servo: servo
+                    .iter()
+                    .map(|kv| match kv.split_once('=') {
+                        Some((k, v)) if !k.trim().is_empty() && !v.trim().is_empty() => {
+                            Ok(format!("{} = {}", k.trim(), v.trim()))
+                        }
+                        _ => bail!("--servo {kv:?}: expected KEY=VALUE, e.g. pressure_weight=1"),
+                    })
+                    .collect::<anyhow::Result<_>>()?,
             };
             eval(&opts, *json)
         }

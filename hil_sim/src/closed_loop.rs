@@ -32,7 +32,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use tactile_config::{SimConfig, SimMode};
 use tactile_ipc::{
-    ControlStatus, GroundTruth, ServiceNames, SimControlKind, SimControlRequest, SimControlResponse,
+    ControlStatus, GroundTruth, ServiceNames, ServoStatus, SimControlKind, SimControlRequest,
+    SimControlResponse,
 };
 
 use crate::demo::ranges;
@@ -57,6 +58,11 @@ pub struct EvalOptions {
     pub tolerance_mm: f64,
     /// The simulator's configuration (geometry, seed, clock); its prefix is replaced.
     pub sim: SimConfig,
+    /// Extra `[servo]` settings of the daemon, `key = value` in TOML (e.g. `pressure_weight = 1`).
+    pub servo: Vec<String>,
+    /// Write every servo cycle of every trial (daemon status and ground truth) to this file as
+    /// JSON lines.
+    pub trace: Option<PathBuf>,
 }
 
 /// One trial's outcome.
@@ -270,6 +276,7 @@ fn sibling(name: &str) -> anyhow::Result<PathBuf> {
 }
 
 type TruthSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, GroundTruth, ()>;
+type StatusSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoStatus, ()>;
 type SimClient =
     iceoryx2::port::client::Client<ipc::Service, SimControlRequest, (), SimControlResponse, ()>;
 
@@ -280,6 +287,9 @@ struct Rig<'a> {
     sim: ChildGuard,
     daemon: ChildGuard,
     truth: TruthSub,
+    /// The daemon's statuses, read only when tracing.
+    status: StatusSub,
+    truths: std::collections::VecDeque<GroundTruth>,
     sim_client: SimClient,
     last: Option<GroundTruth>,
     stop: &'a AtomicBool,
@@ -318,9 +328,13 @@ impl<'a> Rig<'a> {
         if let Some(m) = &opts.inverse_dynamics {
             daemon_toml.push_str(&format!("inverse_dynamics = \"{m}\"\n"));
         }
+        daemon_toml.push_str("[servo]\ncalibration_samples = 20\n");
+        for kv in &opts.servo {
+            daemon_toml.push_str(kv);
+            daemon_toml.push('\n');
+        }
         daemon_toml.push_str(
-            "[servo]\ncalibration_samples = 20\n[realtime]\nsched_fifo = false\nlock_memory = false\n\
-             [logging]\nlevel = \"warn\"\n",
+            "[realtime]\nsched_fifo = false\nlock_memory = false\n[logging]\nlevel = \"warn\"\n",
         );
         let daemon_path = dir.0.join("daemon.toml");
         std::fs::write(&daemon_path, daemon_toml)?;
@@ -333,6 +347,11 @@ impl<'a> Rig<'a> {
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("ground truth subscriber: {e:?}"))?;
+
+        let status = tactile_ipc::pubsub::<ServoStatus>(&node, &names.servo_status(), 256, 1)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("status subscriber: {e:?}"))?;
 
         let exe = std::env::current_exe().context("locating tactile-sim")?;
         let mut cmd = Command::new(exe);
@@ -370,6 +389,8 @@ impl<'a> Rig<'a> {
             sim,
             daemon,
             truth,
+            status,
+            truths: std::collections::VecDeque::new(),
             sim_client,
             last: None,
             stop,
@@ -379,8 +400,17 @@ impl<'a> Rig<'a> {
         // The daemon answers every sample (zero twist while idle), so lockstep time runs once it
         // is up; the offsets are taken off contact, where the arm starts.
         rig.advance(50)?;
+        rig.wait_ready("start-up")?;
         rig.ctl(&["calibrate"])?;
         rig.advance(50)?;
+        let s = rig.wait_ready("calibration")?;
+        if !(s.pressure.abs() < 5.0) {
+            bail!(
+                "after calibrating off contact the daemon reads a pressure of {:.1} counts (expected \
+                 about 0)",
+                s.pressure
+            );
+        }
         Ok(rig)
     }
 
@@ -395,6 +425,10 @@ impl<'a> Rig<'a> {
                 .map_err(|e| anyhow::anyhow!("receiving ground truth: {e:?}"))?
             {
                 self.last = Some(*t);
+                if self.truths.len() == 256 {
+                    self.truths.pop_front();
+                }
+                self.truths.push_back(*t);
             }
             if let Some(t) = self.last
                 && t.sample_seq >= start + samples
@@ -413,6 +447,79 @@ impl<'a> Rig<'a> {
                 bail!("interrupted");
             }
             std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+
+    /// Write the daemon statuses received since the last call, each with the ground truth of
+    /// its sample, as JSON lines; forget them when `out` is none.
+    fn trace(
+        &mut self,
+        trial: u32,
+        out: Option<&mut std::io::BufWriter<std::fs::File>>,
+    ) -> anyhow::Result<()> {
+        use std::io::Write;
+        let Some(out) = out else {
+            while self
+                .status
+                .receive()
+                .map_err(|e| anyhow::anyhow!("status: {e:?}"))?
+                .is_some()
+            {}
+            return Ok(());
+        };
+        while let Some(s) = self
+            .status
+            .receive()
+            .map_err(|e| anyhow::anyhow!("status: {e:?}"))?
+        {
+            let truth = self.truths.iter().find(|t| t.sample_seq == s.sample_seq);
+            let line = serde_json::json!({
+                "trial": trial,
+                "sample": s.sample_seq,
+                "state": tactile_ipc::ServoStateCode::from_u32(s.state).map(|c| format!("{c:?}")),
+                "reason": s.reason,
+                "latent": s.latent,
+                "target": s.target,
+                "latent_error": s.latent_error,
+                "pressure": s.pressure,
+                "twist": s.twist,
+                "contact_point": truth.map(|t| t.contact_point),
+                "normal_force": truth.map(|t| t.normal_force),
+                "in_contact": truth.map(|t| t.in_contact),
+            });
+            writeln!(out, "{line}")?;
+        }
+        Ok(())
+    }
+
+    /// Wait until the daemon serves samples with a model and finished offsets (idle or, off
+    /// contact, no-contact; not calibrating); its status.
+    fn wait_ready(&mut self, what: &str) -> anyhow::Result<ServoStatus> {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let mut ready = None;
+            while let Some(s) = self
+                .status
+                .receive()
+                .map_err(|e| anyhow::anyhow!("status: {e:?}"))?
+            {
+                use tactile_ipc::ServoReason::{Calibrating, NoModel};
+                use tactile_ipc::ServoStateCode::{Idle, NoContact};
+                let idle = s.state == Idle as u32 || s.state == NoContact as u32;
+                if idle && s.reason != Calibrating as u32 && s.reason != NoModel as u32 {
+                    ready = Some(*s);
+                } else {
+                    ready = None;
+                }
+            }
+            if let Some(s) = ready {
+                return Ok(s);
+            }
+            if Instant::now() > deadline {
+                self.daemon.check()?;
+                bail!("tactiled was not ready within 30 s ({what})");
+            }
+            self.advance(5)?;
         }
     }
 
@@ -545,10 +652,17 @@ pub fn evaluate(
             opts.timeout_s
         );
     }
+    let mut trace = match &opts.trace {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        )),
+        None => None,
+    };
     let mut rig = Rig::start(opts, stop)?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut trials = Vec::new();
-    let steps = (opts.timeout_s * 10.0).round() as u64;
+    let rate = f64::from(opts.sim.sim.tactile_rate_hz);
+    let duration_samples = (opts.timeout_s * rate).round() as u64;
     for i in 0..opts.trials {
         if stop.load(Ordering::Relaxed) {
             break;
@@ -568,27 +682,33 @@ pub fn evaluate(
             match rig.ctl(&["target", "capture"]) {
                 Ok(()) => break (motion, target, start, force, goal),
                 Err(e) if attempt < 20 => {
-                    tracing::debug!("trial {i}: target redrawn: {e:#}");
+                    eprintln!("trial {i}: target drawn again: {e:#}");
                 }
                 Err(e) => return Err(e.context(format!("trial {i}: 20 targets refused"))),
             }
         };
         let from = rig.place(start, force)?;
         let e0 = distance_mm(&from.contact_point, &goal.contact_point);
+        rig.trace(i, None)?;
         rig.ctl(&["enable"])?;
+        // Time counts from the sample at which the enable was answered; in lockstep the
+        // simulator keeps running while this process works, so steps are counted in samples.
+        let enabled_at = rig.last.map_or(0, |t| t.sample_seq);
+        let end = enabled_at + duration_samples;
         let mut now = from;
         let (mut best, mut converged, mut lost) = (e0, None, false);
-        for k in 1..=steps {
+        while now.sample_seq < end {
             now = match rig.advance(10) {
                 Ok(t) => t,
                 Err(_) if stop.load(Ordering::Relaxed) => break,
                 Err(e) => return Err(e),
             };
+            rig.trace(i, trace.as_mut())?;
             let e = distance_mm(&now.contact_point, &goal.contact_point);
             lost |= now.in_contact != 1;
             best = best.min(e);
             if now.in_contact == 1 && e <= opts.tolerance_mm {
-                converged.get_or_insert(k as f64 * 0.1);
+                converged.get_or_insert((now.sample_seq - enabled_at) as f64 / rate);
             } else {
                 converged = None;
             }
@@ -616,6 +736,10 @@ pub fn evaluate(
         progress(&trial);
         trials.push(trial);
     }
+    if let Some(t) = &mut trace {
+        use std::io::Write;
+        t.flush()?;
+    }
     Ok(trials)
 }
 
@@ -632,6 +756,8 @@ mod tests {
             timeout_s: 10.0,
             tolerance_mm: 2.0,
             sim: SimConfig::default(),
+            servo: Vec::new(),
+            trace: None,
         }
     }
 

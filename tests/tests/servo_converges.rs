@@ -33,35 +33,37 @@ fn the_servo_brings_the_contact_to_the_target() {
     let trials = report["trials"].as_array().expect("trials");
     assert_eq!(trials.len(), 8, "{report}");
 
-    let translation: Vec<&serde_json::Value> = trials
-        .iter()
-        .filter(|t| t["motion"] == "translation")
-        .collect();
-    assert_eq!(translation.len(), 4);
-    for t in &translation {
-        let (e0, e1) = (
-            t["start_error_mm"].as_f64().expect("start error"),
-            t["final_error_mm"].as_f64().unwrap_or(f64::INFINITY),
-        );
+    for t in trials {
+        let e0 = t["start_error_mm"].as_f64().expect("start error");
         assert!(
             e0 > 2.0,
             "the start is only {e0:.2} mm from the target: {t}"
         );
-        // Every translation trial ends closer to its target, and most within 2 mm.
-        assert!(e1 < e0, "the contact moved away from the target: {t}");
     }
-    let ok = translation
+    let closer = trials
+        .iter()
+        .filter(|t| {
+            let e0 = t["start_error_mm"].as_f64().unwrap_or(0.0);
+            t["final_error_mm"].as_f64().is_some_and(|e1| e1 < e0)
+        })
+        .count();
+    let ok = trials
         .iter()
         .filter(|t| t["success"].as_bool() == Some(true))
         .count();
-    assert!(
-        ok >= 3,
-        "only {ok} of 4 translation trials succeeded: {}",
-        report["summary"]
-    );
-    // Rotation trials are run and reported but not asserted: with the shipped model the finger
-    // mostly fails to roll to its target (ARCHITECTURE.md, "The servo in closed loop").
     for s in report["summary"].as_array().expect("summary") {
         println!("{s}");
     }
+    // The daemon's commands bring the true contact point closer to the target in every trial
+    // but at most one, and within 2 mm in most (the shipped model reaches about 95 % over 100
+    // trials: README.md).
+    assert!(
+        closer >= 7,
+        "only {closer} of 8 trials ended closer: {report}"
+    );
+    assert!(
+        ok >= 6,
+        "only {ok} of 8 trials succeeded: {}",
+        report["summary"]
+    );
 }

@@ -227,6 +227,7 @@ pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::R
                 beta: model.meta.beta,
                 alpha: model.meta.ng_alpha,
                 weights: Latent::repeat(1.0),
+                action_scale: tactile_core::Action::repeat(1.0),
             };
             let solve = |q: &Query| match (&model.dynamics, method) {
                 (Dynamics::NonLinear(nl), Method::NeuralJacobian) => neural_jacobian(nl, q),

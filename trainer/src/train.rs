@@ -897,6 +897,7 @@ fn ng_alpha(model: &Model, data: &TrainingData, dt: f64) -> f64 {
             beta: model.meta.beta,
             alpha: 1.0,
             weights: tactile_core::Latent::repeat(1.0),
+            action_scale: tactile_core::Action::repeat(1.0),
         };
         let demo = t.a_t.iter().map(|v| v * v).sum::<f64>().sqrt();
         if let Some(a) = negative_gradient(nl, &q) {

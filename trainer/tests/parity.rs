@@ -233,6 +233,7 @@ fn nl_jacobians_match_core_and_autograd_and_nj_is_finite() {
             beta: 0.1,
             alpha: 1.0,
             weights: Latent::repeat(1.0),
+            action_scale: tactile_core::Action::repeat(1.0),
         };
         let act = neural_jacobian(&core, &q).expect("NJ action");
         assert!(act.iter().all(|v| v.is_finite()), "NJ action {act}");

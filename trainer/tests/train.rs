@@ -313,6 +313,7 @@ fn the_nj_action_of_the_id_loss_is_cores() {
             beta: cfg.training.beta,
             alpha: 1.0,
             weights: Latent::repeat(1.0),
+            action_scale: tactile_core::Action::repeat(1.0),
         };
         let core = neural_jacobian(core_nl, &q).expect("core NJ");
         for j in 0..6 {
