@@ -577,8 +577,17 @@ impl<'a> Rig<'a> {
         req.force = force;
         self.sim_request(req)?;
         let t = self.advance(SETTLE_SAMPLES)?;
+        if t.in_contact == 1 {
+            return Ok(t);
+        }
+        // The placement's inverse kinematics starts from the arm's joints, which a failed
+        // trial can leave far away: from the initial joints once more.
+        self.sim_request(SimControlRequest::new(1, SimControlKind::Reset))?;
+        self.advance(5)?;
+        self.sim_request(req)?;
+        let t = self.advance(SETTLE_SAMPLES)?;
         if t.in_contact != 1 {
-            bail!("not in contact after placing at {uv:?}");
+            bail!("not in contact after placing at {uv:?} (also from the initial joints)");
         }
         Ok(t)
     }
