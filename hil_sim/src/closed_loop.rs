@@ -404,7 +404,7 @@ impl<'a> Rig<'a> {
         rig.ctl(&["calibrate"])?;
         rig.advance(50)?;
         let s = rig.wait_ready("calibration")?;
-        if !(s.pressure.abs() < 5.0) {
+        if s.pressure.is_nan() || s.pressure.abs() >= 5.0 {
             bail!(
                 "after calibrating off contact the daemon reads a pressure of {:.1} counts (expected \
                  about 0)",
