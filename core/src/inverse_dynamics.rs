@@ -108,29 +108,22 @@ impl LinearDynamics {
         dt: f64,
         beta: f64,
     ) -> Option<Action> {
-        self.weighted_least_effort_action(z_t, z_target, dt, beta, &Latent::repeat(1.0))
+        self.scaled_least_effort_action(
+            z_t,
+            z_target,
+            dt,
+            beta,
+            &Latent::repeat(1.0),
+            &Action::repeat(1.0),
+        )
     }
 
-    /// The same with the latent error weighted per dimension: the minimiser of
-    /// `1/2 ||W (z_T - z_{t+1})||^2 + beta/2 ||a||^2`, `W = diag(w)`, which is the paper's
-    /// problem in the coordinates `W z`: `(W B)^T (W B B^T W + beta/dt^2 I)^-1 W r` with `r` the
-    /// unweighted right-hand side. `w = (1, 1, 1)` is the paper's.
-    #[inline]
-    pub fn weighted_least_effort_action(
-        &self,
-        z_t: &Latent,
-        z_target: &Latent,
-        dt: f64,
-        beta: f64,
-        w: &Latent,
-    ) -> Option<Action> {
-        self.scaled_least_effort_action(z_t, z_target, dt, beta, w, &Action::repeat(1.0))
-    }
-
-    /// The same with the action measured in units `s` per component: the minimiser of
-    /// `1/2 ||W (z_T - z_{t+1})||^2 + beta/2 ||S^-1 a||^2`, `S = diag(s)`, so a component with a
-    /// small `s` is expensive (`a = S a'` with `a'` the weighted problem's action for `B S`).
-    /// `s = 1` is [`Self::weighted_least_effort_action`].
+    /// The same with the latent error weighted per dimension and the action measured in units
+    /// `s` per component: the minimiser of
+    /// `1/2 ||W (z_T - z_{t+1})||^2 + beta/2 ||S^-1 a||^2`, `W = diag(w)`, `S = diag(s)`, which
+    /// is the paper's problem in the coordinates `W z` and `S^-1 a`:
+    /// `S (W B S)^T (W B S S B^T W + beta/dt^2 I)^-1 W r`, `r` the unweighted right-hand side.
+    /// A component with a small `s` is expensive; `w = s = 1` is the paper's.
     #[inline]
     pub fn scaled_least_effort_action(
         &self,
@@ -169,7 +162,7 @@ pub struct Query {
     /// Gradient scale `alpha` (NG).
     pub alpha: f64,
     /// Weight of each latent dimension in the distance to the target (the paper: all 1);
-    /// see [`LinearDynamics::weighted_least_effort_action`].
+    /// see [`LinearDynamics::scaled_least_effort_action`].
     pub weights: Latent,
     /// Scale of each action component in the effort term (the paper: all 1); see
     /// [`LinearDynamics::scaled_least_effort_action`]. Not used by NG.

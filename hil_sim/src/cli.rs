@@ -274,8 +274,8 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
             .context("installing signal handlers")?;
     }
     eprintln!(
-        "tactile-sim eval: {} trials of {} s with {}{}, {:?} clock; Ctrl-C stops after the trial \
-         under way",
+        "tactile-sim eval: {} trials of {} s with {}{}, {:?} clock; Ctrl-C stops and prints the \
+         trials finished",
         opts.trials,
         opts.timeout_s,
         opts.model.display(),

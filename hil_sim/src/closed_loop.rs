@@ -17,8 +17,8 @@
 //! timeout, having converged before it).
 //!
 //! The children are stopped (SIGTERM, then SIGKILL after two seconds) and the temporary
-//! directory removed when this process ends, also on Ctrl-C, which ends the evaluation after the
-//! trial under way and prints what was measured.
+//! directory removed when this process ends, also on Ctrl-C, which abandons the trial under way
+//! and prints the trials finished.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -376,6 +376,16 @@ fn scalar(t: &Tensor) -> candle_core::Result<f64> {
     t.to_dtype(DType::F64)?.to_scalar::<f64>()
 }
 
+/// A host buffer as a `shape` tensor of `dtype` on `dev`.
+fn host_tensor(
+    v: Vec<f64>,
+    shape: (usize, usize),
+    dev: &Device,
+    dtype: DType,
+) -> candle_core::Result<Tensor> {
+    Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
+}
+
 /// `L_totalAE = w_AER L_AER + w_MDS L_MDS + w_CDP L_CDP`, its values and gradients.
 fn ae_pass(
     cfg: &TrainingSection,
@@ -385,9 +395,7 @@ fn ae_pass(
     dev: &Device,
     dtype: DType,
 ) -> candle_core::Result<AePass> {
-    let tensor = |v: Vec<f64>, shape: (usize, usize)| -> candle_core::Result<Tensor> {
-        Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
-    };
+    let tensor = |v: Vec<f64>, shape: (usize, usize)| host_tensor(v, shape, dev, dtype);
     let w = &cfg.weights;
     let z = inp.z;
     let z_ae = z.narrow(0, 0, n)?;
@@ -432,9 +440,7 @@ fn dyn_pass(
     dev: &Device,
     dtype: DType,
 ) -> candle_core::Result<DynPass> {
-    let tensor = |v: Vec<f64>, shape: (usize, usize)| -> candle_core::Result<Tensor> {
-        Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
-    };
+    let tensor = |v: Vec<f64>, shape: (usize, usize)| host_tensor(v, shape, dev, dtype);
     let w = &cfg.weights;
     let zt = inp.zt;
     let z0 = zt.narrow(0, 0, n)?;
@@ -659,9 +665,7 @@ impl Trainer {
         let b = self.draw(data);
         let n = self.cfg.batch_size as usize;
         let (dev, dtype) = (&self.device, self.dtype);
-        let tensor = |v: Vec<f64>, shape: (usize, usize)| -> candle_core::Result<Tensor> {
-            Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
-        };
+        let tensor = |v: Vec<f64>, shape: (usize, usize)| host_tensor(v, shape, dev, dtype);
         let rows = b.x.len() / N_ELECTRODES;
         let x = tensor(b.x, (rows, N_ELECTRODES))?;
         let z = self.nets.encoder.forward_t(&x, true)?;
