@@ -18,15 +18,7 @@ use tactile_ipc::{
 };
 
 fn prefix(test: &str) -> ServiceNames {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    ServiceNames::new(&format!(
-        "test-client/{test}-{}-{nanos}",
-        std::process::id()
-    ))
-    .expect("prefix")
+    ServiceNames::unique(&format!("test-client/{test}")).expect("prefix")
 }
 
 fn node() -> Node<ipc::Service> {

@@ -54,15 +54,7 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn the_loop_allocates_nothing_of_its_own_per_turn() {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    let names = ServiceNames::new(&format!(
-        "test-daemon/noalloc-{}-{nanos}",
-        std::process::id()
-    ))
-    .expect("prefix");
+    let names = ServiceNames::unique("test-daemon/noalloc").expect("prefix");
     let node = NodeBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()

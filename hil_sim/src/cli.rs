@@ -55,6 +55,15 @@ enum Mode {
     Lockstep,
 }
 
+impl From<Mode> for SimMode {
+    fn from(m: Mode) -> Self {
+        match m {
+            Mode::Realtime => SimMode::Realtime,
+            Mode::Lockstep => SimMode::Lockstep,
+        }
+    }
+}
+
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Write the demonstration set to an MCAP recording, faster than real time.
@@ -187,10 +196,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         } => {
             let mut cfg = cfg.clone();
             if let Some(m) = mode {
-                cfg.sim.mode = match m {
-                    Mode::Realtime => SimMode::Realtime,
-                    Mode::Lockstep => SimMode::Lockstep,
-                };
+                cfg.sim.mode = SimMode::from(*m);
             }
             let stop = Arc::new(AtomicBool::new(false));
             for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -239,10 +245,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             servo,
         } => {
             let mut sim = cfg.clone();
-            sim.sim.mode = match mode {
-                Mode::Realtime => SimMode::Realtime,
-                Mode::Lockstep => SimMode::Lockstep,
-            };
+            sim.sim.mode = SimMode::from(*mode);
             let opts = closed_loop::EvalOptions {
                 trials: *trials,
                 seed: cfg.sim.seed,
@@ -506,24 +509,7 @@ fn ctl(cfg: &SimConfig, request: &CtlRequest, timeout: Duration) -> anyhow::Resu
         }
         CtlRequest::StopDemo => req.kind = SimControlKind::StopDemo as u32,
     }
-    let pending = client
-        .send_copy(req)
-        .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
-    let deadline = Instant::now() + timeout;
-    let resp = loop {
-        if let Some(r) = pending
-            .receive()
-            .map_err(|e| anyhow::anyhow!("receiving the answer: {e:?}"))?
-        {
-            break *r;
-        }
-        if Instant::now() > deadline {
-            bail!(
-                "no answer from the simulator within {timeout:?}; is it running with this prefix?"
-            );
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    };
+    let resp = closed_loop::sim_request(&client, req, timeout)?;
     let status = ControlStatus::from_u32(resp.status);
     let t = &resp.truth;
     println!(

@@ -277,8 +277,36 @@ fn sibling(name: &str) -> anyhow::Result<PathBuf> {
 
 type TruthSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, GroundTruth, ()>;
 type StatusSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoStatus, ()>;
-type SimClient =
+/// A client of the simulator's control service.
+pub(crate) type SimClient =
     iceoryx2::port::client::Client<ipc::Service, SimControlRequest, (), SimControlResponse, ()>;
+
+/// Send `req` to the simulator's control service and wait up to `timeout` for the answer,
+/// whatever its status.
+pub(crate) fn sim_request(
+    client: &SimClient,
+    req: SimControlRequest,
+    timeout: Duration,
+) -> anyhow::Result<SimControlResponse> {
+    let pending = client
+        .send_copy(req)
+        .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(r) = pending
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving the answer: {e:?}"))?
+        {
+            return Ok(*r);
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "no answer from the simulator within {timeout:?}; is it running with this prefix?"
+            );
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
 
 /// The three processes and this process's ports.
 struct Rig<'a> {
@@ -287,8 +315,9 @@ struct Rig<'a> {
     sim: ChildGuard,
     daemon: ChildGuard,
     truth: TruthSub,
-    /// The daemon's statuses, read only when tracing.
+    /// The daemon's statuses, read while waiting for it to be ready and when tracing.
     status: StatusSub,
+    /// The latest ground truths (up to 256), to pair with the statuses of their samples.
     truths: std::collections::VecDeque<GroundTruth>,
     sim_client: SimClient,
     last: Option<GroundTruth>,
@@ -299,12 +328,8 @@ struct Rig<'a> {
 
 impl<'a> Rig<'a> {
     fn start(opts: &EvalOptions, stop: &'a AtomicBool) -> anyhow::Result<Self> {
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.subsec_nanos())
-            .unwrap_or(0);
-        let prefix = format!("eval-{}-{nanos}", std::process::id());
-        let names = ServiceNames::new(&prefix)?;
+        let names = ServiceNames::unique("eval")?;
+        let prefix = names.prefix().to_owned();
         let dir = TempDir(std::env::temp_dir().join(format!("tactile-{prefix}")));
         std::fs::create_dir_all(&dir.0).with_context(|| format!("creating {}", dir.0.display()))?;
 
@@ -543,31 +568,20 @@ impl<'a> Rig<'a> {
 
     /// A simulator control request; its answer (refusals are errors).
     fn sim_request(&mut self, req: SimControlRequest) -> anyhow::Result<SimControlResponse> {
-        let pending = self
-            .sim_client
-            .send_copy(req)
-            .map_err(|e| anyhow::anyhow!("sending to the simulator: {e:?}"))?;
-        let deadline = Instant::now() + Duration::from_secs(5);
-        loop {
-            if let Some(r) = pending
-                .receive()
-                .map_err(|e| anyhow::anyhow!("the simulator's answer: {e:?}"))?
-            {
-                let r = *r;
-                if ControlStatus::from_u32(r.status) != Some(ControlStatus::Ok) {
-                    bail!(
-                        "the simulator refused: {}",
-                        r.message.as_str().unwrap_or("<not UTF-8>")
-                    );
-                }
-                return Ok(r);
-            }
-            if Instant::now() > deadline {
+        let r = match sim_request(&self.sim_client, req, Duration::from_secs(5)) {
+            Ok(r) => r,
+            Err(e) => {
                 self.sim.check()?;
-                bail!("no answer from the simulator within 5 s");
+                return Err(e);
             }
-            std::thread::sleep(Duration::from_millis(1));
+        };
+        if ControlStatus::from_u32(r.status) != Some(ControlStatus::Ok) {
+            bail!(
+                "the simulator refused: {}",
+                r.message.as_str().unwrap_or("<not UTF-8>")
+            );
         }
+        Ok(r)
     }
 
     /// Put skin location `uv` on the handle at `force` and let the filter settle.
@@ -680,7 +694,7 @@ pub fn evaluate(
             return Err(e.context(format!("before trial {i}")));
         }
         // A target the daemon cannot capture (the reading below the model's contact threshold
-        // at that place and force) is drawn again; so is a start within the tolerance.
+        // at that place and force) is drawn again.
         let mut attempt = 0;
         let (motion, target, start, force, goal) = loop {
             attempt += 1;
@@ -700,9 +714,9 @@ pub fn evaluate(
         let e0 = distance_mm(&from.contact_point, &goal.contact_point);
         rig.trace(i, None)?;
         rig.ctl(&["enable"])?;
-        // Time counts from the sample at which the enable was answered; in lockstep the
-        // simulator keeps running while this process works, so steps are counted in samples.
-        let enabled_at = rig.last.map_or(0, |t| t.sample_seq);
+        // Time counts in samples from the settled start placement (so it includes the enable's
+        // round trip): in lockstep the simulator keeps running while this process works.
+        let enabled_at = from.sample_seq;
         let end = enabled_at + duration_samples;
         let mut now = from;
         let (mut best, mut converged, mut lost) = (e0, None, false);

@@ -10,11 +10,7 @@ use iceoryx2::prelude::*;
 use tactile_ipc::*;
 
 fn prefix(test: &str) -> ServiceNames {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    ServiceNames::new(&format!("test-sim/{test}-{}-{nanos}", std::process::id())).expect("prefix")
+    ServiceNames::unique(&format!("test-sim/{test}")).expect("prefix")
 }
 
 fn node() -> Node<ipc::Service> {

@@ -51,6 +51,16 @@ impl ServiceNames {
         })
     }
 
+    /// Names under a prefix no other process uses: `stem-PID-NANOS`, so tests and
+    /// evaluations that run side by side never share a service.
+    pub fn unique(stem: &str) -> Result<Self, PrefixError> {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.subsec_nanos())
+            .unwrap_or(0);
+        Self::new(&format!("{stem}-{}-{nanos}", std::process::id()))
+    }
+
     /// The prefix.
     pub fn prefix(&self) -> &str {
         &self.prefix

@@ -9,12 +9,7 @@ use iceoryx2::prelude::*;
 use tactile_ipc::*;
 
 fn unique_prefix(test: &str) -> ServiceNames {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    ServiceNames::new(&format!("test-ipc/{test}-{}-{nanos}", std::process::id()))
-        .expect("valid prefix")
+    ServiceNames::unique(&format!("test-ipc/{test}")).expect("valid prefix")
 }
 
 fn node() -> Node<ipc::Service> {

@@ -84,17 +84,6 @@ pub fn workspace_members() -> Result<Vec<String>, String> {
         .unwrap_or_default())
 }
 
-/// A service-name prefix no other test (in this or another process) uses: `group/test-PID-NANOS`.
-/// Each test over iceoryx2 runs its processes under its own prefix so parallel tests never
-/// share a service.
-pub fn unique_prefix(group: &str, test: &str) -> String {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    format!("{group}/{test}-{}-{nanos}", std::process::id())
-}
-
 /// The path of a workspace binary (`tactile-sim`, `tactiled`, `tactilectl`, `tactile-train`) in
 /// the profile the tests run in. `cargo test --workspace` (the README's test command) has just
 /// built every binary, so an existing one is used as it is; only a missing one is built (once

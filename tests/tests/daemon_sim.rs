@@ -14,10 +14,10 @@ use sha2::{Digest, Sha256};
 use tactile_core::model::DynamicsKind;
 use tactile_core::model::testing::random_model;
 use tactile_ipc::*;
-use tactile_tests::{Proc, binary, unique_prefix};
+use tactile_tests::{Proc, binary};
 
 fn prefix(test: &str) -> ServiceNames {
-    ServiceNames::new(&unique_prefix("test-e2e", test)).expect("prefix")
+    ServiceNames::unique(&format!("test-e2e/{test}")).expect("prefix")
 }
 
 fn node() -> Node<ipc::Service> {

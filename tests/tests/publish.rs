@@ -11,10 +11,10 @@ use std::time::{Duration, Instant};
 use tactile_core::model::DynamicsKind;
 use tactile_core::model::testing::random_model;
 use tactile_ipc::ServiceNames;
-use tactile_tests::{Proc, binary, unique_prefix};
+use tactile_tests::{Proc, binary};
 
 fn prefix(test: &str) -> ServiceNames {
-    ServiceNames::new(&unique_prefix("test-publish", test)).expect("prefix")
+    ServiceNames::unique(&format!("test-publish/{test}")).expect("prefix")
 }
 
 fn model_file(dir: &Path, seed: u64, kind: DynamicsKind) -> (PathBuf, [u8; 32]) {

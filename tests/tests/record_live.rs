@@ -8,11 +8,8 @@ use tactile_tests::binary;
 
 #[test]
 fn a_live_recording_holds_every_stream_and_reads_back() {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    let prefix = format!("test-e2e/record-{}-{nanos}", std::process::id());
+    let names = tactile_ipc::ServiceNames::unique("test-e2e/record").expect("prefix");
+    let prefix = names.prefix().to_owned();
     let dir = tempfile::tempdir().expect("tmp");
     let out = dir.path().join("live.mcap");
     let mut sim = Command::new(binary("tactile-sim").expect("binary"))

@@ -376,14 +376,18 @@ fn scalar(t: &Tensor) -> candle_core::Result<f64> {
     t.to_dtype(DType::F64)?.to_scalar::<f64>()
 }
 
-/// A host buffer as a `shape` tensor of `dtype` on `dev`.
-fn host_tensor(
-    v: Vec<f64>,
-    shape: (usize, usize),
-    dev: &Device,
+/// Where a step's tensors live: the device and the training precision.
+#[derive(Clone, Copy)]
+struct Host<'a> {
+    dev: &'a Device,
     dtype: DType,
-) -> candle_core::Result<Tensor> {
-    Tensor::from_vec(v, shape, dev)?.to_dtype(dtype)
+}
+
+impl Host<'_> {
+    /// A host buffer as a `shape` tensor.
+    fn tensor(self, v: Vec<f64>, shape: (usize, usize)) -> candle_core::Result<Tensor> {
+        Tensor::from_vec(v, shape, self.dev)?.to_dtype(self.dtype)
+    }
 }
 
 /// `L_totalAE = w_AER L_AER + w_MDS L_MDS + w_CDP L_CDP`, its values and gradients.
@@ -392,25 +396,23 @@ fn ae_pass(
     decoder: &Decoder,
     inp: AeInputs,
     n: usize,
-    dev: &Device,
-    dtype: DType,
+    host: Host<'_>,
 ) -> candle_core::Result<AePass> {
-    let tensor = |v: Vec<f64>, shape: (usize, usize)| host_tensor(v, shape, dev, dtype);
     let w = &cfg.weights;
     let z = inp.z;
     let z_ae = z.narrow(0, 0, n)?;
-    let x_ae = tensor(inp.x_ae, (n, N_ELECTRODES))?;
+    let x_ae = host.tensor(inp.x_ae, (n, N_ELECTRODES))?;
     let recon = decoder.forward_t(&z_ae, true)?;
     let l_aer = (recon - x_ae)?.sqr()?.sum(1)?.mean(0)?;
     let mut total = l_aer.affine(w.aer, 0.0)?;
     let mut l_mds_v = 0.0;
     let mut l_cdp_v = 0.0;
     if cfg.lat_struct {
-        let p = tensor(inp.p, (n, 1))?;
+        let p = host.tensor(inp.p, (n, 1))?;
         let l_cdp = (z_ae.narrow(1, 2, 1)? - p)?.sqr()?.mean_all()?;
         let za = z.narrow(0, n, n)?.narrow(1, 0, 2)?;
         let zb = z.narrow(0, 2 * n, n)?.narrow(1, 0, 2)?;
-        let g = tensor(inp.g, (n, 1))?;
+        let g = host.tensor(inp.g, (n, 1))?;
         let d = (za - zb)?
             .sqr()?
             .sum_keepdim(1)?
@@ -437,18 +439,16 @@ fn dyn_pass(
     dynamics: &Dynamics,
     inp: DynInputs,
     n: usize,
-    dev: &Device,
-    dtype: DType,
+    host: Host<'_>,
 ) -> candle_core::Result<DynPass> {
-    let tensor = |v: Vec<f64>, shape: (usize, usize)| host_tensor(v, shape, dev, dtype);
     let w = &cfg.weights;
     let zt = inp.zt;
     let z0 = zt.narrow(0, 0, n)?;
     let z1 = zt.narrow(0, n, n)?;
     let z2 = zt.narrow(0, 2 * n, n)?;
-    let a0 = tensor(inp.a_prev, (n, ACTION_DIM))?;
-    let a1 = tensor(inp.a_t, (n, ACTION_DIM))?;
-    let dt = tensor(inp.dt, (n, 1))?;
+    let a0 = host.tensor(inp.a_prev, (n, ACTION_DIM))?;
+    let a1 = host.tensor(inp.a_t, (n, ACTION_DIM))?;
+    let dt = host.tensor(inp.dt, (n, 1))?;
     let (z1_hat, a_id) = match dynamics {
         Dynamics::NonLinear(nl) => {
             let lin = nl.linearize_t(&z0, &a0, true)?;
@@ -495,8 +495,8 @@ fn dyn_pass(
     if let Some(a_id) = a_id {
         let norm = a_id.sqr()?.sum_keepdim(1)?.affine(1.0, NORM_EPS)?.sqrt()?;
         let unit = a_id.broadcast_div(&norm)?;
-        let target = tensor(inp.a_t_unit, (n, ACTION_DIM))?;
-        let weight = tensor(inp.id_weight, (n, 1))?;
+        let target = host.tensor(inp.a_t_unit, (n, ACTION_DIM))?;
+        let weight = host.tensor(inp.id_weight, (n, 1))?;
         let l_id = ((unit - target)?.sqr()?.sum_keepdim(1)? * weight)?.sum_all()?;
         l_id_v = scalar(&l_id)?;
         total = (total + l_id.affine(w.id, 0.0)?)?;
@@ -664,14 +664,16 @@ impl Trainer {
     pub fn step(&mut self, data: &TrainingData) -> anyhow::Result<Losses> {
         let b = self.draw(data);
         let n = self.cfg.batch_size as usize;
-        let (dev, dtype) = (&self.device, self.dtype);
-        let tensor = |v: Vec<f64>, shape: (usize, usize)| host_tensor(v, shape, dev, dtype);
+        let host = Host {
+            dev: &self.device,
+            dtype: self.dtype,
+        };
         let rows = b.x.len() / N_ELECTRODES;
-        let x = tensor(b.x, (rows, N_ELECTRODES))?;
+        let x = host.tensor(b.x, (rows, N_ELECTRODES))?;
         let z = self.nets.encoder.forward_t(&x, true)?;
         // The tuples' latent states: eval mode (what `core` will compute), no gradient.
         let rows_t = b.x_tuples.len() / N_ELECTRODES;
-        let x_t = tensor(b.x_tuples, (rows_t, N_ELECTRODES))?;
+        let x_t = host.tensor(b.x_tuples, (rows_t, N_ELECTRODES))?;
         let zt = self.nets.encoder.forward_t(&x_t, false)?.detach();
 
         // From here on the two totals share no variable and no tensor with a gradient (`zt` is
@@ -695,8 +697,8 @@ impl Trainer {
         let cfg = &self.cfg;
         let nets = &self.nets;
         let (ae, dynamics) = std::thread::scope(|s| {
-            let dyn_thread = s.spawn(|| dyn_pass(cfg, &nets.dynamics, dyn_inputs, n, dev, dtype));
-            let ae = ae_pass(cfg, &nets.decoder, ae_inputs, n, dev, dtype);
+            let dyn_thread = s.spawn(|| dyn_pass(cfg, &nets.dynamics, dyn_inputs, n, host));
+            let ae = ae_pass(cfg, &nets.decoder, ae_inputs, n, host);
             let dynamics = dyn_thread.join().unwrap_or_else(|_| {
                 Err(candle_core::Error::Msg("the dynamics pass panicked".into()))
             });
