@@ -317,10 +317,12 @@ fn clamp3(v: &mut Action, start: usize, max: f64) -> bool {
     }
 }
 
-/// Speed limits, then acceleration limits against the last command. Since the last command
-/// obeyed the speed limits, moving toward the speed-limited action keeps obeying them.
+/// The limits of `p` on the end-effector twist `desired`: the speed along the pad's normal, the
+/// linear and angular speeds, then the change from the last command `last` (acceleration);
+/// whether anything was clipped. Since the last command obeyed the speed limits, moving toward
+/// the speed-limited action keeps obeying them.
 #[inline]
-fn limit(desired: Action, last: &Action, p: &ServoParams) -> (Action, bool) {
+pub fn limit(desired: Action, last: &Action, p: &ServoParams) -> (Action, bool) {
     let mut a = desired;
     // Motion along the end-effector z axis (the pad's normal) first: the skin's compliance is a
     // millimetre or two, and the 1 Hz filter reports pressure a few tenths of a second late.

@@ -134,9 +134,27 @@ enum Command {
         /// `--servo pressure_weight=1`; tactiled checks it as it checks its configuration.
         #[arg(long, value_name = "KEY=VALUE")]
         servo: Vec<String>,
+        /// The servo under test: tactiled (the learned one, with MODEL) or geometry (the
+        /// geometry-aware servo of `tactile-sim oracle`, which reads ground truth: the upper
+        /// bound).
+        #[arg(long, default_value = "tactiled")]
+        controller: Controller,
     },
+    /// The geometry-aware servo, the upper bound of `eval`: serves tactiled's twist, status and
+    /// control services from the simulator's ground truth (true contact point, normal, force)
+    /// until Ctrl-C. Only a simulator has that truth; no model is used.
+    Oracle,
     /// Print the effective configuration (every key, defaults included).
     Config,
+}
+
+/// The servo `eval` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Controller {
+    /// tactiled with the learned model.
+    Tactiled,
+    /// The geometry-aware servo (ground truth).
+    Geometry,
 }
 
 #[derive(Debug, Subcommand)]
@@ -186,6 +204,10 @@ pub fn run() -> anyhow::Result<ExitCode> {
     match &cli.command {
         Command::Config => {
             print!("{}", tactile_config::to_toml(&cfg));
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Oracle => {
+            crate::oracle::serve(&cfg)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Demos { out, scale, only } => demos(&cfg, out, *scale, only),
@@ -243,6 +265,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             json,
             trace,
             servo,
+            controller,
         } => {
             let mut sim = cfg.clone();
             sim.sim.mode = SimMode::from(*mode);
@@ -255,6 +278,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 tolerance_mm: *tolerance_mm,
                 sim,
                 trace: trace.clone(),
+                geometry_aware: *controller == Controller::Geometry,
                 servo: servo
                     .iter()
                     .map(|kv| match kv.split_once('=') {
@@ -281,7 +305,11 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
          trials finished",
         opts.trials,
         opts.timeout_s,
-        opts.model.display(),
+        if opts.geometry_aware {
+            "the geometry-aware servo (ground truth, tactile-sim oracle)".to_owned()
+        } else {
+            format!("{}", opts.model.display())
+        },
         opts.inverse_dynamics
             .as_deref()
             .map_or_else(String::new, |m| format!(" ({m})")),
@@ -302,7 +330,8 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
         println!(
             "{}",
             serde_json::json!({
-                "model": opts.model,
+                "controller": if opts.geometry_aware { "geometry" } else { "tactiled" },
+                "model": (!opts.geometry_aware).then_some(&opts.model),
                 "inverse_dynamics": opts.inverse_dynamics,
                 "geometry": opts.sim.skin.geometry,
                 "seed": opts.seed,

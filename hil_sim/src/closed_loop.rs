@@ -63,6 +63,9 @@ pub struct EvalOptions {
     /// Write every servo cycle of every trial (daemon status and ground truth) to this file as
     /// JSON lines.
     pub trace: Option<PathBuf>,
+    /// Run the geometry-aware servo (`tactile-sim oracle`, ground truth) instead of tactiled:
+    /// the upper bound. `model`, `inverse_dynamics` and `servo` are then unused.
+    pub geometry_aware: bool,
 }
 
 /// One trial's outcome.
@@ -340,29 +343,6 @@ impl<'a> Rig<'a> {
         }
         let sim_path = dir.0.join("sim.toml");
         std::fs::write(&sim_path, tactile_config::to_toml(&sim_cfg))?;
-        let model = std::fs::canonicalize(&opts.model).with_context(|| {
-            format!(
-                "the model {} (the shipped one is models/default.safetensors)",
-                opts.model.display()
-            )
-        })?;
-        let mut daemon_toml = format!(
-            "[ipc]\nprefix = \"{prefix}\"\n[model]\npath = {}\n",
-            toml_string(&model)
-        );
-        if let Some(m) = &opts.inverse_dynamics {
-            daemon_toml.push_str(&format!("inverse_dynamics = \"{m}\"\n"));
-        }
-        daemon_toml.push_str("[servo]\ncalibration_samples = 20\n");
-        for kv in &opts.servo {
-            daemon_toml.push_str(kv);
-            daemon_toml.push('\n');
-        }
-        daemon_toml.push_str(
-            "[realtime]\nsched_fifo = false\nlock_memory = false\n[logging]\nlevel = \"warn\"\n",
-        );
-        let daemon_path = dir.0.join("daemon.toml");
-        std::fs::write(&daemon_path, daemon_toml)?;
 
         let node = NodeBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -379,13 +359,43 @@ impl<'a> Rig<'a> {
             .map_err(|e| anyhow::anyhow!("status subscriber: {e:?}"))?;
 
         let exe = std::env::current_exe().context("locating tactile-sim")?;
-        let mut cmd = Command::new(exe);
+        let mut cmd = Command::new(&exe);
         cmd.arg("--config").arg(&sim_path).arg("run");
         cmd.env("TACTILE_LOG", "warn");
         let sim = ChildGuard::spawn("tactile-sim run", cmd)?;
-        let mut cmd = Command::new(sibling("tactiled")?);
-        cmd.arg("--config").arg(&daemon_path);
-        let daemon = ChildGuard::spawn("tactiled", cmd)?;
+        let daemon = if opts.geometry_aware {
+            let mut cmd = Command::new(&exe);
+            cmd.arg("--config").arg(&sim_path).arg("oracle");
+            cmd.env("TACTILE_LOG", "warn");
+            ChildGuard::spawn("tactile-sim oracle", cmd)?
+        } else {
+            let model = std::fs::canonicalize(&opts.model).with_context(|| {
+                format!(
+                    "the model {} (the shipped one is models/default.safetensors)",
+                    opts.model.display()
+                )
+            })?;
+            let mut daemon_toml = format!(
+                "[ipc]\nprefix = \"{prefix}\"\n[model]\npath = {}\n",
+                toml_string(&model)
+            );
+            if let Some(m) = &opts.inverse_dynamics {
+                daemon_toml.push_str(&format!("inverse_dynamics = \"{m}\"\n"));
+            }
+            daemon_toml.push_str("[servo]\ncalibration_samples = 20\n");
+            for kv in &opts.servo {
+                daemon_toml.push_str(kv);
+                daemon_toml.push('\n');
+            }
+            daemon_toml.push_str(
+                "[realtime]\nsched_fifo = false\nlock_memory = false\n[logging]\nlevel = \"warn\"\n",
+            );
+            let daemon_path = dir.0.join("daemon.toml");
+            std::fs::write(&daemon_path, daemon_toml)?;
+            let mut cmd = Command::new(sibling("tactiled")?);
+            cmd.arg("--config").arg(&daemon_path);
+            ChildGuard::spawn("tactiled", cmd)?
+        };
 
         // The simulator's control service appears once it runs.
         let service_name = ServiceName::new(&names.sim_control())
@@ -776,6 +786,7 @@ mod tests {
             seed: 1,
             model: PathBuf::new(),
             inverse_dynamics: None,
+            geometry_aware: false,
             timeout_s: 10.0,
             tolerance_mm: 2.0,
             sim: SimConfig::default(),

@@ -5,12 +5,15 @@
 //! handle), [`sensor`] (pressure to electrode counts), [`arm`] (kinematics and twist tracking);
 //! [`world`] puts them together on one clock, [`demo`] moves the arm as a demonstrator would, and
 //! [`serve`] offers it all over iceoryx2. `hil_sim/README.md` gives the model and its constants.
+//! [`closed_loop`] evaluates a servo against the ground truth; [`oracle`] is the geometry-aware
+//! servo that reads it (the evaluation's upper bound).
 
 pub mod arm;
 pub mod cli;
 pub mod closed_loop;
 pub mod contact;
 pub mod demo;
+pub mod oracle;
 pub mod sensor;
 pub mod serve;
 pub mod skin;

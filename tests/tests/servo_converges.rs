@@ -4,6 +4,9 @@
 //! services under a prefix of its own; each trial captures a target at one contact location,
 //! puts the finger at another, enables the servo and scores the simulator's ground truth.
 //!
+//! The same trials with the geometry-aware servo (`--controller geometry`) check the upper bound
+//! the learned servo is compared with.
+//!
 //! Lockstep makes a run a function of the commands only: the simulator advances one tactile
 //! period when the daemon's command for the last sample arrives, so a loaded machine slows the
 //! test down but does not change what it measures.
@@ -12,17 +15,12 @@ use std::process::Command;
 
 use tactile_tests::{binary, workspace_root};
 
-#[test]
-fn the_servo_brings_the_contact_to_the_target() {
-    let model = workspace_root().join("models/default.safetensors");
-    assert!(
-        model.is_file(),
-        "{} is missing: it ships with the repository (models/README.md)",
-        model.display()
-    );
+/// `tactile-sim eval --trials 8 --json ARGS`: the report, after checking every trial starts
+/// more than 2 mm away; (trials ending closer, trials succeeding).
+fn eval(args: &[&str]) -> (serde_json::Value, usize, usize) {
     let out = Command::new(binary("tactile-sim").expect("tactile-sim"))
-        .args(["eval", "--trials", "8", "--json", "--model"])
-        .arg(&model)
+        .args(["eval", "--trials", "8", "--json"])
+        .args(args)
         .env("TACTILE_LOG", "warn")
         .output()
         .expect("run tactile-sim eval");
@@ -54,6 +52,19 @@ fn the_servo_brings_the_contact_to_the_target() {
     for s in report["summary"].as_array().expect("summary") {
         println!("{s}");
     }
+    (report, closer, ok)
+}
+
+#[test]
+fn the_servo_brings_the_contact_to_the_target() {
+    let model = workspace_root().join("models/default.safetensors");
+    assert!(
+        model.is_file(),
+        "{} is missing: it ships with the repository (models/README.md)",
+        model.display()
+    );
+    let model = model.display().to_string();
+    let (report, closer, ok) = eval(&["--model", &model]);
     // The daemon's commands bring the true contact point closer to the target in every trial
     // but at most one, and within 2 mm in most (the shipped model reaches about 95 % over 100
     // trials: README.md).
@@ -66,4 +77,14 @@ fn the_servo_brings_the_contact_to_the_target() {
         "only {ok} of 8 trials succeeded: {}",
         report["summary"]
     );
+}
+
+/// The evaluation's upper bound, the geometry-aware servo (`tactile-sim oracle`, ground truth),
+/// on the same trials: it reaches every target.
+#[test]
+fn the_geometry_aware_servo_reaches_every_target() {
+    let (report, closer, ok) = eval(&["--controller", "geometry"]);
+    assert_eq!(report["controller"], "geometry", "{report}");
+    assert_eq!(closer, 8, "{report}");
+    assert_eq!(ok, 8, "{}", report["summary"]);
 }

@@ -1,0 +1,479 @@
+//! `tactile-sim oracle`: the geometry-aware servo, the upper bound the learned servo is measured
+//! against (`tactile-sim eval --controller geometry`).
+//!
+//! It stands where `tactiled` stands, on the same services (twist commands answering each tactile
+//! sample, status, the control request-response), so `tactilectl` and the evaluation drive it
+//! unchanged. Instead of a learned model of how the readings change it reads the simulator's
+//! ground truth: the true contact point and outward skin normal on the finger and the true
+//! normal force. No robot has that; it is what a servo with perfect contact perception and the
+//! right geometry does under the daemon's own speed and acceleration limits
+//! ([`tactile_core::servo::limit`] with the default [`ServoParams`]).
+//!
+//! The law, in the finger (end-effector) frame, with `c`, `n`, `F` the contact point, skin normal
+//! and force now and `c*`, `n*`, `F*` the target's:
+//!
+//! - **roll**: `ω = k_r (n* × n)` turns the finger until the target's skin normal faces where the
+//!   contact's faces now; about the contact point (`v = c × ω`), so the finger rolls on the
+//!   handle instead of pushing into it or leaving it;
+//! - **slide**: moving the finger by `d` along the skin moves the contact on the skin by about
+//!   `-d`, so `v += k_t e` with `e` the tangential part of `c - c*` that the roll does not serve
+//!   (its component along the roll axis; all of it when the normals agree);
+//! - **press**: `v -= k_f (F - F*) n`.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::Context;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use nalgebra::{Matrix3, Vector3};
+use tactile_config::SimConfig;
+use tactile_core::Action;
+use tactile_core::frames::ee_to_base;
+use tactile_core::servo::{ServoParams, limit};
+use tactile_ipc::clock::monotonic_ns;
+use tactile_ipc::{
+    ControlKind, ControlRequest, ControlResponse, ControlStatus, FixedText, GroundTruth,
+    RobotState, ServiceNames, ServoReason, ServoStateCode, ServoStatus, TwistCommand,
+};
+
+/// Roll gain `k_r` (rad/s per rad of normal mismatch).
+const ROLL_GAIN: f64 = 2.0;
+/// Slide gain `k_t` (m/s per m of contact error).
+const SLIDE_GAIN: f64 = 2.0;
+/// Press gain `k_f` (m/s per N of force error): the skin stiffens from ~2 N/mm at 1 N to
+/// ~6 N/mm at 3 N, so the force settles in a few tenths of a second.
+const PRESS_GAIN: f64 = 1e-3;
+/// Normal mismatch (rad) above which the slide serves only the roll axis.
+const ROLL_BLEND_RAD: f64 = 0.05;
+
+/// What the finger should feel: the ground truth captured as the target.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Target {
+    /// Contact point, finger frame (m).
+    pub point: Vector3<f64>,
+    /// Outward skin normal there, finger frame.
+    pub normal: Vector3<f64>,
+    /// Normal force (N).
+    pub force: f64,
+}
+
+impl Target {
+    /// The target of a ground truth in contact.
+    pub fn of(t: &GroundTruth) -> Option<Self> {
+        (t.in_contact == 1).then(|| Self {
+            point: Vector3::from(t.contact_point),
+            normal: Vector3::from(t.contact_normal),
+            force: t.normal_force,
+        })
+    }
+}
+
+/// The geometry-aware law (module documentation): the end-effector twist `[v, ω]` (finger
+/// frame) before limits, from the contact now to `target`.
+pub fn desired_twist(now: &Target, target: &Target) -> Action {
+    let (c, n) = (now.point, now.normal);
+    let axis = target.normal.cross(&n);
+    let sin = axis.norm();
+    let angle = sin.atan2(target.normal.dot(&n));
+    let omega = if sin > 1e-12 {
+        axis * (ROLL_GAIN * angle / sin)
+    } else {
+        Vector3::zeros()
+    };
+    let e = c - target.point;
+    let e_t = e - n * e.dot(&n);
+    let slide = if sin > 1e-12 {
+        let r = axis / sin;
+        let w = (angle / ROLL_BLEND_RAD).min(1.0);
+        e_t * (1.0 - w) + r * (w * e_t.dot(&r))
+    } else {
+        e_t
+    };
+    let v = c.cross(&omega) + slide * SLIDE_GAIN - n * (PRESS_GAIN * (now.force - target.force));
+    Action::new(v.x, v.y, v.z, omega.x, omega.y, omega.z)
+}
+
+/// The servo's state between cycles.
+#[derive(Debug, Clone)]
+struct Oracle {
+    params: ServoParams,
+    target: Option<Target>,
+    enabled: bool,
+    last_truth: Option<GroundTruth>,
+    r_e: Option<Matrix3<f64>>,
+    last_command: Action,
+    cycles: u64,
+    state_changes: u64,
+    state: ServoStateCode,
+}
+
+impl Oracle {
+    /// One cycle for the ground truth of a sample: the end-effector twist (base frame) and the
+    /// state.
+    fn cycle(&mut self, truth: &GroundTruth) -> (Action, ServoStateCode, ServoReason) {
+        self.cycles += 1;
+        self.last_truth = Some(*truth);
+        let (state, reason, desired) = match (self.target, Target::of(truth), self.r_e) {
+            (None, _, _) => (ServoStateCode::Idle, ServoReason::NoTarget, None),
+            (Some(_), _, _) if !self.enabled => {
+                (ServoStateCode::Idle, ServoReason::Disabled, None)
+            }
+            (Some(_), None, _) => (ServoStateCode::NoContact, ServoReason::None, None),
+            (Some(_), Some(_), None) => (ServoStateCode::Fault, ServoReason::RobotStateStale, None),
+            (Some(target), Some(now), Some(_)) => (
+                ServoStateCode::Servoing,
+                ServoReason::None,
+                Some(desired_twist(&now, &target)),
+            ),
+        };
+        let twist_ee = match desired {
+            Some(d) => limit(d, &self.last_command, &self.params).0,
+            None => Action::zeros(),
+        };
+        self.last_command = twist_ee;
+        if state != self.state {
+            self.state_changes += 1;
+            self.state = state;
+        }
+        let twist_base = match self.r_e {
+            Some(r) => ee_to_base(&r, &twist_ee),
+            None => Action::zeros(),
+        };
+        (twist_base, state, reason)
+    }
+
+    /// Answer a control request: status and message.
+    fn serve(&mut self, req: &ControlRequest) -> (ControlStatus, String) {
+        let refuse = |m: &str| (ControlStatus::Refused, m.to_owned());
+        match ControlKind::from_u32(req.kind) {
+            Some(ControlKind::SetTargetCapture) => match self.last_truth.as_ref() {
+                None => refuse("no tactile sample has arrived yet"),
+                Some(t) => match Target::of(t) {
+                    None => refuse("not in contact; touch the target first"),
+                    Some(target) => {
+                        self.target = Some(target);
+                        (
+                            ControlStatus::Ok,
+                            format!(
+                                "target captured at the true contact point [{:.2}, {:.2}, {:.2}] \
+                                 mm, {:.2} N",
+                                target.point.x * 1e3,
+                                target.point.y * 1e3,
+                                target.point.z * 1e3,
+                                target.force
+                            ),
+                        )
+                    }
+                },
+            },
+            Some(ControlKind::ClearTarget) => {
+                self.target = None;
+                (ControlStatus::Ok, "target cleared".into())
+            }
+            Some(ControlKind::Enable) => {
+                self.enabled = true;
+                (ControlStatus::Ok, "servo enabled".into())
+            }
+            Some(ControlKind::Disable) => {
+                self.enabled = false;
+                (ControlStatus::Ok, "servo disabled".into())
+            }
+            Some(ControlKind::Calibrate) => (
+                ControlStatus::Ok,
+                "nothing to calibrate: the geometry-aware servo reads ground truth".into(),
+            ),
+            Some(k) => refuse(&format!(
+                "{k:?} is not served by the geometry-aware servo (tactile-sim oracle), which takes \
+                 targets by capture only and runs no model"
+            )),
+            None => refuse(&format!(
+                "unknown request kind {}; see ipc/README.md for ControlKind",
+                req.kind
+            )),
+        }
+    }
+
+    fn status(&self, seq: u64, sample_seq: u64, reason: ServoReason, twist: Action) -> ServoStatus {
+        let (latent, force) = match self.last_truth.as_ref().and_then(Target::of) {
+            Some(t) => ([t.point.x, t.point.y, t.point.z], t.force),
+            None => ([f64::NAN; 3], 0.0),
+        };
+        let target = self
+            .target
+            .map_or([f64::NAN; 3], |t| [t.point.x, t.point.y, t.point.z]);
+        let error = match (self.target, self.last_truth.as_ref().and_then(Target::of)) {
+            (Some(t), Some(n)) => (t.point - n.point).norm(),
+            _ => f64::NAN,
+        };
+        ServoStatus {
+            seq,
+            timestamp_ns: monotonic_ns(),
+            sample_seq,
+            state: self.state as u32,
+            reason: reason as u32,
+            // The "latent" of this servo is the true contact point (m) and its "pressure" the
+            // true force (N): what it servoes on.
+            latent,
+            target,
+            latent_error: error,
+            pressure: force,
+            twist: twist.into(),
+            has_target: u8::from(self.target.is_some()),
+            enabled: u8::from(self.enabled),
+            _reserved: [0; 6],
+            cycles: self.cycles,
+            deadline_misses: 0,
+            rejected_samples: 0,
+            state_changes: self.state_changes,
+            compute_ns: 0,
+            latency_ns: 0,
+            model_hash: [0; 32],
+        }
+    }
+}
+
+fn response(req: &ControlRequest, status: ControlStatus, message: &str, o: &Oracle) -> ControlResponse {
+    ControlResponse {
+        request_id: req.request_id,
+        kind: req.kind,
+        status: status as u32,
+        message: FixedText::truncated(message),
+        model_hash: [0; 32],
+        model_dynamics: 0,
+        model_method: 0,
+        model_step_samples: 0,
+        _reserved: 0,
+        model_beta: 0.0,
+        model_contact_threshold: 0.0,
+        model_latent_min: [0.0; 3],
+        model_latent_max: [0.0; 3],
+        target: o
+            .target
+            .map_or([f64::NAN; 3], |t| [t.point.x, t.point.y, t.point.z]),
+        cycles: o.cycles,
+        deadline_misses: 0,
+        rejected_samples: 0,
+        compute_ns: [0; 4],
+        latency_ns: [0; 4],
+    }
+}
+
+/// Serve the geometry-aware servo under `cfg`'s prefix until `stop` is set.
+pub fn run(cfg: &SimConfig, stop: &AtomicBool) -> anyhow::Result<()> {
+    tactile_ipc::clean_dead_nodes();
+    let names = ServiceNames::new(&cfg.ipc.prefix)?;
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+    let ipc = |what: &'static str| move |e: &dyn std::fmt::Debug| anyhow::anyhow!("{what}: {e:?}");
+    // The same buffer sizes and publisher counts as tactiled and the evaluation open them with.
+    let truth = tactile_ipc::pubsub::<GroundTruth>(&node, &names.ground_truth(), 64, 2)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| ipc("ground truth subscriber")(&e))?;
+    let robot = tactile_ipc::pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| ipc("robot subscriber")(&e))?;
+    let twist = tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| ipc("twist publisher")(&e))?;
+    let twist_wake = tactile_ipc::event(&node, &names.twist_command())?
+        .notifier_builder()
+        .create()
+        .map_err(|e| ipc("twist notifier")(&e))?;
+    let status = tactile_ipc::pubsub::<ServoStatus>(&node, &names.servo_status(), 16, 1)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| ipc("status publisher")(&e))?;
+    let control_name =
+        ServiceName::new(&names.control()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let control = node
+        .service_builder(&control_name)
+        .request_response::<ControlRequest, ControlResponse>()
+        .open_or_create()
+        .map_err(|e| anyhow::anyhow!("control service {}: {e:?}", names.control()))?
+        .server_builder()
+        .create()
+        .map_err(|e| ipc("control server")(&e))?;
+
+    let mut o = Oracle {
+        params: ServoParams {
+            period_s: 1.0 / f64::from(cfg.sim.tactile_rate_hz),
+            ..ServoParams::default()
+        },
+        target: None,
+        enabled: false,
+        last_truth: None,
+        r_e: None,
+        last_command: Action::zeros(),
+        cycles: 0,
+        state_changes: 0,
+        state: ServoStateCode::Idle,
+    };
+    let (mut twist_seq, mut status_seq, mut idle_polls) = (0u64, 0u64, 0u64);
+    while !stop.load(Ordering::Relaxed) {
+        let mut busy = false;
+        while let Some(active) = control.receive().map_err(|e| ipc("control receive")(&e))? {
+            let (st, msg) = o.serve(&active);
+            // A client that left before its answer is not our failure.
+            let _ = active.send_copy(response(&active, st, &msg, &o));
+            busy = true;
+        }
+        while let Some(s) = robot.receive().map_err(|e| ipc("robot receive")(&e))? {
+            o.r_e = Some(Matrix3::from_row_slice(&s.ee_rotation));
+        }
+        while let Some(t) = truth.receive().map_err(|e| ipc("truth receive")(&e))? {
+            let (twist_base, state, reason) = o.cycle(&t);
+            twist_seq += 1;
+            twist
+                .send_copy(TwistCommand {
+                    seq: twist_seq,
+                    timestamp_ns: monotonic_ns(),
+                    sample_seq: t.sample_seq,
+                    sample_timestamp_ns: t.timestamp_ns,
+                    twist: twist_base.into(),
+                    state: state as u32,
+                    _reserved: 0,
+                })
+                .map_err(|e| ipc("send twist")(&e))?;
+            let _ = twist_wake.notify();
+            status_seq += 1;
+            status
+                .send_copy(o.status(status_seq, t.sample_seq, reason, twist_base))
+                .map_err(|e| ipc("send status")(&e))?;
+            busy = true;
+        }
+        if busy {
+            idle_polls = 0;
+        } else {
+            idle_polls += 1;
+            if idle_polls.is_multiple_of(2000) {
+                // Subscribers that came later (the evaluation, tactilectl), off the busy path.
+                let _ = twist.update_connections();
+                let _ = status.update_connections();
+            }
+            std::thread::sleep(Duration::from_micros(100));
+        }
+    }
+    Ok(())
+}
+
+/// `tactile-sim oracle` with signal handling: until SIGINT or SIGTERM.
+pub fn serve(cfg: &SimConfig) -> anyhow::Result<()> {
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    run(cfg, &stop)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(point: [f64; 3], normal: [f64; 3], force: f64) -> Target {
+        Target {
+            point: Vector3::from(point),
+            normal: Vector3::from(normal).normalize(),
+            force,
+        }
+    }
+
+    #[test]
+    fn on_target_it_stands_still() {
+        let t = at([0.01, 0.0, -0.007], [0.0, 0.0, -1.0], 2.0);
+        assert_eq!(desired_twist(&t, &t), Action::zeros());
+    }
+
+    #[test]
+    fn a_target_along_the_finger_is_reached_by_sliding_the_other_way() {
+        // Same normal: no roll; the contact is 3 mm behind the target along x, so the finger
+        // moves toward -x and the contact on the skin toward +x.
+        let now = at([0.007, 0.0, -0.007], [0.0, 0.0, -1.0], 2.0);
+        let target = at([0.010, 0.0, -0.007], [0.0, 0.0, -1.0], 2.0);
+        let a = desired_twist(&now, &target);
+        assert!(a[0] < 0.0 && a[1].abs() < 1e-15 && a[2].abs() < 1e-15);
+        assert!(a.fixed_rows::<3>(3).norm() < 1e-15);
+    }
+
+    #[test]
+    fn a_target_around_the_finger_is_reached_by_rolling_about_the_contact() {
+        // The target's normal is turned about +x from the contact's: roll about x.
+        let th: f64 = 0.3;
+        let now = at([0.01, 0.0, -0.007], [0.0, 0.0, -1.0], 2.0);
+        let target = at(
+            [0.01, 0.007 * th.sin(), -0.007 * th.cos()],
+            [0.0, th.sin(), -th.cos()],
+            2.0,
+        );
+        let a = desired_twist(&now, &target);
+        let w = a.fixed_rows::<3>(3);
+        assert!(w.y.abs() < 1e-12 && w.z.abs() < 1e-12 && w.x.abs() > 0.1);
+        // Rotating R n* toward n: d/dt (n*) = ω × n* points at n.
+        let dn = Vector3::new(w.x, w.y, w.z).cross(&target.normal);
+        assert!(dn.dot(&(now.normal - target.normal)) > 0.0);
+        // The contact point itself does not move: v = c × ω (plus the slide, which is along x
+        // only and zero here).
+        let v = Vector3::new(a[0], a[1], a[2]);
+        let expect = now.point.cross(&Vector3::new(w.x, w.y, w.z));
+        assert!((v - expect).norm() < 1e-12, "{v:?} vs {expect:?}");
+    }
+
+    #[test]
+    fn too_much_force_backs_off_along_the_normal() {
+        let now = at([0.01, 0.0, -0.007], [0.0, 0.0, -1.0], 3.0);
+        let target = at([0.01, 0.0, -0.007], [0.0, 0.0, -1.0], 2.0);
+        let a = desired_twist(&now, &target);
+        // The outward normal is -z: backing off is +z.
+        assert!(a[2] > 0.0);
+    }
+
+    #[test]
+    fn cycles_follow_target_enable_and_contact() {
+        let mut o = Oracle {
+            params: ServoParams::default(),
+            target: None,
+            enabled: false,
+            last_truth: None,
+            r_e: Some(Matrix3::identity()),
+            last_command: Action::zeros(),
+            cycles: 0,
+            state_changes: 0,
+            state: ServoStateCode::Idle,
+        };
+        let mut truth = GroundTruth {
+            seq: 1,
+            timestamp_ns: 0,
+            sample_seq: 1,
+            in_contact: 1,
+            contact_regions: 1,
+            contact_point: [0.01, 0.0, -0.007],
+            contact_normal: [0.0, 0.0, -1.0],
+            normal_force: 2.0,
+            penetration: 1e-3,
+        };
+        assert_eq!(o.cycle(&truth).1, ServoStateCode::Idle);
+        let req = ControlRequest::new(1, ControlKind::SetTargetCapture);
+        assert_eq!(o.serve(&req).0, ControlStatus::Ok);
+        assert_eq!(o.cycle(&truth).1, ServoStateCode::Idle);
+        assert_eq!(
+            o.serve(&ControlRequest::new(2, ControlKind::Enable)).0,
+            ControlStatus::Ok
+        );
+        truth.contact_point[0] = 0.007;
+        let (twist, state, _) = o.cycle(&truth);
+        assert_eq!(state, ServoStateCode::Servoing);
+        assert!(twist[0] < 0.0);
+        truth.in_contact = 0;
+        assert_eq!(o.cycle(&truth).1, ServoStateCode::NoContact);
+        assert_eq!(
+            o.serve(&ControlRequest::new(3, ControlKind::LoadModel)).0,
+            ControlStatus::Refused
+        );
+    }
+}
