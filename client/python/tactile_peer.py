@@ -232,12 +232,12 @@ def text(arr):
     return bytes(arr).split(b"\0", 1)[0].decode("utf-8", errors="replace")
 
 
-_PREFIX_RE = re.compile(r"^[A-Za-z0-9_.\-/]{1,64}$")
+_PREFIX_RE = re.compile(r"[A-Za-z0-9_.\-/]{1,64}")
 
 
 def check_prefix(prefix):
     """The rules of `tactile_ipc::ServiceNames::new`, so a bad prefix is a usage error."""
-    if not _PREFIX_RE.match(prefix) or prefix.startswith("/") or prefix.endswith("/") \
+    if not _PREFIX_RE.fullmatch(prefix) or prefix.startswith("/") or prefix.endswith("/") \
             or "//" in prefix:
         fail(EXIT_USAGE, f"--prefix {prefix!r} is invalid: use 1 to 64 characters from "
              "A-Z a-z 0-9 _ - . /, not starting or ending with '/'")
@@ -324,7 +324,7 @@ def open_status(node, prefix):
                      f"safe overflow, {STATUS_MAX_PUBLISHERS} publisher, "
                      f"{STATUS_MAX_SUBSCRIBERS} subscribers")
     try:
-        return name, service.subscriber_builder().create()
+        return name, service, service.subscriber_builder().create()
     except iox2.SubscriberCreateError as exc:
         fail(EXIT_IPC, f"cannot subscribe to {name} ({error_code(exc)}); too many subscribers?")
 
@@ -355,17 +355,21 @@ def status_json(s):
 
 def cmd_watch(args):
     node = make_node()
-    name, sub = open_status(node, args.prefix)
+    name, service, sub = open_status(node, args.prefix)
     printed = 0
     last = time.monotonic()
     while printed < args.count:
         sample = sub.receive()
         if sample is None:
             if time.monotonic() - last > args.timeout:
-                fail(EXIT_TIMEOUT,
-                     f"no status on {name} within {args.timeout:g} s; the service exists, but "
-                     "tactiled publishes nothing (it publishes one status per tactile sample: "
-                     "is the driver or tactile-sim running with the same prefix?)")
+                if service.dynamic_config.number_of_publishers == 0:
+                    # Another subscriber (tactilectl, a test) can keep the service alive.
+                    why = ("the service exists but has no publisher: tactiled is not running "
+                           "under this prefix")
+                else:
+                    why = ("tactiled publishes one status per tactile sample: is the driver or "
+                           "tactile-sim running with the same prefix?")
+                fail(EXIT_TIMEOUT, f"no status on {name} within {args.timeout:g} s; {why}")
             nap(node, 0.002)
             continue
         # Copy the payload out of shared memory, then give the sample back at once: a
@@ -469,8 +473,9 @@ def request(args, kind, latent=None):
         req.latent[:] = latent
     answer, why = exchange(node, name, client, req, args.timeout)
     if answer is None:
-        fail(EXIT_TIMEOUT, f"no answer from tactiled within {args.timeout:g} s on {name}"
-             + (f"; {why}" if why else "") + "; is the daemon busy or stuck? (tactilectl stats)")
+        fail(EXIT_TIMEOUT, f"no answer from tactiled within {args.timeout:g} s on {name}; "
+             + (why or "the daemon received the request but did not answer: is it overloaded? "
+                "(try a longer --timeout; its log says more)"))
     if answer.request_id != req.request_id or answer.kind != kind:
         fail(EXIT_IPC, f"the answer on {name} is for request {answer.request_id} kind "
              f"{answer.kind}, not {req.request_id} kind {kind}: another version of the wire "
@@ -500,7 +505,12 @@ def cmd_latent(args):
 # ---------------------------------------------------------------------------------------------
 
 class Parser(argparse.ArgumentParser):
-    """argparse, but usage errors exit with 64 (2 means a timeout here)."""
+    """argparse, but usage errors exit with 64 (2 means a timeout here), and negative numbers in
+    exponent notation (`-1e-3`) are values, not options (argparse knows only `-1` and `-0.5`)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 
     def error(self, message):
         self.print_usage(sys.stderr)

@@ -48,6 +48,9 @@ pub struct SimSection {
     pub watchdog_periods: u32,
     /// Lockstep: advance anyway when no command answers the last sample within this (ms).
     pub lockstep_timeout_ms: u32,
+    /// Lockstep: publish no sample until a client grants some (`SimControlKind::Advance`), so a
+    /// run does not depend on when its client started metering the clock.
+    pub start_held: bool,
 }
 
 impl Default for SimSection {
@@ -59,6 +62,7 @@ impl Default for SimSection {
             robot_rate_hz: 300,
             watchdog_periods: 2,
             lockstep_timeout_ms: 100,
+            start_held: false,
         }
     }
 }

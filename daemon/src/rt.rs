@@ -286,6 +286,10 @@ impl Rt {
                 }
             };
         };
+        // The newest robot state at the sample's arrival: a driver publishes the states of the
+        // ticks before the sample while this loop waits (in lockstep simulation always), and the
+        // servo must not depend on how far that wait had got.
+        self.drain_robot()?;
         self.cycle(&sample);
         Ok(Turn::Cycle)
     }

@@ -96,6 +96,9 @@ pub struct Trial {
     pub success: bool,
     /// The finger lost contact with the handle at some point.
     pub lost_contact: bool,
+    /// Deadline misses the daemon counted during the trial (in lockstep a sign that a hold for
+    /// a request lasted longer than its deadline, which makes the run depend on timing).
+    pub deadline_misses: u64,
 }
 
 /// Per motion type: trials, successes and medians.
@@ -182,6 +185,13 @@ pub fn table(trials: &[Trial], tolerance_mm: f64) -> String {
     s.push_str(&format!(
         "\nsuccess = within {tolerance_mm} mm at the timeout\n"
     ));
+    let misses: u64 = trials.iter().map(|t| t.deadline_misses).sum();
+    if misses > 0 {
+        s.push_str(&format!(
+            "the daemon missed {misses} sample deadlines during servoing (a loaded machine; in \
+             lockstep this makes the run depend on timing)\n"
+        ));
+    }
     for m in summarize(trials) {
         if m.trials == 0 {
             continue;
@@ -324,6 +334,10 @@ struct Rig<'a> {
     truths: std::collections::VecDeque<GroundTruth>,
     sim_client: SimClient,
     last: Option<GroundTruth>,
+    /// The simulator runs in lockstep, metered by [`Rig::advance`].
+    lockstep: bool,
+    /// The daemon's deadline misses, as its latest status read says.
+    misses: u64,
     stop: &'a AtomicBool,
     _node: Node<ipc::Service>,
     _dir: TempDir,
@@ -340,6 +354,8 @@ impl<'a> Rig<'a> {
         sim_cfg.ipc.prefix = prefix.clone();
         if sim_cfg.sim.mode == SimMode::Lockstep {
             sim_cfg.sim.lockstep_timeout_ms = sim_cfg.sim.lockstep_timeout_ms.max(2000);
+            // Every sample is granted by this process (`Rig::advance`), from the first on.
+            sim_cfg.sim.start_held = true;
         }
         let sim_path = dir.0.join("sim.toml");
         std::fs::write(&sim_path, tactile_config::to_toml(&sim_cfg))?;
@@ -363,7 +379,7 @@ impl<'a> Rig<'a> {
         cmd.arg("--config").arg(&sim_path).arg("run");
         cmd.env("TACTILE_LOG", "warn");
         let sim = ChildGuard::spawn("tactile-sim run", cmd)?;
-        let daemon = if opts.geometry_aware {
+        let mut daemon = if opts.geometry_aware {
             let mut cmd = Command::new(&exe);
             cmd.arg("--config").arg(&sim_path).arg("oracle");
             cmd.env("TACTILE_LOG", "warn");
@@ -387,15 +403,36 @@ impl<'a> Rig<'a> {
                 daemon_toml.push_str(kv);
                 daemon_toml.push('\n');
             }
-            daemon_toml.push_str(
-                "[realtime]\nsched_fifo = false\nlock_memory = false\n[logging]\nlevel = \"warn\"\n",
-            );
+            daemon_toml.push_str("[realtime]\nsched_fifo = false\nlock_memory = false\n");
+            if opts.sim.sim.mode == SimMode::Lockstep {
+                // While the simulator holds for a request no sample comes: the longest
+                // deadline the daemon takes (ten periods) keeps that from counting as a miss.
+                daemon_toml.push_str("deadline_periods = 10\n");
+            }
+            daemon_toml.push_str("[logging]\nlevel = \"warn\"\n");
             let daemon_path = dir.0.join("daemon.toml");
             std::fs::write(&daemon_path, daemon_toml)?;
             let mut cmd = Command::new(sibling("tactiled")?);
             cmd.arg("--config").arg(&daemon_path);
             ChildGuard::spawn("tactiled", cmd)?
         };
+
+        // The servo under test is up once its twist publisher is (it opens its inputs first):
+        // from then on it sees every sample, so a lockstep run starts the same every time.
+        let twist = tactile_ipc::pubsub::<tactile_ipc::TwistCommand>(
+            &node,
+            &names.twist_command(),
+            16,
+            2,
+        )?;
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while twist.dynamic_config().number_of_publishers() == 0 {
+            if Instant::now() > deadline {
+                daemon.check()?;
+                bail!("the servo under test did not open its twist service within 20 s");
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
 
         // The simulator's control service appears once it runs.
         let service_name = ServiceName::new(&names.sim_control())
@@ -428,6 +465,8 @@ impl<'a> Rig<'a> {
             truths: std::collections::VecDeque::new(),
             sim_client,
             last: None,
+            lockstep: opts.sim.sim.mode == SimMode::Lockstep,
+            misses: 0,
             stop,
             _node: node,
             _dir: dir,
@@ -449,9 +488,20 @@ impl<'a> Rig<'a> {
         Ok(rig)
     }
 
-    /// Let `samples` tactile periods pass; the last ground truth.
+    /// Let `samples` tactile periods pass; the last ground truth. In lockstep the simulator is
+    /// granted exactly that many samples and then holds, so what this process does next (a
+    /// placement, a request to the daemon) lands on a known sample whatever the machine's load.
     fn advance(&mut self, samples: u64) -> anyhow::Result<GroundTruth> {
-        let start = self.last.map_or(0, |t| t.sample_seq);
+        let samples = samples.clamp(1, u64::from(u32::MAX));
+        // The sequence number of the last sample to wait for.
+        let until = if self.lockstep {
+            let mut req = SimControlRequest::new(1, SimControlKind::Advance);
+            req.demo = samples as u32;
+            // The samples to come are numbered from the count published so far.
+            self.sim_request(req)?.tactile_samples + samples - 1
+        } else {
+            self.last.map_or(0, |t| t.sample_seq) + samples
+        };
         let deadline = Instant::now() + Duration::from_secs(30 + samples / 20);
         loop {
             while let Some(t) = self
@@ -466,7 +516,7 @@ impl<'a> Rig<'a> {
                 self.truths.push_back(*t);
             }
             if let Some(t) = self.last
-                && t.sample_seq >= start + samples
+                && t.sample_seq >= until
             {
                 return Ok(t);
             }
@@ -494,12 +544,13 @@ impl<'a> Rig<'a> {
     ) -> anyhow::Result<()> {
         use std::io::Write;
         let Some(out) = out else {
-            while self
+            while let Some(s) = self
                 .status
                 .receive()
                 .map_err(|e| anyhow::anyhow!("status: {e:?}"))?
-                .is_some()
-            {}
+            {
+                self.misses = s.deadline_misses;
+            }
             return Ok(());
         };
         while let Some(s) = self
@@ -507,6 +558,7 @@ impl<'a> Rig<'a> {
             .receive()
             .map_err(|e| anyhow::anyhow!("status: {e:?}"))?
         {
+            self.misses = s.deadline_misses;
             let truth = self.truths.iter().find(|t| t.sample_seq == s.sample_seq);
             let line = serde_json::json!({
                 "trial": trial,
@@ -723,6 +775,7 @@ pub fn evaluate(
         let from = rig.place(start, force)?;
         let e0 = distance_mm(&from.contact_point, &goal.contact_point);
         rig.trace(i, None)?;
+        let misses0 = rig.misses;
         rig.ctl(&["enable"])?;
         // Time counts in samples from the settled start placement (so it includes the enable's
         // round trip): in lockstep the simulator keeps running while this process works.
@@ -765,6 +818,7 @@ pub fn evaluate(
             converged_s: converged,
             success: converged.is_some(),
             lost_contact: lost,
+            deadline_misses: rig.misses - misses0,
         };
         progress(&trial);
         trials.push(trial);
@@ -833,6 +887,7 @@ mod tests {
             converged_s: ok.then_some(1.0),
             success: ok,
             lost_contact: false,
+            deadline_misses: 0,
         };
         let t = [
             trial("rotation", 4.0, 3.0, false),

@@ -11,7 +11,9 @@
 //!   overrun. Time stamps are `CLOCK_MONOTONIC`.
 //! - **lockstep**: after each sample the simulator waits for the command that answers it (its
 //!   `sample_seq`) or for the configured timeout, then advances one tactile period at once. Time
-//!   stamps are simulated time, so a run is a pure function of the commands it receives.
+//!   stamps are simulated time, so a run is a pure function of the commands it receives. A
+//!   client may also meter the clock ([`SimControlKind::Advance`]: so many samples, then hold),
+//!   so that its own requests land on known samples whatever the machine's load.
 //!
 //! The watchdog: a command older than `watchdog_periods` tactile periods (the daemon commands once
 //! per sample) is stale, and the arm gets zero velocity; each fall into staleness is a trip.
@@ -177,6 +179,9 @@ struct Live {
     stale_after_ns: u64,
     last_sample_seq: Option<u64>,
     demo: Option<(Script, f64)>,
+    /// Lockstep: samples still granted by [`SimControlKind::Advance`] before holding; `None`:
+    /// free running.
+    grant: Option<u64>,
     jitter: Histogram<u64>,
     report: Report,
 }
@@ -304,6 +309,17 @@ impl Live {
                 .into())
             }
             Some(SimControlKind::Status) => Ok("status".into()),
+            Some(SimControlKind::Advance) if !self.lockstep => Err((
+                ControlStatus::Refused,
+                "advance is for lockstep runs (sim.mode = \"lockstep\"); in real time the clock \
+                 runs by itself"
+                    .into(),
+            )),
+            Some(SimControlKind::Advance) => {
+                let n = u64::from(req.demo);
+                self.grant = Some(self.grant.unwrap_or(0) + n);
+                Ok(format!("{n} more samples, then hold"))
+            }
         };
         match outcome {
             Ok(msg) => resp.message = FixedText::truncated(&msg),
@@ -391,6 +407,7 @@ pub fn run(cfg: &SimConfig, stop: &Arc<AtomicBool>, limits: Limits) -> Result<Re
         stale_after_ns: tactile_period_ns * u64::from(cfg.sim.watchdog_periods),
         last_sample_seq: None,
         demo: None,
+        grant: (cfg.sim.mode == SimMode::Lockstep && cfg.sim.start_held).then_some(0),
         jitter: Histogram::new_with_bounds(1, 10_000_000_000, 3)
             .map_err(|e| ServeError::Ipc(format!("histogram: {e}")))?,
         report: Report::default(),
@@ -432,6 +449,9 @@ pub fn run(cfg: &SimConfig, stop: &Arc<AtomicBool>, limits: Limits) -> Result<Re
         // Commands and control requests that arrived since the last tick.
         drain(&ports, &mut live, now)?;
         if live.world.is_sample_tick() {
+            if !hold(&ports, &mut live, now, stop)? {
+                break;
+            }
             let (sample, truth) = live.world.sample(now);
             live.last_sample_seq = Some(sample.seq);
             ports
@@ -495,6 +515,38 @@ fn drain(ports: &Ports, live: &mut Live, now: u64) -> Result<(), ServeError> {
         let _ = active.send_copy(resp);
     }
     Ok(())
+}
+
+/// Lockstep with a grant ([`SimControlKind::Advance`]): wait, serving control requests, until a
+/// sample may be published, and take it from the grant. False when stopped while holding.
+fn hold(
+    ports: &Ports,
+    live: &mut Live,
+    now: u64,
+    stop: &Arc<AtomicBool>,
+) -> Result<bool, ServeError> {
+    for i in 0u64.. {
+        match live.grant {
+            None => return Ok(true),
+            Some(n) if n > 0 => {
+                live.grant = Some(n - 1);
+                return Ok(true);
+            }
+            Some(_) => {}
+        }
+        if stop.load(Ordering::Relaxed) {
+            return Ok(false);
+        }
+        if i.is_multiple_of(10) {
+            // Peers that came while holding (a daemon starting) get the next samples.
+            let _ = ports.tactile.update_connections();
+            let _ = ports.robot.update_connections();
+            let _ = ports.truth.update_connections();
+        }
+        drain(ports, live, now)?;
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    Ok(true)
 }
 
 /// Lockstep: wait until the command answering `seq` arrives, or the timeout (wall clock).

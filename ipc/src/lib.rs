@@ -443,6 +443,10 @@ pub enum SimControlKind {
     StopDemo = 5,
     /// Report the current ground truth and status only.
     Status = 6,
+    /// Lockstep only: publish [`SimControlRequest::demo`] more tactile samples, then hold
+    /// (serving control requests, publishing nothing) until the next advance. The first advance
+    /// ends free running; an evaluation uses it to make every request land on a known sample.
+    Advance = 7,
 }
 
 impl SimControlKind {
@@ -455,6 +459,7 @@ impl SimControlKind {
             4 => Self::RunDemo,
             5 => Self::StopDemo,
             6 => Self::Status,
+            7 => Self::Advance,
             _ => return None,
         })
     }
@@ -470,7 +475,8 @@ pub struct SimControlRequest {
     pub request_id: u64,
     /// [`SimControlKind`].
     pub kind: u32,
-    /// Demonstration index for [`SimControlKind::RunDemo`].
+    /// Demonstration index for [`SimControlKind::RunDemo`]; number of samples for
+    /// [`SimControlKind::Advance`].
     pub demo: u32,
     /// Finger position, base frame (m), for [`SimControlKind::PlacePose`].
     pub position: [f64; 3],

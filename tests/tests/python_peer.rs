@@ -220,7 +220,7 @@ fn a_python_peer_reads_the_status_and_sets_targets() {
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let lines = json_lines(&out).unwrap_or_else(|e| panic!("watch printed a non-JSON line: {e}"));
     assert_eq!(lines.len(), 3, "{}", stdout(&out));
-    let mut last_seq = None;
+    let mut last_seq: Option<u64> = None;
     for l in &lines {
         assert_eq!(l["model_hash"].as_str(), Some(hash.as_str()), "{l}");
         assert_eq!(l["has_target"].as_u64(), Some(0), "{l}");
@@ -273,7 +273,7 @@ fn a_python_peer_reads_the_status_and_sets_targets() {
     // latent: the middle of the model's latent range (from the response), exactly.
     let min = triple(&resp["model"]["latent_min"]).unwrap_or_else(|| panic!("{resp}"));
     let max = triple(&resp["model"]["latent_max"]).unwrap_or_else(|| panic!("{resp}"));
-    let mid = [0, 1, 2].map(|i| 0.5 * (min[i] + max[i]));
+    let mid = [0usize, 1, 2].map(|i| 0.5 * (min[i] + max[i]));
     // Rust prints the shortest decimal that parses back to the same f64; Python parses it
     // exactly, so the daemon's target has the very same bits.
     let args = mid.map(|v| v.to_string());
