@@ -306,37 +306,35 @@ impl OffsetEstimator {
 
 /// Scale `v` (3 components from `start`) to at most `max` norm; returns whether it was scaled.
 #[inline]
-fn clamp3(v: &mut Action, start: usize, max: f64) -> bool {
-    let n = v.fixed_rows::<3>(start).norm();
-    if n > max {
-        let s = max / n;
-        v.fixed_rows_mut::<3>(start).scale_mut(s);
-        true
-    } else {
-        false
-    }
+/// The largest `s <= 1` with `s * n <= max` (1 when `n` is within `max`).
+fn fit(n: f64, max: f64) -> f64 {
+    if n > max { max / n } else { 1.0 }
 }
 
-/// The limits of `p` on the end-effector twist `desired`: the speed along the pad's normal, the
-/// linear and angular speeds, then the change from the last command `last` (acceleration);
-/// whether anything was clipped. Since the last command obeyed the speed limits, moving toward
-/// the speed-limited action keeps obeying them.
+/// The limits of `p` on the end-effector twist `desired`: the speed along the pad's normal (the
+/// end-effector z axis), the linear and the angular speed, then the change from the last command
+/// `last` (the accelerations); whether anything was clipped.
+///
+/// Each limit scales the whole twist (or the whole change) rather than its own part: a twist is
+/// a screw motion, and clipping the angular part alone would turn a roll about the contact into
+/// a roll plus a translation (measured: the finger rolled off the handle). Since the last command
+/// obeyed the speed limits, moving toward the speed-limited action keeps obeying them.
 #[inline]
 pub fn limit(desired: Action, last: &Action, p: &ServoParams) -> (Action, bool) {
-    let mut a = desired;
-    // Motion along the end-effector z axis (the pad's normal) first: the skin's compliance is a
-    // millimetre or two, and the 1 Hz filter reports pressure a few tenths of a second late.
-    let mut limited = false;
-    if a[2].abs() > p.max_normal_speed {
-        a[2] = a[2].signum() * p.max_normal_speed;
-        limited = true;
-    }
-    limited |= clamp3(&mut a, 0, p.max_linear_speed);
-    limited |= clamp3(&mut a, 3, p.max_angular_speed);
-    let mut delta = a - last;
-    let mut dl = clamp3(&mut delta, 0, p.max_linear_accel * p.period_s);
-    dl |= clamp3(&mut delta, 3, p.max_angular_accel * p.period_s);
-    (last + delta, limited | dl)
+    let speed = fit(desired[2].abs(), p.max_normal_speed)
+        .min(fit(desired.fixed_rows::<3>(0).norm(), p.max_linear_speed))
+        .min(fit(desired.fixed_rows::<3>(3).norm(), p.max_angular_speed));
+    let a = desired * speed;
+    let delta = a - last;
+    let accel = fit(
+        delta.fixed_rows::<3>(0).norm(),
+        p.max_linear_accel * p.period_s,
+    )
+    .min(fit(
+        delta.fixed_rows::<3>(3).norm(),
+        p.max_angular_accel * p.period_s,
+    ));
+    (last + delta * accel, speed < 1.0 || accel < 1.0)
 }
 
 /// One servo cycle. See the module documentation.

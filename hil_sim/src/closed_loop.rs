@@ -744,7 +744,6 @@ pub fn evaluate(
         None => None,
     };
     let mut rig = Rig::start(opts, stop)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut trials = Vec::new();
     let rate = f64::from(opts.sim.sim.tactile_rate_hz);
     let duration_samples = (opts.timeout_s * rate).round() as u64;
@@ -755,6 +754,13 @@ pub fn evaluate(
         if let Err(e) = rig.sim.check().and_then(|()| rig.daemon.check()) {
             return Err(e.context(format!("before trial {i}")));
         }
+        // Trial i is a function of (seed, i) alone, whatever the servo did before: its own
+        // random stream, and the arm back at its initial joints (where each placement's inverse
+        // kinematics starts).
+        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+        rng.set_stream(u64::from(i));
+        rig.sim_request(SimControlRequest::new(1, SimControlKind::Reset))?;
+        rig.advance(5)?;
         // A target the daemon cannot capture (the reading below the model's contact threshold
         // at that place and force) is drawn again.
         let mut attempt = 0;

@@ -433,6 +433,52 @@ mod tests {
         assert!(a[2] > 0.0);
     }
 
+    /// The law on the simulated world itself (no processes): from a contact rolled far to the
+    /// side back to one under the pad.
+    #[test]
+    fn rolling_back_from_the_side_keeps_contact_and_reaches_the_target() {
+        let cfg = SimConfig::default();
+        let mut w = crate::world::World::new(&cfg).expect("world");
+        let mut o = Oracle {
+            params: ServoParams::default(),
+            target: None,
+            enabled: true,
+            last_truth: None,
+            r_e: None,
+            last_command: Action::zeros(),
+            cycles: 0,
+            state_changes: 0,
+            state: ServoStateCode::Idle,
+        };
+        w.place_contact(-0.0055, -0.0125, 2.17).expect("target placement");
+        let (_, goal) = w.sample(0);
+        o.target = Target::of(&goal);
+        assert!(o.target.is_some());
+        w.place_contact(-0.0055, 0.678, 2.17).expect("start placement");
+        let mut xi = Action::zeros();
+        let mut trace = Vec::new();
+        for _ in 0..3000 {
+            if w.is_sample_tick() {
+                let (_, truth) = w.sample(w.time_ns());
+                let r = w.peek_robot_state(0).ee_rotation;
+                o.r_e = Some(Matrix3::from_row_slice(&r));
+                xi = o.cycle(&truth).0;
+                trace.push((truth.normal_force, truth.contact_point, o.last_command));
+            }
+            w.step(&xi);
+        }
+        let t = o.target.expect("target");
+        let (force, point, _) = trace[trace.len() - 1];
+        let lost = trace.iter().position(|(f, _, _)| *f == 0.0);
+        assert!(
+            lost.is_none(),
+            "contact lost at sample {lost:?}: {:?}",
+            &trace[..lost.unwrap_or(0).min(trace.len()).min(40)]
+        );
+        let e = (Vector3::from(point) - t.point).norm();
+        assert!(e < 0.5e-3, "{e} m from the target, force {force}");
+    }
+
     #[test]
     fn cycles_follow_target_enable_and_contact() {
         let mut o = Oracle {
