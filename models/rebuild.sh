@@ -7,7 +7,9 @@
 #                    unless said; demonstrations from `tactile-sim demos`, seed 1)
 #   default          BioTac, NL dynamics, NJ inverse dynamics (what tactiled runs)
 #   ll               BioTac, LL dynamics (locally linear), LL inverse dynamics (baseline)
-#   no-lat-struct    BioTac, NL/NJ trained without latent structure (no L_MDS, L_CDP; baseline)
+#   no-lat-struct    BioTac, NL/NJ trained without latent structure (no L_MDS, L_CDP; baseline),
+#                    at half the paper's learning rate (at the paper's, L_ID diverges at
+#                    iteration 37,344)
 #   dome             the dome skin, NL/NJ
 #   pad              the flat pad skin, NL/NJ
 #   all              each of the above in turn
@@ -42,9 +44,13 @@ if [ "$model" = all ]; then
 fi
 geometry=biotac
 train_args=()
+learning_rate=
 case "$model" in
 ll) train_args=(--dynamics LL) ;;
-no-lat-struct) train_args=(--no-lat-struct) ;;
+no-lat-struct)
+    train_args=(--no-lat-struct)
+    learning_rate=0.0005
+    ;;
 dome | pad) geometry="$model" ;;
 esac
 
@@ -54,6 +60,12 @@ cargo build --release -p tactile-hil-sim -p tactile-trainer
 
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
+trainer_config=config/trainer.toml
+if [ -n "$learning_rate" ]; then
+    trainer_config="$work/trainer.toml"
+    sed "s/^learning_rate = .*/learning_rate = $learning_rate/" config/trainer.toml >"$trainer_config"
+    grep -q "^learning_rate = $learning_rate\$" "$trainer_config"
+fi
 # The repository's configuration files (equal to the defaults), so a /etc/tactile/*.toml on this
 # machine cannot change the result.
 "$target/release/tactile-sim" --config config/sim.toml --geometry "$geometry" \
@@ -61,11 +73,11 @@ trap 'rm -rf "$work"' EXIT
 # GNU time, when installed, adds the wall time and peak memory (maximum resident set size).
 timer=()
 if [ -x /usr/bin/time ]; then timer=(/usr/bin/time -v); fi
-"${timer[@]}" "$target/release/tactile-train" --config config/trainer.toml \
+"${timer[@]}" "$target/release/tactile-train" --config "$trainer_config" \
     train "$work/demos.mcap" --out "$work/$model.safetensors" "${train_args[@]}" --no-progress
-"$target/release/tactile-train" --config config/trainer.toml \
+"$target/release/tactile-train" --config "$trainer_config" \
     eval "$work/$model.safetensors" "$work/demos.mcap" --json >"$work/$model.eval.json"
-"$target/release/tactile-train" --config config/trainer.toml \
+"$target/release/tactile-train" --config "$trainer_config" \
     eval "$work/$model.safetensors" "$work/demos.mcap"
 
 new="$(sha256sum "$work/$model.safetensors" | cut -d' ' -f1)"

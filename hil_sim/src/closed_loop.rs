@@ -112,7 +112,8 @@ pub struct Summary {
     pub successes: usize,
     /// Median start error (mm).
     pub median_start_error_mm: f64,
-    /// Median final error (mm).
+    /// Median final error (mm); trials that lost contact count as the largest (NaN when they are
+    /// more than half).
     pub median_final_error_mm: f64,
     /// Median time to converge of the successful trials (s).
     pub median_converged_s: Option<f64>,
@@ -197,14 +198,19 @@ pub fn table(trials: &[Trial], tolerance_mm: f64) -> String {
             continue;
         }
         s.push_str(&format!(
-            "{:<12} {:>3}/{:<3} succeeded ({:>5.1} %), median error {:.2} -> {:.2} mm, median time to \
+            "{:<12} {:>3}/{:<3} succeeded ({:>5.1} %), median error {:.2} mm -> {}, median time to \
              converge {}\n",
             m.motion,
             m.successes,
             m.trials,
             100.0 * m.successes as f64 / m.trials as f64,
             m.median_start_error_mm,
-            m.median_final_error_mm,
+            // Trials that lost contact count as the largest errors.
+            if m.median_final_error_mm.is_nan() {
+                "no contact (most trials lost it)".to_owned()
+            } else {
+                format!("{:.2} mm", m.median_final_error_mm)
+            },
             m.median_converged_s
                 .map_or_else(|| "-".to_owned(), |c| format!("{c:.2} s"))
         ));
