@@ -425,12 +425,8 @@ impl<'a> Rig<'a> {
 
         // The servo under test is up once its twist publisher is (it opens its inputs first):
         // from then on it sees every sample, so a lockstep run starts the same every time.
-        let twist = tactile_ipc::pubsub::<tactile_ipc::TwistCommand>(
-            &node,
-            &names.twist_command(),
-            16,
-            2,
-        )?;
+        let twist =
+            tactile_ipc::pubsub::<tactile_ipc::TwistCommand>(&node, &names.twist_command(), 16, 2)?;
         let deadline = Instant::now() + Duration::from_secs(20);
         while twist.dynamic_config().number_of_publishers() == 0 {
             if Instant::now() > deadline {

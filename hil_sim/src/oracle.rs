@@ -116,9 +116,7 @@ impl Oracle {
         self.last_truth = Some(*truth);
         let (state, reason, desired) = match (self.target, Target::of(truth), self.r_e) {
             (None, _, _) => (ServoStateCode::Idle, ServoReason::NoTarget, None),
-            (Some(_), _, _) if !self.enabled => {
-                (ServoStateCode::Idle, ServoReason::Disabled, None)
-            }
+            (Some(_), _, _) if !self.enabled => (ServoStateCode::Idle, ServoReason::Disabled, None),
             (Some(_), None, _) => (ServoStateCode::NoContact, ServoReason::None, None),
             (Some(_), Some(_), None) => (ServoStateCode::Fault, ServoReason::RobotStateStale, None),
             (Some(target), Some(now), Some(_)) => (
@@ -233,7 +231,12 @@ impl Oracle {
     }
 }
 
-fn response(req: &ControlRequest, status: ControlStatus, message: &str, o: &Oracle) -> ControlResponse {
+fn response(
+    req: &ControlRequest,
+    status: ControlStatus,
+    message: &str,
+    o: &Oracle,
+) -> ControlResponse {
     ControlResponse {
         request_id: req.request_id,
         kind: req.kind,
@@ -289,8 +292,7 @@ pub fn run(cfg: &SimConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         .publisher_builder()
         .create()
         .map_err(|e| ipc("status publisher")(&e))?;
-    let control_name =
-        ServiceName::new(&names.control()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let control_name = ServiceName::new(&names.control()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let control = node
         .service_builder(&control_name)
         .request_response::<ControlRequest, ControlResponse>()
@@ -450,11 +452,13 @@ mod tests {
             state_changes: 0,
             state: ServoStateCode::Idle,
         };
-        w.place_contact(-0.0055, -0.0125, 2.17).expect("target placement");
+        w.place_contact(-0.0055, -0.0125, 2.17)
+            .expect("target placement");
         let (_, goal) = w.sample(0);
         o.target = Target::of(&goal);
         assert!(o.target.is_some());
-        w.place_contact(-0.0055, 0.678, 2.17).expect("start placement");
+        w.place_contact(-0.0055, 0.678, 2.17)
+            .expect("start placement");
         let mut xi = Action::zeros();
         let mut trace = Vec::new();
         for _ in 0..3000 {
