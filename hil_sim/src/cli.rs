@@ -123,6 +123,10 @@ enum Command {
         /// Success tolerance on the contact point (mm).
         #[arg(long, default_value_t = 2.0)]
         tolerance_mm: f64,
+        /// Success tolerance on the finger's orientation (rad) for the targets the contact point
+        /// cannot tell apart: the pad's rotation (yaw) targets.
+        #[arg(long, default_value_t = 0.1)]
+        tolerance_rad: f64,
         /// Print JSON (trials and summaries) instead of the table.
         #[arg(long)]
         json: bool,
@@ -262,6 +266,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             mode,
             timeout,
             tolerance_mm,
+            tolerance_rad,
             json,
             trace,
             servo,
@@ -276,6 +281,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 inverse_dynamics: inverse_dynamics.clone(),
                 timeout_s: *timeout,
                 tolerance_mm: *tolerance_mm,
+                tolerance_rad: *tolerance_rad,
                 sim,
                 trace: trace.clone(),
                 geometry_aware: *controller == Controller::Geometry,
@@ -337,13 +343,14 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
                 "seed": opts.seed,
                 "timeout_s": opts.timeout_s,
                 "tolerance_mm": opts.tolerance_mm,
+                "tolerance_rad": opts.tolerance_rad,
                 "interrupted": interrupted,
                 "summary": closed_loop::summarize(&trials),
                 "trials": trials,
             })
         );
     } else {
-        print!("{}", closed_loop::table(&trials, opts.tolerance_mm));
+        print!("{}", closed_loop::table(&trials, opts));
     }
     Ok(if interrupted {
         ExitCode::from(130)

@@ -30,7 +30,7 @@ use iceoryx2::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use tactile_config::{SimConfig, SimMode};
+use tactile_config::{SimConfig, SimMode, SkinGeometry};
 use tactile_ipc::{
     ControlStatus, GroundTruth, ServiceNames, ServoStatus, SimControlKind, SimControlRequest,
     SimControlResponse,
@@ -56,6 +56,9 @@ pub struct EvalOptions {
     pub timeout_s: f64,
     /// Success tolerance on the contact point (mm).
     pub tolerance_mm: f64,
+    /// Success tolerance on the finger's orientation (rad), for the targets whose contact point
+    /// equals the start's (the pad's yaw targets).
+    pub tolerance_rad: f64,
     /// The simulator's configuration (geometry, seed, clock); its prefix is replaced.
     pub sim: SimConfig,
     /// Extra `[servo]` settings of the daemon, `key = value` in TOML (e.g. `pressure_weight = 1`).
@@ -89,6 +92,10 @@ pub struct Trial {
     pub best_error_mm: f64,
     /// Force at the timeout minus the target's (N).
     pub force_error_n: f64,
+    /// Angle between the finger's orientation at the target and at the timeout (rad). It
+    /// decides success only where the contact point cannot (the pad's yaw targets): elsewhere a
+    /// target may be felt again in another pose.
+    pub orientation_error_rad: f64,
     /// Simulated time after which the error stayed within the tolerance (s); none if it did
     /// not end within it.
     pub converged_s: Option<f64>,
@@ -155,16 +162,16 @@ pub fn summarize(trials: &[Trial]) -> Vec<Summary> {
 }
 
 /// The table `tactile-sim eval` prints.
-pub fn table(trials: &[Trial], tolerance_mm: f64) -> String {
+pub fn table(trials: &[Trial], opts: &EvalOptions) -> String {
     let mut s = String::new();
     s.push_str(
         "trial motion       target (u mm, v rad)  start (u mm, v rad)   error start -> end (mm)  \
-         converged  force err  result\n",
+         converged  force err  angle err  result\n",
     );
     for t in trials {
         s.push_str(&format!(
             "{:>5} {:<12} ({:>6.1}, {:>5.2})        ({:>6.1}, {:>5.2})        {:>6.2} -> {:>6.2}         \
-             {:>9}  {:>+7.2} N  {}\n",
+             {:>9}  {:>+7.2} N  {:>5.3} rad  {}\n",
             t.index,
             t.motion,
             t.target[0] * 1e3,
@@ -176,6 +183,7 @@ pub fn table(trials: &[Trial], tolerance_mm: f64) -> String {
             t.converged_s
                 .map_or_else(|| "-".to_owned(), |c| format!("{c:.2} s")),
             t.force_error_n,
+            t.orientation_error_rad,
             match (t.success, t.lost_contact) {
                 (true, _) => "ok",
                 (false, true) => "FAILED (lost contact)",
@@ -184,7 +192,13 @@ pub fn table(trials: &[Trial], tolerance_mm: f64) -> String {
         ));
     }
     s.push_str(&format!(
-        "\nsuccess = within {tolerance_mm} mm at the timeout\n"
+        "\nsuccess = within {} mm at the timeout{}\n",
+        opts.tolerance_mm,
+        if yaw_targets(opts.sim.skin.geometry) {
+            format!(" (rotation targets: and within {} rad)", opts.tolerance_rad)
+        } else {
+            String::new()
+        }
     ));
     let misses: u64 = trials.iter().map(|t| t.deadline_misses).sum();
     if misses > 0 {
@@ -648,6 +662,14 @@ impl<'a> Rig<'a> {
         Ok(r)
     }
 
+    /// The finger's orientation now (base frame, row-major), from the simulator.
+    fn finger_rotation(&mut self) -> anyhow::Result<[f64; 9]> {
+        Ok(self
+            .sim_request(SimControlRequest::new(1, SimControlKind::Status))?
+            .robot
+            .ee_rotation)
+    }
+
     /// Put skin location `uv` on the handle at `force` and let the filter settle.
     fn place(&mut self, uv: [f64; 2], force: f64) -> anyhow::Result<GroundTruth> {
         let mut req = SimControlRequest::new(1, SimControlKind::PlaceContact);
@@ -669,6 +691,22 @@ impl<'a> Rig<'a> {
         }
         Ok(t)
     }
+}
+
+/// Whether the skin's rotation targets leave the contact point where it was (the pad turns
+/// about its own normal), so that only the orientation tells them apart.
+fn yaw_targets(g: SkinGeometry) -> bool {
+    g == SkinGeometry::Pad
+}
+
+/// The angle of the rotation between two row-major rotation matrices (rad).
+fn angle_between(a: &[f64; 9], b: &[f64; 9]) -> f64 {
+    let (ra, rb) = (
+        nalgebra::Matrix3::from_row_slice(a),
+        nalgebra::Matrix3::from_row_slice(b),
+    );
+    let c = (((ra.transpose() * rb).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
+    c.acos()
 }
 
 fn toml_string(p: &Path) -> String {
@@ -780,6 +818,7 @@ pub fn evaluate(
                 Err(e) => return Err(e.context(format!("trial {i}: 20 targets refused"))),
             }
         };
+        let goal_rotation = rig.finger_rotation()?;
         let from = rig.place(start, force)?;
         let e0 = distance_mm(&from.contact_point, &goal.contact_point);
         rig.trace(i, None)?;
@@ -807,6 +846,7 @@ pub fn evaluate(
                 converged = None;
             }
         }
+        let orientation_error = angle_between(&goal_rotation, &rig.finger_rotation()?);
         rig.ctl(&["disable"])?;
         rig.ctl(&["target", "clear"])?;
         if stop.load(Ordering::Relaxed) {
@@ -823,8 +863,12 @@ pub fn evaluate(
             final_error_mm: if now.in_contact == 1 { e1 } else { f64::NAN },
             best_error_mm: best,
             force_error_n: now.normal_force - goal.normal_force,
+            orientation_error_rad: orientation_error,
             converged_s: converged,
-            success: converged.is_some(),
+            success: converged.is_some()
+                && (motion != "rotation"
+                    || !yaw_targets(opts.sim.skin.geometry)
+                    || orientation_error <= opts.tolerance_rad),
             lost_contact: lost,
             deadline_misses: rig.misses - misses0,
         };
@@ -851,6 +895,7 @@ mod tests {
             geometry_aware: false,
             timeout_s: 10.0,
             tolerance_mm: 2.0,
+            tolerance_rad: 0.1,
             sim: SimConfig::default(),
             servo: Vec::new(),
             trace: None,
@@ -892,6 +937,7 @@ mod tests {
             final_error_mm: e1,
             best_error_mm: e1,
             force_error_n: 0.0,
+            orientation_error_rad: 0.0,
             converged_s: ok.then_some(1.0),
             success: ok,
             lost_contact: false,
@@ -911,7 +957,7 @@ mod tests {
         assert_eq!(s[1].median_start_error_mm, 6.0);
         assert_eq!((s[2].trials, s[2].successes), (4, 2));
         assert_eq!(s[2].median_final_error_mm, 2.0);
-        let text = table(&t, 2.0);
+        let text = table(&t, &opts());
         assert!(text.contains("translation    2/3"), "{text}");
         assert!(text.contains("FAILED"), "{text}");
     }

@@ -330,3 +330,92 @@ fn the_watchdog_stops_the_arm_when_commands_stop() {
     assert!(moved < 1e-9, "arm moved {moved} m after the watchdog");
     let _ = finish(child);
 }
+
+/// A metered lockstep run (`sim.start_held`, `SimControlKind::Advance`): nothing before the first
+/// grant, exactly the granted samples after each, and the simulator serves control requests
+/// while it holds. Nobody answers the samples here, so each waits out a short lockstep timeout.
+#[test]
+fn a_metered_lockstep_publishes_exactly_the_granted_samples() {
+    let names = prefix("metered");
+    let dir = tempfile::tempdir().expect("tmp");
+    let path = dir.path().join("sim.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "[ipc]\nprefix = \"{}\"\n[sim]\nmode = \"lockstep\"\nlockstep_timeout_ms = 1\n\
+             start_held = true\n",
+            names.prefix()
+        ),
+    )
+    .expect("config");
+    let node = node();
+    let sample_sub = pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)
+        .expect("service")
+        .subscriber_builder()
+        .create()
+        .expect("sub");
+    let client = control_client(&node, &names);
+    let mut child = spawn(&path, &["run"]);
+    let count = |sub: &iceoryx2::port::subscriber::Subscriber<ipc::Service, TactileSample, ()>| {
+        let mut seqs = Vec::new();
+        while let Some(s) = sub.receive().expect("receive") {
+            seqs.push(s.seq);
+        }
+        seqs
+    };
+
+    // Held from the start: a status request is answered, and no sample comes.
+    let status = request(&client, SimControlRequest::new(1, SimControlKind::Status));
+    assert_eq!(status.tactile_samples, 0, "{status:?}");
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(count(&sample_sub).is_empty());
+
+    let mut seen = Vec::new();
+    for (i, n) in [7u32, 1, 20].into_iter().enumerate() {
+        let mut req = SimControlRequest::new(10 + i as u64, SimControlKind::Advance);
+        req.demo = n;
+        let r = request(&client, req);
+        assert_eq!(r.status, ControlStatus::Ok as u32, "{r:?}");
+        let want = seen.len() + n as usize;
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while seen.len() < want {
+            assert!(Instant::now() < deadline, "only {} samples", seen.len());
+            seen.extend(count(&sample_sub));
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        // And then it holds.
+        std::thread::sleep(Duration::from_millis(200));
+        seen.extend(count(&sample_sub));
+        assert_eq!(seen.len(), want, "granted {want} in all");
+        let status = request(&client, SimControlRequest::new(1, SimControlKind::Status));
+        assert_eq!(status.tactile_samples, want as u64);
+    }
+    assert_eq!(seen, (0..28).collect::<Vec<u64>>());
+
+    // SIGTERM while holding ends the run cleanly.
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let status = child.wait().expect("wait");
+    assert!(status.success(), "{status:?}");
+}
+
+/// In real time the clock cannot be metered: an advance is refused with the reason.
+#[test]
+fn advance_is_refused_in_real_time() {
+    let names = prefix("advance-rt");
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = config(&dir, &names, "");
+    let node = node();
+    let client = control_client(&node, &names);
+    let child = spawn(&cfg, &["run", "--seconds", "1.5"]);
+    let mut req = SimControlRequest::new(1, SimControlKind::Advance);
+    req.demo = 5;
+    let r = request(&client, req);
+    assert_eq!(r.status, ControlStatus::Refused as u32);
+    assert!(
+        r.message.as_str().unwrap_or("").contains("lockstep"),
+        "{:?}",
+        r.message.as_str()
+    );
+    finish(child);
+}

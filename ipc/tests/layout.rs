@@ -239,9 +239,9 @@ fn enum_codes_are_pinned() {
         assert_eq!(ControlStatus::from_u32(v).map(|k| k as u32), Some(v));
     }
     assert_eq!(ControlStatus::from_u32(3), None);
-    for v in 1..=6 {
+    for v in 1..=7 {
         assert_eq!(SimControlKind::from_u32(v).map(|k| k as u32), Some(v));
     }
     assert_eq!(SimControlKind::from_u32(0), None);
-    assert_eq!(SimControlKind::from_u32(7), None);
+    assert_eq!(SimControlKind::from_u32(8), None);
 }

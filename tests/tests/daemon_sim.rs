@@ -3,13 +3,15 @@
 //! bad model updates refused while the old model runs, bad configurations refused at start and
 //! on SIGHUP. Each test has its own service prefix and temporary directory.
 
+mod common;
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use common::{node, status_sub, wait_status};
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::*;
 use sha2::{Digest, Sha256};
 use tactile_core::model::DynamicsKind;
 use tactile_core::model::testing::random_model;
@@ -18,13 +20,6 @@ use tactile_tests::{Proc, binary};
 
 fn prefix(test: &str) -> ServiceNames {
     ServiceNames::unique(&format!("test-e2e/{test}")).expect("prefix")
-}
-
-fn node() -> Node<ipc::Service> {
-    NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .expect("node")
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
@@ -63,35 +58,6 @@ fn sim_config(dir: &Path, names: &ServiceNames, mode: &str) -> PathBuf {
             names.prefix()
         ),
     )
-}
-
-type StatusSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoStatus, ()>;
-
-fn status_sub(node: &Node<ipc::Service>, names: &ServiceNames) -> StatusSub {
-    pubsub::<ServoStatus>(node, &names.servo_status(), 16, 1)
-        .expect("status service")
-        .subscriber_builder()
-        .create()
-        .expect("status subscriber")
-}
-
-/// Read statuses until `pred` holds for one (returned), or panic after `secs`.
-fn wait_status(
-    sub: &StatusSub,
-    secs: u64,
-    what: &str,
-    mut pred: impl FnMut(&ServoStatus) -> bool,
-) -> ServoStatus {
-    let deadline = Instant::now() + Duration::from_secs(secs);
-    loop {
-        while let Some(s) = sub.receive().expect("receive") {
-            if pred(&s) {
-                return *s;
-            }
-        }
-        assert!(Instant::now() < deadline, "timed out waiting for: {what}");
-        std::thread::sleep(Duration::from_millis(2));
-    }
 }
 
 #[test]

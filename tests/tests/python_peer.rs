@@ -6,14 +6,15 @@
 //! module at the version the Rust side uses is missing, unless `TACTILE_REQUIRE_PYTHON=1` (as in
 //! `.ci/run`), where that is a failure.
 
+mod common;
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::time::{Duration, Instant};
 
-use iceoryx2::prelude::*;
+use common::{node, status_sub, wait_status};
 use serde_json::Value;
-use tactile_ipc::{ServiceNames, ServoReason, ServoStateCode, ServoStatus, pubsub};
+use tactile_ipc::{ServiceNames, ServoReason, ServoStateCode};
 use tactile_tests::{Proc, binary, workspace_root};
 
 /// The PyPI iceoryx2 the peer needs: the version of the Rust crate (shared-memory layouts of
@@ -97,42 +98,6 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let mut f = std::fs::File::create(&p).expect("create");
     f.write_all(text.as_bytes()).expect("write");
     p
-}
-
-fn node() -> Node<ipc::Service> {
-    NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .expect("node")
-}
-
-type StatusSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoStatus, ()>;
-
-fn status_sub(node: &Node<ipc::Service>, names: &ServiceNames) -> StatusSub {
-    pubsub::<ServoStatus>(node, &names.servo_status(), 16, 1)
-        .expect("status service")
-        .subscriber_builder()
-        .create()
-        .expect("status subscriber")
-}
-
-/// Read statuses until `pred` holds for one (returned); fails after `secs`.
-fn wait_status(
-    sub: &StatusSub,
-    secs: u64,
-    what: &str,
-    mut pred: impl FnMut(&ServoStatus) -> bool,
-) -> ServoStatus {
-    let deadline = Instant::now() + Duration::from_secs(secs);
-    loop {
-        while let Some(s) = sub.receive().expect("receive") {
-            if pred(&s) {
-                return *s;
-            }
-        }
-        assert!(Instant::now() < deadline, "timed out waiting for: {what}");
-        std::thread::sleep(Duration::from_millis(2));
-    }
 }
 
 #[test]
