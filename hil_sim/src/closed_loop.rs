@@ -155,7 +155,12 @@ pub fn summarize(trials: &[Trial]) -> Vec<Summary> {
                     .unwrap_or(f64::NAN),
                 median_final_error_mm: median(t.iter().map(|t| t.final_error_mm).collect())
                     .unwrap_or(f64::NAN),
-                median_converged_s: median(t.iter().filter_map(|t| t.converged_s).collect()),
+                median_converged_s: median(
+                    t.iter()
+                        .filter(|t| t.success)
+                        .filter_map(|t| t.converged_s)
+                        .collect(),
+                ),
             }
         })
         .collect()
