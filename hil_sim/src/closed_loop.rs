@@ -454,6 +454,24 @@ impl<'a> Rig<'a> {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+        // And its control server (opened after the loop's ports), which `tactilectl` needs.
+        let control_name = ServiceName::new(&names.control())
+            .map_err(|e| anyhow::anyhow!("service name: {e:?}"))?;
+        loop {
+            let served = node
+                .service_builder(&control_name)
+                .request_response::<tactile_ipc::ControlRequest, tactile_ipc::ControlResponse>()
+                .open()
+                .is_ok_and(|s| s.dynamic_config().number_of_servers() > 0);
+            if served {
+                break;
+            }
+            if Instant::now() > deadline {
+                daemon.check()?;
+                bail!("the servo under test did not serve its control service within 20 s");
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
 
         // The simulator's control service appears once it runs.
         let service_name = ServiceName::new(&names.sim_control())
