@@ -304,8 +304,6 @@ impl OffsetEstimator {
     }
 }
 
-/// Scale `v` (3 components from `start`) to at most `max` norm; returns whether it was scaled.
-#[inline]
 /// The largest `s <= 1` with `s * n <= max` (1 when `n` is within `max`).
 fn fit(n: f64, max: f64) -> f64 {
     if n > max { max / n } else { 1.0 }
@@ -524,6 +522,29 @@ mod tests {
                 "{kind}: {modes:?}"
             );
         }
+    }
+
+    #[test]
+    fn limits_scale_the_whole_twist_and_keep_its_direction() {
+        let p = ServoParams::default();
+        // A roll about a contact 7 mm off the axis, far over the angular limit: v = c x w.
+        let desired = Action::new(0.0, -0.0076, -0.0061, 1.38, 0.0, 0.0);
+        // From a last command already close to it, so only the speed limits act.
+        let last = desired * (p.max_angular_speed / 1.38);
+        let (a, limited) = limit(desired, &last, &p);
+        assert!(limited);
+        let s = a[3] / desired[3];
+        assert!(s > 0.0 && s < 1.0);
+        assert!(
+            (a - desired * s).norm() < 1e-15,
+            "{a:?} is not {s} x {desired:?}"
+        );
+        assert!(a.fixed_rows::<3>(3).norm() <= p.max_angular_speed * (1.0 + 1e-12));
+        assert!(a[2].abs() <= p.max_normal_speed * (1.0 + 1e-12));
+        // An acceleration limit scales the change as a whole too.
+        let (b, _) = limit(desired, &Action::zeros(), &p);
+        let k = b[3] / a[3];
+        assert!((b - a * k).norm() < 1e-15, "{b:?} is not {k} x {a:?}");
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! The real-time loop: one thread, woken by each tactile sample, running DESIGN.md §3 steps 1-8.
 //!
-//! Per turn: apply the commands the control thread queued, take the newest robot state, wait for
-//! the next sample, run `core`'s servo step, publish the twist (and wake the driver), publish the
+//! Per turn: apply the commands the control thread queued, wait for the next sample, take the
+//! newest robot state, run `core`'s servo step, publish the twist (and wake the driver), publish the
 //! status, hand a report to the control thread. Nothing on this path allocates, locks or logs: the
 //! ports are created before the loop, the rings are pre-allocated, a replaced model is handed back
 //! to be freed elsewhere, and `tests/no_alloc.rs` counts the allocations of many turns (zero).
@@ -272,10 +272,9 @@ impl Rt {
         self.publish_twist(seq, ts, [0.0; 6], ServoStateCode::Idle as u32);
     }
 
-    /// One turn: commands, robot state, wait for a sample (or its deadline), serve it.
+    /// One turn: commands, wait for a sample (or its deadline), robot state, serve it.
     pub fn turn(&mut self) -> Result<Turn, RtError> {
         self.apply_commands();
-        self.drain_robot()?;
         self.release_garbage();
         let Some(sample) = self.wait_sample()? else {
             return match self.last_arrival {
@@ -286,9 +285,9 @@ impl Rt {
                 }
             };
         };
-        // The newest robot state at the sample's arrival: a driver publishes the states of the
-        // ticks before the sample while this loop waits (in lockstep simulation always), and the
-        // servo must not depend on how far that wait had got.
+        // The newest robot state at the sample's arrival, taken only now: a driver publishes the
+        // states of the ticks before the sample while this loop waits (in lockstep simulation
+        // always), and the servo must not depend on how far that wait had got.
         self.drain_robot()?;
         self.cycle(&sample);
         Ok(Turn::Cycle)

@@ -447,31 +447,18 @@ impl<'a> Rig<'a> {
         let twist =
             tactile_ipc::pubsub::<tactile_ipc::TwistCommand>(&node, &names.twist_command(), 16, 2)?;
         let deadline = Instant::now() + Duration::from_secs(20);
-        while twist.dynamic_config().number_of_publishers() == 0 {
-            if Instant::now() > deadline {
-                daemon.check()?;
-                bail!("the servo under test did not open its twist service within 20 s");
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        wait_for(&mut daemon, deadline, "open its twist service", || {
+            twist.dynamic_config().number_of_publishers() > 0
+        })?;
         // And its control server (opened after the loop's ports), which `tactilectl` needs.
         let control_name = ServiceName::new(&names.control())
             .map_err(|e| anyhow::anyhow!("service name: {e:?}"))?;
-        loop {
-            let served = node
-                .service_builder(&control_name)
+        wait_for(&mut daemon, deadline, "serve its control service", || {
+            node.service_builder(&control_name)
                 .request_response::<tactile_ipc::ControlRequest, tactile_ipc::ControlResponse>()
                 .open()
-                .is_ok_and(|s| s.dynamic_config().number_of_servers() > 0);
-            if served {
-                break;
-            }
-            if Instant::now() > deadline {
-                daemon.check()?;
-                bail!("the servo under test did not serve its control service within 20 s");
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
+                .is_ok_and(|s| s.dynamic_config().number_of_servers() > 0)
+        })?;
 
         // The simulator's control service appears once it runs.
         let service_name = ServiceName::new(&names.sim_control())
@@ -714,6 +701,24 @@ impl<'a> Rig<'a> {
         }
         Ok(t)
     }
+}
+
+/// Poll `ready` until it holds; past `deadline`, an error: the servo's exit if it exited, else
+/// that it did not `what` in time.
+fn wait_for(
+    servo: &mut ChildGuard,
+    deadline: Instant,
+    what: &str,
+    mut ready: impl FnMut() -> bool,
+) -> anyhow::Result<()> {
+    while !ready() {
+        if Instant::now() > deadline {
+            servo.check()?;
+            bail!("the servo under test did not {what} within 20 s");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
 }
 
 /// Whether the skin's rotation targets leave the contact point where it was (the pad turns

@@ -109,6 +109,26 @@ struct Oracle {
 }
 
 impl Oracle {
+    /// Idle, disabled, without a target, under `params`' limits.
+    fn new(params: ServoParams) -> Self {
+        Self {
+            params,
+            target: None,
+            enabled: false,
+            last_truth: None,
+            r_e: None,
+            last_command: Action::zeros(),
+            cycles: 0,
+            state_changes: 0,
+            state: ServoStateCode::Idle,
+        }
+    }
+
+    /// The target's contact point as on the wire (NaN without one).
+    fn target_point(&self) -> [f64; 3] {
+        self.target.map_or([f64::NAN; 3], |t| t.point.into())
+    }
+
     /// One cycle for the ground truth of a sample: the end-effector twist (base frame) and the
     /// state.
     fn cycle(&mut self, truth: &GroundTruth) -> (Action, ServoStateCode, ServoReason) {
@@ -193,14 +213,9 @@ impl Oracle {
     }
 
     fn status(&self, seq: u64, sample_seq: u64, reason: ServoReason, twist: Action) -> ServoStatus {
-        let (latent, force) = match self.last_truth.as_ref().and_then(Target::of) {
-            Some(t) => ([t.point.x, t.point.y, t.point.z], t.force),
-            None => ([f64::NAN; 3], 0.0),
-        };
-        let target = self
-            .target
-            .map_or([f64::NAN; 3], |t| [t.point.x, t.point.y, t.point.z]);
-        let error = match (self.target, self.last_truth.as_ref().and_then(Target::of)) {
+        let now = self.last_truth.as_ref().and_then(Target::of);
+        let (latent, force) = now.map_or(([f64::NAN; 3], 0.0), |t| (t.point.into(), t.force));
+        let error = match (self.target, now) {
             (Some(t), Some(n)) => (t.point - n.point).norm(),
             _ => f64::NAN,
         };
@@ -213,7 +228,7 @@ impl Oracle {
             // The "latent" of this servo is the true contact point (m) and its "pressure" the
             // true force (N): what it servoes on.
             latent,
-            target,
+            target: self.target_point(),
             latent_error: error,
             pressure: force,
             twist: twist.into(),
@@ -251,9 +266,7 @@ fn response(
         model_contact_threshold: 0.0,
         model_latent_min: [0.0; 3],
         model_latent_max: [0.0; 3],
-        target: o
-            .target
-            .map_or([f64::NAN; 3], |t| [t.point.x, t.point.y, t.point.z]),
+        target: o.target_point(),
         cycles: o.cycles,
         deadline_misses: 0,
         rejected_samples: 0,
@@ -302,20 +315,10 @@ pub fn run(cfg: &SimConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         .create()
         .map_err(|e| ipc("control server")(&e))?;
 
-    let mut o = Oracle {
-        params: ServoParams {
-            period_s: 1.0 / f64::from(cfg.sim.tactile_rate_hz),
-            ..ServoParams::default()
-        },
-        target: None,
-        enabled: false,
-        last_truth: None,
-        r_e: None,
-        last_command: Action::zeros(),
-        cycles: 0,
-        state_changes: 0,
-        state: ServoStateCode::Idle,
-    };
+    let mut o = Oracle::new(ServoParams {
+        period_s: 1.0 / f64::from(cfg.sim.tactile_rate_hz),
+        ..ServoParams::default()
+    });
     let (mut twist_seq, mut status_seq, mut idle_polls) = (0u64, 0u64, 0u64);
     while !stop.load(Ordering::Relaxed) {
         let mut busy = false;
@@ -441,17 +444,8 @@ mod tests {
     fn rolling_back_from_the_side_keeps_contact_and_reaches_the_target() {
         let cfg = SimConfig::default();
         let mut w = crate::world::World::new(&cfg).expect("world");
-        let mut o = Oracle {
-            params: ServoParams::default(),
-            target: None,
-            enabled: true,
-            last_truth: None,
-            r_e: None,
-            last_command: Action::zeros(),
-            cycles: 0,
-            state_changes: 0,
-            state: ServoStateCode::Idle,
-        };
+        let mut o = Oracle::new(ServoParams::default());
+        o.enabled = true;
         w.place_contact(-0.0055, -0.0125, 2.17)
             .expect("target placement");
         let (_, goal) = w.sample(0);
@@ -485,17 +479,8 @@ mod tests {
 
     #[test]
     fn cycles_follow_target_enable_and_contact() {
-        let mut o = Oracle {
-            params: ServoParams::default(),
-            target: None,
-            enabled: false,
-            last_truth: None,
-            r_e: Some(Matrix3::identity()),
-            last_command: Action::zeros(),
-            cycles: 0,
-            state_changes: 0,
-            state: ServoStateCode::Idle,
-        };
+        let mut o = Oracle::new(ServoParams::default());
+        o.r_e = Some(Matrix3::identity());
         let mut truth = GroundTruth {
             seq: 1,
             timestamp_ns: 0,
