@@ -291,14 +291,23 @@ impl StatusReader {
     /// The newest status received since the last call (older ones are skipped), if any.
     pub fn latest(&self) -> Result<Option<ServoStatus>, ClientError> {
         let mut latest = None;
+        self.drain(|s| latest = Some(*s))?;
+        Ok(latest)
+    }
+
+    /// Every status received since the last call, oldest first, to `each` (the stream keeps the
+    /// last 16); how many there were.
+    pub fn drain(&self, mut each: impl FnMut(&ServoStatus)) -> Result<usize, ClientError> {
+        let mut n = 0;
         while let Some(s) = self
             .port
             .receive()
             .map_err(|e| ClientError::Ipc(format!("receiving from {}: {e:?}", self.service)))?
         {
-            latest = Some(*s);
+            each(&s);
+            n += 1;
         }
-        Ok(latest)
+        Ok(n)
     }
 
     /// Wait up to `timeout` for a status; [`ClientError::NotRunning`] when none comes.

@@ -110,6 +110,10 @@ impl ServoSection {
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RealtimeSection {
+    /// The tactile rate the driver publishes at (Hz). The shipped models are learned from 100 Hz
+    /// demonstrations, and the simulator publishes at 100 Hz; other rates are for drivers that
+    /// publish faster and for benchmarks of the loop (`tactile-bench latency --rate 1000`).
+    pub rate_hz: u32,
     /// Ask for SCHED_FIFO (a warning, not an error, when the system refuses).
     pub sched_fifo: bool,
     /// SCHED_FIFO priority.
@@ -127,6 +131,8 @@ pub struct RealtimeSection {
 impl Default for RealtimeSection {
     fn default() -> Self {
         Self {
+            // tactile_ipc::TACTILE_RATE_HZ (config does not depend on ipc).
+            rate_hz: 100,
             sched_fifo: true,
             priority: 80,
             cpu: None,
@@ -284,7 +290,16 @@ impl Config for DaemonConfig {
             10.0,
             "tactile periods",
         );
+        c.int("realtime.rate_hz", r.rate_hz, 10, 2000);
         c.int("realtime.wake_lead_us", r.wake_lead_us, 0, 9_000);
+        if let Some(period_us) = 1_000_000u32.checked_div(r.rate_hz) {
+            c.require(
+                "realtime.wake_lead_us",
+                r.wake_lead_us < period_us,
+                r.wake_lead_us,
+                format!("less than the tactile period, {period_us} µs at realtime.rate_hz"),
+            );
+        }
         c.int("status.every_cycles", self.status.every_cycles, 1, 1000);
         if let Some(p) = &self.model.path {
             c.require(

@@ -142,7 +142,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let (rep_tx, rep_rx) = rtrb::RingBuffer::new(REPORTS);
     let (gar_tx, gar_rx) = rtrb::RingBuffer::new(8);
     let progress = Arc::new(AtomicU64::new(0));
-    let period_ns = 1_000_000_000 / u64::from(tactile_ipc::TACTILE_RATE_HZ);
+    let period_ns = 1_000_000_000 / u64::from(cfg.realtime.rate_hz);
     let settings = RtSettings {
         period_ns,
         deadline_ns: (cfg.realtime.deadline_periods * period_ns as f64) as u64,

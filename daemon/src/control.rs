@@ -335,7 +335,7 @@ impl Control {
                         "SIGHUP: [ipc], [realtime] and [status] change only at a restart; applying [servo] and [model]"
                     );
                 }
-                let period = 1.0 / f64::from(tactile_ipc::TACTILE_RATE_HZ);
+                let period = 1.0 / f64::from(self.cfg.realtime.rate_hz);
                 let params = new
                     .servo
                     .params(period, new.model.inverse_dynamics.map(Method::from));

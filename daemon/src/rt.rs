@@ -132,6 +132,61 @@ impl RtPorts {
     }
 }
 
+/// Wait for the next message of a periodic stream, the way the loop waits for its samples (module
+/// doc, "Waiting"): `receive` polls the subscriber, `wake` is the stream's event. The next message
+/// is due one `period_ns` after `last_stamp_ns`, the time stamp of the last one; when that stamp is
+/// on this machine's clock (recent, not in the future) and `wake_lead_ns > 0`, sleep on the
+/// absolute deadline until `wake_lead_ns` before it is due and poll until as long after, then wait
+/// on the event until `deadline_ns`. Returns `None` when the deadline passed without a message.
+///
+/// `warm` runs once on waking from the timed sleep, before the polling: the loop re-runs its last
+/// step on a scratch state there, so that the model and the step's code are back in the caches
+/// when the sample comes (after 10 ms asleep they are not: the step takes 20 µs cold against
+/// 1.5 µs warm, `tactile-bench latency`). Public so that a benchmark's bare echo
+/// (`tactile-bench`'s transport floor) wakes exactly as the daemon does.
+pub fn wait_scheduled<T, E>(
+    wake: &iceoryx2::port::listener::Listener<ipc::Service>,
+    mut receive: impl FnMut() -> Result<Option<T>, E>,
+    mut warm: impl FnMut(),
+    last_stamp_ns: u64,
+    deadline_ns: u64,
+    period_ns: u64,
+    wake_lead_ns: u64,
+) -> Result<Option<T>, E> {
+    // When the next sample is due: one period after the last one was *taken* (its time
+    // stamp), not after it arrived, or one late wake-up would make every later one as late.
+    // Stamps on another clock (lockstep simulation) give no schedule: wait on the event.
+    let now = monotonic_ns();
+    let stamped_here =
+        last_stamp_ns > 0 && last_stamp_ns <= now && now - last_stamp_ns < 1_000_000_000;
+    if wake_lead_ns > 0 && stamped_here {
+        let due = last_stamp_ns + period_ns;
+        sleep_until_ns(due.saturating_sub(wake_lead_ns));
+        warm();
+        let poll_until = (due + wake_lead_ns).min(deadline_ns);
+        loop {
+            if let Some(s) = receive()? {
+                return Ok(Some(s));
+            }
+            if monotonic_ns() >= poll_until {
+                break;
+            }
+            std::hint::spin_loop();
+        }
+    }
+    loop {
+        let now = monotonic_ns();
+        if now >= deadline_ns {
+            return receive();
+        }
+        let left = Duration::from_nanos((deadline_ns - now).min(2_000_000));
+        let _ = wake.timed_wait(|_| {}, left);
+        if let Some(s) = receive()? {
+            return Ok(Some(s));
+        }
+    }
+}
+
 /// Timing and limits of the loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RtSettings {
@@ -181,6 +236,9 @@ pub struct Rt {
     held_garbage: Option<Box<Model>>,
     params: ServoParams,
     servo: ServoState,
+    /// The last step's input and a state to re-run it on while waiting (cache warming).
+    last_input: Option<CycleInput>,
+    scratch: ServoState,
     target: Option<Latent>,
     enabled: bool,
     calibration: Option<(OffsetEstimator, u32)>,
@@ -219,6 +277,8 @@ impl Rt {
             held_garbage: None,
             params,
             servo: ServoState::new(Reading::zeros()),
+            last_input: None,
+            scratch: ServoState::new(Reading::zeros()),
             target: None,
             enabled: false,
             calibration: Some((OffsetEstimator::default(), set.calibration_samples)),
@@ -263,6 +323,11 @@ impl Rt {
         }
         self.shutdown();
         Ok(())
+    }
+
+    /// The state of the last turn ([`ServoStateCode`] as on the wire).
+    pub fn state(&self) -> u32 {
+        self.state
     }
 
     /// Command zero twist (on exit).
@@ -366,38 +431,28 @@ impl Rt {
             return self.receive();
         };
         let deadline = last + self.set.deadline_ns;
-        // When the next sample is due: one period after the last one was *taken* (its time
-        // stamp), not after it arrived, or one late wake-up would make every later one as late.
-        // Stamps on another clock (lockstep simulation) give no schedule: wait on the event.
-        let now = monotonic_ns();
-        let stamped_here = self.last_sample_ts > 0
-            && self.last_sample_ts <= now
-            && now - self.last_sample_ts < 1_000_000_000;
-        if self.set.wake_lead_ns > 0 && stamped_here {
-            let due = self.last_sample_ts + self.set.period_ns;
-            sleep_until_ns(due.saturating_sub(self.set.wake_lead_ns));
-            let poll_until = (due + self.set.wake_lead_ns).min(deadline);
-            loop {
-                if let Some(s) = self.receive()? {
-                    return Ok(Some(s));
+        let (samples, wake) = (&self.ports.samples, &self.ports.sample_wake);
+        let (model, params, servo) = (self.model.as_deref(), &self.params, &self.servo);
+        let (scratch, last_input) = (&mut self.scratch, &self.last_input);
+        wait_scheduled(
+            wake,
+            || {
+                Ok(samples
+                    .receive()
+                    .map_err(|e| err("sample receive")(&e))?
+                    .map(|s| *s))
+            },
+            || {
+                if let (Some(m), Some(input)) = (model, last_input) {
+                    scratch.clone_from(servo);
+                    std::hint::black_box(servo::step(m, params, scratch, input));
                 }
-                if monotonic_ns() >= poll_until {
-                    break;
-                }
-                std::hint::spin_loop();
-            }
-        }
-        loop {
-            let now = monotonic_ns();
-            if now >= deadline {
-                return self.receive();
-            }
-            let left = Duration::from_nanos((deadline - now).min(2_000_000));
-            let _ = self.ports.sample_wake.timed_wait(|_| {}, left);
-            if let Some(s) = self.receive()? {
-                return Ok(Some(s));
-            }
-        }
+            },
+            self.last_sample_ts,
+            deadline,
+            self.set.period_ns,
+            self.set.wake_lead_ns,
+        )
     }
 
     fn set_state(&mut self, state: ServoStateCode, reason: Reason) {
@@ -503,6 +558,7 @@ impl Rt {
         };
         let t0 = monotonic_ns();
         let out = servo::step(model, &self.params, &mut self.servo, &input);
+        self.last_input = Some(input);
         let compute = monotonic_ns().saturating_sub(t0);
         let (state, reason) = match out.mode {
             ServoMode::Idle => (

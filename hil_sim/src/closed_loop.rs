@@ -238,13 +238,16 @@ pub fn table(trials: &[Trial], opts: &EvalOptions) -> String {
 }
 
 /// A child process, stopped with SIGTERM (SIGKILL after two seconds) when dropped.
-struct ChildGuard {
+/// A child process stopped when dropped (SIGTERM, then SIGKILL after 2 s), so no error path
+/// leaves a daemon or simulator running. Its stdout is discarded, its stderr inherited.
+pub struct ChildGuard {
     name: &'static str,
     child: Option<Child>,
 }
 
 impl ChildGuard {
-    fn spawn(name: &'static str, mut cmd: Command) -> anyhow::Result<Self> {
+    /// Start `cmd` as `name` (the name errors use).
+    pub fn spawn(name: &'static str, mut cmd: Command) -> anyhow::Result<Self> {
         let child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -257,8 +260,13 @@ impl ChildGuard {
         })
     }
 
+    /// The child's process id (none once it has exited and been reaped).
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
     /// Fail if the child has exited.
-    fn check(&mut self) -> anyhow::Result<()> {
+    pub fn check(&mut self) -> anyhow::Result<()> {
         if let Some(c) = &mut self.child
             && let Some(status) = c.try_wait()?
         {

@@ -1,0 +1,310 @@
+//! The `tactile-bench` command line.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, SystemTime};
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+use crate::echo::{self, EchoSettings};
+use crate::latency::{self, LatencyResult, LatencySettings};
+use crate::offline::{self, OfflineSettings};
+use crate::report::{Machine, Report};
+use crate::stats::{self, Interval};
+use crate::{footprint, jitter, step};
+
+/// Benchmarks of the tactile servo: the servo step, sample-to-command latency across processes
+/// against the bare transport's floor, wake-up jitter, the daemon's footprint, and the offline
+/// costs. Prints tables; writes JSON and HDR histogram logs to --out. Build the binaries it runs
+/// first: `cargo build --release -p tactile-bench -p tactile-daemon -p tactile-hil-sim -p
+/// tactile-trainer`.
+#[derive(Debug, Parser)]
+#[command(name = "tactile-bench", version, about)]
+pub struct Cli {
+    /// A short run of everything (seconds, for CI): the figures are real but from few samples.
+    #[arg(long, global = true)]
+    short: bool,
+    /// Directory for the JSON report and the HDR logs.
+    #[arg(long, global = true, default_value = "target/tactile-bench")]
+    out: PathBuf,
+    /// Runs of each measurement (default 3; 2 with --short).
+    #[arg(long, global = true, value_parser = clap::value_parser!(u32).range(1..=100))]
+    runs: Option<u32>,
+    /// Where tactiled, tactile-sim and tactile-train are (default: beside this binary).
+    #[arg(long, global = true)]
+    bin_dir: Option<PathBuf>,
+    /// The shipped models (default: ./models, else the checkout's models/).
+    #[arg(long, global = true)]
+    models: Option<PathBuf>,
+    /// What to measure.
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Everything below, in order (about 7 minutes on 2 cores; under a minute with --short).
+    All,
+    /// The servo step with the NJ, NG and LL inverse dynamics, each step timed.
+    Step {
+        /// Steps per run (default 200,000; 20,000 with --short).
+        #[arg(long)]
+        steps: Option<u64>,
+    },
+    /// Sample to command across processes: tactiled against the bare echo (the floor), with the
+    /// daemon's RSS and CPU use.
+    Latency {
+        /// Tactile rates (Hz), comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "100,1000",
+              value_parser = clap::value_parser!(u32).range(10..=2000))]
+        rate: Vec<u32>,
+        /// Measured seconds per run (default 60 at 100 Hz, 10 at other rates; 3 and 1 with
+        /// --short).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Without SCHED_FIFO (the daemon's default asks for it).
+        #[arg(long)]
+        no_fifo: bool,
+        /// Both peers' realtime.wake_lead_us (0: wait on the event alone; default 300, or a
+        /// fifth of the period when shorter).
+        #[arg(long)]
+        wake_lead_us: Option<u32>,
+    },
+    /// Wake-up jitter of the simulator's clock and the daemon, idle and loaded, with and without
+    /// SCHED_FIFO.
+    Jitter {
+        /// Seconds per run and condition (default 5; 1 with --short).
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+    /// Allocations per cycle of the daemon's real-time loop.
+    Footprint {
+        /// Cycles counted (default 1,000; 200 with --short).
+        #[arg(long)]
+        cycles: Option<u64>,
+    },
+    /// Trainer ms per iteration and peak memory, geodesic cost against points, demonstrations'
+    /// speed.
+    Offline {
+        /// Training iterations per run (default 2,000; 100 with --short).
+        #[arg(long)]
+        iterations: Option<u64>,
+    },
+    /// The floor's bare echo (started by `latency`).
+    #[command(hide = true)]
+    Echo {
+        /// Service prefix.
+        #[arg(long)]
+        prefix: String,
+        /// Tactile rate (Hz).
+        #[arg(long, value_parser = clap::value_parser!(u32).range(10..=2000))]
+        rate: u32,
+        /// As tactiled's realtime.wake_lead_us.
+        #[arg(long, default_value_t = 300)]
+        wake_lead_us: u32,
+        /// SCHED_FIFO at tactiled's default priority.
+        #[arg(long)]
+        fifo: bool,
+    },
+}
+
+fn default_models() -> PathBuf {
+    let here = PathBuf::from("models");
+    if here.join("default.safetensors").is_file() {
+        here
+    } else {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../models")
+    }
+}
+
+/// Parse the command line and run it.
+pub fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    if let Command::Echo {
+        prefix,
+        rate,
+        wake_lead_us,
+        fifo,
+    } = &cli.command
+    {
+        let defaults = tactile_config::DaemonConfig::default();
+        echo::run(&EchoSettings {
+            prefix: prefix.clone(),
+            period_ns: 1_000_000_000 / u64::from(*rate),
+            wake_lead_ns: u64::from(*wake_lead_us) * 1000,
+            deadline_periods: defaults.realtime.deadline_periods,
+            fifo_priority: fifo.then_some(defaults.realtime.priority),
+        })?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    // candle's thread pool (the trainer's code is linked for the geodesics): one thread, as the
+    // trainer runs (trainer/src/main.rs).
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: before this process starts any thread.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+    let short = cli.short;
+    let runs = cli.runs.unwrap_or(if short { 2 } else { 3 });
+    let bin_dir = match &cli.bin_dir {
+        Some(d) => d.clone(),
+        None => std::env::current_exe()
+            .context("this binary's path")?
+            .parent()
+            .map(Path::to_path_buf)
+            .context("this binary's directory")?,
+    };
+    let models = cli.models.clone().unwrap_or_else(default_models);
+    let model = models.join("default.safetensors");
+    if !model.is_file() {
+        anyhow::bail!(
+            "no shipped model at {}; run from the checkout or give --models DIR",
+            model.display()
+        );
+    }
+    std::fs::create_dir_all(&cli.out).with_context(|| format!("creating {}", cli.out.display()))?;
+    let mut report = Report {
+        command: std::env::args().collect(),
+        started_unix_s: SystemTime::now()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs()),
+        short,
+        runs,
+        machine: Machine::here(),
+        step: None,
+        latency: Vec::new(),
+        jitter: None,
+        footprint: None,
+        offline: None,
+    };
+    let progress = |m: &str| eprintln!("tactile-bench: {m}");
+    let all = matches!(cli.command, Command::All);
+    let name = match &cli.command {
+        Command::All => "all",
+        Command::Step { .. } => "step",
+        Command::Latency { .. } => "latency",
+        Command::Jitter { .. } => "jitter",
+        Command::Footprint { .. } => "footprint",
+        Command::Offline { .. } => "offline",
+        Command::Echo { .. } => "echo",
+    };
+    if let (true, _) | (_, Command::Step { .. }) = (all, &cli.command) {
+        let steps = match &cli.command {
+            Command::Step { steps: Some(n) } => *n,
+            _ if short => 20_000,
+            _ => 200_000,
+        };
+        progress("servo step");
+        report.step = Some(step::run(&models, steps, runs)?);
+    }
+    if let (true, _) | (_, Command::Latency { .. }) = (all, &cli.command) {
+        let (rates, seconds, no_fifo, lead) = match &cli.command {
+            Command::Latency {
+                rate,
+                seconds,
+                no_fifo,
+                wake_lead_us,
+            } => (rate.clone(), *seconds, *no_fifo, *wake_lead_us),
+            _ => (vec![100, 1000], None, false, None),
+        };
+        for rate in rates {
+            let secs = seconds.unwrap_or(match (short, rate) {
+                (true, 100) => 3.0,
+                (true, _) => 1.0,
+                (false, 100) => 60.0,
+                (false, _) => 10.0,
+            });
+            let set = LatencySettings {
+                rate_hz: rate,
+                seconds: secs,
+                runs,
+                bin_dir: bin_dir.clone(),
+                model: model.clone(),
+                fifo: !no_fifo,
+                settle_seconds: if short { 1.0 } else { 3.0 },
+                wake_lead_us: lead,
+            };
+            let result = latency::run(&set, progress)?;
+            write_hdr_log(&cli.out, &result)?;
+            report.latency.push(result);
+        }
+    }
+    if let (true, _) | (_, Command::Jitter { .. }) = (all, &cli.command) {
+        let seconds = match &cli.command {
+            Command::Jitter { seconds: Some(s) } => *s,
+            _ if short => 1.0,
+            _ => 5.0,
+        };
+        report.jitter = Some(jitter::run(seconds, runs, progress)?);
+    }
+    if let (true, _) | (_, Command::Footprint { .. }) = (all, &cli.command) {
+        let cycles = match &cli.command {
+            Command::Footprint { cycles: Some(n) } => *n,
+            _ if short => 200,
+            _ => 1000,
+        };
+        progress("footprint: allocations of the real-time loop");
+        report.footprint = Some(footprint::run(&model, cycles)?);
+    }
+    if let (true, _) | (_, Command::Offline { .. }) = (all, &cli.command) {
+        let iterations = match &cli.command {
+            Command::Offline {
+                iterations: Some(n),
+            } => *n,
+            _ if short => 100,
+            _ => 2000,
+        };
+        let set = OfflineSettings {
+            bin_dir: bin_dir.clone(),
+            iterations,
+            geodesic_points: if short {
+                vec![100, 200, 400]
+            } else {
+                vec![250, 500, 1000, 2000]
+            },
+            demos_scale: if short { 0.2 } else { 1.0 },
+            demos_only: if short { vec![0, 30] } else { Vec::new() },
+            runs,
+        };
+        report.offline = Some(offline::run(&set, progress)?);
+    }
+    print!("{}", report.tables());
+    let path = cli.out.join(format!("{name}.json"));
+    let json = serde_json::to_string_pretty(&report).context("the report as JSON")?;
+    std::fs::write(&path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+    eprintln!("tactile-bench: wrote {}", path.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `latency-<rate>hz.hlog`: each run's round trips, tagged `tactiled` and `floor`, one interval
+/// per run.
+fn write_hdr_log(dir: &Path, r: &LatencyResult) -> anyhow::Result<()> {
+    let length = Duration::from_secs_f64(r.seconds);
+    let mut intervals = Vec::new();
+    for (i, run) in r.runs.iter().enumerate() {
+        let start = length * i as u32;
+        for (tag, h) in [
+            ("tactiled", &run.histograms[0]),
+            ("floor", &run.histograms[1]),
+        ] {
+            intervals.push(Interval {
+                tag,
+                start,
+                length,
+                histogram: h,
+            });
+        }
+    }
+    let path = dir.join(format!("latency-{}hz.hlog", r.rate_hz));
+    stats::write_log(
+        &path,
+        &format!(
+            "tactile-bench latency at {} Hz: sample published -> command received, tactiled and the bare echo",
+            r.rate_hz
+        ),
+        &intervals,
+    )?;
+    eprintln!("tactile-bench: wrote {}", path.display());
+    Ok(())
+}

@@ -1,0 +1,149 @@
+//! The benchmark's side of the wire: a driver that publishes stamped tactile samples (and the robot
+//! state that goes with each) to a peer, the daemon or the bare echo, and times each answering
+//! twist command as it arrives.
+//!
+//! It waits for an answer by polling the twist subscriber: it is the measuring instrument and
+//! knows an answer is coming, and a blocking wake-up of its own (about 100 µs on a VM, DESIGN.md
+//! §6) would be added to every figure. Both peers are timed by the same code.
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use tactile_ipc::clock::monotonic_ns;
+use tactile_ipc::{RobotState, ServiceNames, TactileSample, TwistCommand};
+
+use crate::script::Frame;
+
+type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
+type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+type PubSub<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+
+/// The ports of one driver, on the calling thread (iceoryx2 ports are not `Send`).
+pub struct Driver {
+    _node: Node<ipc::Service>,
+    sample_service: PubSub<TactileSample>,
+    twist_service: PubSub<TwistCommand>,
+    samples: Pub<TactileSample>,
+    sample_wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    robot: Pub<RobotState>,
+    twists: Sub<TwistCommand>,
+    seq: u64,
+    robot_seq: u64,
+}
+
+/// An answer: when it arrived and what it was.
+#[derive(Debug, Clone, Copy)]
+pub struct Answer {
+    /// Arrival on this side (monotonic ns).
+    pub arrived_ns: u64,
+    /// The command.
+    pub command: TwistCommand,
+}
+
+fn ipc_err(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> anyhow::Error + '_ {
+    move |e| anyhow::anyhow!("iceoryx2 ({what}): {e:?}")
+}
+
+impl Driver {
+    /// Open the sample, robot-state and twist services under `names` (creating them if the peer
+    /// has not yet), with the same service settings as the simulator and the daemon.
+    pub fn open(names: &ServiceNames) -> anyhow::Result<Self> {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| ipc_err("node")(&e))?;
+        let sample_service =
+            tactile_ipc::pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)?;
+        let samples = sample_service
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc_err("sample publisher")(&e))?;
+        let sample_wake = tactile_ipc::event(&node, &names.tactile_sample())?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc_err("sample notifier")(&e))?;
+        let robot = tactile_ipc::pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc_err("robot publisher")(&e))?;
+        let twist_service =
+            tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)?;
+        let twists = twist_service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc_err("twist subscriber")(&e))?;
+        Ok(Self {
+            _node: node,
+            sample_service,
+            twist_service,
+            samples,
+            sample_wake,
+            robot,
+            twists,
+            seq: 0,
+            robot_seq: 0,
+        })
+    }
+
+    /// Whether the peer is there: subscribed to the samples and publishing twists.
+    pub fn peer_connected(&self) -> bool {
+        self.sample_service.dynamic_config().number_of_subscribers() > 0
+            && self.twist_service.dynamic_config().number_of_publishers() > 0
+    }
+
+    /// Connect peers that arrived since the last call (a publisher learns of late subscribers
+    /// only here).
+    pub fn update_connections(&self) {
+        let _ = self.samples.update_connections();
+        let _ = self.robot.update_connections();
+    }
+
+    /// Publish `frame`'s robot state and then its sample, both stamped now, and wake the peer.
+    /// Returns the sample's sequence number and time stamp.
+    pub fn publish(&mut self, frame: &Frame) -> anyhow::Result<(u64, u64)> {
+        let now = monotonic_ns();
+        let mut state = frame.robot;
+        state.seq = self.robot_seq;
+        state.timestamp_ns = now;
+        self.robot_seq += 1;
+        self.robot
+            .send_copy(state)
+            .map_err(|e| ipc_err("robot send")(&e))?;
+        let seq = self.seq;
+        self.seq += 1;
+        let ts = monotonic_ns();
+        self.samples
+            .send_copy(TactileSample {
+                seq,
+                timestamp_ns: ts,
+                counts: frame.counts,
+                _reserved: 0,
+            })
+            .map_err(|e| ipc_err("sample send")(&e))?;
+        let _ = self.sample_wake.notify();
+        Ok((seq, ts))
+    }
+
+    /// Poll for the answer to sample `seq` until `until_ns`; older answers are dropped.
+    pub fn answer(&self, seq: u64, until_ns: u64) -> anyhow::Result<Option<Answer>> {
+        loop {
+            while let Some(cmd) = self
+                .twists
+                .receive()
+                .map_err(|e| ipc_err("twist receive")(&e))?
+            {
+                let arrived_ns = monotonic_ns();
+                if cmd.sample_seq == seq {
+                    return Ok(Some(Answer {
+                        arrived_ns,
+                        command: *cmd,
+                    }));
+                }
+            }
+            if monotonic_ns() >= until_ns {
+                return Ok(None);
+            }
+            std::hint::spin_loop();
+        }
+    }
+}

@@ -1,0 +1,178 @@
+//! Allocations per cycle of the daemon's real-time loop (issue 7, item 4; the daemon's RSS and
+//! CPU use come from the latency run, [`crate::latency`]).
+//!
+//! `tactiled`'s loop ([`tactile_daemon::rt::Rt`], the same code and settings) runs here on its own
+//! thread, with the shipped model, a target and servoing enabled, fed by a driver thread over
+//! real iceoryx2 services at 100 Hz with the simulator's readings; this binary's allocator
+//! ([`crate::alloc`]) counts the loop thread's allocations over the measured turns. iceoryx2 0.10
+//! allocates one 48-byte block per published message (`daemon/tests/no_alloc.rs` explains), so
+//! the loop's own figure is the total less one per message (twist and status: two per cycle).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use serde::Serialize;
+use tactile_core::model::Model;
+use tactile_daemon::rt::{Rt, RtPorts, RtRings, RtSettings, Turn};
+use tactile_daemon::shared::{COMMANDS, Cmd, REPORTS};
+use tactile_ipc::ServiceNames;
+use tactile_ipc::clock::{monotonic_ns, sleep_until_ns};
+
+use crate::driver::Driver;
+use crate::script::Script;
+
+/// What the loop allocated.
+#[derive(Debug, Clone, Serialize)]
+pub struct FootprintResult {
+    /// Turns counted (after calibration and settling).
+    pub cycles: u64,
+    /// Of those, turns that served a sample in the servoing or target-reached state.
+    pub servoing_cycles: u64,
+    /// Allocations on the loop thread over the counted turns.
+    pub allocations: u64,
+    /// Messages the loop published over them (twists and statuses).
+    pub messages: u64,
+    /// Allocations per cycle, all.
+    pub allocations_per_cycle: f64,
+    /// Allocations per cycle that are not iceoryx2's one per message.
+    pub own_allocations_per_cycle: f64,
+}
+
+/// Count the loop's allocations over `cycles` turns.
+pub fn run(model_path: &std::path::Path, cycles: u64) -> anyhow::Result<FootprintResult> {
+    let bytes =
+        std::fs::read(model_path).with_context(|| format!("reading {}", model_path.display()))?;
+    let model = Model::from_safetensors(&bytes)
+        .with_context(|| format!("loading {}", model_path.display()))?;
+    let script = Script::new(200, 400)?;
+    let target = model.encode(&tactile_core::Reading::from_column_slice(
+        &script.target_reading,
+    ));
+    let names = ServiceNames::unique("bench/footprint")?;
+    let period = 1_000_000_000 / u64::from(tactile_ipc::TACTILE_RATE_HZ);
+    let defaults = tactile_config::DaemonConfig::default();
+    let settings = RtSettings {
+        period_ns: period,
+        deadline_ns: (defaults.realtime.deadline_periods * period as f64) as u64,
+        wake_lead_ns: u64::from(defaults.realtime.wake_lead_us) * 1000,
+        status_every: u64::from(defaults.status.every_cycles),
+        max_rotation_error: defaults.servo.max_rotation_error,
+        calibration_samples: defaults.servo.calibration_samples,
+    };
+    let params = defaults.servo.params(period as f64 * 1e-9, None);
+    let warm = u64::from(settings.calibration_samples) + 200;
+    let stop = Arc::new(AtomicBool::new(false));
+    let ready = Arc::new(AtomicBool::new(false));
+
+    let loop_thread = {
+        let (names, stop, ready) = (names.clone(), Arc::clone(&stop), Arc::clone(&ready));
+        std::thread::spawn(move || -> anyhow::Result<FootprintResult> {
+            let ports = RtPorts::open(&names)?;
+            let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::new(COMMANDS);
+            let (rep_tx, _rep_rx) = rtrb::RingBuffer::new(REPORTS);
+            let (gar_tx, _gar_rx) = rtrb::RingBuffer::new(8);
+            let hash = model.content_hash();
+            let mut rt = Rt::new(
+                ports,
+                settings,
+                RtRings {
+                    commands: cmd_rx,
+                    reports: rep_tx,
+                    garbage: gar_tx,
+                },
+                Arc::new(AtomicU64::new(0)),
+                params,
+                Some((Box::new(model), hash)),
+            );
+            for c in [Cmd::SetTarget(target), Cmd::Enable(true)] {
+                cmd_tx
+                    .push(c)
+                    .map_err(|_| anyhow::anyhow!("command ring full"))?;
+            }
+            ready.store(true, Ordering::Relaxed);
+            let mut served = 0u64;
+            while served < warm {
+                if stop.load(Ordering::Relaxed) {
+                    bail!("the driver stopped before the loop settled");
+                }
+                if rt.turn()? == Turn::Cycle {
+                    served += 1;
+                }
+            }
+            let (mut turns, mut servoing, mut messages) = (0u64, 0u64, 0u64);
+            crate::alloc::start_counting();
+            while turns < cycles && !stop.load(Ordering::Relaxed) {
+                let turn = rt.turn();
+                match turn {
+                    Ok(Turn::Cycle) => {
+                        turns += 1;
+                        // A twist and (status every cycle by default) a status.
+                        messages += 1 + u64::from(turns.is_multiple_of(settings.status_every));
+                        let s = rt.state();
+                        if s == tactile_ipc::ServoStateCode::Servoing as u32
+                            || s == tactile_ipc::ServoStateCode::TargetReached as u32
+                        {
+                            servoing += 1;
+                        }
+                    }
+                    Ok(Turn::Miss) => {
+                        turns += 1;
+                        messages += 1 + u64::from(turns.is_multiple_of(settings.status_every));
+                    }
+                    Ok(Turn::Waiting) => {}
+                    Err(e) => {
+                        crate::alloc::stop_counting();
+                        return Err(e.into());
+                    }
+                }
+            }
+            let allocations = crate::alloc::stop_counting();
+            let per = |n: u64| n as f64 / turns.max(1) as f64;
+            Ok(FootprintResult {
+                cycles: turns,
+                servoing_cycles: servoing,
+                allocations,
+                messages,
+                allocations_per_cycle: per(allocations),
+                own_allocations_per_cycle: per(allocations.saturating_sub(messages)),
+            })
+        })
+    };
+
+    let mut driver = Driver::open(&names)?;
+    let start = monotonic_ns();
+    while !(ready.load(Ordering::Relaxed) && driver.peer_connected()) {
+        if monotonic_ns() - start > 20_000_000_000 {
+            stop.store(true, Ordering::Relaxed);
+            bail!("the loop did not open its services within 20 s");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    driver.update_connections();
+    let total = warm + cycles + 50;
+    let t0 = monotonic_ns() + period;
+    let mut on = 0usize;
+    for k in 0..total {
+        if loop_thread.is_finished() {
+            break;
+        }
+        let frame = if k < u64::from(settings.calibration_samples) + 20 {
+            &script.off[k as usize % script.off.len()]
+        } else {
+            on = (on + 1) % script.on.len();
+            &script.on[on]
+        };
+        sleep_until_ns(t0 + k * period);
+        let (seq, _) = driver.publish(frame)?;
+        let _ = driver.answer(seq, t0 + k * period + period / 2)?;
+        if k.is_multiple_of(128) {
+            driver.update_connections();
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    loop_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the loop thread panicked"))?
+}

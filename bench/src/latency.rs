@@ -1,0 +1,498 @@
+//! Sample to command across processes (issue 7, item 2), the transport's floor beside it in the
+//! same run, and the daemon's footprint over that run (item 4: RSS, CPU).
+//!
+//! Per run: fresh `tactiled` (the release binary next to this one, the shipped model, a target
+//! set and servoing enabled) and a fresh bare echo ([`crate::echo`]), each under its own service
+//! prefix, both fed by one driver thread here. Every period the driver publishes a robot state
+//! and a tactile sample to the daemon, and half a period later the same to the echo, so the two
+//! round trips never overlap and see the same machine; it times each answer as it arrives.
+//! Readings are the simulator's ([`crate::script`]): off contact while the daemon calibrates,
+//! then in contact on a closed path around the target, after a settling time, measured.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use tactile_client::{Client, StatusReader};
+use tactile_daemon::system;
+use tactile_hil_sim::closed_loop::ChildGuard;
+use tactile_ipc::clock::{monotonic_ns, precise_timers, sleep_until_ns};
+use tactile_ipc::{ControlKind, ServiceNames, ServoStateCode};
+
+use crate::driver::Driver;
+use crate::script::Script;
+use crate::stats::{self, Percentiles, Ratios};
+use crate::{procfs, stats::median};
+
+/// How to run the latency benchmark.
+#[derive(Debug, Clone)]
+pub struct LatencySettings {
+    /// Tactile rate (Hz).
+    pub rate_hz: u32,
+    /// Measured time per run (s).
+    pub seconds: f64,
+    /// Runs, each with fresh processes.
+    pub runs: u32,
+    /// Where `tactiled` is.
+    pub bin_dir: PathBuf,
+    /// The model `tactiled` loads.
+    pub model: PathBuf,
+    /// SCHED_FIFO for the daemon, the echo and the driver (if the system allows).
+    pub fifo: bool,
+    /// Settling time in contact before measuring (s).
+    pub settle_seconds: f64,
+    /// Both peers' wake lead (µs); none: [`wake_lead_us`] of the period.
+    pub wake_lead_us: Option<u32>,
+}
+
+/// One side of a run: the daemon or the echo.
+#[derive(Debug, Clone, Serialize)]
+pub struct SideRun {
+    /// Sample published to command received by the driver.
+    pub round_trip: Percentiles,
+    /// Sample published to command published by the peer (the peer's own stamp).
+    pub to_publish: Percentiles,
+    /// Samples with no answer within half a period.
+    pub misses: u64,
+}
+
+/// One run of both sides.
+#[derive(Debug, Clone, Serialize)]
+pub struct Run {
+    /// `tactiled`.
+    pub servo: SideRun,
+    /// The bare echo.
+    pub floor: SideRun,
+    /// Servo / floor of the round trip at each percentile.
+    pub ratio: Ratios,
+    /// The daemon's states in its answers while measured (name: count).
+    pub servo_states: BTreeMap<String, u64>,
+    /// The daemon's own deadline-miss count over the whole run (its status).
+    pub daemon_deadline_misses: u64,
+    /// The servo step's compute time inside the daemon while servoing, from its status
+    /// (`compute_ns`, every cycle): cold caches after 10 ms asleep, unlike the hot loop of
+    /// `tactile-bench step`.
+    pub daemon_compute: Percentiles,
+    /// The daemon's resident memory, once a second while measured: (s since start, MB).
+    pub daemon_rss_mb: Vec<(f64, f64)>,
+    /// The daemon's CPU use while measured (% of one core, all its threads).
+    pub daemon_cpu_percent: f64,
+    /// The echo's CPU use while measured (% of one core).
+    pub floor_cpu_percent: f64,
+    /// CPU time the hypervisor took from this VM while measured (% of all CPUs' time).
+    pub steal_percent: f64,
+    /// The round trips (ns): daemon, echo. Not serialised (the HDR log has them).
+    #[serde(skip)]
+    pub histograms: [Histogram<u64>; 2],
+}
+
+/// All runs at one rate.
+#[derive(Debug, Clone, Serialize)]
+pub struct LatencyResult {
+    /// Tactile rate (Hz).
+    pub rate_hz: u32,
+    /// Measured seconds per run.
+    pub seconds: f64,
+    /// Both peers' wake lead (µs; 0: the event alone).
+    pub wake_lead_us: u32,
+    /// Each run.
+    pub runs: Vec<Run>,
+    /// Per-percentile median over the runs, daemon round trip.
+    pub servo_median: Percentiles,
+    /// Same, echo.
+    pub floor_median: Percentiles,
+    /// The ratio of those medians.
+    pub ratio_median: Ratios,
+    /// Every run's round trips together, daemon.
+    pub servo_all: Percentiles,
+    /// Same, echo.
+    pub floor_all: Percentiles,
+    /// Misses over all runs: daemon, echo.
+    pub misses: [u64; 2],
+    /// Largest RSS seen over all runs (MB).
+    pub daemon_rss_max_mb: f64,
+    /// Median CPU use over the runs (% of one core).
+    pub daemon_cpu_percent: f64,
+    /// Every run's histograms merged (ns): daemon, echo. Not serialised.
+    #[serde(skip)]
+    pub histograms: [Histogram<u64>; 2],
+}
+
+/// Run the benchmark `set.runs` times.
+pub fn run(set: &LatencySettings, mut progress: impl FnMut(&str)) -> anyhow::Result<LatencyResult> {
+    let period_ns = 1_000_000_000 / u64::from(set.rate_hz);
+    let per_period = set.rate_hz as usize;
+    // Twice the daemon's calibration (100 samples) off contact; one lap in contact per 4 s.
+    let script = Script::new(200, (4 * per_period).max(100))?;
+    let mut runs = Vec::new();
+    let mut all = [stats::histogram(), stats::histogram()];
+    for i in 0..set.runs {
+        progress(&format!(
+            "latency {} Hz: run {}/{} ({:.0} s measured)",
+            set.rate_hz,
+            i + 1,
+            set.runs,
+            set.seconds
+        ));
+        let run = run_once(set, period_ns, &script)?;
+        for (a, h) in all.iter_mut().zip(&run.histograms) {
+            a.add(h)
+                .map_err(|e| anyhow::anyhow!("merging histograms: {e:?}"))?;
+        }
+        runs.push(run);
+    }
+    let servo_median =
+        Percentiles::median_of(&runs.iter().map(|r| r.servo.round_trip).collect::<Vec<_>>());
+    let floor_median =
+        Percentiles::median_of(&runs.iter().map(|r| r.floor.round_trip).collect::<Vec<_>>());
+    Ok(LatencyResult {
+        rate_hz: set.rate_hz,
+        seconds: set.seconds,
+        wake_lead_us: set.wake_lead_us.unwrap_or_else(|| wake_lead_us(period_ns)),
+        ratio_median: servo_median.ratio(&floor_median),
+        servo_median,
+        floor_median,
+        servo_all: Percentiles::of(&all[0]),
+        floor_all: Percentiles::of(&all[1]),
+        misses: [
+            runs.iter().map(|r| r.servo.misses).sum(),
+            runs.iter().map(|r| r.floor.misses).sum(),
+        ],
+        daemon_rss_max_mb: runs
+            .iter()
+            .flat_map(|r| r.daemon_rss_mb.iter().map(|(_, m)| *m))
+            .fold(f64::NAN, f64::max),
+        daemon_cpu_percent: median(runs.iter().map(|r| r.daemon_cpu_percent)),
+        runs,
+        histograms: all,
+    })
+}
+
+/// The wake lead both peers use: the daemon's default (300 µs), or a fifth of the period when
+/// that is shorter, so the two peers' polling windows, half a period apart, never overlap.
+pub fn wake_lead_us(period_ns: u64) -> u32 {
+    (period_ns / 5_000).min(300) as u32
+}
+
+struct Side {
+    driver: Driver,
+    round_trip: Histogram<u64>,
+    to_publish: Histogram<u64>,
+    misses: u64,
+}
+
+fn daemon_config(
+    dir: &Path,
+    prefix: &str,
+    set: &LatencySettings,
+    lead_us: u32,
+) -> anyhow::Result<PathBuf> {
+    let mut cfg = tactile_config::DaemonConfig::default();
+    cfg.ipc.prefix = prefix.to_owned();
+    cfg.model.path = Some(set.model.clone());
+    cfg.realtime.rate_hz = set.rate_hz;
+    cfg.realtime.wake_lead_us = lead_us;
+    cfg.realtime.sched_fifo = set.fifo;
+    cfg.logging.level = tactile_config::LogLevel::Warn;
+    let path = dir.join("daemon.toml");
+    std::fs::write(&path, tactile_config::to_toml(&cfg))
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
+/// What the control thread reports.
+enum Control {
+    /// Target set and servoing enabled.
+    Enabled,
+    /// The daemon's status at the end: deadline misses, and the step's compute times (ns) of
+    /// every status while servoing.
+    Final(u64, Box<Histogram<u64>>),
+}
+
+fn control_thread(
+    names: ServiceNames,
+    target: [f64; tactile_ipc::N_ELECTRODES],
+    done: Arc<AtomicBool>,
+    tx: mpsc::Sender<anyhow::Result<Control>>,
+) {
+    let result = (|| -> anyhow::Result<()> {
+        let start = Instant::now();
+        let status = loop {
+            match StatusReader::connect(&names, false) {
+                Ok(s) => break s,
+                Err(_) if start.elapsed() < Duration::from_secs(20) => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
+                Err(e) => return Err(e).context("tactiled's status"),
+            }
+        };
+        // Calibrated: the daemon leaves Idle/Calibrating once its offsets are estimated.
+        let calibrating = tactile_ipc::ServoReason::Calibrating as u32;
+        loop {
+            if let Some(s) = status.latest()?
+                && s.reason != calibrating
+            {
+                break;
+            }
+            if start.elapsed() > Duration::from_secs(30) {
+                bail!("tactiled did not finish calibrating within 30 s");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let client =
+            Client::connect(&names, Duration::from_secs(5)).context("tactiled's control")?;
+        let mut req = client.new_request(ControlKind::SetTargetReading);
+        req.reading = target;
+        client.request(req).context("setting the target")?;
+        client
+            .request(client.new_request(ControlKind::Enable))
+            .context("enabling")?;
+        let _ = tx.send(Ok(Control::Enabled));
+        let mut compute = Box::new(stats::histogram());
+        let mut misses = 0;
+        let servoing = ServoStateCode::Servoing as u32;
+        while !done.load(Ordering::Relaxed) {
+            status.drain(|s| {
+                misses = s.deadline_misses;
+                if s.state == servoing && s.compute_ns > 0 {
+                    stats::record(&mut compute, s.compute_ns);
+                }
+            })?;
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        status.drain(|s| misses = s.deadline_misses)?;
+        let _ = tx.send(Ok(Control::Final(misses, compute)));
+        Ok(())
+    })();
+    if let Err(e) = result {
+        let _ = tx.send(Err(e));
+    }
+}
+
+fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::Result<Run> {
+    let dir = tempfile::tempdir().context("a temporary directory")?;
+    let servo_names = ServiceNames::unique("bench/servo")?;
+    let floor_names = ServiceNames::unique("bench/floor")?;
+    let mut sides = [
+        Side {
+            driver: Driver::open(&servo_names)?,
+            round_trip: stats::histogram(),
+            to_publish: stats::histogram(),
+            misses: 0,
+        },
+        Side {
+            driver: Driver::open(&floor_names)?,
+            round_trip: stats::histogram(),
+            to_publish: stats::histogram(),
+            misses: 0,
+        },
+    ];
+    let lead_us = set.wake_lead_us.unwrap_or_else(|| wake_lead_us(period_ns));
+    let tactiled = set.bin_dir.join("tactiled");
+    if !tactiled.is_file() {
+        bail!(
+            "{} not found; build it first: cargo build --release -p tactile-daemon",
+            tactiled.display()
+        );
+    }
+    let mut cmd = Command::new(&tactiled);
+    cmd.arg("--config").arg(daemon_config(
+        dir.path(),
+        servo_names.prefix(),
+        set,
+        lead_us,
+    )?);
+    let mut daemon = ChildGuard::spawn("tactiled", cmd)?;
+    let mut cmd = Command::new(std::env::current_exe().context("this binary's path")?);
+    cmd.args(["echo", "--prefix", floor_names.prefix()])
+        .args(["--rate", &set.rate_hz.to_string()])
+        .args(["--wake-lead-us", &lead_us.to_string()]);
+    if set.fifo {
+        cmd.arg("--fifo");
+    }
+    let mut echo = ChildGuard::spawn("tactile-bench echo", cmd)?;
+
+    let _ = precise_timers();
+    if set.fifo {
+        // Below the peers' 80: the instrument must not starve them.
+        let _ = system::sched_fifo(70);
+    }
+    let start = Instant::now();
+    while !sides.iter().all(|s| s.driver.peer_connected()) {
+        daemon.check()?;
+        echo.check()?;
+        if start.elapsed() > Duration::from_secs(20) {
+            bail!("tactiled or the echo did not open its services within 20 s");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for s in &sides {
+        s.driver.update_connections();
+    }
+
+    let (tx, rx) = mpsc::channel();
+    let done = Arc::new(AtomicBool::new(false));
+    let control = {
+        let (names, target, done) = (
+            servo_names.clone(),
+            script.target_reading,
+            Arc::clone(&done),
+        );
+        std::thread::spawn(move || control_thread(names, target, done, tx))
+    };
+
+    let half = period_ns / 2;
+    let guard = (period_ns / 20).min(50_000);
+    let settle = (set.settle_seconds * 1e9) as u64 / period_ns;
+    let measured = ((set.seconds * 1e9) as u64 / period_ns).max(1);
+    let (daemon_pid, echo_pid) = (daemon.pid().unwrap_or(0), echo.pid().unwrap_or(0));
+    let mut states = [0u64; 5];
+    let mut rss = Vec::new();
+    let mut enabled_at: Option<u64> = None;
+    let mut measure_from = u64::MAX;
+    let mut cpu0 = (0.0, 0.0, 0u64);
+    let mut steal0 = (0.0, 0.0);
+    let mut next_rss = 0u64;
+    let t0 = monotonic_ns() + 10_000_000;
+    let mut k = 0u64;
+    let mut on_index = 0usize;
+    let mut on_dir = 1isize;
+    loop {
+        if enabled_at.is_none() {
+            match rx.try_recv() {
+                Ok(Ok(Control::Enabled)) => {
+                    enabled_at = Some(k);
+                    measure_from = k + settle;
+                }
+                Ok(Ok(Control::Final(..))) => {}
+                Ok(Err(e)) => return Err(e),
+                Err(_) => {}
+            }
+            if k > 60 * u64::from(set.rate_hz) {
+                bail!("tactiled was not enabled within 60 s");
+            }
+        }
+        if k == measure_from {
+            steal0 = procfs::machine_cpu_seconds().unwrap_or((f64::NAN, f64::NAN));
+            cpu0 = (
+                procfs::cpu_seconds(daemon_pid).unwrap_or(f64::NAN),
+                procfs::cpu_seconds(echo_pid).unwrap_or(f64::NAN),
+                monotonic_ns(),
+            );
+        }
+        if k >= measure_from + measured {
+            break;
+        }
+        let measuring = k >= measure_from;
+        // Off contact until the daemon has calibrated and taken the target; then in contact,
+        // back and forth along the path.
+        let frame = if enabled_at.is_none() {
+            &script.off[(k as usize) % script.off.len()]
+        } else {
+            let f = &script.on[on_index];
+            if on_index + 1 == script.on.len() {
+                on_dir = -1;
+            } else if on_index == 0 {
+                on_dir = 1;
+            }
+            on_index = on_index.saturating_add_signed(on_dir);
+            f
+        };
+        for (i, side) in sides.iter_mut().enumerate() {
+            let slot = t0 + k * period_ns + i as u64 * half;
+            sleep_until_ns(slot);
+            let (seq, ts) = side.driver.publish(frame)?;
+            let answer = side.driver.answer(seq, slot + half - guard)?;
+            if !measuring {
+                continue;
+            }
+            match answer {
+                Some(a) => {
+                    stats::record(&mut side.round_trip, a.arrived_ns.saturating_sub(ts));
+                    stats::record(
+                        &mut side.to_publish,
+                        a.command.timestamp_ns.saturating_sub(ts),
+                    );
+                    if i == 0
+                        && let Some(n) = states.get_mut(a.command.state as usize)
+                    {
+                        *n += 1;
+                    }
+                }
+                None => side.misses += 1,
+            }
+        }
+        if measuring && monotonic_ns() >= next_rss {
+            let now = monotonic_ns();
+            next_rss = now + 1_000_000_000;
+            if let Some(b) = procfs::rss_bytes(daemon_pid) {
+                rss.push(((now - cpu0.2) as f64 * 1e-9, b as f64 / 1e6));
+            }
+        }
+        if k.is_multiple_of(128) {
+            for s in &sides {
+                s.driver.update_connections();
+            }
+            daemon.check()?;
+            echo.check()?;
+        }
+        k += 1;
+    }
+    let wall = (monotonic_ns() - cpu0.2) as f64 * 1e-9;
+    let cpu =
+        |pid, before: f64| 100.0 * (procfs::cpu_seconds(pid).unwrap_or(f64::NAN) - before) / wall;
+    let (daemon_cpu, echo_cpu) = (cpu(daemon_pid, cpu0.0), cpu(echo_pid, cpu0.1));
+    let steal = procfs::machine_cpu_seconds()
+        .map_or(f64::NAN, |(s, a)| 100.0 * (s - steal0.0) / (a - steal0.1));
+    done.store(true, Ordering::Relaxed);
+    let (daemon_misses, compute) = loop {
+        match rx.recv_timeout(Duration::from_secs(5)) {
+            Ok(Ok(Control::Final(m, c))) => break (m, c),
+            Ok(Ok(Control::Enabled)) => {}
+            Ok(Err(e)) => return Err(e),
+            Err(_) => bail!("the control thread did not report the daemon's final status"),
+        }
+    };
+    let _ = control.join();
+    drop(daemon);
+    drop(echo);
+
+    let side_run = |s: &Side| SideRun {
+        round_trip: Percentiles::of(&s.round_trip),
+        to_publish: Percentiles::of(&s.to_publish),
+        misses: s.misses,
+    };
+    let (servo, floor) = (side_run(&sides[0]), side_run(&sides[1]));
+    let servo_states = states
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| **n > 0)
+        .map(|(code, n)| {
+            let name = ServoStateCode::from_u32(code as u32)
+                .map(|c| format!("{c:?}"))
+                .unwrap_or_else(|| format!("state {code}"));
+            (name, *n)
+        })
+        .collect();
+    let [a, b] = sides;
+    Ok(Run {
+        ratio: servo.round_trip.ratio(&floor.round_trip),
+        servo,
+        floor,
+        servo_states,
+        daemon_deadline_misses: daemon_misses,
+        daemon_compute: Percentiles::of(&compute),
+        daemon_rss_mb: rss,
+        daemon_cpu_percent: daemon_cpu,
+        floor_cpu_percent: echo_cpu,
+        steal_percent: steal,
+        histograms: [a.round_trip, b.round_trip],
+    })
+}

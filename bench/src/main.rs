@@ -1,0 +1,18 @@
+//! `tactile-bench`: see [`tactile_bench::cli`].
+
+use std::process::ExitCode;
+
+// Counts the allocations of threads that ask for it (the footprint benchmark's real-time loop);
+// every other thread pays one thread-local read per allocation.
+#[global_allocator]
+static GLOBAL: tactile_bench::alloc::Counting = tactile_bench::alloc::Counting;
+
+fn main() -> ExitCode {
+    match tactile_bench::cli::run() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("tactile-bench: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

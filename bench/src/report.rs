@@ -1,0 +1,243 @@
+//! The report: the machine, every figure, printed as tables and written as JSON.
+
+use serde::Serialize;
+
+use crate::footprint::FootprintResult;
+use crate::jitter::JitterResult;
+use crate::latency::LatencyResult;
+use crate::offline::OfflineResult;
+use crate::stats::Percentiles;
+use crate::step::StepResult;
+
+/// The machine a report was made on.
+#[derive(Debug, Clone, Serialize)]
+pub struct Machine {
+    /// CPU model (`/proc/cpuinfo`).
+    pub cpu: String,
+    /// CPUs this process may use.
+    pub cpus: usize,
+    /// Kernel release (`uname -r`).
+    pub kernel: String,
+    /// Whether the CPU says it runs under a hypervisor.
+    pub virtualised: bool,
+    /// Memory (GB, `/proc/meminfo`).
+    pub memory_gb: f64,
+}
+
+impl Machine {
+    /// This machine.
+    pub fn here() -> Self {
+        let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let field = |name: &str| {
+            cpuinfo
+                .lines()
+                .find(|l| l.starts_with(name))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_owned())
+        };
+        let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease")
+            .map(|s| s.trim().to_owned())
+            .unwrap_or_default();
+        let memory_gb = std::fs::read_to_string("/proc/meminfo")
+            .ok()
+            .and_then(|m| {
+                m.lines()
+                    .find(|l| l.starts_with("MemTotal:"))
+                    .and_then(|l| l.split_whitespace().nth(1))
+                    .and_then(|kb| kb.parse::<f64>().ok())
+            })
+            .map_or(f64::NAN, |kb| kb * 1024.0 / 1e9);
+        Self {
+            cpu: field("model name").unwrap_or_else(|| "unknown".into()),
+            cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            kernel,
+            virtualised: field("flags").is_some_and(|f| f.split(' ').any(|x| x == "hypervisor")),
+            memory_gb,
+        }
+    }
+}
+
+/// Everything one invocation measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// The command line.
+    pub command: Vec<String>,
+    /// Seconds since the Unix epoch at the start.
+    pub started_unix_s: u64,
+    /// Short mode (CI).
+    pub short: bool,
+    /// Runs of each measurement.
+    pub runs: u32,
+    /// Where it ran.
+    pub machine: Machine,
+    /// Item 1.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub step: Option<StepResult>,
+    /// Item 2 (and RSS/CPU of item 4), one per rate.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub latency: Vec<LatencyResult>,
+    /// Item 3.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub jitter: Option<JitterResult>,
+    /// Item 4, allocations.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub footprint: Option<FootprintResult>,
+    /// Item 5.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub offline: Option<OfflineResult>,
+}
+
+fn pct(p: &Percentiles) -> String {
+    format!(
+        "{:>8.2} {:>8.2} {:>8.2} {:>9.2}",
+        p.p50_us, p.p99_us, p.p999_us, p.max_us
+    )
+}
+
+impl Report {
+    /// The figures as text tables.
+    pub fn tables(&self) -> String {
+        let mut s = String::new();
+        let m = &self.machine;
+        s += &format!(
+            "machine: {}, {} CPUs, {:.1} GB, Linux {}{}\n",
+            m.cpu,
+            m.cpus,
+            m.memory_gb,
+            m.kernel,
+            if m.virtualised { ", virtualised" } else { "" }
+        );
+        s += &format!(
+            "runs per figure: {}{}\n",
+            self.runs,
+            if self.short { " (short mode)" } else { "" }
+        );
+        if let Some(st) = &self.step {
+            s += &format!(
+                "\nservo step (core::servo::step, {} steps per run, median of runs; µs)\n",
+                st.steps
+            );
+            s += "  method      p50      p99    p99.9       max\n";
+            for c in &st.cases {
+                s += &format!("  {:<6} {}\n", c.method, pct(&c.median));
+            }
+            s += &format!(
+                "  clock  {}   (two clock reads: the timing's own cost)\n",
+                pct(&st.clock)
+            );
+        }
+        for l in &self.latency {
+            s += &format!(
+                "\nsample -> command across processes, {} Hz, wake lead {} µs, {} runs of {:.0} s (round trip as the driver sees it; µs)\n",
+                l.rate_hz,
+                l.wake_lead_us,
+                l.runs.len(),
+                l.seconds
+            );
+            s += "  side               p50      p99    p99.9       max  misses\n";
+            for (i, r) in l.runs.iter().enumerate() {
+                s += &format!(
+                    "  run {} tactiled  {}  {}\n",
+                    i + 1,
+                    pct(&r.servo.round_trip),
+                    r.servo.misses
+                );
+                s += &format!(
+                    "  run {} floor     {}  {}\n",
+                    i + 1,
+                    pct(&r.floor.round_trip),
+                    r.floor.misses
+                );
+            }
+            s += &format!(
+                "  steal (CPU time the hypervisor took) per run: {}\n",
+                l.runs
+                    .iter()
+                    .map(|r| format!("{:.1} %", r.steal_percent))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            s += &format!(
+                "  median tactiled {}  {}\n",
+                pct(&l.servo_median),
+                l.misses[0]
+            );
+            s += &format!(
+                "  (servo step inside tactiled, from its status, per run: p50/p99 {} µs)\n",
+                l.runs
+                    .iter()
+                    .map(|r| format!(
+                        "{:.1}/{:.1}",
+                        r.daemon_compute.p50_us, r.daemon_compute.p99_us
+                    ))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            s += &format!(
+                "  median floor    {}  {}\n",
+                pct(&l.floor_median),
+                l.misses[1]
+            );
+            let r = &l.ratio_median;
+            s += &format!(
+                "  ratio           {:>8.2} {:>8.2} {:>8.2} {:>9.2}\n",
+                r.p50, r.p99, r.p999, r.max
+            );
+            s += &format!(
+                "  tactiled: RSS max {:.1} MB, CPU {:.1} % of a core (median of runs), deadline misses {}\n",
+                l.daemon_rss_max_mb,
+                l.daemon_cpu_percent,
+                l.runs.iter().map(|r| r.daemon_deadline_misses).sum::<u64>()
+            );
+        }
+        if let Some(j) = &self.jitter {
+            s += &format!(
+                "\nwake-up jitter (period error, median of runs of {:.0} s; µs)\n",
+                j.seconds
+            );
+            s += "  source          load  fifo       p50       p99       max\n";
+            for c in &j.conditions {
+                s += &format!(
+                    "  {:<15} {:<5} {:<5} {:>9.1} {:>9.1} {:>9.1}\n",
+                    format!("{:?}", c.source),
+                    if c.load { "yes" } else { "no" },
+                    if c.fifo { "yes" } else { "no" },
+                    c.median[0],
+                    c.median[1],
+                    c.median[2]
+                );
+            }
+            if let Some(w) = &j.fifo_refused {
+                s += &format!("  SCHED_FIFO refused: {w}\n");
+            }
+        }
+        if let Some(f) = &self.footprint {
+            s += &format!(
+                "\nreal-time loop allocations: {} over {} cycles ({} servoing) = {:.3} per cycle; \
+                 {} messages published (iceoryx2 allocates one each); the loop's own: {:.3} per cycle\n",
+                f.allocations,
+                f.cycles,
+                f.servoing_cycles,
+                f.allocations_per_cycle,
+                f.messages,
+                f.own_allocations_per_cycle
+            );
+        }
+        if let Some(o) = &self.offline {
+            s += &format!(
+                "\ntrainer: {:.2} ms per iteration, peak RSS {:.0} MB ({} iterations, median of runs)\n",
+                o.trainer.ms_per_iteration, o.trainer.peak_rss_mb, o.trainer.iterations
+            );
+            s += "geodesic matrix (one thread):";
+            for g in &o.geodesics {
+                s += &format!(" {} points {:.3} s;", g.points, g.seconds);
+            }
+            s += &format!(" cost ~ points^{:.2}\n", o.geodesic_exponent);
+            s += &format!(
+                "tactile-sim demos (scale {}): {:.0}x real time (median of runs)\n",
+                o.demos.scale, o.demos.real_time_multiple
+            );
+        }
+        s
+    }
+}
