@@ -66,7 +66,7 @@ enum Command {
         /// Without SCHED_FIFO (the daemon's default asks for it).
         #[arg(long)]
         no_fifo: bool,
-        /// Both peers' realtime.wake_lead_us (0: wait on the event alone; default 300, or a
+        /// Both peers' realtime.wake_lead_us (0: wait on the event alone; default tactiled's, or a
         /// fifth of the period when shorter).
         #[arg(long)]
         wake_lead_us: Option<u32>,

@@ -59,7 +59,9 @@ pub struct SideRun {
     pub round_trip: Percentiles,
     /// Sample published to command published by the peer (the peer's own stamp).
     pub to_publish: Percentiles,
-    /// Samples with no answer within half a period.
+    /// Samples with no answer within half a period (the next sample of the other side is due
+    /// then). Each is in `round_trip` at that bound, so percentiles above `1 - misses / count`
+    /// are lower bounds.
     pub misses: u64,
 }
 
@@ -80,6 +82,9 @@ pub struct Run {
     /// (`compute_ns`, every cycle): cold caches after 10 ms asleep, unlike the hot loop of
     /// `tactile-bench step`.
     pub daemon_compute: Percentiles,
+    /// How late the driver published after its slot (its own wake-up; not in the round trips,
+    /// but it moves the sample against the peer's schedule).
+    pub driver_late: Percentiles,
     /// The daemon's resident memory, once a second while measured: (s since start, MB).
     pub daemon_rss_mb: Vec<(f64, f64)>,
     /// The daemon's CPU use while measured (% of one core, all its threads).
@@ -175,10 +180,14 @@ pub fn run(set: &LatencySettings, mut progress: impl FnMut(&str)) -> anyhow::Res
     })
 }
 
-/// The wake lead both peers use: the daemon's default (300 µs), or a fifth of the period when
-/// that is shorter, so the two peers' polling windows, half a period apart, never overlap.
+/// The wake lead both peers use: the daemon's default (`realtime.wake_lead_us`), or a fifth of
+/// the period when that is shorter, so the two peers' polling windows, half a period apart,
+/// never overlap.
 pub fn wake_lead_us(period_ns: u64) -> u32 {
-    (period_ns / 5_000).min(300) as u32
+    let default = tactile_config::DaemonConfig::default()
+        .realtime
+        .wake_lead_us;
+    (period_ns / 5_000).min(u64::from(default)) as u32
 }
 
 struct Side {
@@ -354,6 +363,7 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
     let measured = ((set.seconds * 1e9) as u64 / period_ns).max(1);
     let (daemon_pid, echo_pid) = (daemon.pid().unwrap_or(0), echo.pid().unwrap_or(0));
     let mut states = [0u64; 5];
+    let mut driver_late = stats::histogram();
     let mut rss = Vec::new();
     let mut enabled_at: Option<u64> = None;
     let mut measure_from = u64::MAX;
@@ -409,6 +419,9 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
             let slot = t0 + k * period_ns + i as u64 * half;
             sleep_until_ns(slot);
             let (seq, ts) = side.driver.publish(frame)?;
+            if measuring {
+                stats::record(&mut driver_late, ts.saturating_sub(slot));
+            }
             let answer = side.driver.answer(seq, slot + half - guard)?;
             if !measuring {
                 continue;
@@ -426,7 +439,13 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
                         *n += 1;
                     }
                 }
-                None => side.misses += 1,
+                None => {
+                    side.misses += 1;
+                    stats::record(
+                        &mut side.round_trip,
+                        (slot + half - guard).saturating_sub(ts),
+                    );
+                }
             }
         }
         if measuring && monotonic_ns() >= next_rss {
@@ -489,6 +508,7 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
         servo_states,
         daemon_deadline_misses: daemon_misses,
         daemon_compute: Percentiles::of(&compute),
+        driver_late: Percentiles::of(&driver_late),
         daemon_rss_mb: rss,
         daemon_cpu_percent: daemon_cpu,
         floor_cpu_percent: echo_cpu,

@@ -133,6 +133,10 @@ fn binary(dir: &Path, name: &str, package: &str) -> anyhow::Result<PathBuf> {
 /// Run `cmd` to its end: its stdout, wall time and peak RSS.
 fn measure(mut cmd: Command) -> anyhow::Result<(String, f64, f64)> {
     let start = Instant::now();
+    // Their per-iteration and per-demonstration log lines are not the figure: warnings only.
+    if std::env::var_os("TACTILE_LOG").is_none() {
+        cmd.env("TACTILE_LOG", "warn");
+    }
     let mut child = cmd
         .stdin(Stdio::null())
         .stdout(Stdio::piped())

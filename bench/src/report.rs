@@ -134,7 +134,7 @@ impl Report {
                 l.runs.len(),
                 l.seconds
             );
-            s += "  side               p50      p99    p99.9       max  misses\n";
+            s += "  side               p50      p99    p99.9       max  misses (> half a period; in the percentiles at that bound)\n";
             for (i, r) in l.runs.iter().enumerate() {
                 s += &format!(
                     "  run {} tactiled  {}  {}\n",

@@ -138,7 +138,9 @@ impl Default for RealtimeSection {
             cpu: None,
             lock_memory: true,
             deadline_periods: 1.5,
-            wake_lead_us: 300,
+            // tactile-bench latency at 100 Hz on the 2-core VM: 150 µs keeps the loop under 5 % of
+            // a core (4.6 %) with the same median as 300 (6.0 %); docs/BENCHMARKS.md.
+            wake_lead_us: 150,
         }
     }
 }

@@ -84,7 +84,8 @@ pub fn workspace_members() -> Result<Vec<String>, String> {
         .unwrap_or_default())
 }
 
-/// The path of a workspace binary (`tactile-sim`, `tactiled`, `tactilectl`, `tactile-train`) in
+/// The path of a workspace binary (`tactile-sim`, `tactiled`, `tactilectl`, `tactile-train`,
+/// `tactile-bench`) in
 /// the profile the tests run in. `cargo test --workspace` (the README's test command) has just
 /// built every binary, so an existing one is used as it is; only a missing one is built (once
 /// per test process). Building here when they exist would resolve features differently from the
@@ -113,6 +114,7 @@ pub fn binary(name: &str) -> Result<PathBuf, String> {
             "tactile-daemon",
             "tactile-client",
             "tactile-trainer",
+            "tactile-bench",
         ] {
             if workspace_members().is_ok_and(|m| m.iter().any(|x| x == p)) {
                 cmd.args(["-p", p]);

@@ -26,6 +26,7 @@ const OURS: &[&str] = &[
     "tactile-trainer",
     "tactile-daemon",
     "tactile-client",
+    "tactile-bench",
     "tactile-tests",
 ];
 
@@ -104,5 +105,22 @@ fn the_daemon_does_not_link_candle() {
     assert!(deps.iter().any(|d| d == "tactile-core"), "{deps:?}");
     for bad in ["candle-core", "candle-nn"] {
         assert!(!deps.iter().any(|d| d == bad), "tactile-daemon links {bad}");
+    }
+}
+
+#[test]
+fn nothing_depends_on_the_benchmark_harness() {
+    // tactile-bench, like tests/, may use every crate; no crate of ours may use it.
+    let members = tactile_tests::workspace_members().expect("cargo metadata");
+    for p in OURS
+        .iter()
+        .filter(|p| **p != "tactile-bench" && **p != "tactile-tests")
+        .filter(|p| members.iter().any(|m| m == *p))
+    {
+        let deps = normal_dependencies(p, None).expect("cargo tree");
+        assert!(
+            !deps.iter().any(|d| d == "tactile-bench"),
+            "{p} depends on tactile-bench"
+        );
     }
 }

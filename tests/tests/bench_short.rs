@@ -1,0 +1,142 @@
+//! `tactile-bench --short all` completes on this machine and every figure it reports is a finite
+//! number: the benchmark harness itself is tested, not the speed of the machine (no test asserts
+//! a time; the figures are in docs/BENCHMARKS.md, from full runs).
+//!
+//! It runs the real thing in short: `tactiled` and the bare echo as processes over real iceoryx2
+//! services (prefixes of their own), the simulator's clock, the loop's allocations,
+//! `tactile-train` and `tactile-sim demos` as processes.
+
+use std::process::Command;
+
+use tactile_tests::{binary, workspace_root};
+
+/// Every number in `v`, with its path; a `null` (serde_json's NaN or infinity) is an error.
+fn numbers(
+    v: &serde_json::Value,
+    path: &str,
+    out: &mut Vec<(String, f64)>,
+    nulls: &mut Vec<String>,
+) {
+    match v {
+        serde_json::Value::Null => nulls.push(path.to_owned()),
+        serde_json::Value::Number(n) => out.push((path.to_owned(), n.as_f64().unwrap_or(f64::NAN))),
+        serde_json::Value::Array(a) => {
+            for (i, x) in a.iter().enumerate() {
+                numbers(x, &format!("{path}[{i}]"), out, nulls);
+            }
+        }
+        serde_json::Value::Object(o) => {
+            for (k, x) in o {
+                numbers(x, &format!("{path}.{k}"), out, nulls);
+            }
+        }
+        _ => {}
+    }
+}
+
+#[test]
+fn the_short_benchmark_completes_with_finite_figures() {
+    let bench = binary("tactile-bench").expect("tactile-bench");
+    // The binaries it starts, in the same profile, beside it.
+    for b in ["tactiled", "tactile-sim", "tactile-train"] {
+        binary(b).expect(b);
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = Command::new(&bench)
+        .current_dir(workspace_root())
+        .args(["--short", "--out"])
+        .arg(dir.path())
+        .arg("all")
+        .env("TACTILE_LOG", "error")
+        .env("RUST_LOG", "error")
+        .output()
+        .expect("run tactile-bench");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "tactile-bench failed:\n{stderr}\n{stdout}"
+    );
+    eprintln!("{stdout}");
+
+    let report: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.path().join("all.json")).expect("all.json written"),
+    )
+    .expect("all.json is JSON");
+    for section in [
+        "machine",
+        "step",
+        "latency",
+        "jitter",
+        "footprint",
+        "offline",
+    ] {
+        assert!(!report[section].is_null(), "no {section} in the report");
+    }
+    let (mut nums, mut nulls) = (Vec::new(), Vec::new());
+    numbers(&report, "", &mut nums, &mut nulls);
+    assert!(
+        nulls.is_empty(),
+        "figures that are not finite numbers: {nulls:?}"
+    );
+    assert!(
+        nums.len() > 100,
+        "only {} numbers in the report",
+        nums.len()
+    );
+
+    // The figures the issue names are there, per rate, with their floor.
+    let latency = report["latency"].as_array().expect("latency runs");
+    let rates: Vec<u64> = latency
+        .iter()
+        .filter_map(|l| l["rate_hz"].as_u64())
+        .collect();
+    assert_eq!(rates, [100, 1000]);
+    for l in latency {
+        for side in ["servo_median", "floor_median"] {
+            for p in ["p50_us", "p99_us", "p999_us", "max_us"] {
+                assert!(
+                    l[side][p].as_f64().is_some_and(|v| v > 0.0),
+                    "{side}.{p}: {l}"
+                );
+            }
+        }
+        assert_eq!(
+            l["runs"].as_array().map(Vec::len),
+            Some(2),
+            "two runs in short mode"
+        );
+        // Every measured answer of tactiled came while it was servoing (the full step ran).
+        for run in l["runs"].as_array().into_iter().flatten() {
+            let states = run["servo_states"].as_object().expect("states");
+            assert!(
+                states.contains_key("Servoing"),
+                "tactiled never servoed: {run}"
+            );
+        }
+    }
+    assert_eq!(
+        report["footprint"]["own_allocations_per_cycle"].as_f64(),
+        Some(0.0),
+        "the real-time loop allocated beside iceoryx2's one block per message"
+    );
+    // One HDR interval log per rate, with both sides of every run.
+    for rate in rates {
+        let log =
+            std::fs::read(dir.path().join(format!("latency-{rate}hz.hlog"))).expect("HDR log");
+        let tags: Vec<String> =
+            hdrhistogram::serialization::interval_log::IntervalLogIterator::new(&log)
+                .filter_map(|e| match e {
+                    Ok(hdrhistogram::serialization::interval_log::LogEntry::Interval(i)) => {
+                        i.tag().map(|t| t.as_str().to_owned())
+                    }
+                    _ => None,
+                })
+                .collect();
+        assert_eq!(
+            tags,
+            ["tactiled", "floor", "tactiled", "floor"],
+            "{rate} Hz log"
+        );
+    }
+}
