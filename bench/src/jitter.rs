@@ -56,8 +56,10 @@ pub struct JitterResult {
     /// Every condition measured.
     pub conditions: Vec<Condition>,
     /// Why SCHED_FIFO conditions are missing, if they are.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub fifo_refused: Option<String>,
     /// Why the measured thread is not pinned, if it is not.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub pinning_refused: Option<String>,
 }
 

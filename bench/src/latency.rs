@@ -397,7 +397,7 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
                 monotonic_ns(),
             );
         }
-        if k >= measure_from + measured {
+        if k >= measure_from.saturating_add(measured) {
             break;
         }
         let measuring = k >= measure_from;
