@@ -51,16 +51,9 @@ pub fn run(model_path: &std::path::Path, cycles: u64) -> anyhow::Result<Footprin
         &script.target_reading,
     ));
     let names = ServiceNames::unique("bench/footprint")?;
-    let period = 1_000_000_000 / u64::from(tactile_ipc::TACTILE_RATE_HZ);
     let defaults = tactile_config::DaemonConfig::default();
-    let settings = RtSettings {
-        period_ns: period,
-        deadline_ns: (defaults.realtime.deadline_periods * period as f64) as u64,
-        wake_lead_ns: u64::from(defaults.realtime.wake_lead_us) * 1000,
-        status_every: u64::from(defaults.status.every_cycles),
-        max_rotation_error: defaults.servo.max_rotation_error,
-        calibration_samples: defaults.servo.calibration_samples,
-    };
+    let settings = RtSettings::from_config(&defaults);
+    let period = settings.period_ns;
     let params = defaults.servo.params(period as f64 * 1e-9, None);
     let warm = u64::from(settings.calibration_samples) + 200;
     let stop = Arc::new(AtomicBool::new(false));

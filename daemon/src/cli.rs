@@ -142,16 +142,8 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let (rep_tx, rep_rx) = rtrb::RingBuffer::new(REPORTS);
     let (gar_tx, gar_rx) = rtrb::RingBuffer::new(8);
     let progress = Arc::new(AtomicU64::new(0));
-    let period_ns = 1_000_000_000 / u64::from(cfg.realtime.rate_hz);
-    let settings = RtSettings {
-        period_ns,
-        deadline_ns: (cfg.realtime.deadline_periods * period_ns as f64) as u64,
-        wake_lead_ns: u64::from(cfg.realtime.wake_lead_us) * 1000,
-        status_every: u64::from(cfg.status.every_cycles),
-        max_rotation_error: cfg.servo.max_rotation_error,
-        calibration_samples: cfg.servo.calibration_samples,
-    };
-    let params = cfg.servo.params(period_ns as f64 * 1e-9, method);
+    let settings = RtSettings::from_config(&cfg);
+    let params = cfg.servo.params(settings.period_ns as f64 * 1e-9, method);
     let rt_model = model.as_ref().map(|l| (Box::new(l.model.clone()), l.hash));
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
     let rt_cfg = cfg.realtime.clone();

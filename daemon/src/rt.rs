@@ -204,6 +204,21 @@ pub struct RtSettings {
     pub calibration_samples: u32,
 }
 
+impl RtSettings {
+    /// The settings `tactiled` runs with under `cfg` (`[realtime]`, `[status]`, `[servo]`).
+    pub fn from_config(cfg: &tactile_config::DaemonConfig) -> Self {
+        let period_ns = 1_000_000_000 / u64::from(cfg.realtime.rate_hz.max(1));
+        Self {
+            period_ns,
+            deadline_ns: (cfg.realtime.deadline_periods * period_ns as f64) as u64,
+            wake_lead_ns: u64::from(cfg.realtime.wake_lead_us) * 1000,
+            status_every: u64::from(cfg.status.every_cycles),
+            max_rotation_error: cfg.servo.max_rotation_error,
+            calibration_samples: cfg.servo.calibration_samples,
+        }
+    }
+}
+
 /// The ends of the rings the loop holds.
 pub struct RtRings {
     /// Commands from the control thread.
