@@ -178,7 +178,13 @@ pub fn run() -> anyhow::Result<ExitCode> {
         footprint: None,
         offline: None,
     };
-    let progress = |m: &str| eprintln!("tactile-bench: {m}");
+    let started = std::time::Instant::now();
+    let progress = |m: &str| {
+        eprintln!(
+            "tactile-bench [{:.1} s]: {m}",
+            started.elapsed().as_secs_f64()
+        )
+    };
     let all = matches!(cli.command, Command::All);
     let name = match &cli.command {
         Command::All => "all",

@@ -6,7 +6,9 @@
 //! services (prefixes of their own), the simulator's clock, the loop's allocations,
 //! `tactile-train` and `tactile-sim demos` as processes.
 
-use std::process::Command;
+use std::io::Read;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 use tactile_tests::{binary, workspace_root};
 
@@ -42,22 +44,57 @@ fn the_short_benchmark_completes_with_finite_figures() {
         binary(b).expect(b);
     }
     let dir = tempfile::tempdir().expect("tempdir");
-    let out = Command::new(&bench)
+    let mut child = Command::new(&bench)
         .current_dir(workspace_root())
         .args(["--short", "--out"])
         .arg(dir.path())
         .arg("all")
         .env("TACTILE_LOG", "error")
         .env("RUST_LOG", "error")
-        .output()
-        .expect("run tactile-bench");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "tactile-bench failed:\n{stderr}\n{stdout}"
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start tactile-bench");
+    // Read both pipes on threads so a full pipe never blocks it; a watchdog bounds the run (it
+    // takes about a minute; a hang must fail the test with its log, not stall CI).
+    let pipe = |r: Option<Box<dyn Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut s = String::new();
+            if let Some(mut r) = r {
+                let _ = r.read_to_string(&mut s);
+            }
+            s
+        })
+    };
+    let out_t = pipe(
+        child
+            .stdout
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
     );
-    eprintln!("{stdout}");
+    let err_t = pipe(
+        child
+            .stderr
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
+    );
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break Some(s);
+        }
+        if start.elapsed() > Duration::from_secs(900) {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let stdout = out_t.join().unwrap_or_default();
+    let stderr = err_t.join().unwrap_or_default();
+    eprintln!("{stderr}\n{stdout}");
+    let status = status.unwrap_or_else(|| panic!("tactile-bench --short all ran over 15 minutes"));
+    assert!(status.success(), "tactile-bench failed ({status})");
 
     let report: serde_json::Value = serde_json::from_slice(
         &std::fs::read(dir.path().join("all.json")).expect("all.json written"),
