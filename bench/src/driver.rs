@@ -52,8 +52,12 @@ impl Driver {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| ipc_err("node")(&e))?;
-        let sample_service =
-            tactile_ipc::pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)?;
+        let sample_service = tactile_ipc::pubsub::<TactileSample>(
+            &node,
+            &names.tactile_sample(),
+            tactile_ipc::INPUT_BUFFER,
+            tactile_ipc::INPUT_PUBLISHERS,
+        )?;
         let samples = sample_service
             .publisher_builder()
             .create()
@@ -62,10 +66,15 @@ impl Driver {
             .notifier_builder()
             .create()
             .map_err(|e| ipc_err("sample notifier")(&e))?;
-        let robot = tactile_ipc::pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| ipc_err("robot publisher")(&e))?;
+        let robot = tactile_ipc::pubsub::<RobotState>(
+            &node,
+            &names.robot_state(),
+            tactile_ipc::INPUT_BUFFER,
+            tactile_ipc::INPUT_PUBLISHERS,
+        )?
+        .publisher_builder()
+        .create()
+        .map_err(|e| ipc_err("robot publisher")(&e))?;
         let twist_service =
             tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)?;
         let twists = twist_service

@@ -52,18 +52,28 @@ pub fn run(set: &EchoSettings) -> anyhow::Result<u64> {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| ipc_err("node")(&e))?;
-    let samples = tactile_ipc::pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| ipc_err("sample subscriber")(&e))?;
+    let samples = tactile_ipc::pubsub::<TactileSample>(
+        &node,
+        &names.tactile_sample(),
+        tactile_ipc::INPUT_BUFFER,
+        tactile_ipc::INPUT_PUBLISHERS,
+    )?
+    .subscriber_builder()
+    .create()
+    .map_err(|e| ipc_err("sample subscriber")(&e))?;
     let wake = tactile_ipc::event(&node, &names.tactile_sample())?
         .listener_builder()
         .create()
         .map_err(|e| ipc_err("sample listener")(&e))?;
-    let robot = tactile_ipc::pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| ipc_err("robot subscriber")(&e))?;
+    let robot = tactile_ipc::pubsub::<RobotState>(
+        &node,
+        &names.robot_state(),
+        tactile_ipc::INPUT_BUFFER,
+        tactile_ipc::INPUT_PUBLISHERS,
+    )?
+    .subscriber_builder()
+    .create()
+    .map_err(|e| ipc_err("robot subscriber")(&e))?;
     let twist = tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)?
         .publisher_builder()
         .create()

@@ -22,7 +22,9 @@
 //! **Samples refused.** A count above 4095, or a sequence number not above the last one (repeat,
 //! reordering; except right after a deadline miss, when a restarted driver may count anew), is
 //! refused and counted; the daemon answers it with zero twist so a lockstep peer
-//! is not left waiting. Gaps in the sequence are counted and the sample is used.
+//! is not left waiting. Gaps in the sequence are counted and the sample is used. A sample stamped
+//! less than half a period after the last one served (a burst faster than the configured rate) is
+//! answered with the last command, not stepped, and counted as refused.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -90,21 +92,31 @@ impl RtPorts {
                 why: e.to_string(),
             }
         };
-        let samples = tactile_ipc::pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)
-            .map_err(ipc_err("tactile samples"))?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| err("sample subscriber")(&e))?;
+        let samples = tactile_ipc::pubsub::<TactileSample>(
+            &node,
+            &names.tactile_sample(),
+            tactile_ipc::INPUT_BUFFER,
+            tactile_ipc::INPUT_PUBLISHERS,
+        )
+        .map_err(ipc_err("tactile samples"))?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| err("sample subscriber")(&e))?;
         let sample_wake = tactile_ipc::event(&node, &names.tactile_sample())
             .map_err(ipc_err("tactile event"))?
             .listener_builder()
             .create()
             .map_err(|e| err("sample listener")(&e))?;
-        let robot = tactile_ipc::pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)
-            .map_err(ipc_err("robot state"))?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| err("robot subscriber")(&e))?;
+        let robot = tactile_ipc::pubsub::<RobotState>(
+            &node,
+            &names.robot_state(),
+            tactile_ipc::INPUT_BUFFER,
+            tactile_ipc::INPUT_PUBLISHERS,
+        )
+        .map_err(ipc_err("robot state"))?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| err("robot subscriber")(&e))?;
         let twist = tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
             .map_err(ipc_err("twist"))?
             .publisher_builder()
@@ -266,6 +278,8 @@ pub struct Rt {
     report: CycleReport,
     twist_seq: u64,
     status_seq: u64,
+    /// The last twist commanded (what a burst's extra samples are answered with).
+    last_twist: [f64; 6],
 }
 
 impl Rt {
@@ -326,6 +340,7 @@ impl Rt {
             },
             twist_seq: 0,
             status_seq: 0,
+            last_twist: [0.0; 6],
         }
     }
 
@@ -514,7 +529,21 @@ impl Rt {
         {
             self.report.gaps += sample.seq - last - 1;
         }
+        // A burst: stamped less than half a period after the last sample served (the driver
+        // publishes faster than `realtime.rate_hz`). Not a new cycle, whose filter and limits
+        // assume one period: answered with the last command (already within the limits),
+        // counted as refused. A stamp that goes back is a driver's clock restarting: served.
+        let early = self.last_seq.is_some()
+            && sample.timestamp_ns >= self.last_sample_ts
+            && sample.timestamp_ns < self.last_sample_ts + self.set.period_ns / 2;
         self.last_seq = Some(sample.seq);
+        if early {
+            self.report.rejected += 1;
+            let twist = self.last_twist;
+            self.publish_twist(sample.seq, sample.timestamp_ns, twist, self.state);
+            self.finish_cycle(sample.seq, sample.timestamp_ns, twist, 0, None);
+            return;
+        }
         self.last_sample_ts = sample.timestamp_ns;
         let raw = Reading::from_fn(|i, _| f64::from(sample.counts[i]));
 
@@ -552,7 +581,10 @@ impl Rt {
             self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
             return;
         }
-        if tactile_core::frames::rotation_error(&r_e) > self.set.max_rotation_error {
+        // Not finite, or not a rotation (NaN compares false: checked first, explicitly).
+        if !r_e.iter().all(|v| v.is_finite())
+            || tactile_core::frames::rotation_error(&r_e) > self.set.max_rotation_error
+        {
             self.set_state(ServoStateCode::Fault, Reason::BadRotation);
             self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
             self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
@@ -628,6 +660,7 @@ impl Rt {
             _reserved: 0,
         };
         self.twist_seq += 1;
+        self.last_twist = twist;
         // A full or absent subscriber is not the loop's problem: the driver's watchdog stops.
         let _ = self.ports.twist.send_copy(cmd);
         let _ = self.ports.twist_wake.notify();

@@ -59,16 +59,26 @@ fn the_loop_allocates_nothing_of_its_own_per_turn() {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .expect("node");
-    let samples = pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)
-        .expect("service")
-        .publisher_builder()
-        .create()
-        .expect("pub");
-    let states = pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)
-        .expect("service")
-        .publisher_builder()
-        .create()
-        .expect("pub");
+    let samples = pubsub::<TactileSample>(
+        &node,
+        &names.tactile_sample(),
+        tactile_ipc::INPUT_BUFFER,
+        tactile_ipc::INPUT_PUBLISHERS,
+    )
+    .expect("service")
+    .publisher_builder()
+    .create()
+    .expect("pub");
+    let states = pubsub::<RobotState>(
+        &node,
+        &names.robot_state(),
+        tactile_ipc::INPUT_BUFFER,
+        tactile_ipc::INPUT_PUBLISHERS,
+    )
+    .expect("service")
+    .publisher_builder()
+    .create()
+    .expect("pub");
     let twists = pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
         .expect("service")
         .subscriber_builder()

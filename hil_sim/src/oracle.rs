@@ -289,10 +289,15 @@ pub fn run(cfg: &SimConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         .subscriber_builder()
         .create()
         .map_err(|e| ipc("ground truth subscriber")(&e))?;
-    let robot = tactile_ipc::pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| ipc("robot subscriber")(&e))?;
+    let robot = tactile_ipc::pubsub::<RobotState>(
+        &node,
+        &names.robot_state(),
+        tactile_ipc::INPUT_BUFFER,
+        tactile_ipc::INPUT_PUBLISHERS,
+    )?
+    .subscriber_builder()
+    .create()
+    .map_err(|e| ipc("robot subscriber")(&e))?;
     let twist = tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)?
         .publisher_builder()
         .create()

@@ -114,21 +114,31 @@ impl Ports {
         let e = |w: &'static str| {
             move |err: tactile_ipc::IpcError| ServeError::Ipc(format!("{w}: {err}"))
         };
-        let tactile = tactile_ipc::pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)
-            .map_err(e("tactile service"))?
-            .publisher_builder()
-            .create()
-            .map_err(|x| ipc_err("tactile publisher")(&x))?;
+        let tactile = tactile_ipc::pubsub::<TactileSample>(
+            &node,
+            &names.tactile_sample(),
+            tactile_ipc::INPUT_BUFFER,
+            tactile_ipc::INPUT_PUBLISHERS,
+        )
+        .map_err(e("tactile service"))?
+        .publisher_builder()
+        .create()
+        .map_err(|x| ipc_err("tactile publisher")(&x))?;
         let tactile_wake = tactile_ipc::event(&node, &names.tactile_sample())
             .map_err(e("tactile event"))?
             .notifier_builder()
             .create()
             .map_err(|x| ipc_err("tactile notifier")(&x))?;
-        let robot = tactile_ipc::pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)
-            .map_err(e("robot state service"))?
-            .publisher_builder()
-            .create()
-            .map_err(|x| ipc_err("robot publisher")(&x))?;
+        let robot = tactile_ipc::pubsub::<RobotState>(
+            &node,
+            &names.robot_state(),
+            tactile_ipc::INPUT_BUFFER,
+            tactile_ipc::INPUT_PUBLISHERS,
+        )
+        .map_err(e("robot state service"))?
+        .publisher_builder()
+        .create()
+        .map_err(|x| ipc_err("robot publisher")(&x))?;
         let truth = tactile_ipc::pubsub::<GroundTruth>(&node, &names.ground_truth(), 64, 2)
             .map_err(e("ground truth service"))?
             .publisher_builder()

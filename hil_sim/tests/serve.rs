@@ -62,16 +62,26 @@ fn lockstep_run(test: &str, samples: u64) -> (Vec<TactileSample>, Vec<RobotState
     let dir = tempfile::tempdir().expect("tmp");
     let cfg = config(&dir, &names, "mode = \"lockstep\"\nseed = 11");
     let node = node();
-    let sample_sub = pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)
-        .expect("service")
-        .subscriber_builder()
-        .create()
-        .expect("sub");
-    let state_sub = pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)
-        .expect("service")
-        .subscriber_builder()
-        .create()
-        .expect("sub");
+    let sample_sub = pubsub::<TactileSample>(
+        &node,
+        &names.tactile_sample(),
+        tactile_ipc::INPUT_BUFFER,
+        tactile_ipc::INPUT_PUBLISHERS,
+    )
+    .expect("service")
+    .subscriber_builder()
+    .create()
+    .expect("sub");
+    let state_sub = pubsub::<RobotState>(
+        &node,
+        &names.robot_state(),
+        tactile_ipc::INPUT_BUFFER,
+        tactile_ipc::INPUT_PUBLISHERS,
+    )
+    .expect("service")
+    .subscriber_builder()
+    .create()
+    .expect("sub");
     let twist_pub = pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
         .expect("service")
         .publisher_builder()
@@ -287,11 +297,16 @@ fn the_watchdog_stops_the_arm_when_commands_stop() {
         .publisher_builder()
         .create()
         .expect("pub");
-    let state_sub = pubsub::<RobotState>(&node, &names.robot_state(), 64, 2)
-        .expect("service")
-        .subscriber_builder()
-        .create()
-        .expect("sub");
+    let state_sub = pubsub::<RobotState>(
+        &node,
+        &names.robot_state(),
+        tactile_ipc::INPUT_BUFFER,
+        tactile_ipc::INPUT_PUBLISHERS,
+    )
+    .expect("service")
+    .subscriber_builder()
+    .create()
+    .expect("sub");
     let client = control_client(&node, &names);
     let child = spawn(&cfg, &["run", "--seconds", "2.0"]);
     let _ = request(&client, SimControlRequest::new(1, SimControlKind::Status));
@@ -349,11 +364,16 @@ fn a_metered_lockstep_publishes_exactly_the_granted_samples() {
     )
     .expect("config");
     let node = node();
-    let sample_sub = pubsub::<TactileSample>(&node, &names.tactile_sample(), 64, 2)
-        .expect("service")
-        .subscriber_builder()
-        .create()
-        .expect("sub");
+    let sample_sub = pubsub::<TactileSample>(
+        &node,
+        &names.tactile_sample(),
+        tactile_ipc::INPUT_BUFFER,
+        tactile_ipc::INPUT_PUBLISHERS,
+    )
+    .expect("service")
+    .subscriber_builder()
+    .create()
+    .expect("sub");
     let client = control_client(&node, &names);
     let mut child = spawn(&path, &["run"]);
     let count = |sub: &iceoryx2::port::subscriber::Subscriber<ipc::Service, TactileSample, ()>| {

@@ -596,6 +596,16 @@ pub fn event(
         })
 }
 
+/// Subscriber buffer of the tactile-sample and robot-state services, the driver's two streams.
+pub const INPUT_BUFFER: usize = 64;
+
+/// Publishers allowed on the tactile-sample and robot-state services: one, the driver. iceoryx2
+/// refuses to create a second one (`PublisherCreateError::ExceedsMaxSupportedPublishers`), so a
+/// second sensor or a stray test program cannot feed the loop beside the driver; a publisher
+/// left by a killed driver is removed by [`clean_dead_nodes`], which every process calls at
+/// start-up.
+pub const INPUT_PUBLISHERS: usize = 1;
+
 /// Remove what processes killed earlier left in shared memory (iceoryx2's dead-node API), so no
 /// restart needs a manual clean-up. Every long-running process calls it at start-up. Returns
 /// how many dead nodes were cleaned.

@@ -213,3 +213,23 @@ fn a_different_payload_type_on_the_same_name_is_refused() {
         pubsub::<RobotState>(&node, &names.tactile_sample(), 4, 1).expect_err("type mismatch");
     assert!(err.to_string().contains(&names.tactile_sample()), "{err}");
 }
+
+#[test]
+fn a_second_publisher_on_the_driver_streams_is_refused() {
+    let names = unique_prefix("second-publisher");
+    let (driver_node, other_node) = (node(), node());
+    for name in [names.tactile_sample(), names.robot_state()] {
+        let service = pubsub::<TactileSample>(&driver_node, &name, INPUT_BUFFER, INPUT_PUBLISHERS)
+            .expect("the driver's service");
+        let _driver = service.publisher_builder().create().expect("the driver");
+        // Another participant (a second node, as another process would be) opens the service
+        // and cannot publish into it.
+        let other = pubsub::<TactileSample>(&other_node, &name, INPUT_BUFFER, INPUT_PUBLISHERS)
+            .expect("opening is allowed");
+        assert!(
+            other.publisher_builder().create().is_err(),
+            "a second publisher on {name} was accepted"
+        );
+        let _subscriber = other.subscriber_builder().create().expect("subscribing is");
+    }
+}

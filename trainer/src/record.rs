@@ -32,8 +32,9 @@ fn sub<T: ZeroCopySend + std::fmt::Debug + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
     buffer: usize,
+    publishers: usize,
 ) -> anyhow::Result<Sub<T>> {
-    tactile_ipc::pubsub::<T>(node, name, buffer, 2)?
+    tactile_ipc::pubsub::<T>(node, name, buffer, publishers)?
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("subscribing to {name}: {e:?}"))
@@ -66,10 +67,16 @@ pub fn record(
         .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
     // The buffers are those of the services (opened with the project's settings); a second of
     // the fastest stream fits.
-    let tactile = sub::<TactileSample>(&node, &names.tactile_sample(), 64)?;
-    let robot = sub::<RobotState>(&node, &names.robot_state(), 64)?;
-    let twist = sub::<TwistCommand>(&node, &names.twist_command(), 16)?;
-    let truth = sub::<GroundTruth>(&node, &names.ground_truth(), 64)?;
+    use tactile_ipc::{INPUT_BUFFER, INPUT_PUBLISHERS};
+    let tactile = sub::<TactileSample>(
+        &node,
+        &names.tactile_sample(),
+        INPUT_BUFFER,
+        INPUT_PUBLISHERS,
+    )?;
+    let robot = sub::<RobotState>(&node, &names.robot_state(), INPUT_BUFFER, INPUT_PUBLISHERS)?;
+    let twist = sub::<TwistCommand>(&node, &names.twist_command(), 16, 2)?;
+    let truth = sub::<GroundTruth>(&node, &names.ground_truth(), 64, 2)?;
     let mut writer = Writer::create(out, header)?;
     let start = Instant::now();
     let mut last_flush = Instant::now();

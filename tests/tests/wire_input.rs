@@ -1,0 +1,332 @@
+//! Bad input on the wire (issue 8, item 2): `tactiled` as a process with the shipped model, and a
+//! driver in this test feeding it crafted samples and robot states over real iceoryx2 services
+//! under a prefix of its own. Each bad input is refused or clamped by the rule in
+//! `daemon/src/rt.rs` (docs/RELIABILITY.md has the table), counted in the status, and no command
+//! the daemon sends, good input or bad, is non-finite or faster than the configured limits.
+//!
+//! The samples are stamped on a clock of the test's own (10 ms apart, not the wall clock), so the
+//! daemon waits on the event and the test does not depend on the machine's timing.
+
+mod common;
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use tactile_bench::script::{Frame, Script};
+use tactile_client::Client;
+use tactile_ipc::*;
+use tactile_tests::{Proc, workspace_root};
+
+type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
+type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+
+const PERIOD: u64 = 10_000_000;
+/// The daemon's default limits (config/daemon.toml).
+const MAX_LINEAR: f64 = 0.005;
+const MAX_ANGULAR: f64 = 0.3;
+
+struct Rig {
+    names: ServiceNames,
+    _daemon: Proc,
+    _node: Node<ipc::Service>,
+    samples: Pub<TactileSample>,
+    wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    robot: Pub<RobotState>,
+    twists: Sub<TwistCommand>,
+    status: common::StatusSub,
+    /// Every command received, to check the limits at the end.
+    commands: Vec<TwistCommand>,
+}
+
+impl Rig {
+    fn start(dir: &Path) -> Self {
+        let names = ServiceNames::unique("test-wire").expect("prefix");
+        let model = workspace_root().join("models/default.safetensors");
+        let cfg = dir.join("daemon.toml");
+        std::fs::write(
+            &cfg,
+            format!(
+                "[ipc]\nprefix = \"{}\"\n[model]\npath = \"{}\"\n[servo]\ncalibration_samples = 5\n\
+                 [realtime]\nsched_fifo = false\nlock_memory = false\ndeadline_periods = 10\n\
+                 wake_lead_us = 0\n",
+                names.prefix(),
+                model.display()
+            ),
+        )
+        .expect("config");
+        let daemon = Proc::spawn("tactiled", &["--config", &cfg.display().to_string()]);
+        let node = common::node();
+        let sample_service = pubsub::<TactileSample>(
+            &node,
+            &names.tactile_sample(),
+            INPUT_BUFFER,
+            INPUT_PUBLISHERS,
+        )
+        .expect("sample service");
+        let samples = sample_service
+            .publisher_builder()
+            .create()
+            .expect("publisher");
+        let wake = event(&node, &names.tactile_sample())
+            .expect("event")
+            .notifier_builder()
+            .create()
+            .expect("notifier");
+        let robot =
+            pubsub::<RobotState>(&node, &names.robot_state(), INPUT_BUFFER, INPUT_PUBLISHERS)
+                .expect("robot service")
+                .publisher_builder()
+                .create()
+                .expect("publisher");
+        let twist_service =
+            pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2).expect("twist service");
+        let twists = twist_service
+            .subscriber_builder()
+            .create()
+            .expect("subscriber");
+        let status = common::status_sub(&node, &names);
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while sample_service.dynamic_config().number_of_subscribers() == 0
+            || twist_service.dynamic_config().number_of_publishers() == 0
+        {
+            assert!(
+                Instant::now() < deadline,
+                "tactiled did not open its services in 30 s"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        samples.update_connections().expect("connections");
+        robot.update_connections().expect("connections");
+        Self {
+            names,
+            _daemon: daemon,
+            _node: node,
+            samples,
+            wake,
+            robot,
+            twists,
+            status,
+            commands: Vec::new(),
+        }
+    }
+
+    /// Publish `robot` and then the sample (`seq`, `ts`, `counts`); the command answering it and
+    /// the status of that cycle.
+    fn send(
+        &mut self,
+        seq: u64,
+        ts: u64,
+        counts: [u16; N_ELECTRODES],
+        robot: RobotState,
+    ) -> (TwistCommand, ServoStatus) {
+        while self.twists.receive().expect("receive").is_some() {}
+        self.robot.send_copy(robot).expect("robot send");
+        self.samples
+            .send_copy(TactileSample {
+                seq,
+                timestamp_ns: ts,
+                counts,
+                _reserved: 0,
+            })
+            .expect("sample send");
+        self.wake.notify().expect("notify");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let cmd = loop {
+            if let Some(c) = self.twists.receive().expect("receive") {
+                if c.sample_seq == seq && c.timestamp_ns > 0 {
+                    break *c;
+                }
+                continue;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "no command answered sample {seq}"
+            );
+            std::thread::sleep(Duration::from_micros(200));
+        };
+        self.commands.push(cmd);
+        let status = common::wait_status(&self.status, 10, "the status of that cycle", |s| {
+            s.sample_seq == seq
+        });
+        (cmd, status)
+    }
+}
+
+fn state(frame: &Frame, ts: u64, seq: u64) -> RobotState {
+    let mut r = frame.robot;
+    r.timestamp_ns = ts;
+    r.seq = seq;
+    r
+}
+
+fn is_zero(c: &TwistCommand) -> bool {
+    c.twist.iter().all(|v| *v == 0.0)
+}
+
+#[test]
+fn every_bad_input_on_the_wire_is_refused_counted_and_bounded() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let script = Script::new(10, 60).expect("simulated readings");
+    let mut rig = Rig::start(dir.path());
+    let t0 = 5_000_000_000u64;
+    let mut seq = 0u64;
+    let mut ts = t0;
+    let next = |seq: &mut u64, ts: &mut u64| {
+        *seq += 1;
+        *ts += PERIOD;
+        (*seq, *ts)
+    };
+
+    // Calibration off contact, then a target and servoing in contact.
+    for f in &script.off[..6] {
+        let (s, t) = next(&mut seq, &mut ts);
+        rig.send(s, t, f.counts, state(f, t, s));
+    }
+    let client = Client::connect(&rig.names, Duration::from_secs(10)).expect("control");
+    let mut req = client.new_request(ControlKind::SetTargetReading);
+    req.reading = script.target_reading;
+    client.request(req).expect("target from a reading");
+    client
+        .request(client.new_request(ControlKind::Enable))
+        .expect("enable");
+
+    // Targets: not finite, or far outside the learned latent range, are refused.
+    for latent in [
+        [f64::NAN, 0.0, 0.0],
+        [0.0, f64::INFINITY, 0.0],
+        [1e6, 1e6, 1e6],
+    ] {
+        let mut req = client.new_request(ControlKind::SetTargetLatent);
+        req.latent = latent;
+        let resp = client.exchange(req).expect("an answer");
+        assert_eq!(
+            ControlStatus::from_u32(resp.status),
+            Some(ControlStatus::Refused),
+            "target {latent:?} accepted"
+        );
+    }
+
+    let mut frames = script.on.iter().cycle();
+    let mut good = |rig: &mut Rig, seq: &mut u64, ts: &mut u64| {
+        let f = frames.next().expect("frames");
+        let (s, t) = next(seq, ts);
+        rig.send(s, t, f.counts, state(f, t, s))
+    };
+    let mut last = None;
+    for _ in 0..40 {
+        last = Some(good(&mut rig, &mut seq, &mut ts));
+    }
+    let (cmd, st) = last.expect("cycles");
+    assert_eq!(
+        ServoStateCode::from_u32(st.state),
+        Some(ServoStateCode::Servoing),
+        "{st:?}"
+    );
+    assert!(!is_zero(&cmd), "servoing with zero twist");
+    let frame = script.on[0];
+
+    // Counts above 4095: refused, zero twist, counted.
+    let before = st.rejected_samples;
+    let mut counts = frame.counts;
+    counts[3] = 5000;
+    let (s, t) = next(&mut seq, &mut ts);
+    let (cmd, st) = rig.send(s, t, counts, state(&frame, t, s));
+    assert!(is_zero(&cmd), "an out-of-range count was served");
+    assert_eq!(st.reason, ServoReason::RejectedSample as u32, "{st:?}");
+    assert_eq!(st.rejected_samples, before + 1);
+    good(&mut rig, &mut seq, &mut ts);
+
+    // A repeated and a reordered sequence number: refused, counted.
+    let (_, st) = good(&mut rig, &mut seq, &mut ts);
+    let before = st.rejected_samples;
+    ts += PERIOD;
+    let (cmd, st) = rig.send(seq, ts, frame.counts, state(&frame, ts, seq));
+    assert!(is_zero(&cmd), "a repeated sample was served");
+    assert_eq!(st.rejected_samples, before + 1, "{st:?}");
+    ts += PERIOD;
+    let (cmd, st) = rig.send(seq - 3, ts, frame.counts, state(&frame, ts, seq));
+    assert!(is_zero(&cmd), "a reordered sample was served");
+    assert_eq!(st.rejected_samples, before + 2, "{st:?}");
+
+    // A gap is counted by the daemon and the sample used.
+    seq += 10;
+    let (_, st) = good(&mut rig, &mut seq, &mut ts);
+    assert_eq!(
+        ServoStateCode::from_u32(st.state),
+        Some(ServoStateCode::Servoing),
+        "{st:?}"
+    );
+
+    // R_e not finite, or not a rotation: zero twist and the fault named.
+    for (bad, reason) in [
+        (f64::NAN, ServoReason::BadRotation),
+        (f64::INFINITY, ServoReason::BadRotation),
+        (1.01, ServoReason::BadRotation),
+    ] {
+        let (s, t) = next(&mut seq, &mut ts);
+        let mut r = state(&frame, t, s);
+        r.ee_rotation[4] *= bad;
+        if bad.is_nan() {
+            r.ee_rotation[4] = f64::NAN;
+        }
+        let (cmd, st) = rig.send(s, t, frame.counts, r);
+        assert!(is_zero(&cmd), "R_e {bad} was served");
+        assert_eq!(st.reason, reason as u32, "R_e {bad}: {st:?}");
+        good(&mut rig, &mut seq, &mut ts);
+    }
+
+    // A robot state older than the deadline relative to the sample: a miss, zero twist.
+    let (_, st) = good(&mut rig, &mut seq, &mut ts);
+    let misses = st.deadline_misses;
+    let (s, t) = next(&mut seq, &mut ts);
+    let (cmd, st) = rig.send(s, t, frame.counts, state(&frame, t - 20 * PERIOD, s));
+    assert!(is_zero(&cmd), "a stale robot state was used");
+    assert_eq!(st.reason, ServoReason::RobotStateStale as u32, "{st:?}");
+    assert_eq!(st.deadline_misses, misses + 1);
+
+    // A burst faster than the rate: the extra sample gets the last command, not a new step.
+    for _ in 0..5 {
+        good(&mut rig, &mut seq, &mut ts);
+    }
+    let (cmd, st) = good(&mut rig, &mut seq, &mut ts);
+    let before = st.rejected_samples;
+    let (s, _) = next(&mut seq, &mut ts);
+    ts -= PERIOD - 1_000_000; // 1 ms after the last sample
+    let (burst, st) = rig.send(s, ts, script.on[30].counts, state(&frame, ts, s));
+    assert_eq!(burst.twist, cmd.twist, "a burst sample was stepped");
+    assert_eq!(st.rejected_samples, before + 1, "{st:?}");
+    let (_, st) = good(&mut rig, &mut seq, &mut ts);
+    assert_eq!(
+        ServoStateCode::from_u32(st.state),
+        Some(ServoStateCode::Servoing),
+        "{st:?}"
+    );
+
+    // A second publisher on the sample service (another participant) is refused.
+    let other = common::node();
+    let second = pubsub::<TactileSample>(
+        &other,
+        &rig.names.tactile_sample(),
+        INPUT_BUFFER,
+        INPUT_PUBLISHERS,
+    )
+    .expect("open")
+    .publisher_builder()
+    .create();
+    assert!(second.is_err(), "a second publisher was accepted");
+
+    // Nothing the daemon commanded was unbounded.
+    assert!(rig.commands.len() > 60);
+    for c in &rig.commands {
+        assert!(c.twist.iter().all(|v| v.is_finite()), "{c:?}");
+        let v = (c.twist[0].powi(2) + c.twist[1].powi(2) + c.twist[2].powi(2)).sqrt();
+        let w = (c.twist[3].powi(2) + c.twist[4].powi(2) + c.twist[5].powi(2)).sqrt();
+        assert!(v <= MAX_LINEAR * (1.0 + 1e-9), "linear speed {v} in {c:?}");
+        assert!(
+            w <= MAX_ANGULAR * (1.0 + 1e-9),
+            "angular speed {w} in {c:?}"
+        );
+    }
+}
