@@ -97,10 +97,42 @@ pub fn check_model(bytes: &[u8], method: Option<Method>) -> Result<Loaded, Strin
     Ok(Loaded { model, hash })
 }
 
-/// Read and check a model file.
+/// Largest model file read (bytes). The shipped models are 16-25 kB; the cap keeps a request
+/// naming a huge file from filling the daemon's memory.
+pub const MAX_MODEL_BYTES: u64 = 16 << 20;
+
+/// Read and check a model file: a regular file (not a device or a FIFO, which a control request
+/// could name: `/dev/zero` would never end) of at most [`MAX_MODEL_BYTES`].
 pub fn load_model_file(path: &Path, method: Option<Method>) -> Result<Loaded, String> {
-    let bytes = std::fs::read(path)
-        .map_err(|e| format!("cannot read model file {}: {e}", path.display()))?;
+    use std::io::Read;
+    let cannot = |e: std::io::Error| format!("cannot read model file {}: {e}", path.display());
+    let file = std::fs::File::open(path).map_err(cannot)?;
+    let meta = file.metadata().map_err(cannot)?;
+    if !meta.is_file() {
+        return Err(format!(
+            "model file {} is not a regular file; give the path of a .safetensors file",
+            path.display()
+        ));
+    }
+    if meta.len() > MAX_MODEL_BYTES {
+        return Err(format!(
+            "model file {} has {} bytes, more than a model's {} at most; is it the right file?",
+            path.display(),
+            meta.len(),
+            MAX_MODEL_BYTES
+        ));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    // `take`: the file may grow between the check and the read.
+    file.take(MAX_MODEL_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(cannot)?;
+    if bytes.len() as u64 > MAX_MODEL_BYTES {
+        return Err(format!(
+            "model file {} grew past {MAX_MODEL_BYTES} bytes",
+            path.display()
+        ));
+    }
     check_model(&bytes, method).map_err(|e| format!("model file {}: {e}", path.display()))
 }
 
@@ -347,7 +379,9 @@ impl Control {
         }
     }
 
-    fn handle(&mut self, req: &ControlRequest) -> ControlResponse {
+    /// Answer one request, as [`Control::run`] does for each it receives (public so that the
+    /// fuzz target and tests can call it without a client).
+    pub fn handle(&mut self, req: &ControlRequest) -> ControlResponse {
         let mut resp = self.response(req.request_id, req.kind);
         let outcome = match ControlKind::from_u32(req.kind) {
             None => Err((

@@ -1,6 +1,10 @@
 //! Workspace-level tests live in `tests/tests/`; this library holds what they share.
 //!
 //! - `architecture.rs`: the dependency rules of `ARCHITECTURE.md`, checked with `cargo tree`.
+//! - [`fuzzing`]: the bodies of the fuzz targets in `fuzz/`, which `fuzz_corpus.rs` also runs on
+//!   every committed corpus and regression input.
+
+pub mod fuzzing;
 
 use std::path::PathBuf;
 use std::process::Command;

@@ -1,0 +1,6 @@
+//! Fuzz target: see `tactile_tests::fuzzing::model`.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| tactile_tests::fuzzing::model(data));
