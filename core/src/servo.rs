@@ -247,6 +247,13 @@ impl ServoState {
         &self.last_command
     }
 
+    /// The caller commanded zero twist without a step (a refused input): the next step's
+    /// acceleration limit starts from rest, not from the command before, so resuming ramps up
+    /// within the limits instead of jumping back to the old speed. The motion history is kept.
+    pub fn note_zero_command(&mut self) {
+        self.last_command = Action::zeros();
+    }
+
     /// Forget the motion history (after a model swap: old latent states mean nothing to a new
     /// encoder); the next in-contact cycle refills it.
     pub fn reset_history(&mut self) {

@@ -520,6 +520,7 @@ impl Rt {
         if !fresh || !in_range {
             self.report.rejected += 1;
             self.set_state(ServoStateCode::Fault, Reason::RejectedSample);
+            self.servo.note_zero_command();
             self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
             self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
             return;
@@ -586,6 +587,7 @@ impl Rt {
             || tactile_core::frames::rotation_error(&r_e) > self.set.max_rotation_error
         {
             self.set_state(ServoStateCode::Fault, Reason::BadRotation);
+            self.servo.note_zero_command();
             self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
             self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
             return;

@@ -26,6 +26,9 @@ const PERIOD: u64 = 10_000_000;
 /// The daemon's default limits (config/daemon.toml).
 const MAX_LINEAR: f64 = 0.005;
 const MAX_ANGULAR: f64 = 0.3;
+const MAX_NORMAL: f64 = 0.002;
+const MAX_LINEAR_ACCEL: f64 = 0.2;
+const MAX_ANGULAR_ACCEL: f64 = 5.0;
 
 struct Rig {
     names: ServiceNames,
@@ -36,8 +39,9 @@ struct Rig {
     robot: Pub<RobotState>,
     twists: Sub<TwistCommand>,
     status: common::StatusSub,
-    /// Every command received, to check the limits at the end.
-    commands: Vec<TwistCommand>,
+    /// Every command received with the `R_e` of its sample's robot state, to check the limits
+    /// at the end.
+    commands: Vec<(TwistCommand, [f64; 9])>,
 }
 
 impl Rig {
@@ -146,7 +150,7 @@ impl Rig {
             );
             std::thread::sleep(Duration::from_micros(200));
         };
-        self.commands.push(cmd);
+        self.commands.push((cmd, robot.ee_rotation));
         let status = common::wait_status(&self.status, 10, "the status of that cycle", |s| {
             s.sample_seq == seq
         });
@@ -317,16 +321,55 @@ fn every_bad_input_on_the_wire_is_refused_counted_and_bounded() {
     .create();
     assert!(second.is_err(), "a second publisher was accepted");
 
-    // Nothing the daemon commanded was unbounded.
+    // Nothing the daemon commanded was unbounded: speeds, the normal speed (end-effector z) and,
+    // into every servoing command from whatever came before it (a fault's zero twist too), the
+    // accelerations, in the end-effector frame the limits apply in.
     assert!(rig.commands.len() > 60);
-    for c in &rig.commands {
+    let ee = |c: &TwistCommand, r: &[f64; 9]| {
+        if is_zero(c) {
+            // The bad-rotation answers: zero in any frame (their R_e is not one).
+            return (nalgebra::Vector3::zeros(), nalgebra::Vector3::zeros());
+        }
+        let r = nalgebra::Matrix3::from_row_slice(r);
+        let v = r.transpose() * nalgebra::Vector3::new(c.twist[0], c.twist[1], c.twist[2]);
+        let w = r.transpose() * nalgebra::Vector3::new(c.twist[3], c.twist[4], c.twist[5]);
+        (v, w)
+    };
+    let tol = 1.0 + 1e-9;
+    let dt = PERIOD as f64 * 1e-9;
+    let mut servoing = 0;
+    for (i, (c, r)) in rig.commands.iter().enumerate() {
         assert!(c.twist.iter().all(|v| v.is_finite()), "{c:?}");
-        let v = (c.twist[0].powi(2) + c.twist[1].powi(2) + c.twist[2].powi(2)).sqrt();
-        let w = (c.twist[3].powi(2) + c.twist[4].powi(2) + c.twist[5].powi(2)).sqrt();
-        assert!(v <= MAX_LINEAR * (1.0 + 1e-9), "linear speed {v} in {c:?}");
+        let (v, w) = ee(c, r);
         assert!(
-            w <= MAX_ANGULAR * (1.0 + 1e-9),
-            "angular speed {w} in {c:?}"
+            v.norm() <= MAX_LINEAR * tol,
+            "linear speed {} in {c:?}",
+            v.norm()
         );
+        assert!(
+            w.norm() <= MAX_ANGULAR * tol,
+            "angular speed {} in {c:?}",
+            w.norm()
+        );
+        assert!(
+            v.z.abs() <= MAX_NORMAL * tol,
+            "normal speed {} in {c:?}",
+            v.z
+        );
+        if i > 0 && c.state == ServoStateCode::Servoing as u32 {
+            servoing += 1;
+            let (pc, pr) = &rig.commands[i - 1];
+            let (pv, pw) = ee(pc, pr);
+            let (dv, dw) = ((v - pv).norm(), (w - pw).norm());
+            assert!(
+                dv <= MAX_LINEAR_ACCEL * dt * tol + 1e-12,
+                "linear step {dv} into {c:?} from {pc:?}"
+            );
+            assert!(
+                dw <= MAX_ANGULAR_ACCEL * dt * tol + 1e-12,
+                "angular step {dw} into {c:?} from {pc:?}"
+            );
+        }
     }
+    assert!(servoing > 25, "only {servoing} servoing commands");
 }
