@@ -195,7 +195,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Command::Offline { .. } => "offline",
         Command::Echo { .. } => "echo",
     };
-    if let (true, _) | (_, Command::Step { .. }) = (all, &cli.command) {
+    if all || matches!(cli.command, Command::Step { .. }) {
         let steps = match &cli.command {
             Command::Step { steps: Some(n) } => *n,
             _ if short => 20_000,
@@ -204,7 +204,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         progress("servo step");
         report.step = Some(step::run(&models, steps, runs)?);
     }
-    if let (true, _) | (_, Command::Latency { .. }) = (all, &cli.command) {
+    if all || matches!(cli.command, Command::Latency { .. }) {
         let (rates, seconds, no_fifo, lead) = match &cli.command {
             Command::Latency {
                 rate,
@@ -236,7 +236,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             report.latency.push(result);
         }
     }
-    if let (true, _) | (_, Command::Jitter { .. }) = (all, &cli.command) {
+    if all || matches!(cli.command, Command::Jitter { .. }) {
         let seconds = match &cli.command {
             Command::Jitter { seconds: Some(s) } => *s,
             _ if short => 1.0,
@@ -244,7 +244,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         };
         report.jitter = Some(jitter::run(seconds, runs, progress)?);
     }
-    if let (true, _) | (_, Command::Footprint { .. }) = (all, &cli.command) {
+    if all || matches!(cli.command, Command::Footprint { .. }) {
         let cycles = match &cli.command {
             Command::Footprint { cycles: Some(n) } => *n,
             _ if short => 200,
@@ -253,7 +253,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         progress("footprint: allocations of the real-time loop");
         report.footprint = Some(footprint::run(&model, cycles)?);
     }
-    if let (true, _) | (_, Command::Offline { .. }) = (all, &cli.command) {
+    if all || matches!(cli.command, Command::Offline { .. }) {
         let iterations = match &cli.command {
             Command::Offline {
                 iterations: Some(n),

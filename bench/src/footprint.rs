@@ -94,15 +94,13 @@ pub fn run(model_path: &std::path::Path, cycles: u64) -> anyhow::Result<Footprin
                     served += 1;
                 }
             }
-            let (mut turns, mut servoing, mut messages) = (0u64, 0u64, 0u64);
+            let (mut turns, mut servoing) = (0u64, 0u64);
+            let published = rt.published();
             crate::alloc::start_counting();
             while turns < cycles && !stop.load(Ordering::Relaxed) {
-                let turn = rt.turn();
-                match turn {
+                match rt.turn() {
                     Ok(Turn::Cycle) => {
                         turns += 1;
-                        // A twist and (status every cycle by default) a status.
-                        messages += 1 + u64::from(turns.is_multiple_of(settings.status_every));
                         let s = rt.state();
                         if s == tactile_ipc::ServoStateCode::Servoing as u32
                             || s == tactile_ipc::ServoStateCode::TargetReached as u32
@@ -110,10 +108,7 @@ pub fn run(model_path: &std::path::Path, cycles: u64) -> anyhow::Result<Footprin
                             servoing += 1;
                         }
                     }
-                    Ok(Turn::Miss) => {
-                        turns += 1;
-                        messages += 1 + u64::from(turns.is_multiple_of(settings.status_every));
-                    }
+                    Ok(Turn::Miss) => turns += 1,
                     Ok(Turn::Waiting) => {}
                     Err(e) => {
                         crate::alloc::stop_counting();
@@ -122,6 +117,7 @@ pub fn run(model_path: &std::path::Path, cycles: u64) -> anyhow::Result<Footprin
                 }
             }
             let allocations = crate::alloc::stop_counting();
+            let messages = rt.published() - published;
             let per = |n: u64| n as f64 / turns.max(1) as f64;
             Ok(FootprintResult {
                 cycles: turns,

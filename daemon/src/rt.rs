@@ -199,6 +199,14 @@ pub fn wait_scheduled<T, E>(
     }
 }
 
+/// The next sample of `samples`, copied out, if one is there.
+fn receive_sample(samples: &Sub<TactileSample>) -> Result<Option<TactileSample>, RtError> {
+    Ok(samples
+        .receive()
+        .map_err(|e| err("sample receive")(&e))?
+        .map(|s| *s))
+}
+
 /// Timing and limits of the loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RtSettings {
@@ -360,6 +368,11 @@ impl Rt {
         self.state
     }
 
+    /// Messages published so far (twist commands and statuses).
+    pub fn published(&self) -> u64 {
+        self.twist_seq + self.status_seq
+    }
+
     /// Command zero twist (on exit).
     pub fn shutdown(&mut self) {
         let seq = self.last_seq.unwrap_or(0);
@@ -440,12 +453,7 @@ impl Rt {
     }
 
     fn receive(&mut self) -> Result<Option<TactileSample>, RtError> {
-        Ok(self
-            .ports
-            .samples
-            .receive()
-            .map_err(|e| err("sample receive")(&e))?
-            .map(|s| *s))
+        receive_sample(&self.ports.samples)
     }
 
     fn wait_sample(&mut self) -> Result<Option<TactileSample>, RtError> {
@@ -466,12 +474,7 @@ impl Rt {
         let (scratch, last_input) = (&mut self.scratch, &self.last_input);
         wait_scheduled(
             wake,
-            || {
-                Ok(samples
-                    .receive()
-                    .map_err(|e| err("sample receive")(&e))?
-                    .map(|s| *s))
-            },
+            || receive_sample(samples),
             || {
                 if let (Some(m), Some(input)) = (model, last_input) {
                     scratch.clone_from(servo);
@@ -519,10 +522,7 @@ impl Rt {
         let in_range = sample.counts.iter().all(|c| *c <= MAX_COUNT);
         if !fresh || !in_range {
             self.report.rejected += 1;
-            self.set_state(ServoStateCode::Fault, Reason::RejectedSample);
-            self.servo.note_zero_command();
-            self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
-            self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
+            self.answer_zero(sample, ServoStateCode::Fault, Reason::RejectedSample);
             return;
         }
         if let Some(last) = self.last_seq
@@ -559,9 +559,7 @@ impl Rt {
                 }
                 self.calibration = None;
             }
-            self.set_state(ServoStateCode::Idle, Reason::Calibrating);
-            self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
-            self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
+            self.answer_zero(sample, ServoStateCode::Idle, Reason::Calibrating);
             return;
         }
 
@@ -576,26 +574,19 @@ impl Rt {
             .unwrap_or_else(Matrix3::identity);
         if !robot_ok {
             self.report.misses += 1;
-            self.set_state(ServoStateCode::Fault, Reason::RobotStateStale);
             self.servo.reset_history();
-            self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
-            self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
+            self.answer_zero(sample, ServoStateCode::Fault, Reason::RobotStateStale);
             return;
         }
         // Not finite, or not a rotation (NaN compares false: checked first, explicitly).
         if !r_e.iter().all(|v| v.is_finite())
             || tactile_core::frames::rotation_error(&r_e) > self.set.max_rotation_error
         {
-            self.set_state(ServoStateCode::Fault, Reason::BadRotation);
-            self.servo.note_zero_command();
-            self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
-            self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
+            self.answer_zero(sample, ServoStateCode::Fault, Reason::BadRotation);
             return;
         }
         let Some(model) = self.model.as_deref() else {
-            self.set_state(ServoStateCode::Idle, Reason::NoModel);
-            self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
-            self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
+            self.answer_zero(sample, ServoStateCode::Idle, Reason::NoModel);
             return;
         };
 
@@ -649,6 +640,16 @@ impl Rt {
             compute,
             out.latent_error,
         );
+    }
+
+    /// Answer `sample` with zero twist without a servo step (calibrating, no model, a refused
+    /// input), in `state` for `reason`. The servo is told that zero was commanded, so the next
+    /// step's acceleration limit starts from rest and resuming ramps up within the limits.
+    fn answer_zero(&mut self, sample: &TactileSample, state: ServoStateCode, reason: Reason) {
+        self.set_state(state, reason);
+        self.servo.note_zero_command();
+        self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
+        self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
     }
 
     fn publish_twist(&mut self, sample_seq: u64, sample_ts: u64, twist: [f64; 6], state: u32) {
