@@ -142,6 +142,27 @@ impl CausalLowPass {
         &self.coeffs
     }
 
+    /// The filter's whole state: coefficients, the two delay lines per electrode, and whether it
+    /// has been primed (a flight recorder's keyframe; [`CausalLowPass::from_parts`] restores it).
+    pub fn parts(&self) -> (Biquad, [f64; N_ELECTRODES], [f64; N_ELECTRODES], bool) {
+        (self.coeffs, self.s1, self.s2, self.primed)
+    }
+
+    /// A filter in exactly the state [`CausalLowPass::parts`] gave.
+    pub fn from_parts(
+        coeffs: Biquad,
+        s1: [f64; N_ELECTRODES],
+        s2: [f64; N_ELECTRODES],
+        primed: bool,
+    ) -> Self {
+        Self {
+            coeffs,
+            s1,
+            s2,
+            primed,
+        }
+    }
+
     /// Forget the history: the next sample primes the filter to steady state again (used after
     /// new offsets, which make the tared signal jump).
     pub fn reset(&mut self) {

@@ -13,11 +13,11 @@
 use nalgebra::Matrix3;
 use thiserror::Error;
 
-use crate::filter::CausalLowPass;
+use crate::filter::{Biquad, CausalLowPass};
 use crate::frames;
 use crate::inverse_dynamics::{self, Method, Query};
 use crate::model::{Dynamics, MAX_STEP_SAMPLES, Model};
-use crate::{Action, Latent, Reading, pressure};
+use crate::{Action, Latent, N_ELECTRODES, Reading, pressure};
 
 /// Depth of the history ring: more than [`MAX_STEP_SAMPLES`] entries.
 pub const HISTORY: usize = MAX_STEP_SAMPLES as usize + 1;
@@ -198,7 +198,7 @@ pub struct CycleOutput {
 }
 
 /// Everything the servo carries from one cycle to the next. Fixed size, no heap.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ServoState {
     offsets: Reading,
     filter: CausalLowPass,
@@ -247,6 +247,45 @@ impl ServoState {
         &self.last_command
     }
 
+    /// Every field of the state, for a flight recorder's keyframe: replaying from a keyframe
+    /// with [`ServoState::from_snapshot`] continues bit for bit as the original run did.
+    pub fn snapshot(&self) -> ServoSnapshot {
+        let (filter_coeffs, filter_s1, filter_s2, filter_primed) = self.filter.parts();
+        ServoSnapshot {
+            offsets: self.offsets.into(),
+            filter_coeffs,
+            filter_s1,
+            filter_s2,
+            filter_primed,
+            filtered: self.filtered.into(),
+            z_hist: self.z_hist.map(Into::into),
+            a_hist: self.a_hist.map(Into::into),
+            head: self.head,
+            history_valid: self.history_valid,
+            last_command: self.last_command.into(),
+        }
+    }
+
+    /// The state a [`ServoState::snapshot`] was taken of; `None` when `head` is not below
+    /// [`HISTORY`] (a damaged or foreign snapshot).
+    pub fn from_snapshot(s: &ServoSnapshot) -> Option<Self> {
+        (s.head < HISTORY).then(|| Self {
+            offsets: s.offsets.into(),
+            filter: CausalLowPass::from_parts(
+                s.filter_coeffs,
+                s.filter_s1,
+                s.filter_s2,
+                s.filter_primed,
+            ),
+            filtered: s.filtered.into(),
+            z_hist: s.z_hist.map(Into::into),
+            a_hist: s.a_hist.map(Into::into),
+            head: s.head,
+            history_valid: s.history_valid,
+            last_command: s.last_command.into(),
+        })
+    }
+
     /// The caller commanded zero twist without a step (a refused input): the next step's
     /// acceleration limit starts from rest, not from the command before, so resuming ramps up
     /// within the limits instead of jumping back to the old speed. The motion history is kept.
@@ -282,6 +321,33 @@ impl ServoState {
     }
 }
 
+/// A [`ServoState`] as plain arrays (see [`ServoState::snapshot`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServoSnapshot {
+    /// Electrode offsets (counts).
+    pub offsets: [f64; N_ELECTRODES],
+    /// The low-pass filter's coefficients.
+    pub filter_coeffs: Biquad,
+    /// The filter's first delay line, per electrode.
+    pub filter_s1: [f64; N_ELECTRODES],
+    /// The filter's second delay line, per electrode.
+    pub filter_s2: [f64; N_ELECTRODES],
+    /// Whether the filter was primed (started from its first sample's steady state).
+    pub filter_primed: bool,
+    /// The last tared, filtered reading.
+    pub filtered: [f64; N_ELECTRODES],
+    /// Latent history ring.
+    pub z_hist: [[f64; 3]; HISTORY],
+    /// Command history ring (end-effector frame).
+    pub a_hist: [[f64; 6]; HISTORY],
+    /// Next slot of the rings.
+    pub head: usize,
+    /// Whether the history may be used.
+    pub history_valid: bool,
+    /// The last command (end-effector frame).
+    pub last_command: [f64; 6],
+}
+
 /// Mean of readings taken off contact: the offsets of [`ServoState::new`]. Fixed size.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct OffsetEstimator {
@@ -303,6 +369,19 @@ impl OffsetEstimator {
     /// How many readings were added.
     pub fn count(&self) -> u32 {
         self.count
+    }
+
+    /// The running sum (with [`OffsetEstimator::count`], the whole state).
+    pub fn sum(&self) -> [f64; N_ELECTRODES] {
+        self.sum.into()
+    }
+
+    /// An estimator in the state `sum` and `count` describe.
+    pub fn from_parts(sum: [f64; N_ELECTRODES], count: u32) -> Self {
+        Self {
+            sum: sum.into(),
+            count,
+        }
     }
 
     /// The mean, once at least one reading was added.
@@ -508,6 +587,35 @@ mod tests {
             .chain([o.pressure, o.latent_error.unwrap_or(-1.0)].iter())
             .map(|v| v.to_bits())
             .collect()
+    }
+
+    #[test]
+    fn a_state_restored_from_its_snapshot_continues_bit_for_bit() {
+        let model = random_model(9, DynamicsKind::NonLinear);
+        let params = ServoParams::default();
+        let mut state = ServoState::new(Reading::from_element(OFFSET));
+        let input = |k: usize| CycleInput {
+            raw: raw_at(k),
+            r_e: r_e_at(k),
+            target: Some(Latent::new(0.3, -0.2, 0.5)),
+            enabled: true,
+        };
+        for k in 0..500 {
+            step(&model, &params, &mut state, &input(k));
+        }
+        let snap = state.snapshot();
+        let mut restored = ServoState::from_snapshot(&snap).expect("head in range");
+        assert_eq!(restored, state);
+        for k in 500..1500 {
+            let a = step(&model, &params, &mut state, &input(k));
+            let b = step(&model, &params, &mut restored, &input(k));
+            assert_eq!(bits(&a), bits(&b), "cycle {k}");
+        }
+        let bad = ServoSnapshot {
+            head: HISTORY,
+            ..snap
+        };
+        assert!(ServoState::from_snapshot(&bad).is_none());
     }
 
     #[test]

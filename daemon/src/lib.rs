@@ -9,6 +9,7 @@
 
 pub mod cli;
 pub mod control;
+pub mod machine;
 pub mod rt;
 pub mod shared;
 pub mod system;

@@ -32,23 +32,19 @@ use std::time::Duration;
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use nalgebra::Matrix3;
 use rtrb::{Consumer, Producer};
 use tactile_core::model::Model;
-use tactile_core::servo::{
-    self, CycleInput, Fault, OffsetEstimator, ServoMode, ServoParams, ServoState,
-};
+use tactile_core::servo::{ServoParams, ServoState};
 use tactile_core::{Latent, Reading};
 use tactile_ipc::clock::{monotonic_ns, sleep_until_ns};
 use tactile_ipc::{
-    N_ELECTRODES, RobotState, ServiceNames, ServoStateCode, ServoStatus, TactileSample,
-    TwistCommand,
+    RobotState, ServiceNames, ServoStateCode, ServoStatus, TactileSample, TwistCommand,
 };
 
-use crate::shared::{Cmd, CycleReport, Reason};
+use crate::machine::{Answer, Machine, Rules};
+use crate::shared::{Cmd, CycleReport};
 
-/// Largest valid electrode count (12-bit converter).
-pub const MAX_COUNT: u16 = 4095;
+pub use crate::machine::MAX_COUNT;
 
 type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
 type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
@@ -225,6 +221,15 @@ pub struct RtSettings {
 }
 
 impl RtSettings {
+    /// The machine's rules under these settings.
+    pub fn rules(&self) -> Rules {
+        Rules {
+            period_ns: self.period_ns,
+            deadline_ns: self.deadline_ns,
+            max_rotation_error: self.max_rotation_error,
+        }
+    }
+
     /// The settings `tactiled` runs with under `cfg` (`[realtime]`, `[status]`, `[servo]`).
     pub fn from_config(cfg: &tactile_config::DaemonConfig) -> Self {
         let period_ns = 1_000_000_000 / u64::from(cfg.realtime.rate_hz.max(1));
@@ -260,34 +265,20 @@ pub enum Turn {
     Waiting,
 }
 
-/// The loop's state.
+/// The loop: ports, timing and rings around a [`Machine`].
 pub struct Rt {
     ports: RtPorts,
     set: RtSettings,
     rings: RtRings,
     progress: Arc<AtomicU64>,
-    model: Option<Box<Model>>,
-    model_hash: [u8; 32],
+    machine: Machine,
     held_garbage: Option<Box<Model>>,
-    params: ServoParams,
-    servo: ServoState,
-    /// The last step's input and a state to re-run it on while waiting (cache warming).
-    last_input: Option<CycleInput>,
+    /// A state to re-run the last step on while waiting (cache warming).
     scratch: ServoState,
-    target: Option<Latent>,
-    enabled: bool,
-    calibration: Option<(OffsetEstimator, u32)>,
     last_arrival: Option<u64>,
-    last_seq: Option<u64>,
-    last_sample_ts: u64,
     robot: Option<RobotState>,
-    state: u32,
-    reason: u32,
-    report: CycleReport,
     twist_seq: u64,
     status_seq: u64,
-    /// The last twist commanded (what a burst's extra samples are answered with).
-    last_twist: [f64; 6],
 }
 
 impl Rt {
@@ -300,55 +291,19 @@ impl Rt {
         params: ServoParams,
         model: Option<(Box<Model>, [u8; 32])>,
     ) -> Self {
-        let (model, model_hash) = match model {
-            Some((m, h)) => (Some(m), h),
-            None => (None, [0; 32]),
-        };
+        let machine = Machine::new(set.rules(), params, model, set.calibration_samples);
         Self {
             ports,
             set,
             rings,
             progress,
-            model,
-            model_hash,
+            machine,
             held_garbage: None,
-            params,
-            servo: ServoState::new(Reading::zeros()),
-            last_input: None,
             scratch: ServoState::new(Reading::zeros()),
-            target: None,
-            enabled: false,
-            calibration: Some((OffsetEstimator::default(), set.calibration_samples)),
             last_arrival: None,
-            last_seq: None,
-            last_sample_ts: 0,
             robot: None,
-            state: ServoStateCode::Idle as u32,
-            reason: Reason::Calibrating as u32,
-            report: CycleReport {
-                cycles: 0,
-                sample_seq: 0,
-                state: ServoStateCode::Idle as u32,
-                reason: Reason::Calibrating as u32,
-                latent: [0.0; 3],
-                pressure: 0.0,
-                in_contact: false,
-                filtered: [0.0; N_ELECTRODES],
-                compute_ns: 0,
-                latency_ns: 0,
-                misses: 0,
-                rejected: 0,
-                gaps: 0,
-                state_changes: 0,
-                calibrations: 0,
-                swaps: 0,
-                dropped_reports: 0,
-                enabled: false,
-                has_target: false,
-            },
             twist_seq: 0,
             status_seq: 0,
-            last_twist: [0.0; 6],
         }
     }
 
@@ -365,7 +320,7 @@ impl Rt {
 
     /// The state of the last turn ([`ServoStateCode`] as on the wire).
     pub fn state(&self) -> u32 {
-        self.state
+        self.machine.state()
     }
 
     /// Messages published so far (twist commands and statuses).
@@ -375,8 +330,8 @@ impl Rt {
 
     /// Command zero twist (on exit).
     pub fn shutdown(&mut self) {
-        let seq = self.last_seq.unwrap_or(0);
-        let ts = self.last_sample_ts;
+        let seq = self.machine.last_seq();
+        let ts = self.machine.last_sample_ts();
         self.publish_twist(seq, ts, [0.0; 6], ServoStateCode::Idle as u32);
     }
 
@@ -397,29 +352,22 @@ impl Rt {
         // states of the ticks before the sample while this loop waits (in lockstep simulation
         // always), and the servo must not depend on how far that wait had got.
         self.drain_robot()?;
-        self.cycle(&sample);
+        self.last_arrival = Some(monotonic_ns());
+        let answer = self.machine.cycle(&sample, self.robot.as_ref());
+        self.publish_twist(
+            sample.seq,
+            sample.timestamp_ns,
+            answer.twist,
+            self.machine.state(),
+        );
+        self.finish_cycle(sample.seq, sample.timestamp_ns, &answer);
         Ok(Turn::Cycle)
     }
 
     fn apply_commands(&mut self) {
         while let Ok(cmd) = self.rings.commands.pop() {
-            match cmd {
-                Cmd::SetTarget(z) => self.target = Some(z),
-                Cmd::ClearTarget => self.target = None,
-                Cmd::Enable(on) => self.enabled = on,
-                Cmd::Calibrate(n) => {
-                    self.calibration = Some((OffsetEstimator::default(), n.max(1)));
-                }
-                Cmd::SwapModel(m, hash) => {
-                    self.model_hash = hash;
-                    if let Some(old) = self.model.replace(m) {
-                        self.hand_back(old);
-                    }
-                    // Old latent states mean nothing to a new encoder.
-                    self.servo.reset_history();
-                    self.report.swaps += 1;
-                }
-                Cmd::Params(p) => self.params = p,
+            if let Some(old) = self.machine.apply(cmd) {
+                self.hand_back(old);
             }
         }
     }
@@ -452,12 +400,8 @@ impl Rt {
         Ok(())
     }
 
-    fn receive(&mut self) -> Result<Option<TactileSample>, RtError> {
-        receive_sample(&self.ports.samples)
-    }
-
     fn wait_sample(&mut self) -> Result<Option<TactileSample>, RtError> {
-        if let Some(s) = self.receive()? {
+        if let Some(s) = receive_sample(&self.ports.samples)? {
             return Ok(Some(s));
         }
         let Some(last) = self.last_arrival else {
@@ -466,190 +410,31 @@ impl Rt {
                 .ports
                 .sample_wake
                 .timed_wait(|_| {}, Duration::from_millis(10));
-            return self.receive();
+            return receive_sample(&self.ports.samples);
         };
         let deadline = last + self.set.deadline_ns;
         let (samples, wake) = (&self.ports.samples, &self.ports.sample_wake);
-        let (model, params, servo) = (self.model.as_deref(), &self.params, &self.servo);
-        let (scratch, last_input) = (&mut self.scratch, &self.last_input);
+        let (machine, scratch) = (&self.machine, &mut self.scratch);
         wait_scheduled(
             wake,
             || receive_sample(samples),
-            || {
-                if let (Some(m), Some(input)) = (model, last_input) {
-                    scratch.clone_from(servo);
-                    std::hint::black_box(servo::step(m, params, scratch, input));
-                }
-            },
-            self.last_sample_ts,
+            || machine.warm(scratch),
+            self.machine.last_sample_ts(),
             deadline,
             self.set.period_ns,
             self.set.wake_lead_ns,
         )
     }
 
-    fn set_state(&mut self, state: ServoStateCode, reason: Reason) {
-        let (s, r) = (state as u32, reason as u32);
-        if (s, r) != (self.state, self.reason) {
-            self.state = s;
-            self.reason = r;
-            self.report.state_changes += 1;
-        }
-    }
-
     fn miss(&mut self) {
         let now = monotonic_ns();
-        self.report.misses += 1;
-        self.set_state(ServoStateCode::Fault, Reason::SampleDeadline);
         // The next miss is one period later.
         self.last_arrival = Some(now.saturating_sub(self.set.deadline_ns) + self.set.period_ns);
-        self.servo.reset_history();
-        let seq = self.last_seq.unwrap_or(0);
-        let ts = self.last_sample_ts;
-        self.publish_twist(seq, ts, [0.0; 6], self.state);
-        self.finish_cycle(seq, ts, [0.0; 6], 0, None);
-    }
-
-    fn cycle(&mut self, sample: &TactileSample) {
-        let arrival = monotonic_ns();
-        self.last_arrival = Some(arrival);
-        // After the input was lost, a driver that restarted counts from anywhere: take its
-        // sequence as new.
-        if self.reason == Reason::SampleDeadline as u32 {
-            self.last_seq = None;
-        }
-        let fresh = self.last_seq.is_none_or(|last| sample.seq > last);
-        let in_range = sample.counts.iter().all(|c| *c <= MAX_COUNT);
-        if !fresh || !in_range {
-            self.report.rejected += 1;
-            self.answer_zero(sample, ServoStateCode::Fault, Reason::RejectedSample);
-            return;
-        }
-        if let Some(last) = self.last_seq
-            && sample.seq > last + 1
-        {
-            self.report.gaps += sample.seq - last - 1;
-        }
-        // A burst: stamped less than half a period after the last sample served (the driver
-        // publishes faster than `realtime.rate_hz`). Not a new cycle, whose filter and limits
-        // assume one period: answered with the last command (already within the limits),
-        // counted as refused. A stamp that goes back is a driver's clock restarting: served.
-        let early = self.last_seq.is_some()
-            && sample.timestamp_ns >= self.last_sample_ts
-            && sample.timestamp_ns < self.last_sample_ts + self.set.period_ns / 2;
-        self.last_seq = Some(sample.seq);
-        if early {
-            self.report.rejected += 1;
-            let twist = self.last_twist;
-            self.publish_twist(sample.seq, sample.timestamp_ns, twist, self.state);
-            self.finish_cycle(sample.seq, sample.timestamp_ns, twist, 0, None);
-            return;
-        }
-        self.last_sample_ts = sample.timestamp_ns;
-        let raw = Reading::from_fn(|i, _| f64::from(sample.counts[i]));
-
-        // Calibration: average off-contact readings, zero twist meanwhile.
-        if let Some((est, left)) = &mut self.calibration {
-            est.push(&raw);
-            *left = left.saturating_sub(1);
-            if *left == 0 {
-                if let Some(off) = est.offsets() {
-                    self.servo.set_offsets(off);
-                    self.report.calibrations += 1;
-                }
-                self.calibration = None;
-            }
-            self.answer_zero(sample, ServoStateCode::Idle, Reason::Calibrating);
-            return;
-        }
-
-        // The robot state: present, fresh relative to the sample, R_e a rotation.
-        let robot_ok = self.robot.as_ref().is_some_and(|r| {
-            sample.timestamp_ns.saturating_sub(r.timestamp_ns) <= self.set.deadline_ns
-        });
-        let r_e = self
-            .robot
-            .as_ref()
-            .map(|r| Matrix3::from_row_slice(&r.ee_rotation))
-            .unwrap_or_else(Matrix3::identity);
-        if !robot_ok {
-            self.report.misses += 1;
-            self.servo.reset_history();
-            self.answer_zero(sample, ServoStateCode::Fault, Reason::RobotStateStale);
-            return;
-        }
-        // Not finite, or not a rotation (NaN compares false: checked first, explicitly).
-        if !r_e.iter().all(|v| v.is_finite())
-            || tactile_core::frames::rotation_error(&r_e) > self.set.max_rotation_error
-        {
-            self.answer_zero(sample, ServoStateCode::Fault, Reason::BadRotation);
-            return;
-        }
-        let Some(model) = self.model.as_deref() else {
-            self.answer_zero(sample, ServoStateCode::Idle, Reason::NoModel);
-            return;
-        };
-
-        let input = CycleInput {
-            raw,
-            r_e,
-            target: self.target,
-            enabled: self.enabled,
-        };
-        let t0 = monotonic_ns();
-        let out = servo::step(model, &self.params, &mut self.servo, &input);
-        self.last_input = Some(input);
-        let compute = monotonic_ns().saturating_sub(t0);
-        let (state, reason) = match out.mode {
-            ServoMode::Idle => (
-                ServoStateCode::Idle,
-                if !self.enabled {
-                    Reason::Disabled
-                } else if self.target.is_none() {
-                    Reason::NoTarget
-                } else {
-                    Reason::None
-                },
-            ),
-            ServoMode::NoContact => (ServoStateCode::NoContact, Reason::None),
-            ServoMode::Servoing => (ServoStateCode::Servoing, Reason::None),
-            ServoMode::TargetReached => (ServoStateCode::TargetReached, Reason::None),
-            ServoMode::Fault(Fault::NonFiniteInput) => {
-                (ServoStateCode::Fault, Reason::NonFiniteInput)
-            }
-            ServoMode::Fault(Fault::NoSolution) => (ServoStateCode::Fault, Reason::NoSolution),
-            ServoMode::Fault(Fault::MethodMismatch) => {
-                (ServoStateCode::Fault, Reason::MethodMismatch)
-            }
-        };
-        let in_contact = out.pressure >= model.meta.contact_threshold;
-        self.set_state(state, reason);
-        let mut twist = [0.0; 6];
-        twist.copy_from_slice(out.twist_base.as_slice());
-        self.publish_twist(sample.seq, sample.timestamp_ns, twist, self.state);
-        self.report.latent = [out.latent.x, out.latent.y, out.latent.z];
-        self.report.pressure = out.pressure;
-        self.report.in_contact = in_contact;
-        let mut filtered = [0.0; N_ELECTRODES];
-        filtered.copy_from_slice(self.servo.filtered().as_slice());
-        self.report.filtered = filtered;
-        self.finish_cycle(
-            sample.seq,
-            sample.timestamp_ns,
-            twist,
-            compute,
-            out.latent_error,
-        );
-    }
-
-    /// Answer `sample` with zero twist without a servo step (calibrating, no model, a refused
-    /// input), in `state` for `reason`. The servo is told that zero was commanded, so the next
-    /// step's acceleration limit starts from rest and resuming ramps up within the limits.
-    fn answer_zero(&mut self, sample: &TactileSample, state: ServoStateCode, reason: Reason) {
-        self.set_state(state, reason);
-        self.servo.note_zero_command();
-        self.publish_twist(sample.seq, sample.timestamp_ns, [0.0; 6], self.state);
-        self.finish_cycle(sample.seq, sample.timestamp_ns, [0.0; 6], 0, None);
+        let answer = self.machine.miss();
+        let seq = self.machine.last_seq();
+        let ts = self.machine.last_sample_ts();
+        self.publish_twist(seq, ts, answer.twist, self.machine.state());
+        self.finish_cycle(seq, ts, &answer);
     }
 
     fn publish_twist(&mut self, sample_seq: u64, sample_ts: u64, twist: [f64; 6], state: u32) {
@@ -663,20 +448,12 @@ impl Rt {
             _reserved: 0,
         };
         self.twist_seq += 1;
-        self.last_twist = twist;
         // A full or absent subscriber is not the loop's problem: the driver's watchdog stops.
         let _ = self.ports.twist.send_copy(cmd);
         let _ = self.ports.twist_wake.notify();
     }
 
-    fn finish_cycle(
-        &mut self,
-        sample_seq: u64,
-        sample_ts: u64,
-        twist: [f64; 6],
-        compute_ns: u64,
-        latent_error: Option<f64>,
-    ) {
+    fn finish_cycle(&mut self, sample_seq: u64, sample_ts: u64, answer: &Answer) {
         let now = monotonic_ns();
         // Latency only when the sample is stamped on this machine's monotonic clock (not in
         // lockstep simulation, whose stamps are simulated time).
@@ -685,19 +462,11 @@ impl Rt {
         } else {
             0
         };
-        let r = &mut self.report;
-        r.cycles += 1;
-        r.sample_seq = sample_seq;
-        r.state = self.state;
-        r.reason = self.reason;
-        r.compute_ns = compute_ns;
-        r.latency_ns = latency;
-        r.enabled = self.enabled;
-        r.has_target = self.target.is_some();
+        self.machine.report_mut().latency_ns = latency;
+        let r = *self.machine.report();
         if r.cycles.is_multiple_of(self.set.status_every) {
-            let t = self
-                .target
-                .unwrap_or_else(|| Latent::from_element(f64::NAN));
+            let target = self.machine.target();
+            let t = target.unwrap_or_else(|| Latent::from_element(f64::NAN));
             let status = ServoStatus {
                 seq: self.status_seq,
                 timestamp_ns: now,
@@ -706,27 +475,27 @@ impl Rt {
                 reason: r.reason,
                 latent: r.latent,
                 target: [t.x, t.y, t.z],
-                latent_error: latent_error.unwrap_or(f64::NAN),
+                latent_error: answer.latent_error.unwrap_or(f64::NAN),
                 pressure: r.pressure,
-                twist,
-                has_target: u8::from(self.target.is_some()),
-                enabled: u8::from(self.enabled),
+                twist: answer.twist,
+                has_target: u8::from(target.is_some()),
+                enabled: u8::from(self.machine.enabled()),
                 _reserved: [0; 6],
                 cycles: r.cycles,
                 deadline_misses: r.misses,
                 rejected_samples: r.rejected,
                 state_changes: r.state_changes,
-                compute_ns,
+                compute_ns: answer.compute_ns,
                 latency_ns: latency,
-                model_hash: self.model_hash,
+                model_hash: self.machine.model_hash(),
             };
             self.status_seq += 1;
             let _ = self.ports.status.send_copy(status);
         }
-        if self.rings.reports.push(*r).is_err() {
-            self.report.dropped_reports += 1;
+        if self.rings.reports.push(r).is_err() {
+            self.machine.report_mut().dropped_reports += 1;
         }
-        if self.report.cycles.is_multiple_of(128) {
+        if r.cycles.is_multiple_of(128) {
             // New subscribers (a restarted driver, a client) are connected here.
             let _ = self.ports.twist.update_connections();
             let _ = self.ports.status.update_connections();

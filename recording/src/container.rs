@@ -20,6 +20,8 @@ pub(crate) mod op {
     pub const CHUNK: u8 = 0x06;
     pub const MESSAGE_INDEX: u8 = 0x07;
     pub const CHUNK_INDEX: u8 = 0x08;
+    pub const ATTACHMENT: u8 = 0x09;
+    pub const ATTACHMENT_INDEX: u8 = 0x0A;
     pub const STATISTICS: u8 = 0x0B;
     pub const METADATA: u8 = 0x0C;
     pub const METADATA_INDEX: u8 = 0x0D;
@@ -38,8 +40,8 @@ pub(crate) fn op_name(opcode: u8) -> &'static str {
         op::CHUNK => "chunk",
         op::MESSAGE_INDEX => "message index",
         op::CHUNK_INDEX => "chunk index",
-        0x09 => "attachment",
-        0x0A => "attachment index",
+        op::ATTACHMENT => "attachment",
+        op::ATTACHMENT_INDEX => "attachment index",
         op::STATISTICS => "statistics",
         op::METADATA => "metadata",
         op::METADATA_INDEX => "metadata index",

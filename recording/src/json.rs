@@ -13,7 +13,7 @@ use tactile_ipc::{
     GroundTruth, N_ELECTRODES, N_JOINTS, RobotState, ServoStatus, TactileSample, TwistCommand,
 };
 
-use crate::{DemoSegment, Record};
+use crate::{DemoSegment, FlightCycle, FlightEvent, FlightKeyframe, Record};
 
 /// The six topics, in channel-id order (channel and schema id = index + 1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -24,16 +24,22 @@ pub(crate) enum Kind {
     Truth,
     Status,
     Segment,
+    Cycle,
+    Event,
+    Keyframe,
 }
 
 impl Kind {
-    pub(crate) const ALL: [Kind; 6] = [
+    pub(crate) const ALL: [Kind; 9] = [
         Kind::Tactile,
         Kind::Robot,
         Kind::Twist,
         Kind::Truth,
         Kind::Status,
         Kind::Segment,
+        Kind::Cycle,
+        Kind::Event,
+        Kind::Keyframe,
     ];
 
     pub(crate) fn index(self) -> usize {
@@ -53,6 +59,9 @@ impl Kind {
             Kind::Truth => crate::topics::GROUND_TRUTH,
             Kind::Status => crate::topics::SERVO_STATUS,
             Kind::Segment => crate::topics::DEMO_SEGMENT,
+            Kind::Cycle => crate::topics::FLIGHT_CYCLE,
+            Kind::Event => crate::topics::FLIGHT_EVENT,
+            Kind::Keyframe => crate::topics::FLIGHT_KEYFRAME,
         }
     }
 
@@ -69,6 +78,9 @@ impl Kind {
             Kind::Truth => "tactile::GroundTruth",
             Kind::Status => "tactile::ServoStatus",
             Kind::Segment => "tactile::DemoSegment",
+            Kind::Cycle => "tactile::FlightCycle",
+            Kind::Event => "tactile::FlightEvent",
+            Kind::Keyframe => "tactile::FlightKeyframe",
         }
     }
 
@@ -81,6 +93,9 @@ impl Kind {
             Kind::Truth => SCHEMA_GROUND_TRUTH,
             Kind::Status => SCHEMA_SERVO_STATUS,
             Kind::Segment => SCHEMA_DEMO_SEGMENT,
+            Kind::Cycle => SCHEMA_FLIGHT_CYCLE,
+            Kind::Event => SCHEMA_FLIGHT_EVENT,
+            Kind::Keyframe => SCHEMA_FLIGHT_KEYFRAME,
         }
     }
 }
@@ -208,9 +223,150 @@ pub(crate) const SCHEMA_DEMO_SEGMENT: &str = r#"{
   "additionalProperties": false
 }"#;
 
+/// JSON Schema of `/flight/cycle`.
+pub(crate) const SCHEMA_FLIGHT_CYCLE: &str = r#"{
+  "$schema": "https://json-schema.org/draft/2020-12/schema",
+  "title": "tactile::FlightCycle",
+  "description": "One turn of tactiled's loop that answered: a sample served, or a deadline miss (no sample). Inputs (sample, robot state) and outputs (twist, state, latent state). A number that is not finite is written as null.",
+  "type": "object",
+  "properties": {
+    "n": { "type": "integer", "minimum": 0, "description": "Flight record number, over all flight topics; a gap means the recorder dropped records." },
+    "cycle": { "type": "integer", "minimum": 0, "description": "The loop's cycle count after this one." },
+    "time_ns": { "type": "integer", "minimum": 0, "description": "When the loop took the sample or declared the miss (ns, CLOCK_MONOTONIC)." },
+    "sample": { "type": "object", "description": "The sample served; absent for a deadline miss.", "properties": {
+        "seq": { "type": "integer", "minimum": 0, "description": "Sample sequence number." },
+        "timestamp_ns": { "type": "integer", "minimum": 0, "description": "When the sample was taken (ns)." },
+        "counts": { "type": "array", "items": { "type": "integer", "minimum": 0, "maximum": 65535 }, "minItems": 19, "maxItems": 19, "description": "Raw electrode counts." }
+      }, "required": ["seq", "timestamp_ns", "counts"], "additionalProperties": false },
+    "robot": { "type": "object", "description": "The robot state the cycle used (the newest at the sample's arrival); absent before the first and for a miss.", "properties": {
+        "seq": { "type": "integer", "minimum": 0, "description": "Increments by one per state." },
+        "timestamp_ns": { "type": "integer", "minimum": 0, "description": "When the state was measured (ns)." },
+        "joint_positions": { "type": "array", "items": { "type": "number" }, "minItems": 7, "maxItems": 7, "description": "Joint positions (rad)." },
+        "ee_position": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "End-effector position, base frame (m)." },
+        "ee_rotation": { "type": "array", "items": { "type": "number" }, "minItems": 9, "maxItems": 9, "description": "R_e, row-major." },
+        "joint_velocities": { "type": "array", "items": { "type": "number" }, "minItems": 7, "maxItems": 7, "description": "Joint velocities (rad/s)." },
+        "ee_twist": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Executed end-effector twist, base frame." }
+      }, "required": ["seq", "timestamp_ns", "joint_positions", "ee_position", "ee_rotation", "joint_velocities", "ee_twist"], "additionalProperties": false },
+    "twist_seq": { "type": "integer", "minimum": 0, "description": "Sequence number of the twist command published." },
+    "twist": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Twist commanded, base frame [v_x, v_y, v_z, w_x, w_y, w_z] (m/s, rad/s)." },
+    "state": { "type": "integer", "minimum": 0, "description": "State after the cycle: 0 idle, 1 servoing, 2 no contact, 3 target reached, 4 fault." },
+    "reason": { "type": "integer", "minimum": 0, "description": "Why (tactile-ipc ServoReason; tactilectl prints the names)." },
+    "latent": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "Latent state (the last computed)." },
+    "pressure": { "type": "number", "description": "Contact pressure (counts)." },
+    "latent_error": { "type": "number", "description": "Latent distance to the target; absent when no step ran with a target." },
+    "stepped": { "type": "boolean", "description": "Whether the servo step ran." },
+    "compute_ns": { "type": "integer", "minimum": 0, "description": "Time the servo step took (ns); 0 without a step. Not reproduced by a replay." },
+    "latency_ns": { "type": "integer", "minimum": 0, "description": "Sample time stamp to command publication (ns); 0 when the stamps are not on this machine's clock." }
+  },
+  "required": ["n", "cycle", "time_ns", "twist_seq", "twist", "state", "reason", "latent", "pressure", "stepped", "compute_ns", "latency_ns"],
+  "additionalProperties": false
+}"#;
+
+/// JSON Schema of `/flight/event`.
+pub(crate) const SCHEMA_FLIGHT_EVENT: &str = r#"{
+  "$schema": "https://json-schema.org/draft/2020-12/schema",
+  "title": "tactile::FlightEvent",
+  "description": "A control event tactiled's loop applied, in order with the cycles, or one of the recorder's own.",
+  "type": "object",
+  "properties": {
+    "n": { "type": "integer", "minimum": 0, "description": "Flight record number, over all flight topics." },
+    "time_ns": { "type": "integer", "minimum": 0, "description": "When the loop applied it (ns, CLOCK_MONOTONIC)." },
+    "event": { "type": "string", "enum": ["start", "set_target", "clear_target", "enable", "disable", "calibrate", "swap_model", "params", "dropped"], "description": "What happened." },
+    "target": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "set_target: the latent target." },
+    "samples": { "type": "integer", "minimum": 0, "description": "calibrate: samples averaged." },
+    "model_hash": { "type": "string", "description": "Content hash of the model (64 lowercase hex digits); the model is the attachment model-<hash>.safetensors." },
+    "params": { "type": "object", "description": "Servo parameters (mirror of ServoParams).", "properties": {
+        "period_s": { "type": "number", "description": "Tactile period (s)." },
+        "max_linear_speed": { "type": "number", "description": "m/s." },
+        "max_angular_speed": { "type": "number", "description": "rad/s." },
+        "max_normal_speed": { "type": "number", "description": "m/s along the pad's normal." },
+        "max_linear_accel": { "type": "number", "description": "m/s^2." },
+        "max_angular_accel": { "type": "number", "description": "rad/s^2." },
+        "deadband": { "type": "number", "description": "Latent dead-band of the target." },
+        "method": { "type": "string", "enum": ["NJ", "LL", "NG"], "description": "Inverse dynamics override; absent: the model's own." },
+        "pressure_weight": { "type": "number", "description": "Weight of the pressure error." },
+        "pressure_gain": { "type": "number", "description": "Pressure hold gain (m/s per latent unit)." },
+        "action_scale": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Scale of each action component in the effort term." }
+      }, "required": ["period_s", "max_linear_speed", "max_angular_speed", "max_normal_speed", "max_linear_accel", "max_angular_accel", "deadband", "pressure_weight", "pressure_gain", "action_scale"], "additionalProperties": false },
+    "count": { "type": "integer", "minimum": 0, "description": "dropped: records the recorder lost before this point." }
+  },
+  "required": ["n", "time_ns", "event"],
+  "additionalProperties": false
+}"#;
+
+/// JSON Schema of `/flight/keyframe`.
+pub(crate) const SCHEMA_FLIGHT_KEYFRAME: &str = r#"{
+  "$schema": "https://json-schema.org/draft/2020-12/schema",
+  "title": "tactile::FlightKeyframe",
+  "description": "Everything tactiled's loop carries between cycles except the model: a replay starts at a keyframe.",
+  "type": "object",
+  "properties": {
+    "n": { "type": "integer", "minimum": 0, "description": "Flight record number, over all flight topics." },
+    "time_ns": { "type": "integer", "minimum": 0, "description": "When it was taken (ns, CLOCK_MONOTONIC)." },
+    "servo": { "type": "object", "description": "The servo step's state (mirror of ServoSnapshot).", "properties": {
+        "offsets": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "Electrode offsets (counts)." },
+        "filter_b": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "Low-pass b0, b1, b2." },
+        "filter_a": { "type": "array", "items": { "type": "number" }, "minItems": 2, "maxItems": 2, "description": "Low-pass a1, a2." },
+        "filter_s1": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "First delay line." },
+        "filter_s2": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "Second delay line." },
+        "filter_primed": { "type": "boolean", "description": "Whether the filter was primed." },
+        "filtered": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "Last tared, filtered reading." },
+        "z_hist": { "type": "array", "items": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "z" }, "minItems": 64, "maxItems": 64, "description": "Latent history ring." },
+        "a_hist": { "type": "array", "items": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "a" }, "minItems": 64, "maxItems": 64, "description": "Command history ring (end-effector frame)." },
+        "head": { "type": "integer", "minimum": 0, "description": "Next slot of the rings." },
+        "history_valid": { "type": "boolean", "description": "Whether the history may be used." },
+        "last_command": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Last command (end-effector frame)." }
+      }, "required": ["offsets", "filter_b", "filter_a", "filter_s1", "filter_s2", "filter_primed", "filtered", "z_hist", "a_hist", "head", "history_valid", "last_command"], "additionalProperties": false },
+    "params": { "type": "object", "description": "Servo parameters (mirror of ServoParams).", "properties": {
+        "period_s": { "type": "number", "description": "Tactile period (s)." },
+        "max_linear_speed": { "type": "number", "description": "m/s." },
+        "max_angular_speed": { "type": "number", "description": "rad/s." },
+        "max_normal_speed": { "type": "number", "description": "m/s along the pad's normal." },
+        "max_linear_accel": { "type": "number", "description": "m/s^2." },
+        "max_angular_accel": { "type": "number", "description": "rad/s^2." },
+        "deadband": { "type": "number", "description": "Latent dead-band of the target." },
+        "method": { "type": "string", "enum": ["NJ", "LL", "NG"], "description": "Inverse dynamics override; absent: the model's own." },
+        "pressure_weight": { "type": "number", "description": "Weight of the pressure error." },
+        "pressure_gain": { "type": "number", "description": "Pressure hold gain (m/s per latent unit)." },
+        "action_scale": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Scale of each action component in the effort term." }
+      }, "required": ["period_s", "max_linear_speed", "max_angular_speed", "max_normal_speed", "max_linear_accel", "max_angular_accel", "deadband", "pressure_weight", "pressure_gain", "action_scale"], "additionalProperties": false },
+    "model_hash": { "type": "string", "description": "Content hash of the model (64 lowercase hex digits); the model is the attachment model-<hash>.safetensors." },
+    "target": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "The latent target; absent: none." },
+    "enabled": { "type": "boolean", "description": "Servoing enabled." },
+    "calibration": { "type": "object", "description": "A calibration under way; absent: none.", "properties": {
+        "sum": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "Sum of the raw readings." },
+        "count": { "type": "integer", "minimum": 0, "description": "Readings summed." },
+        "left": { "type": "integer", "minimum": 0, "description": "Samples still to take." }
+      }, "required": ["sum", "count", "left"], "additionalProperties": false },
+    "last_seq": { "type": "integer", "minimum": 0, "description": "Last sample's sequence number; absent before the first." },
+    "last_sample_ts": { "type": "integer", "minimum": 0, "description": "Last served sample's time stamp (ns)." },
+    "last_twist": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Last twist commanded (base frame)." },
+    "report": { "type": "object", "description": "Counters and last outputs of the loop.", "properties": {
+        "cycles": { "type": "integer", "minimum": 0, "description": "Cycles run." },
+        "sample_seq": { "type": "integer", "minimum": 0, "description": "Last sample's sequence number." },
+        "state": { "type": "integer", "minimum": 0, "description": "State." },
+        "reason": { "type": "integer", "minimum": 0, "description": "Reason." },
+        "latent": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "Latent state." },
+        "pressure": { "type": "number", "description": "Pressure (counts)." },
+        "in_contact": { "type": "boolean", "description": "In contact." },
+        "filtered": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "Tared, filtered reading." },
+        "misses": { "type": "integer", "minimum": 0, "description": "Deadline misses." },
+        "rejected": { "type": "integer", "minimum": 0, "description": "Samples refused." },
+        "gaps": { "type": "integer", "minimum": 0, "description": "Sequence gaps." },
+        "state_changes": { "type": "integer", "minimum": 0, "description": "State changes." },
+        "calibrations": { "type": "integer", "minimum": 0, "description": "Calibrations completed." },
+        "swaps": { "type": "integer", "minimum": 0, "description": "Models swapped in." },
+        "enabled": { "type": "boolean", "description": "Servoing enabled." },
+        "has_target": { "type": "boolean", "description": "A target is set." }
+      }, "required": ["cycles", "sample_seq", "state", "reason", "latent", "pressure", "in_contact", "filtered", "misses", "rejected", "gaps", "state_changes", "calibrations", "swaps", "enabled", "has_target"], "additionalProperties": false }
+  },
+  "required": ["n", "time_ns", "servo", "params", "enabled", "last_sample_ts", "last_twist", "report"],
+  "additionalProperties": false
+}"#;
+
 /// An `f64` whose JSON form is a number, or `null` when it is not finite (read back as NaN).
 #[derive(Debug, Clone, Copy)]
-struct Num(f64);
+pub(crate) struct Num(pub(crate) f64);
 
 impl Serialize for Num {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
@@ -236,9 +392,77 @@ fn floats<const N: usize>(a: [Num; N]) -> [f64; N] {
     a.map(|n| n.0)
 }
 
+/// `#[serde(with = "nn")]` for `f64` fields of the public flight types: numbers that are not
+/// finite are `null` ("not a number is null"), read back as NaN, as [`Num`] does for the
+/// mirrors; for `f64`, arrays and vectors of them, and options of those (an absent option is
+/// skipped by the field's `skip_serializing_if`, so `null` never stands for `None`).
+pub(crate) mod nn {
+    use serde::de::DeserializeOwned;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    use super::Num;
+
+    pub(crate) trait Floats: Sized {
+        type Json: Serialize + DeserializeOwned;
+        fn to_json(&self) -> Self::Json;
+        fn from_json(j: Self::Json) -> Self;
+    }
+
+    impl Floats for f64 {
+        type Json = Num;
+        fn to_json(&self) -> Num {
+            Num(*self)
+        }
+        fn from_json(j: Num) -> Self {
+            j.0
+        }
+    }
+
+    impl<const N: usize> Floats for [f64; N]
+    where
+        [Num; N]: Serialize + DeserializeOwned,
+    {
+        type Json = [Num; N];
+        fn to_json(&self) -> [Num; N] {
+            self.map(Num)
+        }
+        fn from_json(j: [Num; N]) -> Self {
+            j.map(|n| n.0)
+        }
+    }
+
+    impl<T: Floats> Floats for Vec<T> {
+        type Json = Vec<T::Json>;
+        fn to_json(&self) -> Self::Json {
+            self.iter().map(T::to_json).collect()
+        }
+        fn from_json(j: Self::Json) -> Self {
+            j.into_iter().map(T::from_json).collect()
+        }
+    }
+
+    impl<T: Floats> Floats for Option<T> {
+        type Json = Option<T::Json>;
+        fn to_json(&self) -> Self::Json {
+            self.as_ref().map(T::to_json)
+        }
+        fn from_json(j: Self::Json) -> Self {
+            j.map(T::from_json)
+        }
+    }
+
+    pub(crate) fn serialize<S: Serializer, T: Floats>(v: &T, s: S) -> Result<S::Ok, S::Error> {
+        v.to_json().serialize(s)
+    }
+
+    pub(crate) fn deserialize<'de, D: Deserializer<'de>, T: Floats>(d: D) -> Result<T, D::Error> {
+        T::Json::deserialize(d).map(T::from_json)
+    }
+}
+
 /// 32 bytes as 64 lowercase hex digits.
 #[derive(Debug, Clone, Copy)]
-struct Hash32([u8; 32]);
+pub(crate) struct Hash32(pub(crate) [u8; 32]);
 
 const HEX: &[u8; 16] = b"0123456789abcdef";
 
@@ -288,7 +512,7 @@ impl<'de> Deserialize<'de> for Hash32 {
 
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct TactileSampleJson {
+pub(crate) struct TactileSampleJson {
     seq: u64,
     timestamp_ns: u64,
     counts: [u16; N_ELECTRODES],
@@ -296,7 +520,7 @@ struct TactileSampleJson {
 
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RobotStateJson {
+pub(crate) struct RobotStateJson {
     seq: u64,
     timestamp_ns: u64,
     joint_positions: [Num; N_JOINTS],
@@ -525,6 +749,9 @@ pub(crate) fn encode(record: &Record, out: &mut Vec<u8>) -> Result<(), serde_jso
         Record::Truth(m) => serde_json::to_writer(out, &GroundTruthJson::from(m)),
         Record::Status(m) => serde_json::to_writer(out, &ServoStatusJson::from(m)),
         Record::Segment(m) => serde_json::to_writer(out, m),
+        Record::Cycle(m) => serde_json::to_writer(out, m),
+        Record::Event(m) => serde_json::to_writer(out, m),
+        Record::Keyframe(m) => serde_json::to_writer(out, m),
     }
 }
 
@@ -546,6 +773,9 @@ pub(crate) fn decode(kind: Kind, data: &[u8]) -> Result<Record, FieldError> {
         Kind::Truth => Record::Truth(parse::<GroundTruthJson>(data)?.into()),
         Kind::Status => Record::Status(parse::<ServoStatusJson>(data)?.into()),
         Kind::Segment => Record::Segment(parse::<DemoSegment>(data)?),
+        Kind::Cycle => Record::Cycle(parse::<FlightCycle>(data)?),
+        Kind::Event => Record::Event(parse::<FlightEvent>(data)?),
+        Kind::Keyframe => Record::Keyframe(Box::new(parse::<FlightKeyframe>(data)?)),
     })
 }
 
@@ -656,7 +886,113 @@ mod tests {
                 end_ns: 23,
                 contact_samples: 24,
             }),
+            Record::Cycle(FlightCycle {
+                n: 25,
+                cycle: 26,
+                time_ns: 27,
+                sample: Some(TactileSample {
+                    seq: 28,
+                    timestamp_ns: 29,
+                    counts: std::array::from_fn(|i| i as u16 * 100 + 1),
+                    _reserved: 0,
+                }),
+                robot: Some(RobotState {
+                    seq: 30,
+                    timestamp_ns: 31,
+                    joint_positions: std::array::from_fn(f),
+                    ee_position: std::array::from_fn(|i| f(i + 10)),
+                    ee_rotation: std::array::from_fn(|i| f(i + 20)),
+                    joint_velocities: std::array::from_fn(|i| f(i + 30)),
+                    ee_twist: std::array::from_fn(|i| f(i + 40)),
+                }),
+                twist_seq: 32,
+                twist: std::array::from_fn(|i| f(i + 50)),
+                state: 1,
+                reason: 0,
+                latent: std::array::from_fn(|i| f(i + 60)),
+                pressure: 88.5,
+                latent_error: Some(0.25),
+                stepped: true,
+                compute_ns: 33,
+                latency_ns: 34,
+            }),
+            Record::Event(FlightEvent {
+                n: 35,
+                time_ns: 36,
+                event: crate::FlightEventKind::Params,
+                target: Some([0.1, 0.2, 0.3]),
+                samples: Some(37),
+                model_hash: Some([0x12; 32]),
+                params: Some(params(f)),
+                count: Some(38),
+            }),
+            Record::Keyframe(Box::new(FlightKeyframe {
+                n: 39,
+                time_ns: 40,
+                servo: crate::FlightServo {
+                    offsets: std::array::from_fn(|i| f(i + 70)),
+                    filter_b: [0.1, 0.2, 0.1],
+                    filter_a: [-1.9, 0.9],
+                    filter_s1: std::array::from_fn(|i| f(i + 90)),
+                    filter_s2: std::array::from_fn(|i| f(i + 110)),
+                    filter_primed: true,
+                    filtered: std::array::from_fn(|i| f(i + 130)),
+                    z_hist: (0..64).map(|k| std::array::from_fn(|i| f(k + i))).collect(),
+                    a_hist: (0..64)
+                        .map(|k| std::array::from_fn(|i| f(k * 2 + i)))
+                        .collect(),
+                    head: 41,
+                    history_valid: true,
+                    last_command: std::array::from_fn(|i| f(i + 150)),
+                },
+                params: params(f),
+                model_hash: Some([0x34; 32]),
+                target: Some([0.4, 0.5, 0.6]),
+                enabled: true,
+                calibration: Some(crate::FlightCalibration {
+                    sum: std::array::from_fn(|i| f(i + 160)),
+                    count: 42,
+                    left: 43,
+                }),
+                last_seq: Some(44),
+                last_sample_ts: 45,
+                last_twist: std::array::from_fn(|i| f(i + 180)),
+                report: crate::FlightReport {
+                    cycles: 46,
+                    sample_seq: 47,
+                    state: 2,
+                    reason: 3,
+                    latent: [0.7, 0.8, 0.9],
+                    pressure: 12.5,
+                    in_contact: true,
+                    filtered: std::array::from_fn(|i| f(i + 190)),
+                    misses: 48,
+                    rejected: 49,
+                    gaps: 50,
+                    state_changes: 51,
+                    calibrations: 52,
+                    swaps: 53,
+                    enabled: true,
+                    has_target: true,
+                },
+            })),
         ]
+    }
+
+    fn params(f: impl Fn(usize) -> f64) -> crate::FlightParams {
+        crate::FlightParams {
+            period_s: 0.01,
+            max_linear_speed: f(1),
+            max_angular_speed: f(2),
+            max_normal_speed: f(3),
+            max_linear_accel: f(4),
+            max_angular_accel: f(5),
+            deadband: f(6),
+            method: Some("NJ".into()),
+            pressure_weight: f(7),
+            pressure_gain: f(8),
+            action_scale: std::array::from_fn(|i| f(i + 9)),
+        }
     }
 
     /// Whether `value` is of JSON Schema type `ty` (with `items` for arrays).
@@ -667,6 +1003,8 @@ mod tests {
         match ty {
             "integer" => assert!(value.is_u64(), "{path}: {value} is not an integer"),
             "number" => assert!(value.is_number(), "{path}: {value} is not a number"),
+            "boolean" => assert!(value.is_boolean(), "{path}: {value} is not a boolean"),
+            "object" => check_object(path, schema, value),
             "string" => {
                 let text = value
                     .as_str()
@@ -697,6 +1035,33 @@ mod tests {
                 }
             }
             other => panic!("{path}: unexpected type {other}"),
+        }
+    }
+
+    /// An object against its schema: exactly the declared properties (the samples have every
+    /// optional field), the required ones among them, each described and of its type.
+    fn check_object(path: &str, schema: &Value, value: &Value) {
+        assert_eq!(schema["type"], "object", "{path}");
+        assert_eq!(schema["additionalProperties"], false, "{path}");
+        let object = value
+            .as_object()
+            .unwrap_or_else(|| panic!("{path}: not an object"));
+        let properties = schema["properties"].as_object().unwrap();
+        let fields: Vec<&String> = object.keys().collect();
+        let declared: Vec<&String> = properties.keys().collect();
+        assert_eq!(fields, declared, "{path}: fields vs schema properties");
+        for r in schema["required"].as_array().unwrap() {
+            assert!(
+                object.contains_key(r.as_str().unwrap()),
+                "{path}: required {r} not written"
+            );
+        }
+        for (name, prop) in properties {
+            assert!(
+                prop["description"].is_string(),
+                "{path}.{name}: no description"
+            );
+            check_value(&format!("{path}.{name}"), prop, &object[name]);
         }
     }
 
@@ -732,7 +1097,17 @@ mod tests {
                 .collect();
             required.sort_unstable();
             let fields: Vec<&str> = object.keys().map(String::as_str).collect();
-            assert_eq!(required, fields, "{}: required", kind.topic());
+            if kind < Kind::Cycle {
+                assert_eq!(required, fields, "{}: required", kind.topic());
+            } else {
+                // Flight records skip their absent options; the samples have them all.
+                assert!(
+                    required.iter().all(|r| fields.contains(r)),
+                    "{}",
+                    kind.topic()
+                );
+                assert!(required.len() < fields.len(), "{}", kind.topic());
+            }
             for (name, prop) in properties {
                 assert!(
                     prop["description"].is_string(),

@@ -54,6 +54,7 @@
 
 mod container;
 mod error;
+mod flight;
 mod json;
 mod read;
 mod write;
@@ -63,7 +64,11 @@ use std::collections::BTreeMap;
 use tactile_ipc::{GroundTruth, RobotState, ServoStatus, TactileSample, TwistCommand};
 
 pub use error::RecordingError;
-pub use read::{Damage, Recording};
+pub use flight::{
+    FlightCalibration, FlightCycle, FlightEvent, FlightEventKind, FlightKeyframe, FlightParams,
+    FlightReport, FlightServo, model_attachment_name,
+};
+pub use read::{Attachment, Damage, Recording};
 pub use write::Writer;
 
 /// The topic names, one per [`Record`] variant.
@@ -80,14 +85,23 @@ pub mod topics {
     pub const SERVO_STATUS: &str = "/servo/status";
     /// [`crate::Record::Segment`]: [`crate::DemoSegment`].
     pub const DEMO_SEGMENT: &str = "/demo/segment";
+    /// [`crate::Record::Cycle`]: [`crate::FlightCycle`].
+    pub const FLIGHT_CYCLE: &str = "/flight/cycle";
+    /// [`crate::Record::Event`]: [`crate::FlightEvent`].
+    pub const FLIGHT_EVENT: &str = "/flight/event";
+    /// [`crate::Record::Keyframe`]: [`crate::FlightKeyframe`].
+    pub const FLIGHT_KEYFRAME: &str = "/flight/keyframe";
     /// All of them, in channel-id order (channel 1 first).
-    pub const ALL: [&str; 6] = [
+    pub const ALL: [&str; 9] = [
         TACTILE_SAMPLE,
         ROBOT_STATE,
         ROBOT_TWIST,
         GROUND_TRUTH,
         SERVO_STATUS,
         DEMO_SEGMENT,
+        FLIGHT_CYCLE,
+        FLIGHT_EVENT,
+        FLIGHT_KEYFRAME,
     ];
 }
 
@@ -111,6 +125,12 @@ pub enum Record {
     Status(ServoStatus),
     /// The end of one demonstration, topic `/demo/segment`.
     Segment(DemoSegment),
+    /// One cycle of the daemon's loop, topic `/flight/cycle`.
+    Cycle(FlightCycle),
+    /// A control event of the daemon's loop, topic `/flight/event`.
+    Event(FlightEvent),
+    /// The daemon loop's state, topic `/flight/keyframe`.
+    Keyframe(Box<FlightKeyframe>),
 }
 
 impl Record {
@@ -129,6 +149,9 @@ impl Record {
             Record::Truth(m) => m.timestamp_ns,
             Record::Status(m) => m.timestamp_ns,
             Record::Segment(m) => m.end_ns,
+            Record::Cycle(m) => m.time_ns,
+            Record::Event(m) => m.time_ns,
+            Record::Keyframe(m) => m.time_ns,
         }
     }
 
@@ -142,6 +165,9 @@ impl Record {
             Record::Truth(m) => m.seq,
             Record::Status(m) => m.seq,
             Record::Segment(m) => u64::from(m.demo),
+            Record::Cycle(m) => m.n,
+            Record::Event(m) => m.n,
+            Record::Keyframe(m) => m.n,
         };
         // Truncation intended: MCAP's sequence is 32 bits.
         seq as u32
@@ -155,6 +181,9 @@ impl Record {
             Record::Truth(_) => json::Kind::Truth,
             Record::Status(_) => json::Kind::Status,
             Record::Segment(_) => json::Kind::Segment,
+            Record::Cycle(_) => json::Kind::Cycle,
+            Record::Event(_) => json::Kind::Event,
+            Record::Keyframe(_) => json::Kind::Keyframe,
         }
     }
 }

@@ -20,8 +20,30 @@ pub struct Recording {
     pub header: Header,
     /// Every record on a known topic, in file order (which is write order).
     pub records: Vec<Record>,
+    /// The attachments, in file order (intact ones only: each is checked against its CRC).
+    pub attachments: Vec<Attachment>,
     /// Where and why the file stops being readable; `None` for a complete, intact file.
     pub damage: Option<Damage>,
+}
+
+/// A file attached to a recording ([`crate::Writer::attach`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Attachment {
+    /// Its name (the flight recorder's models: [`crate::model_attachment_name`]).
+    pub name: String,
+    /// Its media type.
+    pub media_type: String,
+    /// Its log time (ns).
+    pub log_time: u64,
+    /// Its bytes.
+    pub data: Vec<u8>,
+}
+
+impl Recording {
+    /// The attachment named `name`, if the file has one.
+    pub fn attachment(&self, name: &str) -> Option<&Attachment> {
+        self.attachments.iter().find(|a| a.name == name)
+    }
 }
 
 /// Where a truncated or corrupt file stops being readable. The records of
@@ -102,6 +124,7 @@ struct Parser {
     file: String,
     header: Option<Header>,
     records: Vec<Record>,
+    attachments: Vec<Attachment>,
     schemas: HashMap<u16, String>,
     channels: HashMap<u16, Channel>,
     /// Messages seen so far, on any topic.
@@ -124,6 +147,7 @@ impl Parser {
             file,
             header: None,
             records: Vec::new(),
+            attachments: Vec::new(),
             schemas: HashMap::new(),
             channels: HashMap::new(),
             messages: 0,
@@ -150,6 +174,7 @@ impl Parser {
         Ok(Recording {
             header,
             records: self.records,
+            attachments: self.attachments,
             damage,
         })
     }
@@ -193,6 +218,7 @@ impl Parser {
                 op::CHANNEL => self.channel(rec.body),
                 op::MESSAGE => self.message(rec.body, at),
                 op::CHUNK => self.chunk(rec.body, at),
+                op::ATTACHMENT => self.attachment(rec.body),
                 op::DATA_END => {
                     let end = pos + RECORD_PREFIX + rec.body.len();
                     return self.data_end(bytes, pos, rec.body).and_then(|()| {
@@ -217,6 +243,36 @@ impl Parser {
         RecordingError::NotMcap {
             file: self.file.clone(),
             found,
+        }
+    }
+
+    fn attachment(&mut self, body: &[u8]) -> Result<(), Stop> {
+        let mut c = Cursor::new(body);
+        let parsed = (|| -> Result<Attachment, &'static str> {
+            let log_time = c.u64()?;
+            let _create_time = c.u64()?;
+            let name = c.string()?.to_owned();
+            let media_type = c.string()?.to_owned();
+            let len = c.u64()?;
+            let data = c.bytes(usize::try_from(len).map_err(|_| "an attachment is too long")?)?;
+            let crc = c.u32()?;
+            let covered = &body[..body.len() - 4];
+            if crc != 0 && crc != crc32fast::hash(covered) {
+                return Err("an attachment's CRC does not match its bytes");
+            }
+            Ok(Attachment {
+                name,
+                media_type,
+                log_time,
+                data: data.to_vec(),
+            })
+        })();
+        match parsed {
+            Ok(a) => {
+                self.attachments.push(a);
+                Ok(())
+            }
+            Err(why) => Err(damaged(format!("attachment record: {why}"))),
         }
     }
 

@@ -78,6 +78,8 @@ pub struct Writer<W: Write + Seek> {
     /// Records outside chunks are assembled here.
     scratch: Vec<u8>,
     chunk_indexes: Vec<ChunkIndex>,
+    /// Attachment index records (bodies) for the summary.
+    attachment_indexes: Vec<Vec<u8>>,
     /// Offset and length of the metadata record.
     metadata_index: (u64, u64),
     message_counts: [u64; N_TOPICS],
@@ -143,6 +145,7 @@ impl<W: Write + Seek> Writer<W> {
             compressed: Vec::new(),
             scratch: Vec::new(),
             chunk_indexes: Vec::new(),
+            attachment_indexes: Vec::new(),
             metadata_index: (0, 0),
             message_counts: [0; N_TOPICS],
             times: None,
@@ -224,6 +227,49 @@ impl<W: Write + Seek> Writer<W> {
         Ok(())
     }
 
+    /// Writes a file into the recording as an MCAP attachment (the flight recorder attaches the
+    /// models it ran; Foxglove lists attachments, Python's `mcap` reads them with
+    /// `iter_attachments`). It goes straight to the file, outside the open chunk: so it precedes
+    /// in the file the messages written after it, and a file cut short keeps it.
+    pub fn attach(
+        &mut self,
+        name: &str,
+        media_type: &str,
+        log_time: u64,
+        data: &[u8],
+    ) -> Result<(), RecordingError> {
+        self.check()?;
+        let Some(offset) = self.sink.as_ref().map(|s| s.pos) else {
+            return Err(self.finished());
+        };
+        let s = &mut self.scratch;
+        s.clear();
+        let at = s.begin(op::ATTACHMENT);
+        s.u64(log_time);
+        s.u64(log_time); // create time
+        s.string(name);
+        s.string(media_type);
+        s.u64(data.len() as u64);
+        s.extend_from_slice(data);
+        let crc = crc32fast::hash(&s[at + 8..]);
+        s.u32(crc);
+        s.end(at);
+        let length = s.len() as u64;
+        let mut index = Vec::new();
+        let i = index.begin(op::ATTACHMENT_INDEX);
+        index.u64(offset);
+        index.u64(length);
+        index.u64(log_time);
+        index.u64(log_time);
+        index.u64(data.len() as u64);
+        index.string(name);
+        index.string(media_type);
+        index.end(i);
+        self.put_scratch("write an attachment")?;
+        self.attachment_indexes.push(index);
+        Ok(())
+    }
+
     /// Ends the current chunk and flushes the output, so that a reader of the file (or of what
     /// is left after a crash) gets every record written so far.
     pub fn flush(&mut self) -> Result<(), RecordingError> {
@@ -286,7 +332,7 @@ impl<W: Write + Seek> Writer<W> {
         s.u64(self.message_counts.iter().sum());
         s.u16(N_TOPICS as u16); // schemas
         s.u32(N_TOPICS as u32); // channels
-        s.u32(0); // attachments
+        s.u32(self.attachment_indexes.len() as u32);
         s.u32(1); // metadata records
         s.u32(self.chunk_indexes.len() as u32);
         let (first, last) = self.times.unwrap_or((0, 0));
@@ -324,6 +370,12 @@ impl<W: Write + Seek> Writer<W> {
             s.end(at);
         }
         group(s, op::CHUNK_INDEX, from);
+
+        let from = s.len();
+        for index in &self.attachment_indexes {
+            s.extend_from_slice(index);
+        }
+        group(s, op::ATTACHMENT_INDEX, from);
 
         let from = s.len();
         let at = s.begin(op::METADATA_INDEX);

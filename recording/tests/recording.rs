@@ -172,6 +172,9 @@ fn the_reference_mcap_reader_reads_it() {
             Record::Truth(x) => x.seq,
             Record::Status(x) => x.seq,
             Record::Segment(x) => u64::from(x.demo),
+            Record::Cycle(x) => x.n,
+            Record::Event(x) => x.n,
+            Record::Keyframe(x) => x.n,
         };
         assert_eq!(m.sequence, seq as u32);
         let json: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
@@ -189,7 +192,7 @@ fn the_reference_mcap_reader_reads_it() {
     let mut all = topics::ALL.to_vec();
     all.sort_unstable();
     assert_eq!(topics_in_summary, all);
-    assert_eq!(summary.schemas.len(), 6);
+    assert_eq!(summary.schemas.len(), topics::ALL.len());
     let stats = summary.stats.as_ref().unwrap();
     assert_eq!(stats.message_count, records.len() as u64);
     assert_eq!(stats.chunk_count as usize, summary.chunk_indexes.len());
@@ -671,4 +674,55 @@ fn after_an_io_error_the_writer_refuses_more() {
     let again = w.write(&records[0]).unwrap_err();
     assert!(matches!(again, RecordingError::Failed { .. }), "{again}");
     assert!(w.finish().is_err());
+}
+
+#[test]
+fn attachments_are_read_back_and_by_the_reference_reader() {
+    let mut w = Writer::new(std::io::Cursor::new(Vec::new()), &Header::default()).unwrap();
+    let records = stream(300);
+    for r in &records[..100] {
+        w.write(r).unwrap();
+    }
+    let model: Vec<u8> = (0..5000u32).map(|i| (i * 7 % 251) as u8).collect();
+    w.attach(
+        "model-ab.safetensors",
+        "application/octet-stream",
+        42,
+        &model,
+    )
+    .unwrap();
+    for r in &records[100..] {
+        w.write(r).unwrap();
+    }
+    let bytes = w.finish().unwrap().into_inner();
+
+    let rec = Recording::from_bytes(&bytes).unwrap();
+    assert!(rec.damage.is_none());
+    assert_same(&rec.records, &records);
+    let a = rec.attachment("model-ab.safetensors").unwrap();
+    assert_eq!(
+        (a.log_time, a.media_type.as_str()),
+        (42, "application/octet-stream")
+    );
+    assert_eq!(a.data, model);
+
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    assert_eq!(summary.attachment_indexes.len(), 1);
+    let index = &summary.attachment_indexes[0];
+    assert_eq!(index.name, "model-ab.safetensors");
+    let read = mcap::read::attachment(&bytes, index).unwrap();
+    assert_eq!(read.data.as_ref(), &model[..]);
+    assert_eq!(summary.stats.as_ref().unwrap().attachment_count, 1);
+
+    // A flipped byte inside the attachment is damage there, not a wrong model.
+    let at = bytes
+        .windows(model.len())
+        .position(|w| w == &model[..])
+        .unwrap();
+    let mut bad = bytes.clone();
+    bad[at + 10] ^= 1;
+    let rec = Recording::from_bytes(&bad).unwrap();
+    assert!(rec.attachments.is_empty());
+    let damage = rec.damage.unwrap();
+    assert!(damage.reason.contains("CRC"), "{damage}");
 }

@@ -1,0 +1,344 @@
+//! The flight recorder's topics: what `tactiled` saw and did, cycle by cycle, and the state a
+//! replay starts from (a keyframe). The daemon writes them; its replay and `tactilectl record
+//! summary` read them. Plain data: this crate knows nothing of the servo.
+//!
+//! Every flight record carries `n`, a number counting all of a run's flight records together: a
+//! gap in `n` is records the recorder dropped (its writer fell behind), which a replay cannot
+//! cross except at the next keyframe.
+
+use serde::{Deserialize, Serialize};
+use tactile_ipc::{N_ELECTRODES, RobotState, TactileSample};
+
+use crate::json::nn;
+
+/// One turn of the loop that answered: a sample served, or a deadline miss. Topic
+/// `/flight/cycle`; log time `time_ns`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlightCycle {
+    /// Flight record number.
+    pub n: u64,
+    /// The loop's cycle count after this one (1 for the first).
+    pub cycle: u64,
+    /// When the loop took the sample, or declared the miss (ns, `CLOCK_MONOTONIC`).
+    pub time_ns: u64,
+    /// The sample served; absent for a deadline miss.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "sample_json")]
+    pub sample: Option<TactileSample>,
+    /// The newest robot state at the sample's arrival, the one the cycle used; absent before
+    /// the first and for a miss.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "robot_json")]
+    pub robot: Option<RobotState>,
+    /// Sequence number of the twist command published.
+    pub twist_seq: u64,
+    /// The twist commanded (base frame, m/s and rad/s).
+    #[serde(with = "nn")]
+    pub twist: [f64; 6],
+    /// State after the cycle (`tactile_ipc::ServoStateCode`).
+    pub state: u32,
+    /// Why (`tactile_ipc::ServoReason`).
+    pub reason: u32,
+    /// Latent state (the last one computed).
+    #[serde(with = "nn")]
+    pub latent: [f64; 3],
+    /// Contact pressure (counts).
+    #[serde(with = "nn")]
+    pub pressure: f64,
+    /// Latent distance to the target, when a step ran with one.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "nn")]
+    pub latent_error: Option<f64>,
+    /// Whether the servo step ran.
+    pub stepped: bool,
+    /// Time the servo step took (ns; 0 without a step). Not reproduced by a replay.
+    pub compute_ns: u64,
+    /// Sample time stamp to command publication (ns; 0 when the stamps are not on this
+    /// machine's clock). Not reproduced by a replay.
+    pub latency_ns: u64,
+}
+
+/// What an event is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FlightEventKind {
+    /// The recording starts (with the producer's version in the header).
+    Start,
+    /// A target was set (`target`).
+    SetTarget,
+    /// The target was cleared.
+    ClearTarget,
+    /// Servoing enabled.
+    Enable,
+    /// Servoing disabled.
+    Disable,
+    /// A calibration over `samples` samples started.
+    Calibrate,
+    /// A model was swapped in (`model_hash`; the model is the attachment of that name).
+    SwapModel,
+    /// New servo parameters (`params`).
+    Params,
+    /// The recorder dropped `count` records before this one (its writer fell behind).
+    Dropped,
+}
+
+/// A control event the loop applied, or one of the recorder's own. Topic `/flight/event`; log
+/// time `time_ns`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlightEvent {
+    /// Flight record number (a `dropped` event has the number of the record after the gap).
+    pub n: u64,
+    /// When the loop applied it (ns, `CLOCK_MONOTONIC`).
+    pub time_ns: u64,
+    /// What happened.
+    pub event: FlightEventKind,
+    /// `set_target`: the latent target.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "nn")]
+    pub target: Option<[f64; 3]>,
+    /// `calibrate`: samples averaged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub samples: Option<u32>,
+    /// `swap_model`: the model's content hash.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "hash_json")]
+    pub model_hash: Option<[u8; 32]>,
+    /// `params`: the new parameters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub params: Option<FlightParams>,
+    /// `dropped`: records lost.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub count: Option<u64>,
+}
+
+impl FlightEvent {
+    /// An event of `kind` with no payload.
+    pub fn new(n: u64, time_ns: u64, event: FlightEventKind) -> Self {
+        Self {
+            n,
+            time_ns,
+            event,
+            target: None,
+            samples: None,
+            model_hash: None,
+            params: None,
+            count: None,
+        }
+    }
+}
+
+/// The servo's parameters (mirror of `tactile_core::servo::ServoParams`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlightParams {
+    /// Tactile period (s).
+    #[serde(with = "nn")]
+    pub period_s: f64,
+    /// Largest linear speed (m/s).
+    #[serde(with = "nn")]
+    pub max_linear_speed: f64,
+    /// Largest angular speed (rad/s).
+    #[serde(with = "nn")]
+    pub max_angular_speed: f64,
+    /// Largest speed along the pad's normal (m/s).
+    #[serde(with = "nn")]
+    pub max_normal_speed: f64,
+    /// Largest linear acceleration (m/s^2).
+    #[serde(with = "nn")]
+    pub max_linear_accel: f64,
+    /// Largest angular acceleration (rad/s^2).
+    #[serde(with = "nn")]
+    pub max_angular_accel: f64,
+    /// Dead-band of the target (latent units).
+    #[serde(with = "nn")]
+    pub deadband: f64,
+    /// Inverse dynamics override (`NJ`, `LL`, `NG`); absent: the model's own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<String>,
+    /// Weight of the pressure error.
+    #[serde(with = "nn")]
+    pub pressure_weight: f64,
+    /// Pressure hold gain (m/s per latent unit).
+    #[serde(with = "nn")]
+    pub pressure_gain: f64,
+    /// Scale of each action component in the effort term.
+    #[serde(with = "nn")]
+    pub action_scale: [f64; 6],
+}
+
+/// The servo step's state (mirror of `tactile_core::servo::ServoSnapshot`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlightServo {
+    /// Electrode offsets (counts).
+    #[serde(with = "nn")]
+    pub offsets: [f64; N_ELECTRODES],
+    /// Low-pass numerator `b0, b1, b2`.
+    #[serde(with = "nn")]
+    pub filter_b: [f64; 3],
+    /// Low-pass denominator `a1, a2`.
+    #[serde(with = "nn")]
+    pub filter_a: [f64; 2],
+    /// First delay line per electrode.
+    #[serde(with = "nn")]
+    pub filter_s1: [f64; N_ELECTRODES],
+    /// Second delay line per electrode.
+    #[serde(with = "nn")]
+    pub filter_s2: [f64; N_ELECTRODES],
+    /// Whether the filter was primed.
+    pub filter_primed: bool,
+    /// Last tared, filtered reading.
+    #[serde(with = "nn")]
+    pub filtered: [f64; N_ELECTRODES],
+    /// Latent history ring (64 entries).
+    #[serde(with = "nn")]
+    pub z_hist: Vec<[f64; 3]>,
+    /// Command history ring, end-effector frame (64 entries).
+    #[serde(with = "nn")]
+    pub a_hist: Vec<[f64; 6]>,
+    /// Next slot of the rings.
+    pub head: u64,
+    /// Whether the history may be used.
+    pub history_valid: bool,
+    /// Last command, end-effector frame.
+    #[serde(with = "nn")]
+    pub last_command: [f64; 6],
+}
+
+/// A calibration under way.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlightCalibration {
+    /// Sum of the raw readings so far.
+    #[serde(with = "nn")]
+    pub sum: [f64; N_ELECTRODES],
+    /// Readings summed.
+    pub count: u32,
+    /// Samples still to take.
+    pub left: u32,
+}
+
+/// The loop's counters and last outputs (mirror of the daemon's cycle report).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlightReport {
+    /// Cycles run.
+    pub cycles: u64,
+    /// Last sample's sequence number.
+    pub sample_seq: u64,
+    /// State.
+    pub state: u32,
+    /// Reason.
+    pub reason: u32,
+    /// Latent state.
+    #[serde(with = "nn")]
+    pub latent: [f64; 3],
+    /// Pressure.
+    #[serde(with = "nn")]
+    pub pressure: f64,
+    /// In contact.
+    pub in_contact: bool,
+    /// Tared, filtered reading.
+    #[serde(with = "nn")]
+    pub filtered: [f64; N_ELECTRODES],
+    /// Deadline misses.
+    pub misses: u64,
+    /// Samples refused.
+    pub rejected: u64,
+    /// Sequence gaps.
+    pub gaps: u64,
+    /// State changes.
+    pub state_changes: u64,
+    /// Calibrations completed.
+    pub calibrations: u64,
+    /// Models swapped in.
+    pub swaps: u64,
+    /// Servoing enabled.
+    pub enabled: bool,
+    /// A target is set.
+    pub has_target: bool,
+}
+
+/// Everything the loop carries between cycles except the model itself: a replay starts here.
+/// Topic `/flight/keyframe`; log time `time_ns`. The recorder writes one when it starts, every
+/// `recorder.keyframe_every` cycles, and first in every file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlightKeyframe {
+    /// Flight record number.
+    pub n: u64,
+    /// When it was taken (ns, `CLOCK_MONOTONIC`), before the loop's next turn.
+    pub time_ns: u64,
+    /// The servo step's state.
+    pub servo: FlightServo,
+    /// The servo's parameters.
+    pub params: FlightParams,
+    /// Content hash of the model in use (the attachment of that name); absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "hash_json")]
+    pub model_hash: Option<[u8; 32]>,
+    /// The target.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "nn")]
+    pub target: Option<[f64; 3]>,
+    /// Servoing enabled.
+    pub enabled: bool,
+    /// A calibration under way.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<FlightCalibration>,
+    /// Last sample's sequence number; absent before the first.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_seq: Option<u64>,
+    /// Last served sample's time stamp.
+    pub last_sample_ts: u64,
+    /// Last twist commanded.
+    #[serde(with = "nn")]
+    pub last_twist: [f64; 6],
+    /// The counters and last outputs.
+    pub report: FlightReport,
+}
+
+/// The attachment name of the model with content hash `hash`: `model-<64 hex digits>.safetensors`.
+pub fn model_attachment_name(hash: &[u8; 32]) -> String {
+    let hex: String = hash.iter().map(|b| format!("{b:02x}")).collect();
+    format!("model-{hex}.safetensors")
+}
+
+mod sample_json {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+    use tactile_ipc::TactileSample;
+
+    use crate::json::TactileSampleJson;
+
+    pub fn serialize<S: Serializer>(v: &Option<TactileSample>, s: S) -> Result<S::Ok, S::Error> {
+        v.as_ref().map(TactileSampleJson::from).serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<TactileSample>, D::Error> {
+        Ok(Option::<TactileSampleJson>::deserialize(d)?.map(Into::into))
+    }
+}
+
+mod robot_json {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+    use tactile_ipc::RobotState;
+
+    use crate::json::RobotStateJson;
+
+    pub fn serialize<S: Serializer>(v: &Option<RobotState>, s: S) -> Result<S::Ok, S::Error> {
+        v.as_ref().map(RobotStateJson::from).serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<RobotState>, D::Error> {
+        Ok(Option::<RobotStateJson>::deserialize(d)?.map(Into::into))
+    }
+}
+
+mod hash_json {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    use crate::json::Hash32;
+
+    pub fn serialize<S: Serializer>(v: &Option<[u8; 32]>, s: S) -> Result<S::Ok, S::Error> {
+        v.map(Hash32).serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<[u8; 32]>, D::Error> {
+        Ok(Option::<Hash32>::deserialize(d)?.map(|h| h.0))
+    }
+}
