@@ -97,6 +97,9 @@ Examples:
   tactilectl stats
   tactilectl stats --json | jq .stats.latency_ns.p99")]
     Stats,
+    /// The daemon's flight recorder: dump it, or summarise a recording.
+    #[command(subcommand)]
+    Record(RecordCommand),
     /// Print a shell completion script.
     #[command(after_help = "\
 Examples:
@@ -149,6 +152,32 @@ Example:
     /// Forget the target (the servo idles).
     #[command(after_help = "Example:\n  tactilectl target clear")]
     Clear,
+}
+
+#[derive(Debug, Subcommand)]
+enum RecordCommand {
+    /// Make the daemon write its flight recorder's ring (the last `ring_seconds`) to a file now
+    /// (ring mode), or flush its current file (continuous mode); prints the file.
+    #[command(after_help = "\
+The recorder is configured in tactiled's [recorder] section (mode = \"ring\" or \"continuous\").
+The daemon writes the file into its recorder.dir; replay it with `tactiled --replay FILE`.
+
+Example:
+  tactilectl record dump")]
+    Dump,
+    /// Summarise a flight recording: duration, cycles, states visited, deadline misses, latency
+    /// and compute percentiles, events, dropped records, models.
+    #[command(after_help = "\
+Reads the file only (no daemon needed). A file cut short is summarised up to its last complete
+record, and the summary says where it ends.
+
+Examples:
+  tactilectl record summary /var/lib/tactiled/flight/dump-1765900000-fault.mcap
+  tactilectl record summary --json FILE | jq .latency_us.p99")]
+    Summary {
+        /// The recording (.mcap).
+        file: PathBuf,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -273,6 +302,21 @@ fn execute(cli: &Cli, cfg: &ClientConfig) -> Result<ExitCode, ClientError> {
         }
         Command::Model(ModelCommand::Info) => control(ControlKind::ModelInfo, &|_| {}),
         Command::Stats => control(ControlKind::Stats, &|_| {}),
+        Command::Record(RecordCommand::Dump) => {
+            // Writing the ring takes the daemon a moment (30 s of cycles: about 0.1 s).
+            let client = Client::connect(&names, timeout.max(Duration::from_secs(15)))?;
+            let req = client.new_request(ControlKind::RecordDump);
+            control_request(&client, req, json)
+        }
+        Command::Record(RecordCommand::Summary { file }) => {
+            let s = crate::summary::summarise(file).map_err(ClientError::BadInput)?;
+            print_out(&if json {
+                crate::summary::summary_json(&s).to_string()
+            } else {
+                crate::summary::summary_text(&s)
+            });
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Completions { .. } => Ok(ExitCode::SUCCESS),
     }
 }

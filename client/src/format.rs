@@ -24,6 +24,7 @@ pub fn kind_name(kind: u32) -> String {
         Some(ControlKind::LoadModel) => "load_model",
         Some(ControlKind::ModelInfo) => "model_info",
         Some(ControlKind::Stats) => "stats",
+        Some(ControlKind::RecordDump) => "record_dump",
         None => return format!("unknown_{kind}"),
     };
     name.to_owned()
@@ -344,7 +345,7 @@ pub fn response_text(r: &ControlResponse) -> String {
             | ControlKind::Enable
             | ControlKind::Disable,
         ) => Some(target_text(r)),
-        Some(ControlKind::Calibrate) => None,
+        Some(ControlKind::Calibrate | ControlKind::RecordDump) => None,
         Some(ControlKind::LoadModel | ControlKind::ModelInfo) => Some(model_text(r)),
         Some(ControlKind::Stats) => Some(stats_text(r)),
         None => Some(format!(

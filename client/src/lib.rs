@@ -11,11 +11,13 @@
 //!   the status stream; [`ClientError`] says what went wrong and which exit code that is;
 //! - [`format`](mod@format): pure functions that turn a response or a status into text or JSON;
 //! - [`target`]: parsing and checking a target reading file;
+//! - [`summary`]: `record summary`, what a flight recording holds;
 //! - [`cli`]: the command line; `main` only calls [`run`].
 
 pub mod cli;
 pub mod client;
 pub mod format;
+pub mod summary;
 pub mod target;
 
 pub use cli::run;

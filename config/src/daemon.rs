@@ -25,6 +25,62 @@ pub struct DaemonConfig {
     pub status: StatusSection,
     /// Logging.
     pub logging: LoggingSection,
+    /// The flight recorder.
+    pub recorder: RecorderSection,
+}
+
+/// What the flight recorder keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RecorderMode {
+    /// Nothing recorded (default).
+    #[default]
+    Off,
+    /// Every cycle, into rotating files of at most `max_file_mb`, the oldest deleted beyond
+    /// `max_files`.
+    Continuous,
+    /// The last `ring_seconds` in memory, written to a file on a fault or on `tactilectl record
+    /// dump`.
+    Ring,
+}
+
+/// `[recorder]`: the flight recorder (daemon/README.md, "Flight recorder").
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecorderSection {
+    /// Off, continuous or ring.
+    pub mode: RecorderMode,
+    /// Directory of the recordings (created if missing).
+    pub dir: PathBuf,
+    /// Continuous: a file is closed and the next begun at the first keyframe after it reaches
+    /// this size (MiB).
+    pub max_file_mb: u32,
+    /// Continuous: files kept; the oldest are deleted.
+    pub max_files: u32,
+    /// Ring: seconds kept in memory (at least; from the keyframe before them).
+    pub ring_seconds: u32,
+    /// Ring: dump when the servo enters the fault state (at most once per `ring_seconds`).
+    pub dump_on_fault: bool,
+    /// A keyframe (the loop's whole state, where a replay can start) every this many cycles.
+    pub keyframe_every: u32,
+    /// Records the queue from the loop to the writer holds; when it is full, records are
+    /// dropped and counted, the loop is never delayed.
+    pub queue: u32,
+}
+
+impl Default for RecorderSection {
+    fn default() -> Self {
+        Self {
+            mode: RecorderMode::Off,
+            dir: PathBuf::from("/var/lib/tactiled/flight"),
+            max_file_mb: 64,
+            max_files: 16,
+            ring_seconds: 30,
+            dump_on_fault: true,
+            keyframe_every: 100,
+            queue: 1024,
+        }
+    }
 }
 
 /// `[model]`.
@@ -293,6 +349,18 @@ impl Config for DaemonConfig {
             "tactile periods",
         );
         c.int("realtime.rate_hz", r.rate_hz, 10, 2000);
+        let rec = &self.recorder;
+        c.int("recorder.max_file_mb", rec.max_file_mb, 1, 65_536);
+        c.int("recorder.max_files", rec.max_files, 1, 100_000);
+        c.int("recorder.ring_seconds", rec.ring_seconds, 1, 3_600);
+        c.int("recorder.keyframe_every", rec.keyframe_every, 1, 1_000_000);
+        c.int("recorder.queue", rec.queue, 16, 1 << 20);
+        c.require(
+            "recorder.dir",
+            rec.mode == RecorderMode::Off || !rec.dir.as_os_str().is_empty(),
+            rec.dir.display(),
+            "a directory for the recordings",
+        );
         c.int("realtime.wake_lead_us", r.wake_lead_us, 0, 9_000);
         if let Some(period_us) = 1_000_000u32.checked_div(r.rate_hz) {
             c.require(

@@ -36,6 +36,55 @@ pub struct Cli {
     /// Print the effective configuration (or the error) and exit.
     #[arg(long)]
     check_config: bool,
+    /// Replay a flight recording instead of serving: run its inputs through the same loop with
+    /// the recorded models and report whether every output is bit-identical (exit 0) or the
+    /// first divergence (exit 1). With --model, replay under that model instead and write a
+    /// comparison (see --out).
+    #[arg(long, value_name = "FILE")]
+    replay: Option<PathBuf>,
+    /// With --replay --model: the directory for compare.csv and compare.png.
+    #[arg(long, value_name = "DIR", default_value = "replay-compare")]
+    out: PathBuf,
+}
+
+/// `tactiled --replay FILE [--model M]`.
+fn run_replay(file: &std::path::Path, cli: &Cli) -> anyhow::Result<ExitCode> {
+    let other = cli.model.as_deref();
+    let (report, comparison) = match crate::replay::replay(file, other) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("tactiled: cannot replay {}: {e}", file.display());
+            return Ok(ExitCode::from(2));
+        }
+    };
+    print!("{}", crate::replay::report_text(file, &report, other));
+    if other.is_some() {
+        let ((lin_mean, lin_max), (ang_mean, ang_max)) = crate::replay::differences(&comparison);
+        println!(
+            "  twist difference: linear mean {:.3} mm/s, max {:.3} mm/s; angular mean {:.4} rad/s, max {:.4} rad/s",
+            lin_mean * 1e3,
+            lin_max * 1e3,
+            ang_mean,
+            ang_max
+        );
+        match crate::replay::write_comparison(&cli.out, &comparison) {
+            Ok(files) => {
+                for f in files {
+                    println!("  wrote {}", f.display());
+                }
+            }
+            Err(e) => {
+                eprintln!("tactiled: comparison not written: {e}");
+                return Ok(ExitCode::from(2));
+            }
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    Ok(if report.identical() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
 
 fn effective(cli: &Cli) -> anyhow::Result<(DaemonConfig, Option<PathBuf>)> {
@@ -93,6 +142,9 @@ fn init_logging(level: LogLevel) {
 /// Parse the command line, start the two threads, run until SIGTERM.
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
+    if let Some(file) = &cli.replay {
+        return run_replay(file, &cli);
+    }
     let (cfg, config_path) = match effective(&cli) {
         Ok(c) => c,
         Err(e) if cli.check_config => {
@@ -146,6 +198,24 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let params = cfg.servo.params(settings.period_ns as f64 * 1e-9, method);
     let rt_model = model.as_ref().map(|l| (Box::new(l.model.clone()), l.hash));
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
+    // The flight recorder; its writer stops after the loop, so it writes all the loop sent.
+    let writer_stop = Arc::new(AtomicBool::new(false));
+    let recorder = match cfg.recorder.mode {
+        tactile_config::RecorderMode::Off => None,
+        mode => {
+            let r = crate::recorder::spawn(&cfg, settings.rules(), Arc::clone(&writer_stop))
+                .map_err(anyhow::Error::msg)?;
+            if let Some(l) = &model {
+                r.control.model(l.hash, &l.model);
+            }
+            tracing::info!(?mode, dir = %cfg.recorder.dir.display(), "flight recorder on");
+            Some(r)
+        }
+    };
+    let (flight_tx, flight_control, flight_writer) = match recorder {
+        Some(r) => (Some(r.tx), Some(r.control), Some(r.writer)),
+        None => (None, None, None),
+    };
     let rt_cfg = cfg.realtime.clone();
     let rt_names = names.clone();
     let rt_stop = Arc::clone(&stop);
@@ -188,6 +258,9 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 garbage: gar_tx,
             };
             let mut rt = Rt::new(ports, settings, rings, rt_progress, params, rt_model);
+            if let Some(tx) = flight_tx {
+                rt = rt.with_recorder(tx);
+            }
             rt.run(&rt_stop).map_err(|e| e.to_string())
         })
         .context("starting the real-time thread")?;
@@ -203,7 +276,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
     }
 
     let ports = ControlPorts::open(&names)?;
-    let mut control = Control::new(
+    let control = Control::new(
         cfg.clone(),
         config_path,
         ports,
@@ -213,6 +286,10 @@ pub fn run() -> anyhow::Result<ExitCode> {
         model,
         Arc::clone(&progress),
     )?;
+    let mut control = match flight_control {
+        Some(f) => control.with_recorder(f),
+        None => control,
+    };
     let _ = sd_notify::notify(
         false,
         &[
@@ -227,6 +304,12 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let looped = rt
         .join()
         .map_err(|_| anyhow::anyhow!("the real-time thread panicked"))?;
+    writer_stop.store(true, Ordering::Relaxed);
+    if let Some(w) = flight_writer
+        && w.join().is_err()
+    {
+        tracing::error!("the flight recorder's thread panicked");
+    }
     served?;
     looped.map_err(anyhow::Error::msg)?;
     if let Some(rss) = system::rss_bytes() {

@@ -24,6 +24,7 @@ use tactile_ipc::{
     ModelUpdate, ServiceNames,
 };
 
+use crate::recorder::FlightControl;
 use crate::shared::{Cmd, CycleReport, Reason};
 
 type Server = iceoryx2::port::server::Server<ipc::Service, ControlRequest, (), ControlResponse, ()>;
@@ -156,6 +157,8 @@ pub struct Control {
     latency: Histogram<u64>,
     progress: Arc<AtomicU64>,
     refused_updates: u64,
+    /// The flight recorder's control end, when it is on.
+    flight: Option<FlightControl>,
 }
 
 impl Control {
@@ -186,7 +189,14 @@ impl Control {
             latency: hist()?,
             progress,
             refused_updates: 0,
+            flight: None,
         })
+    }
+
+    /// Tell `flight` (the flight recorder) about every model swapped in, and serve its dumps.
+    pub fn with_recorder(mut self, flight: FlightControl) -> Self {
+        self.flight = Some(flight);
+        self
     }
 
     fn method(&self) -> Option<Method> {
@@ -304,6 +314,11 @@ impl Control {
     }
 
     fn swap(&mut self, loaded: Loaded) -> Result<(), (ControlStatus, String)> {
+        // The recorder gets the model before the loop is told to run it (a recording names the
+        // model by its hash and carries it).
+        if let Some(f) = &self.flight {
+            f.model(loaded.hash, &loaded.model);
+        }
         self.send(Cmd::SwapModel(Box::new(loaded.model.clone()), loaded.hash))?;
         // A target given as a reading keeps its meaning under a new encoder; a latent point
         // does not and is cleared.
@@ -588,12 +603,28 @@ impl Control {
                 None => "no model loaded".into(),
             }),
             ControlKind::Stats => Ok(format!(
-                "{} cycles, {} deadline misses, {} samples refused, {} model updates refused",
+                "{} cycles, {} deadline misses, {} samples refused, {} model updates refused, {}",
                 self.last.map_or(0, |r| r.cycles),
                 self.last.map_or(0, |r| r.misses),
                 self.last.map_or(0, |r| r.rejected),
-                self.refused_updates
+                self.refused_updates,
+                match &self.flight {
+                    Some(f) => format!("{} flight records dropped", f.dropped()),
+                    None => "flight recorder off".to_owned(),
+                }
             )),
+            ControlKind::RecordDump => match &self.flight {
+                None => Err((
+                    ControlStatus::Refused,
+                    "the flight recorder is off; set [recorder] mode = \"ring\" or \"continuous\" \
+                     in the daemon's configuration and restart it"
+                        .into(),
+                )),
+                Some(f) => f
+                    .dump()
+                    .map(|p| format!("flight recording written to {}", p.display()))
+                    .map_err(|e| (ControlStatus::Error, e)),
+            },
         }
     }
 

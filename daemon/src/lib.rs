@@ -10,6 +10,9 @@
 pub mod cli;
 pub mod control;
 pub mod machine;
+mod plot;
+pub mod recorder;
+pub mod replay;
 pub mod rt;
 pub mod shared;
 pub mod system;

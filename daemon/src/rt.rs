@@ -42,6 +42,7 @@ use tactile_ipc::{
 };
 
 use crate::machine::{Answer, Machine, Rules};
+use crate::recorder::FlightTx;
 use crate::shared::{Cmd, CycleReport};
 
 pub use crate::machine::MAX_COUNT;
@@ -279,6 +280,8 @@ pub struct Rt {
     robot: Option<RobotState>,
     twist_seq: u64,
     status_seq: u64,
+    /// The flight recorder's end, when it is on.
+    flight: Option<FlightTx>,
 }
 
 impl Rt {
@@ -304,7 +307,14 @@ impl Rt {
             robot: None,
             twist_seq: 0,
             status_seq: 0,
+            flight: None,
         }
+    }
+
+    /// Record every turn into `flight` (the flight recorder's queue).
+    pub fn with_recorder(mut self, flight: FlightTx) -> Self {
+        self.flight = Some(flight);
+        self
     }
 
     /// Run turns until `stop` is set; then command zero twist once more.
@@ -337,6 +347,10 @@ impl Rt {
 
     /// One turn: commands, wait for a sample (or its deadline), robot state, serve it.
     pub fn turn(&mut self) -> Result<Turn, RtError> {
+        let machine = &self.machine;
+        if let Some(f) = self.flight.as_mut() {
+            f.turn(|| machine.snapshot());
+        }
         self.apply_commands();
         self.release_garbage();
         let Some(sample) = self.wait_sample()? else {
@@ -352,7 +366,8 @@ impl Rt {
         // states of the ticks before the sample while this loop waits (in lockstep simulation
         // always), and the servo must not depend on how far that wait had got.
         self.drain_robot()?;
-        self.last_arrival = Some(monotonic_ns());
+        let arrival = monotonic_ns();
+        self.last_arrival = Some(arrival);
         let answer = self.machine.cycle(&sample, self.robot.as_ref());
         self.publish_twist(
             sample.seq,
@@ -361,11 +376,24 @@ impl Rt {
             self.machine.state(),
         );
         self.finish_cycle(sample.seq, sample.timestamp_ns, &answer);
+        if let Some(f) = self.flight.as_mut() {
+            f.cycle(
+                arrival,
+                Some(&sample),
+                self.robot.as_ref(),
+                self.twist_seq - 1,
+                &answer,
+                self.machine.report(),
+            );
+        }
         Ok(Turn::Cycle)
     }
 
     fn apply_commands(&mut self) {
         while let Ok(cmd) = self.rings.commands.pop() {
+            if let Some(f) = self.flight.as_mut() {
+                f.command(&cmd);
+            }
             if let Some(old) = self.machine.apply(cmd) {
                 self.hand_back(old);
             }
@@ -435,6 +463,16 @@ impl Rt {
         let ts = self.machine.last_sample_ts();
         self.publish_twist(seq, ts, answer.twist, self.machine.state());
         self.finish_cycle(seq, ts, &answer);
+        if let Some(f) = self.flight.as_mut() {
+            f.cycle(
+                now,
+                None,
+                None,
+                self.twist_seq - 1,
+                &answer,
+                self.machine.report(),
+            );
+        }
     }
 
     fn publish_twist(&mut self, sample_seq: u64, sample_ts: u64, twist: [f64; 6], state: u32) {

@@ -10,10 +10,15 @@
 //! it (upstream's allocator integration, eclipse-iceoryx/iceoryx2#1833, is not released). The
 //! test therefore counts exactly: allocations must equal the messages the loop published (two
 //! per turn: twist and status), so any allocation of the daemon's own code fails it.
+//!
+//! The same with the flight recorder on: the loop's records go into its pre-allocated queue
+//! and nothing more is allocated on the loop's thread (the writer thread allocates as it
+//! likes). The allocator counts on the thread that runs the turns only.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
@@ -27,23 +32,32 @@ use tactile_ipc::*;
 
 struct Counting;
 
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-static FREES: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    /// Allocations and frees of this thread (the one running the turns); a const-initialised
+    /// `Cell` needs no allocation to reach.
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+    static FREES: Cell<usize> = const { Cell::new(0) };
+}
+
+fn bump(c: &'static std::thread::LocalKey<Cell<usize>>) {
+    // `try_with`: a thread being torn down has no locals left; its allocations do not count.
+    let _ = c.try_with(|v| v.set(v.get() + 1));
+}
 
 // SAFETY: forwards to the system allocator, only counting.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        bump(&ALLOCS);
         // SAFETY: same contract as ours.
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        FREES.fetch_add(1, Ordering::Relaxed);
+        bump(&FREES);
         // SAFETY: same contract as ours.
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        bump(&ALLOCS);
         // SAFETY: same contract as ours.
         unsafe { System.realloc(ptr, layout, new) }
     }
@@ -54,7 +68,50 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn the_loop_allocates_nothing_of_its_own_per_turn() {
-    let names = ServiceNames::unique("test-daemon/noalloc").expect("prefix");
+    turns_allocate_only_iceoryx2s("test-daemon/noalloc", None);
+}
+
+#[test]
+fn the_loop_allocates_nothing_with_the_flight_recorder_on() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut cfg = tactile_config::DaemonConfig::default();
+    cfg.recorder.mode = tactile_config::RecorderMode::Continuous;
+    cfg.recorder.dir = dir.path().to_owned();
+    cfg.recorder.keyframe_every = 50;
+    let stop = Arc::new(AtomicBool::new(false));
+    let rules = tactile_daemon::machine::Rules {
+        period_ns: 10_000_000,
+        deadline_ns: 15_000_000,
+        max_rotation_error: 1e-3,
+    };
+    let recorder =
+        tactile_daemon::recorder::spawn(&cfg, rules, Arc::clone(&stop)).expect("recorder");
+    let control = recorder.control;
+    turns_allocate_only_iceoryx2s("test-daemon/noalloc-rec", Some((recorder.tx, &control)));
+    stop.store(true, Ordering::Relaxed);
+    recorder.writer.join().expect("writer");
+    assert_eq!(control.dropped(), 0, "records dropped");
+    // What was recorded replays bit for bit.
+    let file = std::fs::read_dir(dir.path())
+        .expect("dir")
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .expect("a recording");
+    let (report, _) = tactile_daemon::replay::replay(&file, None).expect("replay");
+    assert!(report.identical(), "{report:?}");
+    assert_eq!(report.cycles_replayed, 600, "{report:?}");
+    assert!(report.keyframes_checked >= 10, "{report:?}");
+}
+
+fn turns_allocate_only_iceoryx2s(
+    prefix: &str,
+    recorder: Option<(
+        tactile_daemon::recorder::FlightTx,
+        &tactile_daemon::recorder::FlightControl,
+    )>,
+) {
+    let names = ServiceNames::unique(prefix).expect("prefix");
     let node = NodeBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
@@ -109,8 +166,16 @@ fn the_loop_allocates_nothing_of_its_own_per_turn() {
         },
         Arc::new(AtomicU64::new(0)),
         ServoParams::default(),
-        Some((Box::new(model), hash)),
+        Some((Box::new(model.clone()), hash)),
     );
+    let (flight_tx, control) = match recorder {
+        Some((tx, control)) => (Some(tx), Some(control)),
+        None => (None, None),
+    };
+    if let (Some(tx), Some(control)) = (flight_tx, control) {
+        control.model(hash, &model);
+        rt = rt.with_recorder(tx);
+    }
     cmd_tx
         .push(Cmd::SetTarget(Latent::new(0.1, -0.1, 0.5)))
         .map_err(|_| ())
@@ -161,6 +226,9 @@ fn the_loop_allocates_nothing_of_its_own_per_turn() {
             // A model swap mid-run: the new box is made here, the old one comes back to be freed.
             let m = random_model(4, DynamicsKind::NonLinear);
             let h = m.content_hash();
+            if let Some(control) = control {
+                control.model(h, &m);
+            }
             cmd_tx
                 .push(Cmd::SwapModel(Box::new(m), h))
                 .map_err(|_| ())
@@ -170,15 +238,9 @@ fn the_loop_allocates_nothing_of_its_own_per_turn() {
                 .map_err(|_| ())
                 .expect("push");
         }
-        let before = (
-            ALLOCS.load(Ordering::Relaxed),
-            FREES.load(Ordering::Relaxed),
-        );
+        let before = (ALLOCS.with(Cell::get), FREES.with(Cell::get));
         let turn = rt.turn().expect("turn");
-        let after = (
-            ALLOCS.load(Ordering::Relaxed),
-            FREES.load(Ordering::Relaxed),
-        );
+        let after = (ALLOCS.with(Cell::get), FREES.with(Cell::get));
         // The first turns connect ports and fill iceoryx2's internal tables.
         if k >= 20 {
             allocs_in_turns += after.0 - before.0;

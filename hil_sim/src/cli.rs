@@ -134,6 +134,10 @@ enum Command {
         /// file as JSON lines.
         #[arg(long)]
         trace: Option<PathBuf>,
+        /// Run the daemon under test with its flight recorder on (continuous), writing into this
+        /// directory (replay a file with `tactiled --replay FILE`).
+        #[arg(long, value_name = "DIR")]
+        record: Option<PathBuf>,
         /// A `[servo]` setting of the daemon under test, `KEY=VALUE` (repeatable), e.g.
         /// `--servo pressure_weight=1`; tactiled checks it as it checks its configuration.
         #[arg(long, value_name = "KEY=VALUE")]
@@ -269,6 +273,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             tolerance_rad,
             json,
             trace,
+            record,
             servo,
             controller,
         } => {
@@ -284,6 +289,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 tolerance_rad: *tolerance_rad,
                 sim,
                 trace: trace.clone(),
+                record: record.clone(),
                 geometry_aware: *controller == Controller::Geometry,
                 servo: servo
                     .iter()

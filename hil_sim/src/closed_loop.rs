@@ -66,6 +66,8 @@ pub struct EvalOptions {
     /// Write every servo cycle of every trial (daemon status and ground truth) to this file as
     /// JSON lines.
     pub trace: Option<PathBuf>,
+    /// Turn the daemon's flight recorder on (continuous) into this directory.
+    pub record: Option<PathBuf>,
     /// Run the geometry-aware servo (`tactile-sim oracle`, ground truth) instead of tactiled:
     /// the upper bound. `model`, `inverse_dynamics` and `servo` are then unused.
     pub geometry_aware: bool,
@@ -443,6 +445,16 @@ impl<'a> Rig<'a> {
                 daemon_toml.push_str("deadline_periods = 10\n");
             }
             daemon_toml.push_str("[logging]\nlevel = \"warn\"\n");
+            if let Some(dir) = &opts.record {
+                std::fs::create_dir_all(dir).with_context(|| {
+                    format!("creating the recording directory {}", dir.display())
+                })?;
+                let dir = std::fs::canonicalize(dir)?;
+                daemon_toml.push_str(&format!(
+                    "[recorder]\nmode = \"continuous\"\ndir = {}\n",
+                    toml_string(&dir)
+                ));
+            }
             let daemon_path = dir.0.join("daemon.toml");
             std::fs::write(&daemon_path, daemon_toml)?;
             let mut cmd = Command::new(sibling("tactiled")?);
@@ -935,6 +947,7 @@ mod tests {
             sim: SimConfig::default(),
             servo: Vec::new(),
             trace: None,
+            record: None,
         }
     }
 

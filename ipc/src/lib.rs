@@ -252,6 +252,9 @@ pub enum ControlKind {
     ModelInfo = 9,
     /// Report statistics.
     Stats = 10,
+    /// Write the flight recorder's ring to a file now (ring mode), or flush the current file
+    /// (continuous mode); the response's message names the file.
+    RecordDump = 11,
 }
 
 impl ControlKind {
@@ -268,6 +271,7 @@ impl ControlKind {
             8 => Self::LoadModel,
             9 => Self::ModelInfo,
             10 => Self::Stats,
+            11 => Self::RecordDump,
             _ => return None,
         })
     }

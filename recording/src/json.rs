@@ -773,7 +773,7 @@ pub(crate) fn decode(kind: Kind, data: &[u8]) -> Result<Record, FieldError> {
         Kind::Truth => Record::Truth(parse::<GroundTruthJson>(data)?.into()),
         Kind::Status => Record::Status(parse::<ServoStatusJson>(data)?.into()),
         Kind::Segment => Record::Segment(parse::<DemoSegment>(data)?),
-        Kind::Cycle => Record::Cycle(parse::<FlightCycle>(data)?),
+        Kind::Cycle => Record::Cycle(Box::new(parse::<FlightCycle>(data)?)),
         Kind::Event => Record::Event(parse::<FlightEvent>(data)?),
         Kind::Keyframe => Record::Keyframe(Box::new(parse::<FlightKeyframe>(data)?)),
     })
@@ -886,7 +886,7 @@ mod tests {
                 end_ns: 23,
                 contact_samples: 24,
             }),
-            Record::Cycle(FlightCycle {
+            Record::Cycle(Box::new(FlightCycle {
                 n: 25,
                 cycle: 26,
                 time_ns: 27,
@@ -915,7 +915,7 @@ mod tests {
                 stepped: true,
                 compute_ns: 33,
                 latency_ns: 34,
-            }),
+            })),
             Record::Event(FlightEvent {
                 n: 35,
                 time_ns: 36,

@@ -126,7 +126,7 @@ pub enum Record {
     /// The end of one demonstration, topic `/demo/segment`.
     Segment(DemoSegment),
     /// One cycle of the daemon's loop, topic `/flight/cycle`.
-    Cycle(FlightCycle),
+    Cycle(Box<FlightCycle>),
     /// A control event of the daemon's loop, topic `/flight/event`.
     Event(FlightEvent),
     /// The daemon loop's state, topic `/flight/keyframe`.
