@@ -38,8 +38,9 @@ use tactile_recording::{
 use crate::machine::{Answer, MachineSnapshot, Rules};
 use crate::shared::{Cmd, CycleReport};
 
-/// Capacity of the keyframe ring (keyframes are about 6 kB each, one a second by default).
-const KEYFRAMES: usize = 8;
+/// Capacity of the keyframe ring: keyframes are about 6 kB each, one a second by default; 32
+/// cover a writer that stalls for 3 s at 1 kHz with the default spacing.
+const KEYFRAMES: usize = 32;
 
 /// A command as recorded (a model by its hash only).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -95,6 +96,13 @@ pub enum Item {
         answer: Answer,
         /// The report after the cycle.
         report: CycleReport,
+    },
+    /// A keyframe was taken: its state is in the keyframe ring under this number. (The marker
+    /// keeps keyframes in order with the rest; the state travels in a ring of its own so that
+    /// the slots of this one stay small.)
+    Keyframe {
+        /// Record number.
+        n: u64,
     },
     /// A command the loop applied.
     Event {
@@ -155,8 +163,12 @@ impl FlightTx {
                 time_ns: monotonic_ns(),
                 snap: snapshot(),
             };
+            // The state first, then its marker: the writer sees the state when it sees the
+            // marker. Either one lost loses the keyframe (a gap in the numbers).
             if self.keyframes.push(key).is_err() {
                 self.dropped.fetch_add(1, Ordering::Relaxed);
+            } else {
+                self.push(Item::Keyframe { n });
             }
         }
     }
@@ -436,23 +448,23 @@ impl WriterState {
         }
     }
 
-    /// Everything queued, in record order (keyframes merged in by number).
+    /// Everything queued, in record order.
     fn drain(&mut self) {
         while let Ok(item) = self.items.pop() {
-            let n = match &item {
-                Item::Cycle { n, .. } | Item::Event { n, .. } => *n,
-            };
-            while self.keyframes.peek().is_ok_and(|k| k.n < n) {
-                if let Ok(k) = self.keyframes.pop() {
+            if let Item::Keyframe { n } = item {
+                // States whose marker was lost are older: dropped (their numbers are gaps).
+                while self.keyframes.peek().is_ok_and(|k| k.n < n) {
+                    let _ = self.keyframes.pop();
+                }
+                if self.keyframes.peek().is_ok_and(|k| k.n == n)
+                    && let Ok(k) = self.keyframes.pop()
+                {
                     self.keyframe(k);
                 }
+                continue;
             }
             let record = self.record_of(item);
             self.take(record);
-        }
-        // Keyframes after the last item (the loop's next turn has not run yet).
-        while let Ok(k) = self.keyframes.pop() {
-            self.keyframe(k);
         }
     }
 
@@ -473,6 +485,10 @@ impl WriterState {
 
     fn record_of(&mut self, item: Item) -> Record {
         match item {
+            // Handled by `drain`; never reaches here.
+            Item::Keyframe { n } => {
+                Record::Event(FlightEvent::new(n, monotonic_ns(), FlightEventKind::Start))
+            }
             Item::Event { n, time_ns, cmd } => {
                 let mut e = FlightEvent::new(n, time_ns, FlightEventKind::Start);
                 match cmd {

@@ -1,0 +1,348 @@
+//! The flight recorder's writer: continuous files rotate at their size cap and the oldest are
+//! deleted, each file replays by itself; a queue that overflows drops records, counts them, and
+//! the replay resumes at the next keyframe; the ring keeps the last `ring_seconds` and is dumped
+//! on request and on entering the fault state, and each dump replays bit for bit.
+//!
+//! The loop is driven here as `Rt` drives it (a keyframe before each turn, commands recorded
+//! before they are applied, each cycle after it is answered), on the same [`Machine`], without
+//! iceoryx2: the end-to-end tests with the real daemon are in `tests/tests/flight_recorder.rs`.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use tactile_config::{DaemonConfig, RecorderMode};
+use tactile_core::Latent;
+use tactile_core::model::DynamicsKind;
+use tactile_core::model::testing::random_model;
+use tactile_core::servo::ServoParams;
+use tactile_daemon::machine::{Machine, Rules};
+use tactile_daemon::recorder::{FlightControl, FlightTx, Recorder, spawn};
+use tactile_daemon::replay::replay;
+use tactile_daemon::shared::Cmd;
+use tactile_ipc::{N_ELECTRODES, RobotState, TactileSample};
+
+const RULES: Rules = Rules {
+    period_ns: 10_000_000,
+    deadline_ns: 15_000_000,
+    max_rotation_error: 1e-3,
+};
+
+fn config(dir: &Path, mode: RecorderMode, edit: impl FnOnce(&mut DaemonConfig)) -> DaemonConfig {
+    let mut cfg = DaemonConfig::default();
+    cfg.recorder.mode = mode;
+    cfg.recorder.dir = dir.to_owned();
+    edit(&mut cfg);
+    cfg
+}
+
+/// A loop as `Rt` runs it, over a [`Machine`] and the recorder's queue.
+struct Loop {
+    machine: Machine,
+    tx: FlightTx,
+    k: u64,
+}
+
+impl Loop {
+    fn new(control: &FlightControl, tx: FlightTx) -> Self {
+        let model = random_model(11, DynamicsKind::NonLinear);
+        let hash = model.content_hash();
+        control.model(hash, &model);
+        let mut l = Self {
+            machine: Machine::new(
+                RULES,
+                ServoParams::default(),
+                Some((Box::new(model), hash)),
+                5,
+            ),
+            tx,
+            k: 0,
+        };
+        l.command(Cmd::SetTarget(Latent::new(0.1, -0.1, 0.5)));
+        l.command(Cmd::Enable(true));
+        l
+    }
+
+    fn command(&mut self, cmd: Cmd) {
+        self.tx.command(&cmd);
+        drop(self.machine.apply(cmd));
+    }
+
+    /// One turn with a sample of a contact that presses and slides.
+    fn turn(&mut self) {
+        let machine = &self.machine;
+        self.tx.turn(|| machine.snapshot());
+        let k = self.k;
+        self.k += 1;
+        let mut counts = [2500u16; N_ELECTRODES];
+        if k >= 5 {
+            for (i, c) in counts.iter_mut().enumerate() {
+                let centre = 9.0 + 6.0 * (0.02 * k as f64).sin();
+                let dip = 150.0 * (-((i as f64 - centre) / 3.0).powi(2)).exp();
+                *c = (2500.0 - dip) as u16;
+            }
+        }
+        let ts = 1_000_000_000 + k * RULES.period_ns;
+        let robot = RobotState {
+            seq: k,
+            timestamp_ns: ts,
+            joint_positions: [0.0; 7],
+            ee_position: [0.7, 0.0, 0.55],
+            ee_rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            joint_velocities: [0.0; 7],
+            ee_twist: [0.0; 6],
+        };
+        let sample = TactileSample {
+            seq: k,
+            timestamp_ns: ts,
+            counts,
+            _reserved: 0,
+        };
+        let answer = self.machine.cycle(&sample, Some(&robot));
+        self.tx.cycle(
+            tactile_ipc::clock::monotonic_ns(),
+            Some(&sample),
+            Some(&robot),
+            k,
+            &answer,
+            self.machine.report(),
+        );
+    }
+
+    /// A deadline miss.
+    fn miss(&mut self) {
+        let machine = &self.machine;
+        self.tx.turn(|| machine.snapshot());
+        let answer = self.machine.miss();
+        self.tx.cycle(
+            tactile_ipc::clock::monotonic_ns(),
+            None,
+            None,
+            self.k,
+            &answer,
+            self.machine.report(),
+        );
+    }
+}
+
+fn start(cfg: &DaemonConfig) -> (Recorder, Arc<AtomicBool>) {
+    let stop = Arc::new(AtomicBool::new(false));
+    let rec = spawn(cfg, RULES, Arc::clone(&stop)).expect("recorder");
+    (rec, stop)
+}
+
+fn files(dir: &Path, prefix: &str) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .expect("dir")
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(prefix) && n.ends_with(".mcap"))
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn continuous_files_rotate_at_their_cap_and_each_replays_by_itself() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = config(dir.path(), RecorderMode::Continuous, |c| {
+        c.recorder.max_file_mb = 1;
+        c.recorder.max_files = 2;
+        c.recorder.queue = 16_384;
+        // Few keyframes besides those a new file asks for: the 32-slot keyframe ring never
+        // fills, however slowly the writer runs on a loaded machine.
+        c.recorder.keyframe_every = 2_000;
+    });
+    let (rec, stop) = start(&cfg);
+    let Recorder {
+        tx,
+        control,
+        writer,
+    } = rec;
+    let mut l = Loop::new(&control, tx);
+    for k in 0..6000 {
+        l.turn();
+        if k % 100 == 0 {
+            // Ten times the real rate, not faster: the writer drains every 10 ms.
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    writer.join().expect("writer");
+    assert_eq!(control.dropped(), 0);
+
+    let kept = files(dir.path(), "flight-");
+    assert_eq!(kept.len(), 2, "max_files = 2: {kept:?}");
+    // The ones kept are the last: indexes of at least 0002 were written before.
+    let last = kept[1].to_string_lossy().into_owned();
+    let index: u32 = last[last.len() - 9..last.len() - 5].parse().expect("index");
+    assert!(
+        index >= 3,
+        "about 6000 cycles of ~1.2 kB in 1 MiB files: {kept:?}"
+    );
+    for (i, f) in kept.iter().enumerate() {
+        let (report, _) = replay(f, None).expect("replay");
+        assert!(report.identical(), "{f:?}: {report:?}");
+        assert_eq!(
+            report.skipped, 0,
+            "{f:?} starts with a keyframe: {report:?}"
+        );
+        // A full file holds about 870 cycles; the last one what was left.
+        assert!(
+            report.cycles_replayed > if i == 0 { 500 } else { 0 },
+            "{f:?}: {report:?}"
+        );
+        let mode = std::fs::metadata(f).expect("meta").permissions();
+        assert_eq!(
+            std::os::unix::fs::PermissionsExt::mode(&mode) & 0o777,
+            0o600,
+            "{f:?}"
+        );
+    }
+}
+
+#[test]
+fn a_full_queue_drops_records_counts_them_and_the_replay_resumes_at_a_keyframe() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = config(dir.path(), RecorderMode::Continuous, |c| {
+        c.recorder.queue = 16;
+        c.recorder.keyframe_every = 50;
+    });
+    let (rec, stop) = start(&cfg);
+    let Recorder {
+        tx,
+        control,
+        writer,
+    } = rec;
+    let mut l = Loop::new(&control, tx);
+    // Faster than the writer drains (every 10 ms): 16 slots overflow.
+    for _ in 0..3000 {
+        l.turn();
+    }
+    stop.store(true, Ordering::Relaxed);
+    writer.join().expect("writer");
+    let dropped = control.dropped();
+    assert!(dropped > 0, "a 16-record queue fed 3000 cycles at once");
+
+    let f = &files(dir.path(), "flight-")[0];
+    let (report, _) = replay(f, None).expect("replay");
+    assert!(report.identical(), "{report:?}");
+    assert!(report.gaps > 0 && report.skipped > 0, "{report:?}");
+    assert!(report.cycles_replayed > 0, "{report:?}");
+    let rec = tactile_recording::Recording::read(f).expect("read");
+    let noted: u64 = rec
+        .records
+        .iter()
+        .filter_map(|r| match r {
+            tactile_recording::Record::Event(e)
+                if e.event == tactile_recording::FlightEventKind::Dropped =>
+            {
+                e.count
+            }
+            _ => None,
+        })
+        .sum();
+    // Every drop is noted in the file (those after the last record written are not: none here,
+    // the loop stopped first).
+    assert!(
+        noted > 0 && noted <= dropped,
+        "{noted} noted, {dropped} dropped"
+    );
+}
+
+#[test]
+fn the_ring_keeps_the_last_seconds_and_dumps_on_request_and_on_a_fault() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = config(dir.path(), RecorderMode::Ring, |c| {
+        c.recorder.ring_seconds = 1;
+        c.recorder.keyframe_every = 20;
+    });
+    let (rec, stop) = start(&cfg);
+    let Recorder {
+        tx,
+        control,
+        writer,
+    } = rec;
+    let mut l = Loop::new(&control, tx);
+    // About 2 s of cycles, 2 ms apart.
+    let t0 = std::time::Instant::now();
+    while t0.elapsed() < Duration::from_millis(2000) {
+        l.turn();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let dumped = control.dump().expect("dump");
+    let (report, _) = replay(&dumped, None).expect("replay");
+    assert!(report.identical(), "{report:?}");
+    assert_eq!(report.skipped, 0, "a dump starts at a keyframe: {report:?}");
+    let rec = tactile_recording::Recording::read(&dumped).expect("read");
+    let times: Vec<u64> = rec
+        .records
+        .iter()
+        .filter_map(|r| match r {
+            tactile_recording::Record::Cycle(c) => Some(c.time_ns),
+            _ => None,
+        })
+        .collect();
+    let first_cycle = rec.records.iter().find_map(|r| match r {
+        tactile_recording::Record::Cycle(c) => Some(c.cycle),
+        _ => None,
+    });
+    assert!(
+        first_cycle > Some(1),
+        "older cycles were forgotten: {first_cycle:?}"
+    );
+    let span = times.last().copied().unwrap_or(0) - times.first().copied().unwrap_or(0);
+    assert!(
+        span >= 1_000_000_000,
+        "the ring keeps ring_seconds: {span} ns"
+    );
+
+    // Entering the fault state dumps by itself.
+    l.miss();
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    let fault = loop {
+        if let Some(f) = files(dir.path(), "dump-")
+            .into_iter()
+            .find(|p| p.to_string_lossy().ends_with("-fault.mcap"))
+        {
+            break f;
+        }
+        assert!(std::time::Instant::now() < deadline, "no fault dump");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    stop.store(true, Ordering::Relaxed);
+    writer.join().expect("writer");
+    let (report, _) = replay(&fault, None).expect("replay");
+    assert!(report.identical(), "{report:?}");
+    let summary = tactile_recording::Recording::read(&fault).expect("read");
+    let last = summary.records.iter().rev().find_map(|r| match r {
+        tactile_recording::Record::Cycle(c) => Some(c.clone()),
+        _ => None,
+    });
+    let last = last.expect("cycles");
+    assert!(
+        last.sample.is_none(),
+        "the dump ends with the miss: {last:?}"
+    );
+    assert_eq!(last.state, tactile_ipc::ServoStateCode::Fault as u32);
+}
+
+#[test]
+fn the_recorder_refuses_a_directory_it_cannot_write() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, b"x").expect("write");
+    let cfg = config(&file.join("sub"), RecorderMode::Ring, |_| {});
+    let err = spawn(&cfg, RULES, Arc::new(AtomicBool::new(false)))
+        .err()
+        .expect("refused");
+    assert!(
+        err.contains("recorder.dir") && err.contains("cannot create"),
+        "{err}"
+    );
+}
