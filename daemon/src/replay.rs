@@ -57,6 +57,8 @@ pub struct ReplayReport {
     pub divergent: u64,
     /// Where the file is cut short or damaged, if it is.
     pub ends: Option<String>,
+    /// The last cycle in the file (the loop's count).
+    pub last_cycle: Option<u64>,
 }
 
 impl ReplayReport {
@@ -250,6 +252,7 @@ pub fn replay_recording(
             }
             Record::Cycle(c) => {
                 report.cycles_recorded += 1;
+                report.last_cycle = Some(c.cycle);
                 let Some(m) = machine.as_mut() else {
                     report.skipped += 1;
                     continue;
@@ -343,9 +346,12 @@ pub fn report_text(path: &Path, r: &ReplayReport, other: Option<&Path>) -> Strin
         }
     }
     if let Some(e) = &r.ends {
+        let last = r
+            .last_cycle
+            .map_or_else(|| "none".to_owned(), |c| c.to_string());
         let _ = writeln!(
             s,
-            "  the file is cut short: {e}; replayed up to the last complete record"
+            "  the file is cut short ({e}); replayed up to its last complete record, cycle {last}"
         );
     }
     s
