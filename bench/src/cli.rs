@@ -10,7 +10,7 @@ use clap::{Parser, Subcommand};
 use crate::echo::{self, EchoSettings};
 use crate::latency::{self, LatencyResult, LatencySettings};
 use crate::offline::{self, OfflineSettings};
-use crate::report::{Machine, Report};
+use crate::report::{Machine, RecorderResult, Report};
 use crate::stats::{self, Interval};
 use crate::{footprint, jitter, step};
 
@@ -70,6 +70,13 @@ enum Command {
         /// fifth of the period when shorter).
         #[arg(long)]
         wake_lead_us: Option<u32>,
+    },
+    /// The flight recorder's cost: pairs of 100 Hz latency runs with tactiled's recorder off and
+    /// on (continuous), interleaved; each recording checked for completeness and replayed.
+    Recorder {
+        /// Measured seconds per run (default 60; 3 with --short).
+        #[arg(long)]
+        seconds: Option<f64>,
     },
     /// Wake-up jitter of the simulator's clock and the daemon, idle and loaded, with and without
     /// SCHED_FIFO.
@@ -174,6 +181,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         machine: Machine::here(),
         step: None,
         latency: Vec::new(),
+        recorder: None,
         jitter: None,
         footprint: None,
         offline: None,
@@ -190,6 +198,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Command::All => "all",
         Command::Step { .. } => "step",
         Command::Latency { .. } => "latency",
+        Command::Recorder { .. } => "recorder",
         Command::Jitter { .. } => "jitter",
         Command::Footprint { .. } => "footprint",
         Command::Offline { .. } => "offline",
@@ -230,11 +239,34 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 fifo: !no_fifo,
                 settle_seconds: if short { 1.0 } else { 3.0 },
                 wake_lead_us: lead,
+                recorder: false,
             };
             let result = latency::run(&set, progress)?;
-            write_hdr_log(&cli.out, &result)?;
+            write_hdr_log(&cli.out, &result, "")?;
             report.latency.push(result);
         }
+    }
+    if all || matches!(cli.command, Command::Recorder { .. }) {
+        let seconds = match &cli.command {
+            Command::Recorder { seconds: Some(s) } => *s,
+            _ if short => 3.0,
+            _ => 60.0,
+        };
+        let set = LatencySettings {
+            rate_hz: 100,
+            seconds,
+            runs,
+            bin_dir: bin_dir.clone(),
+            model: model.clone(),
+            fifo: true,
+            settle_seconds: if short { 1.0 } else { 3.0 },
+            wake_lead_us: None,
+            recorder: false,
+        };
+        let (off, on) = latency::run_recorder_pairs(&set, progress)?;
+        write_hdr_log(&cli.out, &off, "recorder-off-")?;
+        write_hdr_log(&cli.out, &on, "recorder-on-")?;
+        report.recorder = Some(RecorderResult { off, on });
     }
     if all || matches!(cli.command, Command::Jitter { .. }) {
         let seconds = match &cli.command {
@@ -285,7 +317,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
 
 /// `latency-<rate>hz.hlog`: each run's round trips, tagged `tactiled` and `floor`, one interval
 /// per run.
-fn write_hdr_log(dir: &Path, r: &LatencyResult) -> anyhow::Result<()> {
+fn write_hdr_log(dir: &Path, r: &LatencyResult, prefix: &str) -> anyhow::Result<()> {
     let length = Duration::from_secs_f64(r.seconds);
     let mut intervals = Vec::new();
     for (i, run) in r.runs.iter().enumerate() {
@@ -302,12 +334,17 @@ fn write_hdr_log(dir: &Path, r: &LatencyResult) -> anyhow::Result<()> {
             });
         }
     }
-    let path = dir.join(format!("latency-{}hz.hlog", r.rate_hz));
+    let path = dir.join(format!("{prefix}latency-{}hz.hlog", r.rate_hz));
     stats::write_log(
         &path,
         &format!(
-            "tactile-bench latency at {} Hz: sample published -> command received, tactiled and the bare echo",
-            r.rate_hz
+            "tactile-bench latency at {} Hz{}: sample published -> command received, tactiled and the bare echo",
+            r.rate_hz,
+            if r.recorder {
+                ", flight recorder on"
+            } else {
+                ""
+            }
         ),
         &intervals,
     )?;

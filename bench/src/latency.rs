@@ -50,6 +50,29 @@ pub struct LatencySettings {
     pub settle_seconds: f64,
     /// Both peers' wake lead (µs); none: [`wake_lead_us`] of the period.
     pub wake_lead_us: Option<u32>,
+    /// The daemon's flight recorder on (continuous, into the run's directory); each run's
+    /// recording is then checked (complete, replays bit for bit).
+    pub recorder: bool,
+}
+
+/// What a run's flight recording held, checked after the daemon stopped.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordingCheck {
+    /// Files written.
+    pub files: usize,
+    /// Bytes in them.
+    pub bytes: u64,
+    /// Cycle records.
+    pub cycles: u64,
+    /// The daemon's cycle count in its last status read while measuring ended (the file has
+    /// more: the daemon ran on until it was stopped).
+    pub daemon_cycles_seen: u64,
+    /// Records the recorder dropped (its `dropped` events).
+    pub dropped: u64,
+    /// Files cut short or damaged.
+    pub damaged: usize,
+    /// Every file replayed bit for bit (`tactiled --replay`'s check, in process).
+    pub replay_identical: bool,
 }
 
 /// One side of a run: the daemon or the echo.
@@ -93,6 +116,9 @@ pub struct Run {
     pub floor_cpu_percent: f64,
     /// CPU time the hypervisor took from this VM while measured (% of all CPUs' time).
     pub steal_percent: f64,
+    /// The flight recording of the run, when the recorder was on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recording: Option<RecordingCheck>,
     /// The round trips (ns): daemon, echo. Not serialised (the HDR log has them).
     #[serde(skip)]
     pub histograms: [Histogram<u64>; 2],
@@ -125,19 +151,25 @@ pub struct LatencyResult {
     pub daemon_rss_max_mb: f64,
     /// Median CPU use over the runs (% of one core).
     pub daemon_cpu_percent: f64,
+    /// Whether the daemon's flight recorder was on.
+    pub recorder: bool,
     /// Every run's histograms merged (ns): daemon, echo. Not serialised.
     #[serde(skip)]
     pub histograms: [Histogram<u64>; 2],
 }
 
+/// The driver's script at `set`'s rate: twice the daemon's calibration (100 samples) off
+/// contact; one lap in contact per 4 s.
+fn script(set: &LatencySettings) -> anyhow::Result<Script> {
+    let per_period = set.rate_hz as usize;
+    Script::new(200, (4 * per_period).max(100))
+}
+
 /// Run the benchmark `set.runs` times.
 pub fn run(set: &LatencySettings, mut progress: impl FnMut(&str)) -> anyhow::Result<LatencyResult> {
     let period_ns = 1_000_000_000 / u64::from(set.rate_hz);
-    let per_period = set.rate_hz as usize;
-    // Twice the daemon's calibration (100 samples) off contact; one lap in contact per 4 s.
-    let script = Script::new(200, (4 * per_period).max(100))?;
+    let script = script(set)?;
     let mut runs = Vec::new();
-    let mut all = [stats::histogram(), stats::histogram()];
     for i in 0..set.runs {
         progress(&format!(
             "latency {} Hz: run {}/{} ({:.0} s measured)",
@@ -146,12 +178,51 @@ pub fn run(set: &LatencySettings, mut progress: impl FnMut(&str)) -> anyhow::Res
             set.runs,
             set.seconds
         ));
-        let run = run_once(set, period_ns, &script)?;
+        runs.push(run_once(set, period_ns, &script)?);
+    }
+    summarise(set, runs)
+}
+
+/// The recorder's cost: `set.runs` pairs of runs, recorder off then on, each with fresh
+/// processes, interleaved so that both see the same machine; (off, on).
+pub fn run_recorder_pairs(
+    set: &LatencySettings,
+    mut progress: impl FnMut(&str),
+) -> anyhow::Result<(LatencyResult, LatencyResult)> {
+    let period_ns = 1_000_000_000 / u64::from(set.rate_hz);
+    let script = script(set)?;
+    let off_set = LatencySettings {
+        recorder: false,
+        ..set.clone()
+    };
+    let on_set = LatencySettings {
+        recorder: true,
+        ..set.clone()
+    };
+    let (mut off, mut on) = (Vec::new(), Vec::new());
+    for i in 0..set.runs {
+        for (s, runs, name) in [(&off_set, &mut off, "off"), (&on_set, &mut on, "on")] {
+            progress(&format!(
+                "recorder {name}, {} Hz: pair {}/{} ({:.0} s measured)",
+                set.rate_hz,
+                i + 1,
+                set.runs,
+                set.seconds
+            ));
+            runs.push(run_once(s, period_ns, &script)?);
+        }
+    }
+    Ok((summarise(&off_set, off)?, summarise(&on_set, on)?))
+}
+
+fn summarise(set: &LatencySettings, runs: Vec<Run>) -> anyhow::Result<LatencyResult> {
+    let period_ns = 1_000_000_000 / u64::from(set.rate_hz);
+    let mut all = [stats::histogram(), stats::histogram()];
+    for run in &runs {
         for (a, h) in all.iter_mut().zip(&run.histograms) {
             a.add(h)
                 .map_err(|e| anyhow::anyhow!("merging histograms: {e:?}"))?;
         }
-        runs.push(run);
     }
     let servo_median =
         Percentiles::median_of(&runs.iter().map(|r| r.servo.round_trip).collect::<Vec<_>>());
@@ -175,9 +246,50 @@ pub fn run(set: &LatencySettings, mut progress: impl FnMut(&str)) -> anyhow::Res
             .flat_map(|r| r.daemon_rss_mb.iter().map(|(_, m)| *m))
             .fold(f64::NAN, f64::max),
         daemon_cpu_percent: median(runs.iter().map(|r| r.daemon_cpu_percent)),
+        recorder: set.recorder,
         runs,
         histograms: all,
     })
+}
+
+/// Check the flight recording of a run in `dir`, after the daemon stopped.
+fn check_recording(dir: &Path, daemon_cycles_seen: u64) -> anyhow::Result<RecordingCheck> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort();
+    let mut check = RecordingCheck {
+        files: files.len(),
+        bytes: 0,
+        cycles: 0,
+        daemon_cycles_seen,
+        dropped: 0,
+        damaged: 0,
+        replay_identical: !files.is_empty(),
+    };
+    for f in &files {
+        check.bytes += std::fs::metadata(f).map(|m| m.len()).unwrap_or(0);
+        let rec = tactile_recording::Recording::read(f)?;
+        check.damaged += usize::from(rec.damage.is_some());
+        for r in &rec.records {
+            match r {
+                tactile_recording::Record::Cycle(_) => check.cycles += 1,
+                tactile_recording::Record::Event(e)
+                    if e.event == tactile_recording::FlightEventKind::Dropped =>
+                {
+                    check.dropped += e.count.unwrap_or(0);
+                }
+                _ => {}
+            }
+        }
+        let (report, _) = tactile_daemon::replay::replay_recording(&rec, None)
+            .map_err(|e| anyhow::anyhow!("replaying {}: {e}", f.display()))?;
+        check.replay_identical &= report.identical() && report.skipped == 0;
+    }
+    Ok(check)
 }
 
 /// The wake lead both peers use: the daemon's default (`realtime.wake_lead_us`), or a fifth of
@@ -210,6 +322,10 @@ fn daemon_config(
     cfg.realtime.wake_lead_us = lead_us;
     cfg.realtime.sched_fifo = set.fifo;
     cfg.logging.level = tactile_config::LogLevel::Warn;
+    if set.recorder {
+        cfg.recorder.mode = tactile_config::RecorderMode::Continuous;
+        cfg.recorder.dir = dir.join("flight");
+    }
     let path = dir.join("daemon.toml");
     std::fs::write(&path, tactile_config::to_toml(&cfg))
         .with_context(|| format!("writing {}", path.display()))?;
@@ -222,7 +338,7 @@ enum Control {
     Enabled,
     /// The daemon's status at the end: deadline misses, and the step's compute times (ns) of
     /// every status while servoing.
-    Final(u64, Box<Histogram<u64>>),
+    Final(u64, u64, Box<Histogram<u64>>),
 }
 
 fn control_thread(
@@ -266,18 +382,23 @@ fn control_thread(
         let _ = tx.send(Ok(Control::Enabled));
         let mut compute = Box::new(stats::histogram());
         let mut misses = 0;
+        let mut cycles = 0;
         let servoing = ServoStateCode::Servoing as u32;
         while !done.load(Ordering::Relaxed) {
             status.drain(|s| {
                 misses = s.deadline_misses;
+                cycles = s.cycles;
                 if s.state == servoing && s.compute_ns > 0 {
                     stats::record(&mut compute, s.compute_ns);
                 }
             })?;
             std::thread::sleep(Duration::from_millis(2));
         }
-        status.drain(|s| misses = s.deadline_misses)?;
-        let _ = tx.send(Ok(Control::Final(misses, compute)));
+        status.drain(|s| {
+            misses = s.deadline_misses;
+            cycles = s.cycles;
+        })?;
+        let _ = tx.send(Ok(Control::Final(misses, cycles, compute)));
         Ok(())
     })();
     if let Err(e) = result {
@@ -471,17 +592,23 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
     let steal = procfs::machine_cpu_seconds()
         .map_or(f64::NAN, |(s, a)| 100.0 * (s - steal0.0) / (a - steal0.1));
     done.store(true, Ordering::Relaxed);
-    let (daemon_misses, compute) = loop {
+    let (daemon_misses, daemon_cycles, compute) = loop {
         match rx.recv_timeout(Duration::from_secs(5)) {
-            Ok(Ok(Control::Final(m, c))) => break (m, c),
+            Ok(Ok(Control::Final(m, n, c))) => break (m, n, c),
             Ok(Ok(Control::Enabled)) => {}
             Ok(Err(e)) => return Err(e),
             Err(_) => bail!("the control thread did not report the daemon's final status"),
         }
     };
     let _ = control.join();
+    // SIGTERM: the daemon's recorder finishes its file before the daemon exits.
     drop(daemon);
     drop(echo);
+    let recording = if set.recorder {
+        Some(check_recording(&dir.path().join("flight"), daemon_cycles)?)
+    } else {
+        None
+    };
 
     let side_run = |s: &Side| SideRun {
         round_trip: Percentiles::of(&s.round_trip),
@@ -513,6 +640,7 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
         daemon_cpu_percent: daemon_cpu,
         floor_cpu_percent: echo_cpu,
         steal_percent: steal,
+        recording,
         histograms: [a.round_trip, b.round_trip],
     })
 }

@@ -57,6 +57,15 @@ impl Machine {
     }
 }
 
+/// Latency with tactiled's flight recorder off and on, from interleaved runs of one invocation.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecorderResult {
+    /// Recorder off.
+    pub off: LatencyResult,
+    /// Recorder on (continuous).
+    pub on: LatencyResult,
+}
+
 /// Everything one invocation measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
@@ -76,6 +85,9 @@ pub struct Report {
     /// Item 2 (and RSS/CPU of item 4), one per rate.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub latency: Vec<LatencyResult>,
+    /// The flight recorder's cost (issue 9): the same runs with it off and on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recorder: Option<RecorderResult>,
     /// Item 3.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub jitter: Option<JitterResult>,
@@ -189,6 +201,55 @@ impl Report {
                 l.daemon_cpu_percent,
                 l.runs.iter().map(|r| r.daemon_deadline_misses).sum::<u64>()
             );
+        }
+        if let Some(rc) = &self.recorder {
+            s += &format!(
+                "\nflight recorder off / on, 100 Hz, {} interleaved pairs of runs of {:.0} s (round trip as the driver sees it; µs)\n",
+                rc.on.runs.len(),
+                rc.on.seconds
+            );
+            s += "  recorder  side          p50      p99    p99.9       max  misses\n";
+            for (name, l) in [("off", &rc.off), ("on", &rc.on)] {
+                s += &format!(
+                    "  {name:<8}  tactiled {}  {}\n",
+                    pct(&l.servo_median),
+                    l.misses[0]
+                );
+                s += &format!(
+                    "  {name:<8}  floor    {}  {}\n",
+                    pct(&l.floor_median),
+                    l.misses[1]
+                );
+                s += &format!(
+                    "  {name:<8}  ratio    {:>8.2} {:>8.2} {:>8.2} {:>9.2}   RSS max {:.1} MB, CPU {:.1} %, deadline misses {}\n",
+                    l.ratio_median.p50,
+                    l.ratio_median.p99,
+                    l.ratio_median.p999,
+                    l.ratio_median.max,
+                    l.daemon_rss_max_mb,
+                    l.daemon_cpu_percent,
+                    l.runs.iter().map(|r| r.daemon_deadline_misses).sum::<u64>()
+                );
+            }
+            for (i, r) in rc.on.runs.iter().enumerate() {
+                if let Some(c) = &r.recording {
+                    s += &format!(
+                        "  run {} recording: {} file(s), {:.1} MB, {} cycles (daemon's status said {} when measuring ended), {} dropped, {} damaged, replay {}\n",
+                        i + 1,
+                        c.files,
+                        c.bytes as f64 / 1e6,
+                        c.cycles,
+                        c.daemon_cycles_seen,
+                        c.dropped,
+                        c.damaged,
+                        if c.replay_identical {
+                            "bit-identical"
+                        } else {
+                            "DIVERGED"
+                        }
+                    );
+                }
+            }
         }
         if let Some(j) = &self.jitter {
             s += &format!(

@@ -104,6 +104,7 @@ fn the_short_benchmark_completes_with_finite_figures() {
         "machine",
         "step",
         "latency",
+        "recorder",
         "jitter",
         "footprint",
         "offline",
@@ -151,6 +152,31 @@ fn the_short_benchmark_completes_with_finite_figures() {
                 "tactiled never servoed: {run}"
             );
         }
+    }
+    // The recorder's cost: both sides measured, and every recording complete and replayable.
+    for side in ["off", "on"] {
+        let l = &report["recorder"][side];
+        assert!(
+            l["servo_median"]["p50_us"]
+                .as_f64()
+                .is_some_and(|v| v > 0.0),
+            "recorder {side}: {l}"
+        );
+        assert_eq!(l["recorder"].as_bool(), Some(side == "on"), "{l}");
+    }
+    for run in report["recorder"]["on"]["runs"]
+        .as_array()
+        .into_iter()
+        .flatten()
+    {
+        let c = &run["recording"];
+        assert_eq!(c["files"].as_u64(), Some(1), "{c}");
+        assert_eq!(c["damaged"].as_u64(), Some(0), "{c}");
+        assert_eq!(c["replay_identical"].as_bool(), Some(true), "{c}");
+        assert!(
+            c["cycles"].as_u64() >= c["daemon_cycles_seen"].as_u64(),
+            "cycles missing from the recording: {c}"
+        );
     }
     assert_eq!(
         report["footprint"]["own_allocations_per_cycle"].as_f64(),
