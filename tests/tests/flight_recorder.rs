@@ -46,10 +46,9 @@ fn replay(file: &Path) -> (Option<i32>, String) {
 
 /// "N cycles recorded, M replayed, K bit-identical" from a replay's report.
 fn counts(text: &str) -> (u64, u64, u64) {
-    let line = text
-        .lines()
-        .find(|l| l.contains("cycles recorded"))
-        .unwrap_or_else(|| panic!("no counts in: {text}"));
+    let line = text.lines().find(|l| l.contains("cycles recorded"));
+    assert!(line.is_some(), "no counts in: {text}");
+    let line = line.unwrap_or_default();
     let nums: Vec<u64> = line
         .split(|c: char| !c.is_ascii_digit())
         .filter(|s| !s.is_empty())
