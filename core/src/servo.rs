@@ -198,7 +198,7 @@ pub struct CycleOutput {
 }
 
 /// Everything the servo carries from one cycle to the next. Fixed size, no heap.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ServoState {
     offsets: Reading,
     filter: CausalLowPass,

@@ -273,7 +273,7 @@ impl Machine {
     /// nothing here.
     pub fn warm(&self, scratch: &mut ServoState) {
         if let (Some(m), Some(input)) = (self.model.as_deref(), &self.last_input) {
-            *scratch = self.servo;
+            scratch.clone_from(&self.servo);
             std::hint::black_box(servo::step(m, &self.params, scratch, input));
         }
     }
