@@ -12,6 +12,7 @@ use crate::latency::{self, LatencyResult, LatencySettings};
 use crate::offline::{self, OfflineSettings};
 use crate::report::{Machine, RecorderResult, Report};
 use crate::stats::{self, Interval};
+use crate::soak::{self, SoakSettings};
 use crate::{footprint, jitter, step};
 
 /// Benchmarks of the tactile servo: the servo step, sample-to-command latency across processes
@@ -77,6 +78,17 @@ enum Command {
         /// Measured seconds per run (default 60; 3 with --short).
         #[arg(long)]
         seconds: Option<f64>,
+    },
+    /// The soak: the closed loop in real time (tactile-sim eval --mode realtime), targets changing
+    /// trial after trial, tactiled's recorder on; misses, latency and RSS over time, and the
+    /// recording checked for completeness. Not part of `all`.
+    Soak {
+        /// Minutes of closed loop (default 60; 1 with --short).
+        #[arg(long)]
+        minutes: Option<f64>,
+        /// Seconds per reported window (default 300; 10 with --short).
+        #[arg(long)]
+        window_s: Option<f64>,
     },
     /// Wake-up jitter of the simulator's clock and the daemon, idle and loaded, with and without
     /// SCHED_FIFO.
@@ -182,6 +194,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         step: None,
         latency: Vec::new(),
         recorder: None,
+        soak: None,
         jitter: None,
         footprint: None,
         offline: None,
@@ -199,6 +212,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Command::Step { .. } => "step",
         Command::Latency { .. } => "latency",
         Command::Recorder { .. } => "recorder",
+        Command::Soak { .. } => "soak",
         Command::Jitter { .. } => "jitter",
         Command::Footprint { .. } => "footprint",
         Command::Offline { .. } => "offline",
@@ -267,6 +281,16 @@ pub fn run() -> anyhow::Result<ExitCode> {
         write_hdr_log(&cli.out, &off, "recorder-off-")?;
         write_hdr_log(&cli.out, &on, "recorder-on-")?;
         report.recorder = Some(RecorderResult { off, on });
+    }
+    if let Command::Soak { minutes, window_s } = &cli.command {
+        let set = SoakSettings {
+            minutes: minutes.unwrap_or(if short { 1.0 } else { 60.0 }),
+            window_s: window_s.unwrap_or(if short { 10.0 } else { 300.0 }),
+            bin_dir: bin_dir.clone(),
+            model: model.clone(),
+            record_dir: cli.out.join("soak-flight"),
+        };
+        report.soak = Some(soak::run(&set, progress)?);
     }
     if all || matches!(cli.command, Command::Jitter { .. }) {
         let seconds = match &cli.command {

@@ -13,6 +13,9 @@
 //!   without SCHED_FIFO (item 3);
 //! - [`footprint`]: allocations per cycle of the real-time loop (item 4);
 //! - [`offline`]: trainer, geodesics, demonstrations (item 5);
+//! - `recorder` (in [`latency`]): the same latency with `tactiled`'s flight recorder off and on
+//!   (issue 9);
+//! - [`soak`]: the closed loop in real time for an hour, with the recording checked (issue 8);
 //! - [`cli`]: the command line; `main` only calls [`cli::run`].
 
 pub mod alloc;
@@ -26,5 +29,6 @@ pub mod offline;
 pub mod procfs;
 pub mod report;
 pub mod script;
+pub mod soak;
 pub mod stats;
 pub mod step;

@@ -88,6 +88,9 @@ pub struct Report {
     /// The flight recorder's cost (issue 9): the same runs with it off and on.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recorder: Option<RecorderResult>,
+    /// The soak (issue 8).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub soak: Option<crate::soak::SoakResult>,
     /// Item 3.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub jitter: Option<JitterResult>,
@@ -250,6 +253,9 @@ impl Report {
                     );
                 }
             }
+        }
+        if let Some(soak) = &self.soak {
+            s += &crate::soak::table(soak);
         }
         if let Some(j) = &self.jitter {
             s += &format!(

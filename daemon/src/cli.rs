@@ -139,6 +139,10 @@ fn init_logging(level: LogLevel) {
     };
 }
 
+/// The real-time thread's stack. Locked whole by `mlockall(MCL_CURRENT)`, so it counts whole in
+/// the RSS: the default 2 MiB is 4x what the loop (its ports' set-up included) needs.
+const RT_STACK: usize = 512 << 10;
+
 /// Parse the command line, start the two threads, run until SIGTERM.
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
@@ -198,22 +202,21 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let params = cfg.servo.params(settings.period_ns as f64 * 1e-9, method);
     let rt_model = model.as_ref().map(|l| (Box::new(l.model.clone()), l.hash));
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
-    // The flight recorder; its writer stops after the loop, so it writes all the loop sent.
+    // The flight recorder: its rings now (the loop locks them with its memory), its writer
+    // thread once the loop runs (not locked), stopped after the loop so that it writes all the
+    // loop sent.
     let writer_stop = Arc::new(AtomicBool::new(false));
     let recorder = match cfg.recorder.mode {
         tactile_config::RecorderMode::Off => None,
-        mode => {
-            let r = crate::recorder::spawn(&cfg, settings.rules(), Arc::clone(&writer_stop))
-                .map_err(anyhow::Error::msg)?;
-            if let Some(l) = &model {
-                r.control.model(l.hash, &l.model);
-            }
-            tracing::info!(?mode, dir = %cfg.recorder.dir.display(), "flight recorder on");
-            Some(r)
-        }
+        _ => Some(crate::recorder::prepare(&cfg, settings.rules()).map_err(anyhow::Error::msg)?),
     };
     let (flight_tx, flight_control, flight_writer) = match recorder {
-        Some(r) => (Some(r.tx), Some(r.control), Some(r.writer)),
+        Some(p) => {
+            if let Some(l) = &model {
+                p.control.model(l.hash, &l.model);
+            }
+            (Some(p.tx), Some(p.control), Some(p.writer))
+        }
         None => (None, None, None),
     };
     let rt_cfg = cfg.realtime.clone();
@@ -222,6 +225,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let rt_progress = Arc::clone(&progress);
     let rt = std::thread::Builder::new()
         .name("tactiled-rt".into())
+        .stack_size(RT_STACK)
         .spawn(move || -> Result<(), String> {
             let mut warnings = Vec::new();
             if let Some(cpu) = rt_cfg.cpu
@@ -274,6 +278,17 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Ok(Err(e)) => anyhow::bail!("the real-time loop could not start: {e}"),
         Err(_) => anyhow::bail!("the real-time loop stopped during start-up"),
     }
+    // The loop runs and has locked its memory: the recorder's writer may start.
+    let flight_writer = match flight_writer {
+        Some(w) => {
+            let handle = w
+                .start(Arc::clone(&writer_stop))
+                .map_err(anyhow::Error::msg)?;
+            tracing::info!(mode = ?cfg.recorder.mode, dir = %cfg.recorder.dir.display(), "flight recorder on");
+            Some(handle)
+        }
+        None => None,
+    };
 
     let ports = ControlPorts::open(&names)?;
     let control = Control::new(

@@ -269,9 +269,49 @@ pub struct Recorder {
     pub writer: std::thread::JoinHandle<()>,
 }
 
+/// A recorder whose writer thread has not started yet ([`PendingWriter::start`]): `tactiled`
+/// starts it after the real-time thread has locked its memory, so that the writer's stack and
+/// buffers are not locked (`mlockall(MCL_CURRENT)`) and count in the RSS only as far as used.
+pub struct Prepared {
+    /// For the loop.
+    pub tx: FlightTx,
+    /// For the control thread.
+    pub control: FlightControl,
+    /// The writer, to start.
+    pub writer: PendingWriter,
+}
+
+/// The writer thread, not started.
+pub struct PendingWriter(WriterState);
+
+/// The writer thread's stack: JSON encoding and zstd (whose state is on the heap) need little.
+const WRITER_STACK: usize = 256 << 10;
+
+impl PendingWriter {
+    /// Start the writer thread; it stops when `stop` is set, after writing what is queued.
+    pub fn start(self, stop: Arc<AtomicBool>) -> Result<std::thread::JoinHandle<()>, String> {
+        let state = self.0;
+        std::thread::Builder::new()
+            .name("tactiled-rec".into())
+            .stack_size(WRITER_STACK)
+            .spawn(move || state.run(&stop))
+            .map_err(|e| format!("starting the flight recorder's thread: {e}"))
+    }
+}
+
 /// Start the recorder of `cfg` (`[recorder]`, not off), for a loop with `rules`; the writer
 /// stops when `stop` is set. Fails when the directory cannot be made or written.
 pub fn spawn(cfg: &DaemonConfig, rules: Rules, stop: Arc<AtomicBool>) -> Result<Recorder, String> {
+    let p = prepare(cfg, rules)?;
+    Ok(Recorder {
+        tx: p.tx,
+        control: p.control,
+        writer: p.writer.start(stop)?,
+    })
+}
+
+/// The recorder of `cfg` with its rings made and its directory checked, the writer not started.
+pub fn prepare(cfg: &DaemonConfig, rules: Rules) -> Result<Prepared, String> {
     let rc = cfg.recorder.clone();
     std::fs::create_dir_all(&rc.dir).map_err(|e| {
         format!(
@@ -318,11 +358,7 @@ pub fn spawn(cfg: &DaemonConfig, rules: Rules, stop: Arc<AtomicBool>) -> Result<
         current_model: None,
         failed: false,
     };
-    let writer = std::thread::Builder::new()
-        .name("tactiled-rec".into())
-        .spawn(move || state.run(&stop))
-        .map_err(|e| format!("starting the flight recorder's thread: {e}"))?;
-    Ok(Recorder {
+    Ok(Prepared {
         tx: FlightTx {
             items: items_tx,
             keyframes: keys_tx,
@@ -337,7 +373,7 @@ pub fn spawn(cfg: &DaemonConfig, rules: Rules, stop: Arc<AtomicBool>) -> Result<
             dropped,
             mode: rc.mode,
         },
-        writer,
+        writer: PendingWriter(state),
     })
 }
 

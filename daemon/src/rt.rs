@@ -19,12 +19,10 @@
 //! from the driver, so this holds in lockstep simulation too) is also a miss: zero twist, fault /
 //! robot state stale. When inputs return the servo resumes by itself.
 //!
-//! **Samples refused.** A count above 4095, or a sequence number not above the last one (repeat,
-//! reordering; except right after a deadline miss, when a restarted driver may count anew), is
-//! refused and counted; the daemon answers it with zero twist so a lockstep peer
-//! is not left waiting. Gaps in the sequence are counted and the sample is used. A sample stamped
-//! less than half a period after the last one served (a burst faster than the configured rate) is
-//! answered with the last command, not stepped, and counted as refused.
+//! **Decisions.** What a sample, a miss or a command does (refusals, bursts, calibration, the
+//! robot-state checks, the servo step, the state machine) is [`Machine`]'s, the same code a
+//! replay runs (`crate::machine`); this module adds the ports, the schedule and the rings, and
+//! hands every turn to the flight recorder when it is on (`crate::recorder`).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};

@@ -138,6 +138,10 @@ enum Command {
         /// directory (replay a file with `tactiled --replay FILE`).
         #[arg(long, value_name = "DIR")]
         record: Option<PathBuf>,
+        /// Run the daemon under test with SCHED_FIFO and locked memory, as its configuration's
+        /// defaults ask (otherwise both are off, for machines that refuse them).
+        #[arg(long)]
+        fifo: bool,
         /// A `[servo]` setting of the daemon under test, `KEY=VALUE` (repeatable), e.g.
         /// `--servo pressure_weight=1`; tactiled checks it as it checks its configuration.
         #[arg(long, value_name = "KEY=VALUE")]
@@ -274,6 +278,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             json,
             trace,
             record,
+            fifo,
             servo,
             controller,
         } => {
@@ -290,6 +295,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 sim,
                 trace: trace.clone(),
                 record: record.clone(),
+                fifo: *fifo,
                 geometry_aware: *controller == Controller::Geometry,
                 servo: servo
                     .iter()

@@ -68,6 +68,8 @@ pub struct EvalOptions {
     pub trace: Option<PathBuf>,
     /// Turn the daemon's flight recorder on (continuous) into this directory.
     pub record: Option<PathBuf>,
+    /// Run the daemon with SCHED_FIFO and locked memory (its defaults) instead of without.
+    pub fifo: bool,
     /// Run the geometry-aware servo (`tactile-sim oracle`, ground truth) instead of tactiled:
     /// the upper bound. `model`, `inverse_dynamics` and `servo` are then unused.
     pub geometry_aware: bool,
@@ -438,7 +440,11 @@ impl<'a> Rig<'a> {
                 daemon_toml.push_str(kv);
                 daemon_toml.push('\n');
             }
-            daemon_toml.push_str("[realtime]\nsched_fifo = false\nlock_memory = false\n");
+            if opts.fifo {
+                daemon_toml.push_str("[realtime]\n");
+            } else {
+                daemon_toml.push_str("[realtime]\nsched_fifo = false\nlock_memory = false\n");
+            }
             if opts.sim.sim.mode == SimMode::Lockstep {
                 // While the simulator holds for a request no sample comes: the longest
                 // deadline the daemon takes (ten periods) keeps that from counting as a miss.
@@ -948,6 +954,7 @@ mod tests {
             servo: Vec::new(),
             trace: None,
             record: None,
+            fifo: false,
         }
     }
 

@@ -365,6 +365,8 @@ fn the_systemd_unit_has_what_a_real_time_service_needs() {
         "LimitRTPRIO=",
         "LimitMEMLOCK=",
         "ExecReload=",
+        // The flight recorder's default directory, /var/lib/tactiled.
+        "StateDirectory=tactiled",
     ] {
         assert!(
             unit.lines().any(|l| l.trim().starts_with(key)),

@@ -92,6 +92,8 @@ fn a_closed_loop_run_replays_bit_identical_and_a_changed_input_byte_is_found() {
     );
     assert_eq!((replayed, identical), (recorded, recorded), "{text}");
 
+    python_reads(file);
+
     // One byte of one input: the low byte of electrode 8's count in a servoing cycle.
     let rec = Recording::read(file).expect("read");
     assert!(
@@ -135,6 +137,46 @@ fn a_closed_loop_run_replays_bit_identical_and_a_changed_input_byte_is_found() {
     assert!(
         text.contains("recorded") && text.contains("replayed"),
         "{text}"
+    );
+}
+
+/// Python's `mcap` package reads the flight recording (CRCs checked): every message fits its
+/// schema, the model is attached. Skipped without python3 and `mcap`, unless
+/// `TACTILE_REQUIRE_PYTHON=1` (as in `.ci/run`).
+fn python_reads(file: &Path) {
+    let script = workspace_root().join("recording/python/read_recording.py");
+    let out = Command::new("python3").arg(&script).arg(file).output();
+    let required = std::env::var("TACTILE_REQUIRE_PYTHON").as_deref() == Ok("1");
+    let missing = match &out {
+        Ok(o) => !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("No module"),
+        Err(_) => true,
+    };
+    if missing && !required {
+        eprintln!("skipping the Python reader: python3 or its mcap package is missing");
+        return;
+    }
+    let out = out.expect("python3 runs (TACTILE_REQUIRE_PYTHON=1)");
+    assert!(
+        out.status.success(),
+        "{} failed on {}: {}",
+        script.display(),
+        file.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    for topic in ["/flight/cycle", "/flight/event", "/flight/keyframe"] {
+        assert!(
+            summary["topics"][topic].as_u64().is_some_and(|n| n > 0),
+            "{topic}: {}",
+            summary["topics"]
+        );
+    }
+    let attachments = summary["attachments"].as_array().expect("attachments");
+    assert!(
+        attachments.iter().any(|a| a["name"]
+            .as_str()
+            .is_some_and(|n| n.starts_with("model-") && n.ends_with(".safetensors"))),
+        "{attachments:?}"
     );
 }
 
