@@ -303,8 +303,9 @@ fn execute(cli: &Cli, cfg: &ClientConfig) -> Result<ExitCode, ClientError> {
         Command::Model(ModelCommand::Info) => control(ControlKind::ModelInfo, &|_| {}),
         Command::Stats => control(ControlKind::Stats, &|_| {}),
         Command::Record(RecordCommand::Dump) => {
-            // Writing the ring takes the daemon a moment (30 s of cycles: about 0.1 s).
-            let client = Client::connect(&names, timeout.max(Duration::from_secs(15)))?;
+            // Writing the ring takes the daemon a moment (30 s of cycles: about 0.1 s); it
+            // answers within a second whatever the disk does.
+            let client = Client::connect(&names, timeout.max(Duration::from_secs(5)))?;
             let req = client.new_request(ControlKind::RecordDump);
             control_request(&client, req, json)
         }

@@ -621,7 +621,7 @@ impl Control {
                         .into(),
                 )),
                 Some(f) => f
-                    .dump()
+                    .dump(&self.cfg.recorder.dir)
                     .map(|p| format!("flight recording written to {}", p.display()))
                     .map_err(|e| (ControlStatus::Error, e)),
             },

@@ -38,6 +38,9 @@ use tactile_recording::{
 use crate::machine::{Answer, MachineSnapshot, Rules};
 use crate::shared::{Cmd, CycleReport};
 
+/// How long the control thread waits for a dump (see [`FlightControl::dump`]).
+pub const DUMP_WAIT: Duration = Duration::from_millis(1000);
+
 /// Capacity of the keyframe ring: keyframes are about 6 kB each, one a second by default; 32
 /// cover a writer that stalls for 3 s at 1 kHz with the default spacing.
 const KEYFRAMES: usize = 32;
@@ -152,9 +155,12 @@ impl FlightTx {
     /// Before a turn: a keyframe of `machine` when one is due (the first turn, every
     /// `keyframe_every` cycles, or when the writer asks).
     pub fn turn(&mut self, snapshot: impl FnOnce() -> MachineSnapshot) {
-        let due = self.n == 0
-            || self.since_keyframe >= self.keyframe_every
-            || self.want_keyframe.swap(false, Ordering::Relaxed);
+        // A plain load first: the writer's request is rare, and a swap is a locked instruction.
+        let asked = self.want_keyframe.load(Ordering::Relaxed);
+        if asked {
+            self.want_keyframe.store(false, Ordering::Relaxed);
+        }
+        let due = self.n == 0 || self.since_keyframe >= self.keyframe_every || asked;
         if due {
             self.since_keyframe = 0;
             let n = self.number();
@@ -231,8 +237,11 @@ impl FlightControl {
             .send(ToWriter::Model(hash, Box::new(model.clone())));
     }
 
-    /// Dump the ring (or flush the continuous file); the file written.
-    pub fn dump(&self) -> Result<PathBuf, String> {
+    /// Dump the ring (or flush the continuous file); the file written. Waits at most
+    /// [`DUMP_WAIT`]: the control thread also pings the systemd watchdog (2 s), so a slow disk
+    /// gets an answer that the dump is still being written, and the file appears in the
+    /// directory when it is done.
+    pub fn dump(&self, dir: &std::path::Path) -> Result<PathBuf, String> {
         if self.mode == RecorderMode::Off {
             return Err(
                 "the flight recorder is off; set [recorder] mode = \"ring\" or \"continuous\" in \
@@ -244,8 +253,14 @@ impl FlightControl {
         self.to_writer
             .send(ToWriter::Dump(tx))
             .map_err(|_| "the flight recorder's writer has stopped (see the log)".to_owned())?;
-        rx.recv_timeout(Duration::from_secs(10))
-            .map_err(|_| "the flight recorder's writer did not answer within 10 s".to_owned())?
+        match rx.recv_timeout(DUMP_WAIT) {
+            Ok(result) => result,
+            Err(_) => Err(format!(
+                "the flight recorder is still writing the dump after {} ms; it will appear in {}",
+                DUMP_WAIT.as_millis(),
+                dir.display()
+            )),
+        }
     }
 
     /// Records dropped so far.

@@ -1,0 +1,227 @@
+//! Kill storms (issue 8, item 1): with the loop running in real time (`tactile-sim run`, and
+//! `tactiled` servoing the finger toward a captured target), the simulator and the daemon are
+//! SIGKILLed at seeded random moments, over and over, and restarted without any clean-up by
+//! hand. After each kill:
+//!
+//! - the simulator killed: the daemon faults (sample deadline) with zero twist within its
+//!   deadline and serves again when a new simulator comes;
+//! - the daemon killed: the arm stops, by the simulator's own watchdog: every robot state
+//!   stamped more than two command periods after the daemon's last command executes zero twist;
+//!   a new daemon cleans the dead one's resources and serves.
+//!
+//! One prefix of its own; the processes are killed when the test ends, whatever happens.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use common::{node, status_sub, wait_status};
+use iceoryx2::prelude::*;
+use tactile_ipc::*;
+use tactile_tests::{Proc, binary, workspace_root};
+
+/// A small seeded generator (xorshift64*): the moments are random but the same every run.
+struct Moments(u64);
+
+impl Moments {
+    fn next_ms(&mut self, lo: u64, hi: u64) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        lo + self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) % (hi - lo)
+    }
+}
+
+fn configs(dir: &Path, names: &ServiceNames) -> (PathBuf, PathBuf) {
+    let model = workspace_root().join("models/default.safetensors");
+    let daemon = dir.join("daemon.toml");
+    std::fs::write(
+        &daemon,
+        format!(
+            "[ipc]\nprefix = \"{}\"\n[model]\npath = \"{}\"\n[servo]\ncalibration_samples = 20\n\
+             [realtime]\nsched_fifo = false\nlock_memory = false\n[logging]\nlevel = \"warn\"\n",
+            names.prefix(),
+            model.display()
+        ),
+    )
+    .expect("daemon.toml");
+    let sim = dir.join("sim.toml");
+    std::fs::write(
+        &sim,
+        format!(
+            "[ipc]\nprefix = \"{}\"\n[sim]\nmode = \"realtime\"\n",
+            names.prefix()
+        ),
+    )
+    .expect("sim.toml");
+    (daemon, sim)
+}
+
+type SimClient =
+    iceoryx2::port::client::Client<ipc::Service, SimControlRequest, (), SimControlResponse, ()>;
+
+fn sim_client(node: &Node<ipc::Service>, names: &ServiceNames) -> SimClient {
+    node.service_builder(&ServiceName::new(&names.sim_control()).expect("name"))
+        .request_response::<SimControlRequest, SimControlResponse>()
+        .open_or_create()
+        .expect("sim control service")
+        .client_builder()
+        .create()
+        .expect("sim control client")
+}
+
+/// Ask the simulator, sending again until a (new) server answers; the answer's status.
+fn sim_request(client: &SimClient, req: SimControlRequest) -> u32 {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let pending = client.send_copy(req).expect("send");
+        let retry = Instant::now() + Duration::from_millis(300);
+        while Instant::now() < retry {
+            if let Some(r) = pending.receive().expect("receive") {
+                return r.status;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        assert!(Instant::now() < deadline, "the simulator does not answer");
+    }
+}
+
+fn ctl(names: &ServiceNames, args: &[&str]) -> bool {
+    Command::new(binary("tactilectl").expect("tactilectl"))
+        .args(["--prefix", names.prefix()])
+        .args(args)
+        .output()
+        .expect("tactilectl")
+        .status
+        .success()
+}
+
+/// Put the finger in contact, capture that as the target, move 4 mm along the finger and
+/// enable: the daemon servos (moves the arm) from then on. Whether it got there is returned
+/// (the storm's checks hold either way; the moving arm makes the daemon-kill check bite).
+fn engage(client: &SimClient, names: &ServiceNames, status: &common::StatusSub) -> bool {
+    let place = |u: f64| {
+        let mut req = SimControlRequest::new(1, SimControlKind::PlaceContact);
+        req.skin_location = [u, 0.3];
+        req.force = 2.0;
+        sim_request(client, req) == ControlStatus::Ok as u32
+    };
+    if !place(-0.006) {
+        return false;
+    }
+    // The 1 Hz filter settles, then capture (refused until calibrated and in contact).
+    std::thread::sleep(Duration::from_secs(3));
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !ctl(names, &["target", "capture"]) {
+        if Instant::now() > deadline {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    if !place(-0.002) || !ctl(names, &["enable"]) {
+        return false;
+    }
+    let moving = Instant::now() + Duration::from_secs(5);
+    while Instant::now() < moving {
+        while let Some(s) = status.receive().expect("status") {
+            if s.state == ServoStateCode::Servoing as u32 && s.twist.iter().any(|v| *v != 0.0) {
+                return true;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    false
+}
+
+#[test]
+fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
+    let names = ServiceNames::unique("test-storm").expect("prefix");
+    let dir = tempfile::tempdir().expect("tmp");
+    let (dcfg, scfg) = configs(dir.path(), &names);
+    let (dcfg, scfg) = (
+        dcfg.to_str().expect("utf8").to_owned(),
+        scfg.to_str().expect("utf8").to_owned(),
+    );
+    let node = node();
+    let status = status_sub(&node, &names);
+    let robot = pubsub::<RobotState>(
+        &node,
+        &names.robot_state(),
+        INPUT_BUFFER,
+        INPUT_PUBLISHERS,
+    )
+    .expect("robot state service")
+    .subscriber_builder()
+    .create()
+    .expect("robot state subscriber");
+    let client = sim_client(&node, &names);
+    let start_sim = || Proc::spawn("tactile-sim", &["--config", &scfg, "run"]);
+    let start_daemon = || Proc::spawn("tactiled", &["--config", &dcfg]);
+    let mut sim = start_sim();
+    let mut daemon = start_daemon();
+    let mut moments = Moments(0x5eed_1234_abcd_0042);
+    let period_ns = 10_000_000u64;
+    let mut engaged = 0;
+    let rounds = 8;
+
+    for round in 0..rounds {
+        let serving = wait_status(&status, 60, "the daemon serving", |s| {
+            s.cycles > 20 && s.state != ServoStateCode::Fault as u32
+        });
+        if engage(&client, &names, &status) {
+            engaged += 1;
+        }
+        std::thread::sleep(Duration::from_millis(moments.next_ms(100, 2000)));
+        if round % 2 == 0 {
+            // The simulator dies: the daemon faults with zero twist within its deadline.
+            sim.kill9();
+            let fault = wait_status(&status, 5, "a deadline fault", |s| {
+                s.state == ServoStateCode::Fault as u32
+                    && s.reason == ServoReason::SampleDeadline as u32
+            });
+            assert!(fault.twist.iter().all(|v| *v == 0.0), "round {round}: {fault:?}");
+            assert!(fault.cycles > serving.cycles, "round {round}");
+            sim = start_sim();
+        } else {
+            // The daemon dies: the simulator's watchdog stops the arm.
+            while robot.receive().expect("robot").is_some() {}
+            let killed_at = tactile_ipc::clock::monotonic_ns();
+            daemon.kill9();
+            let deadline = Instant::now() + Duration::from_secs(5);
+            let mut stopped = 0;
+            while stopped < 30 {
+                assert!(
+                    Instant::now() < deadline,
+                    "round {round}: robot states stopped coming after the daemon died"
+                );
+                while let Some(r) = robot.receive().expect("robot") {
+                    // Two command periods after the kill (the last command was sent before).
+                    if r.timestamp_ns > killed_at + 2 * period_ns {
+                        assert!(
+                            r.ee_twist.iter().all(|v| *v == 0.0),
+                            "round {round}: the arm still moves {:?} at {} ms after the daemon died",
+                            r.ee_twist,
+                            (r.timestamp_ns - killed_at) / 1_000_000
+                        );
+                        stopped += 1;
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            daemon = start_daemon();
+        }
+    }
+    let back = wait_status(&status, 60, "serving after the storm", |s| {
+        s.cycles > 20 && s.state != ServoStateCode::Fault as u32
+    });
+    assert!(back.cycles > 20);
+    assert!(ctl(&names, &["stats"]), "tactilectl stats after the storm");
+    // The storm must have had the arm moving at least in some rounds, or the daemon-kill check
+    // showed nothing.
+    assert!(engaged >= rounds / 2, "servoing in only {engaged} of {rounds} rounds");
+    let (code, log) = daemon.stop();
+    assert_eq!(code, Some(0), "{log}");
+    drop(sim);
+}
