@@ -11,8 +11,8 @@ use crate::echo::{self, EchoSettings};
 use crate::latency::{self, LatencyResult, LatencySettings};
 use crate::offline::{self, OfflineSettings};
 use crate::report::{Machine, RecorderResult, Report};
-use crate::stats::{self, Interval};
 use crate::soak::{self, SoakSettings};
+use crate::stats::{self, Interval};
 use crate::{footprint, jitter, step};
 
 /// Benchmarks of the tactile servo: the servo step, sample-to-command latency across processes
@@ -45,7 +45,8 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Everything below, in order (about 7 minutes on 2 cores; under a minute with --short).
+    /// Everything below but the soak, in order (about 14 minutes on 2 cores; about a minute with
+    /// --short).
     All,
     /// The servo step with the NJ, NG and LL inverse dynamics, each step timed.
     Step {

@@ -254,13 +254,7 @@ fn summarise(set: &LatencySettings, runs: Vec<Run>) -> anyhow::Result<LatencyRes
 
 /// Check the flight recording of a run in `dir`, after the daemon stopped.
 fn check_recording(dir: &Path, daemon_cycles_seen: u64) -> anyhow::Result<RecordingCheck> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-        .collect();
-    files.sort();
+    let files = crate::soak::recordings(dir)?;
     let mut check = RecordingCheck {
         files: files.len(),
         bytes: 0,

@@ -112,6 +112,18 @@ pub struct SoakResult {
     pub states: BTreeMap<String, u64>,
 }
 
+/// The recordings (`.mcap`) in `dir`, by name (which is their order).
+pub fn recordings(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
 /// The `tactiled` whose parent is `parent`, if there is one yet.
 fn child_named(parent: u32, name: &str) -> Option<u32> {
     for entry in std::fs::read_dir("/proc").ok()?.flatten() {
@@ -126,7 +138,10 @@ fn child_named(parent: u32, name: &str) -> Option<u32> {
             continue;
         };
         let comm = head.split_once('(').map(|(_, c)| c).unwrap_or("");
-        let ppid = tail.split_whitespace().nth(1).and_then(|p| p.parse::<u32>().ok());
+        let ppid = tail
+            .split_whitespace()
+            .nth(1)
+            .and_then(|p| p.parse::<u32>().ok());
         if comm == name && ppid == Some(parent) {
             return Some(pid);
         }
@@ -153,7 +168,9 @@ pub fn run(set: &SoakSettings, mut progress: impl FnMut(&str)) -> anyhow::Result
     let out = set.record_dir.with_extension("eval.json");
     let eval_out = std::fs::File::create(&out).with_context(|| format!("{}", out.display()))?;
     let mut eval = Command::new(&sim)
-        .args(["eval", "--mode", "realtime", "--fifo", "--trials", "1000000", "--json"])
+        .args([
+            "eval", "--mode", "realtime", "--fifo", "--trials", "1000000", "--json",
+        ])
         .arg("--model")
         .arg(&set.model)
         .arg("--record")
@@ -250,13 +267,7 @@ pub fn analyse(
     rss: &[(f64, f64)],
     ended_ns: u64,
 ) -> anyhow::Result<SoakResult> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-        .collect();
-    files.sort();
+    let files = recordings(dir)?;
     if files.is_empty() {
         bail!("no recording in {}", dir.display());
     }
@@ -427,7 +438,12 @@ pub fn table(r: &SoakResult) -> String {
             "DIVERGED"
         }
     );
-    let first = r.rss_mb.iter().take(60).map(|x| x.1).fold(f64::NAN, f64::max);
+    let first = r
+        .rss_mb
+        .iter()
+        .take(60)
+        .map(|x| x.1)
+        .fold(f64::NAN, f64::max);
     let last = r
         .rss_mb
         .iter()

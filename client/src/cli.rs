@@ -172,7 +172,7 @@ Reads the file only (no daemon needed). A file cut short is summarised up to its
 record, and the summary says where it ends.
 
 Examples:
-  tactilectl record summary /var/lib/tactiled/flight/dump-1765900000-fault.mcap
+  tactilectl record summary /var/lib/tactiled/flight/dump-1797418897-0000-fault.mcap
   tactilectl record summary --json FILE | jq .latency_us.p99")]
     Summary {
         /// The recording (.mcap).

@@ -23,7 +23,8 @@ pub struct Summary {
     pub cycles: u64,
     /// Cycles per state name.
     pub states: BTreeMap<String, u64>,
-    /// Deadline misses (cycles without a sample).
+    /// Deadline misses, as the daemon counts them: cycles without a sample in time, and samples
+    /// answered because their robot state was too old.
     pub misses: u64,
     /// Cycles the servo step ran in.
     pub stepped: u64,
@@ -85,7 +86,9 @@ pub fn summarise(path: &Path) -> Result<Summary, String> {
                 first.get_or_insert(c.time_ns);
                 last = c.time_ns;
                 *s.states.entry(state_name(c.state)).or_insert(0) += 1;
-                if c.sample.is_none() {
+                if c.sample.is_none()
+                    || c.reason == tactile_ipc::ServoReason::RobotStateStale as u32
+                {
                     s.misses += 1;
                 }
                 if c.stepped {

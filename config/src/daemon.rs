@@ -55,7 +55,7 @@ pub struct RecorderSection {
     /// Continuous: a file is closed and the next begun at the first keyframe after it reaches
     /// this size (MiB).
     pub max_file_mb: u32,
-    /// Continuous: files kept; the oldest are deleted.
+    /// Files of this run kept (continuous files, or ring dumps); the oldest are deleted.
     pub max_files: u32,
     /// Ring: seconds kept in memory (at least; from the keyframe before them).
     pub ring_seconds: u32,

@@ -399,6 +399,16 @@ impl Control {
     pub fn handle(&mut self, req: &ControlRequest) -> ControlResponse {
         let mut resp = self.response(req.request_id, req.kind);
         let outcome = match ControlKind::from_u32(req.kind) {
+            // Reserved means zero: a later version may give it a meaning, and a client that
+            // sets it expects one this daemon does not know.
+            _ if req._reserved != 0 => Err((
+                ControlStatus::Refused,
+                format!(
+                    "the request's reserved field is {:#x}, not 0: a client of another version of \
+                     the protocol? (ipc/README.md)",
+                    req._reserved
+                ),
+            )),
             None => Err((
                 ControlStatus::Refused,
                 format!(

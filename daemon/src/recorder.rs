@@ -11,7 +11,7 @@
 //!   past `max_file_mb` the next file begins at the next keyframe; beyond `max_files` the
 //!   oldest is deleted.
 //! - **ring**: the last `ring_seconds` in memory (from the keyframe before them), written to
-//!   `dump-<unix seconds>-<why>.mcap` on a fault (`dump_on_fault`, at most once per
+//!   `dump-<unix seconds>-<index>-<why>.mcap` on a fault (`dump_on_fault`, at most once per
 //!   `ring_seconds`) or on request (`tactilectl record dump`).
 //!
 //! Every record carries a number `n` from one counter: a gap is what was dropped, recorded as
@@ -371,6 +371,7 @@ pub fn prepare(cfg: &DaemonConfig, rules: Rules) -> Result<Prepared, String> {
         last_state: None,
         last_fault_dump: None,
         current_model: None,
+        pending_dumps: Vec::new(),
         failed: false,
     };
     Ok(Prepared {
@@ -459,6 +460,8 @@ struct WriterState {
     last_fault_dump: Option<Instant>,
     /// The model in use as of the last record (a keyframe's or a swap's).
     current_model: Option<[u8; 32]>,
+    /// Dump requests that came while writing.
+    pending_dumps: Vec<Sender<Result<PathBuf, String>>>,
     failed: bool,
 }
 
@@ -483,7 +486,17 @@ impl WriterState {
         }
     }
 
+    /// The control thread's messages: models kept, dumps answered.
     fn control_messages(&mut self) {
+        self.receive_models();
+        for reply in std::mem::take(&mut self.pending_dumps) {
+            let _ = reply.send(self.dump("request"));
+        }
+    }
+
+    /// The models among the control thread's messages (dump requests wait in `pending_dumps`:
+    /// this runs in the middle of writing, where a dump cannot).
+    fn receive_models(&mut self) {
         while let Ok(msg) = self.from_control.try_recv() {
             match msg {
                 ToWriter::Model(hash, model) => match model.to_safetensors() {
@@ -492,9 +505,7 @@ impl WriterState {
                     }
                     Err(e) => tracing::error!("flight recorder: model not serialised: {e}"),
                 },
-                ToWriter::Dump(reply) => {
-                    let _ = reply.send(self.dump("request"));
-                }
+                ToWriter::Dump(reply) => self.pending_dumps.push(reply),
             }
         }
     }
@@ -514,8 +525,9 @@ impl WriterState {
                 }
                 continue;
             }
-            let record = self.record_of(item);
-            self.take(record);
+            if let Some(record) = self.record_of(item) {
+                self.take(record);
+            }
         }
     }
 
@@ -534,35 +546,30 @@ impl WriterState {
         self.take(record);
     }
 
-    fn record_of(&mut self, item: Item) -> Record {
-        match item {
-            // Handled by `drain`; never reaches here.
-            Item::Keyframe { n } => {
-                Record::Event(FlightEvent::new(n, monotonic_ns(), FlightEventKind::Start))
-            }
+    /// The record of a cycle or an event (a keyframe's marker is `drain`'s: `None`).
+    fn record_of(&mut self, item: Item) -> Option<Record> {
+        Some(match item {
+            Item::Keyframe { .. } => return None,
             Item::Event { n, time_ns, cmd } => {
-                let mut e = FlightEvent::new(n, time_ns, FlightEventKind::Start);
+                let event = match cmd {
+                    CmdRecord::SetTarget(_) => FlightEventKind::SetTarget,
+                    CmdRecord::ClearTarget => FlightEventKind::ClearTarget,
+                    CmdRecord::Enable(true) => FlightEventKind::Enable,
+                    CmdRecord::Enable(false) => FlightEventKind::Disable,
+                    CmdRecord::Calibrate(_) => FlightEventKind::Calibrate,
+                    CmdRecord::SwapModel(_) => FlightEventKind::SwapModel,
+                    CmdRecord::Params(_) => FlightEventKind::Params,
+                };
+                let mut e = FlightEvent::new(n, time_ns, event);
                 match cmd {
-                    CmdRecord::SetTarget(z) => {
-                        e.event = FlightEventKind::SetTarget;
-                        e.target = Some(z);
-                    }
-                    CmdRecord::ClearTarget => e.event = FlightEventKind::ClearTarget,
-                    CmdRecord::Enable(true) => e.event = FlightEventKind::Enable,
-                    CmdRecord::Enable(false) => e.event = FlightEventKind::Disable,
-                    CmdRecord::Calibrate(k) => {
-                        e.event = FlightEventKind::Calibrate;
-                        e.samples = Some(k);
-                    }
+                    CmdRecord::SetTarget(z) => e.target = Some(z),
+                    CmdRecord::Calibrate(k) => e.samples = Some(k),
                     CmdRecord::SwapModel(h) => {
-                        e.event = FlightEventKind::SwapModel;
                         e.model_hash = Some(h);
                         self.current_model = Some(h);
                     }
-                    CmdRecord::Params(p) => {
-                        e.event = FlightEventKind::Params;
-                        e.params = Some(params_record(&p));
-                    }
+                    CmdRecord::Params(p) => e.params = Some(params_record(&p)),
+                    CmdRecord::ClearTarget | CmdRecord::Enable(_) => {}
                 }
                 Record::Event(e)
             }
@@ -591,7 +598,7 @@ impl WriterState {
                 compute_ns: answer.compute_ns,
                 latency_ns: report.latency_ns,
             })),
-        }
+        })
     }
 
     /// One record, in order: note a gap, then write it or keep it in the ring.
@@ -713,29 +720,9 @@ impl WriterState {
     /// to it, so one not seen yet is in the channel.
     fn model_bytes(&mut self, h: &[u8; 32]) -> Option<Arc<Vec<u8>>> {
         if !self.models.contains_key(h) {
-            self.control_messages_models();
+            self.receive_models();
         }
         self.models.get(h).cloned()
-    }
-
-    /// Only the models among the control thread's messages (a dump request waits).
-    fn control_messages_models(&mut self) {
-        let mut later = Vec::new();
-        while let Ok(msg) = self.from_control.try_recv() {
-            match msg {
-                ToWriter::Model(hash, model) => {
-                    if let Ok(bytes) = model.to_safetensors() {
-                        self.models.insert(hash, Arc::new(bytes));
-                    }
-                }
-                other => later.push(other),
-            }
-        }
-        for msg in later {
-            if let ToWriter::Dump(reply) = msg {
-                let _ = reply.send(self.dump("request"));
-            }
-        }
     }
 
     fn new_file(&mut self, name: String) -> Result<Out, String> {
@@ -785,6 +772,12 @@ impl WriterState {
                 self.failed = true;
             }
         }
+        self.keep_newest();
+    }
+
+    /// Delete the oldest of this run's files beyond `max_files` (continuous files, or dumps:
+    /// so that neither a long run nor a client asking for dumps again and again fills the disk).
+    fn keep_newest(&mut self) {
         while self.files.len() > self.rc.max_files as usize {
             if let Some(old) = self.files.pop_front() {
                 let _ = std::fs::remove_file(&old);
@@ -815,7 +808,9 @@ impl WriterState {
                 };
                 let saved = self.current_model;
                 self.current_model = first_model;
-                let name = format!("dump-{}-{why}.mcap", unix_seconds());
+                // The index keeps two dumps in one second apart.
+                let name = format!("dump-{}-{:04}-{why}.mcap", unix_seconds(), self.file_index);
+                self.file_index += 1;
                 let out = self.new_file(name);
                 self.current_model = saved;
                 let mut out = out?;
@@ -833,6 +828,8 @@ impl WriterState {
                 }
                 let path = out.path.clone();
                 out.writer.finish().map_err(|e| e.to_string())?;
+                self.files.push_back(path.clone());
+                self.keep_newest();
                 Ok(path)
             }
         }

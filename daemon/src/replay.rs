@@ -161,7 +161,7 @@ fn cmd_of(
 ) -> Result<Option<Cmd>, String> {
     let need = |what: &str| format!("event {} ({:?}) has no {what}", e.n, e.event);
     Ok(Some(match e.event {
-        FlightEventKind::Start | FlightEventKind::Dropped => return Ok(None),
+        FlightEventKind::Dropped => return Ok(None),
         FlightEventKind::SetTarget => {
             Cmd::SetTarget(e.target.ok_or_else(|| need("target"))?.into())
         }

@@ -126,10 +126,24 @@ impl Loop {
     }
 }
 
-fn start(cfg: &DaemonConfig) -> (Recorder, Arc<AtomicBool>) {
+/// The recorder of `cfg` started, with a loop feeding it: (the loop, the control thread's end,
+/// the writer thread, its stop flag).
+fn start(
+    cfg: &DaemonConfig,
+) -> (
+    Loop,
+    FlightControl,
+    std::thread::JoinHandle<()>,
+    Arc<AtomicBool>,
+) {
     let stop = Arc::new(AtomicBool::new(false));
-    let rec = spawn(cfg, RULES, Arc::clone(&stop)).expect("recorder");
-    (rec, stop)
+    let Recorder {
+        tx,
+        control,
+        writer,
+    } = spawn(cfg, RULES, Arc::clone(&stop)).expect("recorder");
+    let l = Loop::new(&control, tx);
+    (l, control, writer, stop)
 }
 
 fn files(dir: &Path, prefix: &str) -> Vec<PathBuf> {
@@ -158,13 +172,7 @@ fn continuous_files_rotate_at_their_cap_and_each_replays_by_itself() {
         // fills, however slowly the writer runs on a loaded machine.
         c.recorder.keyframe_every = 2_000;
     });
-    let (rec, stop) = start(&cfg);
-    let Recorder {
-        tx,
-        control,
-        writer,
-    } = rec;
-    let mut l = Loop::new(&control, tx);
+    let (mut l, control, writer, stop) = start(&cfg);
     for k in 0..6000 {
         l.turn();
         if k % 100 == 0 {
@@ -213,13 +221,7 @@ fn a_full_queue_drops_records_counts_them_and_the_replay_resumes_at_a_keyframe()
         c.recorder.queue = 16;
         c.recorder.keyframe_every = 50;
     });
-    let (rec, stop) = start(&cfg);
-    let Recorder {
-        tx,
-        control,
-        writer,
-    } = rec;
-    let mut l = Loop::new(&control, tx);
+    let (mut l, control, writer, stop) = start(&cfg);
     // Faster than the writer drains (every 10 ms): 16 slots overflow.
     for _ in 0..3000 {
         l.turn();
@@ -262,13 +264,7 @@ fn the_ring_keeps_the_last_seconds_and_dumps_on_request_and_on_a_fault() {
         c.recorder.ring_seconds = 1;
         c.recorder.keyframe_every = 20;
     });
-    let (rec, stop) = start(&cfg);
-    let Recorder {
-        tx,
-        control,
-        writer,
-    } = rec;
-    let mut l = Loop::new(&control, tx);
+    let (mut l, control, writer, stop) = start(&cfg);
     // About 2 s of cycles, 2 ms apart.
     let t0 = std::time::Instant::now();
     while t0.elapsed() < Duration::from_millis(2000) {

@@ -60,8 +60,6 @@ pub struct FlightCycle {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FlightEventKind {
-    /// The recording starts (with the producer's version in the header).
-    Start,
     /// A target was set (`target`).
     SetTarget,
     /// The target was cleared.

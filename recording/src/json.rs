@@ -15,7 +15,7 @@ use tactile_ipc::{
 
 use crate::{DemoSegment, FlightCycle, FlightEvent, FlightKeyframe, Record};
 
-/// The six topics, in channel-id order (channel and schema id = index + 1).
+/// The nine topics, in channel-id order (channel and schema id = index + 1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub(crate) enum Kind {
     Tactile,
@@ -271,7 +271,7 @@ pub(crate) const SCHEMA_FLIGHT_EVENT: &str = r#"{
   "properties": {
     "n": { "type": "integer", "minimum": 0, "description": "Flight record number, over all flight topics." },
     "time_ns": { "type": "integer", "minimum": 0, "description": "When the loop applied it (ns, CLOCK_MONOTONIC)." },
-    "event": { "type": "string", "enum": ["start", "set_target", "clear_target", "enable", "disable", "calibrate", "swap_model", "params", "dropped"], "description": "What happened." },
+    "event": { "type": "string", "enum": ["set_target", "clear_target", "enable", "disable", "calibrate", "swap_model", "params", "dropped"], "description": "What happened." },
     "target": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "set_target: the latent target." },
     "samples": { "type": "integer", "minimum": 0, "description": "calibrate: samples averaged." },
     "model_hash": { "type": "string", "description": "Content hash of the model (64 lowercase hex digits); the model is the attachment model-<hash>.safetensors." },

@@ -1,6 +1,6 @@
 //! MCAP recordings of the tactile servo's streams: the one file format that the simulator
 //! writes its demonstrations in, the trainer records live streams in and reads back, and the
-//! daemon's flight recorder will write.
+//! daemon's flight recorder writes (the `/flight/*` topics, its models as attachments).
 //!
 //! # Why this format
 //!
@@ -139,8 +139,8 @@ impl Record {
         self.kind().topic()
     }
 
-    /// The record's MCAP log time (and publish time): its `timestamp_ns`, or for a
-    /// [`DemoSegment`] its `end_ns`.
+    /// The record's MCAP log time (and publish time): its `timestamp_ns`, for a
+    /// [`DemoSegment`] its `end_ns`, for a flight record its `time_ns`.
     pub fn log_time_ns(&self) -> u64 {
         match self {
             Record::Tactile(m) => m.timestamp_ns,
@@ -155,8 +155,9 @@ impl Record {
         }
     }
 
-    /// The MCAP message's sequence field: the low 32 bits of the message's `seq`, or for a
-    /// [`DemoSegment`] its `demo` index. (The full `seq` is in the JSON.)
+    /// The MCAP message's sequence field: the low 32 bits of the message's `seq`, for a
+    /// [`DemoSegment`] its `demo` index, for a flight record its number `n`. (The full value is
+    /// in the JSON.)
     fn sequence(&self) -> u32 {
         let seq = match self {
             Record::Tactile(m) => m.seq,

@@ -111,6 +111,15 @@ pub fn request_from(data: &[u8]) -> ControlRequest {
     req
 }
 
+impl ControlHarness {
+    /// Answer `req` as the control thread does; the loop's queue is emptied after it.
+    pub fn handle(&mut self, req: &ControlRequest) -> tactile_ipc::ControlResponse {
+        let r = self.control.handle(req);
+        while self.commands.pop().is_ok() {}
+        r
+    }
+}
+
 /// Answer `data` as a control request; the loop's queue is emptied after it.
 pub fn control(h: &mut ControlHarness, data: &[u8]) {
     let req = request_from(data);

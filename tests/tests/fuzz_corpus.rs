@@ -65,6 +65,20 @@ fn recording_inputs() {
 }
 
 #[test]
+fn a_control_request_with_its_reserved_field_set_is_refused() {
+    let model = std::fs::read(Path::new(&workspace_root()).join("models/default.safetensors"))
+        .expect("the shipped model");
+    let mut h = ControlHarness::new(&model).expect("harness");
+    let mut req = tactile_ipc::ControlRequest::new(1, tactile_ipc::ControlKind::Stats);
+    assert_eq!(h.handle(&req).status, tactile_ipc::ControlStatus::Ok as u32);
+    req._reserved = 0x100;
+    let r = h.handle(&req);
+    assert_eq!(r.status, tactile_ipc::ControlStatus::Refused as u32);
+    let msg = r.message.as_str().unwrap_or_default().to_owned();
+    assert!(msg.contains("reserved"), "{msg}");
+}
+
+#[test]
 fn control_inputs() {
     let model = std::fs::read(Path::new(&workspace_root()).join("models/default.safetensors"))
         .expect("the shipped model");

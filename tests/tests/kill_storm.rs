@@ -146,16 +146,11 @@ fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
     );
     let node = node();
     let status = status_sub(&node, &names);
-    let robot = pubsub::<RobotState>(
-        &node,
-        &names.robot_state(),
-        INPUT_BUFFER,
-        INPUT_PUBLISHERS,
-    )
-    .expect("robot state service")
-    .subscriber_builder()
-    .create()
-    .expect("robot state subscriber");
+    let robot = pubsub::<RobotState>(&node, &names.robot_state(), INPUT_BUFFER, INPUT_PUBLISHERS)
+        .expect("robot state service")
+        .subscriber_builder()
+        .create()
+        .expect("robot state subscriber");
     let client = sim_client(&node, &names);
     let start_sim = || Proc::spawn("tactile-sim", &["--config", &scfg, "run"]);
     let start_daemon = || Proc::spawn("tactiled", &["--config", &dcfg]);
@@ -181,7 +176,10 @@ fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
                 s.state == ServoStateCode::Fault as u32
                     && s.reason == ServoReason::SampleDeadline as u32
             });
-            assert!(fault.twist.iter().all(|v| *v == 0.0), "round {round}: {fault:?}");
+            assert!(
+                fault.twist.iter().all(|v| *v == 0.0),
+                "round {round}: {fault:?}"
+            );
             assert!(fault.cycles > serving.cycles, "round {round}");
             sim = start_sim();
         } else {
@@ -220,7 +218,10 @@ fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
     assert!(ctl(&names, &["stats"]), "tactilectl stats after the storm");
     // The storm must have had the arm moving at least in some rounds, or the daemon-kill check
     // showed nothing.
-    assert!(engaged >= rounds / 2, "servoing in only {engaged} of {rounds} rounds");
+    assert!(
+        engaged >= rounds / 2,
+        "servoing in only {engaged} of {rounds} rounds"
+    );
     let (code, log) = daemon.stop();
     assert_eq!(code, Some(0), "{log}");
     drop(sim);
