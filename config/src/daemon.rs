@@ -78,7 +78,7 @@ impl Default for RecorderSection {
             ring_seconds: 30,
             dump_on_fault: true,
             keyframe_every: 100,
-            queue: 1024,
+            queue: 512,
         }
     }
 }

@@ -140,8 +140,11 @@ fn init_logging(level: LogLevel) {
 }
 
 /// The real-time thread's stack. Locked whole by `mlockall(MCL_CURRENT)`, so it counts whole in
-/// the RSS: the default 2 MiB is 4x what the loop (its ports' set-up included) needs.
-const RT_STACK: usize = 512 << 10;
+/// the RSS (the default is 2 MiB). Measured high-water marks (the stack mapping's RSS with
+/// `lock_memory = false`, through start-up, calibration, a requested and a fault dump of the
+/// flight recorder): 288 KiB optimised, 716 KiB unoptimised (every temporary in its own slot:
+/// a 512 KiB stack overflowed in the debug build). About 3.5x and 5.7x that.
+const RT_STACK: usize = if cfg!(debug_assertions) { 4 << 20 } else { 1 << 20 };
 
 /// Parse the command line, start the two threads, run until SIGTERM.
 pub fn run() -> anyhow::Result<ExitCode> {

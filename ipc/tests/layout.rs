@@ -230,11 +230,11 @@ fn enum_codes_are_pinned() {
         assert_eq!(ServoStateCode::from_u32(v), Some(code));
     }
     assert_eq!(ServoStateCode::from_u32(5), None);
-    for v in 1..=10 {
+    for v in 1..=11 {
         assert_eq!(ControlKind::from_u32(v).map(|k| k as u32), Some(v));
     }
     assert_eq!(ControlKind::from_u32(0), None);
-    assert_eq!(ControlKind::from_u32(11), None);
+    assert_eq!(ControlKind::from_u32(12), None);
     for v in 0..=2 {
         assert_eq!(ControlStatus::from_u32(v).map(|k| k as u32), Some(v));
     }
