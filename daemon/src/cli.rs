@@ -144,7 +144,11 @@ fn init_logging(level: LogLevel) {
 /// `lock_memory = false`, through start-up, calibration, a requested and a fault dump of the
 /// flight recorder): 288 KiB optimised, 716 KiB unoptimised (every temporary in its own slot:
 /// a 512 KiB stack overflowed in the debug build). About 3.5x and 5.7x that.
-const RT_STACK: usize = if cfg!(debug_assertions) { 4 << 20 } else { 1 << 20 };
+const RT_STACK: usize = if cfg!(debug_assertions) {
+    4 << 20
+} else {
+    1 << 20
+};
 
 /// Parse the command line, start the two threads, run until SIGTERM.
 pub fn run() -> anyhow::Result<ExitCode> {

@@ -89,17 +89,22 @@ fn sim_request(client: &SimClient, req: SimControlRequest) -> u32 {
 }
 
 fn ctl(names: &ServiceNames, args: &[&str]) -> bool {
-    Command::new(binary("tactilectl").expect("tactilectl"))
+    let out = Command::new(binary("tactilectl").expect("tactilectl"))
         .args(["--prefix", names.prefix()])
         .args(args)
         .output()
-        .expect("tactilectl")
-        .status
-        .success()
+        .expect("tactilectl");
+    if !out.status.success() {
+        eprintln!(
+            "tactilectl {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    out.status.success()
 }
 
-/// Put the finger in contact, capture that as the target, move 4 mm along the finger and
-/// enable: the daemon servos (moves the arm) from then on. Whether it got there is returned
+/// Lift the finger and calibrate, put it in contact, capture that as the target, move 4 mm
+/// along the finger and enable: the daemon servos (moves the arm) from then on. Whether it got there is returned
 /// (the storm's checks hold either way; the moving arm makes the daemon-kill check bite).
 fn engage(client: &SimClient, names: &ServiceNames, status: &common::StatusSub) -> bool {
     let place = |u: f64| {
@@ -108,7 +113,28 @@ fn engage(client: &SimClient, names: &ServiceNames, status: &common::StatusSub) 
         req.force = 2.0;
         sim_request(client, req) == ControlStatus::Ok as u32
     };
+    // A new daemon calibrates its offsets on its first samples, and a daemon whose driver came
+    // back calibrates anew: with the finger in contact, the contact would become the offset.
+    // So: stop servoing, lift the finger (reset), calibrate, and only then touch.
+    // (Calibrating is refused while the filtered reading still shows contact: it decays at 1 Hz.)
+    if !ctl(names, &["disable"])
+        || sim_request(client, SimControlRequest::new(1, SimControlKind::Reset))
+            != ControlStatus::Ok as u32
+    {
+        eprintln!("engage: disable or reset refused");
+        return false;
+    }
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !ctl(names, &["calibrate"]) {
+        if Instant::now() > deadline {
+            eprintln!("engage: calibrate refused for 10 s");
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    std::thread::sleep(Duration::from_secs(1));
     if !place(-0.006) {
+        eprintln!("engage: PlaceContact refused");
         return false;
     }
     // The 1 Hz filter settles, then capture (refused until calibrated and in contact).
@@ -116,22 +142,29 @@ fn engage(client: &SimClient, names: &ServiceNames, status: &common::StatusSub) 
     let deadline = Instant::now() + Duration::from_secs(10);
     while !ctl(names, &["target", "capture"]) {
         if Instant::now() > deadline {
+            eprintln!("engage: capture refused for 10 s");
             return false;
         }
         std::thread::sleep(Duration::from_millis(200));
     }
     if !place(-0.002) || !ctl(names, &["enable"]) {
+        eprintln!("engage: the second PlaceContact or enable refused");
         return false;
     }
+    let enabled_at = tactile_ipc::clock::monotonic_ns();
     let moving = Instant::now() + Duration::from_secs(5);
     while Instant::now() < moving {
         while let Some(s) = status.receive().expect("status") {
-            if s.state == ServoStateCode::Servoing as u32 && s.twist.iter().any(|v| *v != 0.0) {
+            if s.timestamp_ns > enabled_at
+                && s.state == ServoStateCode::Servoing as u32
+                && s.twist.iter().any(|v| *v != 0.0)
+            {
                 return true;
             }
         }
         std::thread::sleep(Duration::from_millis(5));
     }
+    eprintln!("engage: no servoing twist within 5 s of enable");
     false
 }
 
@@ -161,9 +194,12 @@ fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
     let mut engaged = 0;
     let rounds = 8;
 
+    // Statuses of a killed daemon may still wait in the subscriber's buffer: only those stamped
+    // after the last (re)start count.
+    let mut since = tactile_ipc::clock::monotonic_ns();
     for round in 0..rounds {
         let serving = wait_status(&status, 60, "the daemon serving", |s| {
-            s.cycles > 20 && s.state != ServoStateCode::Fault as u32
+            s.timestamp_ns > since && s.cycles > 20 && s.state != ServoStateCode::Fault as u32
         });
         if engage(&client, &names, &status) {
             engaged += 1;
@@ -171,9 +207,11 @@ fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
         std::thread::sleep(Duration::from_millis(moments.next_ms(100, 2000)));
         if round % 2 == 0 {
             // The simulator dies: the daemon faults with zero twist within its deadline.
+            let killed_at = tactile_ipc::clock::monotonic_ns();
             sim.kill9();
             let fault = wait_status(&status, 5, "a deadline fault", |s| {
-                s.state == ServoStateCode::Fault as u32
+                s.timestamp_ns > killed_at
+                    && s.state == ServoStateCode::Fault as u32
                     && s.reason == ServoReason::SampleDeadline as u32
             });
             assert!(
@@ -181,6 +219,7 @@ fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
                 "round {round}: {fault:?}"
             );
             assert!(fault.cycles > serving.cycles, "round {round}");
+            since = tactile_ipc::clock::monotonic_ns();
             sim = start_sim();
         } else {
             // The daemon dies: the simulator's watchdog stops the arm.
@@ -208,11 +247,12 @@ fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
                 }
                 std::thread::sleep(Duration::from_millis(2));
             }
+            since = tactile_ipc::clock::monotonic_ns();
             daemon = start_daemon();
         }
     }
     let back = wait_status(&status, 60, "serving after the storm", |s| {
-        s.cycles > 20 && s.state != ServoStateCode::Fault as u32
+        s.timestamp_ns > since && s.cycles > 20 && s.state != ServoStateCode::Fault as u32
     });
     assert!(back.cycles > 20);
     assert!(ctl(&names, &["stats"]), "tactilectl stats after the storm");
