@@ -848,86 +848,99 @@ pub fn evaluate(
         if let Err(e) = rig.sim.check().and_then(|()| rig.daemon.check()) {
             return Err(e.context(format!("before trial {i}")));
         }
-        // Trial i is a function of (seed, i) alone, whatever the servo did before: its own
-        // random stream, and the arm back at its initial joints (where each placement's inverse
-        // kinematics starts).
-        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-        rng.set_stream(u64::from(i));
-        rig.sim_request(SimControlRequest::new(1, SimControlKind::Reset))?;
-        rig.advance(5)?;
-        // A target the daemon cannot capture (the reading below the model's contact threshold
-        // at that place and force) is drawn again.
-        let mut attempt = 0;
-        let (motion, target, start, force, goal) = loop {
-            attempt += 1;
-            let (motion, target, start, force) = draw(&mut rng, i, opts);
-            let goal = rig
-                .place(target, force)
-                .with_context(|| format!("trial {i}: placing the target"))?;
-            match rig.ctl(&["target", "capture"]) {
-                Ok(()) => break (motion, target, start, force, goal),
-                Err(e) if attempt < 20 => {
-                    eprintln!("trial {i}: target drawn again: {e:#}");
+        // One trial; `None` when it was interrupted.
+        let outcome = (|| -> anyhow::Result<Option<Trial>> {
+            // Trial i is a function of (seed, i) alone, whatever the servo did before: its own
+            // random stream, and the arm back at its initial joints (where each placement's inverse
+            // kinematics starts).
+            let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+            rng.set_stream(u64::from(i));
+            rig.sim_request(SimControlRequest::new(1, SimControlKind::Reset))?;
+            rig.advance(5)?;
+            // A target the daemon cannot capture (the reading below the model's contact threshold
+            // at that place and force) is drawn again.
+            let mut attempt = 0;
+            let (motion, target, start, force, goal) = loop {
+                attempt += 1;
+                let (motion, target, start, force) = draw(&mut rng, i, opts);
+                let goal = rig
+                    .place(target, force)
+                    .with_context(|| format!("trial {i}: placing the target"))?;
+                match rig.ctl(&["target", "capture"]) {
+                    Ok(()) => break (motion, target, start, force, goal),
+                    Err(e) if attempt < 20 => {
+                        eprintln!("trial {i}: target drawn again: {e:#}");
+                    }
+                    Err(e) => return Err(e.context(format!("trial {i}: 20 targets refused"))),
                 }
-                Err(e) => return Err(e.context(format!("trial {i}: 20 targets refused"))),
-            }
-        };
-        let goal_rotation = rig.finger_rotation()?;
-        let from = rig.place(start, force)?;
-        let e0 = distance_mm(&from.contact_point, &goal.contact_point);
-        rig.trace(i, None)?;
-        let misses0 = rig.misses;
-        rig.ctl(&["enable"])?;
-        // Time counts in samples from the settled start placement (so it includes the enable's
-        // round trip): in lockstep the simulator keeps running while this process works.
-        let enabled_at = from.sample_seq;
-        let end = enabled_at + duration_samples;
-        let mut now = from;
-        let (mut best, mut converged, mut lost) = (e0, None, false);
-        while now.sample_seq < end {
-            now = match rig.advance(10) {
-                Ok(t) => t,
-                Err(_) if stop.load(Ordering::Relaxed) => break,
-                Err(e) => return Err(e),
             };
-            rig.trace(i, trace.as_mut())?;
-            let e = distance_mm(&now.contact_point, &goal.contact_point);
-            lost |= now.in_contact != 1;
-            best = best.min(e);
-            if now.in_contact == 1 && e <= opts.tolerance_mm {
-                converged.get_or_insert((now.sample_seq - enabled_at) as f64 / rate);
-            } else {
-                converged = None;
+            let goal_rotation = rig.finger_rotation()?;
+            let from = rig.place(start, force)?;
+            let e0 = distance_mm(&from.contact_point, &goal.contact_point);
+            rig.trace(i, None)?;
+            let misses0 = rig.misses;
+            rig.ctl(&["enable"])?;
+            // Time counts in samples from the settled start placement (so it includes the enable's
+            // round trip): in lockstep the simulator keeps running while this process works.
+            let enabled_at = from.sample_seq;
+            let end = enabled_at + duration_samples;
+            let mut now = from;
+            let (mut best, mut converged, mut lost) = (e0, None, false);
+            while now.sample_seq < end {
+                now = match rig.advance(10) {
+                    Ok(t) => t,
+                    Err(_) if stop.load(Ordering::Relaxed) => return Ok(None),
+                    Err(e) => return Err(e),
+                };
+                rig.trace(i, trace.as_mut())?;
+                let e = distance_mm(&now.contact_point, &goal.contact_point);
+                lost |= now.in_contact != 1;
+                best = best.min(e);
+                if now.in_contact == 1 && e <= opts.tolerance_mm {
+                    converged.get_or_insert((now.sample_seq - enabled_at) as f64 / rate);
+                } else {
+                    converged = None;
+                }
             }
+            let orientation_error = angle_between(&goal_rotation, &rig.finger_rotation()?);
+            rig.ctl(&["disable"])?;
+            rig.ctl(&["target", "clear"])?;
+            if stop.load(Ordering::Relaxed) {
+                return Ok(None);
+            }
+            let e1 = distance_mm(&now.contact_point, &goal.contact_point);
+            let trial = Trial {
+                index: i,
+                motion,
+                target,
+                start,
+                force_n: force,
+                start_error_mm: e0,
+                final_error_mm: if now.in_contact == 1 { e1 } else { f64::NAN },
+                best_error_mm: best,
+                force_error_n: now.normal_force - goal.normal_force,
+                orientation_error_rad: orientation_error,
+                converged_s: converged,
+                success: converged.is_some()
+                    && (motion != "rotation"
+                        || !yaw_targets(opts.sim.skin.geometry)
+                        || orientation_error <= opts.tolerance_rad),
+                lost_contact: lost,
+                deadline_misses: rig.misses - misses0,
+            };
+            Ok(Some(trial))
+        })();
+        match outcome {
+            Ok(Some(trial)) => {
+                progress(&trial);
+                trials.push(trial);
+            }
+            Ok(None) => break,
+            // Interrupted (SIGTERM, Ctrl-C) in the middle of a trial, in whatever step: the
+            // trials finished stand. (Before, a stop while placing a target failed the run.)
+            Err(_) if stop.load(Ordering::Relaxed) => break,
+            Err(e) => return Err(e),
         }
-        let orientation_error = angle_between(&goal_rotation, &rig.finger_rotation()?);
-        rig.ctl(&["disable"])?;
-        rig.ctl(&["target", "clear"])?;
-        if stop.load(Ordering::Relaxed) {
-            break;
-        }
-        let e1 = distance_mm(&now.contact_point, &goal.contact_point);
-        let trial = Trial {
-            index: i,
-            motion,
-            target,
-            start,
-            force_n: force,
-            start_error_mm: e0,
-            final_error_mm: if now.in_contact == 1 { e1 } else { f64::NAN },
-            best_error_mm: best,
-            force_error_n: now.normal_force - goal.normal_force,
-            orientation_error_rad: orientation_error,
-            converged_s: converged,
-            success: converged.is_some()
-                && (motion != "rotation"
-                    || !yaw_targets(opts.sim.skin.geometry)
-                    || orientation_error <= opts.tolerance_rad),
-            lost_contact: lost,
-            deadline_misses: rig.misses - misses0,
-        };
-        progress(&trial);
-        trials.push(trial);
     }
     if let Some(t) = &mut trace {
         use std::io::Write;
