@@ -17,6 +17,7 @@ Needs: python3 -m pip install mcap zstandard lz4
 """
 
 import json
+import os
 import sys
 
 from mcap.reader import make_reader
@@ -32,6 +33,9 @@ def main(argv):
     header = {}
     properties = {}  # schema id -> (set of property names, set of required names)
     attachments = []
+    if not os.path.isfile(path):
+        print(f"read_recording.py: {path} is not a file; give a recording (.mcap)", file=sys.stderr)
+        return 2
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         for metadata in reader.iter_metadata():
