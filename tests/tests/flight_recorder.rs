@@ -181,30 +181,11 @@ fn python_reads(file: &Path) {
 }
 
 fn configs(dir: &Path, names: &ServiceNames, recorder: &str) -> (PathBuf, PathBuf) {
-    let model = workspace_root().join("models/default.safetensors");
-    let daemon = dir.join("daemon.toml");
-    std::fs::write(
-        &daemon,
-        format!(
-            "[ipc]\nprefix = \"{}\"\n[model]\npath = \"{}\"\n[servo]\ncalibration_samples = 10\n\
-             [realtime]\nsched_fifo = false\nlock_memory = false\n[recorder]\n{recorder}\n\
-             dir = \"{}\"\n",
-            names.prefix(),
-            model.display(),
-            dir.join("flight").display()
-        ),
-    )
-    .expect("daemon.toml");
-    let sim = dir.join("sim.toml");
-    std::fs::write(
-        &sim,
-        format!(
-            "[ipc]\nprefix = \"{}\"\n[sim]\nmode = \"realtime\"\n",
-            names.prefix()
-        ),
-    )
-    .expect("sim.toml");
-    (daemon, sim)
+    let extra = format!(
+        "[recorder]\n{recorder}\ndir = \"{}\"\n",
+        dir.join("flight").display()
+    );
+    common::realtime_configs(dir, names, 10, &extra)
 }
 
 #[test]

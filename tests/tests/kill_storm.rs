@@ -13,14 +13,13 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use common::{node, status_sub, wait_status};
 use iceoryx2::prelude::*;
 use tactile_ipc::*;
-use tactile_tests::{Proc, binary, workspace_root};
+use tactile_tests::{Proc, binary};
 
 /// A small seeded generator (xorshift64*): the moments are random but the same every run.
 struct Moments(u64);
@@ -32,31 +31,6 @@ impl Moments {
         self.0 ^= self.0 >> 27;
         lo + self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) % (hi - lo)
     }
-}
-
-fn configs(dir: &Path, names: &ServiceNames) -> (PathBuf, PathBuf) {
-    let model = workspace_root().join("models/default.safetensors");
-    let daemon = dir.join("daemon.toml");
-    std::fs::write(
-        &daemon,
-        format!(
-            "[ipc]\nprefix = \"{}\"\n[model]\npath = \"{}\"\n[servo]\ncalibration_samples = 20\n\
-             [realtime]\nsched_fifo = false\nlock_memory = false\n[logging]\nlevel = \"warn\"\n",
-            names.prefix(),
-            model.display()
-        ),
-    )
-    .expect("daemon.toml");
-    let sim = dir.join("sim.toml");
-    std::fs::write(
-        &sim,
-        format!(
-            "[ipc]\nprefix = \"{}\"\n[sim]\nmode = \"realtime\"\n",
-            names.prefix()
-        ),
-    )
-    .expect("sim.toml");
-    (daemon, sim)
 }
 
 type SimClient =
@@ -172,7 +146,8 @@ fn engage(client: &SimClient, names: &ServiceNames, status: &common::StatusSub) 
 fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
     let names = ServiceNames::unique("test-storm").expect("prefix");
     let dir = tempfile::tempdir().expect("tmp");
-    let (dcfg, scfg) = configs(dir.path(), &names);
+    let (dcfg, scfg) =
+        common::realtime_configs(dir.path(), &names, 20, "[logging]\nlevel = \"warn\"\n");
     let (dcfg, scfg) = (
         dcfg.to_str().expect("utf8").to_owned(),
         scfg.to_str().expect("utf8").to_owned(),

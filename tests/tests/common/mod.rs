@@ -1,5 +1,7 @@
-//! What the multi-process tests share: an iceoryx2 node and the daemon's status stream.
+//! What the multi-process tests share: an iceoryx2 node, the daemon's status stream, and the
+//! configs of a real-time run.
 
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
@@ -42,4 +44,38 @@ pub fn wait_status(
         assert!(Instant::now() < deadline, "timed out waiting for: {what}");
         std::thread::sleep(Duration::from_millis(2));
     }
+}
+
+/// Write `daemon.toml` (the shipped model, `calibration_samples`, no SCHED_FIFO, no locked
+/// memory, then `extra`) and `sim.toml` (real time) under `names` into `dir`; their paths.
+#[allow(dead_code)] // not every test binary that includes this module runs in real time
+pub fn realtime_configs(
+    dir: &Path,
+    names: &ServiceNames,
+    calibration_samples: u32,
+    extra: &str,
+) -> (PathBuf, PathBuf) {
+    let model = tactile_tests::workspace_root().join("models/default.safetensors");
+    let daemon = dir.join("daemon.toml");
+    std::fs::write(
+        &daemon,
+        format!(
+            "[ipc]\nprefix = \"{}\"\n[model]\npath = \"{}\"\n[servo]\n\
+             calibration_samples = {calibration_samples}\n[realtime]\nsched_fifo = false\n\
+             lock_memory = false\n{extra}",
+            names.prefix(),
+            model.display()
+        ),
+    )
+    .expect("daemon.toml");
+    let sim = dir.join("sim.toml");
+    std::fs::write(
+        &sim,
+        format!(
+            "[ipc]\nprefix = \"{}\"\n[sim]\nmode = \"realtime\"\n",
+            names.prefix()
+        ),
+    )
+    .expect("sim.toml");
+    (daemon, sim)
 }
