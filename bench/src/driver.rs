@@ -15,8 +15,7 @@ use crate::script::Frame;
 
 type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
 type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
-type PubSub<T> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type PubSub<T> = tactile_ipc::services::Topic<T>;
 
 /// The ports of one driver, on the calling thread (iceoryx2 ports are not `Send`).
 pub struct Driver {
@@ -48,35 +47,22 @@ impl Driver {
     /// Open the sample, robot-state and twist services under `names` (creating them if the peer
     /// has not yet), with the same service settings as the simulator and the daemon.
     pub fn open(names: &ServiceNames) -> anyhow::Result<Self> {
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| ipc_err("node")(&e))?;
-        let sample_service = tactile_ipc::pubsub::<TactileSample>(
-            &node,
-            &names.tactile_sample(),
-            tactile_ipc::INPUT_BUFFER,
-            tactile_ipc::INPUT_PUBLISHERS,
-        )?;
+        use tactile_ipc::services::{self, Access::OpenOrCreate};
+        let node = services::node()?;
+        let sample_service = services::tactile_sample(&node, names, OpenOrCreate)?;
         let samples = sample_service
             .publisher_builder()
             .create()
             .map_err(|e| ipc_err("sample publisher")(&e))?;
-        let sample_wake = tactile_ipc::event(&node, &names.tactile_sample())?
+        let sample_wake = services::tactile_wake(&node, names, OpenOrCreate)?
             .notifier_builder()
             .create()
             .map_err(|e| ipc_err("sample notifier")(&e))?;
-        let robot = tactile_ipc::pubsub::<RobotState>(
-            &node,
-            &names.robot_state(),
-            tactile_ipc::INPUT_BUFFER,
-            tactile_ipc::INPUT_PUBLISHERS,
-        )?
-        .publisher_builder()
-        .create()
-        .map_err(|e| ipc_err("robot publisher")(&e))?;
-        let twist_service =
-            tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)?;
+        let robot = services::robot_state(&node, names, OpenOrCreate)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc_err("robot publisher")(&e))?;
+        let twist_service = services::twist_command(&node, names, OpenOrCreate)?;
         let twists = twist_service
             .subscriber_builder()
             .create()

@@ -9,11 +9,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::*;
 use tactile_daemon::rt::wait_scheduled;
 use tactile_daemon::system;
 use tactile_ipc::clock::{monotonic_ns, precise_timers};
-use tactile_ipc::{RobotState, ServiceNames, TactileSample, TwistCommand};
+use tactile_ipc::{ServiceNames, TactileSample, TwistCommand};
 
 /// How the echo runs.
 #[derive(Debug, Clone)]
@@ -48,37 +47,25 @@ pub fn run(set: &EchoSettings) -> anyhow::Result<u64> {
     }
     let _ = precise_timers();
     let names = ServiceNames::new(&set.prefix)?;
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| ipc_err("node")(&e))?;
-    let samples = tactile_ipc::pubsub::<TactileSample>(
-        &node,
-        &names.tactile_sample(),
-        tactile_ipc::INPUT_BUFFER,
-        tactile_ipc::INPUT_PUBLISHERS,
-    )?
-    .subscriber_builder()
-    .create()
-    .map_err(|e| ipc_err("sample subscriber")(&e))?;
-    let wake = tactile_ipc::event(&node, &names.tactile_sample())?
+    use tactile_ipc::services::{self, Access::OpenOrCreate};
+    let node = services::node()?;
+    let samples = services::tactile_sample(&node, &names, OpenOrCreate)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| ipc_err("sample subscriber")(&e))?;
+    let wake = services::tactile_wake(&node, &names, OpenOrCreate)?
         .listener_builder()
         .create()
         .map_err(|e| ipc_err("sample listener")(&e))?;
-    let robot = tactile_ipc::pubsub::<RobotState>(
-        &node,
-        &names.robot_state(),
-        tactile_ipc::INPUT_BUFFER,
-        tactile_ipc::INPUT_PUBLISHERS,
-    )?
-    .subscriber_builder()
-    .create()
-    .map_err(|e| ipc_err("robot subscriber")(&e))?;
-    let twist = tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)?
+    let robot = services::robot_state(&node, &names, OpenOrCreate)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| ipc_err("robot subscriber")(&e))?;
+    let twist = services::twist_command(&node, &names, OpenOrCreate)?
         .publisher_builder()
         .create()
         .map_err(|e| ipc_err("twist publisher")(&e))?;
-    let twist_wake = tactile_ipc::event(&node, &names.twist_command())?
+    let twist_wake = services::twist_wake(&node, &names, OpenOrCreate)?
         .notifier_builder()
         .create()
         .map_err(|e| ipc_err("twist notifier")(&e))?;

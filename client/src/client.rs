@@ -13,9 +13,8 @@ use std::cell::Cell;
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeWaitFailure;
-use iceoryx2::prelude::{Node, NodeBuilder, ServiceName, SignalHandlingMode, ipc};
-use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
-use iceoryx2::service::builder::request_response::RequestResponseOpenError;
+use iceoryx2::prelude::{Node, NodeBuilder, SignalHandlingMode, ipc};
+use tactile_ipc::services::Access;
 use tactile_ipc::{
     ControlKind, ControlRequest, ControlResponse, ControlStatus, ServiceNames, ServoStatus,
 };
@@ -124,13 +123,22 @@ fn node(mode: SignalHandlingMode) -> Result<Node<ipc::Service>, ClientError> {
         .map_err(|e| ClientError::Ipc(format!("cannot create a node: {e:?}")))
 }
 
-fn service_name(name: &str) -> Result<ServiceName, ClientError> {
-    ServiceName::new(name).map_err(|e| {
-        ClientError::BadInput(format!(
-            "service name {name:?} is invalid ({e:?}); check --prefix"
-        ))
-    })
+/// A service that could not be opened: nobody serves it, or it is not this system's.
+fn open_error(names: &ServiceNames, e: tactile_ipc::IpcError) -> ClientError {
+    match e {
+        tactile_ipc::IpcError::Missing { name } => ClientError::NotRunning {
+            prefix: names.prefix().to_owned(),
+            why: format!("no service {name}"),
+        },
+        tactile_ipc::IpcError::Name { name, reason } => ClientError::BadInput(format!(
+            "service name {name:?} is invalid ({reason}); check --prefix"
+        )),
+        other => ClientError::Ipc(other.to_string()),
+    }
 }
+
+/// The status buffer a client keeps (of the service's `services::SERVO_STATUS.buffer`).
+const STATUS_BUFFER: usize = 16;
 
 type ControlPort =
     iceoryx2::port::client::Client<ipc::Service, ControlRequest, (), ControlResponse, ()>;
@@ -152,20 +160,10 @@ impl Client {
     pub fn connect(names: &ServiceNames, timeout: Duration) -> Result<Self, ClientError> {
         let node = node(SignalHandlingMode::Disabled)?;
         let service = names.control();
-        let port = node
-            .service_builder(&service_name(&service)?)
-            .request_response::<ControlRequest, ControlResponse>()
-            .open()
-            .map_err(|e| match e {
-                RequestResponseOpenError::DoesNotExist => ClientError::NotRunning {
-                    prefix: names.prefix().to_owned(),
-                    why: format!("no service {service}"),
-                },
-                other => ClientError::Ipc(format!(
-                    "cannot open {service} ({other:?}); another version of the wire contract \
-                     may use this prefix"
-                )),
-            })?
+        // Opened with its shape checked (`services::CONTROL`: one server), so an answer can
+        // come only from the one server there is.
+        let port = tactile_ipc::services::control(&node, names, Access::Open)
+            .map_err(|e| open_error(names, e))?
             .client_builder()
             .create()
             .map_err(|e| ClientError::Ipc(format!("cannot create a client of {service}: {e:?}")))?;
@@ -263,21 +261,10 @@ impl StatusReader {
             SignalHandlingMode::Disabled
         })?;
         let service = names.servo_status();
-        let port = node
-            .service_builder(&service_name(&service)?)
-            .publish_subscribe::<ServoStatus>()
-            .open()
-            .map_err(|e| match e {
-                PublishSubscribeOpenError::DoesNotExist => ClientError::NotRunning {
-                    prefix: names.prefix().to_owned(),
-                    why: format!("no service {service}"),
-                },
-                other => ClientError::Ipc(format!(
-                    "cannot open {service} ({other:?}); another version of the wire contract \
-                     may use this prefix"
-                )),
-            })?
+        let port = tactile_ipc::services::servo_status(&node, names, Access::Open)
+            .map_err(|e| open_error(names, e))?
             .subscriber_builder()
+            .buffer_size(STATUS_BUFFER)
             .create()
             .map_err(|e| ClientError::Ipc(format!("cannot subscribe to {service}: {e:?}")))?;
         Ok(Self {

@@ -10,7 +10,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::{Node, NodeBuilder, ServiceName, SignalHandlingMode, ipc};
+use iceoryx2::prelude::{Node, NodeBuilder, SignalHandlingMode, ipc};
 use serde_json::Value;
 use tactile_ipc::{
     ControlKind, ControlRequest, ControlResponse, ControlStatus, FixedText, N_ELECTRODES,
@@ -112,20 +112,21 @@ impl FakeDaemon {
         let stop = Arc::new(AtomicBool::new(false));
         let requests = Arc::new(Mutex::new(Vec::new()));
         let (ready_tx, ready_rx) = mpsc::channel();
-        let name = names.control();
+        let names = names.clone();
         let thread = {
             let stop = Arc::clone(&stop);
             let requests = Arc::clone(&requests);
             std::thread::spawn(move || {
                 let node = node();
-                let server = node
-                    .service_builder(&ServiceName::new(&name).expect("name"))
-                    .request_response::<ControlRequest, ControlResponse>()
-                    .create()
-                    .expect("control service")
-                    .server_builder()
-                    .create()
-                    .expect("server");
+                let server = tactile_ipc::services::control(
+                    &node,
+                    &names,
+                    tactile_ipc::services::Access::OpenOrCreate,
+                )
+                .expect("control service")
+                .server_builder()
+                .create()
+                .expect("server");
                 ready_tx.send(()).expect("ready");
                 // Requests left unanswered stay alive until the end, like a daemon that hangs.
                 let mut unanswered = Vec::new();
@@ -455,16 +456,20 @@ impl FakeStatus {
     fn publish(names: &ServiceNames, status: ServoStatus) -> Self {
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = mpsc::channel();
-        let name = names.servo_status();
+        let names = names.clone();
         let thread = {
             let stop = Arc::clone(&stop);
             std::thread::spawn(move || {
                 let node = node();
-                let publisher = tactile_ipc::pubsub::<ServoStatus>(&node, &name, 16, 1)
-                    .expect("status service")
-                    .publisher_builder()
-                    .create()
-                    .expect("publisher");
+                let publisher = tactile_ipc::services::servo_status(
+                    &node,
+                    &names,
+                    tactile_ipc::services::Access::OpenOrCreate,
+                )
+                .expect("status service")
+                .publisher_builder()
+                .create()
+                .expect("publisher");
                 ready_tx.send(()).expect("ready");
                 let mut s = status;
                 while !stop.load(Ordering::Relaxed) {
@@ -549,8 +554,12 @@ fn status_json_prints_the_published_state() {
 fn a_status_service_without_statuses_is_not_running() {
     let names = prefix("quiet");
     let node = node();
-    let service = tactile_ipc::pubsub::<ServoStatus>(&node, &names.servo_status(), 16, 1)
-        .expect("status service");
+    let service = tactile_ipc::services::servo_status(
+        &node,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("status service");
     let run = tactilectl(&names, &["--timeout-ms", "200", "status"]);
     assert_eq!(run.code, 3, "{}\n{}", run.stdout, run.stderr);
     assert!(

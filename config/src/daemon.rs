@@ -29,6 +29,21 @@ pub struct DaemonConfig {
     pub recorder: RecorderSection,
 }
 
+/// Which clock the loop's sample deadline is counted on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeadlineClock {
+    /// This machine's monotonic clock (default; the only choice for real hardware): no sample
+    /// within `deadline_periods` periods is a miss, answered with zero twist.
+    #[default]
+    Monotonic,
+    /// The driver's time stamps (a lockstep simulation, whose time stands still while it
+    /// holds): the loop waits for the next sample however long it takes on this machine's
+    /// clock, so a slow or loaded machine cannot change a run. Never for real hardware, whose
+    /// time does not stop.
+    Driver,
+}
+
 /// What the flight recorder keeps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -182,6 +197,13 @@ pub struct RealtimeSection {
     pub deadline_periods: f64,
     /// Sleep until this long before a sample is due, then poll (µs); 0: wait on the event only.
     pub wake_lead_us: u32,
+    /// The clock of the sample deadline: `monotonic` (real hardware) or `driver` (lockstep
+    /// simulation only).
+    pub clock: DeadlineClock,
+    /// The loop disables servoing (zero twist, fault / control thread not answering) when the
+    /// control thread has not turned for this long (ms), so a stuck control thread cannot
+    /// leave the arm moving with no way to stop it.
+    pub control_timeout_ms: u32,
 }
 
 impl Default for RealtimeSection {
@@ -197,6 +219,8 @@ impl Default for RealtimeSection {
             // tactile-bench latency at 100 Hz on the 2-core VM: 150 µs keeps the loop under 5 % of
             // a core (4.6 %) with the same median as 300 (6.0 %); docs/BENCHMARKS.md.
             wake_lead_us: 150,
+            clock: DeadlineClock::Monotonic,
+            control_timeout_ms: 1000,
         }
     }
 }
@@ -349,6 +373,12 @@ impl Config for DaemonConfig {
             "tactile periods",
         );
         c.int("realtime.rate_hz", r.rate_hz, 10, 2000);
+        c.int(
+            "realtime.control_timeout_ms",
+            r.control_timeout_ms,
+            100,
+            60_000,
+        );
         let rec = &self.recorder;
         c.int("recorder.max_file_mb", rec.max_file_mb, 1, 65_536);
         c.int("recorder.max_files", rec.max_files, 1, 100_000);

@@ -31,8 +31,8 @@ use serde::de::DeserializeOwned;
 
 pub use client::ClientConfig;
 pub use daemon::{
-    DaemonConfig, LogLevel, LoggingSection, ModelSection, RealtimeSection, RecorderMode,
-    RecorderSection, ServoSection, StatusSection,
+    DaemonConfig, DeadlineClock, LogLevel, LoggingSection, ModelSection, RealtimeSection,
+    RecorderMode, RecorderSection, ServoSection, StatusSection,
 };
 pub use error::{ConfigError, ErrorKind};
 pub use sim::{

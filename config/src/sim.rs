@@ -46,7 +46,10 @@ pub struct SimSection {
     /// No fresh command for this many command periods (tactile periods: the daemon commands once
     /// per sample): zero velocity.
     pub watchdog_periods: u32,
-    /// Lockstep: advance anyway when no command answers the last sample within this (ms).
+    /// Lockstep: advance anyway when no command answers the last sample within this (ms, on
+    /// this machine's clock); 0: wait for the answer however long it takes, so a loaded machine
+    /// cannot change a run (`tactile-sim eval` sets 0; the simulator then never advances
+    /// without its servo).
     pub lockstep_timeout_ms: u32,
     /// Lockstep: publish no sample until a client grants some (`SimControlKind::Advance`), so a
     /// run does not depend on when its client started metering the clock.
@@ -138,6 +141,17 @@ pub struct ArmSection {
     pub initial_joints: [f64; 7],
     /// Damping of the damped least-squares twist tracking.
     pub dls_damping: f64,
+    /// Fastest linear speed a twist command may ask for (m/s), as a real arm's driver would
+    /// enforce it; a faster command is refused (counted; the last good one stays in force until
+    /// it goes stale).
+    pub max_linear_speed: f64,
+    /// Fastest angular speed a twist command may ask for (rad/s).
+    pub max_angular_speed: f64,
+    /// Largest change of the commanded linear velocity the arm follows (m/s²): a command that
+    /// jumps further is ramped to. A stop (zero twist, or the watchdog) is never ramped.
+    pub max_linear_accel: f64,
+    /// Largest change of the commanded angular velocity the arm follows (rad/s²).
+    pub max_angular_accel: f64,
 }
 
 impl Default for ArmSection {
@@ -145,6 +159,13 @@ impl Default for ArmSection {
         Self {
             initial_joints: [0.0, 0.6, 0.0, 1.6, 0.0, -0.6, 0.0],
             dls_damping: 0.01,
+            // Ten times the servo's default speeds (and above the paper's 0.02 m/s, 0.5 rad/s);
+            // the accelerations let the servo's own per-cycle changes (0.2 m/s², 5 rad/s² at
+            // 100 Hz) through within one robot tick.
+            max_linear_speed: 0.05,
+            max_angular_speed: 1.0,
+            max_linear_accel: 2.0,
+            max_angular_accel: 50.0,
         }
     }
 }
@@ -173,7 +194,40 @@ impl Config for SimConfig {
             ),
         );
         c.int("sim.watchdog_periods", s.watchdog_periods, 1, 1000);
-        c.int("sim.lockstep_timeout_ms", s.lockstep_timeout_ms, 1, 60_000);
+        c.int("sim.lockstep_timeout_ms", s.lockstep_timeout_ms, 0, 60_000);
+        let a = &self.arm;
+        c.float(
+            "arm.max_linear_speed",
+            a.max_linear_speed,
+            0.0,
+            false,
+            0.5,
+            "m/s",
+        );
+        c.float(
+            "arm.max_angular_speed",
+            a.max_angular_speed,
+            0.0,
+            false,
+            3.0,
+            "rad/s",
+        );
+        c.float(
+            "arm.max_linear_accel",
+            a.max_linear_accel,
+            0.0,
+            false,
+            100.0,
+            "m/s²",
+        );
+        c.float(
+            "arm.max_angular_accel",
+            a.max_angular_accel,
+            0.0,
+            false,
+            1000.0,
+            "rad/s²",
+        );
         let k = &self.skin;
         c.float(
             "skin.noise_counts",

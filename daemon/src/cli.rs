@@ -144,6 +144,39 @@ fn init_logging(level: LogLevel) {
 /// `lock_memory = false`, through start-up, calibration, a requested and a fault dump of the
 /// flight recorder): 288 KiB optimised, 716 KiB unoptimised (every temporary in its own slot:
 /// a 512 KiB stack overflowed in the debug build). About 3.5x and 5.7x that.
+/// A thread that reports a stuck control thread: an error when its heartbeat is older than
+/// `timeout_ns` (the loop has then disabled servoing by itself), and when it turns again.
+fn watch_control(
+    beat: Arc<AtomicU64>,
+    timeout_ns: u64,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<std::thread::JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name("tactiled-watch".into())
+        .spawn(move || {
+            let mut stuck = false;
+            while !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(std::time::Duration::from_millis(100));
+                let age =
+                    tactile_ipc::clock::monotonic_ns().saturating_sub(beat.load(Ordering::Relaxed));
+                if !stuck && age > timeout_ns {
+                    stuck = true;
+                    tracing::error!(
+                        stuck_ms = age / 1_000_000,
+                        "the control thread is not answering: the loop has disabled servoing \
+                         (zero twist); the systemd watchdog is no longer pinged"
+                    );
+                } else if stuck && age <= timeout_ns {
+                    stuck = false;
+                    tracing::warn!(
+                        "the control thread answers again; servoing stays disabled until enabled"
+                    );
+                }
+            }
+        })
+        .context("starting the control watch thread")
+}
+
 const RT_STACK: usize = if cfg!(debug_assertions) {
     4 << 20
 } else {
@@ -205,7 +238,17 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let (rep_tx, rep_rx) = rtrb::RingBuffer::new(REPORTS);
     let (gar_tx, gar_rx) = rtrb::RingBuffer::new(8);
     let progress = Arc::new(AtomicU64::new(0));
+    // The control thread's heartbeat, which the loop watches (and the watch thread reports).
+    let beat = Arc::new(AtomicU64::new(0));
+    let control_timeout_ns = u64::from(cfg.realtime.control_timeout_ms) * 1_000_000;
     let settings = RtSettings::from_config(&cfg);
+    if settings.driver_clock {
+        tracing::warn!(
+            "realtime.clock = \"driver\": sample deadlines are counted in the driver's time \
+             stamps, and a driver that stops sending is not a fault; for lockstep simulation only, \
+             never for real hardware"
+        );
+    }
     let params = cfg.servo.params(settings.period_ns as f64 * 1e-9, method);
     let rt_model = model.as_ref().map(|l| (Box::new(l.model.clone()), l.hash));
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
@@ -230,6 +273,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let rt_names = names.clone();
     let rt_stop = Arc::clone(&stop);
     let rt_progress = Arc::clone(&progress);
+    let rt_beat = Arc::clone(&beat);
     let rt = std::thread::Builder::new()
         .name("tactiled-rt".into())
         .stack_size(RT_STACK)
@@ -268,7 +312,8 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 reports: rep_tx,
                 garbage: gar_tx,
             };
-            let mut rt = Rt::new(ports, settings, rings, rt_progress, params, rt_model);
+            let mut rt = Rt::new(ports, settings, rings, rt_progress, params, rt_model)
+                .with_control_watch(rt_beat, control_timeout_ns);
             if let Some(tx) = flight_tx {
                 rt = rt.with_recorder(tx);
             }
@@ -308,10 +353,12 @@ pub fn run() -> anyhow::Result<ExitCode> {
         model,
         Arc::clone(&progress),
     )?;
+    let control = control.with_heartbeat(Arc::clone(&beat));
     let mut control = match flight_control {
         Some(f) => control.with_recorder(f),
         None => control,
     };
+    let watch = watch_control(Arc::clone(&beat), control_timeout_ns, Arc::clone(&stop))?;
     let _ = sd_notify::notify(
         false,
         &[
@@ -323,6 +370,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let served = control.run(&stop, &reload);
     stop.store(true, Ordering::Relaxed);
     let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping]);
+    let _ = watch.join();
     let looped = rt
         .join()
         .map_err(|_| anyhow::anyhow!("the real-time thread panicked"))?;

@@ -40,20 +40,20 @@ pub struct ControlPorts {
 impl ControlPorts {
     /// Open the control and model-update services under `names`.
     pub fn open(names: &ServiceNames) -> anyhow::Result<Self> {
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
-        let name = ServiceName::new(&names.control()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let server = node
-            .service_builder(&name)
-            .request_response::<ControlRequest, ControlResponse>()
-            .open_or_create()
-            .map_err(|e| anyhow::anyhow!("control service {}: {e:?}", names.control()))?
+        use tactile_ipc::services::{self, Access::OpenOrCreate};
+        let node = services::node()?;
+        // One server on the control service (`services::CONTROL`): a second daemon, or any
+        // other process, cannot answer the clients.
+        let server = services::control(&node, names, OpenOrCreate)?
             .server_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("control server: {e:?}"))?;
-        let updates = tactile_ipc::pubsub::<ModelUpdate>(&node, &names.model_update(), 2, 4)?
+            .map_err(|e| {
+                anyhow::anyhow!(
+                    "control server of {} ({e:?}): is another tactiled running with this prefix?",
+                    names.control()
+                )
+            })?;
+        let updates = services::model_update(&node, names, OpenOrCreate)?
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("model update subscriber: {e:?}"))?;
@@ -102,39 +102,91 @@ pub fn check_model(bytes: &[u8], method: Option<Method>) -> Result<Loaded, Strin
 /// naming a huge file from filling the daemon's memory.
 pub const MAX_MODEL_BYTES: u64 = 16 << 20;
 
-/// Read and check a model file: a regular file (not a device or a FIFO, which a control request
-/// could name: `/dev/zero` would never end) of at most [`MAX_MODEL_BYTES`].
+/// How long a model file may take to be read and checked; past it the request is refused and
+/// the control thread goes on (the read is left to finish or hang on a thread of its own).
+pub const MODEL_READ_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// What kind of file `t` is, for a refusal.
+fn file_kind(t: std::fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if t.is_dir() {
+        "a directory"
+    } else if t.is_fifo() {
+        "a FIFO (named pipe)"
+    } else if t.is_socket() {
+        "a socket"
+    } else if t.is_char_device() || t.is_block_device() {
+        "a device"
+    } else {
+        "not a regular file"
+    }
+}
+
+/// Read and check a model file: a regular file of at most [`MAX_MODEL_BYTES`] (a symbolic link
+/// is followed to one). What a control request names is checked before it is opened, and
+/// opened so that opening cannot block: a FIFO would block `open` until a writer came, and
+/// `/dev/zero` would never end. The file opened must be the one checked (same device and
+/// inode), so swapping it for something else in between is refused too. This can still block
+/// on a hung file system; [`Control`] runs it on a thread of its own, bounded by
+/// [`MODEL_READ_TIMEOUT`].
 pub fn load_model_file(path: &Path, method: Option<Method>) -> Result<Loaded, String> {
     use std::io::Read;
+    use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
     let cannot = |e: std::io::Error| format!("cannot read model file {}: {e}", path.display());
-    let file = std::fs::File::open(path).map_err(cannot)?;
-    let meta = file.metadata().map_err(cannot)?;
-    if !meta.is_file() {
+    let checked = std::fs::metadata(path).map_err(cannot)?;
+    if !checked.is_file() {
         return Err(format!(
-            "model file {} is not a regular file; give the path of a .safetensors file",
-            path.display()
-        ));
-    }
-    if meta.len() > MAX_MODEL_BYTES {
-        return Err(format!(
-            "model file {} has {} bytes, more than a model's {} at most; is it the right file?",
+            "model file {} is {}; give the path of a .safetensors file",
             path.display(),
-            meta.len(),
-            MAX_MODEL_BYTES
+            file_kind(checked.file_type())
         ));
     }
-    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    let too_big = |len: u64| {
+        format!(
+            "model file {} has {len} bytes, more than a model's {MAX_MODEL_BYTES} at most; is it \
+             the right file?",
+            path.display()
+        )
+    };
+    if checked.len() > MAX_MODEL_BYTES {
+        return Err(too_big(checked.len()));
+    }
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
+        .open(path)
+        .map_err(cannot)?;
+    let opened = file.metadata().map_err(cannot)?;
+    if !opened.is_file() || (opened.dev(), opened.ino()) != (checked.dev(), checked.ino()) {
+        return Err(format!(
+            "model file {} changed while it was opened (now {}); try again",
+            path.display(),
+            if opened.is_file() {
+                "another file"
+            } else {
+                file_kind(opened.file_type())
+            }
+        ));
+    }
+    let mut bytes = Vec::with_capacity(opened.len().min(MAX_MODEL_BYTES) as usize);
     // `take`: the file may grow between the check and the read.
     file.take(MAX_MODEL_BYTES + 1)
         .read_to_end(&mut bytes)
         .map_err(cannot)?;
     if bytes.len() as u64 > MAX_MODEL_BYTES {
-        return Err(format!(
-            "model file {} grew past {MAX_MODEL_BYTES} bytes",
-            path.display()
-        ));
+        return Err(too_big(bytes.len() as u64));
     }
     check_model(&bytes, method).map_err(|e| format!("model file {}: {e}", path.display()))
+}
+
+/// A number for a message: plain with `decimals` when it is of a reasonable size, else in
+/// scientific notation (`1e308`, not 309 digits), so refusals fit their field.
+pub fn num(x: f64, decimals: usize) -> String {
+    if x.is_finite() && (x == 0.0 || (1e-3..1e6).contains(&x.abs())) {
+        format!("{x:.decimals$}")
+    } else {
+        format!("{x:.3e}")
+    }
 }
 
 fn hex(h: &[u8; 32]) -> String {
@@ -159,6 +211,12 @@ pub struct Control {
     refused_updates: u64,
     /// The flight recorder's control end, when it is on.
     flight: Option<FlightControl>,
+    /// When this thread last turned (monotonic ns), for the loop's control watch.
+    beat: Arc<AtomicU64>,
+    /// Set while a model file read runs on its own thread (it may hang on a file system).
+    loading: Arc<AtomicBool>,
+    /// The last model update applied or refused: its publisher and sequence number.
+    last_update: Option<(iceoryx2::identifiers::UniquePublisherId, u64)>,
 }
 
 impl Control {
@@ -190,6 +248,9 @@ impl Control {
             progress,
             refused_updates: 0,
             flight: None,
+            beat: Arc::new(AtomicU64::new(0)),
+            loading: Arc::new(AtomicBool::new(false)),
+            last_update: None,
         })
     }
 
@@ -197,6 +258,19 @@ impl Control {
     pub fn with_recorder(mut self, flight: FlightControl) -> Self {
         self.flight = Some(flight);
         self
+    }
+
+    /// Store when this thread turns in `beat`, which the loop watches
+    /// (`Rt::with_control_watch`).
+    pub fn with_heartbeat(mut self, beat: Arc<AtomicU64>) -> Self {
+        self.beat = beat;
+        self.beat();
+        self
+    }
+
+    fn beat(&self) {
+        self.beat
+            .store(tactile_ipc::clock::monotonic_ns(), Ordering::Relaxed);
     }
 
     fn method(&self) -> Option<Method> {
@@ -212,6 +286,7 @@ impl Control {
         let mut last_progress = self.progress.load(Ordering::Relaxed);
         let mut last_status_note = Instant::now();
         while !stop.load(Ordering::Relaxed) {
+            self.beat();
             self.drain_reports();
             while let Ok(old) = self.garbage.pop() {
                 drop(old);
@@ -222,6 +297,10 @@ impl Control {
                 .receive()
                 .map_err(|e| anyhow::anyhow!("control receive: {e:?}"))?
             {
+                // The reports the loop pushed before this request came (it pushes a cycle's
+                // report before publishing its status): a client that saw a status gets an
+                // answer that knows that cycle.
+                self.drain_reports();
                 let resp = self.handle(&active);
                 let _ = active.send_copy(resp);
             }
@@ -231,7 +310,8 @@ impl Control {
                 .receive()
                 .map_err(|e| anyhow::anyhow!("model update receive: {e:?}"))?
             {
-                self.apply_update(&update);
+                let publisher = update.header().publisher_id();
+                self.apply_update(&update, publisher);
             }
             if reload.swap(false, Ordering::Relaxed) {
                 self.reload();
@@ -340,19 +420,59 @@ impl Control {
         Ok(())
     }
 
-    fn apply_update(&mut self, u: &ModelUpdate) {
+    /// Check a model update from `publisher`; `Ok` with the model, or why it is refused.
+    fn check_update(
+        &self,
+        u: &ModelUpdate,
+        publisher: iceoryx2::identifiers::UniquePublisherId,
+    ) -> Result<Loaded, String> {
+        if u._reserved != 0 {
+            return Err(format!(
+                "reserved field is {:#x}, not 0: a publisher of another version of the protocol?",
+                u._reserved
+            ));
+        }
+        // Sequence numbers increase by one per update of one publisher (each `tactile-train
+        // publish` is a publisher of its own, starting anywhere): a repeat or an older one is
+        // a replay, refused.
+        if let Some((last_publisher, last_seq)) = self.last_update
+            && last_publisher == publisher
+            && u.seq <= last_seq
+        {
+            return Err(format!(
+                "sequence {} is not after this publisher's last update, {last_seq}: a repeat or \
+                 a replay",
+                u.seq
+            ));
+        }
         let len = u.len as usize;
-        let outcome = if len == 0 || len > MODEL_CAPACITY {
-            Err(format!("length {len} outside 1..={MODEL_CAPACITY}"))
-        } else {
-            let bytes = &u.bytes[..len];
-            let digest: [u8; 32] = Sha256::digest(bytes).into();
-            if digest != u.sha256 {
-                Err("SHA-256 of the bytes does not match: a damaged or half-written update".into())
-            } else {
-                check_model(bytes, self.method())
-            }
-        };
+        if len == 0 || len > MODEL_CAPACITY {
+            return Err(format!("length {len} outside 1..={MODEL_CAPACITY}"));
+        }
+        if u.bytes[len..].iter().any(|b| *b != 0) {
+            return Err(format!(
+                "bytes after the model's {len} are not zero (ipc/README.md: the rest zero)"
+            ));
+        }
+        let bytes = &u.bytes[..len];
+        let digest: [u8; 32] = Sha256::digest(bytes).into();
+        if digest != u.sha256 {
+            return Err(
+                "SHA-256 of the bytes does not match: a damaged or half-written update".into(),
+            );
+        }
+        check_model(bytes, self.method())
+    }
+
+    fn apply_update(
+        &mut self,
+        u: &ModelUpdate,
+        publisher: iceoryx2::identifiers::UniquePublisherId,
+    ) {
+        let outcome = self.check_update(u, publisher);
+        if outcome.is_ok() || u.seq > self.last_update.map_or(0, |(_, s)| s) {
+            self.last_update = Some((publisher, u.seq));
+        }
         match outcome {
             Ok(loaded) => {
                 if let Err((_, why)) = self.swap(loaded) {
@@ -362,6 +482,54 @@ impl Control {
             Err(why) => {
                 self.refused_updates += 1;
                 tracing::error!(seq = u.seq, %why, "model update refused; the old model keeps running");
+            }
+        }
+    }
+
+    /// [`load_model_file`] on a thread of its own, waited for at most [`MODEL_READ_TIMEOUT`]
+    /// while this thread keeps its heartbeat: a file on a hung file system cannot stop the
+    /// control thread. While such a read hangs, further loads are refused.
+    fn load_bounded(&mut self, path: &Path) -> Result<Loaded, String> {
+        use std::sync::mpsc::RecvTimeoutError;
+        if self.loading.load(Ordering::Acquire) {
+            return Err(
+                "an earlier model file read has not finished (a hung file system?); try again \
+                 later or restart tactiled"
+                    .into(),
+            );
+        }
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (p, method, loading) = (path.to_owned(), self.method(), Arc::clone(&self.loading));
+        self.loading.store(true, Ordering::Release);
+        let spawned = std::thread::Builder::new()
+            .name("tactiled-load".into())
+            .spawn(move || {
+                let result = load_model_file(&p, method);
+                loading.store(false, Ordering::Release);
+                let _ = tx.send(result);
+            });
+        if let Err(e) = spawned {
+            self.loading.store(false, Ordering::Release);
+            return Err(format!("cannot start reading the model file: {e}"));
+        }
+        let give_up = Instant::now() + MODEL_READ_TIMEOUT;
+        loop {
+            match rx.recv_timeout(Duration::from_millis(10)) {
+                Ok(result) => return result,
+                Err(RecvTimeoutError::Disconnected) => {
+                    return Err("the model file reader stopped without an answer".into());
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    self.beat();
+                    if Instant::now() >= give_up {
+                        return Err(format!(
+                            "model file {} could not be read within {} ms (a hung file \
+                             system?); nothing changed",
+                            path.display(),
+                            MODEL_READ_TIMEOUT.as_millis()
+                        ));
+                    }
+                }
             }
         }
     }
@@ -453,23 +621,23 @@ impl Control {
             .model
             .latent_in_range(z, self.cfg.servo.target_range_margin)
         {
-            return Err((
-                ControlStatus::Refused,
+            return Err((ControlStatus::Refused, {
+                let (lo, hi) = (&m.model.meta.latent_min, &m.model.meta.latent_max);
                 format!(
-                    "target [{:.3}, {:.3}, {:.3}] is outside the model's latent range [{:.3}..{:.3}, \
-                     {:.3}..{:.3}, {:.3}..{:.3}] widened by {} of its span",
-                    z.x,
-                    z.y,
-                    z.z,
-                    m.model.meta.latent_min[0],
-                    m.model.meta.latent_max[0],
-                    m.model.meta.latent_min[1],
-                    m.model.meta.latent_max[1],
-                    m.model.meta.latent_min[2],
-                    m.model.meta.latent_max[2],
+                    "target [{}, {}, {}] is outside the model's latent range [{}..{}, {}..{}, \
+                         {}..{}] widened by {} of its span",
+                    num(z.x, 3),
+                    num(z.y, 3),
+                    num(z.z, 3),
+                    num(lo[0], 3),
+                    num(hi[0], 3),
+                    num(lo[1], 3),
+                    num(hi[1], 3),
+                    num(lo[2], 3),
+                    num(hi[2], 3),
                     self.cfg.servo.target_range_margin
-                ),
-            ));
+                )
+            }));
         }
         Ok(())
     }
@@ -602,7 +770,8 @@ impl Control {
                 if path.is_empty() {
                     return Err((ControlStatus::Refused, "no path given".into()));
                 }
-                let loaded = load_model_file(Path::new(path), self.method())
+                let loaded = self
+                    .load_bounded(Path::new(path))
                     .map_err(|e| (ControlStatus::Refused, e))?;
                 let h = hex(&loaded.hash);
                 self.swap(loaded)?;
@@ -631,7 +800,7 @@ impl Control {
                         .into(),
                 )),
                 Some(f) => f
-                    .dump(&self.cfg.recorder.dir)
+                    .dump(&self.cfg.recorder.dir, &|| self.beat())
                     .map(|p| format!("flight recording written to {}", p.display()))
                     .map_err(|e| (ControlStatus::Error, e)),
             },

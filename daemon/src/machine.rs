@@ -6,7 +6,8 @@
 //!
 //! The rules (ARCHITECTURE.md, docs/RELIABILITY.md):
 //!
-//! - **Samples refused.** A count above 4095, or a sequence number not above the last one
+//! - **Samples refused.** A count above 4095, a reserved field not zero, or a sequence number
+//!   not above the last one
 //!   (repeat, reordering; except right after a deadline miss, when a restarted driver may count
 //!   anew), is refused and counted and answered with zero twist. Gaps in the sequence are counted
 //!   and the sample is used. A sample stamped less than half a period after the last one served (a
@@ -316,7 +317,8 @@ impl Machine {
             self.last_seq = None;
         }
         let fresh = self.last_seq.is_none_or(|last| sample.seq > last);
-        let in_range = sample.counts.iter().all(|c| *c <= MAX_COUNT);
+        // Reserved means zero: a driver that sets it speaks another version of the protocol.
+        let in_range = sample.counts.iter().all(|c| *c <= MAX_COUNT) && sample._reserved == 0;
         if !fresh || !in_range {
             self.report.rejected += 1;
             return self.answer_zero(sample, ServoStateCode::Fault, Reason::RejectedSample);

@@ -240,8 +240,9 @@ impl FlightControl {
     /// Dump the ring (or flush the continuous file); the file written. Waits at most
     /// [`DUMP_WAIT`]: the control thread also pings the systemd watchdog (2 s), so a slow disk
     /// gets an answer that the dump is still being written, and the file appears in the
-    /// directory when it is done.
-    pub fn dump(&self, dir: &std::path::Path) -> Result<PathBuf, String> {
+    /// directory when it is done. `beat` is called while waiting (the control thread's
+    /// heartbeat, which the loop watches).
+    pub fn dump(&self, dir: &std::path::Path, beat: &dyn Fn()) -> Result<PathBuf, String> {
         if self.mode == RecorderMode::Off {
             return Err(
                 "the flight recorder is off; set [recorder] mode = \"ring\" or \"continuous\" in \
@@ -253,13 +254,24 @@ impl FlightControl {
         self.to_writer
             .send(ToWriter::Dump(tx))
             .map_err(|_| "the flight recorder's writer has stopped (see the log)".to_owned())?;
-        match rx.recv_timeout(DUMP_WAIT) {
-            Ok(result) => result,
-            Err(_) => Err(format!(
-                "the flight recorder is still writing the dump after {} ms; it will appear in {}",
-                DUMP_WAIT.as_millis(),
-                dir.display()
-            )),
+        let give_up = std::time::Instant::now() + DUMP_WAIT;
+        loop {
+            match rx.recv_timeout(std::time::Duration::from_millis(10)) {
+                Ok(result) => return result,
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout)
+                    if std::time::Instant::now() < give_up =>
+                {
+                    beat();
+                }
+                Err(_) => {
+                    return Err(format!(
+                        "the flight recorder is still writing the dump after {} ms; it will \
+                         appear in {}",
+                        DUMP_WAIT.as_millis(),
+                        dir.display()
+                    ));
+                }
+            }
         }
     }
 

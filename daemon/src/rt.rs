@@ -77,52 +77,44 @@ pub struct RtPorts {
 impl RtPorts {
     /// Open every service the loop uses under `names`.
     pub fn open(names: &ServiceNames) -> Result<Self, RtError> {
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| err("node")(&e))?;
+        use tactile_ipc::services::{self, Access::OpenOrCreate};
         let ipc_err = |what: &'static str| {
             move |e: tactile_ipc::IpcError| RtError {
                 what,
                 why: e.to_string(),
             }
         };
-        let samples = tactile_ipc::pubsub::<TactileSample>(
-            &node,
-            &names.tactile_sample(),
-            tactile_ipc::INPUT_BUFFER,
-            tactile_ipc::INPUT_PUBLISHERS,
-        )
-        .map_err(ipc_err("tactile samples"))?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| err("sample subscriber")(&e))?;
-        let sample_wake = tactile_ipc::event(&node, &names.tactile_sample())
+        let node = services::node().map_err(ipc_err("node"))?;
+        let samples = services::tactile_sample(&node, names, OpenOrCreate)
+            .map_err(ipc_err("tactile samples"))?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err("sample subscriber")(&e))?;
+        let sample_wake = services::tactile_wake(&node, names, OpenOrCreate)
             .map_err(ipc_err("tactile event"))?
             .listener_builder()
             .create()
             .map_err(|e| err("sample listener")(&e))?;
-        let robot = tactile_ipc::pubsub::<RobotState>(
-            &node,
-            &names.robot_state(),
-            tactile_ipc::INPUT_BUFFER,
-            tactile_ipc::INPUT_PUBLISHERS,
-        )
-        .map_err(ipc_err("robot state"))?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| err("robot subscriber")(&e))?;
-        let twist = tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
+        let robot = services::robot_state(&node, names, OpenOrCreate)
+            .map_err(ipc_err("robot state"))?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err("robot subscriber")(&e))?;
+        // One publisher and one notifier on the arm's commands (`services::TWIST_COMMAND`): a
+        // second daemon, or any other process, is refused here.
+        let twist = services::twist_command(&node, names, OpenOrCreate)
             .map_err(ipc_err("twist"))?
             .publisher_builder()
             .create()
-            .map_err(|e| err("twist publisher")(&e))?;
-        let twist_wake = tactile_ipc::event(&node, &names.twist_command())
+            .map_err(|e| {
+                err("twist publisher (is another tactiled running with this prefix?)")(&e)
+            })?;
+        let twist_wake = services::twist_wake(&node, names, OpenOrCreate)
             .map_err(ipc_err("twist event"))?
             .notifier_builder()
             .create()
             .map_err(|e| err("twist notifier")(&e))?;
-        let status = tactile_ipc::pubsub::<ServoStatus>(&node, &names.servo_status(), 16, 1)
+        let status = services::servo_status(&node, names, OpenOrCreate)
             .map_err(ipc_err("status"))?
             .publisher_builder()
             .create()
@@ -217,6 +209,10 @@ pub struct RtSettings {
     pub max_rotation_error: f64,
     /// Off-contact samples of the start-up calibration.
     pub calibration_samples: u32,
+    /// The sample deadline is counted in the driver's time stamps, not on this machine's clock
+    /// (`realtime.clock = "driver"`, lockstep simulation): the loop waits for each sample as
+    /// long as it takes and never declares a miss itself.
+    pub driver_clock: bool,
 }
 
 impl RtSettings {
@@ -239,6 +235,7 @@ impl RtSettings {
             status_every: u64::from(cfg.status.every_cycles),
             max_rotation_error: cfg.servo.max_rotation_error,
             calibration_samples: cfg.servo.calibration_samples,
+            driver_clock: cfg.realtime.clock == tactile_config::DeadlineClock::Driver,
         }
     }
 }
@@ -280,6 +277,12 @@ pub struct Rt {
     status_seq: u64,
     /// The flight recorder's end, when it is on.
     flight: Option<FlightTx>,
+    /// The control thread's heartbeat (monotonic ns of its last turn; 0: not started) and how
+    /// old it may get before the loop disables servoing.
+    control_watch: Option<(Arc<AtomicU64>, u64)>,
+    /// The loop disabled servoing because the control thread stopped turning; until the next
+    /// enable, statuses give [`tactile_ipc::ServoReason::ControlStalled`] for "disabled".
+    control_lost: bool,
 }
 
 impl Rt {
@@ -306,7 +309,23 @@ impl Rt {
             twist_seq: 0,
             status_seq: 0,
             flight: None,
+            control_watch: None,
+            control_lost: false,
         }
+    }
+
+    /// Watch the control thread's heartbeat `beat` (monotonic ns, as `Control::with_heartbeat`
+    /// stores it): when it is older than `timeout_ns` at a turn, the loop disables servoing by
+    /// itself (a disable command, recorded as one), so the arm stops even if the control thread
+    /// is stuck and no client can be answered.
+    pub fn with_control_watch(mut self, beat: Arc<AtomicU64>, timeout_ns: u64) -> Self {
+        self.control_watch = Some((beat, timeout_ns));
+        self
+    }
+
+    /// Whether the loop disabled servoing because the control thread stopped turning.
+    pub fn control_lost(&self) -> bool {
+        self.control_lost
     }
 
     /// Record every turn into `flight` (the flight recorder's queue).
@@ -349,11 +368,17 @@ impl Rt {
         if let Some(f) = self.flight.as_mut() {
             f.turn(|| machine.snapshot());
         }
-        self.apply_commands();
         self.release_garbage();
-        let Some(sample) = self.wait_sample()? else {
+        let sample = self.wait_sample()?;
+        // Commands after the wait: one the control thread answered before this sample came is
+        // in force for it (in lockstep, where the driver holds while a client is answered, a
+        // request lands on a known sample however the threads were scheduled).
+        self.apply_commands();
+        self.watch_control();
+        let Some(sample) = sample else {
             return match self.last_arrival {
                 None => Ok(Turn::Waiting),
+                Some(_) if self.set.driver_clock => Ok(Turn::Waiting),
                 Some(_) => {
                     self.miss();
                     Ok(Turn::Miss)
@@ -389,11 +414,35 @@ impl Rt {
 
     fn apply_commands(&mut self) {
         while let Ok(cmd) = self.rings.commands.pop() {
-            if let Some(f) = self.flight.as_mut() {
-                f.command(&cmd);
+            if matches!(cmd, Cmd::Enable(true)) {
+                self.control_lost = false;
             }
-            if let Some(old) = self.machine.apply(cmd) {
-                self.hand_back(old);
+            self.apply(cmd);
+        }
+    }
+
+    fn apply(&mut self, cmd: Cmd) {
+        if let Some(f) = self.flight.as_mut() {
+            f.command(&cmd);
+        }
+        if let Some(old) = self.machine.apply(cmd) {
+            self.hand_back(old);
+        }
+    }
+
+    /// The control thread's heartbeat (see [`Rt::with_control_watch`]).
+    fn watch_control(&mut self) {
+        let Some((beat, timeout_ns)) = &self.control_watch else {
+            return;
+        };
+        let last = beat.load(Ordering::Relaxed);
+        if last == 0 || self.control_lost {
+            return;
+        }
+        if monotonic_ns().saturating_sub(last) > *timeout_ns {
+            self.control_lost = true;
+            if self.machine.enabled() {
+                self.apply(Cmd::Enable(false));
             }
         }
     }
@@ -421,7 +470,15 @@ impl Rt {
             .receive()
             .map_err(|e| err("robot receive")(&e))?
         {
-            self.robot = Some(*s);
+            // A repeat or an older state (its sequence number and time stamp not after the one
+            // held) is ignored; a sequence that goes back with a later stamp is a restarted
+            // driver counting anew, and is taken.
+            let older = self
+                .robot
+                .is_some_and(|r| s.seq <= r.seq && s.timestamp_ns <= r.timestamp_ns);
+            if !older {
+                self.robot = Some(*s);
+            }
         }
         Ok(())
     }
@@ -438,6 +495,15 @@ impl Rt {
                 .timed_wait(|_| {}, Duration::from_millis(10));
             return receive_sample(&self.ports.samples);
         };
+        if self.set.driver_clock {
+            // Time is the driver's: no deadline on this machine's clock. Wait on the event a
+            // little at a time (the caller checks for a stop between turns).
+            let _ = self
+                .ports
+                .sample_wake
+                .timed_wait(|_| {}, Duration::from_millis(10));
+            return receive_sample(&self.ports.samples);
+        }
         let deadline = last + self.set.deadline_ns;
         let (samples, wake) = (&self.ports.samples, &self.ports.sample_wake);
         let (machine, scratch) = (&self.machine, &mut self.scratch);
@@ -500,6 +566,11 @@ impl Rt {
         };
         self.machine.report_mut().latency_ns = latency;
         let r = *self.machine.report();
+        // The report first, then the status: a client that saw this status is answered by a
+        // control thread that has this report (it drains the reports before each request).
+        if self.rings.reports.push(r).is_err() {
+            self.machine.report_mut().dropped_reports += 1;
+        }
         if r.cycles.is_multiple_of(self.set.status_every) {
             let target = self.machine.target();
             let t = target.unwrap_or_else(|| Latent::from_element(f64::NAN));
@@ -508,7 +579,13 @@ impl Rt {
                 timestamp_ns: now,
                 sample_seq,
                 state: r.state,
-                reason: r.reason,
+                reason: if self.control_lost
+                    && r.reason == tactile_ipc::ServoReason::Disabled as u32
+                {
+                    tactile_ipc::ServoReason::ControlStalled as u32
+                } else {
+                    r.reason
+                },
                 latent: r.latent,
                 target: [t.x, t.y, t.z],
                 latent_error: answer.latent_error.unwrap_or(f64::NAN),
@@ -527,9 +604,6 @@ impl Rt {
             };
             self.status_seq += 1;
             let _ = self.ports.status.send_copy(status);
-        }
-        if self.rings.reports.push(r).is_err() {
-            self.machine.report_mut().dropped_reports += 1;
         }
         if r.cycles.is_multiple_of(128) {
             // New subscribers (a restarted driver, a client) are connected here.

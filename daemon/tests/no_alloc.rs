@@ -116,31 +116,33 @@ fn turns_allocate_only_iceoryx2s(
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .expect("node");
-    let samples = pubsub::<TactileSample>(
+    let samples = tactile_ipc::services::tactile_sample(
         &node,
-        &names.tactile_sample(),
-        tactile_ipc::INPUT_BUFFER,
-        tactile_ipc::INPUT_PUBLISHERS,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
     )
     .expect("service")
     .publisher_builder()
     .create()
     .expect("pub");
-    let states = pubsub::<RobotState>(
+    let states = tactile_ipc::services::robot_state(
         &node,
-        &names.robot_state(),
-        tactile_ipc::INPUT_BUFFER,
-        tactile_ipc::INPUT_PUBLISHERS,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
     )
     .expect("service")
     .publisher_builder()
     .create()
     .expect("pub");
-    let twists = pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
-        .expect("service")
-        .subscriber_builder()
-        .create()
-        .expect("sub");
+    let twists = tactile_ipc::services::twist_command(
+        &node,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("service")
+    .subscriber_builder()
+    .create()
+    .expect("sub");
 
     let ports = RtPorts::open(&names).expect("ports");
     let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::new(64);
@@ -153,6 +155,7 @@ fn turns_allocate_only_iceoryx2s(
         status_every: 1,
         max_rotation_error: 1e-3,
         calibration_samples: 5,
+        driver_clock: false,
     };
     let model = random_model(3, DynamicsKind::NonLinear);
     let hash = model.content_hash();

@@ -271,7 +271,7 @@ fn the_ring_keeps_the_last_seconds_and_dumps_on_request_and_on_a_fault() {
         l.turn();
         std::thread::sleep(Duration::from_millis(2));
     }
-    let dumped = control.dump(dir.path()).expect("dump");
+    let dumped = control.dump(dir.path(), &|| {}).expect("dump");
     let (report, _) = replay(&dumped, None).expect("replay");
     assert!(report.identical(), "{report:?}");
     assert_eq!(report.skipped, 0, "a dump starts at a keyframe: {report:?}");

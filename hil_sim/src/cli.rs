@@ -8,11 +8,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand, ValueEnum};
-use iceoryx2::prelude::*;
 use tactile_config::{SimConfig, SimMode, SkinGeometry};
-use tactile_ipc::{
-    ControlStatus, ServiceNames, SimControlKind, SimControlRequest, SimControlResponse,
-};
+use tactile_ipc::{ControlStatus, ServiceNames, SimControlKind, SimControlRequest};
 use tactile_recording::{DemoSegment, Header, Motion as RecMotion, Record, Writer};
 
 use crate::closed_loop;
@@ -519,21 +516,18 @@ pub fn demos_header(cfg: &SimConfig, skin: &Skin, scale: f64, indices: &[u32]) -
 
 fn ctl(cfg: &SimConfig, request: &CtlRequest, timeout: Duration) -> anyhow::Result<ExitCode> {
     let names = ServiceNames::new(&cfg.ipc.prefix)?;
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
-    let name = ServiceName::new(&names.sim_control()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let service = node
-        .service_builder(&name)
-        .request_response::<SimControlRequest, SimControlResponse>()
-        .open()
-        .map_err(|e| {
-            anyhow::anyhow!(
-                "no simulator is serving {} ({e:?}); start one with `tactile-sim run` (same --prefix)",
-                names.sim_control()
-            )
-        })?;
+    let node = tactile_ipc::services::node()?;
+    let service = tactile_ipc::services::sim_control(
+        &node,
+        &names,
+        tactile_ipc::services::Access::Open,
+    )
+    .map_err(|e| {
+        anyhow::anyhow!(
+            "no simulator is serving {} ({e}); start one with `tactile-sim run` (same --prefix)",
+            names.sim_control()
+        )
+    })?;
     let client = service
         .client_builder()
         .create()

@@ -369,6 +369,8 @@ struct Rig<'a> {
     status: StatusSub,
     /// The latest ground truths (up to 256), to pair with the statuses of their samples.
     truths: std::collections::VecDeque<GroundTruth>,
+    /// The statuses received and not yet traced (up to 256).
+    statuses: std::collections::VecDeque<ServoStatus>,
     sim_client: SimClient,
     last: Option<GroundTruth>,
     /// The simulator runs in lockstep, metered by [`Rig::advance`].
@@ -390,23 +392,23 @@ impl<'a> Rig<'a> {
         let mut sim_cfg = opts.sim.clone();
         sim_cfg.ipc.prefix = prefix.clone();
         if sim_cfg.sim.mode == SimMode::Lockstep {
-            sim_cfg.sim.lockstep_timeout_ms = sim_cfg.sim.lockstep_timeout_ms.max(2000);
+            // The simulator waits for every answer however long the machine takes (no timeout
+            // on its clock), so a loaded machine cannot change a run.
+            sim_cfg.sim.lockstep_timeout_ms = 0;
             // Every sample is granted by this process (`Rig::advance`), from the first on.
             sim_cfg.sim.start_held = true;
         }
         let sim_path = dir.0.join("sim.toml");
         std::fs::write(&sim_path, tactile_config::to_toml(&sim_cfg))?;
 
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
-        let truth = tactile_ipc::pubsub::<GroundTruth>(&node, &names.ground_truth(), 64, 2)?
+        use tactile_ipc::services::{self, Access::OpenOrCreate};
+        let node = services::node()?;
+        let truth = services::ground_truth(&node, &names, OpenOrCreate)?
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("ground truth subscriber: {e:?}"))?;
-
-        let status = tactile_ipc::pubsub::<ServoStatus>(&node, &names.servo_status(), 256, 1)?
+        // The largest buffer the status service gives: a trial's statuses between two reads.
+        let status = services::servo_status(&node, &names, OpenOrCreate)?
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("status subscriber: {e:?}"))?;
@@ -446,9 +448,9 @@ impl<'a> Rig<'a> {
                 daemon_toml.push_str("[realtime]\nsched_fifo = false\nlock_memory = false\n");
             }
             if opts.sim.sim.mode == SimMode::Lockstep {
-                // While the simulator holds for a request no sample comes: the longest
-                // deadline the daemon takes (ten periods) keeps that from counting as a miss.
-                daemon_toml.push_str("deadline_periods = 10\n");
+                // While the simulator holds for a request no sample comes, however long the
+                // machine takes: the deadline is counted in the simulator's time.
+                daemon_toml.push_str("clock = \"driver\"\n");
             }
             daemon_toml.push_str("[logging]\nlevel = \"warn\"\n");
             if let Some(dir) = &opts.record {
@@ -470,35 +472,24 @@ impl<'a> Rig<'a> {
 
         // The servo under test is up once its twist publisher is (it opens its inputs first):
         // from then on it sees every sample, so a lockstep run starts the same every time.
-        let twist =
-            tactile_ipc::pubsub::<tactile_ipc::TwistCommand>(&node, &names.twist_command(), 16, 2)?;
+        let twist = services::twist_command(&node, &names, OpenOrCreate)?;
         let deadline = Instant::now() + Duration::from_secs(20);
         wait_for(&mut daemon, deadline, "open its twist service", || {
             twist.dynamic_config().number_of_publishers() > 0
         })?;
         // And its control server (opened after the loop's ports), which `tactilectl` needs.
-        let control_name = ServiceName::new(&names.control())
-            .map_err(|e| anyhow::anyhow!("service name: {e:?}"))?;
         wait_for(&mut daemon, deadline, "serve its control service", || {
-            node.service_builder(&control_name)
-                .request_response::<tactile_ipc::ControlRequest, tactile_ipc::ControlResponse>()
-                .open()
+            services::control(&node, &names, services::Access::Open)
                 .is_ok_and(|s| s.dynamic_config().number_of_servers() > 0)
         })?;
 
         // The simulator's control service appears once it runs.
-        let service_name = ServiceName::new(&names.sim_control())
-            .map_err(|e| anyhow::anyhow!("service name: {e:?}"))?;
         let deadline = Instant::now() + Duration::from_secs(20);
         let service = loop {
-            match node
-                .service_builder(&service_name)
-                .request_response::<SimControlRequest, SimControlResponse>()
-                .open()
-            {
+            match services::sim_control(&node, &names, services::Access::Open) {
                 Ok(s) => break s,
                 Err(e) if Instant::now() > deadline => {
-                    bail!("the simulator did not start within 20 s: {e:?}")
+                    bail!("the simulator did not start within 20 s: {e}")
                 }
                 Err(_) => std::thread::sleep(Duration::from_millis(20)),
             }
@@ -515,6 +506,7 @@ impl<'a> Rig<'a> {
             truth,
             status,
             truths: std::collections::VecDeque::new(),
+            statuses: std::collections::VecDeque::new(),
             sim_client,
             last: None,
             lockstep: opts.sim.sim.mode == SimMode::Lockstep,
@@ -570,7 +562,17 @@ impl<'a> Rig<'a> {
             if let Some(t) = self.last
                 && t.sample_seq >= until
             {
-                return Ok(t);
+                if !self.lockstep {
+                    return Ok(t);
+                }
+                // In lockstep, also the servo's answer to it: the truth comes with the sample,
+                // before the servo served it, and what this process asks next (a target
+                // captured) must see that sample served, however the machine schedules the
+                // processes.
+                self.pump_status()?;
+                if self.statuses.back().is_some_and(|s| s.sample_seq >= until) {
+                    return Ok(t);
+                }
             }
             if Instant::now() > deadline {
                 self.sim.check()?;
@@ -595,22 +597,12 @@ impl<'a> Rig<'a> {
         out: Option<&mut std::io::BufWriter<std::fs::File>>,
     ) -> anyhow::Result<()> {
         use std::io::Write;
+        self.pump_status()?;
+        let statuses = std::mem::take(&mut self.statuses);
         let Some(out) = out else {
-            while let Some(s) = self
-                .status
-                .receive()
-                .map_err(|e| anyhow::anyhow!("status: {e:?}"))?
-            {
-                self.misses = s.deadline_misses;
-            }
             return Ok(());
         };
-        while let Some(s) = self
-            .status
-            .receive()
-            .map_err(|e| anyhow::anyhow!("status: {e:?}"))?
-        {
-            self.misses = s.deadline_misses;
+        for s in statuses {
             let truth = self.truths.iter().find(|t| t.sample_seq == s.sample_seq);
             let line = serde_json::json!({
                 "trial": trial,
@@ -631,28 +623,39 @@ impl<'a> Rig<'a> {
         Ok(())
     }
 
+    /// Move the statuses received into [`Rig::statuses`] (the newest 256), noting the misses.
+    fn pump_status(&mut self) -> anyhow::Result<()> {
+        while let Some(s) = self
+            .status
+            .receive()
+            .map_err(|e| anyhow::anyhow!("status: {e:?}"))?
+        {
+            self.misses = s.deadline_misses;
+            if self.statuses.len() == 256 {
+                self.statuses.pop_front();
+            }
+            self.statuses.push_back(*s);
+        }
+        Ok(())
+    }
+
     /// Wait until the daemon serves samples with a model and finished offsets (idle or, off
     /// contact, no-contact; not calibrating); its status.
     fn wait_ready(&mut self, what: &str) -> anyhow::Result<ServoStatus> {
+        use tactile_ipc::ServoReason::{Calibrating, NoModel};
+        use tactile_ipc::ServoStateCode::{Idle, NoContact};
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {
-            let mut ready = None;
-            while let Some(s) = self
-                .status
-                .receive()
-                .map_err(|e| anyhow::anyhow!("status: {e:?}"))?
-            {
-                use tactile_ipc::ServoReason::{Calibrating, NoModel};
-                use tactile_ipc::ServoStateCode::{Idle, NoContact};
+            // The status of the last sample (in lockstep `advance` waited for it, so which
+            // sample decides is known whatever the load).
+            self.pump_status()?;
+            let last = self.statuses.back().copied();
+            self.statuses.clear();
+            if let Some(s) = last {
                 let idle = s.state == Idle as u32 || s.state == NoContact as u32;
                 if idle && s.reason != Calibrating as u32 && s.reason != NoModel as u32 {
-                    ready = Some(*s);
-                } else {
-                    ready = None;
+                    return Ok(s);
                 }
-            }
-            if let Some(s) = ready {
-                return Ok(s);
             }
             if Instant::now() > deadline {
                 self.daemon.check()?;

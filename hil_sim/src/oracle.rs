@@ -25,7 +25,6 @@ use std::time::Duration;
 
 use anyhow::Context;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::*;
 use nalgebra::{Matrix3, Vector3};
 use tactile_config::SimConfig;
 use tactile_core::Action;
@@ -34,7 +33,7 @@ use tactile_core::servo::{ServoParams, limit};
 use tactile_ipc::clock::monotonic_ns;
 use tactile_ipc::{
     ControlKind, ControlRequest, ControlResponse, ControlStatus, FixedText, GroundTruth,
-    RobotState, ServiceNames, ServoReason, ServoStateCode, ServoStatus, TwistCommand,
+    ServiceNames, ServoReason, ServoStateCode, ServoStatus, TwistCommand,
 };
 
 /// Roll gain `k_r` (rad/s per rad of normal mismatch).
@@ -279,43 +278,31 @@ fn response(
 pub fn run(cfg: &SimConfig, stop: &AtomicBool) -> anyhow::Result<()> {
     tactile_ipc::clean_dead_nodes();
     let names = ServiceNames::new(&cfg.ipc.prefix)?;
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+    use tactile_ipc::services::{self, Access::OpenOrCreate};
+    let node = services::node()?;
     let ipc = |what: &'static str| move |e: &dyn std::fmt::Debug| anyhow::anyhow!("{what}: {e:?}");
-    // The same buffer sizes and publisher counts as tactiled and the evaluation open them with.
-    let truth = tactile_ipc::pubsub::<GroundTruth>(&node, &names.ground_truth(), 64, 2)?
+    // The services' shapes are `tactile_ipc::services`', as for tactiled and the evaluation.
+    let truth = services::ground_truth(&node, &names, OpenOrCreate)?
         .subscriber_builder()
         .create()
         .map_err(|e| ipc("ground truth subscriber")(&e))?;
-    let robot = tactile_ipc::pubsub::<RobotState>(
-        &node,
-        &names.robot_state(),
-        tactile_ipc::INPUT_BUFFER,
-        tactile_ipc::INPUT_PUBLISHERS,
-    )?
-    .subscriber_builder()
-    .create()
-    .map_err(|e| ipc("robot subscriber")(&e))?;
-    let twist = tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)?
+    let robot = services::robot_state(&node, &names, OpenOrCreate)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| ipc("robot subscriber")(&e))?;
+    let twist = services::twist_command(&node, &names, OpenOrCreate)?
         .publisher_builder()
         .create()
         .map_err(|e| ipc("twist publisher")(&e))?;
-    let twist_wake = tactile_ipc::event(&node, &names.twist_command())?
+    let twist_wake = services::twist_wake(&node, &names, OpenOrCreate)?
         .notifier_builder()
         .create()
         .map_err(|e| ipc("twist notifier")(&e))?;
-    let status = tactile_ipc::pubsub::<ServoStatus>(&node, &names.servo_status(), 16, 1)?
+    let status = services::servo_status(&node, &names, OpenOrCreate)?
         .publisher_builder()
         .create()
         .map_err(|e| ipc("status publisher")(&e))?;
-    let control_name = ServiceName::new(&names.control()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let control = node
-        .service_builder(&control_name)
-        .request_response::<ControlRequest, ControlResponse>()
-        .open_or_create()
-        .map_err(|e| anyhow::anyhow!("control service {}: {e:?}", names.control()))?
+    let control = services::control(&node, &names, OpenOrCreate)?
         .server_builder()
         .create()
         .map_err(|e| ipc("control server")(&e))?;

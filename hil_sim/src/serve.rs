@@ -17,8 +17,13 @@
 //!
 //! The watchdog: a command older than `watchdog_periods` tactile periods (the daemon commands once
 //! per sample) is stale, and the arm gets zero velocity; each fall into staleness is a trip.
-//! Commands with a non-finite value, or faster than [`MAX_LINEAR_SPEED`] / [`MAX_ANGULAR_SPEED`],
-//! are refused and counted; the last good command stays in force until it goes stale.
+//! As a real arm's driver would, the simulator enforces its own limits on what it is commanded,
+//! whoever commands it (`[arm]`): a command with a non-finite value or a non-zero reserved
+//! field, faster than `arm.max_linear_speed` / `arm.max_angular_speed`, or not after the last
+//! one taken (sequence and time stamp: a repeat) is refused and counted, and the last good
+//! command stays in force until it goes stale; a command that changes the velocity faster than
+//! `arm.max_linear_accel` / `arm.max_angular_accel` allow is ramped to. A stop is never
+//! ramped.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -38,10 +43,26 @@ use crate::arm::Twist;
 use crate::demo::{DemoId, Script};
 use crate::world::{SimError, World, pose_from_wire};
 
-/// Fastest linear speed a command may ask for (m/s); faster commands are refused.
-pub const MAX_LINEAR_SPEED: f64 = 0.5;
-/// Fastest angular speed a command may ask for (rad/s).
-pub const MAX_ANGULAR_SPEED: f64 = 3.0;
+/// What the simulated driver lets a command do (`[arm]` of the configuration).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct CommandLimits {
+    linear_speed: f64,
+    angular_speed: f64,
+    /// Largest velocity change per robot tick (m/s, rad/s).
+    linear_step: f64,
+    angular_step: f64,
+}
+
+/// `to` reached from `from` by a change of at most `max` in norm.
+fn ramp(
+    from: &nalgebra::Vector3<f64>,
+    to: &nalgebra::Vector3<f64>,
+    max: f64,
+) -> nalgebra::Vector3<f64> {
+    let d = to - from;
+    let n = d.norm();
+    if n <= max { *to } else { from + d * (max / n) }
+}
 
 /// When to stop.
 #[derive(Debug, Clone, Copy, Default)]
@@ -61,8 +82,10 @@ pub struct Report {
     pub samples: u64,
     /// Commands applied.
     pub commands: u64,
-    /// Commands refused (non-finite or too fast).
+    /// Commands refused (non-finite, too fast, reserved field set, or a repeat).
     pub refused_commands: u64,
+    /// Robot ticks in which the commanded velocity was ramped to (the acceleration limit).
+    pub ramped_ticks: u64,
     /// Falls into staleness of the command stream.
     pub watchdog_trips: u64,
     /// Real time: ticks that started more than a period late.
@@ -107,63 +130,46 @@ struct Ports {
 
 impl Ports {
     fn open(names: &ServiceNames) -> Result<Self, ServeError> {
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| ipc_err("node")(&e))?;
+        use tactile_ipc::services::{self, Access::OpenOrCreate};
         let e = |w: &'static str| {
             move |err: tactile_ipc::IpcError| ServeError::Ipc(format!("{w}: {err}"))
         };
-        let tactile = tactile_ipc::pubsub::<TactileSample>(
-            &node,
-            &names.tactile_sample(),
-            tactile_ipc::INPUT_BUFFER,
-            tactile_ipc::INPUT_PUBLISHERS,
-        )
-        .map_err(e("tactile service"))?
-        .publisher_builder()
-        .create()
-        .map_err(|x| ipc_err("tactile publisher")(&x))?;
-        let tactile_wake = tactile_ipc::event(&node, &names.tactile_sample())
+        let node = services::node().map_err(e("node"))?;
+        let tactile = services::tactile_sample(&node, names, OpenOrCreate)
+            .map_err(e("tactile service"))?
+            .publisher_builder()
+            .create()
+            .map_err(|x| ipc_err("tactile publisher (is another driver running?)")(&x))?;
+        let tactile_wake = services::tactile_wake(&node, names, OpenOrCreate)
             .map_err(e("tactile event"))?
             .notifier_builder()
             .create()
             .map_err(|x| ipc_err("tactile notifier")(&x))?;
-        let robot = tactile_ipc::pubsub::<RobotState>(
-            &node,
-            &names.robot_state(),
-            tactile_ipc::INPUT_BUFFER,
-            tactile_ipc::INPUT_PUBLISHERS,
-        )
-        .map_err(e("robot state service"))?
-        .publisher_builder()
-        .create()
-        .map_err(|x| ipc_err("robot publisher")(&x))?;
-        let truth = tactile_ipc::pubsub::<GroundTruth>(&node, &names.ground_truth(), 64, 2)
+        let robot = services::robot_state(&node, names, OpenOrCreate)
+            .map_err(e("robot state service"))?
+            .publisher_builder()
+            .create()
+            .map_err(|x| ipc_err("robot publisher")(&x))?;
+        let truth = services::ground_truth(&node, names, OpenOrCreate)
             .map_err(e("ground truth service"))?
             .publisher_builder()
             .create()
             .map_err(|x| ipc_err("ground truth publisher")(&x))?;
-        let twist = tactile_ipc::pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
+        let twist = services::twist_command(&node, names, OpenOrCreate)
             .map_err(e("twist service"))?
             .subscriber_builder()
             .create()
             .map_err(|x| ipc_err("twist subscriber")(&x))?;
-        let twist_wake = tactile_ipc::event(&node, &names.twist_command())
+        let twist_wake = services::twist_wake(&node, names, OpenOrCreate)
             .map_err(e("twist event"))?
             .listener_builder()
             .create()
             .map_err(|x| ipc_err("twist listener")(&x))?;
-        let control_name =
-            ServiceName::new(&names.sim_control()).map_err(|x| ipc_err("control name")(&x))?;
-        let control = node
-            .service_builder(&control_name)
-            .request_response::<SimControlRequest, SimControlResponse>()
-            .open_or_create()
-            .map_err(|x| ipc_err("control service")(&x))?
+        let control = services::sim_control(&node, names, OpenOrCreate)
+            .map_err(e("control service"))?
             .server_builder()
             .create()
-            .map_err(|x| ipc_err("control server")(&x))?;
+            .map_err(|x| ipc_err("control server (is another simulator running?)")(&x))?;
         Ok(Self {
             _node: node,
             tactile,
@@ -183,6 +189,11 @@ struct Live {
     lockstep: bool,
     seed: u64,
     cmd: Twist,
+    /// The last command taken (sequence number and time stamp), to refuse repeats.
+    cmd_id: Option<(u64, u64)>,
+    /// The velocity the arm was last commanded (the command ramped to within the limits).
+    applied: Twist,
+    limits: CommandLimits,
     /// Time of the last good command (ns, on the run's clock); `None`: never.
     cmd_time: Option<u64>,
     stale: bool,
@@ -344,17 +355,24 @@ impl Live {
 
     fn forget_command(&mut self) {
         self.cmd = Twist::zeros();
+        self.applied = Twist::zeros();
         self.cmd_time = None;
         self.stale = true;
     }
 
     fn take_command(&mut self, c: &TwistCommand, now: u64) -> bool {
         let t = Twist::from_column_slice(&c.twist);
-        let ok = t.iter().all(|v| v.is_finite())
-            && t.fixed_rows::<3>(0).norm() <= MAX_LINEAR_SPEED
-            && t.fixed_rows::<3>(3).norm() <= MAX_ANGULAR_SPEED;
+        let repeat = self
+            .cmd_id
+            .is_some_and(|(seq, ts)| c.seq <= seq && c.timestamp_ns <= ts);
+        let ok = c._reserved == 0
+            && !repeat
+            && t.iter().all(|v| v.is_finite())
+            && t.fixed_rows::<3>(0).norm() <= self.limits.linear_speed
+            && t.fixed_rows::<3>(3).norm() <= self.limits.angular_speed;
         if ok {
             self.cmd = t;
+            self.cmd_id = Some((c.seq, c.timestamp_ns));
             self.cmd_time = Some(now);
             self.stale = false;
             self.report.commands += 1;
@@ -371,6 +389,7 @@ impl Live {
             match script.twist(&self.world, *t, dt) {
                 Ok(Some(xi)) => {
                     *t += dt;
+                    self.applied = Twist::zeros();
                     return xi;
                 }
                 Ok(None) | Err(_) => {
@@ -383,14 +402,38 @@ impl Live {
             .cmd_time
             .is_some_and(|t| now.saturating_sub(t) <= self.stale_after_ns);
         if fresh {
-            self.cmd
+            self.applied = self.follow(&self.cmd.clone());
+            self.applied
         } else {
             if !self.stale && self.cmd_time.is_some() {
                 self.report.watchdog_trips += 1;
             }
             self.stale = true;
-            Twist::zeros()
+            self.applied = Twist::zeros();
+            self.applied
         }
+    }
+
+    /// The velocity this tick for command `cmd`: `cmd` itself, or ramped to from the last tick's
+    /// within the acceleration limits; a stop at once.
+    fn follow(&mut self, cmd: &Twist) -> Twist {
+        if cmd.iter().all(|v| *v == 0.0) {
+            return Twist::zeros();
+        }
+        let (l0, a0) = (
+            self.applied.fixed_rows::<3>(0),
+            self.applied.fixed_rows::<3>(3),
+        );
+        let (l1, a1) = (cmd.fixed_rows::<3>(0), cmd.fixed_rows::<3>(3));
+        let l = ramp(&l0.into(), &l1.into(), self.limits.linear_step);
+        let a = ramp(&a0.into(), &a1.into(), self.limits.angular_step);
+        if l != l1 || a != a1 {
+            self.report.ramped_ticks += 1;
+        }
+        let mut out = Twist::zeros();
+        out.fixed_rows_mut::<3>(0).copy_from(&l);
+        out.fixed_rows_mut::<3>(3).copy_from(&a);
+        out
     }
 }
 
@@ -412,6 +455,17 @@ pub fn run(cfg: &SimConfig, stop: &Arc<AtomicBool>, limits: Limits) -> Result<Re
         lockstep: cfg.sim.mode == SimMode::Lockstep,
         seed: cfg.sim.seed,
         cmd: Twist::zeros(),
+        cmd_id: None,
+        applied: Twist::zeros(),
+        limits: {
+            let dt = 1.0 / f64::from(cfg.sim.robot_rate_hz);
+            CommandLimits {
+                linear_speed: cfg.arm.max_linear_speed,
+                angular_speed: cfg.arm.max_angular_speed,
+                linear_step: cfg.arm.max_linear_accel * dt,
+                angular_step: cfg.arm.max_angular_accel * dt,
+            }
+        },
         cmd_time: None,
         stale: true,
         stale_after_ns: tactile_period_ns * u64::from(cfg.sim.watchdog_periods),
@@ -559,7 +613,8 @@ fn hold(
     Ok(true)
 }
 
-/// Lockstep: wait until the command answering `seq` arrives, or the timeout (wall clock).
+/// Lockstep: wait until the command answering `seq` arrives, or the timeout (wall clock; 0: no
+/// timeout, wait as long as it takes).
 fn wait_for_answer(
     ports: &Ports,
     live: &mut Live,
@@ -568,7 +623,11 @@ fn wait_for_answer(
     timeout_ns: u64,
     stop: &Arc<AtomicBool>,
 ) -> Result<(), ServeError> {
-    let give_up = monotonic_ns() + timeout_ns;
+    let give_up = if timeout_ns == 0 {
+        u64::MAX
+    } else {
+        monotonic_ns() + timeout_ns
+    };
     loop {
         while let Some(c) = ports
             .twist
@@ -595,6 +654,9 @@ fn wait_for_answer(
         }
         let left = give_up.saturating_sub(monotonic_ns());
         if left == 0 || stop.load(Ordering::Relaxed) {
+            if timeout_ns == 0 {
+                return Ok(());
+            }
             live.report.lockstep_timeouts += 1;
             return Ok(());
         }

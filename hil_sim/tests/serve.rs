@@ -62,31 +62,33 @@ fn lockstep_run(test: &str, samples: u64) -> (Vec<TactileSample>, Vec<RobotState
     let dir = tempfile::tempdir().expect("tmp");
     let cfg = config(&dir, &names, "mode = \"lockstep\"\nseed = 11");
     let node = node();
-    let sample_sub = pubsub::<TactileSample>(
+    let sample_sub = tactile_ipc::services::tactile_sample(
         &node,
-        &names.tactile_sample(),
-        tactile_ipc::INPUT_BUFFER,
-        tactile_ipc::INPUT_PUBLISHERS,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
     )
     .expect("service")
     .subscriber_builder()
     .create()
     .expect("sub");
-    let state_sub = pubsub::<RobotState>(
+    let state_sub = tactile_ipc::services::robot_state(
         &node,
-        &names.robot_state(),
-        tactile_ipc::INPUT_BUFFER,
-        tactile_ipc::INPUT_PUBLISHERS,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
     )
     .expect("service")
     .subscriber_builder()
     .create()
     .expect("sub");
-    let twist_pub = pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
-        .expect("service")
-        .publisher_builder()
-        .create()
-        .expect("pub");
+    let twist_pub = tactile_ipc::services::twist_command(
+        &node,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("service")
+    .publisher_builder()
+    .create()
+    .expect("pub");
     let n = samples.to_string();
     let child = spawn(&cfg, &["run", "--samples", &n]);
     let mut got = Vec::new();
@@ -292,16 +294,19 @@ fn the_watchdog_stops_the_arm_when_commands_stop() {
     let dir = tempfile::tempdir().expect("tmp");
     let cfg = config(&dir, &names, "");
     let node = node();
-    let twist_pub = pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2)
-        .expect("service")
-        .publisher_builder()
-        .create()
-        .expect("pub");
-    let state_sub = pubsub::<RobotState>(
+    let twist_pub = tactile_ipc::services::twist_command(
         &node,
-        &names.robot_state(),
-        tactile_ipc::INPUT_BUFFER,
-        tactile_ipc::INPUT_PUBLISHERS,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("service")
+    .publisher_builder()
+    .create()
+    .expect("pub");
+    let state_sub = tactile_ipc::services::robot_state(
+        &node,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
     )
     .expect("service")
     .subscriber_builder()
@@ -364,11 +369,10 @@ fn a_metered_lockstep_publishes_exactly_the_granted_samples() {
     )
     .expect("config");
     let node = node();
-    let sample_sub = pubsub::<TactileSample>(
+    let sample_sub = tactile_ipc::services::tactile_sample(
         &node,
-        &names.tactile_sample(),
-        tactile_ipc::INPUT_BUFFER,
-        tactile_ipc::INPUT_PUBLISHERS,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
     )
     .expect("service")
     .subscriber_builder()

@@ -19,6 +19,7 @@ use iceoryx2::prelude::*;
 
 pub mod clock;
 mod names;
+pub mod services;
 mod text;
 
 pub use names::{PrefixError, ServiceNames};
@@ -156,8 +157,12 @@ pub enum ServoReason {
     Disabled = 9,
     /// Enabled, but no target is set.
     NoTarget = 10,
-    /// The sample was refused (out of range, repeated or out of order).
+    /// The sample was refused (out of range, repeated or out of order, reserved field not
+    /// zero).
     RejectedSample = 11,
+    /// The daemon's control thread stopped turning, so the loop disabled servoing by itself
+    /// (`realtime.control_timeout_ms`); enable again once it answers.
+    ControlStalled = 12,
 }
 
 impl ServoReason {
@@ -176,6 +181,7 @@ impl ServoReason {
             9 => "disabled",
             10 => "no target",
             11 => "sample refused",
+            12 => "control thread not answering: servoing disabled by the loop",
             _ => "unknown",
         }
     }
@@ -550,66 +556,6 @@ pub fn type_name_of<T: ZeroCopySend>() -> &'static str {
     unsafe { <T as ZeroCopySend>::type_name() }
 }
 
-/// Open (or create) a publish-subscribe service for `T` with this project's quality of service:
-/// no history, `buffer` samples per subscriber, safe overflow (a slow subscriber loses the
-/// oldest, the publisher never blocks), up to `max_publishers` and 16 subscribers.
-pub fn pubsub<T: ZeroCopySend + std::fmt::Debug + 'static>(
-    node: &Node<ipc::Service>,
-    name: &str,
-    buffer: usize,
-    max_publishers: usize,
-) -> Result<
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
-    IpcError,
-> {
-    let service_name = ServiceName::new(name).map_err(|e| IpcError::Name {
-        name: name.to_owned(),
-        reason: format!("{e:?}"),
-    })?;
-    node.service_builder(&service_name)
-        .publish_subscribe::<T>()
-        .history_size(0)
-        .subscriber_max_buffer_size(buffer)
-        .enable_safe_overflow(true)
-        .max_publishers(max_publishers)
-        .max_subscribers(16)
-        .open_or_create()
-        .map_err(|e| IpcError::Service {
-            name: name.to_owned(),
-            reason: format!("{e:?}"),
-        })
-}
-
-/// Open (or create) an event service (the wake-up that goes with a publish-subscribe service).
-pub fn event(
-    node: &Node<ipc::Service>,
-    name: &str,
-) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
-    let service_name = ServiceName::new(name).map_err(|e| IpcError::Name {
-        name: name.to_owned(),
-        reason: format!("{e:?}"),
-    })?;
-    node.service_builder(&service_name)
-        .event()
-        .max_notifiers(16)
-        .max_listeners(16)
-        .open_or_create()
-        .map_err(|e| IpcError::Service {
-            name: name.to_owned(),
-            reason: format!("{e:?}"),
-        })
-}
-
-/// Subscriber buffer of the tactile-sample and robot-state services, the driver's two streams.
-pub const INPUT_BUFFER: usize = 64;
-
-/// Publishers allowed on the tactile-sample and robot-state services: one, the driver. iceoryx2
-/// refuses to create a second one (`PublisherCreateError::ExceedsMaxSupportedPublishers`), so a
-/// second sensor or a stray test program cannot feed the loop beside the driver; a publisher
-/// left by a killed driver is removed by [`clean_dead_nodes`], which every process calls at
-/// start-up.
-pub const INPUT_PUBLISHERS: usize = 1;
-
 /// Remove what processes killed earlier left in shared memory (iceoryx2's dead-node API), so no
 /// restart needs a manual clean-up. Every long-running process calls it at start-up. Returns
 /// how many dead nodes were cleaned.
@@ -634,6 +580,35 @@ pub enum IpcError {
     Name {
         /// The name.
         name: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// The service does not exist (nobody serves it) and the opener was not to create it.
+    #[error("no service {name:?}: is the process that serves it running, with this prefix?")]
+    Missing {
+        /// The name.
+        name: String,
+    },
+    /// The service exists with another shape than this project's (`services`): created by
+    /// another version, or by a process that is not part of the system.
+    #[error(
+        "service {name:?} exists with {found} {what}, not {expected}: it was created by another \
+         version of the wire contract or by a process that is not part of this system; stop the \
+         processes using this prefix (or choose another prefix) and start again"
+    )]
+    Shape {
+        /// The name.
+        name: String,
+        /// The setting that differs.
+        what: &'static str,
+        /// The service's value.
+        found: usize,
+        /// This project's value.
+        expected: usize,
+    },
+    /// iceoryx2 could not create a node.
+    #[error("cannot create an iceoryx2 node ({reason}); is /dev/shm writable?")]
+    Node {
         /// iceoryx2's reason.
         reason: String,
     },

@@ -26,15 +26,26 @@ impl<const N: usize> FixedText<N> {
         Some(Self { bytes })
     }
 
-    /// `text` cut at a character boundary to fit (for messages, where the start matters most);
-    /// NUL characters become spaces.
+    /// `text` cut at a character boundary to fit (for messages, where the start matters most),
+    /// ending in `…` when it was cut so a reader knows; NUL characters become spaces.
     pub fn truncated(text: &str) -> Self {
-        let mut end = text.len().min(N);
+        const MORE: &str = "…";
+        let fits = text.len() <= N;
+        let room = if fits || N < 2 * MORE.len() {
+            N
+        } else {
+            N - MORE.len()
+        };
+        let mut end = text.len().min(room);
         while !text.is_char_boundary(end) {
             end -= 1;
         }
         let mut bytes = [0; N];
-        for (b, s) in bytes.iter_mut().zip(text[..end].bytes()) {
+        let tail = if fits || room == N { "" } else { MORE };
+        for (b, s) in bytes
+            .iter_mut()
+            .zip(text[..end].bytes().chain(tail.bytes()))
+        {
             *b = if s == 0 { b' ' } else { s };
         }
         Self { bytes }
@@ -76,6 +87,13 @@ mod tests {
         assert!(FixedText::<8>::new("123456789").is_none());
         assert!(FixedText::<8>::new("a\0b").is_none());
         // Truncation keeps whole characters.
+        assert_eq!(FixedText::<8>::truncated("aé€").as_str(), Ok("aé€"));
+        // What is cut says so, within the field.
+        assert_eq!(
+            FixedText::<8>::truncated("abcdefghij").as_str(),
+            Ok("abcde…")
+        );
+        assert_eq!(FixedText::<8>::truncated("aé€€€").as_str(), Ok("aé…"));
         assert_eq!(FixedText::<4>::truncated("aé€").as_str(), Ok("aé"));
         let mut bad = FixedText::<4>::empty();
         bad.bytes = [0xff, 0xfe, 0, 0];

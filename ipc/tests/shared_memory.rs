@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use tactile_ipc::services::{self, Access::OpenOrCreate};
 use tactile_ipc::*;
 
 fn unique_prefix(test: &str) -> ServiceNames {
@@ -20,11 +21,11 @@ fn node() -> Node<ipc::Service> {
 }
 
 fn round_trip<T: ZeroCopySend + Copy + Debug + PartialEq + 'static>(
-    node: &Node<ipc::Service>,
-    name: &str,
+    service: Result<services::Topic<T>, IpcError>,
     msg: T,
 ) {
-    let service = pubsub::<T>(node, name, 4, 1).expect("service");
+    let service = service.expect("service");
+    let name = service.name().to_string();
     let subscriber = service.subscriber_builder().create().expect("subscriber");
     let publisher = service.publisher_builder().create().expect("publisher");
     publisher.update_connections().expect("connections");
@@ -59,8 +60,7 @@ fn every_message_round_trips_and_services_are_removed_after_use() {
             *c = 2000 + i as u16 * 77;
         }
         round_trip(
-            &node,
-            &names.tactile_sample(),
+            services::tactile_sample(&node, &names, OpenOrCreate),
             TactileSample {
                 seq: 7,
                 timestamp_ns: 123_456_789,
@@ -69,8 +69,7 @@ fn every_message_round_trips_and_services_are_removed_after_use() {
             },
         );
         round_trip(
-            &node,
-            &names.robot_state(),
+            services::robot_state(&node, &names, OpenOrCreate),
             RobotState {
                 seq: 1,
                 timestamp_ns: 2,
@@ -82,8 +81,7 @@ fn every_message_round_trips_and_services_are_removed_after_use() {
             },
         );
         round_trip(
-            &node,
-            &names.twist_command(),
+            services::twist_command(&node, &names, OpenOrCreate),
             TwistCommand {
                 seq: 3,
                 timestamp_ns: 4,
@@ -105,7 +103,7 @@ fn every_message_round_trips_and_services_are_removed_after_use() {
             normal_force: 1.5,
             penetration: 0.0008,
         };
-        round_trip(&node, &names.ground_truth(), truth);
+        round_trip(services::ground_truth(&node, &names, OpenOrCreate), truth);
 
         let mut update = ModelUpdate {
             seq: 1,
@@ -117,14 +115,10 @@ fn every_message_round_trips_and_services_are_removed_after_use() {
         };
         update.bytes[..3].copy_from_slice(b"abc");
         update.bytes[MODEL_CAPACITY - 1] = 0x5a;
-        round_trip(&node, &names.model_update(), update);
+        round_trip(services::model_update(&node, &names, OpenOrCreate), update);
 
         // Request-response for the control service.
-        let control = node
-            .service_builder(&ServiceName::new(&names.control()).expect("name"))
-            .request_response::<ControlRequest, ControlResponse>()
-            .open_or_create()
-            .expect("control service");
+        let control = services::control(&node, &names, OpenOrCreate).expect("control service");
         let server = control.server_builder().create().expect("server");
         let client = control.client_builder().create().expect("client");
         let mut request = ControlRequest::new(42, ControlKind::LoadModel);
@@ -194,7 +188,7 @@ fn every_message_round_trips_and_services_are_removed_after_use() {
 fn the_event_service_wakes_a_listener() {
     let names = unique_prefix("event");
     let node = node();
-    let service = event(&node, &names.tactile_sample()).expect("event service");
+    let service = services::tactile_wake(&node, &names, OpenOrCreate).expect("event service");
     let listener = service.listener_builder().create().expect("listener");
     let notifier = service.notifier_builder().create().expect("notifier");
     notifier.notify().expect("notify");
@@ -208,28 +202,87 @@ fn the_event_service_wakes_a_listener() {
 fn a_different_payload_type_on_the_same_name_is_refused() {
     let names = unique_prefix("mismatch");
     let node = node();
-    let _samples = pubsub::<TactileSample>(&node, &names.tactile_sample(), 4, 1).expect("first");
-    let err =
-        pubsub::<RobotState>(&node, &names.tactile_sample(), 4, 1).expect_err("type mismatch");
-    assert!(err.to_string().contains(&names.tactile_sample()), "{err}");
+    let _samples = services::tactile_sample(&node, &names, OpenOrCreate).expect("first");
+    // Another payload type under the same name (a peer of another version).
+    let err = node
+        .service_builder(&ServiceName::new(&names.tactile_sample()).expect("name"))
+        .publish_subscribe::<RobotState>()
+        .open_or_create()
+        .expect_err("type mismatch");
+    let err = format!("{err:?}");
+    assert!(err.contains("Incompatible"), "{err}");
 }
 
 #[test]
 fn a_second_publisher_on_the_driver_streams_is_refused() {
     let names = unique_prefix("second-publisher");
     let (driver_node, other_node) = (node(), node());
-    for name in [names.tactile_sample(), names.robot_state()] {
-        let service = pubsub::<TactileSample>(&driver_node, &name, INPUT_BUFFER, INPUT_PUBLISHERS)
-            .expect("the driver's service");
-        let _driver = service.publisher_builder().create().expect("the driver");
-        // Another participant (a second node, as another process would be) opens the service
-        // and cannot publish into it.
-        let other = pubsub::<TactileSample>(&other_node, &name, INPUT_BUFFER, INPUT_PUBLISHERS)
-            .expect("opening is allowed");
-        assert!(
-            other.publisher_builder().create().is_err(),
-            "a second publisher on {name} was accepted"
-        );
-        let _subscriber = other.subscriber_builder().create().expect("subscribing is");
-    }
+    let service = services::tactile_sample(&driver_node, &names, OpenOrCreate).expect("driver's");
+    let _driver = service.publisher_builder().create().expect("the driver");
+    // Another participant (a second node, as another process would be) opens the service and
+    // cannot publish into it.
+    let other = services::tactile_sample(&other_node, &names, OpenOrCreate).expect("opening");
+    assert!(
+        other.publisher_builder().create().is_err(),
+        "second sample publisher"
+    );
+    let _subscriber = other.subscriber_builder().create().expect("subscribing is");
+    let service = services::robot_state(&driver_node, &names, OpenOrCreate).expect("driver's");
+    let _driver = service.publisher_builder().create().expect("the driver");
+    let other = services::robot_state(&other_node, &names, OpenOrCreate).expect("opening");
+    assert!(
+        other.publisher_builder().create().is_err(),
+        "second state publisher"
+    );
+}
+
+#[test]
+fn a_service_created_with_another_shape_is_refused() {
+    let names = unique_prefix("shape");
+    let node = node();
+    // Created first, as a rogue or an old version would, with room for two publishers.
+    let _rogue = node
+        .service_builder(&ServiceName::new(&names.twist_command()).expect("name"))
+        .publish_subscribe::<TwistCommand>()
+        .history_size(0)
+        .subscriber_max_buffer_size(services::TWIST_COMMAND.buffer)
+        .enable_safe_overflow(true)
+        .max_publishers(2)
+        .max_subscribers(services::TWIST_COMMAND.subscribers)
+        .create()
+        .expect("rogue service");
+    let err = services::twist_command(&node, &names, OpenOrCreate).expect_err("other shape");
+    assert!(
+        matches!(
+            err,
+            IpcError::Shape {
+                what: "publishers",
+                found: 2,
+                expected: 1,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    let _rogue = node
+        .service_builder(&ServiceName::new(&names.control()).expect("name"))
+        .request_response::<ControlRequest, ControlResponse>()
+        .max_servers(2)
+        .max_clients(services::CONTROL.clients)
+        .create()
+        .expect("rogue control service");
+    let err = services::control(&node, &names, services::Access::Open).expect_err("other shape");
+    assert!(
+        matches!(
+            err,
+            IpcError::Shape {
+                what: "servers",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    // A client opening what nobody serves is told so.
+    let err = services::sim_control(&node, &names, services::Access::Open).expect_err("missing");
+    assert!(matches!(err, IpcError::Missing { .. }), "{err}");
 }

@@ -179,11 +179,15 @@ fn bad_model_updates_are_refused_and_the_old_model_keeps_running() {
     let scfg = sim_config(dir.path(), &names, "lockstep");
     let node = node();
     let status = status_sub(&node, &names);
-    let updates = pubsub::<ModelUpdate>(&node, &names.model_update(), 2, 4)
-        .expect("service")
-        .publisher_builder()
-        .create()
-        .expect("publisher");
+    let updates = tactile_ipc::services::model_update(
+        &node,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("service")
+    .publisher_builder()
+    .create()
+    .expect("publisher");
     let _sim = Proc::spawn(
         "tactile-sim",
         &["--config", scfg.to_str().expect("utf8"), "run"],

@@ -154,11 +154,15 @@ fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
     );
     let node = node();
     let status = status_sub(&node, &names);
-    let robot = pubsub::<RobotState>(&node, &names.robot_state(), INPUT_BUFFER, INPUT_PUBLISHERS)
-        .expect("robot state service")
-        .subscriber_builder()
-        .create()
-        .expect("robot state subscriber");
+    let robot = tactile_ipc::services::robot_state(
+        &node,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("robot state service")
+    .subscriber_builder()
+    .create()
+    .expect("robot state subscriber");
     let client = sim_client(&node, &names);
     let start_sim = || Proc::spawn("tactile-sim", &["--config", &scfg, "run"]);
     let start_daemon = || Proc::spawn("tactiled", &["--config", &dcfg]);

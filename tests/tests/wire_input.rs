@@ -62,30 +62,40 @@ impl Rig {
         .expect("config");
         let daemon = Proc::spawn("tactiled", &["--config", &cfg.display().to_string()]);
         let node = common::node();
-        let sample_service = pubsub::<TactileSample>(
+        let sample_service = tactile_ipc::services::tactile_sample(
             &node,
-            &names.tactile_sample(),
-            INPUT_BUFFER,
-            INPUT_PUBLISHERS,
+            &names,
+            tactile_ipc::services::Access::OpenOrCreate,
         )
         .expect("sample service");
         let samples = sample_service
             .publisher_builder()
             .create()
             .expect("publisher");
-        let wake = event(&node, &names.tactile_sample())
-            .expect("event")
-            .notifier_builder()
-            .create()
-            .expect("notifier");
-        let robot =
-            pubsub::<RobotState>(&node, &names.robot_state(), INPUT_BUFFER, INPUT_PUBLISHERS)
-                .expect("robot service")
-                .publisher_builder()
-                .create()
-                .expect("publisher");
-        let twist_service =
-            pubsub::<TwistCommand>(&node, &names.twist_command(), 16, 2).expect("twist service");
+        let wake = tactile_ipc::services::tactile_wake(
+            &node,
+            &names,
+            tactile_ipc::services::Access::OpenOrCreate,
+        )
+        .expect("event")
+        .notifier_builder()
+        .create()
+        .expect("notifier");
+        let robot = tactile_ipc::services::robot_state(
+            &node,
+            &names,
+            tactile_ipc::services::Access::OpenOrCreate,
+        )
+        .expect("robot service")
+        .publisher_builder()
+        .create()
+        .expect("publisher");
+        let twist_service = tactile_ipc::services::twist_command(
+            &node,
+            &names,
+            tactile_ipc::services::Access::OpenOrCreate,
+        )
+        .expect("twist service");
         let twists = twist_service
             .subscriber_builder()
             .create()
@@ -310,11 +320,10 @@ fn every_bad_input_on_the_wire_is_refused_counted_and_bounded() {
 
     // A second publisher on the sample service (another participant) is refused.
     let other = common::node();
-    let second = pubsub::<TactileSample>(
+    let second = tactile_ipc::services::tactile_sample(
         &other,
-        &rig.names.tactile_sample(),
-        INPUT_BUFFER,
-        INPUT_PUBLISHERS,
+        &rig.names,
+        tactile_ipc::services::Access::OpenOrCreate,
     )
     .expect("open")
     .publisher_builder()

@@ -30,7 +30,6 @@ use anyhow::{Context, bail};
 use iceoryx2::node::NodeWaitFailure;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use iceoryx2::service::builder::request_response::RequestResponseOpenError;
 use sha2::{Digest, Sha256};
 use tactile_config::TrainerConfig;
 use tactile_core::model::Model;
@@ -184,14 +183,8 @@ fn connect(
     deadline: Instant,
 ) -> anyhow::Result<Option<ControlPort>> {
     let service = names.control();
-    let name = ServiceName::new(&service)
-        .map_err(|e| anyhow::anyhow!("service name {service:?} is invalid: {e:?}"))?;
     loop {
-        match node
-            .service_builder(&name)
-            .request_response::<ControlRequest, ControlResponse>()
-            .open()
-        {
+        match tactile_ipc::services::control(node, names, tactile_ipc::services::Access::Open) {
             Ok(factory) => {
                 let port = factory
                     .client_builder()
@@ -199,16 +192,13 @@ fn connect(
                     .map_err(|e| anyhow::anyhow!("cannot create a client of {service}: {e:?}"))?;
                 return Ok(Some(port));
             }
-            Err(RequestResponseOpenError::DoesNotExist) => {
+            Err(tactile_ipc::IpcError::Missing { .. }) => {
                 if Instant::now() >= deadline {
                     return Ok(None);
                 }
                 pause(node, until(deadline, POLL * 5))?;
             }
-            Err(e) => bail!(
-                "cannot open {service} ({e:?}); another version of the wire contract may use \
-                 this prefix"
-            ),
+            Err(e) => bail!("{e}"),
         }
     }
 }
@@ -263,6 +253,7 @@ fn send_update(
     publisher: &UpdatePort,
     model: &CheckedModel,
     deadline: Instant,
+    next_seq: &mut u64,
 ) -> anyhow::Result<bool> {
     let len = u32::try_from(model.bytes.len())
         .ok()
@@ -283,7 +274,10 @@ fn send_update(
             sample.assume_init()
         };
         let u = sample.payload_mut();
-        u.seq = 0;
+        // One publisher's updates count up from 1 (a retry is a new update): the daemon refuses
+        // a repeat of a sequence number from the same publisher.
+        *next_seq += 1;
+        u.seq = *next_seq;
         u.timestamp_ns = tactile_ipc::clock::monotonic_ns();
         u.len = len;
         u.sha256 = model.sha256;
@@ -335,17 +329,21 @@ pub fn publish(
         );
     }
 
-    let publisher = tactile_ipc::pubsub::<ModelUpdate>(&node, &names.model_update(), 2, 4)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| {
-            anyhow::anyhow!(
-                "cannot create a publisher of {} ({e:?}); too many publishers, or ones of \
+    let publisher = tactile_ipc::services::model_update(
+        &node,
+        names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )?
+    .publisher_builder()
+    .create()
+    .map_err(|e| {
+        anyhow::anyhow!(
+            "cannot create a publisher of {} ({e:?}); too many publishers, or ones of \
                  killed processes (tactiled removes those when it starts)",
-                names.model_update()
-            )
-        })?;
-    if !send_update(&node, &publisher, model, deadline)? {
+            names.model_update()
+        )
+    })?;
+    if !send_update(&node, &publisher, model, deadline, &mut 0)? {
         return Ok(Verdict::NoVerdict(NoVerdict::NotDelivered));
     }
 

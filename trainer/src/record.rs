@@ -29,15 +29,13 @@ pub struct RecordReport {
 type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
 fn sub<T: ZeroCopySend + std::fmt::Debug + 'static>(
-    node: &Node<ipc::Service>,
-    name: &str,
-    buffer: usize,
-    publishers: usize,
+    factory: Result<tactile_ipc::services::Topic<T>, tactile_ipc::IpcError>,
 ) -> anyhow::Result<Sub<T>> {
-    tactile_ipc::pubsub::<T>(node, name, buffer, publishers)?
+    let factory = factory?;
+    factory
         .subscriber_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("subscribing to {name}: {e:?}"))
+        .map_err(|e| anyhow::anyhow!("subscribing to {}: {e:?}", factory.name()))
 }
 
 struct Gap(Option<u64>, u64);
@@ -67,16 +65,11 @@ pub fn record(
         .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
     // The buffers are those of the services (opened with the project's settings); a second of
     // the fastest stream fits.
-    use tactile_ipc::{INPUT_BUFFER, INPUT_PUBLISHERS};
-    let tactile = sub::<TactileSample>(
-        &node,
-        &names.tactile_sample(),
-        INPUT_BUFFER,
-        INPUT_PUBLISHERS,
-    )?;
-    let robot = sub::<RobotState>(&node, &names.robot_state(), INPUT_BUFFER, INPUT_PUBLISHERS)?;
-    let twist = sub::<TwistCommand>(&node, &names.twist_command(), 16, 2)?;
-    let truth = sub::<GroundTruth>(&node, &names.ground_truth(), 64, 2)?;
+    use tactile_ipc::services::{self, Access::OpenOrCreate};
+    let tactile = sub::<TactileSample>(services::tactile_sample(&node, names, OpenOrCreate))?;
+    let robot = sub::<RobotState>(services::robot_state(&node, names, OpenOrCreate))?;
+    let twist = sub::<TwistCommand>(services::twist_command(&node, names, OpenOrCreate))?;
+    let truth = sub::<GroundTruth>(services::ground_truth(&node, names, OpenOrCreate))?;
     let mut writer = Writer::create(out, header)?;
     let start = Instant::now();
     let mut last_flush = Instant::now();

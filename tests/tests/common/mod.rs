@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use tactile_ipc::{ServiceNames, ServoStatus, pubsub};
+use tactile_ipc::services::{self, Access};
+use tactile_ipc::{ServiceNames, ServoStatus};
 
 /// A node that leaves signals to the test harness.
 pub fn node() -> Node<ipc::Service> {
@@ -20,7 +21,7 @@ pub type StatusSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoS
 
 /// Subscribe to the daemon's status under `names`.
 pub fn status_sub(node: &Node<ipc::Service>, names: &ServiceNames) -> StatusSub {
-    pubsub::<ServoStatus>(node, &names.servo_status(), 16, 1)
+    services::servo_status(node, names, Access::OpenOrCreate)
         .expect("status service")
         .subscriber_builder()
         .create()

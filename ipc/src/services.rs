@@ -1,0 +1,345 @@
+//! Each service's shape, defined once, and a typed opener per service.
+//!
+//! Every process of the system, every benchmark and every test opens its services through these
+//! functions, so the capacities agree by construction rather than by convention. The shapes are
+//! also what makes the control plane safe against a second process of the same user (a stray
+//! test program, a rogue): each command stream takes **one** publisher and each control service
+//! **one** server, so once `tactiled` runs nothing else can command the arm or answer its clients;
+//! iceoryx2 refuses the second one.
+//!
+//! iceoryx2 checks an existing service only for *at least* the capacities asked for, so a
+//! process that created a service first with more publishers or servers would pass that check.
+//! The openers therefore compare the service's static configuration with the shape exactly and
+//! refuse a mismatch ([`IpcError::Shape`]), naming what differs: a service that was created with
+//! other settings is never used.
+//!
+//! `ipc/README.md` ("Services") gives the same table for peers in other languages.
+
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+
+use crate::{
+    ControlRequest, ControlResponse, GroundTruth, IpcError, ModelUpdate, RobotState, ServiceNames,
+    ServoStatus, SimControlRequest, SimControlResponse, TactileSample, TwistCommand,
+};
+
+/// A publish-subscribe service's factory for payload `T`.
+pub type Topic<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
+/// An event service's factory.
+pub type Wake = event::PortFactory<ipc::Service>;
+/// A request-response service's factory.
+pub type Rpc<Q, R> = request_response::PortFactory<ipc::Service, Q, (), R, ()>;
+
+/// The shape of a publish-subscribe service: no history, safe overflow (a slow subscriber loses
+/// its oldest samples; a publisher never blocks), and these capacities.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopicShape {
+    /// Largest buffer a subscriber may ask for (samples); a subscriber gets this by default.
+    pub buffer: usize,
+    /// Publishers allowed at once.
+    pub publishers: usize,
+    /// Subscribers allowed at once.
+    pub subscribers: usize,
+}
+
+/// The shape of an event service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WakeShape {
+    /// Notifiers allowed at once.
+    pub notifiers: usize,
+    /// Listeners allowed at once.
+    pub listeners: usize,
+}
+
+/// The shape of a request-response service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RpcShape {
+    /// Servers allowed at once.
+    pub servers: usize,
+    /// Clients allowed at once.
+    pub clients: usize,
+}
+
+/// `tactile/sample`: the driver's tactile stream. One publisher, the driver.
+pub const TACTILE_SAMPLE: TopicShape = TopicShape {
+    buffer: 64,
+    publishers: 1,
+    subscribers: 16,
+};
+/// The event of `tactile/sample`: one notifier (the driver), so nothing else can wake the loop.
+pub const TACTILE_WAKE: WakeShape = WakeShape {
+    notifiers: 1,
+    listeners: 16,
+};
+/// `robot/state`: the driver's arm state. One publisher, the driver.
+pub const ROBOT_STATE: TopicShape = TopicShape {
+    buffer: 64,
+    publishers: 1,
+    subscribers: 16,
+};
+/// `robot/twist`: the arm's commands. One publisher: `tactiled` (or the evaluation's
+/// geometry-aware servo standing in for it), so nothing else can command the arm.
+pub const TWIST_COMMAND: TopicShape = TopicShape {
+    buffer: 16,
+    publishers: 1,
+    subscribers: 16,
+};
+/// The event of `robot/twist`: one notifier, the publisher of the commands.
+pub const TWIST_WAKE: WakeShape = WakeShape {
+    notifiers: 1,
+    listeners: 16,
+};
+/// `servo/status`: the daemon's status, one publisher. The buffer is the largest a subscriber
+/// may take (the evaluation reads 2.5 s of statuses at once); a client asks for less.
+pub const SERVO_STATUS: TopicShape = TopicShape {
+    buffer: 256,
+    publishers: 1,
+    subscribers: 16,
+};
+/// `model/update`: models from `tactile-train publish`. Several publishers, since each publish
+/// is a short-lived process of its own and a killed one's slot is freed only at the next start;
+/// the daemon checks each update (length, SHA-256, reserved fields, sequence, the model itself).
+pub const MODEL_UPDATE: TopicShape = TopicShape {
+    buffer: 2,
+    publishers: 4,
+    subscribers: 16,
+};
+/// `sim/ground_truth`: what only the simulator knows. One publisher, the simulator.
+pub const GROUND_TRUTH: TopicShape = TopicShape {
+    buffer: 64,
+    publishers: 1,
+    subscribers: 16,
+};
+/// `servo/control`: one server, `tactiled`, so only the daemon answers its clients.
+pub const CONTROL: RpcShape = RpcShape {
+    servers: 1,
+    clients: 16,
+};
+/// `sim/control`: one server, the simulator.
+pub const SIM_CONTROL: RpcShape = RpcShape {
+    servers: 1,
+    clients: 16,
+};
+
+/// Whether an opener may create the service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Access {
+    /// Open it, creating it when it does not exist (the processes that serve or stream).
+    OpenOrCreate,
+    /// Open it only if it exists ([`IpcError::Missing`] otherwise): a client finds out that
+    /// nobody serves it.
+    Open,
+}
+
+fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(name).map_err(|e| IpcError::Name {
+        name: name.to_owned(),
+        reason: format!("{e:?}"),
+    })
+}
+
+fn service_error(name: &str, e: impl std::fmt::Debug) -> IpcError {
+    let reason = format!("{e:?}");
+    if reason == "DoesNotExist" {
+        IpcError::Missing {
+            name: name.to_owned(),
+        }
+    } else {
+        IpcError::Service {
+            name: name.to_owned(),
+            reason,
+        }
+    }
+}
+
+/// Refuse a service whose setting `what` is `found` instead of `expected`.
+fn exact(name: &str, what: &'static str, found: usize, expected: usize) -> Result<(), IpcError> {
+    if found == expected {
+        Ok(())
+    } else {
+        Err(IpcError::Shape {
+            name: name.to_owned(),
+            what,
+            found,
+            expected,
+        })
+    }
+}
+
+fn topic<T: ZeroCopySend + std::fmt::Debug + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    shape: TopicShape,
+    access: Access,
+) -> Result<Topic<T>, IpcError> {
+    let builder = node
+        .service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .history_size(0)
+        .subscriber_max_buffer_size(shape.buffer)
+        .enable_safe_overflow(true)
+        .max_publishers(shape.publishers)
+        .max_subscribers(shape.subscribers);
+    let factory = match access {
+        Access::OpenOrCreate => builder.open_or_create().map_err(|e| service_error(name, e)),
+        Access::Open => builder.open().map_err(|e| service_error(name, e)),
+    }?;
+    let c = factory.static_config();
+    exact(name, "history size", c.history_size(), 0)?;
+    exact(
+        name,
+        "subscriber buffer",
+        c.subscriber_max_buffer_size(),
+        shape.buffer,
+    )?;
+    exact(name, "publishers", c.max_publishers(), shape.publishers)?;
+    exact(name, "subscribers", c.max_subscribers(), shape.subscribers)?;
+    Ok(factory)
+}
+
+fn wake(
+    node: &Node<ipc::Service>,
+    name: &str,
+    shape: WakeShape,
+    access: Access,
+) -> Result<Wake, IpcError> {
+    let builder = node
+        .service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(shape.notifiers)
+        .max_listeners(shape.listeners);
+    let factory = match access {
+        Access::OpenOrCreate => builder.open_or_create().map_err(|e| service_error(name, e)),
+        Access::Open => builder.open().map_err(|e| service_error(name, e)),
+    }?;
+    let c = factory.static_config();
+    exact(name, "notifiers", c.max_notifiers(), shape.notifiers)?;
+    exact(name, "listeners", c.max_listeners(), shape.listeners)?;
+    Ok(factory)
+}
+
+fn rpc<Q, R>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    shape: RpcShape,
+    access: Access,
+) -> Result<Rpc<Q, R>, IpcError>
+where
+    Q: ZeroCopySend + std::fmt::Debug + 'static,
+    R: ZeroCopySend + std::fmt::Debug + 'static,
+{
+    let builder = node
+        .service_builder(&service_name(name)?)
+        .request_response::<Q, R>()
+        .max_servers(shape.servers)
+        .max_clients(shape.clients);
+    let factory = match access {
+        Access::OpenOrCreate => builder.open_or_create().map_err(|e| service_error(name, e)),
+        Access::Open => builder.open().map_err(|e| service_error(name, e)),
+    }?;
+    let c = factory.static_config();
+    exact(name, "servers", c.max_servers(), shape.servers)?;
+    exact(name, "clients", c.max_clients(), shape.clients)?;
+    Ok(factory)
+}
+
+/// `tactile/sample` ([`TACTILE_SAMPLE`]).
+pub fn tactile_sample(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Topic<TactileSample>, IpcError> {
+    topic(node, &names.tactile_sample(), TACTILE_SAMPLE, access)
+}
+
+/// The event that goes with `tactile/sample` ([`TACTILE_WAKE`]).
+pub fn tactile_wake(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Wake, IpcError> {
+    wake(node, &names.tactile_sample(), TACTILE_WAKE, access)
+}
+
+/// `robot/state` ([`ROBOT_STATE`]).
+pub fn robot_state(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Topic<RobotState>, IpcError> {
+    topic(node, &names.robot_state(), ROBOT_STATE, access)
+}
+
+/// `robot/twist` ([`TWIST_COMMAND`]).
+pub fn twist_command(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Topic<TwistCommand>, IpcError> {
+    topic(node, &names.twist_command(), TWIST_COMMAND, access)
+}
+
+/// The event that goes with `robot/twist` ([`TWIST_WAKE`]).
+pub fn twist_wake(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Wake, IpcError> {
+    wake(node, &names.twist_command(), TWIST_WAKE, access)
+}
+
+/// `servo/status` ([`SERVO_STATUS`]).
+pub fn servo_status(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Topic<ServoStatus>, IpcError> {
+    topic(node, &names.servo_status(), SERVO_STATUS, access)
+}
+
+/// `model/update` ([`MODEL_UPDATE`]).
+pub fn model_update(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Topic<ModelUpdate>, IpcError> {
+    topic(node, &names.model_update(), MODEL_UPDATE, access)
+}
+
+/// `sim/ground_truth` ([`GROUND_TRUTH`]).
+pub fn ground_truth(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Topic<GroundTruth>, IpcError> {
+    topic(node, &names.ground_truth(), GROUND_TRUTH, access)
+}
+
+/// `servo/control` ([`CONTROL`]).
+pub fn control(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Rpc<ControlRequest, ControlResponse>, IpcError> {
+    rpc(node, &names.control(), CONTROL, access)
+}
+
+/// `sim/control` ([`SIM_CONTROL`]).
+pub fn sim_control(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Rpc<SimControlRequest, SimControlResponse>, IpcError> {
+    rpc(node, &names.sim_control(), SIM_CONTROL, access)
+}
+
+/// An iceoryx2 node for this project's processes: iceoryx2's own signal handling off (each
+/// process installs its own, `signal-hook`).
+pub fn node() -> Result<Node<ipc::Service>, IpcError> {
+    NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| IpcError::Node {
+            reason: format!("{e:?}"),
+        })
+}
