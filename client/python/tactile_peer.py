@@ -192,6 +192,7 @@ REASONS = {
     4: "robot state missing or stale", 5: "R_e is not a rotation", 6: "non-finite input",
     7: "inverse dynamics has no solution", 8: "inverse dynamics does not fit the model",
     9: "disabled", 10: "no target", 11: "sample refused",
+    12: "control thread not answering: servoing disabled by the loop",
 }
 KIND_SET_TARGET_CAPTURE = 1
 KIND_SET_TARGET_LATENT = 3
@@ -202,9 +203,9 @@ KIND_NAMES = {
 STATUS_OK, STATUS_REFUSED, STATUS_ERROR = 0, 1, 2
 STATUS_NAMES = {STATUS_OK: "ok", STATUS_REFUSED: "refused", STATUS_ERROR: "error"}
 
-# The quality of service `tactile_ipc::pubsub` creates the status service with (ipc/src/lib.rs;
-# the daemon calls it with buffer 16 and one publisher). Declaring them when opening makes
-# iceoryx2 check that the existing service provides at least this much (and the same overflow
+# The shape of the status service (ipc/README.md, "Shapes"; `tactile_ipc::services::SERVO_STATUS`:
+# buffer up to 256, one publisher, 16 subscribers). Declaring them when opening makes iceoryx2
+# check that the existing service provides at least this much (and the same overflow
 # behaviour); a mismatch is an error naming the setting, never a silent difference.
 STATUS_HISTORY = 0
 STATUS_BUFFER = 16
@@ -389,8 +390,8 @@ def cmd_watch(args):
 def open_control(node, prefix):
     name = f"{prefix}/servo/control"
     try:
-        # The daemon creates this service with iceoryx2's default settings, so none are
-        # declared here: only the request and response types, which must match.
+        # The daemon creates this service with one server and 16 clients (ipc/README.md,
+        # "Shapes"); only the request and response types are declared here, which must match.
         service = (node.service_builder(service_name(name))
                    .request_response(ControlRequest, ControlResponse)
                    .open())

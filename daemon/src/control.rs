@@ -5,6 +5,14 @@
 //! the configuration on SIGHUP, pings the systemd watchdog while the loop turns, and frees the
 //! models the loop has replaced. Requests are validated here; what the loop must do is queued as
 //! a [`Cmd`], so a request never delays a cycle.
+//!
+//! **Nothing here blocks without a bound.** Each turn stores a heartbeat that the loop watches
+//! (`Rt::with_control_watch`): if this thread stops turning for `realtime.control_timeout_ms`,
+//! the loop disables servoing by itself. The systemd watchdog is pinged from here, and only
+//! while the loop turns, so it is pinged only while both threads are alive. What may take long
+//! is bounded and keeps the heartbeat while it waits: a model file is read on a thread of its
+//! own for at most [`MODEL_READ_TIMEOUT`] ([`load_model_file`] checks it before opening it), a
+//! flight recorder dump for at most 1 s.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -215,6 +223,8 @@ pub struct Control {
     beat: Arc<AtomicU64>,
     /// Set while a model file read runs on its own thread (it may hang on a file system).
     loading: Arc<AtomicBool>,
+    /// When a refused model update was last logged.
+    update_log: Option<Instant>,
     /// The last model update applied or refused: its publisher and sequence number.
     last_update: Option<(iceoryx2::identifiers::UniquePublisherId, u64)>,
 }
@@ -251,6 +261,7 @@ impl Control {
             beat: Arc::new(AtomicU64::new(0)),
             loading: Arc::new(AtomicBool::new(false)),
             last_update: None,
+            update_log: None,
         })
     }
 
@@ -481,7 +492,21 @@ impl Control {
             }
             Err(why) => {
                 self.refused_updates += 1;
-                tracing::error!(seq = u.seq, %why, "model update refused; the old model keeps running");
+                // At most one line a second: a flood of bad updates from another process must
+                // not flood the log (nor block this thread on a full log pipe).
+                let now = Instant::now();
+                if self
+                    .update_log
+                    .is_none_or(|t| now.duration_since(t) >= Duration::from_secs(1))
+                {
+                    self.update_log = Some(now);
+                    tracing::error!(
+                        seq = u.seq,
+                        %why,
+                        refused_so_far = self.refused_updates,
+                        "model update refused; the old model keeps running"
+                    );
+                }
             }
         }
     }

@@ -1,7 +1,8 @@
 //! The real-time loop: one thread, woken by each tactile sample, running DESIGN.md §3 steps 1-8.
 //!
-//! Per turn: apply the commands the control thread queued, wait for the next sample, take the
-//! newest robot state, run `core`'s servo step, publish the twist (and wake the driver), publish the
+//! Per turn: wait for the next sample, apply the commands the control thread queued (so one
+//! answered before the sample came is in force for it), check the control thread's heartbeat
+//! (disabling servoing when it is stale), take the newest robot state, run `core`'s servo step, publish the twist (and wake the driver), publish the
 //! status, hand a report to the control thread. Nothing on this path allocates, locks or logs: the
 //! ports are created before the loop, the rings are pre-allocated, a replaced model is handed back
 //! to be freed elsewhere, and `tests/no_alloc.rs` counts the allocations of many turns (zero).
@@ -15,7 +16,8 @@
 //!
 //! **Deadlines.** No sample within the deadline: zero twist (answering the last sample), a miss is
 //! counted, the state is fault / sample deadline, and every further period without a sample counts
-//! another. A robot state older than the deadline relative to the sample (both time stamps come
+//! another. With `realtime.clock = "driver"` (lockstep simulation only) the deadline is the
+//! driver's: the loop waits for each sample however long it takes on this machine's clock. A robot state older than the deadline relative to the sample (both time stamps come
 //! from the driver, so this holds in lockstep simulation too) is also a miss: zero twist, fault /
 //! robot state stale. When inputs return the servo resumes by itself.
 //!

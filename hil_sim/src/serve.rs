@@ -510,8 +510,12 @@ pub fn run(cfg: &SimConfig, stop: &Arc<AtomicBool>, limits: Limits) -> Result<Re
             }
             woke
         };
-        // Commands and control requests that arrived since the last tick.
-        drain(&ports, &mut live, now)?;
+        // Commands and control requests that arrived since the last tick. A metered lockstep
+        // run serves its control requests only while it holds (`hold`), at a known sample:
+        // served between ticks, a request would land on whichever tick the machine's
+        // scheduling gave it.
+        let metered = live.lockstep && live.grant.is_some();
+        drain(&ports, &mut live, now, !metered)?;
         if live.world.is_sample_tick() {
             if !hold(&ports, &mut live, now, stop)? {
                 break;
@@ -561,7 +565,8 @@ pub fn run(cfg: &SimConfig, stop: &Arc<AtomicBool>, limits: Limits) -> Result<Re
     Ok(live.report)
 }
 
-fn drain(ports: &Ports, live: &mut Live, now: u64) -> Result<(), ServeError> {
+/// Take the commands that arrived, and serve the control requests when `control`.
+fn drain(ports: &Ports, live: &mut Live, now: u64, control: bool) -> Result<(), ServeError> {
     while let Some(c) = ports
         .twist
         .receive()
@@ -569,10 +574,11 @@ fn drain(ports: &Ports, live: &mut Live, now: u64) -> Result<(), ServeError> {
     {
         live.take_command(&c, now);
     }
-    while let Some(active) = ports
-        .control
-        .receive()
-        .map_err(|e| ipc_err("receive control")(&e))?
+    while control
+        && let Some(active) = ports
+            .control
+            .receive()
+            .map_err(|e| ipc_err("receive control")(&e))?
     {
         let resp = live.handle(&active, now);
         // A client that left before its answer is not our failure.
@@ -607,7 +613,7 @@ fn hold(
             let _ = ports.robot.update_connections();
             let _ = ports.truth.update_connections();
         }
-        drain(ports, live, now)?;
+        drain(ports, live, now, true)?;
         std::thread::sleep(Duration::from_micros(200));
     }
     Ok(true)
@@ -640,10 +646,12 @@ fn wait_for_answer(
                 return Ok(());
             }
         }
-        while let Some(active) = ports
-            .control
-            .receive()
-            .map_err(|e| ipc_err("receive control")(&e))?
+        // Metered: requests wait for the hold (see `run`).
+        while live.grant.is_none()
+            && let Some(active) = ports
+                .control
+                .receive()
+                .map_err(|e| ipc_err("receive control")(&e))?
         {
             let resp = live.handle(&active, now);
             let _ = active.send_copy(resp);

@@ -189,9 +189,7 @@ fn control_client(
     node: &Node<ipc::Service>,
     names: &ServiceNames,
 ) -> iceoryx2::port::client::Client<ipc::Service, SimControlRequest, (), SimControlResponse, ()> {
-    node.service_builder(&ServiceName::new(&names.sim_control()).expect("name"))
-        .request_response::<SimControlRequest, SimControlResponse>()
-        .open_or_create()
+    tactile_ipc::services::sim_control(node, names, tactile_ipc::services::Access::OpenOrCreate)
         .expect("control service")
         .client_builder()
         .create()
@@ -442,4 +440,88 @@ fn advance_is_refused_in_real_time() {
         r.message.as_str()
     );
     finish(child);
+}
+
+/// As a real arm's driver, the simulator enforces its own limits whoever commands it
+/// (`[arm]`): a command faster than `arm.max_linear_speed` is refused (0.1 m/s moved the finger
+/// before), and a jump in velocity is ramped to within `arm.max_linear_accel`.
+#[test]
+fn commands_beyond_the_arms_limits_are_refused_or_ramped() {
+    let names = prefix("arm-limits");
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = config(&dir, &names, "");
+    let node = node();
+    let twist_pub = tactile_ipc::services::twist_command(
+        &node,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("service")
+    .publisher_builder()
+    .create()
+    .expect("pub");
+    let state_sub = tactile_ipc::services::robot_state(
+        &node,
+        &names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("service")
+    .subscriber_builder()
+    .create()
+    .expect("sub");
+    let client = control_client(&node, &names);
+    let child = spawn(&cfg, &["run", "--seconds", "3.0"]);
+    let before = request(&client, SimControlRequest::new(1, SimControlKind::Status));
+    let send = |seq: u64, vz: f64| {
+        twist_pub.update_connections().expect("connections");
+        twist_pub
+            .send_copy(TwistCommand {
+                seq,
+                timestamp_ns: clock::monotonic_ns(),
+                sample_seq: 0,
+                sample_timestamp_ns: 0,
+                twist: [0.0, 0.0, vz, 0.0, 0.0, 0.0],
+                state: ServoStateCode::Servoing as u32,
+                _reserved: 0,
+            })
+            .expect("send");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    // Twice the default speed limit (0.05 m/s), for 0.3 s: refused, the arm does not move.
+    for seq in 0..30 {
+        send(seq, 0.1);
+    }
+    let mut fastest = 0.0_f64;
+    while let Some(s) = state_sub.receive().expect("receive") {
+        fastest = fastest.max(s.ee_twist[2].abs());
+    }
+    assert!(
+        fastest < 1e-9,
+        "a command over the speed limit moved the arm at {fastest} m/s"
+    );
+    // From rest to 0.04 m/s (allowed) at once: followed, but no faster than 2 m/s² allows,
+    // 0.0067 m/s more per 300 Hz tick.
+    let mut last = 0.0_f64;
+    let mut biggest_step = 0.0_f64;
+    for seq in 30..60 {
+        send(seq, 0.04);
+        while let Some(s) = state_sub.receive().expect("receive") {
+            let vz = s.ee_twist[2];
+            biggest_step = biggest_step.max((vz - last).abs());
+            last = vz;
+        }
+    }
+    let after = request(&client, SimControlRequest::new(2, SimControlKind::Status));
+    let _ = finish(child);
+    assert!(
+        (last - 0.04).abs() < 1e-3,
+        "the allowed command was not followed: {last} m/s"
+    );
+    assert!(
+        biggest_step <= 2.0 / 300.0 * 1.05,
+        "the velocity jumped by {biggest_step} m/s in one tick"
+    );
+    // The finger moved: 0.3 s at up to 0.04 m/s, not the 50 mm a rogue's 0.1 m/s gave.
+    let dz = after.robot.ee_position[2] - before.robot.ee_position[2];
+    assert!(dz > 0.0 && dz < 0.015, "moved {dz} m");
 }

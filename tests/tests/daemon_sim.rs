@@ -245,6 +245,31 @@ fn bad_model_updates_are_refused_and_the_old_model_keeps_running() {
     let swapped = wait_status(&status, 10, "the good update applied", |s| {
         s.model_hash == good.content_hash()
     });
+    // A reserved field set, a replay of an older sequence number of the same publisher, and
+    // bytes after the model's length: each refused, the good model kept.
+    let other = random_model(5, DynamicsKind::NonLinear);
+    let other_bytes = other.to_safetensors().expect("bytes");
+    for (seq, reserved, pad) in [(7, 1, 0), (6, 0, 0), (8, 0, 1)] {
+        // One at a time (a ModelUpdate is 64 KiB).
+        let mut u = update(&other_bytes, sha(&other_bytes), seq);
+        u._reserved = reserved;
+        u.bytes[MODEL_CAPACITY - 1] = pad;
+        updates.update_connections().expect("connections");
+        updates.send_copy(u).expect("send");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let kept = wait_status(&status, 10, "status after the refused updates", |_| true);
+    if kept.model_hash != good.content_hash() {
+        let (_, log) = daemon.stop();
+        panic!("a refused update was applied: {log}");
+    }
+    updates.update_connections().expect("connections");
+    updates
+        .send_copy(update(&other_bytes, sha(&other_bytes), 9))
+        .expect("send");
+    wait_status(&status, 10, "the next good update applied", |s| {
+        s.model_hash == other.content_hash()
+    });
     // Deadline misses are a timing matter on a shared machine, not a property this test can
     // assert (the loop's swap is lock- and allocation-free: tests/no_alloc.rs in daemon/).
     println!(

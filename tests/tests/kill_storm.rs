@@ -37,9 +37,7 @@ type SimClient =
     iceoryx2::port::client::Client<ipc::Service, SimControlRequest, (), SimControlResponse, ()>;
 
 fn sim_client(node: &Node<ipc::Service>, names: &ServiceNames) -> SimClient {
-    node.service_builder(&ServiceName::new(&names.sim_control()).expect("name"))
-        .request_response::<SimControlRequest, SimControlResponse>()
-        .open_or_create()
+    tactile_ipc::services::sim_control(node, names, tactile_ipc::services::Access::OpenOrCreate)
         .expect("sim control service")
         .client_builder()
         .create()
