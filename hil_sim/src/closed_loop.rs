@@ -107,8 +107,8 @@ pub struct Trial {
     pub success: bool,
     /// The finger lost contact with the handle at some point.
     pub lost_contact: bool,
-    /// Deadline misses the daemon counted during the trial (in lockstep a sign that a hold for
-    /// a request lasted longer than its deadline, which makes the run depend on timing).
+    /// Deadline misses the daemon counted during the trial (in real time, a loaded machine; in
+    /// lockstep none, since the daemon counts its deadline in the simulator's time).
     pub deadline_misses: u64,
 }
 
@@ -212,8 +212,8 @@ pub fn table(trials: &[Trial], opts: &EvalOptions) -> String {
     let misses: u64 = trials.iter().map(|t| t.deadline_misses).sum();
     if misses > 0 {
         s.push_str(&format!(
-            "the daemon missed {misses} sample deadlines during servoing (a loaded machine; in \
-             lockstep this makes the run depend on timing)\n"
+            "the daemon missed {misses} sample deadlines during servoing (a loaded machine, in \
+             real time)\n"
         ));
     }
     for m in summarize(trials) {
