@@ -42,8 +42,8 @@ pub struct ServoParams {
     /// Inverse dynamics to use instead of the model's own (for baselines), if any.
     pub method: Option<Method>,
     /// Weight of the latent pressure error against the latent contact-location error in the
-    /// inverse dynamics' objective (the paper: 1). See ARCHITECTURE.md, "The servo differs from
-    /// the paper's".
+    /// inverse dynamics' objective (the paper: 1). See docs/DEVIATIONS.md, "The servo differs
+    /// from the paper's".
     pub pressure_weight: f64,
     /// Pressure hold (m/s per latent unit of pressure error); 0: off, the paper's servo. When
     /// on, the motion along the end-effector z axis (the pad's normal) is

@@ -4,7 +4,7 @@
 //! recording. Being the same code is what makes a replay bit-identical (nothing here reads the
 //! clock except to time the servo step, which is reported and never decides anything).
 //!
-//! The rules (ARCHITECTURE.md, docs/RELIABILITY.md):
+//! The rules (docs/RELIABILITY.md, docs/DEVIATIONS.md):
 //!
 //! - **Samples refused.** A count above 4095, a reserved field not zero, or a sequence number
 //!   not above the last one
