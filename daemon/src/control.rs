@@ -481,7 +481,12 @@ impl Control {
         publisher: iceoryx2::identifiers::UniquePublisherId,
     ) {
         let outcome = self.check_update(u, publisher);
-        if outcome.is_ok() || u.seq > self.last_update.map_or(0, |(_, s)| s) {
+        // The newest sequence number of the publisher heard last, applied or refused.
+        let newer = match self.last_update {
+            Some((p, s)) if p == publisher => u.seq > s,
+            _ => true,
+        };
+        if newer {
             self.last_update = Some((publisher, u.seq));
         }
         match outcome {

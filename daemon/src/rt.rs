@@ -2,10 +2,11 @@
 //!
 //! Per turn: wait for the next sample, apply the commands the control thread queued (so one
 //! answered before the sample came is in force for it), check the control thread's heartbeat
-//! (disabling servoing when it is stale), take the newest robot state, run `core`'s servo step, publish the twist (and wake the driver), publish the
-//! status, hand a report to the control thread. Nothing on this path allocates, locks or logs: the
-//! ports are created before the loop, the rings are pre-allocated, a replaced model is handed back
-//! to be freed elsewhere, and `tests/no_alloc.rs` counts the allocations of many turns (zero).
+//! (disabling servoing when it is stale), take the newest robot state, run `core`'s servo step,
+//! publish the twist (and wake the driver), hand a report to the control thread, publish the
+//! status. Nothing on this path allocates, locks or logs: the ports are created before the loop,
+//! the rings are pre-allocated, a replaced model is handed back to be freed elsewhere, and
+//! `tests/no_alloc.rs` counts the allocations of many turns (zero).
 //!
 //! **Waiting.** A blocking wake-up through the event costs about 100 µs on a VM (DESIGN.md §6);
 //! the loop knows when the next sample is due (one period after the last one was taken, by its
@@ -17,9 +18,10 @@
 //! **Deadlines.** No sample within the deadline: zero twist (answering the last sample), a miss is
 //! counted, the state is fault / sample deadline, and every further period without a sample counts
 //! another. With `realtime.clock = "driver"` (lockstep simulation only) the deadline is the
-//! driver's: the loop waits for each sample however long it takes on this machine's clock. A robot state older than the deadline relative to the sample (both time stamps come
-//! from the driver, so this holds in lockstep simulation too) is also a miss: zero twist, fault /
-//! robot state stale. When inputs return the servo resumes by itself.
+//! driver's: the loop waits for each sample however long it takes on this machine's clock. A
+//! robot state older than the deadline relative to the sample (both time stamps come from the
+//! driver, so this holds in lockstep simulation too) is also a miss: zero twist, fault / robot
+//! state stale. When inputs return the servo resumes by itself.
 //!
 //! **Decisions.** What a sample, a miss or a command does (refusals, bursts, calibration, the
 //! robot-state checks, the servo step, the state machine) is [`Machine`]'s, the same code a
