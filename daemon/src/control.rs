@@ -126,7 +126,7 @@ fn file_kind(t: std::fs::FileType) -> &'static str {
     } else if t.is_char_device() || t.is_block_device() {
         "a device"
     } else {
-        "not a regular file"
+        "a special file"
     }
 }
 
@@ -144,7 +144,7 @@ pub fn load_model_file(path: &Path, method: Option<Method>) -> Result<Loaded, St
     let checked = std::fs::metadata(path).map_err(cannot)?;
     if !checked.is_file() {
         return Err(format!(
-            "model file {} is {}; give the path of a .safetensors file",
+            "model file {} is {}, not a regular file; give the path of a .safetensors file",
             path.display(),
             file_kind(checked.file_type())
         ));
