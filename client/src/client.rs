@@ -137,9 +137,6 @@ fn open_error(names: &ServiceNames, e: tactile_ipc::IpcError) -> ClientError {
     }
 }
 
-/// The status buffer a client keeps (of the service's `services::SERVO_STATUS.buffer`).
-const STATUS_BUFFER: usize = 16;
-
 type ControlPort =
     iceoryx2::port::client::Client<ipc::Service, ControlRequest, (), ControlResponse, ()>;
 
@@ -264,7 +261,7 @@ impl StatusReader {
         let port = tactile_ipc::services::servo_status(&node, names, Access::Open)
             .map_err(|e| open_error(names, e))?
             .subscriber_builder()
-            .buffer_size(STATUS_BUFFER)
+            .buffer_size(tactile_ipc::services::STATUS_CLIENT_BUFFER)
             .create()
             .map_err(|e| ClientError::Ipc(format!("cannot subscribe to {service}: {e:?}")))?;
         Ok(Self {

@@ -96,6 +96,9 @@ pub const SERVO_STATUS: TopicShape = TopicShape {
     publishers: 1,
     subscribers: 16,
 };
+/// The status buffer a client such as `tactilectl` keeps (of [`SERVO_STATUS`]'s 256): its
+/// subscriber's `buffer_size`.
+pub const STATUS_CLIENT_BUFFER: usize = 16;
 /// `model/update`: models from `tactile-train publish`. Several publishers, since each publish
 /// is a short-lived process of its own and a killed one's slot is freed only at the next start;
 /// the daemon checks each update (length, SHA-256, reserved fields, sequence, the model itself).

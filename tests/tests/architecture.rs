@@ -124,3 +124,68 @@ fn nothing_depends_on_the_benchmark_harness() {
         );
     }
 }
+
+/// The iceoryx2 builder calls that set a service's or a port's capacities.
+const CAPACITY_CALLS: &[&str] = &[
+    ".max_publishers(",
+    ".max_subscribers(",
+    ".subscriber_max_buffer_size(",
+    ".history_size(",
+    ".max_servers(",
+    ".max_clients(",
+    ".max_notifiers(",
+    ".max_listeners(",
+    ".buffer_size(",
+];
+
+/// Files that build services by hand on purpose: they play a rogue process (or another
+/// version) to show that every process refuses what they make.
+const ROGUES: &[&str] = &["tests/tests/hardening.rs", "tests/tests/architecture.rs"];
+
+fn rust_files(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let p = e.path();
+        let name = e.file_name();
+        if p.is_dir() && name != "target" && name != ".git" {
+            rust_files(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+/// ARCHITECTURE.md rule 6: only `ipc` names service capacities (`ipc::services`), so the
+/// processes agree on each service's shape by construction. (Issue 20 asks for this test.)
+#[test]
+fn only_ipc_names_service_capacities() {
+    let root = tactile_tests::workspace_root();
+    let mut files = Vec::new();
+    rust_files(&root, &mut files);
+    assert!(files.len() > 50, "the walk found {} files", files.len());
+    let mut found = Vec::new();
+    for f in &files {
+        let rel = f
+            .strip_prefix(&root)
+            .unwrap_or(f)
+            .to_string_lossy()
+            .replace('\\', "/");
+        if rel.starts_with("ipc/") || ROGUES.contains(&rel.as_str()) {
+            continue;
+        }
+        let text = std::fs::read_to_string(f).unwrap_or_default();
+        for (i, line) in text.lines().enumerate() {
+            // A capacity from `services` (a client's status buffer) is ipc's value.
+            if CAPACITY_CALLS.iter().any(|c| line.contains(c)) && !line.contains("services::") {
+                found.push(format!("{rel}:{}: {}", i + 1, line.trim()));
+            }
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "service capacities outside ipc (use tactile_ipc::services):\n{}",
+        found.join("\n")
+    );
+}
