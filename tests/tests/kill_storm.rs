@@ -168,6 +168,7 @@ fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
     let mut daemon = start_daemon();
     let mut moments = Moments(0x5eed_1234_abcd_0042);
     let period_ns = 10_000_000u64;
+    let robot_tick_ns = 1_000_000_000u64 / 300;
     let mut engaged = 0;
     let rounds = 8;
 
@@ -211,8 +212,11 @@ fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
                     "round {round}: robot states stopped coming after the daemon died"
                 );
                 while let Some(r) = robot.receive().expect("robot") {
-                    // Two command periods after the kill (the last command was sent before).
-                    if r.timestamp_ns > killed_at + 2 * period_ns {
+                    // The watchdog counts two command periods from when the simulator took
+                    // the last command, which is at its next robot tick (300 Hz: up to 3.3 ms
+                    // after it was sent, and it may be sent a moment after `killed_at`), and
+                    // it checks at tick boundaries: so two periods and two ticks.
+                    if r.timestamp_ns > killed_at + 2 * period_ns + 2 * robot_tick_ns {
                         assert!(
                             r.ee_twist.iter().all(|v| *v == 0.0),
                             "round {round}: the arm still moves {:?} at {} ms after the daemon died",
