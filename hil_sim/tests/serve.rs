@@ -21,6 +21,36 @@ fn node() -> Node<ipc::Service> {
 }
 
 /// A config file for the simulator under `names`.
+type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
+type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+
+/// This test's twist publisher (it plays the daemon).
+fn twist_publisher(node: &Node<ipc::Service>, names: &ServiceNames) -> Pub<TwistCommand> {
+    tactile_ipc::services::twist_command(node, names, tactile_ipc::services::Access::OpenOrCreate)
+        .expect("service")
+        .publisher_builder()
+        .create()
+        .expect("pub")
+}
+
+/// A subscriber of the simulator's robot states.
+fn state_subscriber(node: &Node<ipc::Service>, names: &ServiceNames) -> Sub<RobotState> {
+    tactile_ipc::services::robot_state(node, names, tactile_ipc::services::Access::OpenOrCreate)
+        .expect("service")
+        .subscriber_builder()
+        .create()
+        .expect("sub")
+}
+
+/// A subscriber of the simulator's tactile samples.
+fn sample_subscriber(node: &Node<ipc::Service>, names: &ServiceNames) -> Sub<TactileSample> {
+    tactile_ipc::services::tactile_sample(node, names, tactile_ipc::services::Access::OpenOrCreate)
+        .expect("service")
+        .subscriber_builder()
+        .create()
+        .expect("sub")
+}
+
 fn config(dir: &tempfile::TempDir, names: &ServiceNames, extra: &str) -> std::path::PathBuf {
     let path = dir.path().join("sim.toml");
     let mut f = std::fs::File::create(&path).expect("config");
@@ -62,33 +92,9 @@ fn lockstep_run(test: &str, samples: u64) -> (Vec<TactileSample>, Vec<RobotState
     let dir = tempfile::tempdir().expect("tmp");
     let cfg = config(&dir, &names, "mode = \"lockstep\"\nseed = 11");
     let node = node();
-    let sample_sub = tactile_ipc::services::tactile_sample(
-        &node,
-        &names,
-        tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("service")
-    .subscriber_builder()
-    .create()
-    .expect("sub");
-    let state_sub = tactile_ipc::services::robot_state(
-        &node,
-        &names,
-        tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("service")
-    .subscriber_builder()
-    .create()
-    .expect("sub");
-    let twist_pub = tactile_ipc::services::twist_command(
-        &node,
-        &names,
-        tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("service")
-    .publisher_builder()
-    .create()
-    .expect("pub");
+    let sample_sub = sample_subscriber(&node, &names);
+    let state_sub = state_subscriber(&node, &names);
+    let twist_pub = twist_publisher(&node, &names);
     let n = samples.to_string();
     let child = spawn(&cfg, &["run", "--samples", &n]);
     let mut got = Vec::new();
@@ -292,24 +298,8 @@ fn the_watchdog_stops_the_arm_when_commands_stop() {
     let dir = tempfile::tempdir().expect("tmp");
     let cfg = config(&dir, &names, "");
     let node = node();
-    let twist_pub = tactile_ipc::services::twist_command(
-        &node,
-        &names,
-        tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("service")
-    .publisher_builder()
-    .create()
-    .expect("pub");
-    let state_sub = tactile_ipc::services::robot_state(
-        &node,
-        &names,
-        tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("service")
-    .subscriber_builder()
-    .create()
-    .expect("sub");
+    let twist_pub = twist_publisher(&node, &names);
+    let state_sub = state_subscriber(&node, &names);
     let client = control_client(&node, &names);
     let child = spawn(&cfg, &["run", "--seconds", "2.0"]);
     let _ = request(&client, SimControlRequest::new(1, SimControlKind::Status));
@@ -367,15 +357,7 @@ fn a_metered_lockstep_publishes_exactly_the_granted_samples() {
     )
     .expect("config");
     let node = node();
-    let sample_sub = tactile_ipc::services::tactile_sample(
-        &node,
-        &names,
-        tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("service")
-    .subscriber_builder()
-    .create()
-    .expect("sub");
+    let sample_sub = sample_subscriber(&node, &names);
     let client = control_client(&node, &names);
     let mut child = spawn(&path, &["run"]);
     let count = |sub: &iceoryx2::port::subscriber::Subscriber<ipc::Service, TactileSample, ()>| {
@@ -451,24 +433,8 @@ fn commands_beyond_the_arms_limits_are_refused_or_ramped() {
     let dir = tempfile::tempdir().expect("tmp");
     let cfg = config(&dir, &names, "");
     let node = node();
-    let twist_pub = tactile_ipc::services::twist_command(
-        &node,
-        &names,
-        tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("service")
-    .publisher_builder()
-    .create()
-    .expect("pub");
-    let state_sub = tactile_ipc::services::robot_state(
-        &node,
-        &names,
-        tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("service")
-    .subscriber_builder()
-    .create()
-    .expect("sub");
+    let twist_pub = twist_publisher(&node, &names);
+    let state_sub = state_subscriber(&node, &names);
     let client = control_client(&node, &names);
     let child = spawn(&cfg, &["run", "--seconds", "3.0"]);
     let before = request(&client, SimControlRequest::new(1, SimControlKind::Status));
