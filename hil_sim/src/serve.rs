@@ -402,7 +402,8 @@ impl Live {
             .cmd_time
             .is_some_and(|t| now.saturating_sub(t) <= self.stale_after_ns);
         if fresh {
-            self.applied = self.follow(&self.cmd.clone());
+            let cmd = self.cmd;
+            self.applied = self.follow(&cmd);
             self.applied
         } else {
             if !self.stale && self.cmd_time.is_some() {

@@ -174,7 +174,8 @@ fn a_rogue_process_cannot_command_the_arm_answer_clients_or_disturb_the_loop() {
     refused("robot state service with a bigger buffer", bigger);
 
     // What a rogue may do is harmless: listen, and flood model updates and requests, which
-    // the daemon checks and refuses. Meanwhile the daemon keeps serving within its limits.
+    // the daemon checks and refuses. Meanwhile the daemon keeps serving (it is not enabled
+    // here, so its commands are zero: the limits under motion are `wire_input.rs`'s).
     let listen = twist
         .subscriber_builder()
         .create()
