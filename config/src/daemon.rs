@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 use tactile_core::inverse_dynamics::Method;
-use tactile_core::servo::ServoParams;
+use tactile_core::servo::{ServoParams, ServoTuning};
 
 use crate::trainer::MethodName;
 use crate::{Check, Config, IpcSection};
@@ -108,28 +108,14 @@ pub struct ModelSection {
     pub inverse_dynamics: Option<MethodName>,
 }
 
-/// `[servo]`: limits enforced whatever the model or target says.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+/// `[servo]`: limits enforced whatever the model or target says. The servo's own tuning is
+/// `tactile_core::servo::ServoTuning`, embedded here as it is defined there.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ServoSection {
-    /// Largest linear speed (m/s).
-    pub max_linear_speed: f64,
-    /// Largest angular speed (rad/s).
-    pub max_angular_speed: f64,
-    /// Largest speed along the pad's normal, the end-effector z axis (m/s).
-    pub max_normal_speed: f64,
-    /// Largest linear acceleration (m/s^2).
-    pub max_linear_accel: f64,
-    /// Largest angular acceleration (rad/s^2).
-    pub max_angular_accel: f64,
-    /// Latent distance at which the target counts as reached.
-    pub deadband: f64,
-    /// Weight of the pressure error against the contact-location error in the servo objective.
-    pub pressure_weight: f64,
-    /// Pressure hold: normal speed per latent unit of pressure error (m/s); 0 = off.
-    pub pressure_gain: f64,
-    /// Scale of each action component (v_x, v_y, v_z, w_x, w_y, w_z) in the effort term.
-    pub action_scale: [f64; 6],
+    /// Speed and acceleration limits, dead-band and the weights of the inverse dynamics.
+    #[serde(flatten)]
+    pub tuning: ServoTuning,
     /// Off-contact samples averaged by a calibration.
     pub calibration_samples: u32,
     /// Targets outside the model's latent range widened by this fraction of its span are refused.
@@ -140,17 +126,8 @@ pub struct ServoSection {
 
 impl Default for ServoSection {
     fn default() -> Self {
-        let p = ServoParams::default();
         Self {
-            max_linear_speed: p.max_linear_speed,
-            max_angular_speed: p.max_angular_speed,
-            max_normal_speed: p.max_normal_speed,
-            max_linear_accel: p.max_linear_accel,
-            max_angular_accel: p.max_angular_accel,
-            deadband: p.deadband,
-            pressure_weight: p.pressure_weight,
-            pressure_gain: p.pressure_gain,
-            action_scale: p.action_scale,
+            tuning: ServoTuning::default(),
             calibration_samples: 100,
             target_range_margin: 0.25,
             max_rotation_error: 1e-3,
@@ -163,16 +140,8 @@ impl ServoSection {
     pub fn params(&self, period_s: f64, method: Option<Method>) -> ServoParams {
         ServoParams {
             period_s,
-            max_linear_speed: self.max_linear_speed,
-            max_angular_speed: self.max_angular_speed,
-            max_normal_speed: self.max_normal_speed,
-            max_linear_accel: self.max_linear_accel,
-            max_angular_accel: self.max_angular_accel,
-            deadband: self.deadband,
             method,
-            pressure_weight: self.pressure_weight,
-            pressure_gain: self.pressure_gain,
-            action_scale: self.action_scale,
+            tuning: self.tuning,
         }
     }
 }
@@ -267,12 +236,33 @@ pub struct LoggingSection {
 impl Config for DaemonConfig {
     const PROCESS: &'static str = "daemon";
 
+    /// A flattened table loses the key of a value of the wrong type (toml reports the table):
+    /// the tuning of `[servo]` is read once more on its own to name the key.
+    fn refine(text: &str) -> Option<toml::de::Error> {
+        #[derive(Deserialize)]
+        struct Probe {
+            #[serde(default)]
+            #[allow(dead_code)] // read only for its errors
+            servo: Option<ServoTuning>,
+        }
+        toml::from_str::<Probe>(text).err()
+    }
+
+    fn keys_of(table: &str) -> Option<Vec<String>> {
+        (table == "servo").then(|| {
+            let schema = schemars::schema_for!(ServoSection);
+            let props = schema.get("properties").and_then(|p| p.as_object());
+            props.into_iter().flat_map(|p| p.keys().cloned()).collect()
+        })
+    }
+
     fn check(&self, c: &mut Check) {
         self.ipc.check(c);
         let s = &self.servo;
+        let t = &self.servo.tuning;
         c.float(
             "servo.max_linear_speed",
-            s.max_linear_speed,
+            t.max_linear_speed,
             0.0,
             false,
             1.0,
@@ -280,7 +270,7 @@ impl Config for DaemonConfig {
         );
         c.float(
             "servo.max_angular_speed",
-            s.max_angular_speed,
+            t.max_angular_speed,
             0.0,
             false,
             10.0,
@@ -288,7 +278,7 @@ impl Config for DaemonConfig {
         );
         c.float(
             "servo.max_linear_accel",
-            s.max_linear_accel,
+            t.max_linear_accel,
             0.0,
             false,
             20.0,
@@ -296,7 +286,7 @@ impl Config for DaemonConfig {
         );
         c.float(
             "servo.max_normal_speed",
-            s.max_normal_speed,
+            t.max_normal_speed,
             0.0,
             false,
             1.0,
@@ -304,7 +294,7 @@ impl Config for DaemonConfig {
         );
         c.float(
             "servo.max_angular_accel",
-            s.max_angular_accel,
+            t.max_angular_accel,
             0.0,
             false,
             200.0,
@@ -312,7 +302,7 @@ impl Config for DaemonConfig {
         );
         c.float(
             "servo.deadband",
-            s.deadband,
+            t.deadband,
             0.0,
             true,
             10.0,
@@ -320,7 +310,7 @@ impl Config for DaemonConfig {
         );
         c.float(
             "servo.pressure_weight",
-            s.pressure_weight,
+            t.pressure_weight,
             0.0,
             false,
             1000.0,
@@ -328,13 +318,13 @@ impl Config for DaemonConfig {
         );
         c.float(
             "servo.pressure_gain",
-            s.pressure_gain,
+            t.pressure_gain,
             0.0,
             true,
             1.0,
             "m/s per latent unit",
         );
-        for v in s.action_scale {
+        for v in t.action_scale {
             c.float("servo.action_scale", v, 0.0, false, 1000.0, "each element");
         }
         c.int(

@@ -86,6 +86,27 @@ fn key_at(table: &DeTable<'_>, offset: usize, prefix: &str) -> Option<String> {
     None
 }
 
+/// The span of the key at a dotted path, when every part of it is there.
+fn key_span(table: &DeTable<'_>, key: &str) -> Option<Range<usize>> {
+    let (parent, last) = key.rsplit_once('.').unwrap_or(("", key));
+    let mut current = table;
+    for part in parent.split('.').filter(|p| !p.is_empty()) {
+        match current
+            .iter()
+            .find(|(k, _)| k.get_ref() == part)?
+            .1
+            .get_ref()
+        {
+            DeValue::Table(t) => current = t,
+            _ => return None,
+        }
+    }
+    current
+        .iter()
+        .find(|(k, _)| k.get_ref() == last)
+        .map(|(k, _)| k.span())
+}
+
 /// The span of the value at a dotted path, or of the nearest table on the way.
 fn span_of(table: &DeTable<'_>, key: &str) -> Option<Range<usize>> {
     let mut current = table;
@@ -122,7 +143,7 @@ impl ConfigError {
     }
 
     pub(crate) fn from_toml(e: &toml::de::Error, text: &str, origin: &str) -> Self {
-        let (line, column, key) = match e.span() {
+        let (mut line, mut column, mut key) = match e.span() {
             Some(span) => {
                 let (l, c) = line_col(text, span.start);
                 let key = DeTable::parse(text)
@@ -132,6 +153,22 @@ impl ConfigError {
             }
             None => (0, 0, None),
         };
+        // An unknown key of a table that embeds another type's fields (`#[serde(flatten)]`) is
+        // reported at the table: find the key itself in it.
+        let unknown = e
+            .message()
+            .strip_prefix("unknown field `")
+            .and_then(|m| m.split('`').next());
+        if let (Some(name), Some(table)) = (unknown, key.as_deref()) {
+            let path = format!("{table}.{name}");
+            let at = DeTable::parse(text)
+                .ok()
+                .and_then(|t| key_span(t.get_ref(), &path));
+            if let Some(span) = at {
+                (line, column) = line_col(text, span.start);
+                key = Some(path);
+            }
+        }
         Self {
             kind: ErrorKind::Syntax,
             origin: origin.to_owned(),

@@ -87,11 +87,37 @@ pub trait Config: DeserializeOwned + Serialize + Default {
     const PROCESS: &'static str;
     /// Record every out-of-range value.
     fn check(&self, c: &mut Check);
+    /// When parsing failed: the same error located more precisely, if the type has a way
+    /// (a section embedding another type's fields with `#[serde(flatten)]`, whose errors toml
+    /// can only place at the table).
+    fn refine(_text: &str) -> Option<toml::de::Error> {
+        None
+    }
+    /// The keys a table embedding another type's fields accepts, for the message of an unknown
+    /// key there (serde names the expected keys only for a table without `flatten`).
+    fn keys_of(_table: &str) -> Option<Vec<String>> {
+        None
+    }
 }
 
 /// Parse and validate configuration text; `origin` names it in errors (a path, or `<defaults>`).
 pub fn parse<T: Config>(text: &str, origin: &str) -> Result<T, ConfigError> {
-    let value: T = toml::from_str(text).map_err(|e| ConfigError::from_toml(&e, text, origin))?;
+    let value: T = toml::from_str(text).map_err(|e| {
+        let e = T::refine(text).unwrap_or(e);
+        let mut err = ConfigError::from_toml(&e, text, origin);
+        let table = err
+            .key
+            .as_deref()
+            .and_then(|k| k.rsplit_once('.'))
+            .map(|(t, _)| t);
+        if err.message.starts_with("unknown field")
+            && !err.message.contains("expected")
+            && let Some(keys) = table.and_then(T::keys_of)
+        {
+            err.message = format!("{}, expected one of `{}`", err.message, keys.join("`, `"));
+        }
+        err
+    })?;
     let mut check = Check::default();
     value.check(&mut check);
     match check.into_first() {

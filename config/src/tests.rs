@@ -165,5 +165,19 @@ fn servo_section_maps_to_core_params_that_validate() {
         .servo
         .params(0.01, cfg.model.inverse_dynamics.map(Into::into));
     assert!(p.validate().is_ok());
-    assert_eq!(p.max_linear_speed, cfg.servo.max_linear_speed);
+    assert_eq!(p.tuning.max_linear_speed, cfg.servo.tuning.max_linear_speed);
+}
+
+#[test]
+fn a_wrong_type_in_the_embedded_servo_tuning_names_its_key_and_line() {
+    // `[servo]` embeds the core's `ServoTuning` (`#[serde(flatten)]`): its errors still name
+    // the key and its line, like those of the section's own keys.
+    let text = "[servo]\ncalibration_samples = 10\nmax_angular_speed = \"fast\"\n";
+    let e = parse::<DaemonConfig>(text, "d.toml").expect_err("a string speed");
+    assert_eq!(e.key.as_deref(), Some("servo.max_angular_speed"), "{e}");
+    assert_eq!(e.line, 3, "{e}");
+    let text = "[servo]\ncalibration_samples = \"many\"\n";
+    let e = parse::<DaemonConfig>(text, "d.toml").expect_err("a string count");
+    assert_eq!(e.key.as_deref(), Some("servo.calibration_samples"), "{e}");
+    assert_eq!(e.line, 2, "{e}");
 }

@@ -29,14 +29,27 @@ use nalgebra::{Matrix3, SMatrix};
 use crate::network::{LocallyLinearDynamics, NonLinearDynamics};
 use crate::{ACTION_DIM, Action, LATENT_DIM, Latent};
 
-/// The three inverse dynamics of the paper.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// The three inverse dynamics of the paper; in files `NJ`, `LL`, `NG`.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 pub enum Method {
     /// Neural-network Jacobian (NJ): linearised `h_fcnnNL` one model step back. Needs NL dynamics.
+    #[serde(rename = "NJ", alias = "nj")]
     NeuralJacobian,
     /// Locally linear (LL): `A`, `B`, `c` from `h_fcnnLL`. Needs LL dynamics.
+    #[serde(rename = "LL", alias = "ll")]
     LocallyLinear,
     /// Negative gradient (NG) of the predicted distance at `a = 0`. Needs NL dynamics.
+    #[serde(rename = "NG", alias = "ng")]
     NegativeGradient,
 }
 

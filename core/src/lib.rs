@@ -9,7 +9,9 @@
 //! - [`inverse_dynamics`]: the closed-form actions of the paper (LL, NG, NJ);
 //! - [`frames`]: end-effector twist to base twist and back;
 //! - [`servo`]: the per-cycle step of the daemon, one pure function over an explicit state;
-//! - [`model`]: the model file (safetensors) with every network and its metadata.
+//! - [`model`]: the model file (safetensors) with every network and its metadata;
+//! - [`report`]: what the daemon's loop reports after each cycle;
+//! - [`serde_num`]: numbers in JSON, `null` for one that is not finite.
 //!
 //! Shapes follow the paper: 19 electrodes, a 3-D latent state `z` (x, y: skin map; z: pressure)
 //! and a 6-D action `a` (linear then angular velocity of the end effector in its own frame).
@@ -31,7 +33,7 @@
 //!     enabled: true,
 //! });
 //! assert_eq!(out.mode, ServoMode::Servoing);
-//! assert!(out.twist_base.fixed_rows::<3>(0).norm() <= params.max_linear_speed);
+//! assert!(out.twist_base.fixed_rows::<3>(0).norm() <= params.tuning.max_linear_speed);
 //! ```
 
 pub mod filter;
@@ -39,6 +41,8 @@ pub mod frames;
 pub mod inverse_dynamics;
 pub mod model;
 pub mod network;
+pub mod report;
+pub mod serde_num;
 pub mod servo;
 
 use nalgebra::{SVector, Vector3, Vector6};

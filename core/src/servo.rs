@@ -11,6 +11,8 @@
 //! dynamics with no solution) give a zero twist and say why in [`CycleOutput::mode`].
 
 use nalgebra::Matrix3;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::filter::{Biquad, CausalLowPass};
@@ -22,52 +24,95 @@ use crate::{Action, Latent, N_ELECTRODES, Reading, pressure};
 /// Depth of the history ring: more than [`MAX_STEP_SAMPLES`] entries.
 pub const HISTORY: usize = MAX_STEP_SAMPLES as usize + 1;
 
-/// Limits and tuning of the servo (from the daemon configuration).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ServoParams {
-    /// Tactile sample period (s), for the acceleration limits.
-    pub period_s: f64,
+/// The servo's tuning: the limits and weights the daemon configuration's `[servo]` section sets
+/// (daemon/README.md). Defined once: the configuration embeds it, the flight recorder writes it
+/// inside [`ServoParams`], and its JSON Schema is generated from it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
+pub struct ServoTuning {
     /// Largest linear speed commanded (m/s).
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
     pub max_linear_speed: f64,
     /// Largest angular speed commanded (rad/s).
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
     pub max_angular_speed: f64,
     /// Largest speed along the end-effector z axis, the pad's normal (m/s).
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
     pub max_normal_speed: f64,
     /// Largest change of linear velocity per second (m/s^2).
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
     pub max_linear_accel: f64,
     /// Largest change of angular velocity per second (rad/s^2).
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
     pub max_angular_accel: f64,
     /// Latent distance to the target under which the target counts as reached (zero twist).
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
     pub deadband: f64,
-    /// Inverse dynamics to use instead of the model's own (for baselines), if any.
-    pub method: Option<Method>,
     /// Weight of the latent pressure error against the latent contact-location error in the
     /// inverse dynamics' objective (the paper: 1). See docs/DEVIATIONS.md, "The servo differs
     /// from the paper's".
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
     pub pressure_weight: f64,
     /// Pressure hold (m/s per latent unit of pressure error); 0: off, the paper's servo. When
     /// on, the motion along the end-effector z axis (the pad's normal) is
     /// `-pressure_gain * (z_T,p - z_p)` instead of the inverse dynamics' own.
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
     pub pressure_gain: f64,
     /// Scale of each action component `(v_x, v_y, v_z, w_x, w_y, w_z)` in the inverse
     /// dynamics' effort term (the paper: all 1): components with a small scale cost more.
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "[f64; 6]")]
     pub action_scale: [f64; 6],
 }
 
-impl Default for ServoParams {
+impl Default for ServoTuning {
     fn default() -> Self {
         Self {
-            period_s: 0.01,
             max_linear_speed: 0.005,
             max_angular_speed: 0.3,
             max_normal_speed: 0.002,
             max_linear_accel: 0.2,
             max_angular_accel: 5.0,
             deadband: 0.02,
-            method: None,
             pressure_weight: 0.3,
             pressure_gain: 0.01,
             action_scale: [1.0, 0.3, 1.0, 1.0, 0.3, 0.3],
+        }
+    }
+}
+
+/// Everything the servo step is parameterised by: the tactile period, the inverse dynamics
+/// override and the [`ServoTuning`]. Its JSON form (the flight recorder's `params`) is flat:
+/// the tuning's fields beside `period_s` and `method`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ServoParams {
+    /// Tactile sample period (s), for the acceleration limits.
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
+    pub period_s: f64,
+    /// Inverse dynamics to use instead of the model's own (for baselines); absent: the model's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<Method>,
+    /// Limits and weights.
+    #[serde(flatten)]
+    pub tuning: ServoTuning,
+}
+
+impl Default for ServoParams {
+    fn default() -> Self {
+        Self {
+            period_s: 0.01,
+            method: None,
+            tuning: ServoTuning::default(),
         }
     }
 }
@@ -89,11 +134,11 @@ impl ServoParams {
     pub fn validate(&self) -> Result<(), ParamError> {
         for (name, value) in [
             ("period_s", self.period_s),
-            ("max_linear_speed", self.max_linear_speed),
-            ("max_angular_speed", self.max_angular_speed),
-            ("max_normal_speed", self.max_normal_speed),
-            ("max_linear_accel", self.max_linear_accel),
-            ("max_angular_accel", self.max_angular_accel),
+            ("max_linear_speed", self.tuning.max_linear_speed),
+            ("max_angular_speed", self.tuning.max_angular_speed),
+            ("max_normal_speed", self.tuning.max_normal_speed),
+            ("max_linear_accel", self.tuning.max_linear_accel),
+            ("max_angular_accel", self.tuning.max_angular_accel),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(ParamError {
@@ -103,14 +148,15 @@ impl ServoParams {
                 });
             }
         }
-        if !(self.pressure_weight.is_finite() && self.pressure_weight > 0.0) {
+        if !(self.tuning.pressure_weight.is_finite() && self.tuning.pressure_weight > 0.0) {
             return Err(ParamError {
                 name: "pressure_weight",
-                value: self.pressure_weight,
+                value: self.tuning.pressure_weight,
                 expected: "a finite number > 0",
             });
         }
         if let Some(&value) = self
+            .tuning
             .action_scale
             .iter()
             .find(|v| !(v.is_finite() && **v > 0.0))
@@ -121,17 +167,17 @@ impl ServoParams {
                 expected: "six finite numbers > 0",
             });
         }
-        if !(self.pressure_gain.is_finite() && self.pressure_gain >= 0.0) {
+        if !(self.tuning.pressure_gain.is_finite() && self.tuning.pressure_gain >= 0.0) {
             return Err(ParamError {
                 name: "pressure_gain",
-                value: self.pressure_gain,
+                value: self.tuning.pressure_gain,
                 expected: "a finite number >= 0",
             });
         }
-        if !(self.deadband.is_finite() && self.deadband >= 0.0) {
+        if !(self.tuning.deadband.is_finite() && self.tuning.deadband >= 0.0) {
             return Err(ParamError {
                 name: "deadband",
-                value: self.deadband,
+                value: self.tuning.deadband,
                 expected: "a finite number >= 0",
             });
         }
@@ -253,7 +299,8 @@ impl ServoState {
         let (filter_coeffs, filter_s1, filter_s2, filter_primed) = self.filter.parts();
         ServoSnapshot {
             offsets: self.offsets.into(),
-            filter_coeffs,
+            filter_b: filter_coeffs.b,
+            filter_a: filter_coeffs.a,
             filter_s1,
             filter_s2,
             filter_primed,
@@ -272,7 +319,10 @@ impl ServoState {
         (s.head < HISTORY).then(|| Self {
             offsets: s.offsets.into(),
             filter: CausalLowPass::from_parts(
-                s.filter_coeffs,
+                Biquad {
+                    b: s.filter_b,
+                    a: s.filter_a,
+                },
                 s.filter_s1,
                 s.filter_s2,
                 s.filter_primed,
@@ -321,30 +371,52 @@ impl ServoState {
     }
 }
 
-/// A [`ServoState`] as plain arrays (see [`ServoState::snapshot`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// A [`ServoState`] as plain arrays (see [`ServoState::snapshot`]); the flight recorder's
+/// keyframe `servo`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct ServoSnapshot {
     /// Electrode offsets (counts).
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "[f64; N_ELECTRODES]")]
     pub offsets: [f64; N_ELECTRODES],
-    /// The low-pass filter's coefficients.
-    pub filter_coeffs: Biquad,
+    /// The low-pass filter's numerator `b0, b1, b2`.
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "[f64; 3]")]
+    pub filter_b: [f64; 3],
+    /// The low-pass filter's denominator without the leading 1, `a1, a2`.
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "[f64; 2]")]
+    pub filter_a: [f64; 2],
     /// The filter's first delay line, per electrode.
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "[f64; N_ELECTRODES]")]
     pub filter_s1: [f64; N_ELECTRODES],
     /// The filter's second delay line, per electrode.
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "[f64; N_ELECTRODES]")]
     pub filter_s2: [f64; N_ELECTRODES],
     /// Whether the filter was primed (started from its first sample's steady state).
     pub filter_primed: bool,
     /// The last tared, filtered reading.
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "[f64; N_ELECTRODES]")]
     pub filtered: [f64; N_ELECTRODES],
-    /// Latent history ring.
+    /// Latent history ring ([`HISTORY`] entries).
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "Vec<[f64; 3]>", length(equal = HISTORY))]
     pub z_hist: [[f64; 3]; HISTORY],
-    /// Command history ring (end-effector frame).
+    /// Command history ring, end-effector frame ([`HISTORY`] entries).
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "Vec<[f64; 6]>", length(equal = HISTORY))]
     pub a_hist: [[f64; 6]; HISTORY],
-    /// Next slot of the rings.
+    /// Next slot of the rings (below [`HISTORY`]).
     pub head: usize,
     /// Whether the history may be used.
     pub history_valid: bool,
     /// The last command (end-effector frame).
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "[f64; 6]")]
     pub last_command: [f64; 6],
 }
 
@@ -405,18 +477,24 @@ fn fit(n: f64, max: f64) -> f64 {
 /// obeyed the speed limits, moving toward the speed-limited action keeps obeying them.
 #[inline]
 pub fn limit(desired: Action, last: &Action, p: &ServoParams) -> (Action, bool) {
-    let speed = fit(desired[2].abs(), p.max_normal_speed)
-        .min(fit(desired.fixed_rows::<3>(0).norm(), p.max_linear_speed))
-        .min(fit(desired.fixed_rows::<3>(3).norm(), p.max_angular_speed));
+    let speed = fit(desired[2].abs(), p.tuning.max_normal_speed)
+        .min(fit(
+            desired.fixed_rows::<3>(0).norm(),
+            p.tuning.max_linear_speed,
+        ))
+        .min(fit(
+            desired.fixed_rows::<3>(3).norm(),
+            p.tuning.max_angular_speed,
+        ));
     let a = desired * speed;
     let delta = a - last;
     let accel = fit(
         delta.fixed_rows::<3>(0).norm(),
-        p.max_linear_accel * p.period_s,
+        p.tuning.max_linear_accel * p.period_s,
     )
     .min(fit(
         delta.fixed_rows::<3>(3).norm(),
-        p.max_angular_accel * p.period_s,
+        p.tuning.max_angular_accel * p.period_s,
     ));
     (last + delta * accel, speed < 1.0 || accel < 1.0)
 }
@@ -468,7 +546,7 @@ pub fn step(
         }
         match (input.enabled, input.target, latent_error) {
             (true, Some(target), Some(err)) => {
-                if err <= params.deadband {
+                if err <= params.tuning.deadband {
                     (ServoMode::TargetReached, Action::zeros())
                 } else {
                     // 5. inverse dynamics
@@ -482,8 +560,8 @@ pub fn step(
                         dt: model.dt(),
                         beta: model.meta.beta,
                         alpha: model.meta.ng_alpha,
-                        weights: Latent::new(1.0, 1.0, params.pressure_weight),
-                        action_scale: Action::from_column_slice(&params.action_scale),
+                        weights: Latent::new(1.0, 1.0, params.tuning.pressure_weight),
+                        action_scale: Action::from_column_slice(&params.tuning.action_scale),
                     };
                     let method = params.method.unwrap_or(model.meta.inverse_dynamics);
                     let action = match (method, &model.dynamics) {
@@ -504,8 +582,8 @@ pub fn step(
                             // Optional pressure hold: the motion along the pad's normal comes
                             // from the latent pressure error instead of the inverse dynamics
                             // (the pad faces -z, so pressing is -z).
-                            if params.pressure_gain > 0.0 {
-                                desired[2] = -params.pressure_gain * (target[2] - z[2]);
+                            if params.tuning.pressure_gain > 0.0 {
+                                desired[2] = -params.tuning.pressure_gain * (target[2] - z[2]);
                             }
                             let (a, l) = limit(desired, &state.last_command, params);
                             limited = l;
@@ -645,7 +723,7 @@ mod tests {
         // A roll about a contact 7 mm off the axis, far over the angular limit: v = c x w.
         let desired = Action::new(0.0, -0.0076, -0.0061, 1.38, 0.0, 0.0);
         // From a last command already close to it, so only the speed limits act.
-        let last = desired * (p.max_angular_speed / 1.38);
+        let last = desired * (p.tuning.max_angular_speed / 1.38);
         let (a, limited) = limit(desired, &last, &p);
         assert!(limited);
         let s = a[3] / desired[3];
@@ -654,8 +732,8 @@ mod tests {
             (a - desired * s).norm() < 1e-15,
             "{a:?} is not {s} x {desired:?}"
         );
-        assert!(a.fixed_rows::<3>(3).norm() <= p.max_angular_speed * (1.0 + 1e-12));
-        assert!(a[2].abs() <= p.max_normal_speed * (1.0 + 1e-12));
+        assert!(a.fixed_rows::<3>(3).norm() <= p.tuning.max_angular_speed * (1.0 + 1e-12));
+        assert!(a[2].abs() <= p.tuning.max_normal_speed * (1.0 + 1e-12));
         // An acceleration limit scales the change as a whole too.
         let (b, _) = limit(desired, &Action::zeros(), &p);
         let k = b[3] / a[3];
@@ -671,17 +749,17 @@ mod tests {
         let mut limited = 0;
         for o in &out {
             let t = &o.twist_ee;
-            assert!(t.fixed_rows::<3>(0).norm() <= params.max_linear_speed * (1.0 + 1e-12));
-            assert!(t.fixed_rows::<3>(3).norm() <= params.max_angular_speed * (1.0 + 1e-12));
+            assert!(t.fixed_rows::<3>(0).norm() <= params.tuning.max_linear_speed * (1.0 + 1e-12));
+            assert!(t.fixed_rows::<3>(3).norm() <= params.tuning.max_angular_speed * (1.0 + 1e-12));
             if o.mode == ServoMode::Servoing {
                 let d = t - last;
                 assert!(
                     d.fixed_rows::<3>(0).norm()
-                        <= params.max_linear_accel * params.period_s * (1.0 + 1e-9)
+                        <= params.tuning.max_linear_accel * params.period_s * (1.0 + 1e-9)
                 );
                 assert!(
                     d.fixed_rows::<3>(3).norm()
-                        <= params.max_angular_accel * params.period_s * (1.0 + 1e-9)
+                        <= params.tuning.max_angular_accel * params.period_s * (1.0 + 1e-9)
                 );
             } else {
                 assert_eq!(*t, Action::zeros(), "{:?} must command zero", o.mode);
@@ -697,17 +775,23 @@ mod tests {
     fn the_pressure_hold_sets_the_normal_speed_from_the_pressure_error() {
         let model = random_model(11, DynamicsKind::NonLinear);
         let free = ServoParams {
-            max_linear_speed: 1e9,
-            max_angular_speed: 1e9,
-            max_normal_speed: 1e9,
-            max_linear_accel: 1e12,
-            max_angular_accel: 1e12,
-            deadband: 0.0,
-            pressure_gain: 0.0,
+            tuning: ServoTuning {
+                max_linear_speed: 1e9,
+                max_angular_speed: 1e9,
+                max_normal_speed: 1e9,
+                max_linear_accel: 1e12,
+                max_angular_accel: 1e12,
+                deadband: 0.0,
+                pressure_gain: 0.0,
+                ..ServoTuning::default()
+            },
             ..ServoParams::default()
         };
         let hold = ServoParams {
-            pressure_gain: 0.05,
+            tuning: ServoTuning {
+                pressure_gain: 0.05,
+                ..free.tuning
+            },
             ..free
         };
         let target = Latent::new(0.3, -0.2, 0.5);
@@ -741,14 +825,17 @@ mod tests {
             unreachable!()
         };
         let params = ServoParams {
-            max_linear_speed: 1e9,
-            max_angular_speed: 1e9,
-            max_linear_accel: 1e12,
-            max_angular_accel: 1e12,
-            max_normal_speed: 1e9,
-            deadband: 0.0,
-            // The NJ action exactly: no pressure hold replacing its normal component.
-            pressure_gain: 0.0,
+            tuning: ServoTuning {
+                max_linear_speed: 1e9,
+                max_angular_speed: 1e9,
+                max_linear_accel: 1e12,
+                max_angular_accel: 1e12,
+                max_normal_speed: 1e9,
+                deadband: 0.0,
+                // The NJ action exactly: no pressure hold replacing its normal component.
+                pressure_gain: 0.0,
+                ..ServoTuning::default()
+            },
             ..ServoParams::default()
         };
         let out = run(&model, &params, 600);
@@ -771,8 +858,8 @@ mod tests {
                 dt: model.dt(),
                 beta: model.meta.beta,
                 alpha: model.meta.ng_alpha,
-                weights: Latent::new(1.0, 1.0, params.pressure_weight),
-                action_scale: Action::from_column_slice(&params.action_scale),
+                weights: Latent::new(1.0, 1.0, params.tuning.pressure_weight),
+                action_scale: Action::from_column_slice(&params.tuning.action_scale),
             };
             let expected = inverse_dynamics::neural_jacobian(nl, &q).expect("regular");
             assert!(
@@ -952,12 +1039,18 @@ mod tests {
         assert_eq!(est.offsets(), Some(Reading::from_element(15.0)));
         assert!(ServoParams::default().validate().is_ok());
         let bad = ServoParams {
-            max_linear_speed: -1.0,
+            tuning: ServoTuning {
+                max_linear_speed: -1.0,
+                ..ServoTuning::default()
+            },
             ..ServoParams::default()
         };
         assert_eq!(bad.validate().map_err(|e| e.name), Err("max_linear_speed"));
         let bad = ServoParams {
-            deadband: f64::NAN,
+            tuning: ServoTuning {
+                deadband: f64::NAN,
+                ..ServoTuning::default()
+            },
             ..ServoParams::default()
         };
         assert!(bad.validate().is_err());

@@ -31,8 +31,8 @@ use tactile_core::servo::ServoParams;
 use tactile_ipc::clock::monotonic_ns;
 use tactile_ipc::{RobotState, ServoStateCode, TactileSample};
 use tactile_recording::{
-    FlightCalibration, FlightCycle, FlightEvent, FlightEventKind, FlightKeyframe, FlightParams,
-    FlightReport, FlightServo, Header, Record, Writer, model_attachment_name,
+    FlightCalibration, FlightCycle, FlightEvent, FlightEventKind, FlightKeyframe, Header, Record,
+    Writer, model_attachment_name,
 };
 
 use crate::machine::{Answer, MachineSnapshot, Rules};
@@ -580,7 +580,7 @@ impl WriterState {
                         e.model_hash = Some(h);
                         self.current_model = Some(h);
                     }
-                    CmdRecord::Params(p) => e.params = Some(params_record(&p)),
+                    CmdRecord::Params(p) => e.params = Some(p),
                     CmdRecord::ClearTarget | CmdRecord::Enable(_) => {}
                 }
                 Record::Event(e)
@@ -888,69 +888,13 @@ pub fn flight_n_time(r: &Record) -> (u64, u64) {
     }
 }
 
-/// The recorded form of servo parameters.
-pub fn params_record(p: &ServoParams) -> FlightParams {
-    FlightParams {
-        period_s: p.period_s,
-        max_linear_speed: p.max_linear_speed,
-        max_angular_speed: p.max_angular_speed,
-        max_normal_speed: p.max_normal_speed,
-        max_linear_accel: p.max_linear_accel,
-        max_angular_accel: p.max_angular_accel,
-        deadband: p.deadband,
-        method: p.method.map(|m| m.as_str().to_owned()),
-        pressure_weight: p.pressure_weight,
-        pressure_gain: p.pressure_gain,
-        action_scale: p.action_scale,
-    }
-}
-
-/// Servo parameters from their recorded form.
-pub fn params_from_record(p: &FlightParams) -> Result<ServoParams, String> {
-    let method =
-        match &p.method {
-            None => None,
-            Some(m) => Some(m.parse().map_err(|_| {
-                format!("unknown inverse dynamics `{m}` in the recorded parameters")
-            })?),
-        };
-    Ok(ServoParams {
-        period_s: p.period_s,
-        max_linear_speed: p.max_linear_speed,
-        max_angular_speed: p.max_angular_speed,
-        max_normal_speed: p.max_normal_speed,
-        max_linear_accel: p.max_linear_accel,
-        max_angular_accel: p.max_angular_accel,
-        deadband: p.deadband,
-        method,
-        pressure_weight: p.pressure_weight,
-        pressure_gain: p.pressure_gain,
-        action_scale: p.action_scale,
-    })
-}
-
 /// The recorded form of a machine snapshot.
 pub fn keyframe_record(n: u64, time_ns: u64, s: &MachineSnapshot) -> FlightKeyframe {
-    let v = &s.servo;
-    let r = &s.report;
     FlightKeyframe {
         n,
         time_ns,
-        servo: FlightServo {
-            offsets: v.offsets,
-            filter_b: v.filter_coeffs.b,
-            filter_a: v.filter_coeffs.a,
-            filter_s1: v.filter_s1,
-            filter_s2: v.filter_s2,
-            filter_primed: v.filter_primed,
-            filtered: v.filtered,
-            z_hist: v.z_hist.to_vec(),
-            a_hist: v.a_hist.to_vec(),
-            head: v.head as u64,
-            history_valid: v.history_valid,
-            last_command: v.last_command,
-        },
-        params: params_record(&s.params),
+        servo: s.servo,
+        params: s.params,
         model_hash: s.has_model.then_some(s.model_hash),
         target: s.target,
         enabled: s.enabled,
@@ -960,67 +904,16 @@ pub fn keyframe_record(n: u64, time_ns: u64, s: &MachineSnapshot) -> FlightKeyfr
         last_seq: s.last_seq,
         last_sample_ts: s.last_sample_ts,
         last_twist: s.last_twist,
-        report: FlightReport {
-            cycles: r.cycles,
-            sample_seq: r.sample_seq,
-            state: r.state,
-            reason: r.reason,
-            latent: r.latent,
-            pressure: r.pressure,
-            in_contact: r.in_contact,
-            filtered: r.filtered,
-            misses: r.misses,
-            rejected: r.rejected,
-            gaps: r.gaps,
-            state_changes: r.state_changes,
-            calibrations: r.calibrations,
-            swaps: r.swaps,
-            enabled: r.enabled,
-            has_target: r.has_target,
-        },
+        report: s.report,
     }
 }
 
-/// A machine snapshot from its recorded form, or what is wrong with it.
-pub fn snapshot_from_keyframe(k: &FlightKeyframe) -> Result<MachineSnapshot, String> {
-    use tactile_core::filter::Biquad;
-    use tactile_core::servo::{HISTORY, ServoSnapshot};
-    let v = &k.servo;
-    let hist = |len: usize, what: &str| {
-        if len == HISTORY {
-            Ok(())
-        } else {
-            Err(format!(
-                "keyframe {}: {what} has {len} entries, not {HISTORY}",
-                k.n
-            ))
-        }
-    };
-    hist(v.z_hist.len(), "servo.z_hist")?;
-    hist(v.a_hist.len(), "servo.a_hist")?;
-    let mut z_hist = [[0.0; 3]; HISTORY];
-    z_hist.copy_from_slice(&v.z_hist);
-    let mut a_hist = [[0.0; 6]; HISTORY];
-    a_hist.copy_from_slice(&v.a_hist);
-    let r = &k.report;
-    Ok(MachineSnapshot {
-        servo: ServoSnapshot {
-            offsets: v.offsets,
-            filter_coeffs: Biquad {
-                b: v.filter_b,
-                a: v.filter_a,
-            },
-            filter_s1: v.filter_s1,
-            filter_s2: v.filter_s2,
-            filter_primed: v.filter_primed,
-            filtered: v.filtered,
-            z_hist,
-            a_hist,
-            head: usize::try_from(v.head).unwrap_or(usize::MAX),
-            history_valid: v.history_valid,
-            last_command: v.last_command,
-        },
-        params: params_from_record(&k.params)?,
+/// A machine snapshot from its recorded form. (The servo state's own check, a ring head below
+/// the history's length, is `Machine::from_snapshot`'s.)
+pub fn snapshot_from_keyframe(k: &FlightKeyframe) -> MachineSnapshot {
+    MachineSnapshot {
+        servo: k.servo,
+        params: k.params,
         model_hash: k.model_hash.unwrap_or([0; 32]),
         has_model: k.model_hash.is_some(),
         target: k.target,
@@ -1029,26 +922,6 @@ pub fn snapshot_from_keyframe(k: &FlightKeyframe) -> Result<MachineSnapshot, Str
         last_seq: k.last_seq,
         last_sample_ts: k.last_sample_ts,
         last_twist: k.last_twist,
-        report: CycleReport {
-            cycles: r.cycles,
-            sample_seq: r.sample_seq,
-            state: r.state,
-            reason: r.reason,
-            latent: r.latent,
-            pressure: r.pressure,
-            in_contact: r.in_contact,
-            filtered: r.filtered,
-            compute_ns: 0,
-            latency_ns: 0,
-            misses: r.misses,
-            rejected: r.rejected,
-            gaps: r.gaps,
-            state_changes: r.state_changes,
-            calibrations: r.calibrations,
-            swaps: r.swaps,
-            dropped_reports: 0,
-            enabled: r.enabled,
-            has_target: r.has_target,
-        },
-    })
+        report: k.report,
+    }
 }

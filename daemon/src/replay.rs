@@ -20,7 +20,7 @@ use tactile_recording::{
 };
 
 use crate::machine::{Answer, Machine, MachineSnapshot, Rules};
-use crate::recorder::{params_from_record, rules_from_header, snapshot_from_keyframe};
+use crate::recorder::{rules_from_header, snapshot_from_keyframe};
 use crate::shared::Cmd;
 
 /// The first output that differs.
@@ -176,9 +176,7 @@ fn cmd_of(
                 None => Cmd::SwapModel(load_model(rec, &hash)?, hash),
             }
         }
-        FlightEventKind::Params => Cmd::Params(params_from_record(
-            e.params.as_ref().ok_or_else(|| need("params"))?,
-        )?),
+        FlightEventKind::Params => Cmd::Params(e.params.ok_or_else(|| need("params"))?),
     }))
 }
 
@@ -213,7 +211,7 @@ pub fn replay_recording(
         last_n = Some(n);
         match record {
             Record::Keyframe(k) => {
-                let snap = snapshot_from_keyframe(k)?;
+                let snap = snapshot_from_keyframe(k);
                 match &machine {
                     Some(m) if other.is_none() => {
                         report.keyframes_checked += 1;

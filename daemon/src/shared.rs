@@ -3,9 +3,9 @@
 //! single-consumer rings (`rtrb`): neither side ever blocks on the other, and the real-time side
 //! never allocates or frees (a replaced model goes back to the control thread to be dropped).
 
+use tactile_core::Latent;
 use tactile_core::model::Model;
 use tactile_core::servo::ServoParams;
-use tactile_core::{Latent, N_ELECTRODES};
 
 /// Capacity of the command ring.
 pub const COMMANDS: usize = 64;
@@ -31,46 +31,4 @@ pub enum Cmd {
 
 pub use tactile_ipc::ServoReason as Reason;
 
-/// One cycle, as the real-time thread reports it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CycleReport {
-    /// Cycles run so far (this one included).
-    pub cycles: u64,
-    /// The sample of this cycle (or the last one, for a deadline miss).
-    pub sample_seq: u64,
-    /// [`tactile_ipc::ServoStateCode`].
-    pub state: u32,
-    /// [`Reason`].
-    pub reason: u32,
-    /// Latent state.
-    pub latent: [f64; 3],
-    /// Pressure (counts).
-    pub pressure: f64,
-    /// Whether the pressure is at or above the model's contact threshold.
-    pub in_contact: bool,
-    /// The tared, filtered reading of this cycle (what a captured target encodes).
-    pub filtered: [f64; N_ELECTRODES],
-    /// Compute time of the servo step (ns).
-    pub compute_ns: u64,
-    /// Sample time stamp to command publication (ns); 0 when the time stamps are not on this
-    /// machine's monotonic clock (lockstep simulation).
-    pub latency_ns: u64,
-    /// Deadline misses so far.
-    pub misses: u64,
-    /// Samples refused so far.
-    pub rejected: u64,
-    /// Sequence gaps (lost samples) so far.
-    pub gaps: u64,
-    /// State changes so far.
-    pub state_changes: u64,
-    /// Calibrations completed so far.
-    pub calibrations: u64,
-    /// Models swapped in so far.
-    pub swaps: u64,
-    /// Reports the ring had no room for so far.
-    pub dropped_reports: u64,
-    /// Servoing enabled.
-    pub enabled: bool,
-    /// A target is set.
-    pub has_target: bool,
-}
+pub use tactile_core::report::CycleReport;

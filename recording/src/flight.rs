@@ -1,19 +1,22 @@
 //! The flight recorder's topics: what `tactiled` saw and did, cycle by cycle, and the state a
 //! replay starts from (a keyframe). The daemon writes them; its replay and `tactilectl record
-//! summary` read them. Plain data: this crate knows nothing of the servo.
+//! summary` read them. Plain data: the servo's parameters, state and cycle report are
+//! `tactile-core`'s own types, recorded through their serde forms.
 //!
 //! Every flight record carries `n`, a number counting all of a run's flight records together: a
 //! gap in `n` is records the recorder dropped (its writer fell behind), which a replay cannot
 //! cross except at the next keyframe.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
+use tactile_core::report::CycleReport;
+use tactile_core::serde_num as nn;
+use tactile_core::servo::{ServoParams, ServoSnapshot};
 use tactile_ipc::{N_ELECTRODES, RobotState, TactileSample};
-
-use crate::json::nn;
 
 /// One turn of the loop that answered: a sample served, or a deadline miss. Topic
 /// `/flight/cycle`; log time `time_ns`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FlightCycle {
     /// Flight record number.
@@ -24,15 +27,18 @@ pub struct FlightCycle {
     pub time_ns: u64,
     /// The sample served; absent for a deadline miss.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "sample_json")]
+    #[schemars(with = "crate::json::TactileSampleJson")]
     pub sample: Option<TactileSample>,
     /// The newest robot state at the sample's arrival, the one the cycle used; absent before
     /// the first and for a miss.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "robot_json")]
+    #[schemars(with = "crate::json::RobotStateJson")]
     pub robot: Option<RobotState>,
     /// Sequence number of the twist command published.
     pub twist_seq: u64,
     /// The twist commanded (base frame, m/s and rad/s).
     #[serde(with = "nn")]
+    #[schemars(with = "[f64; 6]")]
     pub twist: [f64; 6],
     /// State after the cycle (`tactile_ipc::ServoStateCode`).
     pub state: u32,
@@ -40,12 +46,15 @@ pub struct FlightCycle {
     pub reason: u32,
     /// Latent state (the last one computed).
     #[serde(with = "nn")]
+    #[schemars(with = "[f64; 3]")]
     pub latent: [f64; 3],
     /// Contact pressure (counts).
     #[serde(with = "nn")]
+    #[schemars(with = "f64")]
     pub pressure: f64,
     /// Latent distance to the target, when a step ran with one.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "nn")]
+    #[schemars(with = "f64")]
     pub latent_error: Option<f64>,
     /// Whether the servo step ran.
     pub stepped: bool,
@@ -57,7 +66,7 @@ pub struct FlightCycle {
 }
 
 /// What an event is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum FlightEventKind {
     /// A target was set (`target`).
@@ -80,7 +89,7 @@ pub enum FlightEventKind {
 
 /// A control event the loop applied, or one of the recorder's own. Topic `/flight/event`; log
 /// time `time_ns`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FlightEvent {
     /// Flight record number (a `dropped` event has the number of the record after the gap).
@@ -91,16 +100,18 @@ pub struct FlightEvent {
     pub event: FlightEventKind,
     /// `set_target`: the latent target.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "nn")]
+    #[schemars(with = "[f64; 3]")]
     pub target: Option<[f64; 3]>,
     /// `calibrate`: samples averaged.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub samples: Option<u32>,
     /// `swap_model`: the model's content hash.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "hash_json")]
+    #[schemars(with = "crate::json::Hash32")]
     pub model_hash: Option<[u8; 32]>,
     /// `params`: the new parameters.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub params: Option<FlightParams>,
+    pub params: Option<ServoParams>,
     /// `dropped`: records lost.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub count: Option<u64>,
@@ -122,90 +133,13 @@ impl FlightEvent {
     }
 }
 
-/// The servo's parameters (mirror of `tactile_core::servo::ServoParams`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FlightParams {
-    /// Tactile period (s).
-    #[serde(with = "nn")]
-    pub period_s: f64,
-    /// Largest linear speed (m/s).
-    #[serde(with = "nn")]
-    pub max_linear_speed: f64,
-    /// Largest angular speed (rad/s).
-    #[serde(with = "nn")]
-    pub max_angular_speed: f64,
-    /// Largest speed along the pad's normal (m/s).
-    #[serde(with = "nn")]
-    pub max_normal_speed: f64,
-    /// Largest linear acceleration (m/s^2).
-    #[serde(with = "nn")]
-    pub max_linear_accel: f64,
-    /// Largest angular acceleration (rad/s^2).
-    #[serde(with = "nn")]
-    pub max_angular_accel: f64,
-    /// Dead-band of the target (latent units).
-    #[serde(with = "nn")]
-    pub deadband: f64,
-    /// Inverse dynamics override (`NJ`, `LL`, `NG`); absent: the model's own.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub method: Option<String>,
-    /// Weight of the pressure error.
-    #[serde(with = "nn")]
-    pub pressure_weight: f64,
-    /// Pressure hold gain (m/s per latent unit).
-    #[serde(with = "nn")]
-    pub pressure_gain: f64,
-    /// Scale of each action component in the effort term.
-    #[serde(with = "nn")]
-    pub action_scale: [f64; 6],
-}
-
-/// The servo step's state (mirror of `tactile_core::servo::ServoSnapshot`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FlightServo {
-    /// Electrode offsets (counts).
-    #[serde(with = "nn")]
-    pub offsets: [f64; N_ELECTRODES],
-    /// Low-pass numerator `b0, b1, b2`.
-    #[serde(with = "nn")]
-    pub filter_b: [f64; 3],
-    /// Low-pass denominator `a1, a2`.
-    #[serde(with = "nn")]
-    pub filter_a: [f64; 2],
-    /// First delay line per electrode.
-    #[serde(with = "nn")]
-    pub filter_s1: [f64; N_ELECTRODES],
-    /// Second delay line per electrode.
-    #[serde(with = "nn")]
-    pub filter_s2: [f64; N_ELECTRODES],
-    /// Whether the filter was primed.
-    pub filter_primed: bool,
-    /// Last tared, filtered reading.
-    #[serde(with = "nn")]
-    pub filtered: [f64; N_ELECTRODES],
-    /// Latent history ring (64 entries).
-    #[serde(with = "nn")]
-    pub z_hist: Vec<[f64; 3]>,
-    /// Command history ring, end-effector frame (64 entries).
-    #[serde(with = "nn")]
-    pub a_hist: Vec<[f64; 6]>,
-    /// Next slot of the rings.
-    pub head: u64,
-    /// Whether the history may be used.
-    pub history_valid: bool,
-    /// Last command, end-effector frame.
-    #[serde(with = "nn")]
-    pub last_command: [f64; 6],
-}
-
 /// A calibration under way.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FlightCalibration {
     /// Sum of the raw readings so far.
     #[serde(with = "nn")]
+    #[schemars(with = "[f64; N_ELECTRODES]")]
     pub sum: [f64; N_ELECTRODES],
     /// Readings summed.
     pub count: u32,
@@ -213,51 +147,10 @@ pub struct FlightCalibration {
     pub left: u32,
 }
 
-/// The loop's counters and last outputs (mirror of the daemon's cycle report).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FlightReport {
-    /// Cycles run.
-    pub cycles: u64,
-    /// Last sample's sequence number.
-    pub sample_seq: u64,
-    /// State.
-    pub state: u32,
-    /// Reason.
-    pub reason: u32,
-    /// Latent state.
-    #[serde(with = "nn")]
-    pub latent: [f64; 3],
-    /// Pressure.
-    #[serde(with = "nn")]
-    pub pressure: f64,
-    /// In contact.
-    pub in_contact: bool,
-    /// Tared, filtered reading.
-    #[serde(with = "nn")]
-    pub filtered: [f64; N_ELECTRODES],
-    /// Deadline misses.
-    pub misses: u64,
-    /// Samples refused.
-    pub rejected: u64,
-    /// Sequence gaps.
-    pub gaps: u64,
-    /// State changes.
-    pub state_changes: u64,
-    /// Calibrations completed.
-    pub calibrations: u64,
-    /// Models swapped in.
-    pub swaps: u64,
-    /// Servoing enabled.
-    pub enabled: bool,
-    /// A target is set.
-    pub has_target: bool,
-}
-
 /// Everything the loop carries between cycles except the model itself: a replay starts here.
 /// Topic `/flight/keyframe`; log time `time_ns`. The recorder writes one when it starts, every
 /// `recorder.keyframe_every` cycles, and first in every file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FlightKeyframe {
     /// Flight record number.
@@ -265,14 +158,16 @@ pub struct FlightKeyframe {
     /// When it was taken (ns, `CLOCK_MONOTONIC`), before the loop's next turn.
     pub time_ns: u64,
     /// The servo step's state.
-    pub servo: FlightServo,
+    pub servo: ServoSnapshot,
     /// The servo's parameters.
-    pub params: FlightParams,
+    pub params: ServoParams,
     /// Content hash of the model in use (the attachment of that name); absent: none.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "hash_json")]
+    #[schemars(with = "crate::json::Hash32")]
     pub model_hash: Option<[u8; 32]>,
     /// The target.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "nn")]
+    #[schemars(with = "[f64; 3]")]
     pub target: Option<[f64; 3]>,
     /// Servoing enabled.
     pub enabled: bool,
@@ -286,15 +181,15 @@ pub struct FlightKeyframe {
     pub last_sample_ts: u64,
     /// Last twist commanded.
     #[serde(with = "nn")]
+    #[schemars(with = "[f64; 6]")]
     pub last_twist: [f64; 6],
     /// The counters and last outputs.
-    pub report: FlightReport,
+    pub report: CycleReport,
 }
 
 /// The attachment name of the model with content hash `hash`: `model-<64 hex digits>.safetensors`.
 pub fn model_attachment_name(hash: &[u8; 32]) -> String {
-    let hex: String = hash.iter().map(|b| format!("{b:02x}")).collect();
-    format!("model-{hex}.safetensors")
+    format!("model-{}.safetensors", hex::encode(hash))
 }
 
 mod sample_json {

@@ -1,14 +1,16 @@
 //! The JSON form of every topic: serde mirrors of the `tactile-ipc` messages (which have no
-//! serde), their hand-written JSON Schemas, and encoding and decoding.
+//! serde), the JSON Schemas generated from the types (`schemars`), and encoding and decoding.
 //!
 //! The mirrors have the wire structs' fields by name, without the `_reserved` padding; arrays
 //! are JSON arrays, `model_hash` is 64 lowercase hex digits, and a number that is not finite
 //! (NaN, ±infinity) is `null`, read back as NaN (JSON has no NaN; `ServoStatus::latent_error`
 //! is NaN whenever there is no target).
 
-use serde::de::{self, DeserializeOwned, Deserializer, Visitor};
+use schemars::JsonSchema;
+use serde::de::{self, DeserializeOwned, Deserializer};
 use serde::ser::Serializer;
 use serde::{Deserialize, Serialize};
+use tactile_core::serde_num::Num;
 use tactile_ipc::{
     GroundTruth, N_ELECTRODES, N_JOINTS, RobotState, ServoStatus, TactileSample, TwistCommand,
 };
@@ -84,303 +86,29 @@ impl Kind {
         }
     }
 
-    /// The JSON Schema (encoding `jsonschema`).
+    /// The JSON Schema (encoding `jsonschema`), generated from the type once.
     pub(crate) fn schema(self) -> &'static str {
-        match self {
-            Kind::Tactile => SCHEMA_TACTILE_SAMPLE,
-            Kind::Robot => SCHEMA_ROBOT_STATE,
-            Kind::Twist => SCHEMA_TWIST_COMMAND,
-            Kind::Truth => SCHEMA_GROUND_TRUTH,
-            Kind::Status => SCHEMA_SERVO_STATUS,
-            Kind::Segment => SCHEMA_DEMO_SEGMENT,
-            Kind::Cycle => SCHEMA_FLIGHT_CYCLE,
-            Kind::Event => SCHEMA_FLIGHT_EVENT,
-            Kind::Keyframe => SCHEMA_FLIGHT_KEYFRAME,
-        }
-    }
-}
-
-/// JSON Schema of `/tactile/sample`.
-pub(crate) const SCHEMA_TACTILE_SAMPLE: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "tactile::TactileSample",
-  "description": "One reading of the BioTac tactile sensor (100 Hz). Mirrors tactile-ipc's TactileSample without its padding.",
-  "type": "object",
-  "properties": {
-    "seq": { "type": "integer", "minimum": 0, "description": "Increments by one per sample; a gap means samples were lost." },
-    "timestamp_ns": { "type": "integer", "minimum": 0, "description": "When the sample was taken (ns, CLOCK_MONOTONIC; simulated ns in lockstep simulation)." },
-    "counts": { "type": "array", "items": { "type": "integer", "minimum": 0, "maximum": 65535 }, "minItems": 19, "maxItems": 19, "description": "Raw 12-bit electrode counts (0..=4095), electrode i + 1 at index i." }
-  },
-  "required": ["seq", "timestamp_ns", "counts"],
-  "additionalProperties": false
-}"#;
-
-/// JSON Schema of `/robot/state`.
-pub(crate) const SCHEMA_ROBOT_STATE: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "tactile::RobotState",
-  "description": "Arm state (300 Hz). Mirrors tactile-ipc's RobotState. A number that is not finite is written as null.",
-  "type": "object",
-  "properties": {
-    "seq": { "type": "integer", "minimum": 0, "description": "Increments by one per state." },
-    "timestamp_ns": { "type": "integer", "minimum": 0, "description": "When the state was measured (ns, CLOCK_MONOTONIC; simulated ns in lockstep simulation)." },
-    "joint_positions": { "type": "array", "items": { "type": "number" }, "minItems": 7, "maxItems": 7, "description": "Joint positions (rad), joint 1 first." },
-    "ee_position": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "End-effector (finger frame) position in the base frame (m)." },
-    "ee_rotation": { "type": "array", "items": { "type": "number" }, "minItems": 9, "maxItems": 9, "description": "End-effector orientation R_e in the base frame, row-major: r[3 * row + col]." },
-    "joint_velocities": { "type": "array", "items": { "type": "number" }, "minItems": 7, "maxItems": 7, "description": "Joint velocities (rad/s) over the last control period, joint 1 first." },
-    "ee_twist": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "End-effector twist actually executed over the last control period, base frame (J q_dot), [v_x, v_y, v_z, w_x, w_y, w_z] (m/s, rad/s); in a demonstration, the demonstrator's motion." }
-  },
-  "required": ["seq", "timestamp_ns", "joint_positions", "ee_position", "ee_rotation", "joint_velocities", "ee_twist"],
-  "additionalProperties": false
-}"#;
-
-/// JSON Schema of `/robot/twist`.
-pub(crate) const SCHEMA_TWIST_COMMAND: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "tactile::TwistCommand",
-  "description": "A velocity command for the arm, one per tactile sample (100 Hz). Mirrors tactile-ipc's TwistCommand without its padding. A number that is not finite is written as null.",
-  "type": "object",
-  "properties": {
-    "seq": { "type": "integer", "minimum": 0, "description": "Increments by one per command." },
-    "timestamp_ns": { "type": "integer", "minimum": 0, "description": "When the command was published (ns, CLOCK_MONOTONIC; simulated ns in lockstep simulation)." },
-    "sample_seq": { "type": "integer", "minimum": 0, "description": "seq of the tactile sample this command answers." },
-    "sample_timestamp_ns": { "type": "integer", "minimum": 0, "description": "timestamp_ns of that sample (ns), for sample-to-command latency." },
-    "twist": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "End-effector twist in the base frame, [v_x, v_y, v_z, w_x, w_y, w_z] (m/s, rad/s)." },
-    "state": { "type": "integer", "minimum": 0, "description": "The daemon's servo state when it sent this: 0 idle, 1 servoing, 2 no contact, 3 target reached, 4 fault." }
-  },
-  "required": ["seq", "timestamp_ns", "sample_seq", "sample_timestamp_ns", "twist", "state"],
-  "additionalProperties": false
-}"#;
-
-/// JSON Schema of `/sim/ground_truth`.
-pub(crate) const SCHEMA_GROUND_TRUTH: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "tactile::GroundTruth",
-  "description": "What only the simulator knows, for evaluation (100 Hz). Mirrors tactile-ipc's GroundTruth. A number that is not finite is written as null.",
-  "type": "object",
-  "properties": {
-    "seq": { "type": "integer", "minimum": 0, "description": "Increments by one per message." },
-    "timestamp_ns": { "type": "integer", "minimum": 0, "description": "Simulation time (ns; CLOCK_MONOTONIC in real-time mode, simulated ns in lockstep)." },
-    "sample_seq": { "type": "integer", "minimum": 0, "description": "The tactile sample this truth belongs to." },
-    "in_contact": { "type": "integer", "minimum": 0, "description": "1 when the skin touches the handle." },
-    "contact_regions": { "type": "integer", "minimum": 0, "description": "Number of separate contact regions (0 when not in contact)." },
-    "contact_point": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "Contact point on the outer skin, finger frame (m); centroid of the main region." },
-    "contact_normal": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "Outward skin normal at the contact point, finger frame (unit vector)." },
-    "normal_force": { "type": "number", "description": "Total normal force (N)." },
-    "penetration": { "type": "number", "description": "Largest penetration of skin into the handle (m)." }
-  },
-  "required": ["seq", "timestamp_ns", "sample_seq", "in_contact", "contact_regions", "contact_point", "contact_normal", "normal_force", "penetration"],
-  "additionalProperties": false
-}"#;
-
-/// JSON Schema of `/servo/status`.
-pub(crate) const SCHEMA_SERVO_STATUS: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "tactile::ServoStatus",
-  "description": "The daemon's status, one per cycle (100 Hz). Mirrors tactile-ipc's ServoStatus without its padding. A number that is not finite is written as null (latent_error is null whenever there is no target).",
-  "type": "object",
-  "properties": {
-    "seq": { "type": "integer", "minimum": 0, "description": "Increments by one per status." },
-    "timestamp_ns": { "type": "integer", "minimum": 0, "description": "When the status was published (ns, CLOCK_MONOTONIC; simulated ns in lockstep simulation)." },
-    "sample_seq": { "type": "integer", "minimum": 0, "description": "The tactile sample of this cycle." },
-    "state": { "type": "integer", "minimum": 0, "description": "Servo state: 0 idle, 1 servoing, 2 no contact, 3 target reached, 4 fault." },
-    "reason": { "type": "integer", "minimum": 0, "description": "Why the daemon is in this state: a daemon-defined code, 0 = none." },
-    "latent": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "Latent state of this cycle." },
-    "target": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "Target latent state (meaningful when has_target is 1)." },
-    "latent_error": { "type": "number", "description": "Distance from latent to target; null (NaN) without a target." },
-    "pressure": { "type": "number", "description": "Contact pressure p (counts)." },
-    "twist": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "The twist command of this cycle, base frame, [v_x, v_y, v_z, w_x, w_y, w_z] (m/s, rad/s)." },
-    "has_target": { "type": "integer", "minimum": 0, "maximum": 255, "description": "1 when a target is set." },
-    "enabled": { "type": "integer", "minimum": 0, "maximum": 255, "description": "1 when servoing is enabled." },
-    "cycles": { "type": "integer", "minimum": 0, "description": "Cycles run since start." },
-    "deadline_misses": { "type": "integer", "minimum": 0, "description": "Deadline misses (samples or robot state late) since start." },
-    "rejected_samples": { "type": "integer", "minimum": 0, "description": "Samples refused (out of range, out of order) since start." },
-    "state_changes": { "type": "integer", "minimum": 0, "description": "State changes since start." },
-    "compute_ns": { "type": "integer", "minimum": 0, "description": "Compute time of this cycle (ns)." },
-    "latency_ns": { "type": "integer", "minimum": 0, "description": "Sample timestamp to command publication of this cycle (ns)." },
-    "model_hash": { "type": "string", "pattern": "^[0-9a-f]{64}$", "description": "Content hash (SHA-256) of the model in use, 64 lowercase hex digits; all zeros when no model is loaded." }
-  },
-  "required": ["seq", "timestamp_ns", "sample_seq", "state", "reason", "latent", "target", "latent_error", "pressure", "twist", "has_target", "enabled", "cycles", "deadline_misses", "rejected_samples", "state_changes", "compute_ns", "latency_ns", "model_hash"],
-  "additionalProperties": false
-}"#;
-
-/// JSON Schema of `/demo/segment`.
-pub(crate) const SCHEMA_DEMO_SEGMENT: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "tactile::DemoSegment",
-  "description": "One demonstration of the scripted demonstrator, written when it ends.",
-  "type": "object",
-  "properties": {
-    "demo": { "type": "integer", "minimum": 0, "description": "0-based index of the demonstration over the whole set." },
-    "motion": { "type": "string", "enum": ["rotation", "translation"], "description": "Kind of demonstrated motion." },
-    "sub_part": { "type": "integer", "minimum": 0, "description": "Sub-part of the motion (0-based)." },
-    "repetition": { "type": "integer", "minimum": 0, "description": "Repetition of that sub-part (0-based)." },
-    "start_ns": { "type": "integer", "minimum": 0, "description": "Simulated time the demonstration starts, when the approach begins (ns)." },
-    "end_ns": { "type": "integer", "minimum": 0, "description": "Simulated time it ends, after release (ns); also the message's log time." },
-    "contact_samples": { "type": "integer", "minimum": 0, "description": "Tactile samples in contact during the demonstration." }
-  },
-  "required": ["demo", "motion", "sub_part", "repetition", "start_ns", "end_ns", "contact_samples"],
-  "additionalProperties": false
-}"#;
-
-/// JSON Schema of `/flight/cycle`.
-pub(crate) const SCHEMA_FLIGHT_CYCLE: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "tactile::FlightCycle",
-  "description": "One turn of tactiled's loop that answered: a sample served, or a deadline miss (no sample). Inputs (sample, robot state) and outputs (twist, state, latent state). A number that is not finite is written as null.",
-  "type": "object",
-  "properties": {
-    "n": { "type": "integer", "minimum": 0, "description": "Flight record number, over all flight topics; a gap means the recorder dropped records." },
-    "cycle": { "type": "integer", "minimum": 0, "description": "The loop's cycle count after this one." },
-    "time_ns": { "type": "integer", "minimum": 0, "description": "When the loop took the sample or declared the miss (ns, CLOCK_MONOTONIC)." },
-    "sample": { "type": "object", "description": "The sample served; absent for a deadline miss.", "properties": {
-        "seq": { "type": "integer", "minimum": 0, "description": "Sample sequence number." },
-        "timestamp_ns": { "type": "integer", "minimum": 0, "description": "When the sample was taken (ns)." },
-        "counts": { "type": "array", "items": { "type": "integer", "minimum": 0, "maximum": 65535 }, "minItems": 19, "maxItems": 19, "description": "Raw electrode counts." }
-      }, "required": ["seq", "timestamp_ns", "counts"], "additionalProperties": false },
-    "robot": { "type": "object", "description": "The robot state the cycle used (the newest at the sample's arrival); absent before the first and for a miss.", "properties": {
-        "seq": { "type": "integer", "minimum": 0, "description": "Increments by one per state." },
-        "timestamp_ns": { "type": "integer", "minimum": 0, "description": "When the state was measured (ns)." },
-        "joint_positions": { "type": "array", "items": { "type": "number" }, "minItems": 7, "maxItems": 7, "description": "Joint positions (rad)." },
-        "ee_position": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "End-effector position, base frame (m)." },
-        "ee_rotation": { "type": "array", "items": { "type": "number" }, "minItems": 9, "maxItems": 9, "description": "R_e, row-major." },
-        "joint_velocities": { "type": "array", "items": { "type": "number" }, "minItems": 7, "maxItems": 7, "description": "Joint velocities (rad/s)." },
-        "ee_twist": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Executed end-effector twist, base frame." }
-      }, "required": ["seq", "timestamp_ns", "joint_positions", "ee_position", "ee_rotation", "joint_velocities", "ee_twist"], "additionalProperties": false },
-    "twist_seq": { "type": "integer", "minimum": 0, "description": "Sequence number of the twist command published." },
-    "twist": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Twist commanded, base frame [v_x, v_y, v_z, w_x, w_y, w_z] (m/s, rad/s)." },
-    "state": { "type": "integer", "minimum": 0, "description": "State after the cycle: 0 idle, 1 servoing, 2 no contact, 3 target reached, 4 fault." },
-    "reason": { "type": "integer", "minimum": 0, "description": "Why (tactile-ipc ServoReason; tactilectl prints the names)." },
-    "latent": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "Latent state (the last computed)." },
-    "pressure": { "type": "number", "description": "Contact pressure (counts)." },
-    "latent_error": { "type": "number", "description": "Latent distance to the target; absent when no step ran with a target." },
-    "stepped": { "type": "boolean", "description": "Whether the servo step ran." },
-    "compute_ns": { "type": "integer", "minimum": 0, "description": "Time the servo step took (ns); 0 without a step. Not reproduced by a replay." },
-    "latency_ns": { "type": "integer", "minimum": 0, "description": "Sample time stamp to command publication (ns); 0 when the stamps are not on this machine's clock." }
-  },
-  "required": ["n", "cycle", "time_ns", "twist_seq", "twist", "state", "reason", "latent", "pressure", "stepped", "compute_ns", "latency_ns"],
-  "additionalProperties": false
-}"#;
-
-/// JSON Schema of `/flight/event`.
-pub(crate) const SCHEMA_FLIGHT_EVENT: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "tactile::FlightEvent",
-  "description": "A control event tactiled's loop applied, in order with the cycles, or one of the recorder's own.",
-  "type": "object",
-  "properties": {
-    "n": { "type": "integer", "minimum": 0, "description": "Flight record number, over all flight topics." },
-    "time_ns": { "type": "integer", "minimum": 0, "description": "When the loop applied it (ns, CLOCK_MONOTONIC)." },
-    "event": { "type": "string", "enum": ["set_target", "clear_target", "enable", "disable", "calibrate", "swap_model", "params", "dropped"], "description": "What happened." },
-    "target": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "set_target: the latent target." },
-    "samples": { "type": "integer", "minimum": 0, "description": "calibrate: samples averaged." },
-    "model_hash": { "type": "string", "description": "Content hash of the model (64 lowercase hex digits); the model is the attachment model-<hash>.safetensors." },
-    "params": { "type": "object", "description": "Servo parameters (mirror of ServoParams).", "properties": {
-        "period_s": { "type": "number", "description": "Tactile period (s)." },
-        "max_linear_speed": { "type": "number", "description": "m/s." },
-        "max_angular_speed": { "type": "number", "description": "rad/s." },
-        "max_normal_speed": { "type": "number", "description": "m/s along the pad's normal." },
-        "max_linear_accel": { "type": "number", "description": "m/s^2." },
-        "max_angular_accel": { "type": "number", "description": "rad/s^2." },
-        "deadband": { "type": "number", "description": "Latent dead-band of the target." },
-        "method": { "type": "string", "enum": ["NJ", "LL", "NG"], "description": "Inverse dynamics override; absent: the model's own." },
-        "pressure_weight": { "type": "number", "description": "Weight of the pressure error." },
-        "pressure_gain": { "type": "number", "description": "Pressure hold gain (m/s per latent unit)." },
-        "action_scale": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Scale of each action component in the effort term." }
-      }, "required": ["period_s", "max_linear_speed", "max_angular_speed", "max_normal_speed", "max_linear_accel", "max_angular_accel", "deadband", "pressure_weight", "pressure_gain", "action_scale"], "additionalProperties": false },
-    "count": { "type": "integer", "minimum": 0, "description": "dropped: records the recorder lost before this point." }
-  },
-  "required": ["n", "time_ns", "event"],
-  "additionalProperties": false
-}"#;
-
-/// JSON Schema of `/flight/keyframe`.
-pub(crate) const SCHEMA_FLIGHT_KEYFRAME: &str = r#"{
-  "$schema": "https://json-schema.org/draft/2020-12/schema",
-  "title": "tactile::FlightKeyframe",
-  "description": "Everything tactiled's loop carries between cycles except the model: a replay starts at a keyframe.",
-  "type": "object",
-  "properties": {
-    "n": { "type": "integer", "minimum": 0, "description": "Flight record number, over all flight topics." },
-    "time_ns": { "type": "integer", "minimum": 0, "description": "When it was taken (ns, CLOCK_MONOTONIC)." },
-    "servo": { "type": "object", "description": "The servo step's state (mirror of ServoSnapshot).", "properties": {
-        "offsets": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "Electrode offsets (counts)." },
-        "filter_b": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "Low-pass b0, b1, b2." },
-        "filter_a": { "type": "array", "items": { "type": "number" }, "minItems": 2, "maxItems": 2, "description": "Low-pass a1, a2." },
-        "filter_s1": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "First delay line." },
-        "filter_s2": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "Second delay line." },
-        "filter_primed": { "type": "boolean", "description": "Whether the filter was primed." },
-        "filtered": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "Last tared, filtered reading." },
-        "z_hist": { "type": "array", "items": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "z" }, "minItems": 64, "maxItems": 64, "description": "Latent history ring." },
-        "a_hist": { "type": "array", "items": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "a" }, "minItems": 64, "maxItems": 64, "description": "Command history ring (end-effector frame)." },
-        "head": { "type": "integer", "minimum": 0, "description": "Next slot of the rings." },
-        "history_valid": { "type": "boolean", "description": "Whether the history may be used." },
-        "last_command": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Last command (end-effector frame)." }
-      }, "required": ["offsets", "filter_b", "filter_a", "filter_s1", "filter_s2", "filter_primed", "filtered", "z_hist", "a_hist", "head", "history_valid", "last_command"], "additionalProperties": false },
-    "params": { "type": "object", "description": "Servo parameters (mirror of ServoParams).", "properties": {
-        "period_s": { "type": "number", "description": "Tactile period (s)." },
-        "max_linear_speed": { "type": "number", "description": "m/s." },
-        "max_angular_speed": { "type": "number", "description": "rad/s." },
-        "max_normal_speed": { "type": "number", "description": "m/s along the pad's normal." },
-        "max_linear_accel": { "type": "number", "description": "m/s^2." },
-        "max_angular_accel": { "type": "number", "description": "rad/s^2." },
-        "deadband": { "type": "number", "description": "Latent dead-band of the target." },
-        "method": { "type": "string", "enum": ["NJ", "LL", "NG"], "description": "Inverse dynamics override; absent: the model's own." },
-        "pressure_weight": { "type": "number", "description": "Weight of the pressure error." },
-        "pressure_gain": { "type": "number", "description": "Pressure hold gain (m/s per latent unit)." },
-        "action_scale": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Scale of each action component in the effort term." }
-      }, "required": ["period_s", "max_linear_speed", "max_angular_speed", "max_normal_speed", "max_linear_accel", "max_angular_accel", "deadband", "pressure_weight", "pressure_gain", "action_scale"], "additionalProperties": false },
-    "model_hash": { "type": "string", "description": "Content hash of the model (64 lowercase hex digits); the model is the attachment model-<hash>.safetensors." },
-    "target": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "The latent target; absent: none." },
-    "enabled": { "type": "boolean", "description": "Servoing enabled." },
-    "calibration": { "type": "object", "description": "A calibration under way; absent: none.", "properties": {
-        "sum": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "Sum of the raw readings." },
-        "count": { "type": "integer", "minimum": 0, "description": "Readings summed." },
-        "left": { "type": "integer", "minimum": 0, "description": "Samples still to take." }
-      }, "required": ["sum", "count", "left"], "additionalProperties": false },
-    "last_seq": { "type": "integer", "minimum": 0, "description": "Last sample's sequence number; absent before the first." },
-    "last_sample_ts": { "type": "integer", "minimum": 0, "description": "Last served sample's time stamp (ns)." },
-    "last_twist": { "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": "Last twist commanded (base frame)." },
-    "report": { "type": "object", "description": "Counters and last outputs of the loop.", "properties": {
-        "cycles": { "type": "integer", "minimum": 0, "description": "Cycles run." },
-        "sample_seq": { "type": "integer", "minimum": 0, "description": "Last sample's sequence number." },
-        "state": { "type": "integer", "minimum": 0, "description": "State." },
-        "reason": { "type": "integer", "minimum": 0, "description": "Reason." },
-        "latent": { "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3, "description": "Latent state." },
-        "pressure": { "type": "number", "description": "Pressure (counts)." },
-        "in_contact": { "type": "boolean", "description": "In contact." },
-        "filtered": { "type": "array", "items": { "type": "number" }, "minItems": 19, "maxItems": 19, "description": "Tared, filtered reading." },
-        "misses": { "type": "integer", "minimum": 0, "description": "Deadline misses." },
-        "rejected": { "type": "integer", "minimum": 0, "description": "Samples refused." },
-        "gaps": { "type": "integer", "minimum": 0, "description": "Sequence gaps." },
-        "state_changes": { "type": "integer", "minimum": 0, "description": "State changes." },
-        "calibrations": { "type": "integer", "minimum": 0, "description": "Calibrations completed." },
-        "swaps": { "type": "integer", "minimum": 0, "description": "Models swapped in." },
-        "enabled": { "type": "boolean", "description": "Servoing enabled." },
-        "has_target": { "type": "boolean", "description": "A target is set." }
-      }, "required": ["cycles", "sample_seq", "state", "reason", "latent", "pressure", "in_contact", "filtered", "misses", "rejected", "gaps", "state_changes", "calibrations", "swaps", "enabled", "has_target"], "additionalProperties": false }
-  },
-  "required": ["n", "time_ns", "servo", "params", "enabled", "last_sample_ts", "last_twist", "report"],
-  "additionalProperties": false
-}"#;
-
-/// An `f64` whose JSON form is a number, or `null` when it is not finite (read back as NaN).
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Num(pub(crate) f64);
-
-impl Serialize for Num {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        if self.0.is_finite() {
-            s.serialize_f64(self.0)
-        } else {
-            s.serialize_none()
-        }
-    }
-}
-
-impl<'de> Deserialize<'de> for Num {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        Option::<f64>::deserialize(d).map(|v| Num(v.unwrap_or(f64::NAN)))
+        static SCHEMAS: std::sync::OnceLock<Vec<String>> = std::sync::OnceLock::new();
+        let all = SCHEMAS.get_or_init(|| {
+            Kind::ALL
+                .iter()
+                .map(|k| {
+                    let title = k.schema_name();
+                    match k {
+                        Kind::Tactile => schema_of::<TactileSampleJson>(title),
+                        Kind::Robot => schema_of::<RobotStateJson>(title),
+                        Kind::Twist => schema_of::<TwistCommandJson>(title),
+                        Kind::Truth => schema_of::<GroundTruthJson>(title),
+                        Kind::Status => schema_of::<ServoStatusJson>(title),
+                        Kind::Segment => schema_of::<DemoSegment>(title),
+                        Kind::Cycle => schema_of::<FlightCycle>(title),
+                        Kind::Event => schema_of::<FlightEvent>(title),
+                        Kind::Keyframe => schema_of::<FlightKeyframe>(title),
+                    }
+                })
+                .collect()
+        });
+        &all[self.index()]
     }
 }
 
@@ -392,190 +120,236 @@ fn floats<const N: usize>(a: [Num; N]) -> [f64; N] {
     a.map(|n| n.0)
 }
 
-/// `#[serde(with = "nn")]` for `f64` fields of the public flight types: numbers that are not
-/// finite are `null` ("not a number is null"), read back as NaN, as [`Num`] does for the
-/// mirrors; for `f64`, arrays and vectors of them, and options of those (an absent option is
-/// skipped by the field's `skip_serializing_if`, so `null` never stands for `None`).
-pub(crate) mod nn {
-    use serde::de::DeserializeOwned;
-    use serde::{Deserialize, Deserializer, Serialize, Serializer};
-
-    use super::Num;
-
-    pub(crate) trait Floats: Sized {
-        type Json: Serialize + DeserializeOwned;
-        fn to_json(&self) -> Self::Json;
-        fn from_json(j: Self::Json) -> Self;
-    }
-
-    impl Floats for f64 {
-        type Json = Num;
-        fn to_json(&self) -> Num {
-            Num(*self)
-        }
-        fn from_json(j: Num) -> Self {
-            j.0
-        }
-    }
-
-    impl<const N: usize> Floats for [f64; N]
-    where
-        [Num; N]: Serialize + DeserializeOwned,
-    {
-        type Json = [Num; N];
-        fn to_json(&self) -> [Num; N] {
-            self.map(Num)
-        }
-        fn from_json(j: [Num; N]) -> Self {
-            j.map(|n| n.0)
-        }
-    }
-
-    impl<T: Floats> Floats for Vec<T> {
-        type Json = Vec<T::Json>;
-        fn to_json(&self) -> Self::Json {
-            self.iter().map(T::to_json).collect()
-        }
-        fn from_json(j: Self::Json) -> Self {
-            j.into_iter().map(T::from_json).collect()
-        }
-    }
-
-    impl<T: Floats> Floats for Option<T> {
-        type Json = Option<T::Json>;
-        fn to_json(&self) -> Self::Json {
-            self.as_ref().map(T::to_json)
-        }
-        fn from_json(j: Self::Json) -> Self {
-            j.map(T::from_json)
-        }
-    }
-
-    pub(crate) fn serialize<S: Serializer, T: Floats>(v: &T, s: S) -> Result<S::Ok, S::Error> {
-        v.to_json().serialize(s)
-    }
-
-    pub(crate) fn deserialize<'de, D: Deserializer<'de>, T: Floats>(d: D) -> Result<T, D::Error> {
-        T::Json::deserialize(d).map(T::from_json)
-    }
-}
-
-/// 32 bytes as 64 lowercase hex digits.
+/// 32 bytes as 64 lowercase hex digits (`model_hash`).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Hash32(pub(crate) [u8; 32]);
 
-const HEX: &[u8; 16] = b"0123456789abcdef";
-
 impl Serialize for Hash32 {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        let mut text = [0u8; 64];
-        for (i, b) in self.0.iter().enumerate() {
-            text[2 * i] = HEX[usize::from(b >> 4)];
-            text[2 * i + 1] = HEX[usize::from(b & 0x0f)];
-        }
-        let text = std::str::from_utf8(&text).map_err(serde::ser::Error::custom)?;
-        s.serialize_str(text)
+        s.serialize_str(&hex::encode(self.0))
     }
 }
 
 impl<'de> Deserialize<'de> for Hash32 {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct HexVisitor;
-        impl Visitor<'_> for HexVisitor {
-            type Value = Hash32;
-            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-                f.write_str("a string of 64 lowercase hex digits")
-            }
-            fn visit_str<E: de::Error>(self, v: &str) -> Result<Hash32, E> {
-                let digit = |c: u8| match c {
-                    b'0'..=b'9' => Some(c - b'0'),
-                    b'a'..=b'f' => Some(c - b'a' + 10),
-                    _ => None,
-                };
-                let bytes = v.as_bytes();
-                if bytes.len() != 64 {
-                    return Err(E::invalid_value(de::Unexpected::Str(v), &self));
-                }
-                let mut out = [0u8; 32];
-                for (i, pair) in bytes.chunks_exact(2).enumerate() {
-                    match (digit(pair[0]), digit(pair[1])) {
-                        (Some(hi), Some(lo)) => out[i] = hi << 4 | lo,
-                        _ => return Err(E::invalid_value(de::Unexpected::Str(v), &self)),
-                    }
-                }
-                Ok(Hash32(out))
-            }
+        let text = <std::borrow::Cow<'de, str>>::deserialize(d)?;
+        let lower = text.len() == 64 && !text.bytes().any(|c| c.is_ascii_uppercase());
+        let mut out = [0u8; 32];
+        match hex::decode_to_slice(text.as_bytes(), &mut out) {
+            Ok(()) if lower => Ok(Hash32(out)),
+            _ => Err(de::Error::invalid_value(
+                de::Unexpected::Str(&text),
+                &"a string of 64 lowercase hex digits",
+            )),
         }
-        d.deserialize_str(HexVisitor)
     }
 }
 
-#[derive(Debug, Serialize, Deserialize)]
+impl JsonSchema for Hash32 {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Hash32".into()
+    }
+    fn inline_schema() -> bool {
+        true
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({ "type": "string", "pattern": "^[0-9a-f]{64}$" })
+    }
+}
+
+/// The JSON Schema of `T` as the files carry it: JSON Schema 2020-12 with every subschema
+/// inline (no `$ref`: Foxglove and the Python reader take a topic's fields from its top-level
+/// `properties`), titled with the topic's schema name.
+fn schema_of<T: JsonSchema>(title: &str) -> String {
+    let generator = schemars::generate::SchemaSettings::draft2020_12()
+        .with(|s| s.inline_subschemas = true)
+        .into_generator();
+    let mut schema = generator.into_root_schema_for::<T>().to_value();
+    foxglove_form(&mut schema);
+    schema["title"] = title.into();
+    serde_json::to_string_pretty(&schema).unwrap_or_default()
+}
+
+/// Rewrites what schemars generates into one type per field, which is what Foxglove reads: a
+/// `oneOf` of string constants (an enum whose variants have doc comments) becomes one
+/// `"type": "string"` with an `enum`, and an option (`["integer", "null"]`, or `anyOf` a schema
+/// and `null`) becomes its value's schema: an absent option is left out, never written as null.
+fn foxglove_form(v: &mut serde_json::Value) {
+    use serde_json::Value;
+    if let Value::Object(map) = v {
+        if let Some(Value::Array(types)) = map.get("type") {
+            let not_null: Vec<Value> = types.iter().filter(|t| *t != "null").cloned().collect();
+            if let [one] = not_null.as_slice() {
+                map.insert("type".into(), one.clone());
+            }
+        }
+        let some = map.get("anyOf").and_then(Value::as_array).and_then(|alts| {
+            let rest: Vec<&Value> = alts.iter().filter(|a| a["type"] != "null").collect();
+            (alts.len() == 2 && rest.len() == 1).then(|| rest[0].clone())
+        });
+        if let Some(Value::Object(inner)) = some {
+            map.remove("anyOf");
+            for (k, val) in inner {
+                map.entry(k).or_insert(val);
+            }
+        }
+        let consts: Option<Vec<Value>> =
+            map.get("oneOf").and_then(Value::as_array).and_then(|alts| {
+                alts.iter()
+                    .map(|a| (a["type"] == "string").then(|| a["const"].clone()))
+                    .collect()
+            });
+        if let Some(names) = consts {
+            map.remove("oneOf");
+            map.insert("type".into(), "string".into());
+            map.insert("enum".into(), Value::Array(names));
+        }
+        map.values_mut().for_each(foxglove_form);
+    } else if let Value::Array(items) = v {
+        items.iter_mut().for_each(foxglove_form);
+    }
+}
+
+/// One reading of the BioTac tactile sensor (100 Hz). Mirrors tactile-ipc's TactileSample without
+/// its padding.
+#[derive(Debug, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct TactileSampleJson {
+    /// Increments by one per sample; a gap means samples were lost.
     seq: u64,
+    /// When the sample was taken (ns, CLOCK_MONOTONIC; simulated ns in lockstep simulation).
     timestamp_ns: u64,
+    /// Raw 12-bit electrode counts (0..=4095), electrode i + 1 at index i.
+    #[schemars(with = "[u16; N_ELECTRODES]")]
     counts: [u16; N_ELECTRODES],
 }
 
-#[derive(Debug, Serialize, Deserialize)]
+/// Arm state (300 Hz). Mirrors tactile-ipc's RobotState. A number that is not finite is written as
+/// null.
+#[derive(Debug, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct RobotStateJson {
+    /// Increments by one per state.
     seq: u64,
+    /// When the state was measured (ns, CLOCK_MONOTONIC; simulated ns in lockstep simulation).
     timestamp_ns: u64,
+    /// Joint positions (rad), joint 1 first.
+    #[schemars(with = "[f64; N_JOINTS]")]
     joint_positions: [Num; N_JOINTS],
+    /// End-effector (finger frame) position in the base frame (m).
+    #[schemars(with = "[f64; 3]")]
     ee_position: [Num; 3],
+    /// End-effector orientation R_e in the base frame, row-major: r[3 * row + col].
+    #[schemars(with = "[f64; 9]")]
     ee_rotation: [Num; 9],
+    /// Joint velocities (rad/s) over the last control period, joint 1 first.
+    #[schemars(with = "[f64; N_JOINTS]")]
     joint_velocities: [Num; N_JOINTS],
+    /// End-effector twist actually executed over the last control period, base frame (J q_dot),
+    /// [v_x, v_y, v_z, w_x, w_y, w_z] (m/s, rad/s); in a demonstration, the demonstrator's motion.
+    #[schemars(with = "[f64; 6]")]
     ee_twist: [Num; 6],
 }
 
-#[derive(Debug, Serialize, Deserialize)]
+/// A velocity command for the arm, one per tactile sample (100 Hz). Mirrors tactile-ipc's
+/// TwistCommand without its padding. A number that is not finite is written as null.
+#[derive(Debug, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct TwistCommandJson {
+    /// Increments by one per command.
     seq: u64,
+    /// When the command was published (ns, CLOCK_MONOTONIC; simulated ns in lockstep simulation).
     timestamp_ns: u64,
+    /// seq of the tactile sample this command answers.
     sample_seq: u64,
+    /// timestamp_ns of that sample (ns), for sample-to-command latency.
     sample_timestamp_ns: u64,
+    /// End-effector twist in the base frame, [v_x, v_y, v_z, w_x, w_y, w_z] (m/s, rad/s).
+    #[schemars(with = "[f64; 6]")]
     twist: [Num; 6],
+    /// The daemon's servo state when it sent this: 0 idle, 1 servoing, 2 no contact, 3 target
+    /// reached, 4 fault.
     state: u32,
 }
 
-#[derive(Debug, Serialize, Deserialize)]
+/// What only the simulator knows, for evaluation (100 Hz). Mirrors tactile-ipc's GroundTruth. A
+/// number that is not finite is written as null.
+#[derive(Debug, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct GroundTruthJson {
+    /// Increments by one per message.
     seq: u64,
+    /// Simulation time (ns; CLOCK_MONOTONIC in real-time mode, simulated ns in lockstep).
     timestamp_ns: u64,
+    /// The tactile sample this truth belongs to.
     sample_seq: u64,
+    /// 1 when the skin touches the handle.
     in_contact: u32,
+    /// Number of separate contact regions (0 when not in contact).
     contact_regions: u32,
+    /// Contact point on the outer skin, finger frame (m); centroid of the main region.
+    #[schemars(with = "[f64; 3]")]
     contact_point: [Num; 3],
+    /// Outward skin normal at the contact point, finger frame (unit vector).
+    #[schemars(with = "[f64; 3]")]
     contact_normal: [Num; 3],
+    /// Total normal force (N).
+    #[schemars(with = "f64")]
     normal_force: Num,
+    /// Largest penetration of skin into the handle (m).
+    #[schemars(with = "f64")]
     penetration: Num,
 }
 
-#[derive(Debug, Serialize, Deserialize)]
+/// The daemon's status, one per cycle (100 Hz). Mirrors tactile-ipc's ServoStatus without its
+/// padding. A number that is not finite is written as null (latent_error is null whenever there is
+/// no target).
+#[derive(Debug, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct ServoStatusJson {
+    /// Increments by one per status.
     seq: u64,
+    /// When the status was published (ns, CLOCK_MONOTONIC; simulated ns in lockstep simulation).
     timestamp_ns: u64,
+    /// The tactile sample of this cycle.
     sample_seq: u64,
+    /// Servo state: 0 idle, 1 servoing, 2 no contact, 3 target reached, 4 fault.
     state: u32,
+    /// Why the daemon is in this state: a daemon-defined code, 0 = none.
     reason: u32,
+    /// Latent state of this cycle.
+    #[schemars(with = "[f64; 3]")]
     latent: [Num; 3],
+    /// Target latent state (meaningful when has_target is 1).
+    #[schemars(with = "[f64; 3]")]
     target: [Num; 3],
+    /// Distance from latent to target; null (NaN) without a target.
+    #[schemars(with = "f64")]
     latent_error: Num,
+    /// Contact pressure p (counts).
+    #[schemars(with = "f64")]
     pressure: Num,
+    /// The twist command of this cycle, base frame, [v_x, v_y, v_z, w_x, w_y, w_z] (m/s, rad/s).
+    #[schemars(with = "[f64; 6]")]
     twist: [Num; 6],
+    /// 1 when a target is set.
     has_target: u8,
+    /// 1 when servoing is enabled.
     enabled: u8,
+    /// Cycles run since start.
     cycles: u64,
+    /// Deadline misses (samples or robot state late) since start.
     deadline_misses: u64,
+    /// Samples refused (out of range, out of order) since start.
     rejected_samples: u64,
+    /// State changes since start.
     state_changes: u64,
+    /// Compute time of this cycle (ns).
     compute_ns: u64,
+    /// Sample timestamp to command publication of this cycle (ns).
     latency_ns: u64,
+    /// Content hash (SHA-256) of the model in use, 64 lowercase hex digits; all zeros when no model
+    /// is loaded.
     model_hash: Hash32,
 }
 
@@ -929,7 +703,7 @@ mod tests {
             Record::Keyframe(Box::new(FlightKeyframe {
                 n: 39,
                 time_ns: 40,
-                servo: crate::FlightServo {
+                servo: tactile_core::servo::ServoSnapshot {
                     offsets: std::array::from_fn(|i| f(i + 70)),
                     filter_b: [0.1, 0.2, 0.1],
                     filter_a: [-1.9, 0.9],
@@ -937,10 +711,8 @@ mod tests {
                     filter_s2: std::array::from_fn(|i| f(i + 110)),
                     filter_primed: true,
                     filtered: std::array::from_fn(|i| f(i + 130)),
-                    z_hist: (0..64).map(|k| std::array::from_fn(|i| f(k + i))).collect(),
-                    a_hist: (0..64)
-                        .map(|k| std::array::from_fn(|i| f(k * 2 + i)))
-                        .collect(),
+                    z_hist: std::array::from_fn(|k| std::array::from_fn(|i| f(k + i))),
+                    a_hist: std::array::from_fn(|k| std::array::from_fn(|i| f(k * 2 + i))),
                     head: 41,
                     history_valid: true,
                     last_command: std::array::from_fn(|i| f(i + 150)),
@@ -957,7 +729,7 @@ mod tests {
                 last_seq: Some(44),
                 last_sample_ts: 45,
                 last_twist: std::array::from_fn(|i| f(i + 180)),
-                report: crate::FlightReport {
+                report: tactile_core::report::CycleReport {
                     cycles: 46,
                     sample_seq: 47,
                     state: 2,
@@ -974,24 +746,27 @@ mod tests {
                     swaps: 53,
                     enabled: true,
                     has_target: true,
+                    ..Default::default()
                 },
             })),
         ]
     }
 
-    fn params(f: impl Fn(usize) -> f64) -> crate::FlightParams {
-        crate::FlightParams {
+    fn params(f: impl Fn(usize) -> f64) -> tactile_core::servo::ServoParams {
+        tactile_core::servo::ServoParams {
             period_s: 0.01,
-            max_linear_speed: f(1),
-            max_angular_speed: f(2),
-            max_normal_speed: f(3),
-            max_linear_accel: f(4),
-            max_angular_accel: f(5),
-            deadband: f(6),
-            method: Some("NJ".into()),
-            pressure_weight: f(7),
-            pressure_gain: f(8),
-            action_scale: std::array::from_fn(|i| f(i + 9)),
+            method: Some(tactile_core::inverse_dynamics::Method::NeuralJacobian),
+            tuning: tactile_core::servo::ServoTuning {
+                max_linear_speed: f(1),
+                max_angular_speed: f(2),
+                max_normal_speed: f(3),
+                max_linear_accel: f(4),
+                max_angular_accel: f(5),
+                deadband: f(6),
+                pressure_weight: f(7),
+                pressure_gain: f(8),
+                action_scale: std::array::from_fn(|i| f(i + 9)),
+            },
         }
     }
 

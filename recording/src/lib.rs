@@ -65,8 +65,8 @@ use tactile_ipc::{GroundTruth, RobotState, ServoStatus, TactileSample, TwistComm
 
 pub use error::RecordingError;
 pub use flight::{
-    FlightCalibration, FlightCycle, FlightEvent, FlightEventKind, FlightKeyframe, FlightParams,
-    FlightReport, FlightServo, model_attachment_name,
+    FlightCalibration, FlightCycle, FlightEvent, FlightEventKind, FlightKeyframe,
+    model_attachment_name,
 };
 pub use read::{Attachment, Damage, Recording};
 pub use write::Writer;
@@ -190,7 +190,7 @@ impl Record {
 }
 
 /// Kind of motion a demonstration teaches.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Motion {
     /// A rotation demonstration (JSON `"rotation"`).
@@ -201,7 +201,7 @@ pub enum Motion {
 
 /// One demonstration of the scripted demonstrator, written when it ends (its log time is
 /// `end_ns`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct DemoSegment {
     /// 0-based index of the demonstration over the whole set.

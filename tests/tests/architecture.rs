@@ -71,10 +71,14 @@ fn config_depends_on_core_only_among_ours() {
 }
 
 #[test]
-fn recording_depends_on_ipc_only_among_ours() {
+fn recording_depends_on_ipc_and_core_only_among_ours() {
+    // The wire messages it mirrors (ipc) and the servo's types it records as they are (core).
     let deps = normal_dependencies("tactile-recording", None).expect("cargo tree");
     assert!(deps.iter().any(|d| d == "tactile-ipc"), "{deps:?}");
-    for ours in OURS.iter().filter(|o| **o != "tactile-ipc") {
+    for ours in OURS
+        .iter()
+        .filter(|o| **o != "tactile-ipc" && **o != "tactile-core")
+    {
         assert!(
             !deps.iter().any(|d| d == ours),
             "tactile-recording depends on {ours}"

@@ -284,3 +284,36 @@ fn a_ring_dump_on_request_replays_bit_identical_from_its_first_keyframe() {
     let (code, stderr) = daemon.stop();
     assert_eq!(code, Some(0), "{stderr}");
 }
+
+/// A flight recording written before the servo's parameters, state and report were defined once
+/// in `tactile-core` (commit 835bce2: one lockstep trial of `tactile-sim eval --record` with the
+/// shipped model) still reads, and replays bit for bit: the recorded form did not change.
+#[test]
+fn a_recording_from_before_the_types_moved_to_core_still_replays_bit_identical() {
+    let file = workspace_root().join("tests/fixtures/flight-before-one-definition.mcap");
+    let rec = Recording::read(&file).expect("the committed recording reads");
+    assert!(rec.damage.is_none());
+    let keyframes = rec
+        .records
+        .iter()
+        .filter(|r| matches!(r, Record::Keyframe(_)))
+        .count();
+    assert!(keyframes > 10, "{keyframes} keyframes");
+    let (code, text) = replay(&file);
+    assert_eq!(code, Some(0), "{text}");
+    let (recorded, replayed, identical) = counts(&text);
+    assert_eq!(
+        (recorded, replayed, identical),
+        (1705, 1705, 1705),
+        "{text}"
+    );
+    // And what this version writes of those records is what the file holds.
+    for r in &rec.records {
+        if let Record::Keyframe(k) = r {
+            let again = serde_json::to_value(k.as_ref()).expect("json");
+            let back: tactile_recording::FlightKeyframe =
+                serde_json::from_value(again).expect("reads back");
+            assert_eq!(&back, k.as_ref());
+        }
+    }
+}
