@@ -42,7 +42,7 @@ pub struct Cli {
     /// comparison (see --out).
     #[arg(long, value_name = "FILE")]
     replay: Option<PathBuf>,
-    /// With --replay --model: the directory for compare.csv and compare.png.
+    /// With --replay --model: the directory for compare.csv (drawn by `tactile-train plot-replay`).
     #[arg(long, value_name = "DIR", default_value = "replay-compare")]
     out: PathBuf,
 }
@@ -69,8 +69,11 @@ fn run_replay(file: &std::path::Path, cli: &Cli) -> anyhow::Result<ExitCode> {
         );
         match crate::replay::write_comparison(&cli.out, &comparison) {
             Ok(files) => {
-                for f in files {
+                for f in &files {
                     println!("  wrote {}", f.display());
+                }
+                if let Some(csv) = files.first() {
+                    println!("  its figure: tactile-train plot-replay {}", csv.display());
                 }
             }
             Err(e) => {

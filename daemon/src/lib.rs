@@ -10,7 +10,6 @@
 pub mod cli;
 pub mod control;
 pub mod machine;
-mod plot;
 pub mod recorder;
 pub mod replay;
 pub mod rt;

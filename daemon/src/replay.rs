@@ -8,8 +8,8 @@
 //! record, and the report says where it ends.
 //!
 //! With another model ([`replay`]'s `other`), the same inputs run under it instead and a
-//! comparison is written: per-cycle twists of both (`compare.csv`) and a plot of both command
-//! traces (`compare.png`).
+//! comparison is written: per-cycle twists of both (`compare.csv`); `tactile-train plot-replay`
+//! draws it.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -355,8 +355,8 @@ pub fn report_text(path: &Path, r: &ReplayReport, other: Option<&Path>) -> Strin
     s
 }
 
-/// Write the comparison of a replay under another model: `compare.csv` and `compare.png` in
-/// `dir`.
+/// Write the comparison of a replay under another model: `compare.csv` in `dir` (its figure:
+/// `tactile-train plot-replay DIR/compare.csv`; the daemon links no plotting crate).
 pub fn write_comparison(dir: &Path, c: &Comparison) -> Result<Vec<PathBuf>, String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let csv = dir.join("compare.csv");
@@ -374,9 +374,7 @@ pub fn write_comparison(dir: &Path, c: &Comparison) -> Result<Vec<PathBuf>, Stri
         let _ = writeln!(text, ",{lin},{ang}");
     }
     std::fs::write(&csv, text).map_err(|e| format!("{}: {e}", csv.display()))?;
-    let png = dir.join("compare.png");
-    crate::plot::command_traces(&png, &c.rows)?;
-    Ok(vec![csv, png])
+    Ok(vec![csv])
 }
 
 /// Summary of the per-cycle twist differences: (mean, max) of the linear (m/s) and angular

@@ -113,6 +113,16 @@ fn the_daemon_does_not_link_candle() {
 }
 
 #[test]
+fn the_daemon_links_no_plotting_crate() {
+    // The replay figure is drawn by `tactile-train plot-replay`; the daemon writes the CSV.
+    let deps = normal_dependencies("tactile-daemon", None).expect("cargo tree");
+    assert!(deps.iter().any(|d| d == "tactile-core"), "{deps:?}");
+    for bad in ["plotters", "plotters-bitmap", "ab_glyph", "png", "image"] {
+        assert!(!deps.iter().any(|d| d == bad), "tactile-daemon links {bad}");
+    }
+}
+
+#[test]
 fn nothing_depends_on_the_benchmark_harness() {
     // tactile-bench, like tests/, may use every crate; no crate of ours may use it.
     let members = tactile_tests::workspace_members().expect("cargo metadata");

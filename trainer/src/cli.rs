@@ -133,6 +133,16 @@ enum Command {
         #[arg(long, default_value_t = 5.0)]
         timeout: f64,
     },
+    /// Draw the figure of a replay under another model from the `compare.csv` that
+    /// `tactiled --replay FILE --model M --out DIR` wrote. Example:
+    /// `tactile-train plot-replay cmp/compare.csv` (writes cmp/compare.png).
+    PlotReplay {
+        /// The comparison (compare.csv).
+        csv: PathBuf,
+        /// The PNG to write (default: beside the CSV, compare.png).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Print the effective configuration.
     Config,
 }
@@ -330,6 +340,15 @@ pub fn run() -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Publish { model, timeout } => crate::publish::run(&cfg, model, *timeout),
+        Command::PlotReplay { csv, out } => {
+            let text = std::fs::read_to_string(csv)
+                .with_context(|| format!("reading {}", csv.display()))?;
+            let rows = crate::replay_figure::read_csv(csv, &text)?;
+            let png = out.clone().unwrap_or_else(|| csv.with_extension("png"));
+            let written = crate::replay_figure::write(&png, &rows)?;
+            println!("wrote {}", written.display());
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Prepare { recording } => {
             let rec = Recording::read(recording)
                 .with_context(|| format!("reading {}", recording.display()))?;

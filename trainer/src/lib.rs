@@ -24,5 +24,6 @@ pub mod pipeline;
 pub mod preprocess;
 pub mod publish;
 pub mod record;
+pub mod replay_figure;
 pub mod report;
 pub mod train;

@@ -440,7 +440,7 @@ fn create_dir(dir: &Path) -> Result<(), ReportError> {
 }
 
 /// Write `bytes` to a temporary file beside `path`, flush it to disk and rename it to `path`.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
     static SEQ: AtomicU64 = AtomicU64::new(0);
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
@@ -501,7 +501,7 @@ impl Rendered {
 // Drawing
 
 /// The font family name the embedded font is registered under (plotters' sans-serif).
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 static FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
 fn register_font(path: &Path) -> Result<(), ReportError> {
@@ -518,10 +518,10 @@ fn register_font(path: &Path) -> Result<(), ReportError> {
     }
 }
 
-type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+pub(crate) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
 /// Draw a `w`×`h` figure with `draw` and encode it as PNG.
-fn render(
+pub(crate) fn render(
     path: &Path,
     (w, h): (u32, u32),
     draw: impl FnOnce(&Area<'_>) -> Result<(), String>,
