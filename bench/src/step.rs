@@ -13,7 +13,7 @@ use std::path::Path;
 use anyhow::Context;
 use nalgebra::Matrix3;
 use serde::Serialize;
-use tactile_core::inverse_dynamics::Method;
+use tactile_core::dynamics::Method;
 use tactile_core::model::Model;
 use tactile_core::servo::{CycleInput, ServoParams, ServoState, step};
 use tactile_core::{Latent, Reading};

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
-use tactile_core::inverse_dynamics::Method;
+use tactile_core::dynamics::Method;
 use tactile_core::servo::{ServoParams, ServoTuning};
 
 use crate::trainer::MethodName;

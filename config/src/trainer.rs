@@ -1,8 +1,9 @@
 //! `tactile-train`'s configuration.
 
 use serde::{Deserialize, Serialize};
-use tactile_core::inverse_dynamics::Method;
-use tactile_core::model::{DynamicsKind, MAX_STEP_SAMPLES};
+use tactile_core::dynamics::DynamicsKind;
+use tactile_core::dynamics::Method;
+use tactile_core::model::MAX_STEP_SAMPLES;
 
 use crate::{Check, Config, IpcSection};
 
@@ -308,9 +309,9 @@ impl Config for TrainerConfig {
         let method: Method = t.inverse_dynamics.into();
         c.require(
             "training.inverse_dynamics",
-            method.needs_nonlinear_dynamics() == (kind == DynamicsKind::NonLinear),
+            method.dynamics() == kind,
             method,
-            format!("a method for {kind} dynamics (NL: NJ or NG; LL: LL)"),
+            format!("a method for {kind} dynamics ({})", kind.method_names()),
         );
         c.int("training.iterations", t.iterations, 1, 100_000_000);
         c.int("training.chain", t.chain, 1, 16);

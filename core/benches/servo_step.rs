@@ -13,7 +13,7 @@ use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::Matrix3;
-use tactile_core::inverse_dynamics::Method;
+use tactile_core::dynamics::Method;
 use tactile_core::model::Model;
 use tactile_core::servo::{CycleInput, ServoParams, ServoState, step};
 use tactile_core::{Latent, Reading};

@@ -6,7 +6,8 @@
 //!
 //! - [`filter`]: the 1 Hz Butterworth low-pass, causal for the live loop and zero-phase offline;
 //! - [`network`]: inference of the encoder, decoder and the two latent dynamics networks;
-//! - [`inverse_dynamics`]: the closed-form actions of the paper (LL, NG, NJ);
+//! - [`dynamics`]: the latent dynamics (NL, LL, linearised) and the closed-form actions of the
+//!   paper (LL, NG, NJ) with their one dispatch;
 //! - [`frames`]: end-effector twist to base twist and back;
 //! - [`servo`]: the per-cycle step of the daemon, one pure function over an explicit state;
 //! - [`model`]: the model file (safetensors) with every network and its metadata;
@@ -18,7 +19,8 @@
 //!
 //! ```
 //! use nalgebra::Matrix3;
-//! use tactile_core::model::{DynamicsKind, testing::random_model};
+//! use tactile_core::dynamics::DynamicsKind;
+//! use tactile_core::testing::random_model;
 //! use tactile_core::servo::{CycleInput, ServoMode, ServoParams, ServoState, step};
 //! use tactile_core::{Latent, Reading};
 //!
@@ -36,14 +38,15 @@
 //! assert!(out.twist_base.fixed_rows::<3>(0).norm() <= params.tuning.max_linear_speed);
 //! ```
 
+pub mod dynamics;
 pub mod filter;
 pub mod frames;
-pub mod inverse_dynamics;
 pub mod model;
 pub mod network;
 pub mod report;
 pub mod serde_num;
 pub mod servo;
+pub mod testing;
 
 use nalgebra::{SVector, Vector3, Vector6};
 

@@ -32,10 +32,8 @@ use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use sha2::{Digest, Sha256};
 use thiserror::Error;
 
-use crate::inverse_dynamics::Method;
-use crate::network::{
-    Decoder, Dense, Encoder, InputNormalization, LocallyLinearDynamics, NonLinearDynamics,
-};
+use crate::dynamics::{Dynamics, DynamicsKind, LocallyLinearDynamics, Method, NonLinearDynamics};
+use crate::network::{Decoder, Dense, Encoder, InputNormalization};
 use crate::{LATENT_DIM, Latent, Reading};
 
 /// Value of the `format` metadata key.
@@ -44,61 +42,6 @@ pub const FORMAT: &str = "tactile-servo-model";
 pub const FORMAT_VERSION: u32 = 1;
 /// Largest model step in samples the servo's history holds.
 pub const MAX_STEP_SAMPLES: u32 = 63;
-
-/// Which latent forward dynamics a model carries.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum DynamicsKind {
-    /// `h_fcnnNL`.
-    NonLinear,
-    /// `h_fcnnLL`.
-    LocallyLinear,
-}
-
-impl DynamicsKind {
-    /// `NL` or `LL`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            DynamicsKind::NonLinear => "NL",
-            DynamicsKind::LocallyLinear => "LL",
-        }
-    }
-}
-
-impl fmt::Display for DynamicsKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// The latent forward dynamics network of a model.
-// Inline weights keep inference free of pointer chasing; a model is held once (behind an `Arc`
-// in the daemon), so the size difference between the variants costs nothing.
-#[allow(clippy::large_enum_variant)]
-#[derive(Debug, Clone, PartialEq)]
-pub enum Dynamics {
-    /// Non-linear: `z_dot = h_fcnnNL([z; a])`.
-    NonLinear(NonLinearDynamics),
-    /// Locally linear: `z_dot = A(z) z + B(z) a + c(z)`.
-    LocallyLinear(LocallyLinearDynamics),
-}
-
-impl Dynamics {
-    /// Which variant this is.
-    pub fn kind(&self) -> DynamicsKind {
-        match self {
-            Dynamics::NonLinear(_) => DynamicsKind::NonLinear,
-            Dynamics::LocallyLinear(_) => DynamicsKind::LocallyLinear,
-        }
-    }
-
-    /// One Euler step of the latent dynamics, `f_dfd(z, a, dt)`.
-    pub fn predict(&self, z: &Latent, a: &crate::Action, dt: f64) -> Latent {
-        match self {
-            Dynamics::NonLinear(nl) => nl.predict(z, a, dt),
-            Dynamics::LocallyLinear(ll) => ll.predict(z, a, dt),
-        }
-    }
-}
 
 /// Everything about a model that is not a weight.
 #[derive(Debug, Clone, PartialEq)]
@@ -384,18 +327,11 @@ impl Model {
     pub fn validate(&self) -> Result<(), ModelError> {
         let m = &self.meta;
         let kind = self.dynamics.kind();
-        if m.inverse_dynamics.needs_nonlinear_dynamics() != (kind == DynamicsKind::NonLinear) {
+        if m.inverse_dynamics.dynamics() != kind {
             return Err(bad(
                 "inverse_dynamics",
                 m.inverse_dynamics,
-                format!(
-                    "a method for {kind} dynamics ({})",
-                    if kind == DynamicsKind::NonLinear {
-                        "NJ or NG"
-                    } else {
-                        "LL"
-                    }
-                ),
+                format!("a method for {kind} dynamics ({})", kind.method_names()),
             ));
         }
         if !(m.sample_rate_hz.is_finite() && m.sample_rate_hz > 0.0) {
@@ -756,91 +692,10 @@ fn hex(bytes: &[u8]) -> String {
         })
 }
 
-/// Models with seeded random weights, for tests of this and downstream crates (daemon tests need
-/// a model before one is trained). The weights are uniform in `[-scale, scale]`, deterministic
-/// for a seed, and the model passes [`Model::validate`].
-pub mod testing {
-    use super::*;
-    use nalgebra::SMatrix;
-
-    /// SplitMix64, kept here so a seed means the same weights whatever RNG crate versions are.
-    struct SplitMix(u64);
-    impl SplitMix {
-        fn uniform(&mut self) -> f64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^= z >> 31;
-            (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        }
-        fn dense<const I: usize, const O: usize>(&mut self) -> Dense<I, O> {
-            // Glorot-uniform bound keeps tanh layers out of saturation.
-            let bound = (6.0 / (I + O) as f64).sqrt();
-            Dense {
-                weight: SMatrix::from_fn(|_, _| self.uniform() * bound),
-                bias: SVector::from_fn(|_, _| self.uniform() * 0.1),
-            }
-        }
-    }
-
-    /// A random model of the given dynamics variant, with its natural inverse dynamics (NJ for
-    /// NL, LL for LL), normalisation for readings of a few hundred counts, the paper's step and
-    /// `beta`.
-    pub fn random_model(seed: u64, kind: DynamicsKind) -> Model {
-        let mut r = SplitMix(seed);
-        let dynamics = match kind {
-            DynamicsKind::NonLinear => Dynamics::NonLinear(NonLinearDynamics {
-                hidden: r.dense(),
-                out: r.dense(),
-            }),
-            DynamicsKind::LocallyLinear => Dynamics::LocallyLinear(LocallyLinearDynamics {
-                l0: r.dense(),
-                l1: r.dense(),
-                l2: r.dense(),
-                out: r.dense(),
-            }),
-        };
-        Model {
-            meta: ModelMeta {
-                inverse_dynamics: match kind {
-                    DynamicsKind::NonLinear => Method::NeuralJacobian,
-                    DynamicsKind::LocallyLinear => Method::LocallyLinear,
-                },
-                sample_rate_hz: 100.0,
-                step_samples: 31,
-                beta: 0.1,
-                ng_alpha: 1.0,
-                contact_threshold: 10.0,
-                latent_min: [-1.0, -1.0, 0.0],
-                latent_max: [1.0, 1.0, 1.0],
-                description: format!("random weights, seed {seed}"),
-            },
-            input_norm: InputNormalization {
-                mean: Reading::from_element(-50.0),
-                scale: Reading::from_element(100.0),
-            },
-            encoder: Encoder {
-                l0: r.dense(),
-                l1: r.dense(),
-                l2: r.dense(),
-                l3: r.dense(),
-            },
-            decoder: Decoder {
-                l0: r.dense(),
-                l1: r.dense(),
-                l2: r.dense(),
-                l3: r.dense(),
-            },
-            dynamics,
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
-    use super::testing::random_model;
     use super::*;
+    use crate::testing::random_model;
 
     fn both() -> [Model; 2] {
         [

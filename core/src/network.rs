@@ -10,10 +10,9 @@
 //! Batch normalisation, used in training, is folded into the affine layers when a model is
 //! exported ([`Dense::fold_batch_norm`]), so inference is affine maps and `tanh` only.
 
-use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{SMatrix, SVector};
 
-use crate::inverse_dynamics::LinearDynamics;
-use crate::{ACTION_DIM, Action, LATENT_DIM, Latent, N_ELECTRODES, Reading};
+use crate::{LATENT_DIM, Latent, N_ELECTRODES, Reading};
 
 /// One fully connected layer `y = W x + b`, `W` of shape `O x I` (output by input, as in the file).
 #[derive(Debug, Clone, PartialEq)]
@@ -160,193 +159,11 @@ impl Decoder {
     }
 }
 
-/// Input width of `h_fcnnNL`: latent state and action.
-pub const NL_INPUT: usize = LATENT_DIM + ACTION_DIM;
-/// Hidden width of `h_fcnnNL`.
-pub const NL_HIDDEN: usize = 15;
-
-/// The non-linear latent dynamics `z_dot = h_fcnnNL([z; a])` (paper eq. for the NL LFD model).
-#[derive(Debug, Clone, PartialEq)]
-pub struct NonLinearDynamics {
-    /// 9 -> 15, tanh.
-    pub hidden: Dense<NL_INPUT, NL_HIDDEN>,
-    /// 15 -> 3, linear.
-    pub out: Dense<NL_HIDDEN, LATENT_DIM>,
-}
-
-/// `h_fcnnNL` and its Jacobians at one point.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct NlLinearization {
-    /// `z_dot = h(z, a)`.
-    pub z_dot: Vector3<f64>,
-    /// `J_z = dh/dz`, 3 x 3.
-    pub j_z: Matrix3<f64>,
-    /// `J_a = dh/da`, 3 x 6.
-    pub j_a: SMatrix<f64, LATENT_DIM, ACTION_DIM>,
-}
-
-impl NonLinearDynamics {
-    fn input(z: &Latent, a: &Action) -> SVector<f64, NL_INPUT> {
-        let mut x = SVector::<f64, NL_INPUT>::zeros();
-        x.fixed_rows_mut::<LATENT_DIM>(0).copy_from(z);
-        x.fixed_rows_mut::<ACTION_DIM>(LATENT_DIM).copy_from(a);
-        x
-    }
-
-    /// `z_dot = h_fcnnNL([z; a])`.
-    #[inline]
-    pub fn z_dot(&self, z: &Latent, a: &Action) -> Vector3<f64> {
-        self.out.affine(&self.hidden.tanh(&Self::input(z, a)))
-    }
-
-    /// One Euler step `z + h(z, a) dt` (the paper's `f_dfd`).
-    #[inline]
-    pub fn predict(&self, z: &Latent, a: &Action, dt: f64) -> Latent {
-        z + self.z_dot(z, a) * dt
-    }
-
-    /// `h` and its analytic Jacobians: `J = W_out diag(1 - tanh^2) W_hidden`, split into the
-    /// columns of `z` and of `a`.
-    #[inline]
-    pub fn linearize(&self, z: &Latent, a: &Action) -> NlLinearization {
-        let h = self.hidden.tanh(&Self::input(z, a));
-        let z_dot = self.out.affine(&h);
-        let d = h.map(|t| 1.0 - t * t);
-        // W_out * diag(d): scale column k of W_out by d_k.
-        let mut wd = self.out.weight;
-        for (mut col, dk) in wd.column_iter_mut().zip(d.iter()) {
-            col *= *dk;
-        }
-        let j = wd * self.hidden.weight; // 3 x 9
-        NlLinearization {
-            z_dot,
-            j_z: j.fixed_columns::<LATENT_DIM>(0).into_owned(),
-            j_a: j.fixed_columns::<ACTION_DIM>(LATENT_DIM).into_owned(),
-        }
-    }
-}
-
-/// Output width of `h_fcnnLL`: `vec(A)` (9), `vec(B)` (18), `c` (3).
-pub const LL_OUTPUT: usize = LATENT_DIM * LATENT_DIM + LATENT_DIM * ACTION_DIM + LATENT_DIM;
-
-/// The locally linear latent dynamics `z_dot = A(z) z + B(z) a + c(z)`, with
-/// `[vec(A); vec(B); c] = h_fcnnLL(z)` (Watter et al.'s E2C form).
-///
-/// `vec` stacks columns (the usual definition): output `k < 9` is `A[k % 3, k / 3]`, output
-/// `9 + k` (`k < 18`) is `B[k % 3, k / 3]`, and the last three are `c`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LocallyLinearDynamics {
-    /// 3 -> 8, tanh.
-    pub l0: Dense<LATENT_DIM, 8>,
-    /// 8 -> 15, tanh.
-    pub l1: Dense<8, 15>,
-    /// 15 -> 23, tanh.
-    pub l2: Dense<15, 23>,
-    /// 23 -> 30, linear.
-    pub out: Dense<23, LL_OUTPUT>,
-}
-
-impl LocallyLinearDynamics {
-    /// `A(z)`, `B(z)`, `c(z)`.
-    #[inline]
-    pub fn matrices(&self, z: &Latent) -> LinearDynamics {
-        let o = self
-            .out
-            .affine(&self.l2.tanh(&self.l1.tanh(&self.l0.tanh(z))));
-        LinearDynamics {
-            a: Matrix3::from_column_slice(&o.as_slice()[0..9]),
-            b: SMatrix::<f64, LATENT_DIM, ACTION_DIM>::from_column_slice(&o.as_slice()[9..27]),
-            c: Vector3::from_column_slice(&o.as_slice()[27..30]),
-        }
-    }
-
-    /// `z_dot = A z + B a + c`.
-    #[inline]
-    pub fn z_dot(&self, z: &Latent, a: &Action) -> Vector3<f64> {
-        let m = self.matrices(z);
-        m.a * z + m.b * a + m.c
-    }
-
-    /// One Euler step `z + z_dot dt`.
-    #[inline]
-    pub fn predict(&self, z: &Latent, a: &Action, dt: f64) -> Latent {
-        z + self.z_dot(z, a) * dt
-    }
-}
-
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
 
-    /// A small deterministic generator for test weights (SplitMix64): tests must not depend on
-    /// an RNG crate's version to be reproducible.
-    pub(crate) struct TestRng(pub u64);
-    impl TestRng {
-        pub(crate) fn next_f64(&mut self) -> f64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^= z >> 31;
-            (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        }
-        pub(crate) fn dense<const I: usize, const O: usize>(&mut self, scale: f64) -> Dense<I, O> {
-            Dense {
-                weight: SMatrix::from_fn(|_, _| self.next_f64() * scale),
-                bias: SVector::from_fn(|_, _| self.next_f64() * scale * 0.5),
-            }
-        }
-        pub(crate) fn nl(&mut self) -> NonLinearDynamics {
-            NonLinearDynamics {
-                hidden: self.dense(0.8),
-                out: self.dense(0.8),
-            }
-        }
-        pub(crate) fn ll(&mut self) -> LocallyLinearDynamics {
-            LocallyLinearDynamics {
-                l0: self.dense(0.8),
-                l1: self.dense(0.8),
-                l2: self.dense(0.8),
-                out: self.dense(0.5),
-            }
-        }
-        pub(crate) fn vec<const N: usize>(&mut self, scale: f64) -> SVector<f64, N> {
-            SVector::from_fn(|_, _| self.next_f64() * scale)
-        }
-    }
-
-    #[test]
-    fn nl_jacobians_equal_finite_differences() {
-        let mut rng = TestRng(7);
-        for _ in 0..20 {
-            let nl = rng.nl();
-            let z: Latent = rng.vec(1.0);
-            let a: Action = rng.vec(1.0);
-            let lin = nl.linearize(&z, &a);
-            assert_eq!(lin.z_dot, nl.z_dot(&z, &a));
-            let h = 1e-6;
-            for k in 0..NL_INPUT {
-                let (mut zp, mut zm, mut ap, mut am) = (z, z, a, a);
-                if k < 3 {
-                    zp[k] += h;
-                    zm[k] -= h;
-                } else {
-                    ap[k - 3] += h;
-                    am[k - 3] -= h;
-                }
-                let fd = (nl.z_dot(&zp, &ap) - nl.z_dot(&zm, &am)) / (2.0 * h);
-                let col = if k < 3 {
-                    lin.j_z.column(k).into_owned()
-                } else {
-                    lin.j_a.column(k - 3).into_owned()
-                };
-                assert!(
-                    (fd - col).amax() < 1e-8,
-                    "column {k}: fd {fd} vs analytic {col}"
-                );
-            }
-        }
-    }
+    use crate::testing::TestRng;
 
     #[test]
     fn batch_norm_folding_matches_the_unfolded_layer() {
@@ -367,25 +184,6 @@ pub(crate) mod tests {
                 + beta;
             assert!((bn - folded.affine(&x)).amax() < 1e-12);
         }
-    }
-
-    #[test]
-    fn ll_output_layout_is_column_major_vec() {
-        let mut ll = LocallyLinearDynamics {
-            l0: Dense::zeros(),
-            l1: Dense::zeros(),
-            l2: Dense::zeros(),
-            out: Dense::zeros(),
-        };
-        for k in 0..LL_OUTPUT {
-            ll.out.bias[k] = k as f64;
-        }
-        let m = ll.matrices(&Latent::zeros());
-        assert_eq!(m.a[(1, 0)], 1.0);
-        assert_eq!(m.a[(0, 1)], 3.0);
-        assert_eq!(m.b[(0, 0)], 9.0);
-        assert_eq!(m.b[(2, 5)], 26.0);
-        assert_eq!(m.c, Vector3::new(27.0, 28.0, 29.0));
     }
 
     #[test]

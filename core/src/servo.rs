@@ -15,10 +15,10 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::dynamics::{ActionError, Method, Query};
 use crate::filter::{Biquad, CausalLowPass};
 use crate::frames;
-use crate::inverse_dynamics::{self, Method, Query};
-use crate::model::{Dynamics, MAX_STEP_SAMPLES, Model};
+use crate::model::{MAX_STEP_SAMPLES, Model};
 use crate::{Action, Latent, N_ELECTRODES, Reading, pressure};
 
 /// Depth of the history ring: more than [`MAX_STEP_SAMPLES`] entries.
@@ -533,10 +533,9 @@ pub fn step(
     let latent_error = input.target.map(|t| (t - z).norm());
 
     let in_contact = p >= model.meta.contact_threshold;
-    let mut limited = false;
-    let (mode, command) = if !in_contact {
+    let (mode, command, limited) = if !in_contact {
         state.history_valid = false;
-        (ServoMode::NoContact, Action::zeros())
+        (ServoMode::NoContact, Action::zeros(), false)
     } else {
         if !state.history_valid {
             // Contact begins: the finger was at rest here, as far as the model can know.
@@ -545,55 +544,11 @@ pub fn step(
             state.history_valid = true;
         }
         match (input.enabled, input.target, latent_error) {
-            (true, Some(target), Some(err)) => {
-                if err <= params.tuning.deadband {
-                    (ServoMode::TargetReached, Action::zeros())
-                } else {
-                    // 5. inverse dynamics
-                    let k = model.meta.step_samples as usize;
-                    let (z_prev, a_prev) = state.one_step_back(k);
-                    let q = Query {
-                        z_target: target,
-                        z_t: z,
-                        z_prev,
-                        a_prev,
-                        dt: model.dt(),
-                        beta: model.meta.beta,
-                        alpha: model.meta.ng_alpha,
-                        weights: Latent::new(1.0, 1.0, params.tuning.pressure_weight),
-                        action_scale: Action::from_column_slice(&params.tuning.action_scale),
-                    };
-                    let method = params.method.unwrap_or(model.meta.inverse_dynamics);
-                    let action = match (method, &model.dynamics) {
-                        (Method::NeuralJacobian, Dynamics::NonLinear(nl)) => {
-                            inverse_dynamics::neural_jacobian(nl, &q).ok_or(Fault::NoSolution)
-                        }
-                        (Method::NegativeGradient, Dynamics::NonLinear(nl)) => {
-                            inverse_dynamics::negative_gradient(nl, &q).ok_or(Fault::NoSolution)
-                        }
-                        (Method::LocallyLinear, Dynamics::LocallyLinear(ll)) => {
-                            inverse_dynamics::locally_linear(ll, &q).ok_or(Fault::NoSolution)
-                        }
-                        _ => Err(Fault::MethodMismatch),
-                    };
-                    match action {
-                        // 6. safety limits
-                        Ok(mut desired) => {
-                            // Optional pressure hold: the motion along the pad's normal comes
-                            // from the latent pressure error instead of the inverse dynamics
-                            // (the pad faces -z, so pressing is -z).
-                            if params.tuning.pressure_gain > 0.0 {
-                                desired[2] = -params.tuning.pressure_gain * (target[2] - z[2]);
-                            }
-                            let (a, l) = limit(desired, &state.last_command, params);
-                            limited = l;
-                            (ServoMode::Servoing, a)
-                        }
-                        Err(f) => (ServoMode::Fault(f), Action::zeros()),
-                    }
-                }
+            (true, Some(_), Some(err)) if err <= params.tuning.deadband => {
+                (ServoMode::TargetReached, Action::zeros(), false)
             }
-            _ => (ServoMode::Idle, Action::zeros()),
+            (true, Some(target), Some(_)) => servo_toward(model, params, state, z, target),
+            _ => (ServoMode::Idle, Action::zeros(), false),
         }
     };
     if in_contact {
@@ -614,11 +569,57 @@ pub fn step(
     }
 }
 
+/// Steps 5 and 6 in contact with a target outside the dead-band: the inverse dynamics' action
+/// (with the optional pressure hold) within the limits; the mode, the command (end-effector
+/// frame) and whether a limit changed it.
+#[inline]
+fn servo_toward(
+    model: &Model,
+    params: &ServoParams,
+    state: &ServoState,
+    z: Latent,
+    target: Latent,
+) -> (ServoMode, Action, bool) {
+    let (z_prev, a_prev) = state.one_step_back(model.meta.step_samples as usize);
+    let q = Query {
+        z_target: target,
+        z_t: z,
+        z_prev,
+        a_prev,
+        dt: model.dt(),
+        beta: model.meta.beta,
+        alpha: model.meta.ng_alpha,
+        weights: Latent::new(1.0, 1.0, params.tuning.pressure_weight),
+        action_scale: Action::from_column_slice(&params.tuning.action_scale),
+    };
+    let method = params.method.unwrap_or(model.meta.inverse_dynamics);
+    let mut desired = match model.dynamics.action(method, &q) {
+        Ok(a) => a,
+        Err(ActionError::MethodMismatch) => {
+            return (
+                ServoMode::Fault(Fault::MethodMismatch),
+                Action::zeros(),
+                false,
+            );
+        }
+        Err(ActionError::NoSolution) => {
+            return (ServoMode::Fault(Fault::NoSolution), Action::zeros(), false);
+        }
+    };
+    // Optional pressure hold: the motion along the pad's normal comes from the latent pressure
+    // error instead of the inverse dynamics (the pad faces -z, so pressing is -z).
+    if params.tuning.pressure_gain > 0.0 {
+        desired[2] = -params.tuning.pressure_gain * (target[2] - z[2]);
+    }
+    let (a, limited) = limit(desired, &state.last_command, params);
+    (ServoMode::Servoing, a, limited)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::DynamicsKind;
-    use crate::model::testing::random_model;
+    use crate::dynamics::DynamicsKind;
+    use crate::testing::random_model;
     use nalgebra::Rotation3;
 
     const OFFSET: f64 = 2500.0;
@@ -821,7 +822,7 @@ mod tests {
     #[test]
     fn servo_uses_one_model_step_of_history() {
         let model = random_model(11, DynamicsKind::NonLinear);
-        let Dynamics::NonLinear(nl) = &model.dynamics else {
+        let crate::dynamics::Dynamics::NonLinear(nl) = &model.dynamics else {
             unreachable!()
         };
         let params = ServoParams {
@@ -861,7 +862,7 @@ mod tests {
                 weights: Latent::new(1.0, 1.0, params.tuning.pressure_weight),
                 action_scale: Action::from_column_slice(&params.tuning.action_scale),
             };
-            let expected = inverse_dynamics::neural_jacobian(nl, &q).expect("regular");
+            let expected = crate::dynamics::neural_jacobian(nl, &q).expect("regular");
             assert!(
                 (expected - out[t].twist_ee).amax() <= 1e-12 * expected.amax().max(1.0),
                 "cycle {t}"

@@ -6,10 +6,10 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use nalgebra::{Matrix3, Rotation3};
-use tactile_core::inverse_dynamics::Method;
-use tactile_core::model::DynamicsKind;
-use tactile_core::model::testing::random_model;
+use tactile_core::dynamics::DynamicsKind;
+use tactile_core::dynamics::Method;
 use tactile_core::servo::{CycleInput, ServoMode, ServoParams, ServoState, step};
+use tactile_core::testing::random_model;
 use tactile_core::{Latent, Reading};
 
 struct Counting;

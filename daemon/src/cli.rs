@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use anyhow::Context;
 use clap::Parser;
 use tactile_config::{DaemonConfig, LogLevel, Source};
-use tactile_core::inverse_dynamics::Method;
+use tactile_core::dynamics::Method;
 use tactile_ipc::ServiceNames;
 
 use crate::control::{Control, ControlPorts, load_model_file};

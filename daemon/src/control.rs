@@ -24,8 +24,9 @@ use iceoryx2::prelude::*;
 use rtrb::{Consumer, Producer};
 use sha2::{Digest, Sha256};
 use tactile_config::DaemonConfig;
-use tactile_core::inverse_dynamics::Method;
-use tactile_core::model::{Dynamics, DynamicsKind, Model};
+use tactile_core::dynamics::Method;
+use tactile_core::dynamics::{Dynamics, DynamicsKind};
+use tactile_core::model::Model;
 use tactile_core::{Latent, Reading};
 use tactile_ipc::{
     ControlKind, ControlRequest, ControlResponse, ControlStatus, FixedText, MODEL_CAPACITY,

@@ -12,9 +12,9 @@ use std::time::Duration;
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use tactile_core::Latent;
-use tactile_core::model::DynamicsKind;
-use tactile_core::model::testing::random_model;
+use tactile_core::dynamics::DynamicsKind;
 use tactile_core::servo::ServoParams;
+use tactile_core::testing::random_model;
 use tactile_daemon::rt::{Rt, RtPorts, RtRings, RtSettings, Turn};
 use tactile_daemon::shared::Cmd;
 use tactile_ipc::clock::monotonic_ns;

@@ -14,9 +14,9 @@ use std::time::Duration;
 
 use tactile_config::{DaemonConfig, RecorderMode};
 use tactile_core::Latent;
-use tactile_core::model::DynamicsKind;
-use tactile_core::model::testing::random_model;
+use tactile_core::dynamics::DynamicsKind;
 use tactile_core::servo::ServoParams;
+use tactile_core::testing::random_model;
 use tactile_daemon::machine::{Machine, Rules};
 use tactile_daemon::recorder::{FlightControl, FlightTx, Recorder, spawn};
 use tactile_daemon::replay::replay;

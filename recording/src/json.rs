@@ -755,7 +755,7 @@ mod tests {
     fn params(f: impl Fn(usize) -> f64) -> tactile_core::servo::ServoParams {
         tactile_core::servo::ServoParams {
             period_s: 0.01,
-            method: Some(tactile_core::inverse_dynamics::Method::NeuralJacobian),
+            method: Some(tactile_core::dynamics::Method::NeuralJacobian),
             tuning: tactile_core::servo::ServoTuning {
                 max_linear_speed: f(1),
                 max_angular_speed: f(2),

@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 use common::{node, status_sub, wait_status};
 use iceoryx2::port::update_connections::UpdateConnections;
 use sha2::{Digest, Sha256};
-use tactile_core::model::DynamicsKind;
-use tactile_core::model::testing::random_model;
+use tactile_core::dynamics::DynamicsKind;
+use tactile_core::testing::random_model;
 use tactile_ipc::*;
 use tactile_tests::{Proc, binary};
 

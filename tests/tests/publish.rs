@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use tactile_core::model::DynamicsKind;
-use tactile_core::model::testing::random_model;
+use tactile_core::dynamics::DynamicsKind;
+use tactile_core::testing::random_model;
 use tactile_ipc::ServiceNames;
 use tactile_tests::{Proc, binary};
 

@@ -146,7 +146,7 @@ fn existing(path: &Path, c: &TrainerConfig) -> Option<Model> {
         c.training.iterations, c.training.seed, c.training.lat_struct, c.training.id_loss
     );
     (m.meta.description.contains(&want)
-        && m.dynamics.kind() == tactile_core::model::DynamicsKind::from(c.training.dynamics))
+        && m.dynamics.kind() == tactile_core::dynamics::DynamicsKind::from(c.training.dynamics))
     .then_some(m)
 }
 

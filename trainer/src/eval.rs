@@ -20,10 +20,8 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tactile_core::inverse_dynamics::{
-    Method, Query, locally_linear, negative_gradient, neural_jacobian,
-};
-use tactile_core::model::{Dynamics, Model};
+use tactile_core::dynamics::{Method, Query};
+use tactile_core::model::Model;
 use tactile_core::{Action, Latent, Reading};
 
 use crate::pipeline::Prepared;
@@ -200,10 +198,8 @@ pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::R
     let chains = truth[0].len();
 
     // Inverse dynamics.
-    let methods: Vec<Method> = match &model.dynamics {
-        Dynamics::NonLinear(_) => vec![Method::NeuralJacobian, Method::NegativeGradient],
-        Dynamics::LocallyLinear(_) => vec![Method::LocallyLinear],
-    };
+    let kind = model.dynamics.kind();
+    let methods = Method::ALL.into_iter().filter(|m| m.dynamics() == kind);
     let tuples: Vec<_> = ds
         .tuples_of(Split::Test)
         .into_iter()
@@ -229,12 +225,7 @@ pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::R
                 weights: Latent::repeat(1.0),
                 action_scale: tactile_core::Action::repeat(1.0),
             };
-            let solve = |q: &Query| match (&model.dynamics, method) {
-                (Dynamics::NonLinear(nl), Method::NeuralJacobian) => neural_jacobian(nl, q),
-                (Dynamics::NonLinear(nl), Method::NegativeGradient) => negative_gradient(nl, q),
-                (Dynamics::LocallyLinear(ll), Method::LocallyLinear) => locally_linear(ll, q),
-                _ => None,
-            };
+            let solve = |q: &Query| model.dynamics.action(method, q).ok();
             let fwd = solve(&q(model.dynamics.predict(&z_t, &a_t, dt)));
             let aep = solve(&q(encode(t.index[2])));
             if let Some(f) = &fwd {

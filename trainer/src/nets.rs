@@ -5,8 +5,8 @@
 //! |---|---|---|---|
 //! | [`Encoder`] | 19-19-12-6-3 | [`network::Encoder`] | `encoder.0` .. `encoder.3` |
 //! | [`Decoder`] | 3-6-12-19-19 | [`network::Decoder`] | `decoder.0` .. `decoder.3` |
-//! | [`NonLinearDynamics`] | 9-15-3 | [`network::NonLinearDynamics`] | `dynamics_nl.hidden`, `dynamics_nl.out` |
-//! | [`LocallyLinearDynamics`] | 3-8-15-23-30 | [`network::LocallyLinearDynamics`] | `dynamics_ll.0` .. `dynamics_ll.2`, `dynamics_ll.out` |
+//! | [`NonLinearDynamics`] | 9-15-3 | [`dynamics::NonLinearDynamics`] | `dynamics_nl.hidden`, `dynamics_nl.out` |
+//! | [`LocallyLinearDynamics`] | 3-8-15-23-30 | [`dynamics::LocallyLinearDynamics`] | `dynamics_ll.0` .. `dynamics_ll.2`, `dynamics_ll.out` |
 //!
 //! Every hidden layer is `tanh(BN(W x + b))`: the batch normalisation sits directly after the
 //! affine map and before the activation, so folding it (eval statistics) into the affine map
@@ -29,8 +29,9 @@ use candle_core::{D, DType, Device, Result, Tensor, Var, bail};
 use candle_nn::{Init, VarBuilder};
 use nalgebra::{SMatrix, SVector};
 use rand::Rng;
+use tactile_core::dynamics::{self, LL_OUTPUT, NL_HIDDEN, NL_INPUT};
 use tactile_core::model;
-use tactile_core::network::{self, Dense, InputNormalization, LL_OUTPUT, NL_HIDDEN, NL_INPUT};
+use tactile_core::network::{self, Dense, InputNormalization};
 use tactile_core::{ACTION_DIM, LATENT_DIM, N_ELECTRODES};
 
 /// Batch-normalisation settings shared by every hidden layer.
@@ -536,8 +537,8 @@ impl NonLinearDynamics {
     }
 
     /// `core`'s network, batch normalisation folded in.
-    pub fn export(&self) -> Result<network::NonLinearDynamics> {
-        Ok(network::NonLinearDynamics {
+    pub fn export(&self) -> Result<dynamics::NonLinearDynamics> {
+        Ok(dynamics::NonLinearDynamics {
             hidden: self.hidden.export("dynamics_nl.hidden")?,
             out: self.out.export("dynamics_nl.out")?,
         })
@@ -627,9 +628,9 @@ impl LocallyLinearDynamics {
     }
 
     /// `core`'s network, batch normalisation folded in.
-    pub fn export(&self) -> Result<network::LocallyLinearDynamics> {
+    pub fn export(&self) -> Result<dynamics::LocallyLinearDynamics> {
         let m = &self.0;
-        Ok(network::LocallyLinearDynamics {
+        Ok(dynamics::LocallyLinearDynamics {
             l0: m.hidden[0].export(&m.name("0"))?,
             l1: m.hidden[1].export(&m.name("1"))?,
             l2: m.hidden[2].export(&m.name("2"))?,
@@ -650,14 +651,16 @@ pub enum Dynamics {
 impl Dynamics {
     /// A network of `kind` under `vb`.
     pub fn new<R: Rng + ?Sized>(
-        kind: model::DynamicsKind,
+        kind: dynamics::DynamicsKind,
         vb: &VarBuilder,
         bn: BatchNormConfig,
         rng: &mut R,
     ) -> Result<Self> {
         Ok(match kind {
-            model::DynamicsKind::NonLinear => Self::NonLinear(NonLinearDynamics::new(vb, bn, rng)?),
-            model::DynamicsKind::LocallyLinear => {
+            dynamics::DynamicsKind::NonLinear => {
+                Self::NonLinear(NonLinearDynamics::new(vb, bn, rng)?)
+            }
+            dynamics::DynamicsKind::LocallyLinear => {
                 Self::LocallyLinear(LocallyLinearDynamics::new(vb, bn, rng)?)
             }
         })
@@ -680,10 +683,10 @@ impl Dynamics {
     }
 
     /// `core`'s dynamics, batch normalisation folded in.
-    pub fn export(&self) -> Result<model::Dynamics> {
+    pub fn export(&self) -> Result<dynamics::Dynamics> {
         Ok(match self {
-            Self::NonLinear(nl) => model::Dynamics::NonLinear(nl.export()?),
-            Self::LocallyLinear(ll) => model::Dynamics::LocallyLinear(ll.export()?),
+            Self::NonLinear(nl) => dynamics::Dynamics::NonLinear(nl.export()?),
+            Self::LocallyLinear(ll) => dynamics::Dynamics::LocallyLinear(ll.export()?),
         })
     }
 }
@@ -703,7 +706,7 @@ impl Networks {
     /// All three under `vb` (a `VarMap`-backed builder), initialised from `rng` in the order
     /// encoder, decoder, dynamics.
     pub fn new<R: Rng + ?Sized>(
-        kind: model::DynamicsKind,
+        kind: dynamics::DynamicsKind,
         vb: &VarBuilder,
         bn: BatchNormConfig,
         rng: &mut R,

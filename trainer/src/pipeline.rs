@@ -16,7 +16,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use sha2::{Digest, Sha256};
 use tactile_config::TrainerConfig;
-use tactile_core::inverse_dynamics::Method;
+use tactile_core::dynamics::Method;
 use tactile_core::model::{Model, ModelMeta};
 use tactile_recording::Recording;
 
@@ -327,7 +327,7 @@ pub fn model_meta(cfg: &TrainerConfig, fingerprint: &str) -> ModelMeta {
             "tactile-train {}: {} dynamics, {} iterations, seed {}, lat_struct {}, id_loss {}, \
              recording {fingerprint}",
             env!("CARGO_PKG_VERSION"),
-            tactile_core::model::DynamicsKind::from(t.dynamics),
+            tactile_core::dynamics::DynamicsKind::from(t.dynamics),
             t.iterations,
             t.seed,
             t.lat_struct,

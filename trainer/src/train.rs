@@ -59,7 +59,8 @@ use candle_nn::{VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tactile_config::TrainingSection;
-use tactile_core::model::{DynamicsKind, Model, ModelMeta};
+use tactile_core::dynamics::DynamicsKind;
+use tactile_core::model::{Model, ModelMeta};
 use tactile_core::network::InputNormalization;
 use tactile_core::{ACTION_DIM, LATENT_DIM, N_ELECTRODES, Reading};
 
@@ -886,8 +887,8 @@ fn checkpoint_identity(cfg: &TrainingSection, fingerprint: &str) -> String {
 /// state) is as long as the median demonstrated action. 1 when it cannot be measured (LL
 /// models, or no gradient).
 fn ng_alpha(model: &Model, data: &TrainingData, dt: f64) -> f64 {
-    use tactile_core::inverse_dynamics::{Query, negative_gradient};
-    use tactile_core::model::Dynamics as CoreDynamics;
+    use tactile_core::dynamics::Dynamics as CoreDynamics;
+    use tactile_core::dynamics::{Query, negative_gradient};
     let CoreDynamics::NonLinear(nl) = &model.dynamics else {
         return 1.0;
     };
@@ -925,7 +926,7 @@ fn ng_alpha(model: &Model, data: &TrainingData, dt: f64) -> f64 {
 /// action toward `z2` from `z1` is [`least_effort_actions`] of
 /// `(z2 - z1)/dt - A z1 - c = (z2 - 2 z1 + z0)/dt - J_z (z1 - z0) + J_a a0`.
 /// All `(N, 3)` but `a0` `(N, 6)` and `dt` `(N, 1)`. In eval mode this is `core`'s
-/// [`tactile_core::inverse_dynamics::neural_jacobian`] with `z_prev = z0`, `z_t = z1`,
+/// [`tactile_core::dynamics::neural_jacobian`] with `z_prev = z0`, `z_t = z1`,
 /// `z_target = z2`.
 pub fn nj_actions(
     lin: &crate::nets::NlLinearization,
@@ -945,7 +946,7 @@ pub fn nj_actions(
 
 /// `B^T (B B^T + beta/dt^2 I)^-1 r` for a batch: `b` `(N, 3, 6)`, `r` `(N, 3)`, `dt` `(N, 1)`;
 /// the symmetric 3 x 3 system inverted by its adjugate (differentiable; candle has no batched
-/// solve). Equals `core`'s [`tactile_core::inverse_dynamics::LinearDynamics::least_effort_action`].
+/// solve). Equals `core`'s [`tactile_core::dynamics::LinearDynamics::least_effort_action`].
 pub fn least_effort_actions(
     b: &Tensor,
     r: &Tensor,

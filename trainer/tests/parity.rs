@@ -7,9 +7,11 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tactile_core::inverse_dynamics::{Query, neural_jacobian};
-use tactile_core::model::{DynamicsKind, Model, testing::random_model};
+use tactile_core::dynamics::DynamicsKind;
+use tactile_core::dynamics::{Query, neural_jacobian};
+use tactile_core::model::Model;
 use tactile_core::network::InputNormalization;
+use tactile_core::testing::random_model;
 use tactile_core::{Action, Latent, Reading};
 use tactile_trainer::nets::{
     BatchNormConfig, Decoder, Encoder, LocallyLinearDynamics, Networks, NonLinearDynamics,

@@ -11,8 +11,9 @@ use std::sync::{Arc, OnceLock};
 
 use candle_core::{DType, Device, Tensor};
 use tactile_config::{SimConfig, TrainerConfig};
-use tactile_core::inverse_dynamics::{Query, neural_jacobian};
-use tactile_core::model::{Dynamics as CoreDynamics, Model};
+use tactile_core::dynamics::Dynamics as CoreDynamics;
+use tactile_core::dynamics::{Query, neural_jacobian};
+use tactile_core::model::Model;
 use tactile_core::{Action, Latent, Reading};
 use tactile_trainer::eval::{EvalOptions, evaluate};
 use tactile_trainer::nets::Dynamics;

@@ -1,5 +1,11 @@
-//! Closed-form inverse dynamics of the paper (section III-D): the action that brings the next
-//! latent state toward a target.
+//! The latent forward dynamics of the paper (section III-C) and its closed-form inverse dynamics
+//! (section III-D), in one place: the non-linear `h_fcnnNL` ([`NonLinearDynamics`]), the locally
+//! linear `h_fcnnLL` ([`LocallyLinearDynamics`]), the linear(ised) form both reduce to
+//! ([`LinearDynamics`]), which method runs on which ([`Method::dynamics`]), and the one dispatch
+//! from a method and a [`Query`] to an action ([`Dynamics::action`]), used by the servo step and
+//! the trainer's evaluation alike. Depends on [`crate::network`] (the layers) only.
+//!
+//! The inverse dynamics: the action that brings the next latent state toward a target.
 //!
 //! Each method solves, for one model step `dt`,
 //!
@@ -24,10 +30,189 @@
 use std::fmt;
 use std::str::FromStr;
 
-use nalgebra::{Matrix3, SMatrix};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
-use crate::network::{LocallyLinearDynamics, NonLinearDynamics};
+use crate::network::Dense;
 use crate::{ACTION_DIM, Action, LATENT_DIM, Latent};
+
+/// Input width of `h_fcnnNL`: latent state and action.
+pub const NL_INPUT: usize = LATENT_DIM + ACTION_DIM;
+/// Hidden width of `h_fcnnNL`.
+pub const NL_HIDDEN: usize = 15;
+
+/// The non-linear latent dynamics `z_dot = h_fcnnNL([z; a])` (paper eq. for the NL LFD model).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NonLinearDynamics {
+    /// 9 -> 15, tanh.
+    pub hidden: Dense<NL_INPUT, NL_HIDDEN>,
+    /// 15 -> 3, linear.
+    pub out: Dense<NL_HIDDEN, LATENT_DIM>,
+}
+
+/// `h_fcnnNL` and its Jacobians at one point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NlLinearization {
+    /// `z_dot = h(z, a)`.
+    pub z_dot: Vector3<f64>,
+    /// `J_z = dh/dz`, 3 x 3.
+    pub j_z: Matrix3<f64>,
+    /// `J_a = dh/da`, 3 x 6.
+    pub j_a: SMatrix<f64, LATENT_DIM, ACTION_DIM>,
+}
+
+impl NonLinearDynamics {
+    fn input(z: &Latent, a: &Action) -> SVector<f64, NL_INPUT> {
+        let mut x = SVector::<f64, NL_INPUT>::zeros();
+        x.fixed_rows_mut::<LATENT_DIM>(0).copy_from(z);
+        x.fixed_rows_mut::<ACTION_DIM>(LATENT_DIM).copy_from(a);
+        x
+    }
+
+    /// `z_dot = h_fcnnNL([z; a])`.
+    #[inline]
+    pub fn z_dot(&self, z: &Latent, a: &Action) -> Vector3<f64> {
+        self.out.affine(&self.hidden.tanh(&Self::input(z, a)))
+    }
+
+    /// One Euler step `z + h(z, a) dt` (the paper's `f_dfd`).
+    #[inline]
+    pub fn predict(&self, z: &Latent, a: &Action, dt: f64) -> Latent {
+        z + self.z_dot(z, a) * dt
+    }
+
+    /// `h` and its analytic Jacobians: `J = W_out diag(1 - tanh^2) W_hidden`, split into the
+    /// columns of `z` and of `a`.
+    #[inline]
+    pub fn linearize(&self, z: &Latent, a: &Action) -> NlLinearization {
+        let h = self.hidden.tanh(&Self::input(z, a));
+        let z_dot = self.out.affine(&h);
+        let d = h.map(|t| 1.0 - t * t);
+        // W_out * diag(d): scale column k of W_out by d_k.
+        let mut wd = self.out.weight;
+        for (mut col, dk) in wd.column_iter_mut().zip(d.iter()) {
+            col *= *dk;
+        }
+        let j = wd * self.hidden.weight; // 3 x 9
+        NlLinearization {
+            z_dot,
+            j_z: j.fixed_columns::<LATENT_DIM>(0).into_owned(),
+            j_a: j.fixed_columns::<ACTION_DIM>(LATENT_DIM).into_owned(),
+        }
+    }
+}
+
+/// Output width of `h_fcnnLL`: `vec(A)` (9), `vec(B)` (18), `c` (3).
+pub const LL_OUTPUT: usize = LATENT_DIM * LATENT_DIM + LATENT_DIM * ACTION_DIM + LATENT_DIM;
+
+/// The locally linear latent dynamics `z_dot = A(z) z + B(z) a + c(z)`, with
+/// `[vec(A); vec(B); c] = h_fcnnLL(z)` (Watter et al.'s E2C form).
+///
+/// `vec` stacks columns (the usual definition): output `k < 9` is `A[k % 3, k / 3]`, output
+/// `9 + k` (`k < 18`) is `B[k % 3, k / 3]`, and the last three are `c`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LocallyLinearDynamics {
+    /// 3 -> 8, tanh.
+    pub l0: Dense<LATENT_DIM, 8>,
+    /// 8 -> 15, tanh.
+    pub l1: Dense<8, 15>,
+    /// 15 -> 23, tanh.
+    pub l2: Dense<15, 23>,
+    /// 23 -> 30, linear.
+    pub out: Dense<23, LL_OUTPUT>,
+}
+
+impl LocallyLinearDynamics {
+    /// `A(z)`, `B(z)`, `c(z)`.
+    #[inline]
+    pub fn matrices(&self, z: &Latent) -> LinearDynamics {
+        let o = self
+            .out
+            .affine(&self.l2.tanh(&self.l1.tanh(&self.l0.tanh(z))));
+        LinearDynamics {
+            a: Matrix3::from_column_slice(&o.as_slice()[0..9]),
+            b: SMatrix::<f64, LATENT_DIM, ACTION_DIM>::from_column_slice(&o.as_slice()[9..27]),
+            c: Vector3::from_column_slice(&o.as_slice()[27..30]),
+        }
+    }
+
+    /// `z_dot = A z + B a + c`.
+    #[inline]
+    pub fn z_dot(&self, z: &Latent, a: &Action) -> Vector3<f64> {
+        let m = self.matrices(z);
+        m.a * z + m.b * a + m.c
+    }
+
+    /// One Euler step `z + z_dot dt`.
+    #[inline]
+    pub fn predict(&self, z: &Latent, a: &Action, dt: f64) -> Latent {
+        z + self.z_dot(z, a) * dt
+    }
+}
+
+/// Which latent forward dynamics a model carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DynamicsKind {
+    /// `h_fcnnNL`.
+    NonLinear,
+    /// `h_fcnnLL`.
+    LocallyLinear,
+}
+
+impl DynamicsKind {
+    /// `NL` or `LL`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DynamicsKind::NonLinear => "NL",
+            DynamicsKind::LocallyLinear => "LL",
+        }
+    }
+
+    /// The methods that run on this dynamics, as text: `NJ or NG`, `LL`.
+    pub fn method_names(self) -> String {
+        let names: Vec<&str> = Method::ALL
+            .into_iter()
+            .filter(|m| m.dynamics() == self)
+            .map(Method::as_str)
+            .collect();
+        names.join(" or ")
+    }
+}
+
+impl fmt::Display for DynamicsKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The latent forward dynamics network of a model.
+// Inline weights keep inference free of pointer chasing; a model is held once (behind an `Arc`
+// in the daemon), so the size difference between the variants costs nothing.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq)]
+pub enum Dynamics {
+    /// Non-linear: `z_dot = h_fcnnNL([z; a])`.
+    NonLinear(NonLinearDynamics),
+    /// Locally linear: `z_dot = A(z) z + B(z) a + c(z)`.
+    LocallyLinear(LocallyLinearDynamics),
+}
+
+impl Dynamics {
+    /// Which variant this is.
+    pub fn kind(&self) -> DynamicsKind {
+        match self {
+            Dynamics::NonLinear(_) => DynamicsKind::NonLinear,
+            Dynamics::LocallyLinear(_) => DynamicsKind::LocallyLinear,
+        }
+    }
+
+    /// One Euler step of the latent dynamics, `f_dfd(z, a, dt)`.
+    pub fn predict(&self, z: &Latent, a: &crate::Action, dt: f64) -> Latent {
+        match self {
+            Dynamics::NonLinear(nl) => nl.predict(z, a, dt),
+            Dynamics::LocallyLinear(ll) => ll.predict(z, a, dt),
+        }
+    }
+}
 
 /// The three inverse dynamics of the paper; in files `NJ`, `LL`, `NG`.
 #[derive(
@@ -61,11 +246,6 @@ impl Method {
             Method::LocallyLinear => "LL",
             Method::NegativeGradient => "NG",
         }
-    }
-
-    /// Whether this method runs on non-linear (`true`) or locally linear (`false`) dynamics.
-    pub fn needs_nonlinear_dynamics(self) -> bool {
-        !matches!(self, Method::LocallyLinear)
     }
 }
 
@@ -237,11 +417,106 @@ pub fn negative_gradient(nl: &NonLinearDynamics, q: &Query) -> Option<Action> {
     a.iter().all(|v| v.is_finite()).then_some(a)
 }
 
+impl Method {
+    /// Every method, those of the non-linear dynamics first (NJ, the default, then NG).
+    pub const ALL: [Method; 3] = [
+        Method::NeuralJacobian,
+        Method::NegativeGradient,
+        Method::LocallyLinear,
+    ];
+
+    /// The dynamics this method runs on: NJ and NG on non-linear, LL on locally linear. The one
+    /// statement of the rule (the model file's check and the dispatch below both use it).
+    pub fn dynamics(self) -> DynamicsKind {
+        match self {
+            Method::NeuralJacobian | Method::NegativeGradient => DynamicsKind::NonLinear,
+            Method::LocallyLinear => DynamicsKind::LocallyLinear,
+        }
+    }
+}
+
+/// Why [`Dynamics::action`] gave no action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ActionError {
+    /// The method does not run on these dynamics (see [`Method::dynamics`]).
+    MethodMismatch,
+    /// The method's system has no solution (singular) or a non-finite one.
+    NoSolution,
+}
+
+impl Dynamics {
+    /// The action of `method` for `q` under these dynamics: the one dispatch of the inverse
+    /// dynamics.
+    #[inline]
+    pub fn action(&self, method: Method, q: &Query) -> Result<Action, ActionError> {
+        let action = match (method, self) {
+            (Method::NeuralJacobian, Dynamics::NonLinear(nl)) => neural_jacobian(nl, q),
+            (Method::NegativeGradient, Dynamics::NonLinear(nl)) => negative_gradient(nl, q),
+            (Method::LocallyLinear, Dynamics::LocallyLinear(ll)) => locally_linear(ll, q),
+            _ => return Err(ActionError::MethodMismatch),
+        };
+        action.ok_or(ActionError::NoSolution)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::network::tests::TestRng;
+    use crate::network::Dense;
+    use crate::testing::TestRng;
     use nalgebra::{DMatrix, DVector};
+
+    #[test]
+    fn nl_jacobians_equal_finite_differences() {
+        let mut rng = TestRng(7);
+        for _ in 0..20 {
+            let nl = rng.nl();
+            let z: Latent = rng.vec(1.0);
+            let a: Action = rng.vec(1.0);
+            let lin = nl.linearize(&z, &a);
+            assert_eq!(lin.z_dot, nl.z_dot(&z, &a));
+            let h = 1e-6;
+            for k in 0..NL_INPUT {
+                let (mut zp, mut zm, mut ap, mut am) = (z, z, a, a);
+                if k < 3 {
+                    zp[k] += h;
+                    zm[k] -= h;
+                } else {
+                    ap[k - 3] += h;
+                    am[k - 3] -= h;
+                }
+                let fd = (nl.z_dot(&zp, &ap) - nl.z_dot(&zm, &am)) / (2.0 * h);
+                let col = if k < 3 {
+                    lin.j_z.column(k).into_owned()
+                } else {
+                    lin.j_a.column(k - 3).into_owned()
+                };
+                assert!(
+                    (fd - col).amax() < 1e-8,
+                    "column {k}: fd {fd} vs analytic {col}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn ll_output_layout_is_column_major_vec() {
+        let mut ll = LocallyLinearDynamics {
+            l0: Dense::zeros(),
+            l1: Dense::zeros(),
+            l2: Dense::zeros(),
+            out: Dense::zeros(),
+        };
+        for k in 0..LL_OUTPUT {
+            ll.out.bias[k] = k as f64;
+        }
+        let m = ll.matrices(&Latent::zeros());
+        assert_eq!(m.a[(1, 0)], 1.0);
+        assert_eq!(m.a[(0, 1)], 3.0);
+        assert_eq!(m.b[(0, 0)], 9.0);
+        assert_eq!(m.b[(2, 5)], 26.0);
+        assert_eq!(m.c, Vector3::new(27.0, 28.0, 29.0));
+    }
 
     /// The KKT system of the paper's constrained problem, solved densely with LU:
     /// unknowns `[a (6); z1 (3); lambda (3)]`.
