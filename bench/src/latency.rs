@@ -615,7 +615,7 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
         .enumerate()
         .filter(|(_, n)| **n > 0)
         .map(|(code, n)| {
-            let name = ServoStateCode::from_u32(code as u32)
+            let name = ServoStateCode::from_repr(code as u32)
                 .map(|c| format!("{c:?}"))
                 .unwrap_or_else(|| format!("state {code}"));
             (name, *n)

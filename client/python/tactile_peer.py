@@ -199,9 +199,10 @@ KIND_SET_TARGET_LATENT = 3
 KIND_NAMES = {
     1: "set_target_capture", 2: "set_target_reading", 3: "set_target_latent", 4: "clear_target",
     5: "enable", 6: "disable", 7: "calibrate", 8: "load_model", 9: "model_info", 10: "stats",
+    11: "record_dump",
 }
 STATUS_OK, STATUS_REFUSED, STATUS_ERROR = 0, 1, 2
-STATUS_NAMES = {STATUS_OK: "ok", STATUS_REFUSED: "refused", STATUS_ERROR: "error"}
+STATUS_NAMES = {0: "ok", 1: "refused", 2: "error"}
 
 # The shape of the status service (ipc/README.md, "Shapes"; `tactile_ipc::services::SERVO_STATUS`:
 # buffer up to 256, one publisher, 16 subscribers). Declaring them when opening makes iceoryx2

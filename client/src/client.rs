@@ -99,7 +99,7 @@ pub fn check_status(resp: &ControlResponse) -> Result<(), ClientError> {
             .map(str::to_owned)
             .unwrap_or_else(|_| "<message is not UTF-8>".into())
     };
-    match ControlStatus::from_u32(resp.status) {
+    match ControlStatus::from_repr(resp.status) {
         Some(ControlStatus::Ok) => Ok(()),
         Some(ControlStatus::Refused) => Err(ClientError::Refused {
             kind,

@@ -7,74 +7,36 @@
 
 use serde_json::{Value, json};
 use tactile_ipc::{
-    ControlKind, ControlResponse, ControlStatus, MESSAGE_CAPACITY, ServoStateCode, ServoStatus,
+    ControlKind, ControlResponse, ControlStatus, DynamicsCode, MESSAGE_CAPACITY, MethodCode,
+    ServoStateCode, ServoStatus,
 };
 
 /// The name of a [`ControlKind`] wire value (`"enable"`, `"set_target_latent"`, ...), or
 /// `unknown_<n>`.
 pub fn kind_name(kind: u32) -> String {
-    let name = match ControlKind::from_u32(kind) {
-        Some(ControlKind::SetTargetCapture) => "set_target_capture",
-        Some(ControlKind::SetTargetReading) => "set_target_reading",
-        Some(ControlKind::SetTargetLatent) => "set_target_latent",
-        Some(ControlKind::ClearTarget) => "clear_target",
-        Some(ControlKind::Enable) => "enable",
-        Some(ControlKind::Disable) => "disable",
-        Some(ControlKind::Calibrate) => "calibrate",
-        Some(ControlKind::LoadModel) => "load_model",
-        Some(ControlKind::ModelInfo) => "model_info",
-        Some(ControlKind::Stats) => "stats",
-        Some(ControlKind::RecordDump) => "record_dump",
-        None => return format!("unknown_{kind}"),
-    };
-    name.to_owned()
+    ControlKind::name_of(kind).into_owned()
 }
 
 /// The name of a [`ServoStateCode`] wire value (`"idle"`, `"servoing"`, `"no_contact"`,
 /// `"target_reached"`, `"fault"`), or `unknown_<n>`.
 pub fn state_name(state: u32) -> String {
-    let name = match ServoStateCode::from_u32(state) {
-        Some(ServoStateCode::Idle) => "idle",
-        Some(ServoStateCode::Servoing) => "servoing",
-        Some(ServoStateCode::NoContact) => "no_contact",
-        Some(ServoStateCode::TargetReached) => "target_reached",
-        Some(ServoStateCode::Fault) => "fault",
-        None => return format!("unknown_{state}"),
-    };
-    name.to_owned()
+    ServoStateCode::name_of(state).into_owned()
 }
 
 /// The name of a [`ControlStatus`] wire value (`"ok"`, `"refused"`, `"error"`), or
 /// `unknown_<n>`.
 pub fn status_name(status: u32) -> String {
-    let name = match ControlStatus::from_u32(status) {
-        Some(ControlStatus::Ok) => "ok",
-        Some(ControlStatus::Refused) => "refused",
-        Some(ControlStatus::Error) => "error",
-        None => return format!("unknown_{status}"),
-    };
-    name.to_owned()
+    ControlStatus::name_of(status).into_owned()
 }
 
 /// Model dynamics code: `"NL"`, `"LL"`, `None` for 0 (no model), `unknown_<n>` otherwise.
 pub fn dynamics_name(code: u32) -> Option<String> {
-    match code {
-        0 => None,
-        1 => Some("NL".into()),
-        2 => Some("LL".into()),
-        n => Some(format!("unknown_{n}")),
-    }
+    (code != 0).then(|| DynamicsCode::name_of(code).into_owned())
 }
 
 /// Model inverse-dynamics code: `"NJ"`, `"LL"`, `"NG"`, `None` for 0 (no model).
 pub fn method_name(code: u32) -> Option<String> {
-    match code {
-        0 => None,
-        1 => Some("NJ".into()),
-        2 => Some("LL".into()),
-        3 => Some("NG".into()),
-        n => Some(format!("unknown_{n}")),
-    }
+    (code != 0).then(|| MethodCode::name_of(code).into_owned())
 }
 
 /// A content hash in lower-case hex, or `None` when it is all zero (no model).
@@ -82,7 +44,7 @@ pub fn hash_hex(hash: &[u8; 32]) -> Option<String> {
     if hash.iter().all(|b| *b == 0) {
         return None;
     }
-    Some(hash.iter().map(|b| format!("{b:02x}")).collect())
+    Some(hex::encode(hash))
 }
 
 /// The daemon's message text (or a note when it is not UTF-8).
@@ -336,7 +298,7 @@ pub fn response_text(r: &ControlResponse) -> String {
     } else {
         msg
     };
-    let body = match ControlKind::from_u32(r.kind) {
+    let body = match ControlKind::from_repr(r.kind) {
         Some(
             ControlKind::SetTargetCapture
             | ControlKind::SetTargetReading

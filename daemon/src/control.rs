@@ -29,8 +29,8 @@ use tactile_core::dynamics::{Dynamics, DynamicsKind};
 use tactile_core::model::Model;
 use tactile_core::{Latent, Reading};
 use tactile_ipc::{
-    ControlKind, ControlRequest, ControlResponse, ControlStatus, FixedText, MODEL_CAPACITY,
-    ModelUpdate, ServiceNames,
+    ControlKind, ControlRequest, ControlResponse, ControlStatus, DynamicsCode, FixedText,
+    MODEL_CAPACITY, MethodCode, ModelUpdate, ServiceNames,
 };
 
 use crate::recorder::FlightControl;
@@ -353,7 +353,7 @@ impl Control {
             None => "waiting for tactile samples".into(),
             Some(r) => format!(
                 "state {} ({}), {} cycles, {} misses, {} rejected",
-                state_name(r.state),
+                tactile_ipc::ServoStateCode::name_of(r.state),
                 Reason::describe(r.reason),
                 r.cycles,
                 r.misses,
@@ -373,7 +373,7 @@ impl Control {
             if let Some(prev) = &self.last {
                 if (prev.state, prev.reason) != (r.state, r.reason) {
                     tracing::info!(
-                        state = state_name(r.state),
+                        state = &*tactile_ipc::ServoStateCode::name_of(r.state),
                         reason = Reason::describe(r.reason),
                         sample = r.sample_seq,
                         "state change"
@@ -597,7 +597,7 @@ impl Control {
     /// fuzz target and tests can call it without a client).
     pub fn handle(&mut self, req: &ControlRequest) -> ControlResponse {
         let mut resp = self.response(req.request_id, req.kind);
-        let outcome = match ControlKind::from_u32(req.kind) {
+        let outcome = match ControlKind::from_repr(req.kind) {
             // Reserved means zero: a later version may give it a meaning, and a client that
             // sets it expects one this daemon does not know.
             _ if req._reserved != 0 => Err((
@@ -858,14 +858,14 @@ impl Control {
                 (
                     m.hash,
                     match m.model.dynamics {
-                        Dynamics::NonLinear(_) => 1,
-                        Dynamics::LocallyLinear(_) => 2,
-                    },
+                        Dynamics::NonLinear(_) => DynamicsCode::NonLinear,
+                        Dynamics::LocallyLinear(_) => DynamicsCode::LocallyLinear,
+                    } as u32,
                     match method {
-                        Method::NeuralJacobian => 1,
-                        Method::LocallyLinear => 2,
-                        Method::NegativeGradient => 3,
-                    },
+                        Method::NeuralJacobian => MethodCode::NeuralJacobian,
+                        Method::LocallyLinear => MethodCode::LocallyLinear,
+                        Method::NegativeGradient => MethodCode::NegativeGradient,
+                    } as u32,
                     meta.step_samples,
                     meta.beta,
                     meta.contact_threshold,
@@ -897,17 +897,5 @@ impl Control {
             compute_ns: pct(&self.compute),
             latency_ns: pct(&self.latency),
         }
-    }
-}
-
-/// Lower-case name of a [`tactile_ipc::ServoStateCode`].
-pub fn state_name(code: u32) -> &'static str {
-    match tactile_ipc::ServoStateCode::from_u32(code) {
-        Some(tactile_ipc::ServoStateCode::Idle) => "idle",
-        Some(tactile_ipc::ServoStateCode::Servoing) => "servoing",
-        Some(tactile_ipc::ServoStateCode::NoContact) => "no-contact",
-        Some(tactile_ipc::ServoStateCode::TargetReached) => "target-reached",
-        Some(tactile_ipc::ServoStateCode::Fault) => "fault",
-        None => "unknown",
     }
 }

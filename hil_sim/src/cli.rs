@@ -552,7 +552,7 @@ fn ctl(cfg: &SimConfig, request: &CtlRequest, timeout: Duration) -> anyhow::Resu
         CtlRequest::StopDemo => req.kind = SimControlKind::StopDemo as u32,
     }
     let resp = closed_loop::sim_request(&client, req, timeout)?;
-    let status = ControlStatus::from_u32(resp.status);
+    let status = ControlStatus::from_repr(resp.status);
     let t = &resp.truth;
     println!(
         "{}: {}\n  sim time {:.3} s, samples {}, contact {} (regions {}), force {:.3} N, point \

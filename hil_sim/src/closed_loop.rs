@@ -607,7 +607,7 @@ impl<'a> Rig<'a> {
             let line = serde_json::json!({
                 "trial": trial,
                 "sample": s.sample_seq,
-                "state": tactile_ipc::ServoStateCode::from_u32(s.state).map(|c| format!("{c:?}")),
+                "state": tactile_ipc::ServoStateCode::from_repr(s.state).map(|c| format!("{c:?}")),
                 "reason": s.reason,
                 "latent": s.latent,
                 "target": s.target,
@@ -692,7 +692,7 @@ impl<'a> Rig<'a> {
                 return Err(e);
             }
         };
-        if ControlStatus::from_u32(r.status) != Some(ControlStatus::Ok) {
+        if ControlStatus::from_repr(r.status) != Some(ControlStatus::Ok) {
             bail!(
                 "the simulator refused: {}",
                 r.message.as_str().unwrap_or("<not UTF-8>")

@@ -163,7 +163,7 @@ impl Oracle {
     /// Answer a control request: status and message.
     fn serve(&mut self, req: &ControlRequest) -> (ControlStatus, String) {
         let refuse = |m: &str| (ControlStatus::Refused, m.to_owned());
-        match ControlKind::from_u32(req.kind) {
+        match ControlKind::from_repr(req.kind) {
             Some(ControlKind::SetTargetCapture) => match self.last_truth.as_ref() {
                 None => refuse("no tactile sample has arrived yet"),
                 Some(t) => match Target::of(t) {

@@ -258,7 +258,7 @@ impl Live {
             demo_running: 0,
             lockstep: 0,
         };
-        let outcome: Result<String, (ControlStatus, String)> = match SimControlKind::from_u32(
+        let outcome: Result<String, (ControlStatus, String)> = match SimControlKind::from_repr(
             req.kind,
         ) {
             None => Err((

@@ -102,7 +102,10 @@ pub struct TwistCommand {
 
 /// States of the daemon's servo, as carried in [`ServoStatus::state`] and
 /// [`TwistCommand::state`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, strum::FromRepr, strum::IntoStaticStr, strum::EnumIter,
+)]
+#[strum(serialize_all = "snake_case")]
 #[repr(u32)]
 pub enum ServoStateCode {
     /// Running but not servoing (disabled or no target).
@@ -117,75 +120,143 @@ pub enum ServoStateCode {
     Fault = 4,
 }
 
-impl ServoStateCode {
-    /// Decode a wire value.
-    pub fn from_u32(v: u32) -> Option<Self> {
-        Some(match v {
-            0 => Self::Idle,
-            1 => Self::Servoing,
-            2 => Self::NoContact,
-            3 => Self::TargetReached,
-            4 => Self::Fault,
-            _ => return None,
-        })
-    }
-}
-
 /// Why the daemon is in its state: the `reason` of [`ServoStatus`] (and of the daemon's logs).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    strum::FromRepr,
+    strum::IntoStaticStr,
+    strum::EnumIter,
+    strum::EnumMessage,
+)]
+#[strum(serialize_all = "snake_case")]
 #[repr(u32)]
 pub enum ServoReason {
     /// Nothing to say.
+    #[strum(message = "none")]
     None = 0,
     /// No model loaded.
+    #[strum(message = "no model loaded")]
     NoModel = 1,
     /// Estimating offsets (at start-up or after `calibrate`).
+    #[strum(message = "calibrating offsets")]
     Calibrating = 2,
     /// No tactile sample within the deadline.
+    #[strum(message = "tactile sample deadline missed")]
     SampleDeadline = 3,
     /// No robot state, or the latest is older than the deadline.
+    #[strum(message = "robot state missing or stale")]
     RobotStateStale = 4,
     /// The robot state's `R_e` is not a rotation.
+    #[strum(message = "R_e is not a rotation")]
     BadRotation = 5,
     /// A sample, `R_e` or target was not finite.
+    #[strum(message = "non-finite input")]
     NonFiniteInput = 6,
     /// The inverse dynamics had no solution.
+    #[strum(message = "inverse dynamics has no solution")]
     NoSolution = 7,
     /// The configured inverse dynamics does not fit the model's dynamics.
+    #[strum(message = "inverse dynamics does not fit the model")]
     MethodMismatch = 8,
     /// Servoing is disabled.
+    #[strum(message = "disabled")]
     Disabled = 9,
     /// Enabled, but no target is set.
+    #[strum(message = "no target")]
     NoTarget = 10,
     /// The sample was refused (out of range, repeated or out of order, reserved field not
     /// zero).
+    #[strum(message = "sample refused")]
     RejectedSample = 11,
     /// The daemon's control thread stopped turning, so the loop disabled servoing by itself
     /// (`realtime.control_timeout_ms`); enable again once it answers.
+    #[strum(message = "control thread not answering: servoing disabled by the loop")]
     ControlStalled = 12,
 }
 
 impl ServoReason {
-    /// A short description, for logs and the client.
+    /// A short description of a wire value, for logs and the client (`unknown` for a code this
+    /// version does not know).
     pub fn describe(code: u32) -> &'static str {
-        match code {
-            0 => "none",
-            1 => "no model loaded",
-            2 => "calibrating offsets",
-            3 => "tactile sample deadline missed",
-            4 => "robot state missing or stale",
-            5 => "R_e is not a rotation",
-            6 => "non-finite input",
-            7 => "inverse dynamics has no solution",
-            8 => "inverse dynamics does not fit the model",
-            9 => "disabled",
-            10 => "no target",
-            11 => "sample refused",
-            12 => "control thread not answering: servoing disabled by the loop",
-            _ => "unknown",
-        }
+        use strum::EnumMessage;
+        Self::from_repr(code)
+            .and_then(|r| r.get_message())
+            .unwrap_or("unknown")
     }
 }
+
+/// The model's dynamics in [`ControlResponse::model_dynamics`] (0: no model).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, strum::FromRepr, strum::IntoStaticStr, strum::EnumIter,
+)]
+#[repr(u32)]
+pub enum DynamicsCode {
+    /// Non-linear, `h_fcnnNL`.
+    #[strum(serialize = "NL")]
+    NonLinear = 1,
+    /// Locally linear, `h_fcnnLL`.
+    #[strum(serialize = "LL")]
+    LocallyLinear = 2,
+}
+
+/// The model's inverse dynamics in [`ControlResponse::model_method`] (0: no model).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, strum::FromRepr, strum::IntoStaticStr, strum::EnumIter,
+)]
+#[repr(u32)]
+pub enum MethodCode {
+    /// Neural-network Jacobian.
+    #[strum(serialize = "NJ")]
+    NeuralJacobian = 1,
+    /// Locally linear.
+    #[strum(serialize = "LL")]
+    LocallyLinear = 2,
+    /// Negative gradient.
+    #[strum(serialize = "NG")]
+    NegativeGradient = 3,
+}
+
+/// `name`, `name_of` and `ALL` for the wire enums: each value's one name, defined by its enum
+/// (`snake_case` of the variant; `NL`, `NJ`, ... for the model codes), used by the daemon's logs,
+/// the client, the evaluation and (checked by a test) the Python peer.
+macro_rules! wire_names {
+    ($($t:ty),* $(,)?) => {$(
+        impl $t {
+            /// This value's name.
+            pub fn name(self) -> &'static str {
+                self.into()
+            }
+
+            /// The name of wire value `code`, or `unknown_<code>` for one this version does not
+            /// know.
+            pub fn name_of(code: u32) -> std::borrow::Cow<'static, str> {
+                match Self::from_repr(code) {
+                    Some(v) => v.name().into(),
+                    None => format!("unknown_{code}").into(),
+                }
+            }
+
+            /// Every value, in wire order.
+            pub fn all() -> impl Iterator<Item = Self> {
+                <Self as strum::IntoEnumIterator>::iter()
+            }
+        }
+    )*};
+}
+
+wire_names!(
+    ServoStateCode,
+    ServoReason,
+    ControlKind,
+    ControlStatus,
+    SimControlKind,
+    DynamicsCode,
+    MethodCode,
+);
 
 /// The daemon's status, published after each command. Service: [`ServiceNames::servo_status`].
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -235,7 +306,10 @@ pub struct ServoStatus {
 }
 
 /// Kinds of [`ControlRequest`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, strum::FromRepr, strum::IntoStaticStr, strum::EnumIter,
+)]
+#[strum(serialize_all = "snake_case")]
 #[repr(u32)]
 pub enum ControlKind {
     /// Target = the current (tared, filtered) reading's latent state.
@@ -261,26 +335,6 @@ pub enum ControlKind {
     /// Write the flight recorder's ring to a file now (ring mode), or flush the current file
     /// (continuous mode); the response's message names the file.
     RecordDump = 11,
-}
-
-impl ControlKind {
-    /// Decode a wire value.
-    pub fn from_u32(v: u32) -> Option<Self> {
-        Some(match v {
-            1 => Self::SetTargetCapture,
-            2 => Self::SetTargetReading,
-            3 => Self::SetTargetLatent,
-            4 => Self::ClearTarget,
-            5 => Self::Enable,
-            6 => Self::Disable,
-            7 => Self::Calibrate,
-            8 => Self::LoadModel,
-            9 => Self::ModelInfo,
-            10 => Self::Stats,
-            11 => Self::RecordDump,
-            _ => return None,
-        })
-    }
 }
 
 /// A request to the daemon's control service ([`ServiceNames::control`], request-response).
@@ -317,7 +371,10 @@ impl ControlRequest {
 }
 
 /// Outcome of a [`ControlRequest`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, strum::FromRepr, strum::IntoStaticStr, strum::EnumIter,
+)]
+#[strum(serialize_all = "snake_case")]
 #[repr(u32)]
 pub enum ControlStatus {
     /// Done.
@@ -326,18 +383,6 @@ pub enum ControlStatus {
     Refused = 1,
     /// Failed while doing it; nothing changed.
     Error = 2,
-}
-
-impl ControlStatus {
-    /// Decode a wire value.
-    pub fn from_u32(v: u32) -> Option<Self> {
-        Some(match v {
-            0 => Self::Ok,
-            1 => Self::Refused,
-            2 => Self::Error,
-            _ => return None,
-        })
-    }
 }
 
 /// The daemon's answer to a [`ControlRequest`]; model and statistics fields are filled for every
@@ -356,9 +401,9 @@ pub struct ControlResponse {
     pub message: FixedText<MESSAGE_CAPACITY>,
     /// Content hash of the model in use (zero: none).
     pub model_hash: [u8; 32],
-    /// Model dynamics: 1 = NL, 2 = LL, 0 = no model.
+    /// Model dynamics: a [`DynamicsCode`] (1 = NL, 2 = LL), 0 = no model.
     pub model_dynamics: u32,
-    /// Model inverse dynamics: 1 = NJ, 2 = LL, 3 = NG, 0 = no model.
+    /// Model inverse dynamics: a [`MethodCode`] (1 = NJ, 2 = LL, 3 = NG), 0 = no model.
     pub model_method: u32,
     /// Model step (samples).
     pub model_step_samples: u32,
@@ -435,7 +480,10 @@ pub struct GroundTruth {
 }
 
 /// Kinds of [`SimControlRequest`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, strum::FromRepr, strum::IntoStaticStr, strum::EnumIter,
+)]
+#[strum(serialize_all = "snake_case")]
 #[repr(u32)]
 pub enum SimControlKind {
     /// Back to the configured initial state (arm, offsets, clock keep running).
@@ -457,22 +505,6 @@ pub enum SimControlKind {
     /// (serving control requests, publishing nothing) until the next advance. The first advance
     /// ends free running; an evaluation uses it to make every request land on a known sample.
     Advance = 7,
-}
-
-impl SimControlKind {
-    /// Decode a wire value.
-    pub fn from_u32(v: u32) -> Option<Self> {
-        Some(match v {
-            1 => Self::Reset,
-            2 => Self::PlacePose,
-            3 => Self::PlaceContact,
-            4 => Self::RunDemo,
-            5 => Self::StopDemo,
-            6 => Self::Status,
-            7 => Self::Advance,
-            _ => return None,
-        })
-    }
 }
 
 /// A request to the simulator's control service ([`ServiceNames::sim_control`],

@@ -227,21 +227,21 @@ fn enum_codes_are_pinned() {
         (ServoStateCode::Fault, 4),
     ] {
         assert_eq!(code as u32, v);
-        assert_eq!(ServoStateCode::from_u32(v), Some(code));
+        assert_eq!(ServoStateCode::from_repr(v), Some(code));
     }
-    assert_eq!(ServoStateCode::from_u32(5), None);
+    assert_eq!(ServoStateCode::from_repr(5), None);
     for v in 1..=11 {
-        assert_eq!(ControlKind::from_u32(v).map(|k| k as u32), Some(v));
+        assert_eq!(ControlKind::from_repr(v).map(|k| k as u32), Some(v));
     }
-    assert_eq!(ControlKind::from_u32(0), None);
-    assert_eq!(ControlKind::from_u32(12), None);
+    assert_eq!(ControlKind::from_repr(0), None);
+    assert_eq!(ControlKind::from_repr(12), None);
     for v in 0..=2 {
-        assert_eq!(ControlStatus::from_u32(v).map(|k| k as u32), Some(v));
+        assert_eq!(ControlStatus::from_repr(v).map(|k| k as u32), Some(v));
     }
-    assert_eq!(ControlStatus::from_u32(3), None);
+    assert_eq!(ControlStatus::from_repr(3), None);
     for v in 1..=7 {
-        assert_eq!(SimControlKind::from_u32(v).map(|k| k as u32), Some(v));
+        assert_eq!(SimControlKind::from_repr(v).map(|k| k as u32), Some(v));
     }
-    assert_eq!(SimControlKind::from_u32(0), None);
-    assert_eq!(SimControlKind::from_u32(8), None);
+    assert_eq!(SimControlKind::from_repr(0), None);
+    assert_eq!(SimControlKind::from_repr(8), None);
 }

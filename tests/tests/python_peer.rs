@@ -90,7 +90,54 @@ fn close(a: &[f64; 3], b: &[f64; 3]) -> bool {
 }
 
 fn hex(h: &[u8; 32]) -> String {
-    h.iter().map(|b| format!("{b:02x}")).collect()
+    hex::encode(h)
+}
+
+/// The `{code: "text", ...}` literal assigned to `name` in the peer's source.
+fn python_dict(source: &str, name: &str) -> Vec<(u32, String)> {
+    let start = source
+        .find(&format!("\n{name} = {{"))
+        .unwrap_or_else(|| panic!("{name} is not in tactile_peer.py"));
+    let body = &source[start..];
+    let body = &body[body.find('{').unwrap_or(0) + 1..body.find('}').unwrap_or(0)];
+    body.split(',')
+        .filter(|e| !e.trim().is_empty())
+        .map(|e| {
+            let (k, v) = e.split_once(':').expect("code: \"name\"");
+            let k = k.trim().parse().expect("a numeric code");
+            (k, v.trim().trim_matches('"').to_owned())
+        })
+        .collect()
+}
+
+/// The peer's name tables are the wire enums' own names (`tactile_ipc`), value for value: a
+/// value added to an enum must be added there too.
+#[test]
+fn the_python_peer_names_every_wire_value_as_ipc_does() {
+    use tactile_ipc::{ControlKind, ControlStatus, DynamicsCode, MethodCode};
+    let source = std::fs::read_to_string(workspace_root().join("client/python/tactile_peer.py"))
+        .expect("tactile_peer.py");
+    let ours = |pairs: Vec<(u32, &str)>| -> Vec<(u32, String)> {
+        pairs.into_iter().map(|(k, v)| (k, v.to_owned())).collect()
+    };
+    let states = ours(
+        ServoStateCode::all()
+            .map(|v| (v as u32, v.name()))
+            .collect(),
+    );
+    assert_eq!(python_dict(&source, "STATE_NAMES"), states);
+    let kinds = ours(ControlKind::all().map(|v| (v as u32, v.name())).collect());
+    assert_eq!(python_dict(&source, "KIND_NAMES"), kinds);
+    let statuses = ours(ControlStatus::all().map(|v| (v as u32, v.name())).collect());
+    assert_eq!(python_dict(&source, "STATUS_NAMES"), statuses);
+    let dynamics = ours(DynamicsCode::all().map(|v| (v as u32, v.name())).collect());
+    assert_eq!(python_dict(&source, "DYNAMICS_NAMES"), dynamics);
+    let methods = ours(MethodCode::all().map(|v| (v as u32, v.name())).collect());
+    assert_eq!(python_dict(&source, "METHOD_NAMES"), methods);
+    let reasons: Vec<(u32, String)> = ServoReason::all()
+        .map(|r| (r as u32, ServoReason::describe(r as u32).to_owned()))
+        .collect();
+    assert_eq!(python_dict(&source, "REASONS"), reasons);
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {

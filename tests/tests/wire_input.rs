@@ -216,7 +216,7 @@ fn every_bad_input_on_the_wire_is_refused_counted_and_bounded() {
         req.latent = latent;
         let resp = client.exchange(req).expect("an answer");
         assert_eq!(
-            ControlStatus::from_u32(resp.status),
+            ControlStatus::from_repr(resp.status),
             Some(ControlStatus::Refused),
             "target {latent:?} accepted"
         );
@@ -234,7 +234,7 @@ fn every_bad_input_on_the_wire_is_refused_counted_and_bounded() {
     }
     let (cmd, st) = last.expect("cycles");
     assert_eq!(
-        ServoStateCode::from_u32(st.state),
+        ServoStateCode::from_repr(st.state),
         Some(ServoStateCode::Servoing),
         "{st:?}"
     );
@@ -268,7 +268,7 @@ fn every_bad_input_on_the_wire_is_refused_counted_and_bounded() {
     seq += 10;
     let (_, st) = good(&mut rig, &mut seq, &mut ts);
     assert_eq!(
-        ServoStateCode::from_u32(st.state),
+        ServoStateCode::from_repr(st.state),
         Some(ServoStateCode::Servoing),
         "{st:?}"
     );
@@ -313,7 +313,7 @@ fn every_bad_input_on_the_wire_is_refused_counted_and_bounded() {
     assert_eq!(st.rejected_samples, before + 1, "{st:?}");
     let (_, st) = good(&mut rig, &mut seq, &mut ts);
     assert_eq!(
-        ServoStateCode::from_u32(st.state),
+        ServoStateCode::from_repr(st.state),
         Some(ServoStateCode::Servoing),
         "{st:?}"
     );
