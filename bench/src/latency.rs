@@ -615,9 +615,7 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
         .enumerate()
         .filter(|(_, n)| **n > 0)
         .map(|(code, n)| {
-            let name = ServoStateCode::from_repr(code as u32)
-                .map(|c| format!("{c:?}"))
-                .unwrap_or_else(|| format!("state {code}"));
+            let name = ServoStateCode::name_of(code as u32).into_owned();
             (name, *n)
         })
         .collect();

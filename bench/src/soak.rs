@@ -330,8 +330,7 @@ pub fn analyse(
                     while windows.len() <= i {
                         windows.push(empty_window(windows.len() as f64 * window_s));
                     }
-                    let name = ServoStateCode::from_repr(c.state)
-                        .map_or_else(|| format!("state {}", c.state), |s| format!("{s:?}"));
+                    let name = ServoStateCode::name_of(c.state).into_owned();
                     *states.entry(name).or_insert(0) += 1;
                     let (win, win_h) = &mut windows[i];
                     for (w, h) in [(win, win_h), (&mut total, &mut total_h)] {

@@ -607,7 +607,7 @@ impl<'a> Rig<'a> {
             let line = serde_json::json!({
                 "trial": trial,
                 "sample": s.sample_seq,
-                "state": tactile_ipc::ServoStateCode::from_repr(s.state).map(|c| format!("{c:?}")),
+                "state": tactile_ipc::ServoStateCode::name_of(s.state),
                 "reason": s.reason,
                 "latent": s.latent,
                 "target": s.target,

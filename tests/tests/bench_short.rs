@@ -148,7 +148,7 @@ fn the_short_benchmark_completes_with_finite_figures() {
         for run in l["runs"].as_array().into_iter().flatten() {
             let states = run["servo_states"].as_object().expect("states");
             assert!(
-                states.contains_key("Servoing"),
+                states.contains_key("servoing"),
                 "tactiled never servoed: {run}"
             );
         }

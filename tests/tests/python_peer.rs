@@ -95,9 +95,9 @@ fn hex(h: &[u8; 32]) -> String {
 
 /// The `{code: "text", ...}` literal assigned to `name` in the peer's source.
 fn python_dict(source: &str, name: &str) -> Vec<(u32, String)> {
-    let start = source
-        .find(&format!("\n{name} = {{"))
-        .unwrap_or_else(|| panic!("{name} is not in tactile_peer.py"));
+    let start = source.find(&format!("\n{name} = {{"));
+    assert!(start.is_some(), "{name} is not in tactile_peer.py");
+    let start = start.unwrap_or_default();
     let body = &source[start..];
     let body = &body[body.find('{').unwrap_or(0) + 1..body.find('}').unwrap_or(0)];
     body.split(',')
