@@ -5,7 +5,7 @@ use std::process::ExitCode;
 // Counts the allocations of threads that ask for it (the footprint benchmark's real-time loop);
 // every other thread pays one thread-local read per allocation.
 #[global_allocator]
-static GLOBAL: tactile_bench::alloc::Counting = tactile_bench::alloc::Counting;
+static GLOBAL: tactile_core::testing::CountingAlloc = tactile_core::testing::CountingAlloc;
 
 fn main() -> ExitCode {
     match tactile_bench::cli::run() {

@@ -103,17 +103,7 @@ pub struct Ratios {
 
 /// The median of finite values (the mean of the middle two for an even count); NaN when none.
 pub fn median(values: impl Iterator<Item = f64>) -> f64 {
-    let mut v: Vec<f64> = values.collect();
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
+    tactile_core::stats::median(values).unwrap_or(f64::NAN)
 }
 
 /// One histogram of an HDR interval log.

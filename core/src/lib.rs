@@ -12,7 +12,10 @@
 //! - [`servo`]: the per-cycle step of the daemon, one pure function over an explicit state;
 //! - [`model`]: the model file (safetensors) with every network and its metadata;
 //! - [`report`]: what the daemon's loop reports after each cycle;
-//! - [`serde_num`]: numbers in JSON, `null` for one that is not finite.
+//! - [`serde_num`]: numbers in JSON, `null` for one that is not finite;
+//! - [`stats`]: the median;
+//! - [`testing`]: seeded random weights and models, and the counting allocator of the
+//!   no-allocation proofs.
 //!
 //! Shapes follow the paper: 19 electrodes, a 3-D latent state `z` (x, y: skin map; z: pressure)
 //! and a 6-D action `a` (linear then angular velocity of the end effector in its own frame).
@@ -46,6 +49,7 @@ pub mod network;
 pub mod report;
 pub mod serde_num;
 pub mod servo;
+pub mod stats;
 pub mod testing;
 
 use nalgebra::{SVector, Vector3, Vector6};

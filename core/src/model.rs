@@ -320,7 +320,7 @@ impl Model {
 
     /// The content hash as lowercase hex.
     pub fn content_hash_hex(&self) -> String {
-        hex(&self.content_hash())
+        hex::encode(self.content_hash())
     }
 
     /// Check the metadata and weights for what the servo relies on.
@@ -402,7 +402,7 @@ impl Model {
         self.validate()?;
         let tensors = self.tensors();
         let meta = self.metadata();
-        let hash = hex(&Self::hash_of(&tensors, &meta));
+        let hash = hex::encode(Self::hash_of(&tensors, &meta));
         // Collected into whichever map type this build of `safetensors` takes (it differs
         // between its `std` and `alloc` features).
         let info = meta
@@ -680,16 +680,6 @@ fn canonical_header(bytes: Vec<u8>) -> Result<Vec<u8>, ModelError> {
     out.extend_from_slice(&json);
     out.extend_from_slice(&bytes[8 + n..]);
     Ok(out)
-}
-
-fn hex(bytes: &[u8]) -> String {
-    use std::fmt::Write;
-    bytes
-        .iter()
-        .fold(String::with_capacity(bytes.len() * 2), |mut s, b| {
-            let _ = write!(s, "{b:02x}");
-            s
-        })
 }
 
 #[cfg(test)]

@@ -121,3 +121,58 @@ pub fn random_model(seed: u64, kind: DynamicsKind) -> Model {
         dynamics,
     }
 }
+
+/// A global allocator that counts, per thread, the allocations and frees the system allocator
+/// makes: the proof that a loop allocates nothing (`core`'s and the daemon's `no_alloc` tests,
+/// `tactile-bench footprint`). Install it with `#[global_allocator] static A: CountingAlloc =
+/// CountingAlloc;` in a test or benchmark binary; nothing in this crate installs it.
+///
+/// Written here rather than taken from a crate: the counting-allocator crates count every thread
+/// (`stats_alloc`, `dhat` as a profiler), and the loop under measurement shares its process with
+/// driver threads whose allocations must not count.
+pub struct CountingAlloc;
+
+thread_local! {
+    // Const-initialised `Copy` cells: reaching them never allocates.
+    static ALLOCS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+    static FREES: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+fn bump(c: &'static std::thread::LocalKey<std::cell::Cell<u64>>) {
+    // `try_with`: a thread being torn down has no locals left; its allocations go uncounted.
+    let _ = c.try_with(|v| v.set(v.get() + 1));
+}
+
+// SAFETY: forwards every call to the system allocator with the same arguments; the counting
+// touches only const-initialised thread locals of `Copy` types, which never allocate.
+unsafe impl std::alloc::GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        bump(&ALLOCS);
+        // SAFETY: the caller's contract is the system allocator's.
+        unsafe { std::alloc::System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
+        bump(&ALLOCS);
+        // SAFETY: as above.
+        unsafe { std::alloc::System.alloc_zeroed(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        bump(&FREES);
+        // SAFETY: as above.
+        unsafe { std::alloc::System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new: usize) -> *mut u8 {
+        bump(&ALLOCS);
+        // SAFETY: as above.
+        unsafe { std::alloc::System.realloc(ptr, layout, new) }
+    }
+}
+
+/// This thread's allocations (and reallocations) and frees so far, as [`CountingAlloc`] counts
+/// them; `(0, 0)` when it is not the global allocator.
+pub fn allocations() -> (u64, u64) {
+    (
+        ALLOCS.try_with(std::cell::Cell::get).unwrap_or(0),
+        FREES.try_with(std::cell::Cell::get).unwrap_or(0),
+    )
+}

@@ -2,46 +2,18 @@
 //! this thread while the step runs through every mode (no contact, idle, servoing, reached,
 //! fault) with each inverse dynamics.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use nalgebra::{Matrix3, Rotation3};
 use tactile_core::dynamics::DynamicsKind;
 use tactile_core::dynamics::Method;
 use tactile_core::servo::{CycleInput, ServoMode, ServoParams, ServoState, step};
-use tactile_core::testing::random_model;
+use tactile_core::testing::{CountingAlloc, random_model};
 use tactile_core::{Latent, Reading};
 
-struct Counting;
-
-thread_local! {
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator; the counter is a const-initialised thread local,
-// which needs no allocation itself.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as ours.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as ours.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as ours.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc;
 
 fn allocations() -> u64 {
-    ALLOCS.with(Cell::get)
+    tactile_core::testing::allocations().0
 }
 
 #[test]

@@ -198,10 +198,6 @@ pub fn num(x: f64, decimals: usize) -> String {
     }
 }
 
-fn hex(h: &[u8; 32]) -> String {
-    h.iter().map(|b| format!("{b:02x}")).collect()
-}
-
 /// The control thread's state.
 pub struct Control {
     cfg: DaemonConfig,
@@ -427,7 +423,7 @@ impl Control {
             None => None,
         };
         self.target = keep;
-        tracing::info!(hash = %hex(&loaded.hash), "model swapped in");
+        tracing::info!(hash = %hex::encode(loaded.hash), "model swapped in");
         self.model = Some(loaded);
         Ok(())
     }
@@ -804,12 +800,16 @@ impl Control {
                 let loaded = self
                     .load_bounded(Path::new(path))
                     .map_err(|e| (ControlStatus::Refused, e))?;
-                let h = hex(&loaded.hash);
+                let h = hex::encode(loaded.hash);
                 self.swap(loaded)?;
                 Ok(format!("model {h} loaded from {path}"))
             }
             ControlKind::ModelInfo => Ok(match &self.model {
-                Some(m) => format!("model {} ({})", hex(&m.hash), m.model.meta.description),
+                Some(m) => format!(
+                    "model {} ({})",
+                    hex::encode(m.hash),
+                    m.model.meta.description
+                ),
                 None => "no model loaded".into(),
             }),
             ControlKind::Stats => Ok(format!(

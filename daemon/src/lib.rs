@@ -7,6 +7,11 @@
 //! reloads the configuration on SIGHUP and pings the systemd watchdog. They talk through
 //! wait-free rings ([`shared`]). `daemon/README.md` is the operator's guide.
 
+// The wire's electrode count (ipc) and the model's input width (core) live in two leaf crates
+// that may not depend on each other (ARCHITECTURE.md, rule 1); the process joining them checks
+// they agree.
+const _: () = assert!(tactile_core::N_ELECTRODES == tactile_ipc::N_ELECTRODES);
+
 pub mod cli;
 pub mod control;
 pub mod machine;

@@ -15,8 +15,6 @@
 //! and nothing more is allocated on the loop's thread (the writer thread allocates as it
 //! likes). The allocator counts on the thread that runs the turns only.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
@@ -30,41 +28,8 @@ use tactile_daemon::rt::{Rt, RtPorts, RtRings, RtSettings, Turn};
 use tactile_daemon::shared::Cmd;
 use tactile_ipc::*;
 
-struct Counting;
-
-thread_local! {
-    /// Allocations and frees of this thread (the one running the turns); a const-initialised
-    /// `Cell` needs no allocation to reach.
-    static ALLOCS: Cell<usize> = const { Cell::new(0) };
-    static FREES: Cell<usize> = const { Cell::new(0) };
-}
-
-fn bump(c: &'static std::thread::LocalKey<Cell<usize>>) {
-    // `try_with`: a thread being torn down has no locals left; its allocations do not count.
-    let _ = c.try_with(|v| v.set(v.get() + 1));
-}
-
-// SAFETY: forwards to the system allocator, only counting.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        bump(&ALLOCS);
-        // SAFETY: same contract as ours.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        bump(&FREES);
-        // SAFETY: same contract as ours.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new: usize) -> *mut u8 {
-        bump(&ALLOCS);
-        // SAFETY: same contract as ours.
-        unsafe { System.realloc(ptr, layout, new) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: tactile_core::testing::CountingAlloc = tactile_core::testing::CountingAlloc;
 
 #[test]
 fn the_loop_allocates_nothing_of_its_own_per_turn() {
@@ -192,7 +157,7 @@ fn turns_allocate_only_iceoryx2s(
 
     let mut allocs_in_turns = 0;
     let mut frees_in_turns = 0;
-    let mut measured = 0usize;
+    let mut measured = 0u64;
     let mut states_seen = [0usize; 5];
     let total = 600u64;
     for k in 0..total {
@@ -241,9 +206,9 @@ fn turns_allocate_only_iceoryx2s(
                 .map_err(|_| ())
                 .expect("push");
         }
-        let before = (ALLOCS.with(Cell::get), FREES.with(Cell::get));
+        let before = tactile_core::testing::allocations();
         let turn = rt.turn().expect("turn");
-        let after = (ALLOCS.with(Cell::get), FREES.with(Cell::get));
+        let after = tactile_core::testing::allocations();
         // The first turns connect ports and fill iceoryx2's internal tables.
         if k >= 20 {
             allocs_in_turns += after.0 - before.0;

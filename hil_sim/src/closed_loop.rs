@@ -132,18 +132,7 @@ pub struct Summary {
 
 /// Summaries for rotation, translation and all trials.
 pub fn summarize(trials: &[Trial]) -> Vec<Summary> {
-    let median = |mut v: Vec<f64>| -> Option<f64> {
-        if v.is_empty() {
-            return None;
-        }
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        Some(if n % 2 == 1 {
-            v[n / 2]
-        } else {
-            0.5 * (v[n / 2 - 1] + v[n / 2])
-        })
-    };
+    let median = |v: Vec<f64>| tactile_core::stats::median(v);
     ["rotation", "translation", "all"]
         .into_iter()
         .map(|motion| {

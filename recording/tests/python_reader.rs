@@ -113,10 +113,7 @@ fn python_reads_what_rust_writes() {
     };
     assert_eq!(
         py[topics::SERVO_STATUS]["model_hash"].as_str().unwrap(),
-        s.model_hash
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect::<String>()
+        hex::encode(s.model_hash)
     );
     // seq 0 has no target: latent_error is NaN, null in JSON, None in Python.
     assert!(s.latent_error.is_nan());

@@ -24,10 +24,6 @@ fn model_file(dir: &Path, seed: u64, kind: DynamicsKind) -> (PathBuf, [u8; 32]) 
     (p, m.content_hash())
 }
 
-fn hex(h: &[u8; 32]) -> String {
-    h.iter().map(|b| format!("{b:02x}")).collect()
-}
-
 /// A daemon on `names` running `model`, with `extra` appended to its configuration.
 fn daemon(dir: &Path, names: &ServiceNames, model: &Path, extra: &str) -> Proc {
     let cfg = dir.join("daemon.toml");
@@ -114,11 +110,11 @@ fn a_valid_model_is_accepted_and_the_daemon_reports_it() {
     );
     assert_eq!(
         stdout.trim(),
-        format!("accepted: model {} is running", hex(&new_hash)),
+        format!("accepted: model {} is running", hex::encode(new_hash)),
         "stderr: {stderr}"
     );
     assert_ne!(old_hash, new_hash);
-    assert_eq!(daemon_model_hash(&names), hex(&new_hash));
+    assert_eq!(daemon_model_hash(&names), hex::encode(new_hash));
 
     // Publishing the model that already runs is accepted too (the daemon swaps it in again).
     let again = publish(&names, &new, "20");
@@ -136,7 +132,7 @@ fn a_corrupt_file_is_refused_locally_and_the_daemon_keeps_its_model() {
     let dir = tempfile::tempdir().expect("tmp");
     let (old, old_hash) = model_file(dir.path(), 21, DynamicsKind::NonLinear);
     let mut d = daemon(dir.path(), &names, &old, "");
-    assert_eq!(daemon_model_hash(&names), hex(&old_hash));
+    assert_eq!(daemon_model_hash(&names), hex::encode(old_hash));
 
     let good = random_model(22, DynamicsKind::NonLinear)
         .to_safetensors()
@@ -164,7 +160,7 @@ fn a_corrupt_file_is_refused_locally_and_the_daemon_keeps_its_model() {
         );
         assert!(!text(&out.stdout).contains("accepted"), "{stderr}");
     }
-    assert_eq!(daemon_model_hash(&names), hex(&old_hash));
+    assert_eq!(daemon_model_hash(&names), hex::encode(old_hash));
 
     let (code, log) = d.stop();
     assert_eq!(code, Some(0), "{log}");
@@ -189,7 +185,7 @@ fn a_model_the_daemon_cannot_use_is_refused_by_the_daemon() {
         stderr.contains("refused") && stderr.contains("log"),
         "{stderr}"
     );
-    assert_eq!(daemon_model_hash(&names), hex(&old_hash));
+    assert_eq!(daemon_model_hash(&names), hex::encode(old_hash));
     let (code, log) = d.stop();
     assert_eq!(code, Some(0), "{log}");
     assert!(log.contains("model update refused"), "{log}");

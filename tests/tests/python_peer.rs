@@ -89,10 +89,6 @@ fn close(a: &[f64; 3], b: &[f64; 3]) -> bool {
         .all(|(x, y)| (x - y).abs() <= 1e-12 * x.abs().max(1.0))
 }
 
-fn hex(h: &[u8; 32]) -> String {
-    hex::encode(h)
-}
-
 /// The `{code: "text", ...}` literal assigned to `name` in the peer's source.
 fn python_dict(source: &str, name: &str) -> Vec<(u32, String)> {
     let start = source.find(&format!("\n{name} = {{"));
@@ -224,7 +220,7 @@ fn a_python_peer_reads_the_status_and_sets_targets() {
     let touching = wait_status(&status, 30, "the daemon feeling the contact", |s| {
         s.state == ServoStateCode::Idle as u32 && s.reason != calibrating && s.reason != no_model
     });
-    let hash = hex(&touching.model_hash);
+    let hash = hex::encode(touching.model_hash);
     assert_ne!(hash, "0".repeat(64), "no model hash in the status");
 
     // watch: three statuses, as JSON, with the model hash Rust reads.

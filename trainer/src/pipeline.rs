@@ -6,7 +6,6 @@
 //! partial model under the output name. An interrupted run (Ctrl-C, SIGTERM) writes a
 //! checkpoint first, and `--resume` continues it exactly.
 
-use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -49,14 +48,7 @@ pub struct Prepared {
 pub fn prepare(recording: &Path, cfg: &TrainerConfig) -> anyhow::Result<Prepared> {
     let bytes = std::fs::read(recording)
         .with_context(|| format!("reading the recording {}", recording.display()))?;
-    let fingerprint: String =
-        Sha256::digest(&bytes)
-            .iter()
-            .take(8)
-            .fold(String::new(), |mut s, b| {
-                let _ = write!(s, "{b:02x}");
-                s
-            });
+    let fingerprint = hex::encode(&Sha256::digest(&bytes)[..8]);
     let rec = Recording::from_bytes(&bytes)
         .with_context(|| format!("reading the recording {}", recording.display()))?;
     if let Some(d) = &rec.damage {

@@ -152,10 +152,6 @@ fn refused_updates(message: &str) -> Option<u64> {
         .ok()
 }
 
-fn hex(h: &[u8; 32]) -> String {
-    h.iter().map(|b| format!("{b:02x}")).collect()
-}
-
 type ControlPort =
     iceoryx2::port::client::Client<ipc::Service, ControlRequest, (), ControlResponse, ()>;
 type UpdatePort = iceoryx2::port::publisher::Publisher<ipc::Service, ModelUpdate, ()>;
@@ -394,7 +390,7 @@ pub fn run(cfg: &TrainerConfig, model: &Path, timeout_s: f64) -> anyhow::Result<
     let checked = check_model_file(model)?;
     let names = ServiceNames::new(&cfg.ipc.prefix)?;
     let prefix = names.prefix();
-    let hash = hex(&checked.content_hash);
+    let hash = hex::encode(checked.content_hash);
     // `1` or `2.5`, as given.
     let secs = timeout_s;
     let check = format!("check with `tactilectl --prefix {prefix} status`");

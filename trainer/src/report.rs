@@ -25,11 +25,9 @@
 //! with nothing left to draw is an error that names the file.
 
 use std::fs;
-use std::io::Write as _;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
@@ -44,8 +42,7 @@ pub const CHAIN_NMSE_PNG: &str = "chain_nmse.png";
 pub const ID_COSINE_PNG: &str = "id_cosine.png";
 /// File name of the markdown report in the report directory.
 pub const REPORT_MD: &str = "report.md";
-/// Number of BioTac electrodes; [`LatentPoint::electrode`] is below this.
-pub const N_ELECTRODES: usize = 19;
+use tactile_core::N_ELECTRODES;
 
 /// One tactile sample's place in the latent space.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -441,41 +438,11 @@ fn create_dir(dir: &Path) -> Result<(), ReportError> {
 
 /// Write `bytes` to a temporary file beside `path`, flush it to disk and rename it to `path`.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
-    static SEQ: AtomicU64 = AtomicU64::new(0);
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let tmp = dir.join(format!(
-        ".{}.tmp-{}-{}",
-        file_name(path),
-        std::process::id(),
-        SEQ.fetch_add(1, Ordering::Relaxed)
-    ));
-    let io = |op: &'static str, p: &Path| {
-        let p = p.to_owned();
-        move |source| ReportError::Io {
-            path: p,
-            op,
-            source,
-        }
-    };
-    let result = (|| {
-        let mut f = fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&tmp)
-            .map_err(io("create temporary file", &tmp))?;
-        f.write_all(bytes)
-            .map_err(io("write temporary file", &tmp))?;
-        f.sync_all().map_err(io("flush temporary file", &tmp))?;
-        drop(f);
-        fs::rename(&tmp, path).map_err(io("rename temporary file into place", path))
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result
+    crate::files::write_atomic_io(path, bytes).map_err(|source| ReportError::Io {
+        path: path.to_owned(),
+        op: "write (atomically)",
+        source,
+    })
 }
 
 /// A figure drawn in memory, PNG-encoded, not yet written.

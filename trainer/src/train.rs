@@ -782,10 +782,12 @@ impl Trainer {
             "state.identity".into(),
             Tensor::from_vec(bytes, len, &self.device)?,
         );
-        let tmp = crate::files::temporary_path(path);
-        candle_core::safetensors::save(&map, &tmp)
-            .with_context(|| format!("writing the checkpoint {}", tmp.display()))?;
-        crate::files::commit(&tmp, path)
+        let tmp = crate::files::temporary_beside(path)
+            .with_context(|| format!("writing the checkpoint {}", path.display()))?;
+        candle_core::safetensors::save(&map, tmp.path())
+            .with_context(|| format!("writing the checkpoint {}", tmp.path().display()))?;
+        crate::files::persist(tmp, path)
+            .with_context(|| format!("writing the checkpoint {}", path.display()))
     }
 
     /// Restore a checkpoint written by [`Self::save_checkpoint`] with the same training
