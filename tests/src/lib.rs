@@ -88,12 +88,13 @@ pub fn workspace_members() -> Result<Vec<String>, String> {
         .unwrap_or_default())
 }
 
-/// The path of a workspace binary (`tactile-sim`, `tactiled`, `tactilectl`, `tactile-train`,
-/// `tactile-bench`) in
-/// the profile the tests run in. `cargo test --workspace` (the README's test command) has just
-/// built every binary, so an existing one is used as it is; only a missing one is built (once
-/// per test process). Building here when they exist would resolve features differently from the
-/// test build and rebuild half the dependency tree.
+/// The path of a workspace binary (`tactile-sim`, `tactile-bench`, `tactiled`, `tactilectl`,
+/// `tactile-train`) in the profile the tests run in. `cargo test --workspace` (the README's test
+/// command) builds every one of them before any test runs, in the test build's own feature
+/// resolution: each binary's package has an integration test, which is what makes cargo build
+/// it. No test builds anything itself (a second `cargo build` inside a test resolved features
+/// differently and rebuilt half the dependency tree); a missing binary is an error saying what
+/// to run.
 pub fn binary(name: &str) -> Result<PathBuf, String> {
     let target = std::env::var_os("CARGO_TARGET_DIR")
         .map(PathBuf::from)
@@ -103,47 +104,20 @@ pub fn binary(name: &str) -> Result<PathBuf, String> {
     } else {
         "release"
     };
-    let existing = target.join(profile).join(name);
-    if existing.is_file() {
-        return Ok(existing);
-    }
-    static BUILT: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
-    let built = BUILT.get_or_init(|| {
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut cmd = Command::new(cargo);
-        cmd.current_dir(workspace_root())
-            .args(["build", "--offline", "--bins"]);
-        for p in [
-            "tactile-hil-sim",
-            "tactile-daemon",
-            "tactile-client",
-            "tactile-trainer",
-            "tactile-bench",
-        ] {
-            if workspace_members().is_ok_and(|m| m.iter().any(|x| x == p)) {
-                cmd.args(["-p", p]);
-            }
-        }
-        if !cfg!(debug_assertions) {
-            cmd.arg("--release");
-        }
-        let out = cmd
-            .output()
-            .map_err(|e| format!("cannot run cargo build: {e}"))?;
-        if out.status.success() {
-            Ok(())
-        } else {
-            Err(format!(
-                "cargo build failed: {}",
-                String::from_utf8_lossy(&out.stderr)
-            ))
-        }
-    });
-    built.clone()?;
-    if existing.is_file() {
-        Ok(existing)
+    let path = target.join(profile).join(name);
+    if path.is_file() {
+        Ok(path)
     } else {
-        Err(format!("{} was not built", existing.display()))
+        Err(format!(
+            "{} is not built: run the tests with `cargo test --workspace`, which builds every \
+             binary first (or `cargo build --bins{}` before a single test)",
+            path.display(),
+            if profile == "release" {
+                " --release"
+            } else {
+                ""
+            }
+        ))
     }
 }
 
