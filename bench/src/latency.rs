@@ -22,7 +22,7 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 use tactile_client::{Client, StatusReader};
 use tactile_daemon::system;
-use tactile_hil_sim::closed_loop::ChildGuard;
+use tactile_hil_sim::supervise::ChildGuard;
 use tactile_ipc::clock::{monotonic_ns, precise_timers, sleep_until_ns};
 use tactile_ipc::{ControlKind, ServiceNames, ServoStateCode};
 
@@ -433,7 +433,7 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
         set,
         lead_us,
     )?);
-    let mut daemon = ChildGuard::spawn("tactiled", cmd)?;
+    let mut daemon = ChildGuard::start("tactiled", cmd)?;
     let mut cmd = Command::new(std::env::current_exe().context("this binary's path")?);
     cmd.args(["echo", "--prefix", floor_names.prefix()])
         .args(["--rate", &set.rate_hz.to_string()])
@@ -441,7 +441,7 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
     if set.fifo {
         cmd.arg("--fifo");
     }
-    let mut echo = ChildGuard::spawn("tactile-bench echo", cmd)?;
+    let mut echo = ChildGuard::start("tactile-bench echo", cmd)?;
 
     let _ = precise_timers();
     if set.fifo {

@@ -21,7 +21,7 @@
 //! and prints the trials finished.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -37,6 +37,7 @@ use tactile_ipc::{
 };
 
 use crate::demo::ranges;
+use crate::supervise::{ChildGuard, sibling};
 
 /// Samples (at 100 Hz) given to the 1 Hz filter after each placement.
 const SETTLE_SAMPLES: u64 = 300;
@@ -230,90 +231,6 @@ pub fn table(trials: &[Trial], opts: &EvalOptions) -> String {
     s
 }
 
-/// A child process, stopped with SIGTERM (SIGKILL after two seconds) when dropped.
-/// A child process stopped when dropped (SIGTERM, then SIGKILL after 2 s), so no error path
-/// leaves a daemon or simulator running. Its stdout is discarded, its stderr inherited.
-pub struct ChildGuard {
-    name: &'static str,
-    child: Option<Child>,
-}
-
-impl ChildGuard {
-    /// Start `cmd` as `name` (the name errors use).
-    pub fn spawn(name: &'static str, mut cmd: Command) -> anyhow::Result<Self> {
-        let child = cmd
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .with_context(|| format!("starting {name}"))?;
-        Ok(Self {
-            name,
-            child: Some(child),
-        })
-    }
-
-    /// The child's process id (none once it has exited and been reaped).
-    pub fn pid(&self) -> Option<u32> {
-        self.child.as_ref().map(Child::id)
-    }
-
-    /// Fail if the child has exited.
-    pub fn check(&mut self) -> anyhow::Result<()> {
-        if let Some(c) = &mut self.child
-            && let Some(status) = c.try_wait()?
-        {
-            self.child = None;
-            bail!("{} exited ({status}); its messages are above", self.name);
-        }
-        Ok(())
-    }
-}
-
-impl Drop for ChildGuard {
-    fn drop(&mut self) {
-        let Some(mut c) = self.child.take() else {
-            return;
-        };
-        // SAFETY: signalling our own child.
-        unsafe {
-            libc::kill(c.id() as i32, libc::SIGTERM);
-        }
-        let deadline = Instant::now() + Duration::from_secs(2);
-        while Instant::now() < deadline {
-            if let Ok(Some(_)) = c.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        let _ = c.kill();
-        let _ = c.wait();
-    }
-}
-
-/// A directory removed when dropped.
-struct TempDir(PathBuf);
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// A workspace binary next to this one (`tactiled`, `tactilectl`).
-fn sibling(name: &str) -> anyhow::Result<PathBuf> {
-    let exe = std::env::current_exe().context("locating tactile-sim")?;
-    let p = exe.with_file_name(name);
-    if !p.is_file() {
-        bail!(
-            "{name} is not next to {} ; build it: cargo build --release -p tactile-hil-sim \
-             -p tactile-daemon -p tactile-client",
-            exe.display()
-        );
-    }
-    Ok(p)
-}
-
 type TruthSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, GroundTruth, ()>;
 type StatusSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoStatus, ()>;
 /// A client of the simulator's control service.
@@ -368,15 +285,17 @@ struct Rig<'a> {
     misses: u64,
     stop: &'a AtomicBool,
     _node: Node<ipc::Service>,
-    _dir: TempDir,
+    _dir: tempfile::TempDir,
 }
 
 impl<'a> Rig<'a> {
     fn start(opts: &EvalOptions, stop: &'a AtomicBool) -> anyhow::Result<Self> {
         let names = ServiceNames::unique("eval")?;
         let prefix = names.prefix().to_owned();
-        let dir = TempDir(std::env::temp_dir().join(format!("tactile-{prefix}")));
-        std::fs::create_dir_all(&dir.0).with_context(|| format!("creating {}", dir.0.display()))?;
+        let dir = tempfile::Builder::new()
+            .prefix(&format!("tactile-{prefix}-"))
+            .tempdir()
+            .context("creating the evaluation's configuration directory")?;
 
         let mut sim_cfg = opts.sim.clone();
         sim_cfg.ipc.prefix = prefix.clone();
@@ -387,7 +306,7 @@ impl<'a> Rig<'a> {
             // Every sample is granted by this process (`Rig::advance`), from the first on.
             sim_cfg.sim.start_held = true;
         }
-        let sim_path = dir.0.join("sim.toml");
+        let sim_path = dir.path().join("sim.toml");
         std::fs::write(&sim_path, tactile_config::to_toml(&sim_cfg))?;
 
         use tactile_ipc::services::{self, Access::OpenOrCreate};
@@ -406,12 +325,12 @@ impl<'a> Rig<'a> {
         let mut cmd = Command::new(&exe);
         cmd.arg("--config").arg(&sim_path).arg("run");
         cmd.env("TACTILE_LOG", "warn");
-        let sim = ChildGuard::spawn("tactile-sim run", cmd)?;
+        let sim = ChildGuard::start("tactile-sim run", cmd)?;
         let mut daemon = if opts.geometry_aware {
             let mut cmd = Command::new(&exe);
             cmd.arg("--config").arg(&sim_path).arg("oracle");
             cmd.env("TACTILE_LOG", "warn");
-            ChildGuard::spawn("tactile-sim oracle", cmd)?
+            ChildGuard::start("tactile-sim oracle", cmd)?
         } else {
             let model = std::fs::canonicalize(&opts.model).with_context(|| {
                 format!(
@@ -452,11 +371,11 @@ impl<'a> Rig<'a> {
                     toml_string(&dir)
                 ));
             }
-            let daemon_path = dir.0.join("daemon.toml");
+            let daemon_path = dir.path().join("daemon.toml");
             std::fs::write(&daemon_path, daemon_toml)?;
             let mut cmd = Command::new(sibling("tactiled")?);
             cmd.arg("--config").arg(&daemon_path);
-            ChildGuard::spawn("tactiled", cmd)?
+            ChildGuard::start("tactiled", cmd)?
         };
 
         // The servo under test is up once its twist publisher is (it opens its inputs first):

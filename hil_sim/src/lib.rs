@@ -17,4 +17,5 @@ pub mod oracle;
 pub mod sensor;
 pub mod serve;
 pub mod skin;
+pub mod supervise;
 pub mod world;

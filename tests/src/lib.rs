@@ -9,6 +9,8 @@ pub mod fuzzing;
 use std::path::PathBuf;
 use std::process::Command;
 
+use tactile_hil_sim::supervise::{ChildGuard, OnDrop};
+
 /// The workspace root.
 pub fn workspace_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -121,52 +123,44 @@ pub fn binary(name: &str) -> Result<PathBuf, String> {
     }
 }
 
-/// A child process of a test, killed (SIGKILL) when dropped, so a failing test leaves no
-/// daemon or simulator behind.
+/// A child process of a test: `tactile_hil_sim::supervise::ChildGuard` (the one process
+/// supervision of the workspace) with its output piped, killed (SIGKILL) when dropped, so a
+/// failing test leaves no daemon or simulator behind.
 #[derive(Debug)]
-pub struct Proc(pub Option<std::process::Child>);
+pub struct Proc(pub ChildGuard);
 
 impl Proc {
     /// Start the workspace binary `bin` with `args`, stdout and stderr piped.
     ///
     /// # Panics
     ///
-    /// When the binary cannot be built or started (a test helper).
+    /// When the binary is not built or cannot be started (a test helper).
     #[allow(clippy::panic)]
     pub fn spawn(bin: &str, args: &[&str]) -> Self {
         let path = binary(bin).unwrap_or_else(|e| panic!("{e}"));
-        let child = std::process::Command::new(path)
-            .args(args)
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("starting {bin}: {e}"));
-        Self(Some(child))
+        let mut cmd = std::process::Command::new(path);
+        cmd.args(args);
+        Self(ChildGuard::start_piped(bin, cmd).unwrap_or_else(|e| panic!("{e:#}")))
+    }
+
+    /// Supervise a child the test started itself (killed when dropped).
+    pub fn adopt(name: &str, child: std::process::Child) -> Self {
+        Self(ChildGuard::adopt(name, child, OnDrop::Kill))
     }
 
     /// The child's process id (0 once it is gone).
     pub fn pid(&self) -> i32 {
-        self.0.as_ref().map_or(0, |c| c.id() as i32)
+        self.0.pid().map_or(0, |p| p as i32)
     }
 
     /// Send signal `sig` to the child.
     pub fn signal(&self, sig: i32) {
-        let pid = self.pid();
-        if pid > 0 {
-            // SAFETY: sending a signal to our own child.
-            unsafe {
-                libc::kill(pid, sig);
-            }
-        }
+        self.0.signal(sig);
     }
 
     /// SIGKILL and reap.
     pub fn kill9(&mut self) {
-        if let Some(c) = &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        self.0 = None;
+        self.0.kill9();
     }
 
     /// SIGTERM and wait: (exit code, stderr).
@@ -176,22 +170,11 @@ impl Proc {
     /// When the child was already stopped or cannot be waited for.
     #[allow(clippy::panic)]
     pub fn stop(&mut self) -> (Option<i32>, String) {
-        self.signal(libc::SIGTERM);
-        let Some(child) = self.0.take() else {
-            panic!("stop: the process was already stopped");
-        };
-        let out = child
-            .wait_with_output()
-            .unwrap_or_else(|e| panic!("waiting for the child: {e}"));
-        (
-            out.status.code(),
-            String::from_utf8_lossy(&out.stderr).into_owned(),
-        )
+        self.0.stop().unwrap_or_else(|e| panic!("{e:#}"))
     }
-}
 
-impl Drop for Proc {
-    fn drop(&mut self) {
-        self.kill9();
+    /// The child, while it runs.
+    pub fn child_mut(&mut self) -> Option<&mut std::process::Child> {
+        self.0.child_mut()
     }
 }

@@ -361,7 +361,7 @@ fn the_daemon_tells_systemd_it_is_ready_and_pings_the_watchdog() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn");
-    let mut daemon = Proc(Some(child));
+    let mut daemon = Proc::adopt("tactiled", child);
     let mut ready = false;
     let mut pings = 0;
     let deadline = Instant::now() + Duration::from_secs(30);
