@@ -11,7 +11,7 @@ use tactile_config::{DaemonConfig, LogLevel, Source};
 use tactile_core::dynamics::Method;
 use tactile_ipc::ServiceNames;
 
-use crate::control::{Control, ControlPorts, load_model_file};
+use crate::control::{Control, ControlPorts, Loaded, load_model_file};
 use crate::rt::{Rt, RtPorts, RtRings, RtSettings};
 use crate::shared::{COMMANDS, REPORTS};
 use crate::system;
@@ -186,24 +186,159 @@ const RT_STACK: usize = if cfg!(debug_assertions) {
     1 << 20
 };
 
+/// How the real-time thread's start went, sent once to the main thread.
+enum RtStart {
+    /// Running with everything the configuration asked for.
+    Ready,
+    /// Running without some of it (SCHED_FIFO refused, memory not locked, ...): each why.
+    Degraded(Vec<String>),
+    /// Not running: why.
+    Failed(String),
+}
+
+/// What the real-time thread is started with.
+struct RtSpawn {
+    cfg: tactile_config::RealtimeSection,
+    names: ServiceNames,
+    settings: RtSettings,
+    rings: RtRings,
+    progress: Arc<AtomicU64>,
+    beat: Arc<AtomicU64>,
+    control_timeout_ns: u64,
+    params: tactile_core::servo::ServoParams,
+    model: Option<(Box<tactile_core::model::Model>, [u8; 32])>,
+    flight: Option<crate::recorder::FlightTx>,
+}
+
+impl RtSpawn {
+    /// The real-time thread's body: scheduling and memory as configured (what the system
+    /// refuses is reported, not fatal), the ports, then the loop until `stop`.
+    fn run(self, ready: std::sync::mpsc::Sender<RtStart>, stop: &AtomicBool) -> Result<(), String> {
+        let mut missing = Vec::new();
+        if let Some(cpu) = self.cfg.cpu
+            && let Err(e) = system::pin_to_cpu(cpu)
+        {
+            missing.push(e);
+        }
+        if self.cfg.sched_fifo
+            && let Err(e) = system::sched_fifo(self.cfg.priority)
+        {
+            missing.push(e);
+        }
+        let _ = tactile_ipc::clock::precise_timers();
+        let ports = match RtPorts::open(&self.names) {
+            Ok(p) => p,
+            Err(e) => {
+                let _ = ready.send(RtStart::Failed(e.to_string()));
+                return Err(e.to_string());
+            }
+        };
+        if self.cfg.lock_memory
+            && let Err(e) = system::lock_memory()
+        {
+            missing.push(e);
+        }
+        let _ = ready.send(if missing.is_empty() {
+            RtStart::Ready
+        } else {
+            RtStart::Degraded(missing)
+        });
+        let mut rt = Rt::new(
+            ports,
+            self.settings,
+            self.rings,
+            self.progress,
+            self.params,
+            self.model,
+        )
+        .with_control_watch(self.beat, self.control_timeout_ns);
+        if let Some(tx) = self.flight {
+            rt = rt.with_recorder(tx);
+        }
+        rt.run(stop).map_err(|e| e.to_string())
+    }
+}
+
+/// The model of `model.path`, if one is configured.
+fn startup_model(cfg: &DaemonConfig, method: Option<Method>) -> anyhow::Result<Option<Loaded>> {
+    match &cfg.model.path {
+        Some(p) => {
+            let loaded = load_model_file(p, method).map_err(anyhow::Error::msg)?;
+            tracing::info!(path = %p.display(), "model loaded");
+            Ok(Some(loaded))
+        }
+        None => {
+            tracing::warn!(
+                "no model configured (model.path): the servo stays idle until `tactilectl model load` or `tactile-train publish`"
+            );
+            Ok(None)
+        }
+    }
+}
+
+/// The stop flag (SIGTERM, SIGINT) and the reload flag (SIGHUP).
+fn signal_flags() -> anyhow::Result<(Arc<AtomicBool>, Arc<AtomicBool>)> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let reload = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&reload))
+        .context("installing the SIGHUP handler")?;
+    Ok((stop, reload))
+}
+
+/// The configuration `--check-config` asks about: printed (exit 0) or refused (exit 2); `None`
+/// to run the daemon with it.
+fn configuration(cli: &Cli) -> anyhow::Result<Result<(DaemonConfig, Option<PathBuf>), ExitCode>> {
+    match effective(cli) {
+        Ok(c) if cli.check_config => {
+            print!("{}", tactile_config::to_toml(&c.0));
+            Ok(Err(ExitCode::SUCCESS))
+        }
+        Ok(c) => Ok(Ok(c)),
+        Err(e) if cli.check_config => {
+            eprintln!("tactiled: configuration refused: {e:#}");
+            Ok(Err(ExitCode::from(2)))
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// Wait for the real-time thread's start: running (with what the system refused logged), or
+/// why it could not.
+fn wait_for_loop(ready: &std::sync::mpsc::Receiver<RtStart>) -> anyhow::Result<()> {
+    match ready.recv() {
+        Ok(RtStart::Ready) => {
+            tracing::info!(
+                "real-time loop running with SCHED_FIFO and locked memory as configured"
+            );
+            Ok(())
+        }
+        Ok(RtStart::Degraded(missing)) => {
+            tracing::warn!("real-time loop running without: {}", missing.join("; "));
+            Ok(())
+        }
+        Ok(RtStart::Failed(e)) => anyhow::bail!("the real-time loop could not start: {e}"),
+        Err(_) => anyhow::bail!("the real-time loop stopped during start-up"),
+    }
+}
+
 /// Parse the command line, start the two threads, run until SIGTERM.
+// One sequence on purpose (about 130 lines): the order is the daemon's start-up contract (rings,
+// then the loop, which locks its memory, then the recorder's writer, then the control thread,
+// then READY=1; on SIGTERM the control thread, the loop and the writer stop in that order), and
+// reads best in one place.
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     if let Some(file) = &cli.replay {
         return run_replay(file, &cli);
     }
-    let (cfg, config_path) = match effective(&cli) {
+    let (cfg, config_path) = match configuration(&cli)? {
         Ok(c) => c,
-        Err(e) if cli.check_config => {
-            eprintln!("tactiled: configuration refused: {e:#}");
-            return Ok(ExitCode::from(2));
-        }
-        Err(e) => return Err(e),
+        Err(code) => return Ok(code),
     };
-    if cli.check_config {
-        print!("{}", tactile_config::to_toml(&cfg));
-        return Ok(ExitCode::SUCCESS);
-    }
     init_logging(cfg.logging.level);
     let names = ServiceNames::new(&cfg.ipc.prefix)?;
     let cleaned = tactile_ipc::clean_dead_nodes();
@@ -214,28 +349,8 @@ pub fn run() -> anyhow::Result<ExitCode> {
         );
     }
     let method = cfg.model.inverse_dynamics.map(Method::from);
-    let model = match &cfg.model.path {
-        Some(p) => {
-            let loaded = load_model_file(p, method).map_err(anyhow::Error::msg)?;
-            tracing::info!(path = %p.display(), "model loaded");
-            Some(loaded)
-        }
-        None => {
-            tracing::warn!(
-                "no model configured (model.path): the servo stays idle until `tactilectl model load` or `tactile-train publish`"
-            );
-            None
-        }
-    };
-
-    let stop = Arc::new(AtomicBool::new(false));
-    let reload = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing signal handlers")?;
-    }
-    signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&reload))
-        .context("installing the SIGHUP handler")?;
+    let model = startup_model(&cfg, method)?;
+    let (stop, reload) = signal_flags()?;
 
     let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(COMMANDS);
     let (rep_tx, rep_rx) = rtrb::RingBuffer::new(REPORTS);
@@ -252,87 +367,44 @@ pub fn run() -> anyhow::Result<ExitCode> {
              never for real hardware"
         );
     }
-    let params = cfg.servo.params(settings.period_ns as f64 * 1e-9, method);
-    let rt_model = model.as_ref().map(|l| (Box::new(l.model.clone()), l.hash));
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
     // The flight recorder: its rings now (the loop locks them with its memory), its writer
     // thread once the loop runs (not locked), stopped after the loop so that it writes all the
     // loop sent.
     let writer_stop = Arc::new(AtomicBool::new(false));
-    let recorder = match cfg.recorder.mode {
-        tactile_config::RecorderMode::Off => None,
-        _ => Some(crate::recorder::prepare(&cfg, settings.rules()).map_err(anyhow::Error::msg)?),
-    };
-    let (flight_tx, flight_control, flight_writer) = match recorder {
-        Some(p) => {
+    let (flight_tx, flight_control, flight_writer) = match cfg.recorder.mode {
+        tactile_config::RecorderMode::Off => (None, None, None),
+        _ => {
+            let p = crate::recorder::prepare(&cfg, settings.rules()).map_err(anyhow::Error::msg)?;
             if let Some(l) = &model {
                 p.control.model(l.hash, &l.model);
             }
             (Some(p.tx), Some(p.control), Some(p.writer))
         }
-        None => (None, None, None),
     };
-    let rt_cfg = cfg.realtime.clone();
-    let rt_names = names.clone();
+    let spawn = RtSpawn {
+        cfg: cfg.realtime.clone(),
+        names: names.clone(),
+        params: cfg.servo.params(settings.period_ns as f64 * 1e-9, method),
+        settings,
+        rings: RtRings {
+            commands: cmd_rx,
+            reports: rep_tx,
+            garbage: gar_tx,
+        },
+        progress: Arc::clone(&progress),
+        beat: Arc::clone(&beat),
+        control_timeout_ns,
+        model: model.as_ref().map(|l| (Box::new(l.model.clone()), l.hash)),
+        flight: flight_tx,
+    };
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<RtStart>();
     let rt_stop = Arc::clone(&stop);
-    let rt_progress = Arc::clone(&progress);
-    let rt_beat = Arc::clone(&beat);
     let rt = std::thread::Builder::new()
         .name("tactiled-rt".into())
         .stack_size(RT_STACK)
-        .spawn(move || -> Result<(), String> {
-            let mut warnings = Vec::new();
-            if let Some(cpu) = rt_cfg.cpu
-                && let Err(e) = system::pin_to_cpu(cpu)
-            {
-                warnings.push(e);
-            }
-            if rt_cfg.sched_fifo
-                && let Err(e) = system::sched_fifo(rt_cfg.priority)
-            {
-                warnings.push(e);
-            }
-            let _ = tactile_ipc::clock::precise_timers();
-            let ports = match RtPorts::open(&rt_names) {
-                Ok(p) => p,
-                Err(e) => {
-                    let _ = ready_tx.send(Err(e.to_string()));
-                    return Err(e.to_string());
-                }
-            };
-            if rt_cfg.lock_memory
-                && let Err(e) = system::lock_memory()
-            {
-                warnings.push(e);
-            }
-            let _ = ready_tx.send(if warnings.is_empty() {
-                Ok(())
-            } else {
-                Err(format!("warn:{}", warnings.join("; ")))
-            });
-            let rings = RtRings {
-                commands: cmd_rx,
-                reports: rep_tx,
-                garbage: gar_tx,
-            };
-            let mut rt = Rt::new(ports, settings, rings, rt_progress, params, rt_model)
-                .with_control_watch(rt_beat, control_timeout_ns);
-            if let Some(tx) = flight_tx {
-                rt = rt.with_recorder(tx);
-            }
-            rt.run(&rt_stop).map_err(|e| e.to_string())
-        })
+        .spawn(move || spawn.run(ready_tx, &rt_stop))
         .context("starting the real-time thread")?;
-    match ready_rx.recv() {
-        Ok(Ok(())) => {
-            tracing::info!("real-time loop running with SCHED_FIFO and locked memory as configured")
-        }
-        Ok(Err(w)) if w.starts_with("warn:") => {
-            tracing::warn!("real-time loop running without: {}", &w[5..]);
-        }
-        Ok(Err(e)) => anyhow::bail!("the real-time loop could not start: {e}"),
-        Err(_) => anyhow::bail!("the real-time loop stopped during start-up"),
-    }
+    wait_for_loop(&ready_rx)?;
     // The loop runs and has locked its memory: the recorder's writer may start.
     let flight_writer = match flight_writer {
         Some(w) => {
