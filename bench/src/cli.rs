@@ -138,6 +138,7 @@ fn default_models() -> PathBuf {
     }
 }
 
+// Long on purpose: one match arm per subcommand, each a few lines that hand over to its module.
 /// Parse the command line and run it.
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();

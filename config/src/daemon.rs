@@ -256,6 +256,7 @@ impl Config for DaemonConfig {
         })
     }
 
+    // Long on purpose: one range check per key, in the order of the file's sections.
     fn check(&self, c: &mut Check) {
         self.ipc.check(c);
         let s = &self.servo;

@@ -205,6 +205,7 @@ enum CtlRequest {
     StopDemo,
 }
 
+// Long on purpose: one match arm per subcommand, each a few lines that hand over to its module.
 /// Parse the command line and run it.
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();

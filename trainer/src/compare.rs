@@ -160,27 +160,103 @@ fn mean_cos(s: &IdScore) -> f64 {
     (s.rotational + s.translational) / 2.0
 }
 
+/// The trained variants and their evaluations, looked up by label, method and setting.
+struct Results<'a>(&'a [(Variant, Model, Evaluation, f64)]);
+
+/// Where each cosine bar comes from: bar name, variant, method. LL from the LL model, NG and NJ
+/// from the default, NJ_noID from the variant trained without L_ID.
+const COSINE_SOURCES: [(&str, &str, &str); 4] = [
+    ("LL", "LL_LatStruct_ID", "LL"),
+    ("NG", "NL_LatStruct_ID", "NG"),
+    ("NJ", "NL_LatStruct_ID", "NJ"),
+    ("NJ_noID", "NL_LatStruct_noID", "NJ"),
+];
+
+/// The paper's three settings of the inverse dynamics evaluation.
+const SETTINGS: [&str; 3] = ["fwddynpred", "AEpred", "fwddynpred vs AEpred"];
+
+impl Results<'_> {
+    fn by(&self, label: &str) -> Option<&(Variant, Model, Evaluation, f64)> {
+        self.0.iter().find(|r| r.0.label == label)
+    }
+
+    /// The score of cosine bar `name` in `setting`.
+    fn score(&self, name: &str, setting: &str) -> Option<IdScore> {
+        let (_, label, method) = COSINE_SOURCES.iter().find(|s| s.0 == name)?;
+        find(&self.by(label)?.2, method, setting).cloned()
+    }
+
+    /// The mean chained NMSE of variant `label` over the chain lengths.
+    fn mean_chain(&self, label: &str) -> Option<f64> {
+        self.by(label)
+            .map(|r| r.2.chain_nmse.iter().sum::<f64>() / r.2.chain_nmse.len().max(1) as f64)
+    }
+
+    /// The mean cosine distance (rotational and translational) of bar `name` over `which`
+    /// settings, when every one was measured.
+    fn avg_over(&self, name: &str, which: &[&str]) -> Option<f64> {
+        let v: Vec<f64> = which
+            .iter()
+            .filter_map(|s| self.score(name, s).map(|s| mean_cos(&s)))
+            .collect();
+        (v.len() == which.len()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    }
+}
+
 fn build(
     prep: &Prepared,
     cfg: &TrainerConfig,
     results: &[(Variant, Model, Evaluation, f64)],
 ) -> Report {
-    let by = |label: &str| results.iter().find(|r| r.0.label == label);
-    let main = by("NL_LatStruct_ID");
+    let r = Results(results);
+    let main = r.by("NL_LatStruct_ID");
+    Report {
+        title: "Learning latent space dynamics for tactile servoing: our reproduction".into(),
+        intro: vec![
+            format!(
+                "Recording {} ({} samples, {} tuples in the training split), {} iterations per \
+                 variant, seed {}, made by `tactile-train report` {}.",
+                prep.fingerprint,
+                prep.dataset.samples.len(),
+                prep.data.train_tuples.len(),
+                cfg.training.iterations,
+                cfg.training.seed,
+                env!("CARGO_PKG_VERSION")
+            ),
+            String::new(),
+            "Evaluation as in the paper's section IV, on the test split at the servo step; \
+             see `tactile-train eval` and trainer/README.md for the definitions."
+                .into(),
+        ],
+        latent: LatentMap {
+            points: main.map_or_else(Vec::new, |m| latent_points(prep, &m.1)),
+        },
+        chains: ChainCurves {
+            curves: chain_curves(&r),
+        },
+        cosine: CosineBars {
+            groups: cosine_groups(&r),
+        },
+        claims: claims(&r),
+        tables: variant_table(results),
+    }
+}
 
-    // Latent map of the default model: every contact sample (at most 20,000).
-    let mut points = Vec::new();
-    if let Some((_, model, _, _)) = main {
-        let contact: Vec<usize> = prep
-            .dataset
-            .samples
-            .iter()
-            .enumerate()
-            .filter(|(_, s)| s.segment.is_some())
-            .map(|(i, _)| i)
-            .collect();
-        let stride = contact.len().div_ceil(20_000).max(1);
-        for &i in contact.iter().step_by(stride) {
+/// The latent map of `model`: every contact sample (at most 20,000).
+fn latent_points(prep: &Prepared, model: &Model) -> Vec<LatentPoint> {
+    let contact: Vec<usize> = prep
+        .dataset
+        .samples
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.segment.is_some())
+        .map(|(i, _)| i)
+        .collect();
+    let stride = contact.len().div_ceil(20_000).max(1);
+    contact
+        .iter()
+        .step_by(stride)
+        .map(|&i| {
             let r = &prep.dataset.samples[i].reading;
             let z = model.encode(&Reading::from_column_slice(r));
             let electrode = r
@@ -189,16 +265,18 @@ fn build(
                 .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
                 .map(|(k, _)| k as u8)
                 .unwrap_or(0);
-            points.push(LatentPoint {
+            LatentPoint {
                 x: z[0],
                 y: z[1],
                 electrode,
-            });
-        }
-    }
+            }
+        })
+        .collect()
+}
 
-    // Chains of the four NL ablations.
-    let curves = [
+/// The chained predictions of the four NL ablations.
+fn chain_curves(r: &Results<'_>) -> Vec<ChainCurve> {
+    [
         ("NL_LatStruct_ID", "LatStruct IDloss"),
         ("NL_LatStruct_noID", "LatStruct noIDloss"),
         ("NL_noLatStruct_ID", "noLatStruct IDloss"),
@@ -206,33 +284,24 @@ fn build(
     ]
     .iter()
     .filter_map(|(l, name)| {
-        by(l).map(|r| ChainCurve {
+        r.by(l).map(|v| ChainCurve {
             label: (*name).to_owned(),
-            nmse: r.2.chain_nmse.clone(),
+            nmse: v.2.chain_nmse.clone(),
         })
     })
-    .collect();
+    .collect()
+}
 
-    // Cosine bars: LL from the LL model, NG and NJ from the default, NJ_noID from noID.
-    let sources = [
-        ("LL", "LL_LatStruct_ID", "LL"),
-        ("NG", "NL_LatStruct_ID", "NG"),
-        ("NJ", "NL_LatStruct_ID", "NJ"),
-        ("NJ_noID", "NL_LatStruct_noID", "NJ"),
-    ];
-    let settings = ["fwddynpred", "AEpred", "fwddynpred vs AEpred"];
-    let score = |name: &str, setting: &str| -> Option<IdScore> {
-        let (_, label, method) = sources.iter().find(|s| s.0 == name)?;
-        find(&by(label)?.2, method, setting).cloned()
-    };
-    let groups = settings
+/// The cosine bars, one group per setting.
+fn cosine_groups(r: &Results<'_>) -> Vec<CosineGroup> {
+    SETTINGS
         .iter()
         .map(|setting| CosineGroup {
             setting: (*setting).to_owned(),
-            bars: sources
+            bars: COSINE_SOURCES
                 .iter()
                 .filter_map(|(name, _, _)| {
-                    score(name, setting).map(|s| CosineBar {
+                    r.score(name, setting).map(|s| CosineBar {
                         method: (*name).to_owned(),
                         rotational: s.rotational,
                         translational: s.translational,
@@ -240,9 +309,13 @@ fn build(
                 })
                 .collect(),
         })
-        .collect();
+        .collect()
+}
 
-    // Claims.
+// Long on purpose: one block per claim of the paper, in the order of the report's table.
+/// The paper's claims, each with our figure and whether it holds.
+fn claims(r: &Results<'_>) -> Vec<Claim> {
+    let main = r.by("NL_LatStruct_ID");
     let mut claims = Vec::new();
     if let Some((_, _, e, _)) = main {
         let a = e.ae_nmse;
@@ -263,14 +336,11 @@ fn build(
             holds: Some(e.mds_nmse < 0.02),
         });
     }
-    let mean_chain = |l: &str| {
-        by(l).map(|r| r.2.chain_nmse.iter().sum::<f64>() / r.2.chain_nmse.len().max(1) as f64)
-    };
     for (with, without, what) in [
         ("NL_LatStruct_ID", "NL_noLatStruct_ID", "IDloss"),
         ("NL_LatStruct_noID", "NL_noLatStruct_noID", "noIDloss"),
     ] {
-        if let (Some(a), Some(b)) = (mean_chain(with), mean_chain(without)) {
+        if let (Some(a), Some(b)) = (r.mean_chain(with), r.mean_chain(without)) {
             claims.push(Claim {
                 claim: format!(
                     "LatStruct predicts better than noLatStruct ({what}; mean chained NMSE, \
@@ -286,7 +356,7 @@ fn build(
         ("NL_LatStruct_ID", "NL_LatStruct_noID", "LatStruct"),
         ("NL_noLatStruct_ID", "NL_noLatStruct_noID", "noLatStruct"),
     ] {
-        if let (Some(a), Some(b)) = (mean_chain(with), mean_chain(without)) {
+        if let (Some(a), Some(b)) = (r.mean_chain(with), r.mean_chain(without)) {
             claims.push(Claim {
                 claim: format!(
                     "Training with L_ID makes forward prediction worse ({what}; mean chained NMSE)"
@@ -297,17 +367,10 @@ fn build(
             });
         }
     }
-    let avg_over = |name: &str, which: &[&str]| -> Option<f64> {
-        let v: Vec<f64> = which
-            .iter()
-            .filter_map(|s| score(name, s).map(|s| mean_cos(&s)))
-            .collect();
-        (v.len() == which.len()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-    };
     if let (Some(nj), Some(ll), Some(ng)) = (
-        avg_over("NJ", &settings),
-        avg_over("LL", &settings),
-        avg_over("NG", &settings),
+        r.avg_over("NJ", &SETTINGS),
+        r.avg_over("LL", &SETTINGS),
+        r.avg_over("NG", &SETTINGS),
     ) {
         claims.push(Claim {
             claim: "NJ is the best inverse dynamics (mean cosine distance over the three \
@@ -319,8 +382,8 @@ fn build(
         });
     }
     if let (Some(id), Some(noid)) = (
-        avg_over("NJ", &["AEpred"]),
-        avg_over("NJ_noID", &["AEpred"]),
+        r.avg_over("NJ", &["AEpred"]),
+        r.avg_over("NJ_noID", &["AEpred"]),
     ) {
         claims.push(Claim {
             claim: "NJ trained with L_ID beats NJ without it (AEpred cosine distance)".into(),
@@ -330,7 +393,10 @@ fn build(
         });
     }
     for name in ["LL", "NG", "NJ", "NJ_noID"] {
-        if let (Some(f), Some(a)) = (avg_over(name, &["fwddynpred"]), avg_over(name, &["AEpred"])) {
+        if let (Some(f), Some(a)) = (
+            r.avg_over(name, &["fwddynpred"]),
+            r.avg_over(name, &["AEpred"]),
+        ) {
             claims.push(Claim {
                 claim: format!("fwddynpred is an easier target than AEpred ({name})"),
                 paper: "fwddynpred lower".into(),
@@ -340,7 +406,11 @@ fn build(
         }
     }
 
-    // Tables: every variant's numbers.
+    claims
+}
+
+/// Every trained variant's numbers.
+fn variant_table(results: &[(Variant, Model, Evaluation, f64)]) -> Vec<Table> {
     let mut rows = Vec::new();
     for (v, m, e, ms) in results {
         rows.push(vec![
@@ -360,7 +430,7 @@ fn build(
             m.content_hash_hex()[..12].to_owned(),
         ]);
     }
-    let tables = vec![Table {
+    vec![Table {
         title: "Every trained variant".into(),
         header: [
             "variant",
@@ -374,29 +444,5 @@ fn build(
         .map(|s| (*s).to_owned())
         .collect(),
         rows,
-    }];
-    Report {
-        title: "Learning latent space dynamics for tactile servoing: our reproduction".into(),
-        intro: vec![
-            format!(
-                "Recording {} ({} samples, {} tuples in the training split), {} iterations per \
-                 variant, seed {}, made by `tactile-train report` {}.",
-                prep.fingerprint,
-                prep.dataset.samples.len(),
-                prep.data.train_tuples.len(),
-                cfg.training.iterations,
-                cfg.training.seed,
-                env!("CARGO_PKG_VERSION")
-            ),
-            String::new(),
-            "Evaluation as in the paper's section IV, on the test split at the servo step; \
-             see `tactile-train eval` and trainer/README.md for the definitions."
-                .into(),
-        ],
-        latent: LatentMap { points },
-        chains: ChainCurves { curves },
-        cosine: CosineBars { groups },
-        claims,
-        tables,
-    }
+    }]
 }

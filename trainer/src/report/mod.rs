@@ -53,7 +53,7 @@ pub struct LatentPoint {
     pub x: f64,
     /// Second latent coordinate.
     pub y: f64,
-    /// Index (0-based, below [`N_ELECTRODES`]) of the electrode of maximum activation; the
+    /// Index (0-based, below [`tactile_core::N_ELECTRODES`]) of the electrode of maximum activation; the
     /// figure names it `E1` to `E19` (index + 1), as the BioTac's documentation does.
     pub electrode: u8,
 }
