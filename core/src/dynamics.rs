@@ -384,27 +384,28 @@ pub fn neural_jacobian_dynamics(
 /// NJ action (paper eq. for `a_{t,ID}` under the linearised non-linear dynamics).
 #[inline]
 pub fn neural_jacobian(nl: &NonLinearDynamics, q: &Query) -> Option<Action> {
-    neural_jacobian_dynamics(nl, &q.z_prev, &q.a_prev, q.dt).scaled_least_effort_action(
-        &q.z_t,
-        &q.z_target,
-        q.dt,
-        q.beta,
-        &q.weights,
-        &q.action_scale,
-    )
+    neural_jacobian_dynamics(nl, &q.z_prev, &q.a_prev, q.dt).action_for(q)
 }
 
 /// LL action.
 #[inline]
 pub fn locally_linear(ll: &LocallyLinearDynamics, q: &Query) -> Option<Action> {
-    ll.matrices(&q.z_t).scaled_least_effort_action(
-        &q.z_t,
-        &q.z_target,
-        q.dt,
-        q.beta,
-        &q.weights,
-        &q.action_scale,
-    )
+    ll.matrices(&q.z_t).action_for(q)
+}
+
+impl LinearDynamics {
+    /// [`Self::scaled_least_effort_action`] with everything from the query.
+    #[inline]
+    fn action_for(&self, q: &Query) -> Option<Action> {
+        self.scaled_least_effort_action(
+            &q.z_t,
+            &q.z_target,
+            q.dt,
+            q.beta,
+            &q.weights,
+            &q.action_scale,
+        )
+    }
 }
 
 /// NG action: `-alpha * 2 dt J_a(z_t, 0)^T W^2 (z_t + h(z_t, 0) dt - z_T)`, `W = diag(weights)`.
