@@ -669,6 +669,8 @@ impl Control {
         Ok(())
     }
 
+    // Long on purpose: one arm per control request kind, each with its own checks, in the order of
+    // ipc::ControlKind.
     fn serve(
         &mut self,
         kind: ControlKind,

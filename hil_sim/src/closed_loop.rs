@@ -338,39 +338,7 @@ impl<'a> Rig<'a> {
                     opts.model.display()
                 )
             })?;
-            let mut daemon_toml = format!(
-                "[ipc]\nprefix = \"{prefix}\"\n[model]\npath = {}\n",
-                toml_string(&model)
-            );
-            if let Some(m) = &opts.inverse_dynamics {
-                daemon_toml.push_str(&format!("inverse_dynamics = \"{m}\"\n"));
-            }
-            daemon_toml.push_str("[servo]\ncalibration_samples = 20\n");
-            for kv in &opts.servo {
-                daemon_toml.push_str(kv);
-                daemon_toml.push('\n');
-            }
-            if opts.fifo {
-                daemon_toml.push_str("[realtime]\n");
-            } else {
-                daemon_toml.push_str("[realtime]\nsched_fifo = false\nlock_memory = false\n");
-            }
-            if opts.sim.sim.mode == SimMode::Lockstep {
-                // While the simulator holds for a request no sample comes, however long the
-                // machine takes: the deadline is counted in the simulator's time.
-                daemon_toml.push_str("clock = \"driver\"\n");
-            }
-            daemon_toml.push_str("[logging]\nlevel = \"warn\"\n");
-            if let Some(dir) = &opts.record {
-                std::fs::create_dir_all(dir).with_context(|| {
-                    format!("creating the recording directory {}", dir.display())
-                })?;
-                let dir = std::fs::canonicalize(dir)?;
-                daemon_toml.push_str(&format!(
-                    "[recorder]\nmode = \"continuous\"\ndir = {}\n",
-                    toml_string(&dir)
-                ));
-            }
+            let daemon_toml = daemon_config(opts, &prefix, &model)?;
             let daemon_path = dir.path().join("daemon.toml");
             std::fs::write(&daemon_path, daemon_toml)?;
             let mut cmd = Command::new(sibling("tactiled")?);
@@ -391,21 +359,7 @@ impl<'a> Rig<'a> {
                 .is_ok_and(|s| s.dynamic_config().number_of_servers() > 0)
         })?;
 
-        // The simulator's control service appears once it runs.
-        let deadline = Instant::now() + Duration::from_secs(20);
-        let service = loop {
-            match services::sim_control(&node, &names, services::Access::Open) {
-                Ok(s) => break s,
-                Err(e) if Instant::now() > deadline => {
-                    bail!("the simulator did not start within 20 s: {e}")
-                }
-                Err(_) => std::thread::sleep(Duration::from_millis(20)),
-            }
-        };
-        let sim_client = service
-            .client_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("simulator control client: {e:?}"))?;
+        let sim_client = sim_client(&node, &names)?;
         let mut rig = Self {
             names,
             ctl: sibling("tactilectl")?,
@@ -638,6 +592,66 @@ impl<'a> Rig<'a> {
         }
         Ok(t)
     }
+}
+
+/// The configuration of the daemon under test: the model, the evaluation's servo settings,
+/// real-time scheduling as asked, the driver's clock in lockstep, the flight recorder if asked.
+fn daemon_config(opts: &EvalOptions, prefix: &str, model: &Path) -> anyhow::Result<String> {
+    let mut daemon_toml = format!(
+        "[ipc]\nprefix = \"{prefix}\"\n[model]\npath = {}\n",
+        toml_string(model)
+    );
+    if let Some(m) = &opts.inverse_dynamics {
+        daemon_toml.push_str(&format!("inverse_dynamics = \"{m}\"\n"));
+    }
+    daemon_toml.push_str("[servo]\ncalibration_samples = 20\n");
+    for kv in &opts.servo {
+        daemon_toml.push_str(kv);
+        daemon_toml.push('\n');
+    }
+    if opts.fifo {
+        daemon_toml.push_str("[realtime]\n");
+    } else {
+        daemon_toml.push_str("[realtime]\nsched_fifo = false\nlock_memory = false\n");
+    }
+    if opts.sim.sim.mode == SimMode::Lockstep {
+        // While the simulator holds for a request no sample comes, however long the
+        // machine takes: the deadline is counted in the simulator's time.
+        daemon_toml.push_str("clock = \"driver\"\n");
+    }
+    daemon_toml.push_str("[logging]\nlevel = \"warn\"\n");
+    if let Some(dir) = &opts.record {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating the recording directory {}", dir.display()))?;
+        let dir = std::fs::canonicalize(dir)?;
+        daemon_toml.push_str(&format!(
+            "[recorder]\nmode = \"continuous\"\ndir = {}\n",
+            toml_string(&dir)
+        ));
+    }
+    Ok(daemon_toml)
+}
+
+/// A client of the simulator's control service, once the simulator serves it (at most 20 s).
+fn sim_client(
+    node: &iceoryx2::node::Node<ipc::Service>,
+    names: &ServiceNames,
+) -> anyhow::Result<SimClient> {
+    use tactile_ipc::services;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let service = loop {
+        match services::sim_control(node, names, services::Access::Open) {
+            Ok(s) => break s,
+            Err(e) if Instant::now() > deadline => {
+                bail!("the simulator did not start within 20 s: {e}")
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(20)),
+        }
+    };
+    service
+        .client_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("simulator control client: {e:?}"))
 }
 
 /// Poll `ready` until it holds; past `deadline`, an error: the servo's exit if it exited, else

@@ -232,6 +232,7 @@ impl Live {
         resp.lockstep = u32::from(self.lockstep);
     }
 
+    // Long on purpose: one arm per simulator request kind, in the order of ipc::SimControlKind.
     fn handle(&mut self, req: &SimControlRequest, now: u64) -> SimControlResponse {
         self.report.control_requests += 1;
         let mut resp = SimControlResponse {

@@ -27,12 +27,12 @@ pub struct FlightCycle {
     pub time_ns: u64,
     /// The sample served; absent for a deadline miss.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "sample_json")]
-    #[schemars(with = "crate::json::TactileSampleJson")]
+    #[schemars(with = "crate::mirror::TactileSampleJson")]
     pub sample: Option<TactileSample>,
     /// The newest robot state at the sample's arrival, the one the cycle used; absent before
     /// the first and for a miss.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "robot_json")]
-    #[schemars(with = "crate::json::RobotStateJson")]
+    #[schemars(with = "crate::mirror::RobotStateJson")]
     pub robot: Option<RobotState>,
     /// Sequence number of the twist command published.
     pub twist_seq: u64,
@@ -107,7 +107,7 @@ pub struct FlightEvent {
     pub samples: Option<u32>,
     /// `swap_model`: the model's content hash.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "hash_json")]
-    #[schemars(with = "crate::json::Hash32")]
+    #[schemars(with = "crate::mirror::Hash32")]
     pub model_hash: Option<[u8; 32]>,
     /// `params`: the new parameters.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -163,7 +163,7 @@ pub struct FlightKeyframe {
     pub params: ServoParams,
     /// Content hash of the model in use (the attachment of that name); absent: none.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "hash_json")]
-    #[schemars(with = "crate::json::Hash32")]
+    #[schemars(with = "crate::mirror::Hash32")]
     pub model_hash: Option<[u8; 32]>,
     /// The target.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "nn")]
@@ -196,7 +196,7 @@ mod sample_json {
     use serde::{Deserialize, Deserializer, Serialize, Serializer};
     use tactile_ipc::TactileSample;
 
-    use crate::json::TactileSampleJson;
+    use crate::mirror::TactileSampleJson;
 
     pub fn serialize<S: Serializer>(v: &Option<TactileSample>, s: S) -> Result<S::Ok, S::Error> {
         v.as_ref().map(TactileSampleJson::from).serialize(s)
@@ -211,7 +211,7 @@ mod robot_json {
     use serde::{Deserialize, Deserializer, Serialize, Serializer};
     use tactile_ipc::RobotState;
 
-    use crate::json::RobotStateJson;
+    use crate::mirror::RobotStateJson;
 
     pub fn serialize<S: Serializer>(v: &Option<RobotState>, s: S) -> Result<S::Ok, S::Error> {
         v.as_ref().map(RobotStateJson::from).serialize(s)
@@ -225,7 +225,7 @@ mod robot_json {
 mod hash_json {
     use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-    use crate::json::Hash32;
+    use crate::mirror::Hash32;
 
     pub fn serialize<S: Serializer>(v: &Option<[u8; 32]>, s: S) -> Result<S::Ok, S::Error> {
         v.map(Hash32).serialize(s)

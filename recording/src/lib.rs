@@ -56,6 +56,7 @@ mod container;
 mod error;
 mod flight;
 mod json;
+mod mirror;
 mod read;
 mod write;
 

@@ -106,10 +106,33 @@ pub struct Evaluation {
 /// When a split has no contact samples, the test split has no chain or tuple at the step, or
 /// the bins have no pair: the measure would be undefined.
 pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::Result<Evaluation> {
-    let ds = &prep.dataset;
-    let encode = |i: usize| model.encode(&Reading::from_column_slice(&ds.samples[i].reading));
+    let ae_nmse = ae_nmse(model, prep)?;
+    let (mds_nmse, mds_pairs) = mds_nmse(model, prep, opts)?;
+    let (chain_nmse, chains) = chain_nmse(model, prep, opts)?;
+    let inverse_dynamics = inverse_dynamics_scores(model, prep, opts)?;
+    Ok(Evaluation {
+        model_hash: model.content_hash_hex(),
+        ae_nmse,
+        mds_nmse,
+        mds_pairs,
+        chain_nmse,
+        chains,
+        inverse_dynamics,
+    })
+}
 
-    // AE reconstruction.
+/// The encoder's latent state of sample `i`.
+fn encoder<'a>(model: &'a Model, prep: &'a Prepared) -> impl Fn(usize) -> Latent + 'a {
+    move |i| {
+        model.encode(&Reading::from_column_slice(
+            &prep.dataset.samples[i].reading,
+        ))
+    }
+}
+
+/// The auto-encoder's reconstruction NMSE on the contact samples of each split.
+fn ae_nmse(model: &Model, prep: &Prepared) -> anyhow::Result<PerSplit> {
+    let ds = &prep.dataset;
     let ae = |split: Split| -> anyhow::Result<f64> {
         let idx = ds.contact_samples(split);
         if idx.is_empty() {
@@ -131,7 +154,12 @@ pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::R
         test: ae(Split::Test)?,
     };
 
-    // MDS.
+    Ok(ae_nmse)
+}
+
+/// The MDS NMSE over `opts.mds_pairs` random Siamese pairs of the geodesic bins, and the pairs.
+fn mds_nmse(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::Result<(f64, usize)> {
+    let encode = encoder(model, prep);
     let bins = &prep.data.bins;
     let sizes: Vec<usize> = bins.iter().map(|b| b.len()).collect();
     let total: usize = sizes.iter().sum();
@@ -168,7 +196,18 @@ pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::R
     }
     let mds_nmse = mean(&d_err) / variance(&g_all).max(f64::MIN_POSITIVE);
 
-    // Chains on the test split at the servo step.
+    Ok((mds_nmse, g_all.len()))
+}
+
+/// The chained predictions' NMSE on the test split at the servo step, per chain length, and the
+/// chains.
+fn chain_nmse(
+    model: &Model,
+    prep: &Prepared,
+    opts: &EvalOptions,
+) -> anyhow::Result<(Vec<f64>, usize)> {
+    let ds = &prep.dataset;
+    let encode = encoder(model, prep);
     let k = opts.step_samples;
     let dt = k as f64 / prep.data.sample_rate_hz;
     let c_max = opts.chain.max(1);
@@ -194,10 +233,23 @@ pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::R
             c_max * k
         );
     }
-    let chain_nmse = (0..c_max).map(|c| nmse(&truth[c], &pred[c])).collect();
+    let chain_nmse: Vec<f64> = (0..c_max).map(|c| nmse(&truth[c], &pred[c])).collect();
     let chains = truth[0].len();
 
-    // Inverse dynamics.
+    Ok((chain_nmse, chains))
+}
+
+/// The inverse dynamics' cosine distances in the paper's three settings, for each method of the
+/// model's dynamics, on the test split's tuples at the servo step.
+fn inverse_dynamics_scores(
+    model: &Model,
+    prep: &Prepared,
+    opts: &EvalOptions,
+) -> anyhow::Result<Vec<IdScore>> {
+    let ds = &prep.dataset;
+    let encode = encoder(model, prep);
+    let k = opts.step_samples;
+    let dt = k as f64 / prep.data.sample_rate_hz;
     let kind = model.dynamics.kind();
     let methods = Method::ALL.into_iter().filter(|m| m.dynamics() == kind);
     let tuples: Vec<_> = ds
@@ -252,15 +304,7 @@ pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::R
         }
     }
 
-    Ok(Evaluation {
-        model_hash: model.content_hash_hex(),
-        ae_nmse,
-        mds_nmse,
-        mds_pairs: g_all.len(),
-        chain_nmse,
-        chains,
-        inverse_dynamics,
-    })
+    Ok(inverse_dynamics)
 }
 
 /// Weighted cosine distances, rotational and translational.

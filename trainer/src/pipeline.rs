@@ -149,6 +149,76 @@ pub struct MetricLine {
     pub losses: Losses,
 }
 
+/// Continue from the checkpoint of `opts` (`--resume`), which must exist.
+fn resume(trainer: &mut Trainer, prep: &Prepared, opts: &RunOptions) -> anyhow::Result<()> {
+    if !opts.checkpoint.exists() {
+        bail!(
+            "--resume: no checkpoint {} to resume from",
+            opts.checkpoint.display()
+        );
+    }
+    trainer.load_checkpoint(&opts.checkpoint, &prep.fingerprint)?;
+    tracing::info!(
+        iteration = trainer.iteration(),
+        checkpoint = %opts.checkpoint.display(),
+        "resumed"
+    );
+    Ok(())
+}
+
+/// The metrics file (`--metrics`), appended to when resuming.
+fn open_metrics(opts: &RunOptions) -> anyhow::Result<Option<std::io::BufWriter<std::fs::File>>> {
+    let Some(p) = &opts.metrics else {
+        return Ok(None);
+    };
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(opts.resume)
+        .write(true)
+        .truncate(!opts.resume)
+        .open(p)
+        .with_context(|| format!("opening the metrics file {}", p.display()))?;
+    Ok(Some(std::io::BufWriter::new(file)))
+}
+
+/// The progress bar of a run of `total` iterations, at `at`.
+fn progress_bar(total: u64, at: u64) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} ({per_sec}, eta {eta}) {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_position(at);
+    bar
+}
+
+/// Iteration `it`'s running losses on the bar (every 50), or in the log (every tenth of the run)
+/// without one.
+fn show_progress(bar: Option<&indicatif::ProgressBar>, it: u64, total: u64, avg: &Losses) {
+    if let Some(b) = bar {
+        if it.is_multiple_of(50) || it == total {
+            b.set_position(it);
+            b.set_message(format!(
+                "AER {:.3} MDS {:.2e} CDP {:.2e} LFD {:.2e} ID {:.3}",
+                avg.aer, avg.mds, avg.cdp, avg.lfd, avg.id
+            ));
+        }
+    } else if total >= 10 && it.is_multiple_of(total / 10) {
+        tracing::info!(
+            iteration = it,
+            aer = avg.aer,
+            mds = avg.mds,
+            cdp = avg.cdp,
+            lfd = avg.lfd,
+            id = avg.id,
+            "training"
+        );
+    }
+}
+
 /// Train on `prep` with `cfg` and write the model to `opts.out`. `stop` ends the run early
 /// (a checkpoint is written, no model).
 pub fn train(
@@ -160,47 +230,13 @@ pub fn train(
     let t = &cfg.training;
     let mut trainer = Trainer::new(t)?;
     if opts.resume {
-        if opts.checkpoint.exists() {
-            trainer.load_checkpoint(&opts.checkpoint, &prep.fingerprint)?;
-            tracing::info!(
-                iteration = trainer.iteration(),
-                checkpoint = %opts.checkpoint.display(),
-                "resumed"
-            );
-        } else {
-            bail!(
-                "--resume: no checkpoint {} to resume from",
-                opts.checkpoint.display()
-            );
-        }
+        resume(&mut trainer, prep, opts)?;
     }
-    let mut metrics = match &opts.metrics {
-        Some(p) => Some(std::io::BufWriter::new(
-            std::fs::OpenOptions::new()
-                .create(true)
-                .append(opts.resume)
-                .write(true)
-                .truncate(!opts.resume)
-                .open(p)
-                .with_context(|| format!("opening the metrics file {}", p.display()))?,
-        )),
-        None => None,
-    };
+    let mut metrics = open_metrics(opts)?;
     let total = t.iterations;
-    let bar = if opts.progress {
-        let bar = indicatif::ProgressBar::new(total);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:30}] {pos}/{len} ({per_sec}, eta {eta}) {msg}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-            .progress_chars("=> "),
-        );
-        bar.set_position(trainer.iteration());
-        Some(bar)
-    } else {
-        None
-    };
+    let bar = opts
+        .progress
+        .then(|| progress_bar(total, trainer.iteration()));
     let start_iteration = trainer.iteration();
     let started = Instant::now();
     let mut running: Option<Losses> = None;
@@ -253,25 +289,7 @@ pub fn train(
             )?;
             m.write_all(b"\n")?;
         }
-        if let Some(b) = &bar {
-            if it % 50 == 0 || it == total {
-                b.set_position(it);
-                b.set_message(format!(
-                    "AER {:.3} MDS {:.2e} CDP {:.2e} LFD {:.2e} ID {:.3}",
-                    avg.aer, avg.mds, avg.cdp, avg.lfd, avg.id
-                ));
-            }
-        } else if total >= 10 && it % (total / 10) == 0 {
-            tracing::info!(
-                iteration = it,
-                aer = avg.aer,
-                mds = avg.mds,
-                cdp = avg.cdp,
-                lfd = avg.lfd,
-                id = avg.id,
-                "training"
-            );
-        }
+        show_progress(bar.as_ref(), it, total, &avg);
         if t.checkpoint_every > 0 && it % t.checkpoint_every == 0 && it < total {
             trainer.save_checkpoint(&opts.checkpoint, &prep.fingerprint)?;
             // What the checkpoint holds, the metrics file shows (for `tail -f` too).

@@ -198,10 +198,50 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
         .iter()
         .map(|s| Reading::from_fn(|i, _| f64::from(s.counts[i])))
         .collect();
-
-    // 1. Offsets: first estimate, classification, then per off-contact stretch.
-    let first = median_reading(&raw[..FIRST_OFFSET_SAMPLES.min(n)]);
     let threshold = cfg.contact_threshold;
+    // 1-2. Offsets, low-pass.
+    let offsets = offsets(&raw, threshold);
+    let tared: Vec<Reading> = raw.iter().zip(&offsets).map(|(r, o)| r - o).collect();
+    let filtered = low_pass(&tared, cfg)?;
+    // 3. Pressure and segments.
+    let pressure: Vec<f64> = filtered.iter().map(tactile_core::pressure).collect();
+    let (mut segments, seg_of) = contact_segments(&pressure, threshold);
+    if segments.is_empty() {
+        let largest = pressure.iter().copied().fold(f64::MIN, f64::max);
+        return Err(PreprocessError::NoContact { threshold, largest });
+    }
+    // 4. Actions: mean end-effector twist between consecutive samples.
+    let twist_ee = per_sample_twists(&tactile, &robot);
+    let samples: Vec<Sample> = (0..n)
+        .map(|i| {
+            let mut reading = [0.0; N_ELECTRODES];
+            reading.copy_from_slice(filtered[i].as_slice());
+            Sample {
+                seq: tactile[i].seq,
+                timestamp_ns: tactile[i].timestamp_ns,
+                reading,
+                pressure: pressure[i],
+                segment: seg_of[i],
+                twist_ee: twist_ee[i],
+            }
+        })
+        .collect();
+    // 5-6. Tuples within one segment; the split by segment.
+    let tuples = tuples(&segments, &samples, &cfg.step_samples);
+    split_segments(&mut segments, cfg)?;
+    Ok(Dataset {
+        samples,
+        segments,
+        tuples,
+    })
+}
+
+/// Step 1, the offsets of every sample: a first estimate from the first samples, which
+/// classifies the samples off contact; then, per stretch off contact long enough, the mean of
+/// the stretch without its edges (the finger may still be lifting), held until the next one.
+fn offsets(raw: &[Reading], threshold: f64) -> Vec<Reading> {
+    let n = raw.len();
+    let first = median_reading(&raw[..FIRST_OFFSET_SAMPLES.min(n)]);
     let off: Vec<bool> = raw
         .iter()
         .map(|r| tactile_core::pressure(&(r - first)) < 0.5 * threshold)
@@ -213,7 +253,6 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
         if off[i] {
             let j = (i..n).find(|&j| !off[j]).unwrap_or(n);
             if j - i >= MIN_OFF_CONTACT {
-                // Mean of the stretch without its edges (the finger may still be lifting).
                 let a = i + (j - i) / 4;
                 let b = j - (j - i) / 4;
                 current = raw[a..b].iter().sum::<Reading>() / (b - a) as f64;
@@ -227,18 +266,20 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
             i += 1;
         }
     }
-    let tared: Vec<Reading> = raw.iter().zip(&offsets).map(|(r, o)| r - o).collect();
+    offsets
+}
 
-    // 2. Low-pass per electrode.
+/// Step 2, the low-pass per electrode (zero-phase, or causal as the daemon's).
+fn low_pass(tared: &[Reading], cfg: &DataSection) -> Result<Vec<Reading>, PreprocessError> {
     let coeffs =
         Biquad::butterworth_low_pass(f64::from(tactile_ipc::TACTILE_RATE_HZ), cfg.cutoff_hz)
             .map_err(|e| PreprocessError::Config(format!("data.cutoff_hz: {e}")))?;
-    let filtered: Vec<Reading> = match cfg.filter {
+    Ok(match cfg.filter {
         FilterMode::ZeroPhase => {
-            let mut out = tared.clone();
-            let mut column = vec![0.0; n];
+            let mut out = tared.to_vec();
+            let mut column = vec![0.0; tared.len()];
             for e in 0..N_ELECTRODES {
-                for (c, r) in column.iter_mut().zip(&tared) {
+                for (c, r) in column.iter_mut().zip(tared) {
                     *c = r[e];
                 }
                 zero_phase(&coeffs, &mut column, PAD);
@@ -252,11 +293,13 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
             let mut f = CausalLowPass::new(coeffs);
             tared.iter().map(|r| f.step(r)).collect()
         }
-    };
+    })
+}
 
-    // 3. Pressure and segments.
-    let pressure: Vec<f64> = filtered.iter().map(tactile_core::pressure).collect();
-    let largest = pressure.iter().copied().fold(f64::MIN, f64::max);
+/// Step 3, the contact segments (pressure at or above `threshold`), all in the training split
+/// until [`split_segments`], and each sample's segment.
+fn contact_segments(pressure: &[f64], threshold: f64) -> (Vec<Segment>, Vec<Option<u32>>) {
+    let n = pressure.len();
     let mut segments = Vec::new();
     let mut seg_of = vec![None; n];
     let mut i = 0;
@@ -276,32 +319,15 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
             i += 1;
         }
     }
-    if segments.is_empty() {
-        return Err(PreprocessError::NoContact { threshold, largest });
-    }
+    (segments, seg_of)
+}
 
-    // 4. Actions: mean end-effector twist between consecutive samples.
-    let twist_ee = per_sample_twists(&tactile, &robot);
-    let samples: Vec<Sample> = (0..n)
-        .map(|i| {
-            let mut reading = [0.0; N_ELECTRODES];
-            reading.copy_from_slice(filtered[i].as_slice());
-            Sample {
-                seq: tactile[i].seq,
-                timestamp_ns: tactile[i].timestamp_ns,
-                reading,
-                pressure: pressure[i],
-                segment: seg_of[i],
-                twist_ee: twist_ee[i],
-            }
-        })
-        .collect();
-
-    // 5. Tuples within one segment.
+/// Step 5, every tuple `(t - k, t, t + k)` of each step `k` within one segment.
+fn tuples(segments: &[Segment], samples: &[Sample], steps: &[u32]) -> Vec<Tuple> {
     let mut tuples = Vec::new();
-    for seg in &segments {
+    for seg in segments {
         for t in seg.start..seg.end {
-            for &k in &cfg.step_samples {
+            for &k in steps {
                 let k = k as usize;
                 if t < seg.start + k || t + k >= seg.end {
                     continue;
@@ -315,8 +341,12 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
             }
         }
     }
+    tuples
+}
 
-    // 6. Split by segment.
+/// Step 6, the split by segment: segments in a seeded order, each in the split its middle
+/// sample falls in by `cfg.split`; every split must get one.
+fn split_segments(segments: &mut [Segment], cfg: &DataSection) -> Result<(), PreprocessError> {
     let mut order: Vec<usize> = (0..segments.len()).collect();
     order.shuffle(&mut ChaCha8Rng::seed_from_u64(cfg.seed));
     let total: usize = segments.iter().map(|s| s.end - s.start).sum();
@@ -347,11 +377,7 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
             });
         }
     }
-    Ok(Dataset {
-        samples,
-        segments,
-        tuples,
-    })
+    Ok(())
 }
 
 fn median_reading(rs: &[Reading]) -> Reading {
