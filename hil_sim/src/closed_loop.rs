@@ -743,6 +743,100 @@ fn apart(rng: &mut ChaCha8Rng, lo: f64, hi: f64, min_gap: f64) -> (f64, f64) {
     }
 }
 
+// Long on purpose: one trial's protocol in the order it runs (the evaluation's definition of a
+// trial, hil_sim/README.md), with the conditions of its figures beside the steps.
+/// Trial `i`: reset, a target captured (drawn again when the daemon cannot capture it), the
+/// start placed, servoing for `duration_samples`; `None` when it was interrupted.
+fn run_trial(
+    rig: &mut Rig<'_>,
+    opts: &EvalOptions,
+    i: u32,
+    stop: &AtomicBool,
+    mut trace: Option<&mut std::io::BufWriter<std::fs::File>>,
+    duration_samples: u64,
+) -> anyhow::Result<Option<Trial>> {
+    let rate = f64::from(opts.sim.sim.tactile_rate_hz);
+    // Trial i is a function of (seed, i) alone, whatever the servo did before: its own
+    // random stream, and the arm back at its initial joints (where each placement's inverse
+    // kinematics starts).
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    rng.set_stream(u64::from(i));
+    rig.sim_request(SimControlRequest::new(1, SimControlKind::Reset))?;
+    rig.advance(5)?;
+    // A target the daemon cannot capture (the reading below the model's contact threshold
+    // at that place and force) is drawn again.
+    let mut attempt = 0;
+    let (motion, target, start, force, goal) = loop {
+        attempt += 1;
+        let (motion, target, start, force) = draw(&mut rng, i, opts);
+        let goal = rig
+            .place(target, force)
+            .with_context(|| format!("trial {i}: placing the target"))?;
+        match rig.ctl(&["target", "capture"]) {
+            Ok(()) => break (motion, target, start, force, goal),
+            Err(e) if attempt < 20 => {
+                eprintln!("trial {i}: target drawn again: {e:#}");
+            }
+            Err(e) => return Err(e.context(format!("trial {i}: 20 targets refused"))),
+        }
+    };
+    let goal_rotation = rig.finger_rotation()?;
+    let from = rig.place(start, force)?;
+    let e0 = distance_mm(&from.contact_point, &goal.contact_point);
+    rig.trace(i, None)?;
+    let misses0 = rig.misses;
+    rig.ctl(&["enable"])?;
+    // Time counts in samples from the settled start placement (so it includes the enable's
+    // round trip): in lockstep the simulator keeps running while this process works.
+    let enabled_at = from.sample_seq;
+    let end = enabled_at + duration_samples;
+    let mut now = from;
+    let (mut best, mut converged, mut lost) = (e0, None, false);
+    while now.sample_seq < end {
+        now = match rig.advance(10) {
+            Ok(t) => t,
+            Err(_) if stop.load(Ordering::Relaxed) => return Ok(None),
+            Err(e) => return Err(e),
+        };
+        rig.trace(i, trace.as_deref_mut())?;
+        let e = distance_mm(&now.contact_point, &goal.contact_point);
+        lost |= now.in_contact != 1;
+        best = best.min(e);
+        if now.in_contact == 1 && e <= opts.tolerance_mm {
+            converged.get_or_insert((now.sample_seq - enabled_at) as f64 / rate);
+        } else {
+            converged = None;
+        }
+    }
+    let orientation_error = angle_between(&goal_rotation, &rig.finger_rotation()?);
+    rig.ctl(&["disable"])?;
+    rig.ctl(&["target", "clear"])?;
+    if stop.load(Ordering::Relaxed) {
+        return Ok(None);
+    }
+    let e1 = distance_mm(&now.contact_point, &goal.contact_point);
+    let trial = Trial {
+        index: i,
+        motion,
+        target,
+        start,
+        force_n: force,
+        start_error_mm: e0,
+        final_error_mm: if now.in_contact == 1 { e1 } else { f64::NAN },
+        best_error_mm: best,
+        force_error_n: now.normal_force - goal.normal_force,
+        orientation_error_rad: orientation_error,
+        converged_s: converged,
+        success: converged.is_some()
+            && (motion != "rotation"
+                || !yaw_targets(opts.sim.skin.geometry)
+                || orientation_error <= opts.tolerance_rad),
+        lost_contact: lost,
+        deadline_misses: rig.misses - misses0,
+    };
+    Ok(Some(trial))
+}
+
 /// Run the evaluation; `progress` sees each trial as it ends. Stops early (with the trials so
 /// far) when `stop` is set.
 pub fn evaluate(
@@ -773,88 +867,7 @@ pub fn evaluate(
         if let Err(e) = rig.sim.check().and_then(|()| rig.daemon.check()) {
             return Err(e.context(format!("before trial {i}")));
         }
-        // One trial; `None` when it was interrupted.
-        let outcome = (|| -> anyhow::Result<Option<Trial>> {
-            // Trial i is a function of (seed, i) alone, whatever the servo did before: its own
-            // random stream, and the arm back at its initial joints (where each placement's inverse
-            // kinematics starts).
-            let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-            rng.set_stream(u64::from(i));
-            rig.sim_request(SimControlRequest::new(1, SimControlKind::Reset))?;
-            rig.advance(5)?;
-            // A target the daemon cannot capture (the reading below the model's contact threshold
-            // at that place and force) is drawn again.
-            let mut attempt = 0;
-            let (motion, target, start, force, goal) = loop {
-                attempt += 1;
-                let (motion, target, start, force) = draw(&mut rng, i, opts);
-                let goal = rig
-                    .place(target, force)
-                    .with_context(|| format!("trial {i}: placing the target"))?;
-                match rig.ctl(&["target", "capture"]) {
-                    Ok(()) => break (motion, target, start, force, goal),
-                    Err(e) if attempt < 20 => {
-                        eprintln!("trial {i}: target drawn again: {e:#}");
-                    }
-                    Err(e) => return Err(e.context(format!("trial {i}: 20 targets refused"))),
-                }
-            };
-            let goal_rotation = rig.finger_rotation()?;
-            let from = rig.place(start, force)?;
-            let e0 = distance_mm(&from.contact_point, &goal.contact_point);
-            rig.trace(i, None)?;
-            let misses0 = rig.misses;
-            rig.ctl(&["enable"])?;
-            // Time counts in samples from the settled start placement (so it includes the enable's
-            // round trip): in lockstep the simulator keeps running while this process works.
-            let enabled_at = from.sample_seq;
-            let end = enabled_at + duration_samples;
-            let mut now = from;
-            let (mut best, mut converged, mut lost) = (e0, None, false);
-            while now.sample_seq < end {
-                now = match rig.advance(10) {
-                    Ok(t) => t,
-                    Err(_) if stop.load(Ordering::Relaxed) => return Ok(None),
-                    Err(e) => return Err(e),
-                };
-                rig.trace(i, trace.as_mut())?;
-                let e = distance_mm(&now.contact_point, &goal.contact_point);
-                lost |= now.in_contact != 1;
-                best = best.min(e);
-                if now.in_contact == 1 && e <= opts.tolerance_mm {
-                    converged.get_or_insert((now.sample_seq - enabled_at) as f64 / rate);
-                } else {
-                    converged = None;
-                }
-            }
-            let orientation_error = angle_between(&goal_rotation, &rig.finger_rotation()?);
-            rig.ctl(&["disable"])?;
-            rig.ctl(&["target", "clear"])?;
-            if stop.load(Ordering::Relaxed) {
-                return Ok(None);
-            }
-            let e1 = distance_mm(&now.contact_point, &goal.contact_point);
-            let trial = Trial {
-                index: i,
-                motion,
-                target,
-                start,
-                force_n: force,
-                start_error_mm: e0,
-                final_error_mm: if now.in_contact == 1 { e1 } else { f64::NAN },
-                best_error_mm: best,
-                force_error_n: now.normal_force - goal.normal_force,
-                orientation_error_rad: orientation_error,
-                converged_s: converged,
-                success: converged.is_some()
-                    && (motion != "rotation"
-                        || !yaw_targets(opts.sim.skin.geometry)
-                        || orientation_error <= opts.tolerance_rad),
-                lost_contact: lost,
-                deadline_misses: rig.misses - misses0,
-            };
-            Ok(Some(trial))
-        })();
+        let outcome = run_trial(&mut rig, opts, i, stop, trace.as_mut(), duration_samples);
         match outcome {
             Ok(Some(trial)) => {
                 progress(&trial);
