@@ -16,7 +16,8 @@ use std::path::{Path, PathBuf};
 
 use tactile_core::model::Model;
 use tactile_recording::{
-    FlightCycle, FlightEvent, FlightEventKind, Record, Recording, model_attachment_name,
+    FlightCycle, FlightEvent, FlightEventKind, FlightKeyframe, Record, Recording,
+    model_attachment_name,
 };
 
 use crate::machine::{Answer, Machine, MachineSnapshot, Rules};
@@ -186,15 +187,19 @@ pub fn replay_recording(
     rec: &Recording,
     other: Option<&(Box<Model>, [u8; 32])>,
 ) -> Result<(ReplayReport, Comparison), String> {
-    let rules: Rules = rules_from_header(&rec.header)?;
-    let mut report = ReplayReport {
-        ends: rec.damage.as_ref().map(|d| d.to_string()),
-        ..ReplayReport::default()
+    let mut r = Replayer {
+        rec,
+        other,
+        rules: rules_from_header(&rec.header)?,
+        report: ReplayReport {
+            ends: rec.damage.as_ref().map(|d| d.to_string()),
+            ..ReplayReport::default()
+        },
+        comparison: Comparison::default(),
+        machine: None,
+        t0: None,
     };
-    let mut comparison = Comparison::default();
-    let mut machine: Option<Machine> = None;
     let mut last_n: Option<u64> = None;
-    let mut t0: Option<u64> = None;
     for record in &rec.records {
         let n = match record {
             Record::Cycle(c) => c.n,
@@ -205,95 +210,118 @@ pub fn replay_recording(
         let gap = last_n.is_some_and(|l| n > l + 1)
             || matches!(record, Record::Event(e) if e.event == FlightEventKind::Dropped);
         if gap {
-            report.gaps += 1;
-            machine = None;
+            r.report.gaps += 1;
+            r.machine = None;
         }
         last_n = Some(n);
         match record {
-            Record::Keyframe(k) => {
-                let snap = snapshot_from_keyframe(k);
-                match &machine {
-                    Some(m) if other.is_none() => {
-                        report.keyframes_checked += 1;
-                        let (got, want) = (comparable(m.snapshot()), comparable(snap));
-                        if got != want && report.first.is_none() {
-                            report.first = Some(Divergence {
-                                cycle: snap.report.cycles,
-                                n,
-                                sample_seq: None,
-                                what: format!(
-                                    "the loop's state at keyframe {n}: recorded {want}, replayed {got}"
-                                ),
-                            });
-                        }
-                    }
-                    Some(_) => {}
-                    None => {
-                        let model = match (other, snap.has_model) {
-                            (Some((m, _)), _) => Some(m.clone()),
-                            (None, true) => Some(load_model(rec, &snap.model_hash)?),
-                            (None, false) => None,
-                        };
-                        let m = Machine::restore(rules, &snap, model).ok_or_else(|| {
-                            format!("keyframe {n}: the servo state is damaged (history head out of range)")
-                        })?;
-                        machine = Some(m);
-                    }
-                }
-            }
+            Record::Keyframe(k) => r.keyframe(n, k)?,
             Record::Event(e) => {
-                if let Some(m) = machine.as_mut()
+                if let Some(m) = r.machine.as_mut()
                     && let Some(cmd) = cmd_of(e, rec, other)?
                 {
                     drop(m.apply(cmd));
                 }
             }
-            Record::Cycle(c) => {
-                report.cycles_recorded += 1;
-                report.last_cycle = Some(c.cycle);
-                let Some(m) = machine.as_mut() else {
-                    report.skipped += 1;
-                    continue;
-                };
-                let answer = match &c.sample {
-                    Some(s) => m.cycle(s, c.robot.as_ref()),
-                    None => m.miss(),
-                };
-                report.cycles_replayed += 1;
-                match compare(c, m, &answer) {
-                    None => report.identical += 1,
-                    Some(what) => {
-                        report.divergent += 1;
-                        if report.first.is_none() {
-                            report.first = Some(Divergence {
-                                cycle: c.cycle,
-                                n,
-                                sample_seq: c.sample.map(|s| s.seq),
-                                what,
-                            });
-                        }
-                    }
-                }
-                // The loop's own time base (cycles x period): in lockstep simulation the wall
-                // clock between cycles says nothing.
-                let start = *t0.get_or_insert(c.cycle);
-                comparison.rows.push((
-                    c.cycle.saturating_sub(start) as f64 * rules.period_ns as f64 * 1e-9,
-                    c.twist,
-                    answer.twist,
-                ));
-            }
+            Record::Cycle(c) => r.cycle(n, c),
             _ => {}
         }
     }
-    if report.cycles_recorded == 0 {
+    if r.report.cycles_recorded == 0 {
         return Err(
             "the recording has no /flight/cycle records: not a flight recording of tactiled \
              (record one with [recorder] mode = \"continuous\" or \"ring\")"
                 .into(),
         );
     }
-    Ok((report, comparison))
+    Ok((r.report, r.comparison))
+}
+
+/// A replay under way: the machine (from the last keyframe after a gap), the report so far.
+struct Replayer<'a> {
+    rec: &'a Recording,
+    other: Option<&'a (Box<Model>, [u8; 32])>,
+    rules: Rules,
+    report: ReplayReport,
+    comparison: Comparison,
+    machine: Option<Machine>,
+    /// The first replayed cycle's count (the comparison's time origin).
+    t0: Option<u64>,
+}
+
+impl Replayer<'_> {
+    /// Keyframe `n`: the start of a machine (the first, or the first after a gap), else a check
+    /// of the replayed state against the recorded one (not under another model).
+    fn keyframe(&mut self, n: u64, k: &FlightKeyframe) -> Result<(), String> {
+        let snap = snapshot_from_keyframe(k);
+        match &self.machine {
+            Some(m) if self.other.is_none() => {
+                self.report.keyframes_checked += 1;
+                let (got, want) = (comparable(m.snapshot()), comparable(snap));
+                if got != want && self.report.first.is_none() {
+                    self.report.first = Some(Divergence {
+                        cycle: snap.report.cycles,
+                        n,
+                        sample_seq: None,
+                        what: format!(
+                            "the loop's state at keyframe {n}: recorded {want}, replayed {got}"
+                        ),
+                    });
+                }
+            }
+            Some(_) => {}
+            None => {
+                let model = match (self.other, snap.has_model) {
+                    (Some((m, _)), _) => Some(m.clone()),
+                    (None, true) => Some(load_model(self.rec, &snap.model_hash)?),
+                    (None, false) => None,
+                };
+                let m = Machine::restore(self.rules, &snap, model).ok_or_else(|| {
+                    format!("keyframe {n}: the servo state is damaged (history head out of range)")
+                })?;
+                self.machine = Some(m);
+            }
+        }
+        Ok(())
+    }
+
+    /// Cycle record `n`: run it through the machine (skipped without one) and compare the
+    /// outputs with the recorded ones.
+    fn cycle(&mut self, n: u64, c: &FlightCycle) {
+        self.report.cycles_recorded += 1;
+        self.report.last_cycle = Some(c.cycle);
+        let Some(m) = self.machine.as_mut() else {
+            self.report.skipped += 1;
+            return;
+        };
+        let answer = match &c.sample {
+            Some(s) => m.cycle(s, c.robot.as_ref()),
+            None => m.miss(),
+        };
+        self.report.cycles_replayed += 1;
+        match compare(c, m, &answer) {
+            None => self.report.identical += 1,
+            Some(what) => {
+                self.report.divergent += 1;
+                if self.report.first.is_none() {
+                    self.report.first = Some(Divergence {
+                        cycle: c.cycle,
+                        n,
+                        sample_seq: c.sample.map(|s| s.seq),
+                        what,
+                    });
+                }
+            }
+        }
+        // The loop's own time base (cycles x period): in lockstep simulation the wall clock
+        // between cycles says nothing.
+        let start = *self.t0.get_or_insert(c.cycle);
+        self.comparison.rows.push((
+            c.cycle.saturating_sub(start) as f64 * self.rules.period_ns as f64 * 1e-9,
+            c.twist,
+            answer.twist,
+        ));
+    }
 }
 
 /// The report as text (what `tactiled --replay` prints).
