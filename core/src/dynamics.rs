@@ -746,12 +746,12 @@ mod tests {
 
     #[test]
     fn method_names_round_trip() {
-        for m in [
-            Method::NeuralJacobian,
-            Method::LocallyLinear,
-            Method::NegativeGradient,
-        ] {
+        for m in Method::ALL {
             assert_eq!(m.as_str().parse::<Method>(), Ok(m));
+            // The serde names (configuration, flight recordings) are the same.
+            let json = serde_json::to_string(&m).expect("json");
+            assert_eq!(json, format!("\"{}\"", m.as_str()));
+            assert_eq!(serde_json::from_str::<Method>(&json).expect("back"), m);
         }
         assert!("XX".parse::<Method>().is_err());
     }

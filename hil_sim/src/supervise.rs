@@ -42,8 +42,8 @@ impl ChildGuard {
         Ok(Self::adopt(name, child, OnDrop::Terminate))
     }
 
-    /// Start `cmd` as `name` with stdout and stderr piped (read them with [`Self::stop`] or
-    /// [`Self::child_mut`]); killed when dropped.
+    /// Start `cmd` as `name` with stdout and stderr piped (read them with [`Self::stop`]); killed
+    /// when dropped.
     pub fn start_piped(name: &str, mut cmd: Command) -> anyhow::Result<Self> {
         let child = cmd
             .stdout(Stdio::piped())
@@ -65,11 +65,6 @@ impl ChildGuard {
     /// The child's process id (none once it has exited and been reaped).
     pub fn pid(&self) -> Option<u32> {
         self.child.as_ref().map(Child::id)
-    }
-
-    /// The child, while it runs.
-    pub fn child_mut(&mut self) -> Option<&mut Child> {
-        self.child.as_mut()
     }
 
     /// Fail if the child has exited.

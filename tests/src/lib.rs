@@ -172,9 +172,4 @@ impl Proc {
     pub fn stop(&mut self) -> (Option<i32>, String) {
         self.0.stop().unwrap_or_else(|e| panic!("{e:#}"))
     }
-
-    /// The child, while it runs.
-    pub fn child_mut(&mut self) -> Option<&mut std::process::Child> {
-        self.0.child_mut()
-    }
 }
