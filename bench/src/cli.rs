@@ -138,8 +138,11 @@ fn default_models() -> PathBuf {
     }
 }
 
-// Long on purpose: one match arm per subcommand, each a few lines that hand over to its module.
 /// Parse the command line and run it.
+#[allow(
+    clippy::too_many_lines,
+    reason = "one match arm per subcommand, each a few lines that hand over to its module."
+)]
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);

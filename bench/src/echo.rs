@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::ipc;
 use tactile_daemon::rt::wait_scheduled;
 use tactile_daemon::system;
 use tactile_ipc::clock::{monotonic_ns, precise_timers};
@@ -33,6 +34,76 @@ fn ipc_err(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> anyhow::Error + '_ {
     move |e| anyhow::anyhow!("iceoryx2 ({what}): {e:?}")
 }
 
+type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+
+/// The echo's ends of the daemon's services.
+struct EchoPorts {
+    samples: Sub<TactileSample>,
+    wake: iceoryx2::port::listener::Listener<ipc::Service>,
+    robot: Sub<tactile_ipc::RobotState>,
+    twist: iceoryx2::port::publisher::Publisher<ipc::Service, TwistCommand, ()>,
+    twist_wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
+}
+
+impl EchoPorts {
+    fn open(names: &ServiceNames) -> anyhow::Result<Self> {
+        use tactile_ipc::services::{self, Access::OpenOrCreate};
+        let node = services::node()?;
+        Ok(Self {
+            samples: services::tactile_sample(&node, names, OpenOrCreate)?
+                .subscriber_builder()
+                .create()
+                .map_err(|e| ipc_err("sample subscriber")(&e))?,
+            wake: services::tactile_wake(&node, names, OpenOrCreate)?
+                .listener_builder()
+                .create()
+                .map_err(|e| ipc_err("sample listener")(&e))?,
+            robot: services::robot_state(&node, names, OpenOrCreate)?
+                .subscriber_builder()
+                .create()
+                .map_err(|e| ipc_err("robot subscriber")(&e))?,
+            twist: services::twist_command(&node, names, OpenOrCreate)?
+                .publisher_builder()
+                .create()
+                .map_err(|e| ipc_err("twist publisher")(&e))?,
+            twist_wake: services::twist_wake(&node, names, OpenOrCreate)?
+                .notifier_builder()
+                .create()
+                .map_err(|e| ipc_err("twist notifier")(&e))?,
+        })
+    }
+
+    fn receive(&self) -> anyhow::Result<Option<TactileSample>> {
+        Ok(self
+            .samples
+            .receive()
+            .map_err(|e| ipc_err("sample receive")(&e))?
+            .map(|s| *s))
+    }
+
+    /// Answer `sample` as the daemon would, after reading the newest robot state.
+    fn answer(&self, sample: &TactileSample, seq: u64) -> anyhow::Result<()> {
+        // The robot state is read as the daemon reads it: the newest, after the sample.
+        while self
+            .robot
+            .receive()
+            .map_err(|e| ipc_err("robot receive")(&e))?
+            .is_some()
+        {}
+        let _ = self.twist.send_copy(TwistCommand {
+            seq,
+            timestamp_ns: monotonic_ns(),
+            sample_seq: sample.seq,
+            sample_timestamp_ns: sample.timestamp_ns,
+            twist: [0.0; 6],
+            state: 0,
+            _reserved: 0,
+        });
+        let _ = self.twist_wake.notify();
+        Ok(())
+    }
+}
+
 /// Answer samples until SIGTERM or SIGINT. Returns the samples answered.
 pub fn run(set: &EchoSettings) -> anyhow::Result<u64> {
     let stop = Arc::new(AtomicBool::new(false));
@@ -46,29 +117,7 @@ pub fn run(set: &EchoSettings) -> anyhow::Result<u64> {
         warnings.push(e);
     }
     let _ = precise_timers();
-    let names = ServiceNames::new(&set.prefix)?;
-    use tactile_ipc::services::{self, Access::OpenOrCreate};
-    let node = services::node()?;
-    let samples = services::tactile_sample(&node, &names, OpenOrCreate)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| ipc_err("sample subscriber")(&e))?;
-    let wake = services::tactile_wake(&node, &names, OpenOrCreate)?
-        .listener_builder()
-        .create()
-        .map_err(|e| ipc_err("sample listener")(&e))?;
-    let robot = services::robot_state(&node, &names, OpenOrCreate)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| ipc_err("robot subscriber")(&e))?;
-    let twist = services::twist_command(&node, &names, OpenOrCreate)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| ipc_err("twist publisher")(&e))?;
-    let twist_wake = services::twist_wake(&node, &names, OpenOrCreate)?
-        .notifier_builder()
-        .create()
-        .map_err(|e| ipc_err("twist notifier")(&e))?;
+    let ports = EchoPorts::open(&ServiceNames::new(&set.prefix)?)?;
     if let Err(e) = system::lock_memory() {
         warnings.push(e);
     }
@@ -79,24 +128,18 @@ pub fn run(set: &EchoSettings) -> anyhow::Result<u64> {
         );
     }
     let deadline_ns = (set.deadline_periods * set.period_ns as f64) as u64;
-    let receive = || -> anyhow::Result<Option<TactileSample>> {
-        Ok(samples
-            .receive()
-            .map_err(|e| ipc_err("sample receive")(&e))?
-            .map(|s| *s))
-    };
     let mut last_arrival: Option<u64> = None;
     let mut last_stamp = 0;
     let mut answered = 0u64;
     while !stop.load(Ordering::Relaxed) {
         let sample = match last_arrival {
             None => {
-                let _ = wake.timed_wait(|_| {}, Duration::from_millis(10));
-                receive()?
+                let _ = ports.wake.timed_wait(|_| {}, Duration::from_millis(10));
+                ports.receive()?
             }
             Some(last) => wait_scheduled(
-                &wake,
-                receive,
+                &ports.wake,
+                || ports.receive(),
                 || {},
                 last_stamp,
                 last + deadline_ns,
@@ -111,25 +154,10 @@ pub fn run(set: &EchoSettings) -> anyhow::Result<u64> {
         };
         last_arrival = Some(monotonic_ns());
         last_stamp = sample.timestamp_ns;
-        // The robot state is read as the daemon reads it: the newest, after the sample.
-        while robot
-            .receive()
-            .map_err(|e| ipc_err("robot receive")(&e))?
-            .is_some()
-        {}
-        let _ = twist.send_copy(TwistCommand {
-            seq: answered,
-            timestamp_ns: monotonic_ns(),
-            sample_seq: sample.seq,
-            sample_timestamp_ns: sample.timestamp_ns,
-            twist: [0.0; 6],
-            state: 0,
-            _reserved: 0,
-        });
-        let _ = twist_wake.notify();
+        ports.answer(&sample, answered)?;
         answered += 1;
         if answered.is_multiple_of(128) {
-            let _ = twist.update_connections();
+            let _ = ports.twist.update_connections();
         }
     }
     Ok(answered)

@@ -40,6 +40,96 @@ pub struct FootprintResult {
     pub own_allocations_per_cycle: f64,
 }
 
+/// What the loop thread needs besides its services.
+struct LoopSide {
+    model: Model,
+    settings: RtSettings,
+    params: tactile_core::servo::ServoParams,
+    target: tactile_core::Latent,
+    /// Cycles served before counting (calibration and settling).
+    warm: u64,
+    /// Turns counted.
+    cycles: u64,
+}
+
+impl LoopSide {
+    /// The daemon's loop on this thread: set the target, enable, serve `warm` cycles, then
+    /// count the allocations over `cycles` turns.
+    fn run(
+        self,
+        names: &ServiceNames,
+        stop: &AtomicBool,
+        ready: &AtomicBool,
+    ) -> anyhow::Result<FootprintResult> {
+        let ports = RtPorts::open(names)?;
+        let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::new(COMMANDS);
+        let (rep_tx, _rep_rx) = rtrb::RingBuffer::new(REPORTS);
+        let (gar_tx, _gar_rx) = rtrb::RingBuffer::new(8);
+        let hash = self.model.content_hash();
+        let rings = RtRings {
+            commands: cmd_rx,
+            reports: rep_tx,
+            garbage: gar_tx,
+        };
+        let loaded = Some((Box::new(self.model), hash));
+        let progress = Arc::new(AtomicU64::new(0));
+        let mut rt = Rt::new(ports, self.settings, rings, progress, self.params, loaded);
+        for c in [Cmd::SetTarget(self.target), Cmd::Enable(true)] {
+            cmd_tx
+                .push(c)
+                .map_err(|_| anyhow::anyhow!("command ring full"))?;
+        }
+        ready.store(true, Ordering::Relaxed);
+        let mut served = 0u64;
+        while served < self.warm {
+            if stop.load(Ordering::Relaxed) {
+                bail!("the driver stopped before the loop settled");
+            }
+            if rt.turn()? == Turn::Cycle {
+                served += 1;
+            }
+        }
+        count(&mut rt, self.cycles, stop)
+    }
+}
+
+/// The loop's allocations over `cycles` turns (or until `stop`).
+fn count(rt: &mut Rt, cycles: u64, stop: &AtomicBool) -> anyhow::Result<FootprintResult> {
+    let (mut turns, mut servoing) = (0u64, 0u64);
+    let published = rt.published();
+    crate::alloc::start_counting();
+    while turns < cycles && !stop.load(Ordering::Relaxed) {
+        match rt.turn() {
+            Ok(Turn::Cycle) => {
+                turns += 1;
+                let s = rt.state();
+                if s == tactile_ipc::ServoStateCode::Servoing as u32
+                    || s == tactile_ipc::ServoStateCode::TargetReached as u32
+                {
+                    servoing += 1;
+                }
+            }
+            Ok(Turn::Miss) => turns += 1,
+            Ok(Turn::Waiting) => {}
+            Err(e) => {
+                crate::alloc::stop_counting();
+                return Err(e.into());
+            }
+        }
+    }
+    let allocations = crate::alloc::stop_counting();
+    let messages = rt.published() - published;
+    let per = |n: u64| n as f64 / turns.max(1) as f64;
+    Ok(FootprintResult {
+        cycles: turns,
+        servoing_cycles: servoing,
+        allocations,
+        messages,
+        allocations_per_cycle: per(allocations),
+        own_allocations_per_cycle: per(allocations.saturating_sub(messages)),
+    })
+}
+
 /// Count the loop's allocations over `cycles` turns.
 pub fn run(model_path: &std::path::Path, cycles: u64) -> anyhow::Result<FootprintResult> {
     let bytes =
@@ -54,80 +144,21 @@ pub fn run(model_path: &std::path::Path, cycles: u64) -> anyhow::Result<Footprin
     let defaults = tactile_config::DaemonConfig::default();
     let settings = RtSettings::from_config(&defaults);
     let period = settings.period_ns;
-    let params = defaults.servo.params(period as f64 * 1e-9, None);
-    let warm = u64::from(settings.calibration_samples) + 200;
+    let calibration = u64::from(settings.calibration_samples);
+    let side = LoopSide {
+        model,
+        params: defaults.servo.params(period as f64 * 1e-9, None),
+        settings,
+        target,
+        warm: calibration + 200,
+        cycles,
+    };
+    let total = side.warm + cycles + 50;
     let stop = Arc::new(AtomicBool::new(false));
     let ready = Arc::new(AtomicBool::new(false));
-
     let loop_thread = {
         let (names, stop, ready) = (names.clone(), Arc::clone(&stop), Arc::clone(&ready));
-        std::thread::spawn(move || -> anyhow::Result<FootprintResult> {
-            let ports = RtPorts::open(&names)?;
-            let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::new(COMMANDS);
-            let (rep_tx, _rep_rx) = rtrb::RingBuffer::new(REPORTS);
-            let (gar_tx, _gar_rx) = rtrb::RingBuffer::new(8);
-            let hash = model.content_hash();
-            let mut rt = Rt::new(
-                ports,
-                settings,
-                RtRings {
-                    commands: cmd_rx,
-                    reports: rep_tx,
-                    garbage: gar_tx,
-                },
-                Arc::new(AtomicU64::new(0)),
-                params,
-                Some((Box::new(model), hash)),
-            );
-            for c in [Cmd::SetTarget(target), Cmd::Enable(true)] {
-                cmd_tx
-                    .push(c)
-                    .map_err(|_| anyhow::anyhow!("command ring full"))?;
-            }
-            ready.store(true, Ordering::Relaxed);
-            let mut served = 0u64;
-            while served < warm {
-                if stop.load(Ordering::Relaxed) {
-                    bail!("the driver stopped before the loop settled");
-                }
-                if rt.turn()? == Turn::Cycle {
-                    served += 1;
-                }
-            }
-            let (mut turns, mut servoing) = (0u64, 0u64);
-            let published = rt.published();
-            crate::alloc::start_counting();
-            while turns < cycles && !stop.load(Ordering::Relaxed) {
-                match rt.turn() {
-                    Ok(Turn::Cycle) => {
-                        turns += 1;
-                        let s = rt.state();
-                        if s == tactile_ipc::ServoStateCode::Servoing as u32
-                            || s == tactile_ipc::ServoStateCode::TargetReached as u32
-                        {
-                            servoing += 1;
-                        }
-                    }
-                    Ok(Turn::Miss) => turns += 1,
-                    Ok(Turn::Waiting) => {}
-                    Err(e) => {
-                        crate::alloc::stop_counting();
-                        return Err(e.into());
-                    }
-                }
-            }
-            let allocations = crate::alloc::stop_counting();
-            let messages = rt.published() - published;
-            let per = |n: u64| n as f64 / turns.max(1) as f64;
-            Ok(FootprintResult {
-                cycles: turns,
-                servoing_cycles: servoing,
-                allocations,
-                messages,
-                allocations_per_cycle: per(allocations),
-                own_allocations_per_cycle: per(allocations.saturating_sub(messages)),
-            })
-        })
+        std::thread::spawn(move || side.run(&names, &stop, &ready))
     };
 
     let mut driver = Driver::open(&names)?;
@@ -140,14 +171,13 @@ pub fn run(model_path: &std::path::Path, cycles: u64) -> anyhow::Result<Footprin
         std::thread::sleep(Duration::from_millis(5));
     }
     driver.update_connections();
-    let total = warm + cycles + 50;
     let t0 = monotonic_ns() + period;
     let mut on = 0usize;
     for k in 0..total {
         if loop_thread.is_finished() {
             break;
         }
-        let frame = if k < u64::from(settings.calibration_samples) + 20 {
+        let frame = if k < calibration + 20 {
             &script.off[k as usize % script.off.len()]
         } else {
             on = (on + 1) % script.on.len();

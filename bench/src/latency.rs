@@ -400,117 +400,239 @@ fn control_thread(
     }
 }
 
-fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::Result<Run> {
-    let dir = tempfile::tempdir().context("a temporary directory")?;
-    let servo_names = ServiceNames::unique("bench/servo")?;
-    let floor_names = ServiceNames::unique("bench/floor")?;
-    let mut sides = [
-        Side {
-            driver: Driver::open(&servo_names)?,
-            round_trip: stats::histogram(),
-            to_publish: stats::histogram(),
-            misses: 0,
-        },
-        Side {
-            driver: Driver::open(&floor_names)?,
-            round_trip: stats::histogram(),
-            to_publish: stats::histogram(),
-            misses: 0,
-        },
-    ];
-    let lead_us = set.wake_lead_us.unwrap_or_else(|| wake_lead_us(period_ns));
-    let tactiled = set.bin_dir.join("tactiled");
-    if !tactiled.is_file() {
-        bail!(
-            "{} not found; build it first: cargo build --release -p tactile-daemon",
-            tactiled.display()
-        );
-    }
-    let mut cmd = Command::new(&tactiled);
-    cmd.arg("--config").arg(daemon_config(
-        dir.path(),
-        servo_names.prefix(),
-        set,
-        lead_us,
-    )?);
-    let mut daemon = ChildGuard::start("tactiled", cmd)?;
-    let mut cmd = Command::new(std::env::current_exe().context("this binary's path")?);
-    cmd.args(["echo", "--prefix", floor_names.prefix()])
-        .args(["--rate", &set.rate_hz.to_string()])
-        .args(["--wake-lead-us", &lead_us.to_string()]);
-    if set.fifo {
-        cmd.arg("--fifo");
-    }
-    let mut echo = ChildGuard::start("tactile-bench echo", cmd)?;
+/// The two peers of a run, started, with their services connected to the driver's.
+struct Peers {
+    servo_names: ServiceNames,
+    /// The daemon's side, then the echo's.
+    sides: [Side; 2],
+    daemon: ChildGuard,
+    echo: ChildGuard,
+}
 
-    let _ = precise_timers();
-    if set.fifo {
-        // Below the peers' 80: the instrument must not starve them.
-        let _ = system::sched_fifo(70);
-    }
-    let start = Instant::now();
-    while !sides.iter().all(|s| s.driver.peer_connected()) {
-        daemon.check()?;
-        echo.check()?;
-        if start.elapsed() > Duration::from_secs(20) {
-            bail!("tactiled or the echo did not open its services within 20 s");
+impl Peers {
+    fn start(set: &LatencySettings, period_ns: u64, dir: &Path) -> anyhow::Result<Self> {
+        let servo_names = ServiceNames::unique("bench/servo")?;
+        let floor_names = ServiceNames::unique("bench/floor")?;
+        let sides = [Side::open(&servo_names)?, Side::open(&floor_names)?];
+        let lead_us = set.wake_lead_us.unwrap_or_else(|| wake_lead_us(period_ns));
+        let tactiled = set.bin_dir.join("tactiled");
+        if !tactiled.is_file() {
+            bail!(
+                "{} not found; build it first: cargo build --release -p tactile-daemon",
+                tactiled.display()
+            );
         }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    for s in &sides {
-        s.driver.update_connections();
+        let mut cmd = Command::new(&tactiled);
+        let config = daemon_config(dir, servo_names.prefix(), set, lead_us)?;
+        cmd.arg("--config").arg(config);
+        let mut daemon = ChildGuard::start("tactiled", cmd)?;
+        let mut cmd = Command::new(std::env::current_exe().context("this binary's path")?);
+        cmd.args(["echo", "--prefix", floor_names.prefix()])
+            .args(["--rate", &set.rate_hz.to_string()])
+            .args(["--wake-lead-us", &lead_us.to_string()]);
+        if set.fifo {
+            cmd.arg("--fifo");
+        }
+        let mut echo = ChildGuard::start("tactile-bench echo", cmd)?;
+        let start = Instant::now();
+        while !sides.iter().all(|s| s.driver.peer_connected()) {
+            daemon.check()?;
+            echo.check()?;
+            if start.elapsed() > Duration::from_secs(20) {
+                bail!("tactiled or the echo did not open its services within 20 s");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        for s in &sides {
+            s.driver.update_connections();
+        }
+        Ok(Self {
+            servo_names,
+            sides,
+            daemon,
+            echo,
+        })
     }
 
-    let (tx, rx) = mpsc::channel();
-    let done = Arc::new(AtomicBool::new(false));
-    let control = {
-        let (names, target, done) = (
-            servo_names.clone(),
-            script.target_reading,
-            Arc::clone(&done),
+    /// Both peers still running, and the driver's view of their connections current.
+    fn check(&mut self) -> anyhow::Result<()> {
+        for s in &self.sides {
+            s.driver.update_connections();
+        }
+        self.daemon.check()?;
+        self.echo.check()?;
+        Ok(())
+    }
+}
+
+impl Side {
+    fn open(names: &ServiceNames) -> anyhow::Result<Self> {
+        Ok(Self {
+            driver: Driver::open(names)?,
+            round_trip: stats::histogram(),
+            to_publish: stats::histogram(),
+            misses: 0,
+        })
+    }
+
+    fn run(&self) -> SideRun {
+        SideRun {
+            round_trip: Percentiles::of(&self.round_trip),
+            to_publish: Percentiles::of(&self.to_publish),
+            misses: self.misses,
+        }
+    }
+}
+
+/// Back and forth along the in-contact path: the index of the next frame.
+#[derive(Default)]
+struct BackAndForth {
+    index: usize,
+    forward: bool,
+}
+
+impl BackAndForth {
+    fn next(&mut self, len: usize) -> usize {
+        let at = self.index;
+        if at + 1 >= len {
+            self.forward = false;
+        } else if at == 0 {
+            self.forward = true;
+        }
+        self.index = if self.forward {
+            at + 1
+        } else {
+            at.saturating_sub(1)
+        };
+        at
+    }
+}
+
+/// What the driver loop gathers while measuring, beside each side's histograms.
+struct Gathered {
+    /// The daemon's answers by servo state code.
+    states: [u64; 5],
+    driver_late: Histogram<u64>,
+    rss: Vec<(f64, f64)>,
+    /// The daemon's and the echo's CPU seconds, and the monotonic time, when measuring began.
+    cpu0: (f64, f64, u64),
+    /// The machine's steal and total CPU seconds when measuring began.
+    steal0: (f64, f64),
+    /// The end of measuring (monotonic ns).
+    end_ns: u64,
+}
+
+impl Gathered {
+    fn new() -> Self {
+        Self {
+            states: [0; 5],
+            driver_late: stats::histogram(),
+            rss: Vec::new(),
+            cpu0: (0.0, 0.0, 0),
+            steal0: (0.0, 0.0),
+            end_ns: 0,
+        }
+    }
+
+    fn begin(&mut self, pids: (u32, u32)) {
+        self.steal0 = procfs::machine_cpu_seconds().unwrap_or((f64::NAN, f64::NAN));
+        self.cpu0 = (
+            procfs::cpu_seconds(pids.0).unwrap_or(f64::NAN),
+            procfs::cpu_seconds(pids.1).unwrap_or(f64::NAN),
+            monotonic_ns(),
         );
-        std::thread::spawn(move || control_thread(names, target, done, tx))
-    };
+    }
 
+    /// The daemon's and the echo's CPU (% of one core) and the steal (%) since [`Self::begin`].
+    fn cpu_percent(&self, pids: (u32, u32)) -> (f64, f64, f64) {
+        let wall = (self.end_ns - self.cpu0.2) as f64 * 1e-9;
+        let cpu = |pid, before: f64| {
+            100.0 * (procfs::cpu_seconds(pid).unwrap_or(f64::NAN) - before) / wall
+        };
+        let steal = procfs::machine_cpu_seconds().map_or(f64::NAN, |(s, a)| {
+            100.0 * (s - self.steal0.0) / (a - self.steal0.1)
+        });
+        (cpu(pids.0, self.cpu0.0), cpu(pids.1, self.cpu0.1), steal)
+    }
+}
+
+/// One sample to one side at its slot, and its answer timed (when measuring).
+fn exchange(
+    side: &mut Side,
+    frame: &crate::script::Frame,
+    slot: u64,
+    deadline: u64,
+    measuring: bool,
+    states: Option<&mut [u64; 5]>,
+    driver_late: &mut Histogram<u64>,
+) -> anyhow::Result<()> {
+    sleep_until_ns(slot);
+    let (seq, ts) = side.driver.publish(frame)?;
+    if measuring {
+        stats::record(driver_late, ts.saturating_sub(slot));
+    }
+    let answer = side.driver.answer(seq, deadline)?;
+    if !measuring {
+        return Ok(());
+    }
+    match answer {
+        Some(a) => {
+            stats::record(&mut side.round_trip, a.arrived_ns.saturating_sub(ts));
+            stats::record(
+                &mut side.to_publish,
+                a.command.timestamp_ns.saturating_sub(ts),
+            );
+            if let Some(n) = states.and_then(|s| s.get_mut(a.command.state as usize)) {
+                *n += 1;
+            }
+        }
+        None => {
+            side.misses += 1;
+            stats::record(&mut side.round_trip, deadline.saturating_sub(ts));
+        }
+    }
+    Ok(())
+}
+
+/// The driver loop: off contact until the control thread has enabled the daemon, a settling
+/// time in contact, then the measured periods.
+fn drive(
+    set: &LatencySettings,
+    period_ns: u64,
+    script: &Script,
+    peers: &mut Peers,
+    rx: &mpsc::Receiver<anyhow::Result<Control>>,
+) -> anyhow::Result<Gathered> {
     let half = period_ns / 2;
     let guard = (period_ns / 20).min(50_000);
     let settle = (set.settle_seconds * 1e9) as u64 / period_ns;
     let measured = ((set.seconds * 1e9) as u64 / period_ns).max(1);
-    let (daemon_pid, echo_pid) = (daemon.pid().unwrap_or(0), echo.pid().unwrap_or(0));
-    let mut states = [0u64; 5];
-    let mut driver_late = stats::histogram();
-    let mut rss = Vec::new();
-    let mut enabled_at: Option<u64> = None;
+    let pids = (
+        peers.daemon.pid().unwrap_or(0),
+        peers.echo.pid().unwrap_or(0),
+    );
+    let mut g = Gathered::new();
+    let mut enabled = false;
     let mut measure_from = u64::MAX;
-    let mut cpu0 = (0.0, 0.0, 0u64);
-    let mut steal0 = (0.0, 0.0);
     let mut next_rss = 0u64;
+    let mut path = BackAndForth::default();
     let t0 = monotonic_ns() + 10_000_000;
-    let mut k = 0u64;
-    let mut on_index = 0usize;
-    let mut on_dir = 1isize;
-    loop {
-        if enabled_at.is_none() {
+    for k in 0u64.. {
+        if !enabled {
             match rx.try_recv() {
                 Ok(Ok(Control::Enabled)) => {
-                    enabled_at = Some(k);
+                    enabled = true;
                     measure_from = k + settle;
                 }
-                Ok(Ok(Control::Final(..))) => {}
+                Ok(Ok(Control::Final(..))) | Err(_) => {}
                 Ok(Err(e)) => return Err(e),
-                Err(_) => {}
             }
             if k > 60 * u64::from(set.rate_hz) {
                 bail!("tactiled was not enabled within 60 s");
             }
         }
         if k == measure_from {
-            steal0 = procfs::machine_cpu_seconds().unwrap_or((f64::NAN, f64::NAN));
-            cpu0 = (
-                procfs::cpu_seconds(daemon_pid).unwrap_or(f64::NAN),
-                procfs::cpu_seconds(echo_pid).unwrap_or(f64::NAN),
-                monotonic_ns(),
-            );
+            g.begin(pids);
         }
         if k >= measure_from.saturating_add(measured) {
             break;
@@ -518,83 +640,87 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
         let measuring = k >= measure_from;
         // Off contact until the daemon has calibrated and taken the target; then in contact,
         // back and forth along the path.
-        let frame = if enabled_at.is_none() {
-            &script.off[(k as usize) % script.off.len()]
+        let frame = if enabled {
+            &script.on[path.next(script.on.len())]
         } else {
-            let f = &script.on[on_index];
-            if on_index + 1 == script.on.len() {
-                on_dir = -1;
-            } else if on_index == 0 {
-                on_dir = 1;
-            }
-            on_index = on_index.saturating_add_signed(on_dir);
-            f
+            &script.off[(k as usize) % script.off.len()]
         };
-        for (i, side) in sides.iter_mut().enumerate() {
+        for (i, side) in peers.sides.iter_mut().enumerate() {
             let slot = t0 + k * period_ns + i as u64 * half;
-            sleep_until_ns(slot);
-            let (seq, ts) = side.driver.publish(frame)?;
-            if measuring {
-                stats::record(&mut driver_late, ts.saturating_sub(slot));
-            }
-            let answer = side.driver.answer(seq, slot + half - guard)?;
-            if !measuring {
-                continue;
-            }
-            match answer {
-                Some(a) => {
-                    stats::record(&mut side.round_trip, a.arrived_ns.saturating_sub(ts));
-                    stats::record(
-                        &mut side.to_publish,
-                        a.command.timestamp_ns.saturating_sub(ts),
-                    );
-                    if i == 0
-                        && let Some(n) = states.get_mut(a.command.state as usize)
-                    {
-                        *n += 1;
-                    }
-                }
-                None => {
-                    side.misses += 1;
-                    stats::record(
-                        &mut side.round_trip,
-                        (slot + half - guard).saturating_sub(ts),
-                    );
-                }
-            }
+            let states = (i == 0).then_some(&mut g.states);
+            let deadline = slot + half - guard;
+            exchange(
+                side,
+                frame,
+                slot,
+                deadline,
+                measuring,
+                states,
+                &mut g.driver_late,
+            )?;
         }
         if measuring && monotonic_ns() >= next_rss {
             let now = monotonic_ns();
             next_rss = now + 1_000_000_000;
-            if let Some(b) = procfs::rss_bytes(daemon_pid) {
-                rss.push(((now - cpu0.2) as f64 * 1e-9, b as f64 / 1e6));
+            if let Some(b) = procfs::rss_bytes(pids.0) {
+                g.rss.push(((now - g.cpu0.2) as f64 * 1e-9, b as f64 / 1e6));
             }
         }
         if k.is_multiple_of(128) {
-            for s in &sides {
-                s.driver.update_connections();
-            }
-            daemon.check()?;
-            echo.check()?;
+            peers.check()?;
         }
-        k += 1;
     }
-    let wall = (monotonic_ns() - cpu0.2) as f64 * 1e-9;
-    let cpu =
-        |pid, before: f64| 100.0 * (procfs::cpu_seconds(pid).unwrap_or(f64::NAN) - before) / wall;
-    let (daemon_cpu, echo_cpu) = (cpu(daemon_pid, cpu0.0), cpu(echo_pid, cpu0.1));
-    let steal = procfs::machine_cpu_seconds()
-        .map_or(f64::NAN, |(s, a)| 100.0 * (s - steal0.0) / (a - steal0.1));
-    done.store(true, Ordering::Relaxed);
-    let (daemon_misses, daemon_cycles, compute) = loop {
+    g.end_ns = monotonic_ns();
+    Ok(g)
+}
+
+/// The control thread's final report: the daemon's deadline misses, cycles and compute times.
+fn final_status(
+    rx: &mpsc::Receiver<anyhow::Result<Control>>,
+) -> anyhow::Result<(u64, u64, Box<Histogram<u64>>)> {
+    loop {
         match rx.recv_timeout(Duration::from_secs(5)) {
-            Ok(Ok(Control::Final(m, n, c))) => break (m, n, c),
+            Ok(Ok(Control::Final(m, n, c))) => return Ok((m, n, c)),
             Ok(Ok(Control::Enabled)) => {}
             Ok(Err(e)) => return Err(e),
             Err(_) => bail!("the control thread did not report the daemon's final status"),
         }
+    }
+}
+
+fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::Result<Run> {
+    let dir = tempfile::tempdir().context("a temporary directory")?;
+    let mut peers = Peers::start(set, period_ns, dir.path())?;
+    let _ = precise_timers();
+    if set.fifo {
+        // Below the peers' 80: the instrument must not starve them.
+        let _ = system::sched_fifo(70);
+    }
+    let (tx, rx) = mpsc::channel();
+    let done = Arc::new(AtomicBool::new(false));
+    let control = {
+        let (names, target, done) = (
+            peers.servo_names.clone(),
+            script.target_reading,
+            Arc::clone(&done),
+        );
+        std::thread::spawn(move || control_thread(names, target, done, tx))
     };
+    let g = drive(set, period_ns, script, &mut peers, &rx)?;
+    let pids = (
+        peers.daemon.pid().unwrap_or(0),
+        peers.echo.pid().unwrap_or(0),
+    );
+    let (daemon_cpu, echo_cpu, steal) = g.cpu_percent(pids);
+    done.store(true, Ordering::Relaxed);
+    let (daemon_misses, daemon_cycles, compute) = final_status(&rx)?;
     let _ = control.join();
+    let Peers {
+        sides,
+        daemon,
+        echo,
+        ..
+    } = peers;
     // SIGTERM: the daemon's recorder finishes its file before the daemon exits.
     drop(daemon);
     drop(echo);
@@ -603,21 +729,13 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
     } else {
         None
     };
-
-    let side_run = |s: &Side| SideRun {
-        round_trip: Percentiles::of(&s.round_trip),
-        to_publish: Percentiles::of(&s.to_publish),
-        misses: s.misses,
-    };
-    let (servo, floor) = (side_run(&sides[0]), side_run(&sides[1]));
-    let servo_states = states
+    let (servo, floor) = (sides[0].run(), sides[1].run());
+    let servo_states = g
+        .states
         .iter()
         .enumerate()
         .filter(|(_, n)| **n > 0)
-        .map(|(code, n)| {
-            let name = ServoStateCode::name_of(code as u32).into_owned();
-            (name, *n)
-        })
+        .map(|(code, n)| (ServoStateCode::name_of(code as u32).into_owned(), *n))
         .collect();
     let [a, b] = sides;
     Ok(Run {
@@ -627,8 +745,8 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
         servo_states,
         daemon_deadline_misses: daemon_misses,
         daemon_compute: Percentiles::of(&compute),
-        driver_late: Percentiles::of(&driver_late),
-        daemon_rss_mb: rss,
+        driver_late: Percentiles::of(&g.driver_late),
+        daemon_rss_mb: g.rss,
         daemon_cpu_percent: daemon_cpu,
         floor_cpu_percent: echo_cpu,
         steal_percent: steal,

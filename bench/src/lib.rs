@@ -17,6 +17,9 @@
 //!   (issue 9);
 //! - [`soak`]: the closed loop in real time for an hour, with the recording checked (issue 8);
 //! - [`cli`]: the command line; `main` only calls [`cli::run`].
+// Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
+// tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 pub mod alloc;
 pub mod cli;

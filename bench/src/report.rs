@@ -111,7 +111,10 @@ fn pct(p: &Percentiles) -> String {
 
 impl Report {
     /// The figures as text tables.
-    // Long on purpose: one table per benchmark, in the order of docs/BENCHMARKS.md.
+    #[allow(
+        clippy::too_many_lines,
+        reason = "one table per benchmark, in the order of docs/BENCHMARKS.md."
+    )]
     pub fn tables(&self) -> String {
         let mut s = String::new();
         let m = &self.machine;

@@ -21,7 +21,7 @@ use anyhow::{Context, bail};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use tactile_ipc::{ServoReason, ServoStateCode};
-use tactile_recording::{FlightEventKind, Record, Recording};
+use tactile_recording::{FlightCycle, FlightEventKind, Record, Recording};
 
 use crate::procfs;
 use crate::stats::{self, Percentiles};
@@ -149,8 +149,9 @@ fn child_named(parent: u32, name: &str) -> Option<u32> {
     None
 }
 
-/// Run the soak.
-pub fn run(set: &SoakSettings, mut progress: impl FnMut(&str)) -> anyhow::Result<SoakResult> {
+/// `tactile-sim eval` in real time, endless, recording into `set.record_dir`, its JSON into
+/// `out`.
+fn start_eval(set: &SoakSettings, out: &Path) -> anyhow::Result<std::process::Child> {
     let sim = set.bin_dir.join("tactile-sim");
     for bin in ["tactile-sim", "tactiled", "tactilectl"] {
         if !set.bin_dir.join(bin).is_file() {
@@ -165,9 +166,8 @@ pub fn run(set: &SoakSettings, mut progress: impl FnMut(&str)) -> anyhow::Result
         std::fs::remove_dir_all(&set.record_dir)
             .with_context(|| format!("clearing {}", set.record_dir.display()))?;
     }
-    let out = set.record_dir.with_extension("eval.json");
-    let eval_out = std::fs::File::create(&out).with_context(|| format!("{}", out.display()))?;
-    let mut eval = Command::new(&sim)
+    let eval_out = std::fs::File::create(out).with_context(|| format!("{}", out.display()))?;
+    Command::new(&sim)
         .args([
             "eval", "--mode", "realtime", "--fifo", "--trials", "1000000", "--json",
         ])
@@ -180,7 +180,28 @@ pub fn run(set: &SoakSettings, mut progress: impl FnMut(&str)) -> anyhow::Result
         .stdout(eval_out)
         .stderr(Stdio::inherit())
         .spawn()
-        .context("starting tactile-sim eval")?;
+        .context("starting tactile-sim eval")
+}
+
+/// The evaluation's trials and successes, from its JSON.
+fn eval_counts(out: &Path) -> anyhow::Result<(u64, u64)> {
+    let report: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(out).with_context(|| format!("reading {}", out.display()))?,
+    )
+    .context("tactile-sim eval's JSON")?;
+    let trials = report["trials"].as_array().map_or(0, Vec::len) as u64;
+    let succeeded = report["trials"].as_array().map_or(0, |t| {
+        t.iter()
+            .filter(|t| t["success"].as_bool() == Some(true))
+            .count()
+    }) as u64;
+    Ok((trials, succeeded))
+}
+
+/// Run the soak.
+pub fn run(set: &SoakSettings, mut progress: impl FnMut(&str)) -> anyhow::Result<SoakResult> {
+    let out = set.record_dir.with_extension("eval.json");
+    let mut eval = start_eval(set, &out)?;
     let eval_pid = eval.id();
     let start = Instant::now();
     let until = start + Duration::from_secs_f64(set.minutes * 60.0);
@@ -222,16 +243,7 @@ pub fn run(set: &SoakSettings, mut progress: impl FnMut(&str)) -> anyhow::Result
     if !(status.success() || status.code() == Some(130)) {
         bail!("tactile-sim eval failed after SIGTERM ({status})");
     }
-    let report: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(&out).with_context(|| format!("reading {}", out.display()))?,
-    )
-    .context("tactile-sim eval's JSON")?;
-    let trials = report["trials"].as_array().map_or(0, Vec::len) as u64;
-    let succeeded = report["trials"].as_array().map_or(0, |t| {
-        t.iter()
-            .filter(|t| t["success"].as_bool() == Some(true))
-            .count()
-    }) as u64;
+    let (trials, succeeded) = eval_counts(&out)?;
     progress("soak: reading the recording");
     let mut result = analyse(&set.record_dir, set.window_s, &rss, ended_ns)?;
     result.minutes = set.minutes;
@@ -255,6 +267,98 @@ fn empty_window(start_s: f64) -> (Window, Histogram<u64>) {
         },
         stats::histogram(),
     )
+}
+
+impl Window {
+    /// One recorded cycle counted, its latency into `h`.
+    fn count(&mut self, h: &mut Histogram<u64>, c: &FlightCycle) {
+        self.cycles += 1;
+        if c.sample.is_none() {
+            self.sample_misses += 1;
+        }
+        if c.reason == ServoReason::RobotStateStale as u32 {
+            self.robot_stale += 1;
+        }
+        if c.state == ServoStateCode::Fault as u32 {
+            self.faults += 1;
+        }
+        if c.state == ServoStateCode::Servoing as u32
+            || c.state == ServoStateCode::TargetReached as u32
+        {
+            self.servoing += 1;
+        }
+        if c.latency_ns > 0 {
+            stats::record(h, c.latency_ns);
+        }
+    }
+}
+
+/// The cycles of a soak's recordings, window by window, as they are read.
+struct Windows {
+    window_s: f64,
+    /// Cycles after this (monotonic ns) are the teardown.
+    ended_ns: u64,
+    windows: Vec<(Window, Histogram<u64>)>,
+    total: (Window, Histogram<u64>),
+    states: BTreeMap<String, u64>,
+    /// The first and the last counted cycle's time (ns).
+    t0: Option<u64>,
+    last_t: u64,
+    teardown: u64,
+}
+
+impl Windows {
+    fn cycle(&mut self, c: &FlightCycle) {
+        if c.time_ns > self.ended_ns {
+            self.teardown += 1;
+            return;
+        }
+        let start = *self.t0.get_or_insert(c.time_ns);
+        self.last_t = c.time_ns;
+        let at = c.time_ns.saturating_sub(start) as f64 * 1e-9;
+        let i = (at / self.window_s) as usize;
+        while self.windows.len() <= i {
+            let from = self.windows.len() as f64 * self.window_s;
+            self.windows.push(empty_window(from));
+        }
+        let name = ServoStateCode::name_of(c.state).into_owned();
+        *self.states.entry(name).or_insert(0) += 1;
+        let (w, h) = &mut self.windows[i];
+        w.count(h, c);
+        let (w, h) = &mut self.total;
+        w.count(h, c);
+    }
+}
+
+/// One recording's records counted into `kept` and `acc`; `last_n` is the record number before
+/// it (a gap is a jump in the numbers).
+fn tally(rec: &Recording, kept: &mut Kept, acc: &mut Windows, last_n: &mut Option<u64>) {
+    for r in &rec.records {
+        let n = match r {
+            Record::Cycle(c) => c.n,
+            Record::Event(e) => e.n,
+            Record::Keyframe(k) => k.n,
+            _ => continue,
+        };
+        if last_n.is_some_and(|l| n != l + 1) {
+            kept.gaps += 1;
+        }
+        *last_n = Some(n);
+        match r {
+            Record::Event(e) if e.event == FlightEventKind::Dropped => {
+                kept.dropped += e.count.unwrap_or(0);
+            }
+            Record::Cycle(c) => {
+                kept.cycles += 1;
+                if kept.cycles == 1 {
+                    kept.first_cycle = c.cycle;
+                }
+                kept.last_cycle = c.cycle;
+                acc.cycle(c);
+            }
+            _ => {}
+        }
+    }
 }
 
 /// The recording in `dir`, window by window; `rss` (s since start, MB) is spread over the
@@ -282,13 +386,17 @@ pub fn analyse(
         damaged: 0,
         replay_identical: true,
     };
-    let mut states = BTreeMap::new();
-    let mut windows: Vec<(Window, Histogram<u64>)> = Vec::new();
-    let (mut total, mut total_h) = empty_window(0.0);
-    let mut t0: Option<u64> = None;
-    let mut last_t = 0u64;
+    let mut acc = Windows {
+        window_s,
+        ended_ns,
+        windows: Vec::new(),
+        total: empty_window(0.0),
+        states: BTreeMap::new(),
+        t0: None,
+        last_t: 0,
+        teardown: 0,
+    };
     let mut last_n: Option<u64> = None;
-    let mut teardown = 0u64;
     for f in &files {
         kept.bytes += std::fs::metadata(f).map(|m| m.len()).unwrap_or(0);
         let rec = Recording::read(f)?;
@@ -296,68 +404,17 @@ pub fn analyse(
         let (replay, _) = tactile_daemon::replay::replay_recording(&rec, None)
             .map_err(|e| anyhow::anyhow!("replaying {}: {e}", f.display()))?;
         kept.replay_identical &= replay.identical() && replay.skipped == 0;
-        for r in &rec.records {
-            let n = match r {
-                Record::Cycle(c) => c.n,
-                Record::Event(e) => e.n,
-                Record::Keyframe(k) => k.n,
-                _ => continue,
-            };
-            if let Some(l) = last_n
-                && n != l + 1
-            {
-                kept.gaps += 1;
-            }
-            last_n = Some(n);
-            match r {
-                Record::Event(e) if e.event == FlightEventKind::Dropped => {
-                    kept.dropped += e.count.unwrap_or(0);
-                }
-                Record::Cycle(c) => {
-                    kept.cycles += 1;
-                    if kept.cycles == 1 {
-                        kept.first_cycle = c.cycle;
-                    }
-                    kept.last_cycle = c.cycle;
-                    if c.time_ns > ended_ns {
-                        teardown += 1;
-                        continue;
-                    }
-                    let start = *t0.get_or_insert(c.time_ns);
-                    last_t = c.time_ns;
-                    let at = c.time_ns.saturating_sub(start) as f64 * 1e-9;
-                    let i = (at / window_s) as usize;
-                    while windows.len() <= i {
-                        windows.push(empty_window(windows.len() as f64 * window_s));
-                    }
-                    let name = ServoStateCode::name_of(c.state).into_owned();
-                    *states.entry(name).or_insert(0) += 1;
-                    let (win, win_h) = &mut windows[i];
-                    for (w, h) in [(win, win_h), (&mut total, &mut total_h)] {
-                        w.cycles += 1;
-                        if c.sample.is_none() {
-                            w.sample_misses += 1;
-                        }
-                        if c.reason == ServoReason::RobotStateStale as u32 {
-                            w.robot_stale += 1;
-                        }
-                        if c.state == ServoStateCode::Fault as u32 {
-                            w.faults += 1;
-                        }
-                        if c.state == ServoStateCode::Servoing as u32
-                            || c.state == ServoStateCode::TargetReached as u32
-                        {
-                            w.servoing += 1;
-                        }
-                        if c.latency_ns > 0 {
-                            stats::record(h, c.latency_ns);
-                        }
-                    }
-                }
-                _ => {}
-            }
-        }
+        tally(&rec, &mut kept, &mut acc, &mut last_n);
     }
+    let Windows {
+        mut windows,
+        total: (mut total, total_h),
+        states,
+        t0,
+        last_t,
+        teardown,
+        ..
+    } = acc;
     for (w, h) in &mut windows {
         w.latency = Percentiles::of(h);
         w.rss_max_mb = rss

@@ -13,6 +13,9 @@
 //! - [`target`]: parsing and checking a target reading file;
 //! - [`summary`]: `record summary`, what a flight recording holds;
 //! - [`cli`]: the command line; `main` only calls [`run`].
+// Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
+// tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 pub mod cli;
 pub mod client;

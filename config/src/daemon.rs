@@ -256,7 +256,10 @@ impl Config for DaemonConfig {
         })
     }
 
-    // Long on purpose: one range check per key, in the order of the file's sections.
+    #[allow(
+        clippy::too_many_lines,
+        reason = "one range check per key, in the order of the file's sections."
+    )]
     fn check(&self, c: &mut Check) {
         self.ipc.check(c);
         let s = &self.servo;

@@ -16,6 +16,9 @@
 //! path in the environment variable `TACTILE_<PROCESS>_CONFIG` (for example
 //! `TACTILE_DAEMON_CONFIG`), else `/etc/tactile/<process>.toml` if it exists, else the built-in
 //! defaults. [`to_toml`] prints the effective configuration (each binary has a command for it).
+// Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
+// tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 mod client;
 mod daemon;

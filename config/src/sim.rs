@@ -173,7 +173,10 @@ impl Default for ArmSection {
 impl Config for SimConfig {
     const PROCESS: &'static str = "sim";
 
-    // Long on purpose: one range check per key, in the order of the file's sections.
+    #[allow(
+        clippy::too_many_lines,
+        reason = "one range check per key, in the order of the file's sections."
+    )]
     fn check(&self, c: &mut Check) {
         self.ipc.check(c);
         let s = &self.sim;

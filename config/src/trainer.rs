@@ -249,7 +249,10 @@ impl Default for TrainingSection {
 impl Config for TrainerConfig {
     const PROCESS: &'static str = "trainer";
 
-    // Long on purpose: one range check per key, in the order of the file's sections.
+    #[allow(
+        clippy::too_many_lines,
+        reason = "one range check per key, in the order of the file's sections."
+    )]
     fn check(&self, c: &mut Check) {
         self.ipc.check(c);
         let d = &self.data;

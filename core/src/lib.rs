@@ -40,6 +40,9 @@
 //! assert_eq!(out.mode, ServoMode::Servoing);
 //! assert!(out.twist_base.fixed_rows::<3>(0).norm() <= params.tuning.max_linear_speed);
 //! ```
+// Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
+// tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 pub mod dynamics;
 pub mod filter;

@@ -428,9 +428,11 @@ impl Model {
         canonical_header(bytes)
     }
 
-    // Long on purpose: one block per metadata key and per network, in the order of the file format
-    // (model.rs's doc), each with its own error.
     /// Parse and check a model from safetensors bytes.
+    #[allow(
+        clippy::too_many_lines,
+        reason = "one block per metadata key and per network, in the order of the file format (model.rs's doc), each with its own error."
+    )]
     pub fn from_safetensors(bytes: &[u8]) -> Result<Self, ModelError> {
         let st = SafeTensors::deserialize(bytes).map_err(|e| ModelError::Format(e.to_string()))?;
         let (_, header) =

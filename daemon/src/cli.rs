@@ -326,10 +326,13 @@ fn wait_for_loop(ready: &std::sync::mpsc::Receiver<RtStart>) -> anyhow::Result<(
 }
 
 /// Parse the command line, start the two threads, run until SIGTERM.
-// One sequence on purpose (about 130 lines): the order is the daemon's start-up contract (rings,
-// then the loop, which locks its memory, then the recorder's writer, then the control thread,
-// then READY=1; on SIGTERM the control thread, the loop and the writer stop in that order), and
-// reads best in one place.
+#[allow(
+    clippy::too_many_lines,
+    reason = "one sequence on purpose: the order is the daemon's start-up contract (rings, then \
+              the loop, which locks its memory, then the recorder's writer, then the control \
+              thread, then READY=1; on SIGTERM the control thread, the loop and the writer stop \
+              in that order), and reads best in one place"
+)]
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     if let Some(file) = &cli.replay {

@@ -669,8 +669,10 @@ impl Control {
         Ok(())
     }
 
-    // Long on purpose: one arm per control request kind, each with its own checks, in the order of
-    // ipc::ControlKind.
+    #[allow(
+        clippy::too_many_lines,
+        reason = "one arm per control request kind, each with its own checks, in the order of ipc::ControlKind."
+    )]
     fn serve(
         &mut self,
         kind: ControlKind,

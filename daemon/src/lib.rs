@@ -6,6 +6,9 @@
 //! ([`control`]) serves the control service and model updates, keeps the statistics, logs,
 //! reloads the configuration on SIGHUP and pings the systemd watchdog. They talk through
 //! wait-free rings ([`shared`]). `daemon/README.md` is the operator's guide.
+// Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
+// tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 // The wire's electrode count (ipc) and the model's input width (core) live in two leaf crates
 // that may not depend on each other (ARCHITECTURE.md, rule 1); the process joining them checks

@@ -293,9 +293,11 @@ impl Machine {
         self.finish(seq, Answer::zero())
     }
 
-    // Long on purpose: the loop's decisions in the order it takes them (refusals, calibration,
-    // robot-state checks, the step), which is the behaviour and reads best as one sequence.
     /// Serve one sample with `robot`, the newest robot state at its arrival.
+    #[allow(
+        clippy::too_many_lines,
+        reason = "the loop's decisions in the order it takes them (refusals, calibration, robot-state checks, the step), which is the behaviour and reads best as one sequence."
+    )]
     pub fn cycle(&mut self, sample: &TactileSample, robot: Option<&RobotState>) -> Answer {
         // After the input was lost, a driver that restarted counts from anywhere: take its
         // sequence as new.

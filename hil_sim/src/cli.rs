@@ -205,8 +205,11 @@ enum CtlRequest {
     StopDemo,
 }
 
-// Long on purpose: one match arm per subcommand, each a few lines that hand over to its module.
 /// Parse the command line and run it.
+#[allow(
+    clippy::too_many_lines,
+    reason = "one match arm per subcommand, each a few lines that hand over to its module."
+)]
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     init_logging();

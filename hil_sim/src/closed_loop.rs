@@ -288,6 +288,33 @@ struct Rig<'a> {
     _dir: tempfile::TempDir,
 }
 
+/// The servo under test: `tactiled` with the model, or the geometry-aware oracle.
+fn start_servo(
+    opts: &EvalOptions,
+    sim_path: &Path,
+    prefix: &str,
+    dir: &Path,
+) -> anyhow::Result<ChildGuard> {
+    if opts.geometry_aware {
+        let mut cmd = Command::new(std::env::current_exe().context("locating tactile-sim")?);
+        cmd.arg("--config").arg(sim_path).arg("oracle");
+        cmd.env("TACTILE_LOG", "warn");
+        return ChildGuard::start("tactile-sim oracle", cmd);
+    }
+    let model = std::fs::canonicalize(&opts.model).with_context(|| {
+        format!(
+            "the model {} (the shipped one is models/default.safetensors)",
+            opts.model.display()
+        )
+    })?;
+    let daemon_toml = daemon_config(opts, prefix, &model)?;
+    let daemon_path = dir.join("daemon.toml");
+    std::fs::write(&daemon_path, daemon_toml)?;
+    let mut cmd = Command::new(sibling("tactiled")?);
+    cmd.arg("--config").arg(&daemon_path);
+    ChildGuard::start("tactiled", cmd)
+}
+
 impl<'a> Rig<'a> {
     fn start(opts: &EvalOptions, stop: &'a AtomicBool) -> anyhow::Result<Self> {
         let names = ServiceNames::unique("eval")?;
@@ -326,25 +353,7 @@ impl<'a> Rig<'a> {
         cmd.arg("--config").arg(&sim_path).arg("run");
         cmd.env("TACTILE_LOG", "warn");
         let sim = ChildGuard::start("tactile-sim run", cmd)?;
-        let mut daemon = if opts.geometry_aware {
-            let mut cmd = Command::new(&exe);
-            cmd.arg("--config").arg(&sim_path).arg("oracle");
-            cmd.env("TACTILE_LOG", "warn");
-            ChildGuard::start("tactile-sim oracle", cmd)?
-        } else {
-            let model = std::fs::canonicalize(&opts.model).with_context(|| {
-                format!(
-                    "the model {} (the shipped one is models/default.safetensors)",
-                    opts.model.display()
-                )
-            })?;
-            let daemon_toml = daemon_config(opts, &prefix, &model)?;
-            let daemon_path = dir.path().join("daemon.toml");
-            std::fs::write(&daemon_path, daemon_toml)?;
-            let mut cmd = Command::new(sibling("tactiled")?);
-            cmd.arg("--config").arg(&daemon_path);
-            ChildGuard::start("tactiled", cmd)?
-        };
+        let mut daemon = start_servo(opts, &sim_path, &prefix, dir.path())?;
 
         // The servo under test is up once its twist publisher is (it opens its inputs first):
         // from then on it sees every sample, so a lockstep run starts the same every time.
@@ -377,13 +386,19 @@ impl<'a> Rig<'a> {
             _node: node,
             _dir: dir,
         };
+        rig.calibrate()?;
+        Ok(rig)
+    }
+
+    /// The daemon up and calibrated off contact, where the arm starts.
+    fn calibrate(&mut self) -> anyhow::Result<()> {
         // The daemon answers every sample (zero twist while idle), so lockstep time runs once it
         // is up; the offsets are taken off contact, where the arm starts.
-        rig.advance(50)?;
-        rig.wait_ready("start-up")?;
-        rig.ctl(&["calibrate"])?;
-        rig.advance(50)?;
-        let s = rig.wait_ready("calibration")?;
+        self.advance(50)?;
+        self.wait_ready("start-up")?;
+        self.ctl(&["calibrate"])?;
+        self.advance(50)?;
+        let s = self.wait_ready("calibration")?;
         if s.pressure.is_nan() || s.pressure.abs() >= 5.0 {
             bail!(
                 "after calibrating off contact the daemon reads a pressure of {:.1} counts (expected \
@@ -391,7 +406,7 @@ impl<'a> Rig<'a> {
                 s.pressure
             );
         }
-        Ok(rig)
+        Ok(())
     }
 
     /// Let `samples` tactile periods pass; the last ground truth. In lockstep the simulator is
@@ -743,10 +758,12 @@ fn apart(rng: &mut ChaCha8Rng, lo: f64, hi: f64, min_gap: f64) -> (f64, f64) {
     }
 }
 
-// Long on purpose: one trial's protocol in the order it runs (the evaluation's definition of a
-// trial, hil_sim/README.md), with the conditions of its figures beside the steps.
 /// Trial `i`: reset, a target captured (drawn again when the daemon cannot capture it), the
 /// start placed, servoing for `duration_samples`; `None` when it was interrupted.
+#[allow(
+    clippy::too_many_lines,
+    reason = "one trial's protocol in the order it runs (the evaluation's definition of a trial, hil_sim/README.md), with the conditions of its figures beside the steps."
+)]
 fn run_trial(
     rig: &mut Rig<'_>,
     opts: &EvalOptions,

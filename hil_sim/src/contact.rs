@@ -136,29 +136,56 @@ impl ContactSolver {
         // The handle in the finger frame.
         let inv = pose.inverse();
         let c = inv * nalgebra::Point3::from(handle.point);
-        let c = c.coords;
-        let u = inv.rotation * handle.axis.into_inner();
-        let r = handle.radius;
-        let dist_to_axis = |p: &Vector3<f64>| {
-            let w = p - c;
-            let along = w.dot(&u);
-            (w.norm_squared() - along * along).max(0.0).sqrt()
+        let axis = Axis {
+            point: c.coords,
+            direction: inv.rotation * handle.axis.into_inner(),
+            radius: handle.radius,
         };
-        let (bc, br) = skin.bounding_sphere();
-        if dist_to_axis(&bc) > r + br {
+        let (deepest, area) = self.penetrate(skin, &axis);
+        if self.active.is_empty() {
             return self.contact;
         }
+        self.connect(skin);
+        let (regions, force, main_root) = self.regions();
         let points = skin.points();
-        let mut deepest = 0.0_f64;
-        let mut area = 0.0;
+        let mut centroid = Vector3::zeros();
+        let mut w = 0.0;
+        for a in 0..self.active.len() {
+            if find(&mut self.parent, a as u32) == main_root {
+                let (i, f) = self.active[a];
+                centroid += points[i as usize].position * f;
+                w += f;
+            }
+        }
+        let (point, normal) = skin.project(&(centroid / w));
+        self.contact = Contact {
+            force,
+            penetration: deepest,
+            regions,
+            point,
+            normal,
+            area,
+        };
+        self.contact
+    }
+
+    /// The surface points inside the handle into `active` with their forces; the deepest
+    /// penetration and the area in contact.
+    fn penetrate(&mut self, skin: &Skin, axis: &Axis) -> (f64, f64) {
+        let (bc, br) = skin.bounding_sphere();
+        let (mut deepest, mut area) = (0.0_f64, 0.0);
+        if axis.distance(&bc) > axis.radius + br {
+            return (deepest, area);
+        }
+        let points = skin.points();
         for cl in skin.clusters() {
-            if dist_to_axis(&cl.center) > r + cl.radius {
+            if axis.distance(&cl.center) > axis.radius + cl.radius {
                 continue;
             }
             let first = cl.start as usize;
             for (k, sp) in points[first..cl.end as usize].iter().enumerate() {
                 let i = first + k;
-                let d = r - dist_to_axis(&sp.position);
+                let d = axis.radius - axis.distance(&sp.position);
                 if d > 0.0 {
                     let f = STIFFNESS * d * sp.area;
                     self.slot[i] = self.active.len() as u32;
@@ -168,10 +195,12 @@ impl ContactSolver {
                 }
             }
         }
-        if self.active.is_empty() {
-            return self.contact;
-        }
-        // Connected regions over the surface's neighbour graph (union-find).
+        (deepest, area)
+    }
+
+    /// Connected regions of the active points over the surface's neighbour graph
+    /// (union-find into `parent`).
+    fn connect(&mut self, skin: &Skin) {
         self.parent.clear();
         self.parent.extend(0..self.active.len() as u32);
         for a in 0..self.active.len() {
@@ -183,7 +212,10 @@ impl ContactSolver {
                 }
             }
         }
-        // Root of each region, its force, the main region.
+    }
+
+    /// The number of regions, the total force and the root of the main (strongest) region.
+    fn regions(&mut self) -> (u32, f64, u32) {
         self.region_force.clear();
         let mut roots: [u32; 16] = [u32::MAX; 16];
         let mut regions = 0u32;
@@ -219,26 +251,23 @@ impl ContactSolver {
                 |best, (k, &f)| if f > best.1 { (k, f) } else { best },
             )
             .0;
-        let main_root = roots[main];
-        let mut centroid = Vector3::zeros();
-        let mut w = 0.0;
-        for a in 0..self.active.len() {
-            if find(&mut self.parent, a as u32) == main_root {
-                let (i, f) = self.active[a];
-                centroid += points[i as usize].position * f;
-                w += f;
-            }
-        }
-        let (point, normal) = skin.project(&(centroid / w));
-        self.contact = Contact {
-            force,
-            penetration: deepest,
-            regions,
-            point,
-            normal,
-            area,
-        };
-        self.contact
+        (regions, force, roots[main])
+    }
+}
+
+/// The handle's axis in the finger frame.
+struct Axis {
+    point: Vector3<f64>,
+    /// Unit.
+    direction: Vector3<f64>,
+    radius: f64,
+}
+
+impl Axis {
+    fn distance(&self, p: &Vector3<f64>) -> f64 {
+        let w = p - self.point;
+        let along = w.dot(&self.direction);
+        (w.norm_squared() - along * along).max(0.0).sqrt()
     }
 }
 

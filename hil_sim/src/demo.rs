@@ -210,6 +210,45 @@ pub struct Script {
     along_wobble: Wobble,
 }
 
+/// Sweeps along `range` back and forth at about `speed` until `total` seconds of contact are
+/// used; the sweeps and the time they take (the last one runs to its end).
+fn draw_sweeps(rng: &mut ChaCha8Rng, range: [f64; 2], speed: f64, total: f64) -> (Vec<Sweep>, f64) {
+    let sweep_range = range;
+    let sweep_span = sweep_range[1] - sweep_range[0];
+    let mut sweeps = Vec::new();
+    let mut at_high = rng.random::<bool>();
+    let mut pos = if at_high {
+        sweep_range[1]
+    } else {
+        sweep_range[0]
+    };
+    let mut t = 0.0;
+    while t < total {
+        let end = if at_high {
+            sweep_range[0]
+        } else {
+            sweep_range[1]
+        };
+        let to = end + uniform(rng, -0.1, 0.1) * sweep_span * 0.5;
+        let to = to.clamp(
+            sweep_range[0] - 0.05 * sweep_span,
+            sweep_range[1] + 0.05 * sweep_span,
+        );
+        // The last sweep runs to its end: a demonstration never speeds up to finish on time.
+        let duration = ((to - pos).abs() / (speed * uniform(rng, 0.6, 1.4))).max(0.4);
+        sweeps.push(Sweep {
+            t0: t,
+            t1: t + duration,
+            from: pos,
+            to,
+        });
+        pos = to;
+        t += duration;
+        at_high = !at_high;
+    }
+    (sweeps, t)
+}
+
 impl Script {
     /// The script of demonstration `id` at `scale` (contact time multiplied by it), starting from
     /// the arm's current pose, with variation drawn from `seed`.
@@ -231,39 +270,8 @@ impl Script {
         };
         let cross = Wobble::draw(&mut rng, cross_amp, [0.1, 0.3]);
         // Sweeps back and forth until the contact time is used.
-        let sweep_span = sweep_range[1] - sweep_range[0];
         let total = (CONTACT_SECONDS * scale * uniform(&mut rng, 0.9, 1.1)).max(0.5);
-        let mut sweeps = Vec::new();
-        let mut at_high = rng.random::<bool>();
-        let mut pos = if at_high {
-            sweep_range[1]
-        } else {
-            sweep_range[0]
-        };
-        let mut t = 0.0;
-        while t < total {
-            let end = if at_high {
-                sweep_range[0]
-            } else {
-                sweep_range[1]
-            };
-            let to = end + uniform(&mut rng, -0.1, 0.1) * sweep_span * 0.5;
-            let to = to.clamp(
-                sweep_range[0] - 0.05 * sweep_span,
-                sweep_range[1] + 0.05 * sweep_span,
-            );
-            // The last sweep runs to its end: a demonstration never speeds up to finish on time.
-            let duration = ((to - pos).abs() / (speed * uniform(&mut rng, 0.6, 1.4))).max(0.4);
-            sweeps.push(Sweep {
-                t0: t,
-                t1: t + duration,
-                from: pos,
-                to,
-            });
-            pos = to;
-            t += duration;
-            at_high = !at_high;
-        }
+        let (sweeps, t) = draw_sweeps(&mut rng, sweep_range, speed, total);
         let force = uniform(&mut rng, 1.0, 3.0);
         let swell = [
             Wobble::draw(&mut rng, 0.12, [0.1, 0.4]),

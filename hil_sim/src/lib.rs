@@ -7,6 +7,9 @@
 //! [`serve`] offers it all over iceoryx2. `hil_sim/README.md` gives the model and its constants.
 //! [`closed_loop`] evaluates a servo against the ground truth; [`oracle`] is the geometry-aware
 //! servo that reads it (the evaluation's upper bound).
+// Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
+// tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 pub mod arm;
 pub mod cli;

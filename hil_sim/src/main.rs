@@ -1,4 +1,7 @@
 //! `tactile-sim`: see [`tactile_hil_sim::cli`].
+// Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
+// tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 use std::process::ExitCode;
 

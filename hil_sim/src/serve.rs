@@ -232,7 +232,10 @@ impl Live {
         resp.lockstep = u32::from(self.lockstep);
     }
 
-    // Long on purpose: one arm per simulator request kind, in the order of ipc::SimControlKind.
+    #[allow(
+        clippy::too_many_lines,
+        reason = "one arm per simulator request kind, in the order of ipc::SimControlKind."
+    )]
     fn handle(&mut self, req: &SimControlRequest, now: u64) -> SimControlResponse {
         self.report.control_requests += 1;
         let mut resp = SimControlResponse {
@@ -437,6 +440,96 @@ impl Live {
         out.fixed_rows_mut::<3>(3).copy_from(&a);
         out
     }
+
+    fn new(cfg: &SimConfig, world: World) -> Result<Self, ServeError> {
+        let tactile_period_ns = 1_000_000_000 / u64::from(cfg.sim.tactile_rate_hz);
+        let dt = 1.0 / f64::from(cfg.sim.robot_rate_hz);
+        Ok(Self {
+            world,
+            lockstep: cfg.sim.mode == SimMode::Lockstep,
+            seed: cfg.sim.seed,
+            cmd: Twist::zeros(),
+            cmd_id: None,
+            applied: Twist::zeros(),
+            limits: CommandLimits {
+                linear_speed: cfg.arm.max_linear_speed,
+                angular_speed: cfg.arm.max_angular_speed,
+                linear_step: cfg.arm.max_linear_accel * dt,
+                angular_step: cfg.arm.max_angular_accel * dt,
+            },
+            cmd_time: None,
+            stale: true,
+            stale_after_ns: tactile_period_ns * u64::from(cfg.sim.watchdog_periods),
+            last_sample_seq: None,
+            demo: None,
+            grant: (cfg.sim.mode == SimMode::Lockstep && cfg.sim.start_held).then_some(0),
+            jitter: Histogram::new_with_bounds(1, 10_000_000_000, 3)
+                .map_err(|e| ServeError::Ipc(format!("histogram: {e}")))?,
+            report: Report::default(),
+        })
+    }
+
+    /// In real time, sleep until tick `k` is due (`start` + its time) and count how late the
+    /// wake-up was; in lockstep, the simulated time at once.
+    fn wait_for_tick(&mut self, start: u64, k: u64, robot_period_ns: u64) -> u64 {
+        if self.lockstep {
+            return self.world.time_ns();
+        }
+        let deadline = start + self.world.time_of_tick(k);
+        sleep_until_ns(deadline);
+        let woke = monotonic_ns();
+        let late = woke.saturating_sub(deadline);
+        if self.world.is_sample_tick() {
+            let _ = self.jitter.record(late.max(1));
+        }
+        if late > robot_period_ns {
+            self.report.overruns += 1;
+        }
+        woke
+    }
+}
+
+impl Limits {
+    /// Whether the run has served what it was asked for.
+    fn reached(&self, world: &World) -> bool {
+        let samples = self
+            .max_samples
+            .is_some_and(|n| world.tactile_samples() >= n && world.is_sample_tick());
+        let seconds = self
+            .max_seconds
+            .is_some_and(|s| world.time_ns() as f64 * 1e-9 >= s);
+        samples || seconds
+    }
+}
+
+/// The tick's tactile sample and its ground truth, published; in lockstep, the daemon's
+/// answer to it awaited. False when a hold ended the run.
+fn serve_sample(
+    ports: &Ports,
+    live: &mut Live,
+    now: u64,
+    timeout_ns: u64,
+    stop: &Arc<AtomicBool>,
+) -> Result<bool, ServeError> {
+    if !hold(ports, live, now, stop)? {
+        return Ok(false);
+    }
+    let (sample, truth) = live.world.sample(now);
+    live.last_sample_seq = Some(sample.seq);
+    ports
+        .tactile
+        .send_copy(sample)
+        .map_err(|e| ipc_err("send sample")(&e))?;
+    let _ = ports.tactile_wake.notify();
+    ports
+        .truth
+        .send_copy(truth)
+        .map_err(|e| ipc_err("send truth")(&e))?;
+    live.report.samples += 1;
+    if live.lockstep {
+        wait_for_answer(ports, live, sample.seq, now, timeout_ns, stop)?;
+    }
+    Ok(true)
 }
 
 /// Serve the simulator until `stop` is set or a limit is reached.
@@ -449,94 +542,29 @@ pub fn run(cfg: &SimConfig, stop: &Arc<AtomicBool>, limits: Limits) -> Result<Re
             "removed stale iceoryx2 resources of dead processes"
         );
     }
-    let world = World::new(cfg)?;
     let ports = Ports::open(&names)?;
-    let tactile_period_ns = 1_000_000_000 / u64::from(cfg.sim.tactile_rate_hz);
-    let mut live = Live {
-        world,
-        lockstep: cfg.sim.mode == SimMode::Lockstep,
-        seed: cfg.sim.seed,
-        cmd: Twist::zeros(),
-        cmd_id: None,
-        applied: Twist::zeros(),
-        limits: {
-            let dt = 1.0 / f64::from(cfg.sim.robot_rate_hz);
-            CommandLimits {
-                linear_speed: cfg.arm.max_linear_speed,
-                angular_speed: cfg.arm.max_angular_speed,
-                linear_step: cfg.arm.max_linear_accel * dt,
-                angular_step: cfg.arm.max_angular_accel * dt,
-            }
-        },
-        cmd_time: None,
-        stale: true,
-        stale_after_ns: tactile_period_ns * u64::from(cfg.sim.watchdog_periods),
-        last_sample_seq: None,
-        demo: None,
-        grant: (cfg.sim.mode == SimMode::Lockstep && cfg.sim.start_held).then_some(0),
-        jitter: Histogram::new_with_bounds(1, 10_000_000_000, 3)
-            .map_err(|e| ServeError::Ipc(format!("histogram: {e}")))?,
-        report: Report::default(),
-    };
+    let mut live = Live::new(cfg, World::new(cfg)?)?;
     if !live.lockstep && !precise_timers() {
         tracing::warn!("cannot reduce the timer slack (prctl); tactile jitter will be higher");
     }
     let start = monotonic_ns();
+    let robot_period_ns = 1_000_000_000 / u64::from(cfg.sim.robot_rate_hz);
     let timeout_ns = u64::from(cfg.sim.lockstep_timeout_ms) * 1_000_000;
     tracing::info!(prefix = %cfg.ipc.prefix, mode = ?cfg.sim.mode, "tactile-sim serving");
     while !stop.load(Ordering::Relaxed) {
         let k = live.world.tick();
-        if let Some(n) = limits.max_samples
-            && live.world.tactile_samples() >= n
-            && live.world.is_sample_tick()
-        {
+        if limits.reached(&live.world) {
             break;
         }
-        if let Some(s) = limits.max_seconds
-            && live.world.time_ns() as f64 * 1e-9 >= s
-        {
-            break;
-        }
-        let now = if live.lockstep {
-            live.world.time_ns()
-        } else {
-            let deadline = start + live.world.time_of_tick(k);
-            sleep_until_ns(deadline);
-            let woke = monotonic_ns();
-            let late = woke.saturating_sub(deadline);
-            if live.world.is_sample_tick() {
-                let _ = live.jitter.record(late.max(1));
-            }
-            if late > 1_000_000_000 / u64::from(cfg.sim.robot_rate_hz) {
-                live.report.overruns += 1;
-            }
-            woke
-        };
+        let now = live.wait_for_tick(start, k, robot_period_ns);
         // Commands and control requests that arrived since the last tick. A metered lockstep
         // run serves its control requests only while it holds (`hold`), at a known sample:
         // served between ticks, a request would land on whichever tick the machine's
         // scheduling gave it.
         let metered = live.lockstep && live.grant.is_some();
         drain(&ports, &mut live, now, !metered)?;
-        if live.world.is_sample_tick() {
-            if !hold(&ports, &mut live, now, stop)? {
-                break;
-            }
-            let (sample, truth) = live.world.sample(now);
-            live.last_sample_seq = Some(sample.seq);
-            ports
-                .tactile
-                .send_copy(sample)
-                .map_err(|e| ipc_err("send sample")(&e))?;
-            let _ = ports.tactile_wake.notify();
-            ports
-                .truth
-                .send_copy(truth)
-                .map_err(|e| ipc_err("send truth")(&e))?;
-            live.report.samples += 1;
-            if live.lockstep {
-                wait_for_answer(&ports, &mut live, sample.seq, now, timeout_ns, stop)?;
-            }
+        if live.world.is_sample_tick() && !serve_sample(&ports, &mut live, now, timeout_ns, stop)? {
+            break;
         }
         let xi = live.twist_now(now);
         live.world.step(&xi);

@@ -14,6 +14,9 @@
 //! - strings are UTF-8 in fixed byte arrays, padded with NUL bytes ([`FixedText`]).
 //!
 //! This crate depends on no crate of the project: a driver for real hardware needs only this.
+// Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
+// tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 use iceoryx2::prelude::*;
 

@@ -51,6 +51,9 @@
 //!
 //! `README.md` beside this crate gives every topic's JSON fields with units, a Python example
 //! and the Foxglove steps.
+// Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
+// tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 mod container;
 mod error;

@@ -292,8 +292,10 @@ impl<W: Write + Seek> Writer<W> {
         self.finish_inner()
     }
 
-    // Long on purpose: the MCAP summary's records in the order the format requires (data end,
-    // schemas, channels, statistics, indexes, offsets, footer).
+    #[allow(
+        clippy::too_many_lines,
+        reason = "the MCAP summary's records in the order the format requires (data end, schemas, channels, statistics, indexes, offsets, footer)."
+    )]
     fn finish_inner(&mut self) -> Result<W, RecordingError> {
         self.check()?;
         self.end_chunk()?;

@@ -3,6 +3,9 @@
 //! - `architecture.rs`: the dependency rules of `ARCHITECTURE.md`, checked with `cargo tree`.
 //! - [`fuzzing`]: the bodies of the fuzz targets in `fuzz/`, which `fuzz_corpus.rs` also runs on
 //!   every committed corpus and regression input.
+// Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
+// tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 pub mod fuzzing;
 

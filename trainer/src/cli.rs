@@ -175,8 +175,11 @@ fn checked(cfg: &TrainerConfig) -> anyhow::Result<TrainerConfig> {
     )?)
 }
 
-// Long on purpose: one match arm per subcommand, each a few lines that hand over to its module.
 /// Parse the command line and run it.
+#[allow(
+    clippy::too_many_lines,
+    reason = "one match arm per subcommand, each a few lines that hand over to its module."
+)]
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     init_logging();

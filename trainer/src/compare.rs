@@ -312,8 +312,11 @@ fn cosine_groups(r: &Results<'_>) -> Vec<CosineGroup> {
         .collect()
 }
 
-// Long on purpose: one block per claim of the paper, in the order of the report's table.
 /// The paper's claims, each with our figure and whether it holds.
+#[allow(
+    clippy::too_many_lines,
+    reason = "one block per claim of the paper, in the order of the report's table."
+)]
 fn claims(r: &Results<'_>) -> Vec<Claim> {
     let main = r.by("NL_LatStruct_ID");
     let mut claims = Vec::new();

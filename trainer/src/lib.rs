@@ -12,6 +12,9 @@
 //! - [`report`] and [`compare`]: the variants the paper compares, figures and claims;
 //! - [`publish`]: a model file to a running daemon;
 //! - [`files`]: output files that are never half written.
+// Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
+// tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 pub mod cli;
 pub mod compare;

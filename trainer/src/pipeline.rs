@@ -219,6 +219,33 @@ fn show_progress(bar: Option<&indicatif::ProgressBar>, it: u64, total: u64, avg:
     }
 }
 
+/// The error of a training step that failed (diverged), saying what was kept.
+fn diverged(
+    e: anyhow::Error,
+    opts: &RunOptions,
+    bar: Option<&indicatif::ProgressBar>,
+) -> anyhow::Error {
+    if let Some(b) = bar {
+        b.abandon_with_message("diverged");
+    }
+    let kept = if opts.checkpoint.exists() {
+        format!("the last checkpoint {} is kept", opts.checkpoint.display())
+    } else {
+        "no checkpoint was written yet".to_owned()
+    };
+    e.context(format!(
+        "training stopped, no model written to {}; {kept}",
+        opts.out.display()
+    ))
+}
+
+/// One line of the metrics file.
+fn write_metric(m: &mut impl std::io::Write, iteration: u64, losses: Losses) -> anyhow::Result<()> {
+    serde_json::to_writer(&mut *m, &MetricLine { iteration, losses })?;
+    m.write_all(b"\n")?;
+    Ok(())
+}
+
 /// Train on `prep` with `cfg` and write the model to `opts.out`. `stop` ends the run early
 /// (a checkpoint is written, no model).
 pub fn train(
@@ -256,20 +283,7 @@ pub fn train(
         }
         let losses = match trainer.step(&prep.data) {
             Ok(l) => l,
-            Err(e) => {
-                if let Some(b) = &bar {
-                    b.abandon_with_message("diverged");
-                }
-                let kept = if opts.checkpoint.exists() {
-                    format!("the last checkpoint {} is kept", opts.checkpoint.display())
-                } else {
-                    "no checkpoint was written yet".to_owned()
-                };
-                return Err(e.context(format!(
-                    "training stopped, no model written to {}; {kept}",
-                    opts.out.display()
-                )));
-            }
+            Err(e) => return Err(diverged(e, opts, bar.as_ref())),
         };
         let avg = match running {
             None => losses,
@@ -280,14 +294,7 @@ pub fn train(
         if let Some(m) = &mut metrics
             && (it % opts.log_every.max(1) == 0 || it == total)
         {
-            serde_json::to_writer(
-                &mut *m,
-                &MetricLine {
-                    iteration: it,
-                    losses: avg,
-                },
-            )?;
-            m.write_all(b"\n")?;
+            write_metric(m, it, avg)?;
         }
         show_progress(bar.as_ref(), it, total, &avg);
         if t.checkpoint_every > 0 && it % t.checkpoint_every == 0 && it < total {

@@ -510,6 +510,83 @@ fn dyn_pass(
     })
 }
 
+/// The latent-structure pairs of a batch: `n` pairs of samples of one geodesic bin (bins drawn
+/// by their weight), the first rows appended to `x`, then the second rows, and their target
+/// latent distances to `g`.
+fn draw_pairs(
+    rng: &mut ChaCha8Rng,
+    data: &TrainingData,
+    n: usize,
+    x: &mut Vec<f64>,
+    g: &mut Vec<f64>,
+) {
+    let total = data.bin_cumulative.last().copied().unwrap_or(0.0);
+    let mut b_rows = Vec::with_capacity(n * N_ELECTRODES);
+    for _ in 0..n {
+        let r = rng.random_range(0.0..total);
+        let b = data.bin_cumulative.partition_point(|&c| c <= r);
+        let b = b.min(data.bins.len() - 1);
+        let members = &data.bin_train[b];
+        let ka = members[rng.random_range(0..members.len())] as usize;
+        let mut kb = ka;
+        while kb == ka {
+            kb = members[rng.random_range(0..members.len())] as usize;
+        }
+        let bin = &data.bins[b];
+        x.extend_from_slice(&data.x[bin.indices[ka]]);
+        b_rows.extend_from_slice(&data.x[bin.indices[kb]]);
+        g.push(f64::from(bin.distance(ka, kb).unwrap_or(0.0)) * data.latent_per_metre);
+    }
+    x.extend_from_slice(&b_rows);
+}
+
+/// The dynamics tuples of a batch, column by column.
+struct TupleBatch {
+    /// The readings at t-1, t and t+1.
+    rows: [Vec<f64>; 3],
+    a_prev: Vec<f64>,
+    a_t: Vec<f64>,
+    a_t_unit: Vec<f64>,
+    id_weight: Vec<f64>,
+    dt: Vec<f64>,
+}
+
+impl TupleBatch {
+    fn with_capacity(n: usize) -> Self {
+        Self {
+            rows: [
+                Vec::with_capacity(n * N_ELECTRODES),
+                Vec::with_capacity(n * N_ELECTRODES),
+                Vec::with_capacity(n * N_ELECTRODES),
+            ],
+            a_prev: Vec::with_capacity(n * ACTION_DIM),
+            a_t: Vec::with_capacity(n * ACTION_DIM),
+            a_t_unit: Vec::with_capacity(n * ACTION_DIM),
+            id_weight: Vec::with_capacity(n),
+            dt: Vec::with_capacity(n),
+        }
+    }
+
+    /// Tuple `t`; its inverse-dynamics weight is 0 when its action is shorter than
+    /// `min_action_norm` (no direction to learn from).
+    fn push(&mut self, data: &TrainingData, t: &Tuple, min_action_norm: f64) {
+        for (row, &i) in self.rows.iter_mut().zip(&t.index) {
+            row.extend_from_slice(&data.x[i]);
+        }
+        self.a_prev.extend_from_slice(&t.a_prev);
+        self.a_t.extend_from_slice(&t.a_t);
+        let norm = t.a_t.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if norm >= min_action_norm && norm > 0.0 {
+            self.a_t_unit.extend(t.a_t.iter().map(|v| v / norm));
+            self.id_weight.push(1.0);
+        } else {
+            self.a_t_unit.extend([0.0; ACTION_DIM]);
+            self.id_weight.push(0.0);
+        }
+        self.dt.push(f64::from(t.step) / data.sample_rate_hz);
+    }
+}
+
 impl Trainer {
     /// Fresh networks of `cfg.dynamics`, initialised from `cfg.seed`.
     pub fn new(cfg: &TrainingSection) -> anyhow::Result<Self> {
@@ -588,58 +665,19 @@ impl Trainer {
         }
         let mut g = Vec::with_capacity(n);
         if self.cfg.lat_struct {
-            let total = data.bin_cumulative.last().copied().unwrap_or(0.0);
-            let mut b_rows = Vec::with_capacity(n * N_ELECTRODES);
-            for _ in 0..n {
-                let r = rng.random_range(0.0..total);
-                let b = data.bin_cumulative.partition_point(|&c| c <= r);
-                let b = b.min(data.bins.len() - 1);
-                let members = &data.bin_train[b];
-                let ka = members[rng.random_range(0..members.len())] as usize;
-                let mut kb = ka;
-                while kb == ka {
-                    kb = members[rng.random_range(0..members.len())] as usize;
-                }
-                let bin = &data.bins[b];
-                x.extend_from_slice(&data.x[bin.indices[ka]]);
-                b_rows.extend_from_slice(&data.x[bin.indices[kb]]);
-                g.push(f64::from(bin.distance(ka, kb).unwrap_or(0.0)) * data.latent_per_metre);
-            }
-            x.extend_from_slice(&b_rows);
+            draw_pairs(&mut rng, data, n, &mut x, &mut g);
         }
-        let mut rows = [
-            Vec::with_capacity(n * N_ELECTRODES),
-            Vec::with_capacity(n * N_ELECTRODES),
-            Vec::with_capacity(n * N_ELECTRODES),
-        ];
-        let mut a_prev = Vec::with_capacity(n * ACTION_DIM);
-        let mut a_t = Vec::with_capacity(n * ACTION_DIM);
-        let mut a_t_unit = Vec::with_capacity(n * ACTION_DIM);
-        let mut id_weight = Vec::with_capacity(n);
-        let mut dt = Vec::with_capacity(n);
+        let mut tuples = TupleBatch::with_capacity(n);
         for _ in 0..n {
             let t = &data.train_tuples[rng.random_range(0..data.train_tuples.len())];
-            for (row, &i) in rows.iter_mut().zip(&t.index) {
-                row.extend_from_slice(&data.x[i]);
-            }
-            a_prev.extend_from_slice(&t.a_prev);
-            a_t.extend_from_slice(&t.a_t);
-            let norm = t.a_t.iter().map(|v| v * v).sum::<f64>().sqrt();
-            if norm >= self.cfg.min_action_norm && norm > 0.0 {
-                a_t_unit.extend(t.a_t.iter().map(|v| v / norm));
-                id_weight.push(1.0);
-            } else {
-                a_t_unit.extend([0.0; ACTION_DIM]);
-                id_weight.push(0.0);
-            }
-            dt.push(f64::from(t.step) / data.sample_rate_hz);
+            tuples.push(data, t, self.cfg.min_action_norm);
         }
-        let used: f64 = id_weight.iter().sum();
+        let used: f64 = tuples.id_weight.iter().sum();
         if used > 0.0 {
-            id_weight.iter_mut().for_each(|w| *w /= used);
+            tuples.id_weight.iter_mut().for_each(|w| *w /= used);
         }
         let mut x_tuples = Vec::with_capacity(3 * n * N_ELECTRODES);
-        for row in rows {
+        for row in tuples.rows {
             x_tuples.extend(row);
         }
         Batch {
@@ -648,11 +686,11 @@ impl Trainer {
             x_ae,
             p,
             g,
-            a_prev,
-            a_t,
-            a_t_unit,
-            id_weight,
-            dt,
+            a_prev: tuples.a_prev,
+            a_t: tuples.a_t,
+            a_t_unit: tuples.a_t_unit,
+            id_weight: tuples.id_weight,
+            dt: tuples.dt,
         }
     }
 

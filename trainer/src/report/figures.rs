@@ -5,6 +5,7 @@ use std::ops::Range;
 use std::path::Path;
 
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
@@ -15,7 +16,15 @@ use super::*;
 
 pub(super) const LEGEND_W: u32 = 240;
 
-pub(super) fn render_latent_xy(path: &Path, map: &LatentMap) -> Result<Rendered, ReportError> {
+/// The chart type of the latent map and the cosine bars.
+type XyChart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Points per electrode.
+type PerElectrode = Vec<Vec<(f64, f64)>>;
+
+/// The latent map's finite points per electrode, and how many were not finite.
+fn latent_points(path: &Path, map: &LatentMap) -> Result<(PerElectrode, usize), ReportError> {
     if map.points.is_empty() {
         return Err(ReportError::NoData {
             path: path.to_owned(),
@@ -35,33 +44,38 @@ pub(super) fn render_latent_xy(path: &Path, map: &LatentMap) -> Result<Rendered,
             ),
         });
     }
-    let pts: Vec<_> = map
-        .points
-        .iter()
-        .filter(|p| p.x.is_finite() && p.y.is_finite())
-        .collect();
-    let skipped = map.points.len() - pts.len();
-    if pts.is_empty() {
+    let mut per: Vec<Vec<(f64, f64)>> = vec![Vec::new(); N_ELECTRODES];
+    let mut skipped = 0;
+    for p in &map.points {
+        if p.x.is_finite() && p.y.is_finite() {
+            per[usize::from(p.electrode)].push((p.x, p.y));
+        } else {
+            skipped += 1;
+        }
+    }
+    if skipped == map.points.len() {
         return Err(ReportError::NoData {
             path: path.to_owned(),
             reason: format!("all {skipped} latent points are non-finite"),
         });
     }
-    let mut per: Vec<Vec<(f64, f64)>> = vec![Vec::new(); N_ELECTRODES];
-    for p in &pts {
-        per[usize::from(p.electrode)].push((p.x, p.y));
-    }
+    Ok((per, skipped))
+}
+
+/// Axis ranges around `points` with equal scales on both axes (the embedding approximates
+/// geodesic distances): the shorter range widened to the plotting area's aspect ratio
+/// (`pw`×`ph`, approximate, in pixels).
+fn equal_scale_ranges(
+    points: impl Iterator<Item = (f64, f64)>,
+    (pw, ph): (f64, f64),
+) -> (Range<f64>, Range<f64>) {
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for p in &pts {
-        x0 = x0.min(p.x);
-        x1 = x1.max(p.x);
-        y0 = y0.min(p.y);
-        y1 = y1.max(p.y);
+    for (x, y) in points {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
     }
-    let (w, h) = (1100u32, 800u32);
-    // Equal scales on both axes (the embedding approximates geodesic distances): widen the
-    // shorter range to the approximate plotting area's aspect ratio.
-    let (pw, ph) = (f64::from(w - LEGEND_W - 100), f64::from(h - 120));
     let (xr, yr) = (padded(x0, x1, 0.05), padded(y0, y1, 0.05));
     let (sx, sy) = (xr.end - xr.start, yr.end - yr.start);
     let scale = (sx / pw).max(sy / ph);
@@ -69,7 +83,48 @@ pub(super) fn render_latent_xy(path: &Path, map: &LatentMap) -> Result<Rendered,
         let c = (r.start + r.end) / 2.0;
         (c - want / 2.0)..(c + want / 2.0)
     };
-    let (xr, yr) = (grow(xr, scale * pw), grow(yr, scale * ph));
+    (grow(xr, scale * pw), grow(yr, scale * ph))
+}
+
+/// Each electrode's cluster labelled at its mean, in black on a white halo.
+fn label_clusters(chart: &mut XyChart<'_, '_>, per: &[Vec<(f64, f64)>]) -> Result<(), String> {
+    let style = |col: &RGBColor| {
+        (FONT, 18)
+            .into_font()
+            .color(col)
+            .pos(Pos::new(HPos::Center, VPos::Center))
+    };
+    for (e, pts) in per.iter().enumerate() {
+        if pts.is_empty() {
+            continue;
+        }
+        let n = pts.len() as f64;
+        let c = (
+            pts.iter().map(|p| p.0).sum::<f64>() / n,
+            pts.iter().map(|p| p.1).sum::<f64>() / n,
+        );
+        let label = format!("E{}", e + 1);
+        for (dx, dy) in [(-1, -1), (1, -1), (-1, 1), (1, 1), (0, 2), (0, -2)] {
+            chart
+                .draw_series(std::iter::once(
+                    EmptyElement::at(c) + Text::new(label.clone(), (dx, dy), style(&WHITE)),
+                ))
+                .map_err(draw_err)?;
+        }
+        chart
+            .draw_series(std::iter::once(
+                EmptyElement::at(c) + Text::new(label.clone(), (0, 0), style(&BLACK)),
+            ))
+            .map_err(draw_err)?;
+    }
+    Ok(())
+}
+
+pub(super) fn render_latent_xy(path: &Path, map: &LatentMap) -> Result<Rendered, ReportError> {
+    let (per, skipped) = latent_points(path, map)?;
+    let (w, h) = (1100u32, 800u32);
+    let area = (f64::from(w - LEGEND_W - 100), f64::from(h - 120));
+    let (xr, yr) = equal_scale_ranges(per.iter().flatten().copied(), area);
     let png = render(path, (w, h), |root| {
         let (plot, legend) = root.split_horizontally(w - LEGEND_W);
         let mut chart = ChartBuilder::on(&plot)
@@ -99,36 +154,7 @@ pub(super) fn render_latent_xy(path: &Path, map: &LatentMap) -> Result<Rendered,
                 .draw_series(pts.iter().map(|&p| Circle::new(p, 3, style)))
                 .map_err(draw_err)?;
         }
-        // Label each electrode's cluster at its mean, in black on a white halo.
-        for (e, pts) in per.iter().enumerate() {
-            if pts.is_empty() {
-                continue;
-            }
-            let n = pts.len() as f64;
-            let c = (
-                pts.iter().map(|p| p.0).sum::<f64>() / n,
-                pts.iter().map(|p| p.1).sum::<f64>() / n,
-            );
-            let label = format!("E{}", e + 1);
-            let style = |col: &RGBColor| {
-                (FONT, 18)
-                    .into_font()
-                    .color(col)
-                    .pos(Pos::new(HPos::Center, VPos::Center))
-            };
-            for (dx, dy) in [(-1, -1), (1, -1), (-1, 1), (1, 1), (0, 2), (0, -2)] {
-                chart
-                    .draw_series(std::iter::once(
-                        EmptyElement::at(c) + Text::new(label.clone(), (dx, dy), style(&WHITE)),
-                    ))
-                    .map_err(draw_err)?;
-            }
-            chart
-                .draw_series(std::iter::once(
-                    EmptyElement::at(c) + Text::new(label.clone(), (0, 0), style(&BLACK)),
-                ))
-                .map_err(draw_err)?;
-        }
+        label_clusters(&mut chart, &per)?;
         let entries: Vec<_> = per
             .iter()
             .enumerate()
@@ -151,7 +177,7 @@ pub(super) fn render_latent_xy(path: &Path, map: &LatentMap) -> Result<Rendered,
     Ok(Rendered {
         path: path.to_owned(),
         png,
-        drawn: pts.len(),
+        drawn: map.points.len() - skipped,
         skipped,
     })
 }
@@ -293,7 +319,21 @@ where
     Ok(())
 }
 
-pub(super) fn render_id_cosine(path: &Path, bars: &CosineBars) -> Result<Rendered, ReportError> {
+/// The methods of the cosine bars in order of first appearance, so each keeps its colour
+/// across groups.
+fn cosine_methods(bars: &CosineBars) -> Vec<String> {
+    let mut methods: Vec<String> = Vec::new();
+    for b in bars.groups.iter().flat_map(|g| &g.bars) {
+        let m = one_line(&b.method);
+        if !methods.contains(&m) {
+            methods.push(m);
+        }
+    }
+    methods
+}
+
+/// The cosine bars' y range, and how many values are drawn and skipped (non-finite).
+fn cosine_range(path: &Path, bars: &CosineBars) -> Result<(Range<f64>, usize, usize), ReportError> {
     let total: usize = bars.groups.iter().map(|g| g.bars.len()).sum();
     if total == 0 {
         return Err(ReportError::NoData {
@@ -304,14 +344,6 @@ pub(super) fn render_id_cosine(path: &Path, bars: &CosineBars) -> Result<Rendere
                 "no cosine distance group has any bar".to_owned()
             },
         });
-    }
-    // Methods in order of first appearance, so each keeps its colour across groups.
-    let mut methods: Vec<String> = Vec::new();
-    for b in bars.groups.iter().flat_map(|g| &g.bars) {
-        let m = one_line(&b.method);
-        if !methods.contains(&m) {
-            methods.push(m);
-        }
     }
     let (mut drawn, mut skipped) = (0usize, 0usize);
     let (mut lo, mut hi) = (0.0f64, 0.0f64);
@@ -332,17 +364,70 @@ pub(super) fn render_id_cosine(path: &Path, bars: &CosineBars) -> Result<Rendere
             reason: format!("all {skipped} cosine distances are non-finite"),
         });
     }
-    let n_groups = bars.groups.len();
-    let yr = {
-        let span = if hi > lo { hi - lo } else { 1.0 };
-        let top = if hi > 0.0 {
-            hi + span * 0.12
-        } else {
-            span * 0.05
-        };
-        let bottom = if lo < 0.0 { lo - span * 0.12 } else { 0.0 };
-        bottom..top
+    let span = if hi > lo { hi - lo } else { 1.0 };
+    let top = if hi > 0.0 {
+        hi + span * 0.12
+    } else {
+        span * 0.05
     };
+    let bottom = if lo < 0.0 { lo - span * 0.12 } else { 0.0 };
+    Ok((bottom..top, drawn, skipped))
+}
+
+/// One group's bars: per method a rotational (full colour) and a translational (light) bar,
+/// each with its value above (or below) it.
+fn draw_cosine_group(
+    chart: &mut XyChart<'_, '_>,
+    gi: usize,
+    group: &CosineGroup,
+    methods: &[String],
+) -> Result<(), String> {
+    let value_style = (FONT, 12)
+        .into_font()
+        .color(&BLACK)
+        .pos(Pos::new(HPos::Center, VPos::Bottom));
+    let slots = group.bars.len().max(1) as f64;
+    let slot = 0.84 / slots;
+    let bar_w = slot * 0.42;
+    for (bi, b) in group.bars.iter().enumerate() {
+        let m = one_line(&b.method);
+        let mi = methods.iter().position(|x| *x == m).unwrap_or(0);
+        let colour = series_colour(mi);
+        let left = gi as f64 + 0.08 + bi as f64 * slot + slot * 0.08;
+        for (k, v) in [b.rotational, b.translational].into_iter().enumerate() {
+            if !v.is_finite() {
+                continue;
+            }
+            let x0 = left + k as f64 * bar_w;
+            let rect = [(x0, 0.0), (x0 + bar_w, v)];
+            let fill = if k == 0 { colour } else { lighten(colour, 0.6) };
+            chart
+                .draw_series([
+                    Rectangle::new(rect, fill.filled()),
+                    Rectangle::new(rect, colour.stroke_width(1)),
+                ])
+                .map_err(draw_err)?;
+            let anchor = if v >= 0.0 { VPos::Bottom } else { VPos::Top };
+            let at = (x0 + bar_w / 2.0, v);
+            chart
+                .draw_series(std::iter::once(
+                    EmptyElement::at(at)
+                        + Text::new(
+                            fmt_tick((v * 1000.0).round() / 1000.0),
+                            (0, if v >= 0.0 { -2 } else { 2 }),
+                            value_style.pos(Pos::new(HPos::Center, anchor)),
+                        ),
+                ))
+                .map_err(draw_err)?;
+        }
+    }
+    Ok(())
+}
+
+pub(super) fn render_id_cosine(path: &Path, bars: &CosineBars) -> Result<Rendered, ReportError> {
+    let (yr, drawn, skipped) = cosine_range(path, bars)?;
+    let methods = cosine_methods(bars);
+    let n_groups = bars.groups.len();
     let text = "Inverse dynamics: average cosine distance (weighted by ground-truth norm)";
     let settings: Vec<String> = bars.groups.iter().map(|g| one_line(&g.setting)).collect();
     let png = render(path, (1100, 650), |root| {
@@ -377,64 +462,15 @@ pub(super) fn render_id_cosine(path: &Path, bars: &CosineBars) -> Result<Rendere
             root.draw(&Text::new(name.clone(), (px, py + 10), group_style.clone()))
                 .map_err(draw_err)?;
         }
-        let value_style = (FONT, 12)
-            .into_font()
-            .color(&BLACK)
-            .pos(Pos::new(HPos::Center, VPos::Bottom));
         for (gi, g) in bars.groups.iter().enumerate() {
-            let slots = g.bars.len().max(1) as f64;
-            let slot = 0.84 / slots;
-            let bar_w = slot * 0.42;
-            for (bi, b) in g.bars.iter().enumerate() {
-                let m = one_line(&b.method);
-                let mi = methods.iter().position(|x| *x == m).unwrap_or(0);
-                let colour = series_colour(mi);
-                let left = gi as f64 + 0.08 + bi as f64 * slot + slot * 0.08;
-                for (k, v) in [b.rotational, b.translational].into_iter().enumerate() {
-                    if !v.is_finite() {
-                        continue;
-                    }
-                    let x0 = left + k as f64 * bar_w;
-                    let rect = [(x0, 0.0), (x0 + bar_w, v)];
-                    let fill = if k == 0 { colour } else { lighten(colour, 0.6) };
-                    chart
-                        .draw_series([
-                            Rectangle::new(rect, fill.filled()),
-                            Rectangle::new(rect, colour.stroke_width(1)),
-                        ])
-                        .map_err(draw_err)?;
-                    let anchor = if v >= 0.0 { VPos::Bottom } else { VPos::Top };
-                    let at = (x0 + bar_w / 2.0, v);
-                    chart
-                        .draw_series(std::iter::once(
-                            EmptyElement::at(at)
-                                + Text::new(
-                                    fmt_tick((v * 1000.0).round() / 1000.0),
-                                    (0, if v >= 0.0 { -2 } else { 2 }),
-                                    value_style.pos(Pos::new(HPos::Center, anchor)),
-                                ),
-                        ))
-                        .map_err(draw_err)?;
-                }
-            }
+            draw_cosine_group(&mut chart, gi, g, &methods)?;
         }
         let mut entries = Vec::new();
         for (mi, m) in methods.iter().enumerate() {
             let colour = series_colour(mi);
-            entries.push((
-                format!("{m} rotational"),
-                Mark::Bar {
-                    colour,
-                    light: false,
-                },
-            ));
-            entries.push((
-                format!("{m} translational"),
-                Mark::Bar {
-                    colour,
-                    light: true,
-                },
-            ));
+            for (part, light) in [("rotational", false), ("translational", true)] {
+                entries.push((format!("{m} {part}"), Mark::Bar { colour, light }));
+            }
         }
         let note = skip_note(skipped, "values");
         draw_legend(&legend, "method, part", &entries, note.as_deref())
