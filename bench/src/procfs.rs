@@ -1,4 +1,8 @@
-//! What `/proc` says about another process: resident memory and CPU time.
+//! What `/proc` says about another process: resident memory and CPU time, and of one thread
+//! around each sample: how long it waited for a CPU and where it ran ([`ThreadClock`]).
+
+use std::fs::File;
+use std::os::unix::fs::FileExt;
 
 /// Resident set size of process `pid` (bytes), from `/proc/PID/statm`.
 pub fn rss_bytes(pid: u32) -> Option<u64> {
@@ -38,6 +42,80 @@ pub fn machine_cpu_seconds() -> Option<(f64, f64)> {
     Some((steal as f64 / t, all as f64 / t))
 }
 
+/// One thread's scheduler accounting, read again and again from files kept open (a read of an
+/// open procfs file is a few microseconds: cheap enough around every sample).
+pub struct ThreadClock {
+    schedstat: File,
+    stat: File,
+    buf: Vec<u8>,
+}
+
+/// What [`ThreadClock::read`] saw.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ThreadTimes {
+    /// CPU time the thread has run (ns).
+    pub run_ns: u64,
+    /// Time it was runnable but waited for a CPU (ns): another task or the hypervisor had it.
+    pub wait_ns: u64,
+    /// The CPU it last ran on.
+    pub cpu: u32,
+}
+
+impl ThreadClock {
+    /// Thread `tid` of process `pid` (`tid == pid`: the main thread). `None` when the thread is
+    /// gone or the kernel keeps no scheduler statistics (`CONFIG_SCHEDSTATS`).
+    pub fn open(pid: u32, tid: u32) -> Option<Self> {
+        let dir = format!("/proc/{pid}/task/{tid}");
+        Some(Self {
+            schedstat: File::open(format!("{dir}/schedstat")).ok()?,
+            stat: File::open(format!("{dir}/stat")).ok()?,
+            buf: vec![0; 1024],
+        })
+        .filter(|c| c.schedstat.metadata().is_ok())
+    }
+
+    /// The thread's times now.
+    pub fn read(&mut self) -> Option<ThreadTimes> {
+        let n = self.schedstat.read_at(&mut self.buf, 0).ok()?;
+        let text = std::str::from_utf8(&self.buf[..n]).ok()?;
+        let mut f = text.split_whitespace().map(|x| x.parse::<u64>().ok());
+        let (run_ns, wait_ns) = (f.next()??, f.next()??);
+        let n = self.stat.read_at(&mut self.buf, 0).ok()?;
+        let text = std::str::from_utf8(&self.buf[..n]).ok()?;
+        // After the ')' of the command name: state is field 3, processor field 39.
+        let rest = &text[text.rfind(')')? + 1..];
+        let cpu = rest.split_whitespace().nth(36)?.parse().ok()?;
+        Some(ThreadTimes {
+            run_ns,
+            wait_ns,
+            cpu,
+        })
+    }
+}
+
+/// The thread of process `pid` named `name` (its `comm`), if there is one.
+pub fn thread_named(pid: u32, name: &str) -> Option<u32> {
+    for entry in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .ok()?
+        .flatten()
+    {
+        let Ok(tid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let comm = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/comm"));
+        if comm.is_ok_and(|c| c.trim_end() == name) {
+            return Some(tid);
+        }
+    }
+    None
+}
+
+/// The calling thread's id.
+pub fn this_thread() -> u32 {
+    // SAFETY: gettid has no preconditions.
+    (unsafe { libc::gettid() }) as u32
+}
+
 fn page_size() -> Option<u64> {
     // SAFETY: sysconf has no preconditions.
     u64::try_from(unsafe { libc::sysconf(libc::_SC_PAGESIZE) }).ok()
@@ -65,5 +143,27 @@ mod tests {
         assert!(cpu_seconds(me).is_some_and(|s| s >= 0.0));
         assert!(rss_bytes(u32::MAX).is_none());
         assert!(machine_cpu_seconds().is_some_and(|(steal, all)| steal >= 0.0 && all > 0.0));
+    }
+
+    #[test]
+    fn a_threads_clock_counts_its_run_time_and_names_its_cpu() {
+        let Some(mut clock) = ThreadClock::open(std::process::id(), this_thread()) else {
+            // A kernel without scheduler statistics: nothing to read (the benchmark says so).
+            assert!(!std::path::Path::new("/proc/self/schedstat").exists());
+            return;
+        };
+        let before = clock.read().expect("schedstat and stat read");
+        let mut x = 0u64;
+        for i in 0..20_000_000u64 {
+            x = x.wrapping_add(i ^ (i >> 3));
+        }
+        std::hint::black_box(x);
+        let after = clock.read().expect("schedstat and stat read again");
+        assert!(after.run_ns > before.run_ns, "{before:?} then {after:?}");
+        assert!(after.wait_ns >= before.wait_ns);
+        // SAFETY: sysconf has no preconditions.
+        let cpus = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) };
+        assert!(i64::from(after.cpu) < cpus, "cpu {} of {cpus}", after.cpu);
+        assert!(thread_named(std::process::id(), "no-such-thread-name").is_none());
     }
 }
