@@ -54,8 +54,9 @@ enum Command {
         #[arg(long)]
         steps: Option<u64>,
     },
-    /// Sample to command across processes: tactiled against the bare echo (the floor), with the
-    /// daemon's RSS and CPU use.
+    /// Sample to command across processes: tactiled against the bare echo waiting as it does (the
+    /// floor), the plain event wait's floor and the busy poll's, with every slow answer's cause
+    /// and the daemon's RSS and CPU use.
     Latency {
         /// Tactile rates (Hz), comma separated.
         #[arg(long, value_delimiter = ',', default_value = "100,1000",
@@ -68,10 +69,17 @@ enum Command {
         /// Without SCHED_FIFO (the daemon's default asks for it).
         #[arg(long)]
         no_fifo: bool,
-        /// Both peers' realtime.wake_lead_us (0: wait on the event alone; default tactiled's, or a
-        /// fifth of the period when shorter).
+        /// The daemon's and its echo's realtime.wait: event, predictive, hybrid or spin (default
+        /// tactiled's).
+        #[arg(long)]
+        wait: Option<tactile_config::WaitMode>,
+        /// Their realtime.wake_lead_us (0: wait on the event alone; default tactiled's, or a
+        /// seventh of the period when shorter).
         #[arg(long)]
         wake_lead_us: Option<u32>,
+        /// Without the event and busy floors (the daemon and its echo only).
+        #[arg(long)]
+        no_floors: bool,
     },
     /// The flight recorder's cost: pairs of 100 Hz latency runs with tactiled's recorder off and
     /// on (continuous), interleaved; each recording checked for completeness and replayed.
@@ -120,6 +128,9 @@ enum Command {
         /// Tactile rate (Hz).
         #[arg(long, value_parser = clap::value_parser!(u32).range(10..=2000))]
         rate: u32,
+        /// As tactiled's realtime.wait: event, predictive, hybrid or spin.
+        #[arg(long, default_value = "hybrid")]
+        wait: tactile_config::WaitMode,
         /// As tactiled's realtime.wake_lead_us.
         #[arg(long, default_value_t = 300)]
         wake_lead_us: u32,
@@ -149,6 +160,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
     if let Command::Echo {
         prefix,
         rate,
+        wait,
         wake_lead_us,
         fifo,
     } = &cli.command
@@ -157,6 +169,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         echo::run(&EchoSettings {
             prefix: prefix.clone(),
             period_ns: 1_000_000_000 / u64::from(*rate),
+            wait: *wait,
             wake_lead_ns: u64::from(*wake_lead_us) * 1000,
             deadline_periods: defaults.realtime.deadline_periods,
             fifo_priority: fifo.then_some(defaults.realtime.priority),
@@ -233,14 +246,24 @@ pub fn run() -> anyhow::Result<ExitCode> {
         report.step = Some(step::run(&models, steps, runs)?);
     }
     if all || matches!(cli.command, Command::Latency { .. }) {
-        let (rates, seconds, no_fifo, lead) = match &cli.command {
+        let default_wait = tactile_config::DaemonConfig::default().realtime.wait;
+        let (rates, seconds, no_fifo, wait, lead, no_floors) = match &cli.command {
             Command::Latency {
                 rate,
                 seconds,
                 no_fifo,
+                wait,
                 wake_lead_us,
-            } => (rate.clone(), *seconds, *no_fifo, *wake_lead_us),
-            _ => (vec![100, 1000], None, false, None),
+                no_floors,
+            } => (
+                rate.clone(),
+                *seconds,
+                *no_fifo,
+                wait.unwrap_or(default_wait),
+                *wake_lead_us,
+                *no_floors,
+            ),
+            _ => (vec![100, 1000], None, false, default_wait, None, false),
         };
         for rate in rates {
             let secs = seconds.unwrap_or(match (short, rate) {
@@ -257,7 +280,9 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 model: model.clone(),
                 fifo: !no_fifo,
                 settle_seconds: if short { 1.0 } else { 3.0 },
+                wait,
                 wake_lead_us: lead,
+                floors: !no_floors,
                 recorder: false,
             };
             let result = latency::run(&set, progress)?;
@@ -279,7 +304,9 @@ pub fn run() -> anyhow::Result<ExitCode> {
             model: model.clone(),
             fifo: true,
             settle_seconds: if short { 1.0 } else { 3.0 },
+            wait: tactile_config::DaemonConfig::default().realtime.wait,
             wake_lead_us: None,
+            floors: false,
             recorder: false,
         };
         let (off, on) = latency::run_recorder_pairs(&set, progress)?;
@@ -344,17 +371,19 @@ pub fn run() -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// `latency-<rate>hz.hlog`: each run's round trips, tagged `tactiled` and `floor`, one interval
-/// per run.
+/// `latency-<rate>hz.hlog`: each run's round trips, tagged `tactiled`, `floor`, `event-floor`
+/// and `busy-floor` (those measured), one interval per run.
 fn write_hdr_log(dir: &Path, r: &LatencyResult, prefix: &str) -> anyhow::Result<()> {
     let length = Duration::from_secs_f64(r.seconds);
     let mut intervals = Vec::new();
     for (i, run) in r.runs.iter().enumerate() {
         let start = length * i as u32;
-        for (tag, h) in [
-            ("tactiled", &run.histograms[0]),
-            ("floor", &run.histograms[1]),
-        ] {
+        // Tags without spaces (the log's format): tactiled, floor, event-floor, busy-floor.
+        for (tag, h) in ["tactiled", "floor", "event-floor", "busy-floor"]
+            .into_iter()
+            .zip(&run.histograms)
+            .filter(|(_, h)| !h.is_empty())
+        {
             intervals.push(Interval {
                 tag,
                 start,
@@ -367,7 +396,7 @@ fn write_hdr_log(dir: &Path, r: &LatencyResult, prefix: &str) -> anyhow::Result<
     stats::write_log(
         &path,
         &format!(
-            "tactile-bench latency at {} Hz{}: sample published -> command received, tactiled and the bare echo",
+            "tactile-bench latency at {} Hz{}: sample published -> command received, tactiled, the bare echo and the floors",
             r.rate_hz,
             if r.recorder {
                 ", flight recorder on"

@@ -4,7 +4,8 @@
 //!
 //! It waits for an answer by polling the twist subscriber: it is the measuring instrument and
 //! knows an answer is coming, and a blocking wake-up of its own (about 100 µs on a VM, DESIGN.md
-//! §6) would be added to every figure. Both peers are timed by the same code.
+//! §6) would be added to every figure. Every peer is timed by the same code; only the plain event
+//! wait's floor, whose point is both sides blocking, is waited for on the twist's event.
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
@@ -26,6 +27,7 @@ pub struct Driver {
     sample_wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
     robot: Pub<RobotState>,
     twists: Sub<TwistCommand>,
+    twist_wake: iceoryx2::port::listener::Listener<ipc::Service>,
     seq: u64,
     robot_seq: u64,
 }
@@ -67,6 +69,10 @@ impl Driver {
             .subscriber_builder()
             .create()
             .map_err(|e| ipc_err("twist subscriber")(&e))?;
+        let twist_wake = services::twist_wake(&node, names, OpenOrCreate)?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc_err("twist listener")(&e))?;
         Ok(Self {
             _node: node,
             sample_service,
@@ -75,6 +81,7 @@ impl Driver {
             sample_wake,
             robot,
             twists,
+            twist_wake,
             seq: 0,
             robot_seq: 0,
         })
@@ -119,8 +126,10 @@ impl Driver {
         Ok((seq, ts))
     }
 
-    /// Poll for the answer to sample `seq` until `until_ns`; older answers are dropped.
-    pub fn answer(&self, seq: u64, until_ns: u64) -> anyhow::Result<Option<Answer>> {
+    /// Wait for the answer to sample `seq` until `until_ns`, polling (`block` false) or
+    /// blocking on the twist's event (`block`: the plain event wait's floor, both sides
+    /// blocking); older answers are dropped.
+    pub fn answer(&self, seq: u64, until_ns: u64, block: bool) -> anyhow::Result<Option<Answer>> {
         loop {
             while let Some(cmd) = self
                 .twists
@@ -135,10 +144,16 @@ impl Driver {
                     }));
                 }
             }
-            if monotonic_ns() >= until_ns {
+            let now = monotonic_ns();
+            if now >= until_ns {
                 return Ok(None);
             }
-            std::hint::spin_loop();
+            if block {
+                let left = std::time::Duration::from_nanos((until_ns - now).min(2_000_000));
+                let _ = self.twist_wake.timed_wait(|_| {}, left);
+            } else {
+                std::hint::spin_loop();
+            }
         }
     }
 }

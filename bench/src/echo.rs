@@ -1,8 +1,9 @@
-//! The transport's floor: a bare peer in its own process that answers every tactile sample with a
+//! The transport's floors: a bare peer in its own process that answers every tactile sample with a
 //! twist command at once, no servo work, over the same services and message sizes as `tactiled`,
-//! waking exactly as `tactiled`'s loop does ([`tactile_daemon::rt::wait_scheduled`]) and under the
-//! same process settings (timer slack, SCHED_FIFO, locked memory) when it may. The difference
-//! between the daemon and this echo is what the daemon adds.
+//! waking as `tactiled`'s loop does ([`tactile_daemon::rt::wait_scheduled`], in any of its wait
+//! modes) and under the same process settings (timer slack, SCHED_FIFO, locked memory) when it
+//! may. With the daemon's wait mode, the difference between the daemon and this echo is what the
+//! daemon adds; with `event` or `spin` it is the plain event wait's or the busy poll's floor.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -10,7 +11,7 @@ use std::time::Duration;
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc;
-use tactile_daemon::rt::wait_scheduled;
+use tactile_daemon::rt::{Schedule, WaitMode, wait_scheduled};
 use tactile_daemon::system;
 use tactile_ipc::clock::{monotonic_ns, precise_timers};
 use tactile_ipc::{ServiceNames, TactileSample, TwistCommand};
@@ -22,6 +23,8 @@ pub struct EchoSettings {
     pub prefix: String,
     /// The samples' period (ns).
     pub period_ns: u64,
+    /// As the daemon's `realtime.wait`.
+    pub wait: WaitMode,
     /// As the daemon's `realtime.wake_lead_us` (ns).
     pub wake_lead_ns: u64,
     /// As the daemon's `realtime.deadline_periods`.
@@ -128,6 +131,7 @@ pub fn run(set: &EchoSettings) -> anyhow::Result<u64> {
         );
     }
     let deadline_ns = (set.deadline_periods * set.period_ns as f64) as u64;
+    let mut schedule = Schedule::new(set.wait, set.period_ns, set.wake_lead_ns);
     let mut last_arrival: Option<u64> = None;
     let mut last_stamp = 0;
     let mut answered = 0u64;
@@ -138,13 +142,12 @@ pub fn run(set: &EchoSettings) -> anyhow::Result<u64> {
                 ports.receive()?
             }
             Some(last) => wait_scheduled(
+                &mut schedule,
                 &ports.wake,
                 || ports.receive(),
                 || {},
                 last_stamp,
                 last + deadline_ns,
-                set.period_ns,
-                set.wake_lead_ns,
             )?,
         };
         let Some(sample) = sample else {

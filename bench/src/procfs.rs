@@ -59,6 +59,8 @@ pub struct ThreadTimes {
     pub wait_ns: u64,
     /// The CPU it last ran on.
     pub cpu: u32,
+    /// Its state: `R` running or runnable, `S` sleeping, `D` in an uninterruptible wait, ...
+    pub state: u8,
 }
 
 impl ThreadClock {
@@ -84,11 +86,14 @@ impl ThreadClock {
         let text = std::str::from_utf8(&self.buf[..n]).ok()?;
         // After the ')' of the command name: state is field 3, processor field 39.
         let rest = &text[text.rfind(')')? + 1..];
-        let cpu = rest.split_whitespace().nth(36)?.parse().ok()?;
+        let mut fields = rest.split_whitespace();
+        let state = *fields.next()?.as_bytes().first()?;
+        let cpu = fields.nth(35)?.parse().ok()?;
         Some(ThreadTimes {
             run_ns,
             wait_ns,
             cpu,
+            state,
         })
     }
 }
@@ -161,6 +166,8 @@ mod tests {
         let after = clock.read().expect("schedstat and stat read again");
         assert!(after.run_ns > before.run_ns, "{before:?} then {after:?}");
         assert!(after.wait_ns >= before.wait_ns);
+        // Reading its own statistics, the thread is running.
+        assert_eq!(after.state, b'R', "{after:?}");
         // SAFETY: sysconf has no preconditions.
         let cpus = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) };
         assert!(i64::from(after.cpu) < cpus, "cpu {} of {cpus}", after.cpu);

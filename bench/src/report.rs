@@ -4,7 +4,7 @@ use serde::Serialize;
 
 use crate::footprint::FootprintResult;
 use crate::jitter::JitterResult;
-use crate::latency::LatencyResult;
+use crate::latency::{LatencyResult, SIDES};
 use crate::offline::OfflineResult;
 use crate::stats::Percentiles;
 use crate::step::StepResult;
@@ -109,6 +109,103 @@ fn pct(p: &Percentiles) -> String {
     )
 }
 
+/// The slow answers of every side by cause, on one line.
+fn causes_line(l: &LatencyResult) -> String {
+    let mut s = String::new();
+    s += &format!(
+        "  slow answers (over {:.0} µs, and misses) by cause:",
+        l.slow_bound_us
+    );
+    for (side, causes) in &l.causes {
+        let list: Vec<String> = causes
+            .iter()
+            .map(|(c, n)| format!("{} {n}", c.as_str()))
+            .collect();
+        let list = if list.is_empty() {
+            "none".to_owned()
+        } else {
+            list.join(", ")
+        };
+        s += &format!(" {side}: {list};");
+    }
+    s += "\n";
+    s
+}
+
+/// The latency benchmark at one rate: each run's sides, the medians, the ratios, the slow
+/// answers by cause.
+fn latency_table(l: &LatencyResult) -> String {
+    let mut s = format!(
+        "\nsample -> command across processes, {} Hz, wait {}, wake lead {} µs, {} runs of {:.0} s (round trip as the driver sees it; µs)\n",
+        l.rate_hz,
+        l.wait,
+        l.wake_lead_us,
+        l.runs.len(),
+        l.seconds
+    );
+    s += "  side                    p50      p99    p99.9       max  misses (no answer in the side's slot; in the percentiles at that bound)\n";
+    for (i, r) in l.runs.iter().enumerate() {
+        for (name, side) in SIDES.iter().zip(r.sides()) {
+            if let Some(side) = side {
+                s += &format!(
+                    "  run {} {name:<12}  {}  {}\n",
+                    i + 1,
+                    pct(&side.round_trip),
+                    side.misses
+                );
+            }
+        }
+    }
+    s += &format!(
+        "  steal (CPU time the hypervisor took) per run: {}\n",
+        l.runs
+            .iter()
+            .map(|r| format!("{:.1} %", r.steal_percent))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let medians = [
+        Some(&l.servo_median),
+        Some(&l.floor_median),
+        l.event_floor_median.as_ref(),
+        l.busy_floor_median.as_ref(),
+    ];
+    for ((name, m), misses) in SIDES.iter().zip(medians).zip(l.misses) {
+        if let Some(m) = m {
+            s += &format!("  median {name:<11}  {}  {misses}\n", pct(m));
+        }
+    }
+    s += &format!("  best floor          {}\n", pct(&l.best_floor_median));
+    for (what, r) in [
+        ("tactiled / floor", &l.ratio_median),
+        ("tactiled / best", &l.ratio_best_median),
+    ] {
+        s += &format!(
+            "  {what:<17} {:>8.2} {:>8.2} {:>8.2} {:>9.2}\n",
+            r.p50, r.p99, r.p999, r.max
+        );
+    }
+    s += &format!(
+        "  (servo step inside tactiled, from its status, per run: p50/p99 {} µs)\n",
+        l.runs
+            .iter()
+            .map(|r| format!(
+                "{:.1}/{:.1}",
+                r.daemon_compute.p50_us, r.daemon_compute.p99_us
+            ))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    s += &causes_line(l);
+    s += &format!(
+        "  tactiled: RSS max {:.1} MB, CPU {:.1} % of a core (median of runs), deadline misses {}\n",
+        l.daemon_rss_max_mb,
+        l.daemon_cpu_percent,
+        l.runs.iter().map(|r| r.daemon_deadline_misses).sum::<u64>()
+    );
+    s
+}
+
 impl Report {
     /// The figures as text tables.
     #[allow(
@@ -146,68 +243,7 @@ impl Report {
             );
         }
         for l in &self.latency {
-            s += &format!(
-                "\nsample -> command across processes, {} Hz, wake lead {} µs, {} runs of {:.0} s (round trip as the driver sees it; µs)\n",
-                l.rate_hz,
-                l.wake_lead_us,
-                l.runs.len(),
-                l.seconds
-            );
-            s += "  side               p50      p99    p99.9       max  misses (> half a period; in the percentiles at that bound)\n";
-            for (i, r) in l.runs.iter().enumerate() {
-                s += &format!(
-                    "  run {} tactiled  {}  {}\n",
-                    i + 1,
-                    pct(&r.servo.round_trip),
-                    r.servo.misses
-                );
-                s += &format!(
-                    "  run {} floor     {}  {}\n",
-                    i + 1,
-                    pct(&r.floor.round_trip),
-                    r.floor.misses
-                );
-            }
-            s += &format!(
-                "  steal (CPU time the hypervisor took) per run: {}\n",
-                l.runs
-                    .iter()
-                    .map(|r| format!("{:.1} %", r.steal_percent))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
-            s += &format!(
-                "  median tactiled {}  {}\n",
-                pct(&l.servo_median),
-                l.misses[0]
-            );
-            s += &format!(
-                "  (servo step inside tactiled, from its status, per run: p50/p99 {} µs)\n",
-                l.runs
-                    .iter()
-                    .map(|r| format!(
-                        "{:.1}/{:.1}",
-                        r.daemon_compute.p50_us, r.daemon_compute.p99_us
-                    ))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
-            s += &format!(
-                "  median floor    {}  {}\n",
-                pct(&l.floor_median),
-                l.misses[1]
-            );
-            let r = &l.ratio_median;
-            s += &format!(
-                "  ratio           {:>8.2} {:>8.2} {:>8.2} {:>9.2}\n",
-                r.p50, r.p99, r.p999, r.max
-            );
-            s += &format!(
-                "  tactiled: RSS max {:.1} MB, CPU {:.1} % of a core (median of runs), deadline misses {}\n",
-                l.daemon_rss_max_mb,
-                l.daemon_cpu_percent,
-                l.runs.iter().map(|r| r.daemon_deadline_misses).sum::<u64>()
-            );
+            s += &latency_table(l);
         }
         if let Some(rc) = &self.recorder {
             s += &format!(

@@ -44,6 +44,55 @@ pub enum DeadlineClock {
     Driver,
 }
 
+/// How the real-time loop waits for its next sample (`realtime.wait`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WaitMode {
+    /// Block on the sample's event until the deadline: the most robust tail, about 100 µs of
+    /// wake-up on a VM at the median.
+    Event,
+    /// Sleep on the clock until `wake_lead_us` before the sample is due, poll until as long
+    /// after, then block on the event: the fastest median, but a sample that comes before the
+    /// loop wakes waits for it (a driver that was late once and on time again).
+    Predictive,
+    /// As `predictive`, but the wait before the sample is due is on the sample's event with that
+    /// timeout, so a sample that comes early wakes the loop at once (default: the predictive
+    /// median and no tail beyond the event wait's; docs/BENCHMARKS.md).
+    #[default]
+    Hybrid,
+    /// Poll the subscriber until the deadline: the lowest latency, a whole core kept busy.
+    Spin,
+}
+
+impl WaitMode {
+    /// Every mode, in the order of the docs.
+    pub const ALL: [Self; 4] = [Self::Event, Self::Predictive, Self::Hybrid, Self::Spin];
+
+    /// The mode's name in the configuration (`realtime.wait`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Event => "event",
+            Self::Predictive => "predictive",
+            Self::Hybrid => "hybrid",
+            Self::Spin => "spin",
+        }
+    }
+}
+
+impl std::str::FromStr for WaitMode {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.as_str() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = Self::ALL.iter().map(|m| m.as_str()).collect();
+                format!("unknown wait mode {s:?}; one of {}", names.join(", "))
+            })
+    }
+}
+
 /// What the flight recorder keeps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -164,7 +213,10 @@ pub struct RealtimeSection {
     pub lock_memory: bool,
     /// A sample or robot state later than this many periods is a deadline miss.
     pub deadline_periods: f64,
-    /// Sleep until this long before a sample is due, then poll (µs); 0: wait on the event only.
+    /// How the loop waits for its next sample: `event`, `predictive`, `hybrid` or `spin`.
+    pub wait: WaitMode,
+    /// `predictive` and `hybrid`: wake this long before a sample is due, then poll until as long
+    /// after (µs); 0: wait on the event only.
     pub wake_lead_us: u32,
     /// The clock of the sample deadline: `monotonic` (real hardware) or `driver` (lockstep
     /// simulation only).
@@ -187,6 +239,7 @@ impl Default for RealtimeSection {
             deadline_periods: 1.5,
             // tactile-bench latency at 100 Hz on the 2-core VM: 150 µs keeps the loop under 5 % of
             // a core (4.6 %) with the same median as 300 (6.0 %); docs/BENCHMARKS.md.
+            wait: WaitMode::Hybrid,
             wake_lead_us: 150,
             clock: DeadlineClock::Monotonic,
             control_timeout_ms: 1000,

@@ -35,7 +35,7 @@ use serde::de::DeserializeOwned;
 pub use client::ClientConfig;
 pub use daemon::{
     DaemonConfig, DeadlineClock, LogLevel, LoggingSection, ModelSection, RealtimeSection,
-    RecorderMode, RecorderSection, ServoSection, StatusSection,
+    RecorderMode, RecorderSection, ServoSection, StatusSection, WaitMode,
 };
 pub use error::{ConfigError, ErrorKind};
 pub use sim::{

@@ -181,3 +181,19 @@ fn a_wrong_type_in_the_embedded_servo_tuning_names_its_key_and_line() {
     assert_eq!(e.key.as_deref(), Some("servo.calibration_samples"), "{e}");
     assert_eq!(e.line, 2, "{e}");
 }
+
+#[test]
+fn wait_modes_have_one_name_in_files_and_on_the_command_line() {
+    for mode in WaitMode::ALL {
+        let text = format!("[realtime]\nwait = \"{}\"\n", mode.as_str());
+        let cfg: DaemonConfig = parse(&text, "daemon.toml").expect("parses");
+        assert_eq!(cfg.realtime.wait, mode);
+        assert_eq!(mode.as_str().parse::<WaitMode>(), Ok(mode));
+    }
+    let err =
+        parse::<DaemonConfig>("[realtime]\nwait = \"sleepy\"\n", "d.toml").expect_err("refused");
+    let text = err.to_string();
+    assert!(text.contains("d.toml") && text.contains("wait"), "{text}");
+    let err = "sleepy".parse::<WaitMode>().expect_err("refused");
+    assert!(err.contains("event, predictive, hybrid, spin"), "{err}");
+}

@@ -8,12 +8,16 @@
 //! the rings are pre-allocated, a replaced model is handed back to be freed elsewhere, and
 //! `tests/no_alloc.rs` counts the allocations of many turns (zero).
 //!
-//! **Waiting.** A blocking wake-up through the event costs about 100 µs on a VM (DESIGN.md §6);
-//! the loop knows when the next sample is due (one period after the last one was taken, by its
-//! time stamp; in lockstep simulation, whose stamps are simulated, it waits on the event), so it
-//! sleeps on an absolute deadline until `wake_lead` before that, polls until a little after it,
-//! and only then falls back to the event until the deadline (`deadline_periods` periods after the
-//! last sample). With `wake_lead_us = 0` it waits on the event alone.
+//! **Waiting** (`realtime.wait`). A blocking wake-up through the event costs about 100 µs on a VM
+//! (DESIGN.md §6); the loop knows when the next sample is due (one period after the last one was
+//! taken, by its time stamp; in lockstep simulation, whose stamps are simulated, it waits on the
+//! event), so by default (`hybrid`) it waits on the sample's event with a timeout of `wake_lead`
+//! before that, polls until a little after it, and only then waits on the event again until the
+//! deadline (`deadline_periods` periods after the last sample). A sample on time finds the loop
+//! polling (the median of a busy poll); a sample that comes early (the driver was late once and
+//! is on time again) wakes it through the event at once, so the tail is never the timer's.
+//! `predictive` sleeps on the clock instead (such a sample then waits for the timer), `event`
+//! waits on the event alone (as does `wake_lead_us = 0`), `spin` polls throughout.
 //!
 //! **Deadlines.** No sample within the deadline: zero twist (answering the last sample), a miss is
 //! counted, the state is fault / sample deadline, and every further period without a sample counts
@@ -35,6 +39,7 @@ use std::time::Duration;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use rtrb::{Consumer, Producer};
+pub use tactile_config::WaitMode;
 use tactile_core::model::Model;
 use tactile_core::servo::{ServoParams, ServoState};
 use tactile_core::{Latent, Reading};
@@ -135,57 +140,179 @@ impl RtPorts {
     }
 }
 
+/// How a periodic stream is waited for: the mode, the period, the wake lead, and what the
+/// timer's lateness on this machine has been (the lead grows by it, so a late timer still
+/// wakes the waiter before the sample is due).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Schedule {
+    /// How to wait.
+    pub mode: WaitMode,
+    /// The stream's period (ns).
+    pub period_ns: u64,
+    /// Wake this long before a message is due and poll until as long after (ns); 0: wait on
+    /// the event alone.
+    pub lead_ns: u64,
+    /// A high quantile (about the 90th percentile) of how late the timed part of the wait
+    /// ended after it was asked to, tracked over the waits so far (ns).
+    timer_late_ns: u64,
+}
+
+impl Schedule {
+    /// A schedule with no lateness seen yet.
+    pub fn new(mode: WaitMode, period_ns: u64, lead_ns: u64) -> Self {
+        Self {
+            mode,
+            period_ns,
+            lead_ns,
+            timer_late_ns: 0,
+        }
+    }
+
+    /// The timer's lateness the schedule allows for now (ns).
+    pub fn timer_late_ns(&self) -> u64 {
+        self.timer_late_ns
+    }
+
+    /// One more lateness seen: up by an eighth of the excess, down by a 64th of the shortfall,
+    /// which settles near the 90th percentile; at most an eighth of the period (the poll it
+    /// adds must stay a small part of the period).
+    fn saw_late(&mut self, late_ns: u64) {
+        let est = self.timer_late_ns;
+        self.timer_late_ns = if late_ns > est {
+            est + (late_ns - est) / 8
+        } else {
+            est - (est - late_ns) / 64
+        }
+        .min(self.period_ns / 8);
+    }
+}
+
 /// Wait for the next message of a periodic stream, the way the loop waits for its samples (module
 /// doc, "Waiting"): `receive` polls the subscriber, `wake` is the stream's event. The next message
-/// is due one `period_ns` after `last_stamp_ns`, the time stamp of the last one; when that stamp is
-/// on this machine's clock (recent, not in the future) and `wake_lead_ns > 0`, sleep on the
-/// absolute deadline until `wake_lead_ns` before it is due and poll until as long after, then wait
-/// on the event until `deadline_ns`. Returns `None` when the deadline passed without a message.
+/// is due one period after `last_stamp_ns`, the time stamp of the last one. In the predictive and
+/// hybrid modes, when that stamp is on this machine's clock (recent, not in the future) and the
+/// lead is not 0, the wait lasts until the lead (plus the timer's lateness seen so far) before it
+/// is due (hybrid: on the event's descriptor with that precise timeout, so that a message that
+/// comes early ends it; predictive: on the clock), then polls until the lead after, then waits on
+/// the event until `deadline_ns`; otherwise it waits on the event (or polls throughout, `spin`).
+/// Returns `None` when the deadline passed without a message.
 ///
-/// `warm` runs once on waking from the timed sleep, before the polling: the loop re-runs its last
-/// step on a scratch state there, so that the model and the step's code are back in the caches
-/// when the sample comes (after 10 ms asleep they are not: the step takes 20 µs cold against
-/// 1.5 µs warm, `tactile-bench latency`). Public so that a benchmark's bare echo
-/// (`tactile-bench`'s transport floor) wakes exactly as the daemon does.
+/// `warm` runs once on waking before the polling: the loop re-runs its last step on a scratch
+/// state there, so that the model and the step's code are back in the caches when the sample
+/// comes (after 10 ms asleep they are not: the step takes 20 µs cold against 1.5 µs warm,
+/// `tactile-bench latency`). Public so that a benchmark's bare echo (`tactile-bench`'s
+/// transport floors) wakes exactly as the daemon does.
 pub fn wait_scheduled<T, E>(
+    schedule: &mut Schedule,
     wake: &iceoryx2::port::listener::Listener<ipc::Service>,
     mut receive: impl FnMut() -> Result<Option<T>, E>,
     mut warm: impl FnMut(),
     last_stamp_ns: u64,
     deadline_ns: u64,
-    period_ns: u64,
-    wake_lead_ns: u64,
 ) -> Result<Option<T>, E> {
+    let mode = schedule.mode;
+    if mode == WaitMode::Spin {
+        return poll_until(&mut receive, deadline_ns);
+    }
     // When the next sample is due: one period after the last one was *taken* (its time
     // stamp), not after it arrived, or one late wake-up would make every later one as late.
     // Stamps on another clock (lockstep simulation) give no schedule: wait on the event.
     let now = monotonic_ns();
     let stamped_here =
         last_stamp_ns > 0 && last_stamp_ns <= now && now - last_stamp_ns < 1_000_000_000;
-    if wake_lead_ns > 0 && stamped_here {
-        let due = last_stamp_ns + period_ns;
-        sleep_until_ns(due.saturating_sub(wake_lead_ns));
+    if mode != WaitMode::Event && schedule.lead_ns > 0 && stamped_here {
+        let due = last_stamp_ns + schedule.period_ns;
+        let wake_at = due
+            .saturating_sub(schedule.lead_ns + schedule.timer_late_ns)
+            .min(deadline_ns);
+        // Only a wait that slept says how late the timer is (not one begun after its time).
+        let slept = monotonic_ns() < wake_at;
+        if mode == WaitMode::Hybrid {
+            loop {
+                // Take the pending events first: those of samples already taken by polling
+                // (or one that came late, after its sample) would end the wait at once.
+                let _ = wake.try_wait(|_| {});
+                if let Some(s) = receive()? {
+                    return Ok(Some(s));
+                }
+                if !wait_readable(wake, wake_at) {
+                    if slept {
+                        schedule.saw_late(monotonic_ns().saturating_sub(wake_at));
+                    }
+                    break;
+                }
+            }
+        } else {
+            sleep_until_ns(wake_at);
+            if slept {
+                schedule.saw_late(monotonic_ns().saturating_sub(wake_at));
+            }
+        }
         warm();
-        let poll_until = (due + wake_lead_ns).min(deadline_ns);
-        loop {
-            if let Some(s) = receive()? {
-                return Ok(Some(s));
-            }
-            if monotonic_ns() >= poll_until {
-                break;
-            }
-            std::hint::spin_loop();
+        if let Some(s) = poll_until(&mut receive, (due + schedule.lead_ns).min(deadline_ns))? {
+            return Ok(Some(s));
         }
     }
     loop {
+        if let Some(s) = receive()? {
+            return Ok(Some(s));
+        }
         let now = monotonic_ns();
         if now >= deadline_ns {
-            return receive();
+            return Ok(None);
         }
         let left = Duration::from_nanos((deadline_ns - now).min(2_000_000));
         let _ = wake.timed_wait(|_| {}, left);
+    }
+}
+
+/// Poll `receive` until a message is there or `until_ns` has come (then one last look).
+fn poll_until<T, E>(
+    receive: &mut impl FnMut() -> Result<Option<T>, E>,
+    until_ns: u64,
+) -> Result<Option<T>, E> {
+    loop {
         if let Some(s) = receive()? {
             return Ok(Some(s));
+        }
+        if monotonic_ns() >= until_ns {
+            return Ok(None);
+        }
+        std::hint::spin_loop();
+    }
+}
+
+/// Block until `wake` has an event (true) or `until_ns` has come (false). On the listener's
+/// descriptor with `ppoll`, whose timeout is a high-resolution timer (under the thread's timer
+/// slack, 1 ns here): the listener's own `timed_wait` is a socket receive timeout, which the
+/// kernel counts in scheduler ticks (1-4 ms), far too coarse to wake shortly before a sample.
+fn wait_readable(wake: &iceoryx2::port::listener::Listener<ipc::Service>, until_ns: u64) -> bool {
+    use iceoryx2::prelude::FileDescriptorBased;
+    // SAFETY: the descriptor belongs to `wake`, which outlives this call; it is only polled.
+    let fd = unsafe { wake.file_descriptor().native_handle() };
+    loop {
+        let now = monotonic_ns();
+        if now >= until_ns {
+            return false;
+        }
+        let left = until_ns - now;
+        let timeout = libc::timespec {
+            tv_sec: (left / 1_000_000_000) as libc::time_t,
+            tv_nsec: (left % 1_000_000_000) as libc::c_long,
+        };
+        let mut pfd = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+        let n = unsafe { libc::ppoll(&mut pfd, 1, &timeout, std::ptr::null()) };
+        if n > 0 {
+            return true;
+        }
+        // 0: the timeout; -1: a signal (EINTR), so wait for what is left.
+        if n == 0 {
+            return false;
         }
     }
 }
@@ -205,7 +332,10 @@ pub struct RtSettings {
     pub period_ns: u64,
     /// Later than this after the last sample is a miss (ns).
     pub deadline_ns: u64,
-    /// Sleep until this long before a sample is due, then poll (ns); 0: event only.
+    /// How the loop waits for its samples.
+    pub wait: WaitMode,
+    /// `predictive` and `hybrid`: wake this long before a sample is due, then poll (ns); 0:
+    /// event only.
     pub wake_lead_ns: u64,
     /// Publish a status every this many cycles.
     pub status_every: u64,
@@ -235,6 +365,7 @@ impl RtSettings {
         Self {
             period_ns,
             deadline_ns: (cfg.realtime.deadline_periods * period_ns as f64) as u64,
+            wait: cfg.realtime.wait,
             wake_lead_ns: u64::from(cfg.realtime.wake_lead_us) * 1000,
             status_every: u64::from(cfg.status.every_cycles),
             max_rotation_error: cfg.servo.max_rotation_error,
@@ -269,6 +400,8 @@ pub enum Turn {
 pub struct Rt {
     ports: RtPorts,
     set: RtSettings,
+    /// How the loop waits for its samples, with the timer lateness it has seen.
+    schedule: Schedule,
     rings: RtRings,
     progress: Arc<AtomicU64>,
     machine: Machine,
@@ -302,6 +435,7 @@ impl Rt {
         let machine = Machine::new(set.rules(), params, model, set.calibration_samples);
         Self {
             ports,
+            schedule: Schedule::new(set.wait, set.period_ns, set.wake_lead_ns),
             set,
             rings,
             progress,
@@ -512,13 +646,12 @@ impl Rt {
         let (samples, wake) = (&self.ports.samples, &self.ports.sample_wake);
         let (machine, scratch) = (&self.machine, &mut self.scratch);
         wait_scheduled(
+            &mut self.schedule,
             wake,
             || receive_sample(samples),
             || machine.warm(scratch),
             self.machine.last_sample_ts(),
             deadline,
-            self.set.period_ns,
-            self.set.wake_lead_ns,
         )
     }
 
@@ -614,5 +747,42 @@ impl Rt {
             let _ = self.ports.twist.update_connections();
             let _ = self.ports.status.update_connections();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_schedule_learns_the_timers_lateness_quickly_and_forgets_it_slowly() {
+        let mut s = Schedule::new(WaitMode::Hybrid, 10_000_000, 150_000);
+        assert_eq!(s.timer_late_ns(), 0);
+        // A timer 100 µs late every time: the allowance comes to within a microsecond of it.
+        for _ in 0..200 {
+            s.saw_late(100_000);
+        }
+        assert!(
+            (99_000..=100_000).contains(&s.timer_late_ns()),
+            "{}",
+            s.timer_late_ns()
+        );
+        // One wake-up 900 µs late raises it by an eighth of the excess at once ...
+        s.saw_late(900_000);
+        assert_eq!(s.timer_late_ns() / 1000, 199, "{}", s.timer_late_ns());
+        // ... and one on time lowers it by only a 64th of the difference.
+        let before = s.timer_late_ns();
+        s.saw_late(0);
+        assert_eq!(s.timer_late_ns(), before - before / 64);
+        // Nine late in ten keep it near the late value (a high quantile, not the mean).
+        for k in 0..2000 {
+            s.saw_late(if k % 10 == 0 { 0 } else { 300_000 });
+        }
+        assert!(s.timer_late_ns() > 250_000, "{}", s.timer_late_ns());
+        // Never more than an eighth of the period, however late the timer.
+        for _ in 0..100 {
+            s.saw_late(50_000_000);
+        }
+        assert_eq!(s.timer_late_ns(), 1_250_000);
     }
 }

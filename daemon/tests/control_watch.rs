@@ -48,6 +48,7 @@ fn the_loop_disables_servoing_when_the_control_thread_stops_turning() {
     let set = RtSettings {
         period_ns: 10_000_000,
         deadline_ns: 15_000_000,
+        wait: tactile_daemon::rt::WaitMode::Event,
         wake_lead_ns: 0,
         status_every: 1,
         max_rotation_error: 1e-3,

@@ -24,7 +24,9 @@ use tactile_core::Latent;
 use tactile_core::dynamics::DynamicsKind;
 use tactile_core::servo::ServoParams;
 use tactile_core::testing::random_model;
-use tactile_daemon::rt::{Rt, RtPorts, RtRings, RtSettings, Turn};
+use tactile_daemon::rt::{
+    Rt, RtPorts, RtRings, RtSettings, Schedule, Turn, WaitMode, wait_scheduled,
+};
 use tactile_daemon::shared::Cmd;
 use tactile_ipc::*;
 
@@ -67,6 +69,141 @@ fn the_loop_allocates_nothing_with_the_flight_recorder_on() {
     assert!(report.identical(), "{report:?}");
     assert_eq!(report.cycles_replayed, 600, "{report:?}");
     assert!(report.keyframes_checked >= 10, "{report:?}");
+}
+
+/// Each wait mode, as the loop calls it, allocates nothing: neither when the sample is there, nor
+/// when it comes while waiting, nor when the deadline passes with none. (The turns above run
+/// with samples already published, so their wait returns at once; this one waits.)
+#[test]
+fn every_wait_mode_allocates_nothing_whether_the_sample_comes_or_not() {
+    use std::sync::mpsc;
+    use tactile_ipc::services::{self, Access::OpenOrCreate};
+    let names = ServiceNames::unique("test-daemon/noalloc-wait").expect("prefix");
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .expect("node");
+    let subscriber = services::tactile_sample(&node, &names, OpenOrCreate)
+        .expect("service")
+        .subscriber_builder()
+        .create()
+        .expect("sub");
+    let listener = services::tactile_wake(&node, &names, OpenOrCreate)
+        .expect("event")
+        .listener_builder()
+        .create()
+        .expect("listener");
+    // The driver, the samples' one publisher, on its own thread (ports are not `Send`): asked
+    // for sample `seq` after `delay`, it sends it then (and says so), while this thread waits
+    // or not.
+    let (ask, asked) = mpsc::channel::<(u64, u64)>();
+    let (sent, sent_rx) = mpsc::channel::<()>();
+    let driver = {
+        let names = names.clone();
+        std::thread::spawn(move || {
+            let node = NodeBuilder::new()
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .create::<ipc::Service>()
+                .expect("node");
+            let publisher = services::tactile_sample(&node, &names, OpenOrCreate)
+                .expect("service")
+                .publisher_builder()
+                .create()
+                .expect("pub");
+            let notifier = services::tactile_wake(&node, &names, OpenOrCreate)
+                .expect("event")
+                .notifier_builder()
+                .create()
+                .expect("notifier");
+            while let Ok((seq, delay_ms)) = asked.recv() {
+                std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+                publisher.update_connections().expect("connections");
+                publisher
+                    .send_copy(TactileSample {
+                        seq,
+                        timestamp_ns: clock::monotonic_ns(),
+                        counts: [2500; N_ELECTRODES],
+                        _reserved: 0,
+                    })
+                    .expect("send");
+                notifier.notify().expect("notify");
+                let _ = sent.send(());
+            }
+        })
+    };
+    let receive = || subscriber.receive().map(|s| s.map(|s| s.seq));
+    let period = 4_000_000;
+    let lead = 500_000;
+    let mut seq = 0;
+    for mode in WaitMode::ALL {
+        let mut schedule = Schedule::new(mode, period, lead);
+        for round in 0..3 {
+            // There already (and its event pending): returned at once.
+            ask.send((seq, 0)).expect("ask");
+            sent_rx.recv().expect("sent");
+            let last = clock::monotonic_ns();
+            let before = tactile_core::testing::allocations();
+            let got = wait_scheduled(
+                &mut schedule,
+                &listener,
+                receive,
+                || {},
+                last,
+                last + period,
+            );
+            let after = tactile_core::testing::allocations();
+            assert_eq!(got.expect("wait"), Some(seq), "{mode:?}");
+            // The first round fills iceoryx2's tables.
+            if round > 0 {
+                assert_eq!(
+                    after, before,
+                    "{mode:?}: allocations in a wait with the sample there"
+                );
+            }
+            seq += 1;
+            // It comes while waiting (before it is due: the schedule says 4 ms, it comes in 1).
+            ask.send((seq, 1)).expect("ask");
+            let last = clock::monotonic_ns();
+            let before = tactile_core::testing::allocations();
+            let got = wait_scheduled(
+                &mut schedule,
+                &listener,
+                receive,
+                || {},
+                last,
+                last + 50 * period,
+            );
+            let after = tactile_core::testing::allocations();
+            assert_eq!(got.expect("wait"), Some(seq), "{mode:?}");
+            sent_rx.recv().expect("sent");
+            if round > 0 {
+                assert_eq!(
+                    after, before,
+                    "{mode:?}: allocations in a wait the sample ended"
+                );
+            }
+            seq += 1;
+            // None comes: the deadline passes (1.5 periods after the last stamp).
+            let last = clock::monotonic_ns();
+            let deadline = last + period * 3 / 2;
+            let before = tactile_core::testing::allocations();
+            let got = wait_scheduled(&mut schedule, &listener, receive, || {}, last, deadline);
+            let after = tactile_core::testing::allocations();
+            assert_eq!(got.expect("wait"), None, "{mode:?}");
+            assert!(
+                clock::monotonic_ns() >= deadline,
+                "{mode:?} returned before its deadline"
+            );
+            if round > 0 {
+                assert_eq!(
+                    after, before,
+                    "{mode:?}: allocations in a wait that timed out"
+                );
+            }
+        }
+    }
+    drop(ask);
+    driver.join().expect("the driver thread");
 }
 
 fn turns_allocate_only_iceoryx2s(
@@ -116,6 +253,7 @@ fn turns_allocate_only_iceoryx2s(
     let set = RtSettings {
         period_ns: 10_000_000,
         deadline_ns: 15_000_000,
+        wait: WaitMode::Event,
         wake_lead_ns: 0,
         status_every: 1,
         max_rotation_error: 1e-3,

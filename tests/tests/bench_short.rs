@@ -131,7 +131,13 @@ fn the_short_benchmark_completes_with_finite_figures() {
         .collect();
     assert_eq!(rates, [100, 1000]);
     for l in latency {
-        for side in ["servo_median", "floor_median"] {
+        for side in [
+            "servo_median",
+            "floor_median",
+            "event_floor_median",
+            "busy_floor_median",
+            "best_floor_median",
+        ] {
             for p in ["p50_us", "p99_us", "p999_us", "max_us"] {
                 assert!(
                     l[side][p].as_f64().is_some_and(|v| v > 0.0),
@@ -144,6 +150,18 @@ fn the_short_benchmark_completes_with_finite_figures() {
             Some(2),
             "two runs in short mode"
         );
+        // Every slow answer of every side has its cause, from the causes there are.
+        for run in l["runs"].as_array().into_iter().flatten() {
+            for side in ["servo", "floor", "event_floor", "busy_floor"] {
+                for slow in run[side]["slow"].as_array().expect("slow answers") {
+                    let cause = slow["cause"].as_str().unwrap_or("");
+                    assert!(
+                        ["driver", "machine", "wake"].contains(&cause),
+                        "{side}: {slow}"
+                    );
+                }
+            }
+        }
         // Every measured answer of tactiled came while it was servoing (the full step ran).
         for run in l["runs"].as_array().into_iter().flatten() {
             let states = run["servo_states"].as_object().expect("states");
@@ -196,10 +214,7 @@ fn the_short_benchmark_completes_with_finite_figures() {
                     _ => None,
                 })
                 .collect();
-        assert_eq!(
-            tags,
-            ["tactiled", "floor", "tactiled", "floor"],
-            "{rate} Hz log"
-        );
+        let run = ["tactiled", "floor", "event-floor", "busy-floor"];
+        assert_eq!(tags, [run, run].concat(), "{rate} Hz log");
     }
 }
