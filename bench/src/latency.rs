@@ -315,24 +315,6 @@ impl Run {
     }
 }
 
-/// The lowest of `floors` at each percentile.
-fn best_of(floors: &[&Percentiles]) -> Percentiles {
-    let pick = |f: fn(&Percentiles) -> f64| {
-        floors
-            .iter()
-            .map(|p| f(p))
-            .filter(|v| v.is_finite())
-            .fold(f64::NAN, f64::min)
-    };
-    Percentiles {
-        count: floors.iter().map(|p| p.count).sum(),
-        p50_us: pick(|p| p.p50_us),
-        p99_us: pick(|p| p.p99_us),
-        p999_us: pick(|p| p.p999_us),
-        max_us: pick(|p| p.max_us),
-    }
-}
-
 /// The driver's script at `set`'s rate: twice the daemon's calibration (100 samples) off
 /// contact; one lap in contact per 4 s.
 fn script(set: &LatencySettings) -> anyhow::Result<Script> {
@@ -418,10 +400,10 @@ fn summarise(set: &LatencySettings, runs: Vec<Run>) -> anyhow::Result<LatencyRes
     let floor_median = median_of(|r| Some(&r.floor)).unwrap_or(nan);
     let event_floor_median = median_of(|r| r.event_floor.as_ref());
     let busy_floor_median = median_of(|r| r.busy_floor.as_ref());
-    let mut floors = vec![&floor_median];
-    floors.extend(event_floor_median.iter());
-    floors.extend(busy_floor_median.iter());
-    let best_floor_median = best_of(&floors);
+    let mut floors = vec![floor_median];
+    floors.extend(event_floor_median);
+    floors.extend(busy_floor_median);
+    let best_floor_median = Percentiles::best_of(&floors);
     Ok(LatencyResult {
         rate_hz: set.rate_hz,
         seconds: set.seconds,
@@ -1136,10 +1118,10 @@ fn run_once(set: &LatencySettings, period_ns: u64, script: &Script) -> anyhow::R
     let floor = runs[1].clone();
     let event_floor = runs.get(2).cloned();
     let busy_floor = busy.as_ref().map(Side::run);
-    let mut floors = vec![&floor.round_trip];
-    floors.extend(event_floor.iter().map(|f| &f.round_trip));
-    floors.extend(busy_floor.iter().map(|f| &f.round_trip));
-    let ratio_best = servo.round_trip.ratio(&best_of(&floors));
+    let mut floors = vec![floor.round_trip];
+    floors.extend(event_floor.iter().map(|f| f.round_trip));
+    floors.extend(busy_floor.iter().map(|f| f.round_trip));
+    let ratio_best = servo.round_trip.ratio(&Percentiles::best_of(&floors));
     let servo_states = g
         .states
         .iter()

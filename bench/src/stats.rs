@@ -70,7 +70,18 @@ impl Percentiles {
 
     /// The per-percentile median over several runs (NaN-free runs only; NaN when none).
     pub fn median_of(runs: &[Self]) -> Self {
-        let pick = |f: fn(&Self) -> f64| median(runs.iter().map(f).filter(|v| v.is_finite()));
+        Self::per_percentile(runs, |v| median(v.into_iter()))
+    }
+
+    /// The lowest at each percentile of several (the best of several floors; NaN when none).
+    pub fn best_of(floors: &[Self]) -> Self {
+        Self::per_percentile(floors, |v| v.into_iter().fold(f64::NAN, f64::min))
+    }
+
+    /// `reduce` of the finite values at each percentile; the counts summed.
+    fn per_percentile(runs: &[Self], reduce: fn(Vec<f64>) -> f64) -> Self {
+        let pick =
+            |f: fn(&Self) -> f64| reduce(runs.iter().map(f).filter(|v| v.is_finite()).collect());
         Self {
             count: runs.iter().map(|r| r.count).sum(),
             p50_us: pick(|r| r.p50_us),
