@@ -102,8 +102,15 @@ impl Rig {
             .expect("subscriber");
         let status = common::status_sub(&node, &names);
         let deadline = Instant::now() + Duration::from_secs(30);
+        // The loop's ports and the control server, which the control thread opens after the
+        // loop runs (a client connecting before it exists is told the daemon is not running).
+        let serving = || {
+            tactile_ipc::services::control(&node, &names, tactile_ipc::services::Access::Open)
+                .is_ok_and(|s| s.dynamic_config().number_of_servers() > 0)
+        };
         while sample_service.dynamic_config().number_of_subscribers() == 0
             || twist_service.dynamic_config().number_of_publishers() == 0
+            || !serving()
         {
             assert!(
                 Instant::now() < deadline,
