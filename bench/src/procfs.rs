@@ -73,7 +73,6 @@ impl ThreadClock {
             stat: File::open(format!("{dir}/stat")).ok()?,
             buf: vec![0; 1024],
         })
-        .filter(|c| c.schedstat.metadata().is_ok())
     }
 
     /// The thread's times now.
