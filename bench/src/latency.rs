@@ -857,6 +857,10 @@ impl Gathered {
     }
 }
 
+/// How long before each slot the driver stops sleeping and polls the clock (at most an eighth
+/// of a side's share of the period): longer than its timer's lateness here (p99 about 120 µs).
+const DRIVER_SPIN_NS: u64 = 250_000;
+
 /// One exchange's timing: the slot, how long its answer may take, whether it is measured.
 struct Slot {
     at_ns: u64,
@@ -867,6 +871,10 @@ struct Slot {
     measuring: bool,
     /// Since measuring began (s).
     since_s: f64,
+    /// The driver sleeps until this long before the slot and polls the clock from there, so
+    /// that it publishes on time (woken by the timer alone it is 60-120 µs late here, and
+    /// a late publish is noise in every side's schedule and round trip).
+    spin_ns: u64,
 }
 
 /// One sample to one side at its slot, its answer timed (when measuring), and a slow answer
@@ -879,9 +887,14 @@ fn exchange(
     g: &mut Gathered,
     slow_bound_ns: u64,
 ) -> anyhow::Result<Option<usize>> {
-    sleep_until_ns(slot.at_ns);
+    // The scheduler statistics before the slot, read while there is time (each is a procfs
+    // read of some 10 µs, which would make the publish late), then on time to the slot.
+    sleep_until_ns(slot.at_ns.saturating_sub(slot.spin_ns));
     let peer0 = side.clock.as_mut().and_then(ThreadClock::read);
     let me0 = me.as_mut().and_then(ThreadClock::read);
+    while monotonic_ns() < slot.at_ns {
+        std::hint::spin_loop();
+    }
     let (seq, ts) = side.driver.publish(frame)?;
     let late = ts.saturating_sub(slot.at_ns);
     if slot.measuring {
@@ -1004,6 +1017,7 @@ fn drive(
             let slot = Slot {
                 at_ns,
                 window_ns: share - guard,
+                spin_ns: DRIVER_SPIN_NS.min(share / 8),
                 measuring,
                 since_s: at_ns.saturating_sub(started_ns) as f64 * 1e-9,
             };
