@@ -100,6 +100,31 @@ Examples:
     /// The daemon's flight recorder: dump it, or summarise a recording.
     #[command(subcommand)]
     Record(RecordCommand),
+    /// A live dashboard in the terminal: state, electrodes, latent error and its trend, twist,
+    /// counters, model, latency; keys to enable, disable, capture a target and calibrate.
+    #[command(after_help = "\
+Keys: e enable, d disable, t capture the target, x clear it, c calibrate, q (or Ctrl-C) quit.
+Works over ssh and in a plain terminal (80x30 or larger); the terminal is restored on exit.
+
+Example:
+  tactilectl top")]
+    Top,
+    /// Serve the running system to Foxglove, live, over the Foxglove WebSocket protocol: the
+    /// tactile samples, robot state (also as a transform on /tf), twist, status and the
+    /// simulator's ground truth, each with the flight recorder's JSON Schema.
+    #[command(after_help = "\
+Prints the address (ws://HOST:PORT) on stdout. In Foxglove: Open connection, Foxglove WebSocket,
+that address; docs/foxglove-layout.json is a ready layout (it opens recordings alike). A slow
+viewer loses messages; the daemon never waits for it.
+
+Examples:
+  tactilectl serve-foxglove
+  tactilectl serve-foxglove --listen 0.0.0.0:8765    # reachable from other machines")]
+    ServeFoxglove {
+        /// Address to listen on (port 0: any free port, printed).
+        #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:8765")]
+        listen: std::net::SocketAddr,
+    },
     /// Print a shell completion script.
     #[command(after_help = "\
 Examples:
@@ -278,6 +303,10 @@ fn execute(cli: &Cli, cfg: &ClientConfig) -> Result<ExitCode, ClientError> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Status { watch: true } => watch(&names, timeout, json),
+        Command::Top => crate::top::run(&names, timeout).map(|()| ExitCode::SUCCESS),
+        Command::ServeFoxglove { listen } => {
+            crate::foxglove::serve(&names, *listen).map(|()| ExitCode::SUCCESS)
+        }
         Command::Target(TargetCommand::Capture) => control(ControlKind::SetTargetCapture, &|_| {}),
         Command::Target(TargetCommand::Set { file }) => {
             let reading = read_target_file(file)?;

@@ -12,6 +12,8 @@
 //! - [`format`](mod@format): pure functions that turn a response or a status into text or JSON;
 //! - [`target`]: parsing and checking a target reading file;
 //! - [`summary`]: `record summary`, what a flight recording holds;
+//! - [`top`]: `top`, the terminal dashboard;
+//! - [`foxglove`]: `serve-foxglove`, the live bridge to Foxglove;
 //! - [`cli`]: the command line; `main` only calls [`run`].
 // Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
 // tests may read as one long scenario.
@@ -20,8 +22,10 @@
 pub mod cli;
 pub mod client;
 pub mod format;
+pub mod foxglove;
 pub mod summary;
 pub mod target;
+pub mod top;
 
 pub use cli::run;
 pub use client::{Client, ClientError, StatusReader};

@@ -135,6 +135,11 @@ enum Command {
         /// directory (replay a file with `tactiled --replay FILE`).
         #[arg(long, value_name = "DIR")]
         record: Option<PathBuf>,
+        /// Draw into this directory a figure per trial (`trial-NNN.png`: the contact and latent
+        /// errors over time, the contact point's path on the skin) and `summary.png` (success by
+        /// motion, errors before and after, time to converge).
+        #[arg(long, value_name = "DIR")]
+        plot: Option<PathBuf>,
         /// Run the daemon under test with SCHED_FIFO and locked memory, as its configuration's
         /// defaults ask (otherwise both are off, for machines that refuse them).
         #[arg(long)]
@@ -279,6 +284,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             json,
             trace,
             record,
+            plot,
             fifo,
             servo,
             controller,
@@ -296,6 +302,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 sim,
                 trace: trace.clone(),
                 record: record.clone(),
+                plot: plot.clone(),
                 fifo: *fifo,
                 geometry_aware: *controller == Controller::Geometry,
                 servo: servo

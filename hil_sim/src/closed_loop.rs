@@ -37,6 +37,7 @@ use tactile_ipc::{
 };
 
 use crate::demo::ranges;
+use crate::eval_plot::{Plotter, TrialTrace};
 use crate::supervise::{ChildGuard, sibling};
 
 /// Samples (at 100 Hz) given to the 1 Hz filter after each placement.
@@ -69,6 +70,8 @@ pub struct EvalOptions {
     pub trace: Option<PathBuf>,
     /// Turn the daemon's flight recorder on (continuous) into this directory.
     pub record: Option<PathBuf>,
+    /// Draw a figure per trial and a summary into this directory ([`crate::eval_plot`]).
+    pub plot: Option<PathBuf>,
     /// Run the daemon with SCHED_FIFO and locked memory (its defaults) instead of without.
     pub fifo: bool,
     /// Run the geometry-aware servo (`tactile-sim oracle`, ground truth) instead of tactiled:
@@ -500,6 +503,12 @@ impl<'a> Rig<'a> {
         Ok(())
     }
 
+    /// The latent error of the newest status received (NaN when there is none, or no target).
+    fn latest_latent_error(&mut self) -> anyhow::Result<f64> {
+        self.pump_status()?;
+        Ok(self.statuses.back().map_or(f64::NAN, |s| s.latent_error))
+    }
+
     /// Move the statuses received into [`Rig::statuses`] (the newest 256), noting the misses.
     fn pump_status(&mut self) -> anyhow::Result<()> {
         while let Some(s) = self
@@ -771,7 +780,7 @@ fn run_trial(
     stop: &AtomicBool,
     mut trace: Option<&mut std::io::BufWriter<std::fs::File>>,
     duration_samples: u64,
-) -> anyhow::Result<Option<Trial>> {
+) -> anyhow::Result<Option<(Trial, TrialTrace)>> {
     let rate = f64::from(opts.sim.sim.tactile_rate_hz);
     // Trial i is a function of (seed, i) alone, whatever the servo did before: its own
     // random stream, and the arm back at its initial joints (where each placement's inverse
@@ -809,14 +818,26 @@ fn run_trial(
     let end = enabled_at + duration_samples;
     let mut now = from;
     let (mut best, mut converged, mut lost) = (e0, None, false);
+    let mut course = TrialTrace {
+        goal: (goal.contact_point, goal.contact_normal),
+        ..TrialTrace::default()
+    };
+    course.push(0.0, e0, rig.latest_latent_error()?, from.contact_point);
     while now.sample_seq < end {
         now = match rig.advance(10) {
             Ok(t) => t,
             Err(_) if stop.load(Ordering::Relaxed) => return Ok(None),
             Err(e) => return Err(e),
         };
+        let latent_error = rig.latest_latent_error()?;
         rig.trace(i, trace.as_deref_mut())?;
         let e = distance_mm(&now.contact_point, &goal.contact_point);
+        course.push(
+            (now.sample_seq - enabled_at) as f64 / rate,
+            if now.in_contact == 1 { e } else { f64::NAN },
+            latent_error,
+            now.contact_point,
+        );
         lost |= now.in_contact != 1;
         best = best.min(e);
         if now.in_contact == 1 && e <= opts.tolerance_mm {
@@ -851,7 +872,7 @@ fn run_trial(
         lost_contact: lost,
         deadline_misses: rig.misses - misses0,
     };
-    Ok(Some(trial))
+    Ok(Some((trial, course)))
 }
 
 /// Run the evaluation; `progress` sees each trial as it ends. Stops early (with the trials so
@@ -873,6 +894,15 @@ pub fn evaluate(
         )),
         None => None,
     };
+    let plotter = match &opts.plot {
+        Some(dir) => Some(Plotter::new(
+            dir,
+            crate::skin::Skin::new(opts.sim.skin.geometry),
+            opts.tolerance_mm,
+            opts.timeout_s,
+        )?),
+        None => None,
+    };
     let mut rig = Rig::start(opts, stop)?;
     let mut trials = Vec::new();
     let rate = f64::from(opts.sim.sim.tactile_rate_hz);
@@ -886,7 +916,10 @@ pub fn evaluate(
         }
         let outcome = run_trial(&mut rig, opts, i, stop, trace.as_mut(), duration_samples);
         match outcome {
-            Ok(Some(trial)) => {
+            Ok(Some((trial, course))) => {
+                if let Some(p) = &plotter {
+                    p.trial(&trial, &course)?;
+                }
                 progress(&trial);
                 trials.push(trial);
             }
@@ -900,6 +933,14 @@ pub fn evaluate(
     if let Some(t) = &mut trace {
         use std::io::Write;
         t.flush()?;
+    }
+    if let Some(p) = &plotter {
+        let summary = p.summary(&trials)?;
+        eprintln!(
+            "tactile-sim eval: figures in {}: {} and trial-NNN.png per trial",
+            p.dir().display(),
+            summary.display()
+        );
     }
     Ok(trials)
 }
@@ -922,6 +963,7 @@ mod tests {
             servo: Vec::new(),
             trace: None,
             record: None,
+            plot: None,
             fifo: false,
         }
     }

@@ -109,6 +109,14 @@ pub mod topics {
     ];
 }
 
+/// The schema of `topic` (one of [`topics::ALL`]) as the files carry it: its name (the ipc type
+/// it mirrors, `tactile::TactileSample`) and its JSON Schema (encoding `jsonschema`, messages
+/// encoded `json`). None for a topic this crate does not know. For a live peer that serves the
+/// same channels, so that one Foxglove layout reads live and recorded data alike.
+pub fn topic_schema(topic: &str) -> Option<(&'static str, &'static str)> {
+    json::Kind::from_topic(topic).map(|k| (k.schema_name(), k.schema()))
+}
+
 /// The format this crate writes, stored under the key `format` of the `tactile` metadata record.
 /// It changes only when an old reader could not read the new files (a changed field); adding a
 /// topic does not change it, since readers skip unknown topics.
@@ -176,6 +184,15 @@ impl Record {
         };
         // Truncation intended: MCAP's sequence is 32 bits.
         seq as u32
+    }
+
+    /// The record's message as the files carry it: JSON with the topic's fields by name (see
+    /// [`topic_schema`]), for a live peer that serves the same topics (the Foxglove bridge).
+    pub fn to_json(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        // Writing into a Vec fails only on a serializer error, and these types have none.
+        let _ = json::encode(self, &mut out);
+        out
     }
 
     fn kind(&self) -> json::Kind {

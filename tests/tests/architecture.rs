@@ -22,6 +22,7 @@ const OURS: &[&str] = &[
     "tactile-ipc",
     "tactile-config",
     "tactile-recording",
+    "tactile-plot",
     "tactile-hil-sim",
     "tactile-trainer",
     "tactile-daemon",
@@ -117,7 +118,14 @@ fn the_daemon_links_no_plotting_crate() {
     // The replay figure is drawn by `tactile-train plot-replay`; the daemon writes the CSV.
     let deps = normal_dependencies("tactile-daemon", None).expect("cargo tree");
     assert!(deps.iter().any(|d| d == "tactile-core"), "{deps:?}");
-    for bad in ["plotters", "plotters-bitmap", "ab_glyph", "png", "image"] {
+    for bad in [
+        "tactile-plot",
+        "plotters",
+        "plotters-bitmap",
+        "ab_glyph",
+        "png",
+        "image",
+    ] {
         assert!(!deps.iter().any(|d| d == bad), "tactile-daemon links {bad}");
     }
 }

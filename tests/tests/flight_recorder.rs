@@ -1,7 +1,8 @@
 //! The flight recorder end to end, with `tactiled`, `tactile-sim` and `tactilectl` as processes
 //! over real iceoryx2 services (each test under its own prefix, in its own directory):
 //!
-//! - a closed-loop lockstep run (`tactile-sim eval --record`) replays bit for bit
+//! - a closed-loop lockstep run (`tactile-sim eval --record --plot`) replays bit for bit (and
+//!   draws its figures)
 //!   (`tactiled --replay`), and the same file with one input byte changed (one electrode count
 //!   of one servoing cycle) is reported as divergent at exactly that cycle;
 //! - a recording cut short by SIGKILL of the daemon replays up to its last complete record and
@@ -67,6 +68,8 @@ fn a_closed_loop_run_replays_bit_identical_and_a_changed_input_byte_is_found() {
         .arg(&model)
         .arg("--record")
         .arg(&rec_dir)
+        .arg("--plot")
+        .arg(dir.path().join("plots"))
         .env("TACTILE_LOG", "warn")
         .output()
         .expect("tactile-sim eval");
@@ -75,6 +78,16 @@ fn a_closed_loop_run_replays_bit_identical_and_a_changed_input_byte_is_found() {
         "eval: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // `--plot`: a figure per trial and the summary, each a PNG of the size drawn.
+    for name in ["trial-000.png", "trial-001.png", "summary.png"] {
+        let png = std::fs::read(dir.path().join("plots").join(name)).expect(name);
+        assert_eq!(&png[1..4], b"PNG", "{name}");
+        let (w, h) = (
+            u32::from_be_bytes(png[16..20].try_into().expect("width")),
+            u32::from_be_bytes(png[20..24].try_into().expect("height")),
+        );
+        assert_eq!((w, h), (1500, 480), "{name}");
+    }
     let files = recordings(&rec_dir);
     assert_eq!(files.len(), 1, "{files:?}");
     let file = &files[0];

@@ -2,9 +2,7 @@
 
 use std::ops::Range;
 use std::path::Path;
-use std::sync::OnceLock;
 
-use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
@@ -15,58 +13,22 @@ use super::*;
 // ---------------------------------------------------------------------------------------------
 // Drawing
 
-/// The font family name the embedded font is registered under (plotters' sans-serif).
-pub(crate) const FONT: &str = "sans-serif";
-pub(super) static FONT_BYTES: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+pub(crate) use tactile_plot::{Area, FONT};
 
-pub(super) fn register_font(path: &Path) -> Result<(), ReportError> {
-    static REGISTERED: OnceLock<bool> = OnceLock::new();
-    let ok = *REGISTERED.get_or_init(|| {
-        plotters::style::register_font(FONT, FontStyle::Normal, FONT_BYTES).is_ok()
-    });
-    if ok {
-        Ok(())
-    } else {
-        Err(ReportError::Font {
-            path: path.to_owned(),
-        })
-    }
-}
-
-pub(crate) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
-
-/// Draw a `w`×`h` figure with `draw` and encode it as PNG.
+/// Draw a `w`×`h` figure with `draw` and encode it as PNG (`tactile_plot::render`), its
+/// errors naming `path`, the file it is for.
 pub(crate) fn render(
     path: &Path,
-    (w, h): (u32, u32),
+    size: (u32, u32),
     draw: impl FnOnce(&Area<'_>) -> Result<(), String>,
 ) -> Result<Vec<u8>, ReportError> {
-    register_font(path)?;
-    let mut rgb = vec![255u8; w as usize * h as usize * 3];
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-        let drawn = root
-            .fill(&WHITE)
-            .map_err(|e| e.to_string())
-            .and_then(|()| draw(&root))
-            .and_then(|()| root.present().map_err(|e| e.to_string()));
-        drawn.map_err(|reason| ReportError::Draw {
-            path: path.to_owned(),
-            reason,
-        })?;
-    }
-    let encode_err = |source| ReportError::Encode {
-        path: path.to_owned(),
-        source,
-    };
-    let mut png_bytes = Vec::new();
-    let mut enc = png::Encoder::new(&mut png_bytes, w, h);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut writer = enc.write_header().map_err(encode_err)?;
-    writer.write_image_data(&rgb).map_err(encode_err)?;
-    writer.finish().map_err(encode_err)?;
-    Ok(png_bytes)
+    use tactile_plot::PlotError;
+    let path = path.to_owned();
+    tactile_plot::render(size, draw).map_err(|e| match e {
+        PlotError::Font => ReportError::Font { path },
+        PlotError::Draw(reason) => ReportError::Draw { path, reason },
+        PlotError::Encode(source) => ReportError::Encode { path, source },
+    })
 }
 
 pub(super) fn draw_err<E: std::fmt::Display>(e: E) -> String {
@@ -96,23 +58,7 @@ pub(super) const ELECTRODE_COLOURS: [RGBColor; N_ELECTRODES] = [
     RGBColor(0x65, 0x45, 0x22),
 ];
 
-/// Tableau 10, for curves and methods (cycled past ten).
-pub(super) const SERIES_COLOURS: [RGBColor; 10] = [
-    RGBColor(0x1F, 0x77, 0xB4),
-    RGBColor(0xD6, 0x27, 0x28),
-    RGBColor(0x2C, 0xA0, 0x2C),
-    RGBColor(0xFF, 0x7F, 0x0E),
-    RGBColor(0x94, 0x67, 0xBD),
-    RGBColor(0x8C, 0x56, 0x4B),
-    RGBColor(0xE3, 0x77, 0xC2),
-    RGBColor(0x7F, 0x7F, 0x7F),
-    RGBColor(0xBC, 0xBD, 0x22),
-    RGBColor(0x17, 0xBE, 0xCF),
-];
-
-pub(super) fn series_colour(i: usize) -> RGBColor {
-    SERIES_COLOURS[i % SERIES_COLOURS.len()]
-}
+pub(super) use tactile_plot::series_colour;
 
 /// `c` blended towards white by `t` (0: `c`, 1: white).
 pub(super) fn lighten(c: RGBColor, t: f64) -> RGBColor {

@@ -1,0 +1,220 @@
+//! `tactilectl serve-foxglove`: the running system, live in Foxglove, over the Foxglove
+//! WebSocket protocol (the `foxglove` SDK's server).
+//!
+//! The bridge is one more subscriber of the system's topics (the driver's tactile samples and
+//! robot states, the daemon's twist commands and status, the simulator's ground truth when there
+//! is one). Each becomes a channel of the same name and JSON Schema as in the flight recorder's
+//! and the simulator's MCAP files ([`tactile_recording::topic_schema`]), so one Foxglove layout
+//! (`docs/foxglove-layout.json`) serves live and recorded data alike; the robot state is also
+//! published as a `foxglove.FrameTransform` on `/tf` (`base` to `finger`), so the 3D panel shows
+//! the finger moving. Messages are stamped with their own `timestamp_ns`, as in the files.
+//!
+//! It cannot slow the daemon: its subscriptions are iceoryx2's safe-overflow ones (a
+//! subscriber that falls behind loses its oldest samples; the publisher never waits), and the
+//! SDK keeps a bounded queue per viewer that drops the oldest messages when a viewer reads too
+//! slowly. It binds to 127.0.0.1 unless told otherwise.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use foxglove::schemas::{FrameTransform, Quaternion, Timestamp, Vector3};
+use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema};
+use iceoryx2::prelude::*;
+use tactile_ipc::services::{self, Access};
+use tactile_ipc::{
+    GroundTruth, RobotState, ServiceNames, ServoStatus, TactileSample, TwistCommand,
+};
+use tactile_recording::{Record, topic_schema, topics};
+
+use crate::client::ClientError;
+
+/// How often the bridge looks for new messages.
+const POLL: Duration = Duration::from_millis(2);
+
+type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+
+/// One topic: its iceoryx2 subscription (once the service exists) and its Foxglove channel.
+struct Topic<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    sub: Option<Sub<T>>,
+    channel: Arc<RawChannel>,
+    open: fn(&Node<ipc::Service>, &ServiceNames) -> Option<Sub<T>>,
+    forwarded: u64,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
+    fn new(
+        topic: &str,
+        open: fn(&Node<ipc::Service>, &ServiceNames) -> Option<Sub<T>>,
+    ) -> Result<Self, ClientError> {
+        let (name, schema) = topic_schema(topic)
+            .ok_or_else(|| ClientError::Ipc(format!("no schema for topic {topic}")))?;
+        let channel = ChannelBuilder::new(topic)
+            .message_encoding("json")
+            .schema(Schema::new(name, "jsonschema", schema.as_bytes().to_vec()))
+            .build_raw()
+            .map_err(|e| ClientError::Ipc(format!("Foxglove channel {topic}: {e}")))?;
+        Ok(Self {
+            sub: None,
+            channel,
+            open,
+            forwarded: 0,
+        })
+    }
+
+    /// Forward what came since the last call; `also` sees each message too.
+    fn pump(
+        &mut self,
+        node: &Node<ipc::Service>,
+        names: &ServiceNames,
+        record: fn(T) -> Record,
+        mut also: impl FnMut(&T),
+    ) {
+        if self.sub.is_none() {
+            self.sub = (self.open)(node, names);
+        }
+        let Some(sub) = &self.sub else { return };
+        loop {
+            match sub.receive() {
+                Ok(Some(m)) => {
+                    let m = *m;
+                    also(&m);
+                    let r = record(m);
+                    let meta = PartialMetadata::with_log_time(r.log_time_ns());
+                    self.channel.log_with_meta(&r.to_json(), meta);
+                    self.forwarded += 1;
+                }
+                Ok(None) => break,
+                // The service went (its publisher's process ended and was cleaned up):
+                // subscribe again when it is back.
+                Err(_) => {
+                    self.sub = None;
+                    break;
+                }
+            }
+        }
+    }
+}
+
+macro_rules! opener {
+    ($f:path) => {
+        |node: &Node<ipc::Service>, names: &ServiceNames| {
+            $f(node, names, Access::Open)
+                .ok()?
+                .subscriber_builder()
+                .create()
+                .ok()
+        }
+    };
+}
+
+/// The rotation matrix `r` (row-major) as a unit quaternion (Shepperd's method).
+fn quaternion(r: &[f64; 9]) -> Quaternion {
+    let m = nalgebra::Matrix3::from_row_slice(r);
+    let rot = nalgebra::Rotation3::from_matrix_unchecked(m);
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&rot);
+    Quaternion {
+        x: q.i,
+        y: q.j,
+        z: q.k,
+        w: q.w,
+    }
+}
+
+fn transform(s: &RobotState) -> FrameTransform {
+    FrameTransform {
+        timestamp: Some(Timestamp::new(
+            (s.timestamp_ns / 1_000_000_000) as u32,
+            (s.timestamp_ns % 1_000_000_000) as u32,
+        )),
+        parent_frame_id: "base".into(),
+        child_frame_id: "finger".into(),
+        translation: Some(Vector3 {
+            x: s.ee_position[0],
+            y: s.ee_position[1],
+            z: s.ee_position[2],
+        }),
+        rotation: Some(quaternion(&s.ee_rotation)),
+    }
+}
+
+/// Serve the system under `names` on `listen` until SIGINT or SIGTERM.
+pub fn serve(names: &ServiceNames, listen: SocketAddr) -> Result<(), ClientError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .map_err(|e| ClientError::Ipc(format!("installing signal handlers: {e}")))?;
+    }
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| ClientError::Ipc(format!("cannot create a node: {e:?}")))?;
+    let mut tactile =
+        Topic::<TactileSample>::new(topics::TACTILE_SAMPLE, opener!(services::tactile_sample))?;
+    let mut robot = Topic::<RobotState>::new(topics::ROBOT_STATE, opener!(services::robot_state))?;
+    let mut twist =
+        Topic::<TwistCommand>::new(topics::ROBOT_TWIST, opener!(services::twist_command))?;
+    let mut status =
+        Topic::<ServoStatus>::new(topics::SERVO_STATUS, opener!(services::servo_status))?;
+    let mut truth =
+        Topic::<GroundTruth>::new(topics::GROUND_TRUTH, opener!(services::ground_truth))?;
+    let tf = ChannelBuilder::new("/tf").build::<FrameTransform>();
+    let server = foxglove::WebSocketServer::new()
+        .name(format!("tactile ({})", names.prefix()))
+        .bind(listen.ip().to_string(), listen.port())
+        .start_blocking()
+        .map_err(|e| {
+            ClientError::BadInput(format!("serve-foxglove: cannot listen on {listen}: {e}"))
+        })?;
+    let port = server.port();
+    // The address on stdout (a script or test reads it there), the advice on stderr.
+    println!("ws://{}:{port}", listen.ip());
+    eprintln!(
+        "tactilectl serve-foxglove: serving prefix {:?} on ws://{}:{port}; in Foxglove: Open \
+         connection, Foxglove WebSocket, that address (layout: docs/foxglove-layout.json). \
+         Ctrl-C stops.",
+        names.prefix(),
+        listen.ip()
+    );
+    let mut next_report = Instant::now() + Duration::from_secs(10);
+    while !stop.load(Ordering::Relaxed) {
+        tactile.pump(&node, names, Record::Tactile, |_| {});
+        robot.pump(&node, names, Record::Robot, |s| {
+            tf.log_with_time(&transform(s), s.timestamp_ns);
+        });
+        twist.pump(&node, names, Record::Twist, |_| {});
+        status.pump(&node, names, Record::Status, |_| {});
+        truth.pump(&node, names, Record::Truth, |_| {});
+        if Instant::now() >= next_report {
+            next_report += Duration::from_secs(10);
+            tracing_line(
+                &server,
+                [
+                    &tactile.forwarded,
+                    &robot.forwarded,
+                    &twist.forwarded,
+                    &status.forwarded,
+                    &truth.forwarded,
+                ],
+            );
+        }
+        std::thread::sleep(POLL);
+    }
+    // Close the viewers' connections and wait until the server's tasks have ended.
+    server.stop().wait_blocking();
+    Ok(())
+}
+
+fn tracing_line(server: &foxglove::WebSocketServerHandle, n: [&u64; 5]) {
+    eprintln!(
+        "tactilectl serve-foxglove: {} viewer(s); forwarded: tactile {}, robot {}, twist {}, \
+         status {}, ground truth {}",
+        server.client_count(),
+        n[0],
+        n[1],
+        n[2],
+        n[3],
+        n[4]
+    );
+}
