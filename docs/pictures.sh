@@ -5,8 +5,8 @@
 #                    trial-NNN.png
 #   docs/img/top.png `tactilectl top` on a live system (simulator and daemon in real time, the
 #                    finger servoing toward a captured target), the screen read with tmux and
-#                    drawn as an image by ImageMagick
-# Needs tmux and ImageMagick (Debian: apt-get install tmux imagemagick).
+#                    drawn by docs/screen_png.py
+# Needs tmux (Debian: apt-get install tmux) and Pillow (pip install pillow).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bin=target/release
@@ -14,11 +14,13 @@ for b in tactile-sim tactiled tactilectl; do
     [ -x "$bin/$b" ] || { echo "pictures.sh: $bin/$b is missing: run the README's demo command first" >&2; exit 1; }
 done
 command -v tmux >/dev/null || { echo "pictures.sh: needs tmux" >&2; exit 1; }
-command -v convert >/dev/null || { echo "pictures.sh: needs ImageMagick (convert)" >&2; exit 1; }
+python3 -c 'import PIL' 2>/dev/null || { echo "pictures.sh: needs Pillow (pip install pillow)" >&2; exit 1; }
 
-# 1. The demo's figures.
-rm -rf docs/img/eval
-"$bin/tactile-sim" eval --trials 8 --mode realtime --plot docs/img/eval
+# 1. The demo's figures (PICTURES=top: only the dashboard).
+if [ "${PICTURES:-all}" != top ]; then
+    rm -rf docs/img/eval
+    "$bin/tactile-sim" eval --trials 8 --mode realtime --plot docs/img/eval
+fi
 
 # 2. The dashboard on a live system, under a prefix of its own.
 work=$(mktemp -d)
@@ -58,18 +60,17 @@ for _ in $(seq 100); do
     sleep 0.1
 done
 sleep 1
+tmux -L "$session" new-session -d -s top -x 120 -y 42 "$bin/tactilectl --prefix $prefix top"
+sleep 2
 sim_ctl place-contact -- -0.006 0.3 2
 sleep 3
 ctl target capture >/dev/null
 sim_ctl place-contact -- -0.011 -0.2 2
 sleep 3
-tmux -L "$session" new-session -d -s top -x 120 -y 42 "$bin/tactilectl --prefix $prefix top"
-sleep 2
 tmux -L "$session" send-keys -t top e
 sleep 1.2
-tmux -L "$session" capture-pane -p -t top > "$work/top.txt"
+tmux -L "$session" capture-pane -p -e -t top > "$work/top.txt"
 tmux -L "$session" send-keys -t top d q
 mkdir -p docs/img
-convert -background '#1e1e1e' -fill '#e6e6e6' -font DejaVu-Sans-Mono -pointsize 15 \
-    -border 12 -bordercolor '#1e1e1e' "label:$(cat "$work/top.txt")" docs/img/top.png
+python3 docs/screen_png.py "$work/top.txt" docs/img/top.png
 echo "pictures.sh: wrote docs/img/eval/ and docs/img/top.png"

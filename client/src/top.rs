@@ -51,6 +51,8 @@ struct View {
     counts: Option<[u16; N_ELECTRODES]>,
     /// Each electrode's reading the last time the daemon said no contact.
     baseline: Option<[f64; N_ELECTRODES]>,
+    /// The baseline is of readings off contact (else: the first reading seen).
+    baseline_off_contact: bool,
     trend: VecDeque<f64>,
     stats: Option<ControlResponse>,
     model: Option<ControlResponse>,
@@ -60,6 +62,14 @@ struct View {
 }
 
 impl View {
+    fn take_counts(&mut self, counts: [u16; N_ELECTRODES]) {
+        self.counts = Some(counts);
+        // Until a reading off contact comes, the bars start from the first reading seen.
+        if self.baseline.is_none() {
+            self.baseline = Some(counts.map(f64::from));
+        }
+    }
+
     fn take_status(&mut self, s: ServoStatus) {
         if s.state == ServoStateCode::NoContact as u32
             && let Some(c) = self.counts
@@ -67,9 +77,12 @@ impl View {
             let now = c.map(f64::from);
             self.baseline = Some(match self.baseline {
                 // A slow average, so one noisy reading does not move the bars' zero.
-                Some(b) => std::array::from_fn(|i| b[i] + 0.1 * (now[i] - b[i])),
-                None => now,
+                Some(b) if self.baseline_off_contact => {
+                    std::array::from_fn(|i| b[i] + 0.1 * (now[i] - b[i]))
+                }
+                _ => now,
             });
+            self.baseline_off_contact = true;
         }
         self.status = Some(s);
         self.status_at = Some(Instant::now());
@@ -99,6 +112,7 @@ pub fn run(names: &ServiceNames, timeout: Duration) -> Result<(), ClientError> {
         status_at: None,
         counts: None,
         baseline: None,
+        baseline_off_contact: false,
         trend: VecDeque::with_capacity(TREND),
         stats: None,
         model: None,
@@ -149,7 +163,7 @@ fn event_loop(
             .receive()
             .map_err(|e| ClientError::Ipc(format!("samples: {e:?}")))?
         {
-            view.counts = Some(s.counts);
+            view.take_counts(s.counts);
         }
         reader.drain(|s| view.take_status(*s))?;
         view.frame_tick();
@@ -284,20 +298,23 @@ fn draw_state(f: &mut Frame<'_>, area: Rect, view: &View) {
 }
 
 fn draw_electrodes(f: &mut Frame<'_>, area: Rect, view: &View) {
-    let title = " electrodes: change from the last no-contact reading (counts) ";
+    let title = if view.baseline_off_contact {
+        " electrodes: change from the last reading off contact (counts) "
+    } else {
+        " electrodes: change since top started (no reading off contact seen yet; counts) "
+    };
     let block = Block::bordered().title(title);
     let (Some(c), Some(b)) = (view.counts, view.baseline) else {
-        let msg = if view.counts.is_none() {
-            "no tactile samples yet"
-        } else {
-            "no reading off contact yet (the bars start from one)"
-        };
-        f.render_widget(Paragraph::new(msg).block(block), area);
+        f.render_widget(Paragraph::new("no tactile samples yet").block(block), area);
         return;
     };
-    let bars: Vec<Bar<'_>> = (0..N_ELECTRODES)
-        .map(|i| {
-            let d = (f64::from(c[i]) - b[i]).abs().round() as u64;
+    let deltas: Vec<u64> = (0..N_ELECTRODES)
+        .map(|i| (f64::from(c[i]) - b[i]).abs().round() as u64)
+        .collect();
+    let bars: Vec<Bar<'_>> = deltas
+        .iter()
+        .enumerate()
+        .map(|(i, &d)| {
             Bar::default()
                 .value(d)
                 .label(Line::from(format!("{}", i + 1)))
@@ -312,7 +329,8 @@ fn draw_electrodes(f: &mut Frame<'_>, area: Rect, view: &View) {
         .bar_style(Style::default().fg(Color::Cyan))
         .value_style(Style::default().fg(Color::Black).bg(Color::Cyan))
         .data(BarGroup::default().bars(&bars))
-        .max(50);
+        // Scaled to the largest change, but never so that a few counts of noise fill the panel.
+        .max(deltas.iter().copied().max().unwrap_or(0).max(20));
     f.render_widget(chart, area);
 }
 
