@@ -136,7 +136,7 @@ fn sample_subscriber(names: &ServiceNames) -> Result<SampleSub, ClientError> {
     let port = tactile_ipc::services::tactile_sample(&node, names, Access::Open)
         .map_err(|e| ClientError::Ipc(format!("{}: {e}", names.tactile_sample())))?
         .subscriber_builder()
-        .buffer_size(4)
+        .buffer_size(tactile_ipc::services::SAMPLE_VIEWER_BUFFER)
         .create()
         .map_err(|e| {
             ClientError::Ipc(format!(

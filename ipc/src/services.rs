@@ -99,6 +99,9 @@ pub const SERVO_STATUS: TopicShape = TopicShape {
 /// The status buffer a client such as `tactilectl` keeps (of [`SERVO_STATUS`]'s 256): its
 /// subscriber's `buffer_size`.
 pub const STATUS_CLIENT_BUFFER: usize = 16;
+/// The sample buffer a viewer of the tactile stream such as `tactilectl top` keeps (of
+/// [`TACTILE_SAMPLE`]'s 64): it shows only the newest.
+pub const SAMPLE_VIEWER_BUFFER: usize = 4;
 /// `model/update`: models from `tactile-train publish`. Several publishers, since each publish
 /// is a short-lived process of its own and a killed one's slot is freed only at the next start;
 /// the daemon checks each update (length, SHA-256, reserved fields, sequence, the model itself).
