@@ -2,8 +2,8 @@
 //! WebSocket protocol (the `foxglove` SDK's server).
 //!
 //! The bridge is one more subscriber of the system's topics (the driver's tactile samples and
-//! robot states, the daemon's twist commands and status, the simulator's ground truth when there
-//! is one). Each becomes a channel of the same name and JSON Schema as in the flight recorder's
+//! robot states, the daemon's twist commands, status and tared, filtered readings (the live-only
+//! `/servo/readings`), the simulator's ground truth when there is one). Each becomes a channel of the same name and JSON Schema as in the flight recorder's
 //! and the simulator's MCAP files ([`tactile_recording::topic_schema`]), so one Foxglove layout
 //! (`docs/foxglove-layout.json`) serves live and recorded data alike; the robot state is also
 //! published as a `foxglove.FrameTransform` on `/tf` (`base` to `finger`), so the 3D panel shows
@@ -24,7 +24,7 @@ use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema};
 use iceoryx2::prelude::*;
 use tactile_ipc::services::{self, Access};
 use tactile_ipc::{
-    GroundTruth, RobotState, ServiceNames, ServoStatus, TactileSample, TwistCommand,
+    GroundTruth, RobotState, ServiceNames, ServoReadings, ServoStatus, TactileSample, TwistCommand,
 };
 use tactile_recording::{Record, topic_schema, topics};
 
@@ -63,12 +63,13 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
         })
     }
 
-    /// Forward what came since the last call; `also` sees each message too.
+    /// Forward what came since the last call, each as `encode` gives it (log time, JSON);
+    /// `also` sees each message too.
     fn pump(
         &mut self,
         node: &Node<ipc::Service>,
         names: &ServiceNames,
-        record: fn(T) -> Record,
+        encode: fn(&T) -> (u64, Vec<u8>),
         mut also: impl FnMut(&T),
     ) {
         if self.sub.is_none() {
@@ -80,9 +81,9 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
                 Ok(Some(m)) => {
                     let m = *m;
                     also(&m);
-                    let r = record(m);
-                    let meta = PartialMetadata::with_log_time(r.log_time_ns());
-                    self.channel.log_with_meta(&r.to_json(), meta);
+                    let (log_time, json) = encode(&m);
+                    self.channel
+                        .log_with_meta(&json, PartialMetadata::with_log_time(log_time));
                     self.forwarded += 1;
                 }
                 Ok(None) => break,
@@ -95,6 +96,11 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
             }
         }
     }
+}
+
+/// A message of a recorded topic as the files carry it: its log time and JSON.
+fn recorded(r: &Record) -> (u64, Vec<u8>) {
+    (r.log_time_ns(), r.to_json())
 }
 
 macro_rules! opener {
@@ -157,6 +163,8 @@ pub fn serve(names: &ServiceNames, listen: SocketAddr) -> Result<(), ClientError
         Topic::<TwistCommand>::new(topics::ROBOT_TWIST, opener!(services::twist_command))?;
     let mut status =
         Topic::<ServoStatus>::new(topics::SERVO_STATUS, opener!(services::servo_status))?;
+    let mut readings =
+        Topic::<ServoReadings>::new(topics::SERVO_READINGS, opener!(services::servo_readings))?;
     let mut truth =
         Topic::<GroundTruth>::new(topics::GROUND_TRUTH, opener!(services::ground_truth))?;
     let tf = ChannelBuilder::new("/tf").build::<FrameTransform>();
@@ -179,23 +187,35 @@ pub fn serve(names: &ServiceNames, listen: SocketAddr) -> Result<(), ClientError
     );
     let mut next_report = Instant::now() + Duration::from_secs(10);
     while !stop.load(Ordering::Relaxed) {
-        tactile.pump(&node, names, Record::Tactile, |_| {});
-        robot.pump(&node, names, Record::Robot, |s| {
-            tf.log_with_time(&transform(s), s.timestamp_ns);
-        });
-        twist.pump(&node, names, Record::Twist, |_| {});
-        status.pump(&node, names, Record::Status, |_| {});
-        truth.pump(&node, names, Record::Truth, |_| {});
+        tactile.pump(&node, names, |m| recorded(&Record::Tactile(*m)), |_| {});
+        robot.pump(
+            &node,
+            names,
+            |m| recorded(&Record::Robot(*m)),
+            |s| {
+                tf.log_with_time(&transform(s), s.timestamp_ns);
+            },
+        );
+        twist.pump(&node, names, |m| recorded(&Record::Twist(*m)), |_| {});
+        status.pump(&node, names, |m| recorded(&Record::Status(*m)), |_| {});
+        readings.pump(
+            &node,
+            names,
+            |m| (m.timestamp_ns, tactile_recording::readings_json(m)),
+            |_| {},
+        );
+        truth.pump(&node, names, |m| recorded(&Record::Truth(*m)), |_| {});
         if Instant::now() >= next_report {
             next_report += Duration::from_secs(10);
-            tracing_line(
+            report(
                 &server,
-                [
-                    &tactile.forwarded,
-                    &robot.forwarded,
-                    &twist.forwarded,
-                    &status.forwarded,
-                    &truth.forwarded,
+                &[
+                    ("tactile", tactile.forwarded),
+                    ("robot", robot.forwarded),
+                    ("twist", twist.forwarded),
+                    ("status", status.forwarded),
+                    ("readings", readings.forwarded),
+                    ("ground truth", truth.forwarded),
                 ],
             );
         }
@@ -206,15 +226,11 @@ pub fn serve(names: &ServiceNames, listen: SocketAddr) -> Result<(), ClientError
     Ok(())
 }
 
-fn tracing_line(server: &foxglove::WebSocketServerHandle, n: [&u64; 5]) {
+fn report(server: &foxglove::WebSocketServerHandle, forwarded: &[(&str, u64)]) {
+    let counts: Vec<String> = forwarded.iter().map(|(t, n)| format!("{t} {n}")).collect();
     eprintln!(
-        "tactilectl serve-foxglove: {} viewer(s); forwarded: tactile {}, robot {}, twist {}, \
-         status {}, ground truth {}",
+        "tactilectl serve-foxglove: {} viewer(s); forwarded: {}",
         server.client_count(),
-        n[0],
-        n[1],
-        n[2],
-        n[3],
-        n[4]
+        counts.join(", ")
     );
 }

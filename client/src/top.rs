@@ -2,13 +2,13 @@
 //! plain terminal or ssh.
 //!
 //! What it shows, refreshed ten times a second: the servo's state and reason, the 19
-//! electrodes (each one's change from the last reading taken off contact, as bars), the latent
+//! electrodes (the daemon's tared, filtered readings from `servo/readings`, as bars), the latent
 //! error with its trend over the last minute, the twist, the counters (cycles, misses, rejected
 //! samples), the model in force and the loop's latency percentiles (from `stats`, once a
 //! second). Keys: `e` enable, `d` disable, `t` capture the target, `x` clear it, `c` calibrate,
 //! `q` or Ctrl-C quit. The terminal is restored on every exit (keys, SIGTERM, SIGHUP, an error).
 //!
-//! It is only another subscriber of the status and sample streams and a client of the control
+//! It is only another subscriber of the status and readings streams and a client of the control
 //! service like `tactilectl` itself: a slow terminal loses frames, never slows the daemon.
 
 use std::collections::VecDeque;
@@ -25,8 +25,8 @@ use ratatui::widgets::{Bar, BarChart, BarGroup, Block, Paragraph, Sparkline};
 use ratatui::{DefaultTerminal, Frame};
 use tactile_ipc::services::Access;
 use tactile_ipc::{
-    ControlKind, ControlResponse, N_ELECTRODES, ServiceNames, ServoStateCode, ServoStatus,
-    TactileSample,
+    ControlKind, ControlResponse, N_ELECTRODES, ServiceNames, ServoReadings, ServoStateCode,
+    ServoStatus,
 };
 
 use crate::client::{Client, ClientError, StatusReader};
@@ -37,10 +37,10 @@ const REFRESH: Duration = Duration::from_millis(100);
 /// Latent errors kept for the trend (one per frame: a minute).
 const TREND: usize = 600;
 
-/// A subscription to the driver's tactile samples (the raw electrode counts).
-struct SampleSub {
+/// A subscription to the daemon's tared, filtered readings (`servo/readings`).
+struct ReadingsSub {
     // The port before its node: fields drop in order.
-    port: iceoryx2::port::subscriber::Subscriber<ipc::Service, TactileSample, ()>,
+    port: iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoReadings, ()>,
     _node: Node<ipc::Service>,
 }
 
@@ -48,11 +48,8 @@ struct SampleSub {
 struct View {
     status: Option<ServoStatus>,
     status_at: Option<Instant>,
-    counts: Option<[u16; N_ELECTRODES]>,
-    /// Each electrode's reading the last time the daemon said no contact.
-    baseline: Option<[f64; N_ELECTRODES]>,
-    /// The baseline is of readings off contact (else: the first reading seen).
-    baseline_off_contact: bool,
+    /// The daemon's newest tared, filtered readings.
+    readings: Option<ServoReadings>,
     trend: VecDeque<f64>,
     stats: Option<ControlResponse>,
     model: Option<ControlResponse>,
@@ -62,28 +59,7 @@ struct View {
 }
 
 impl View {
-    fn take_counts(&mut self, counts: [u16; N_ELECTRODES]) {
-        self.counts = Some(counts);
-        // Until a reading off contact comes, the bars start from the first reading seen.
-        if self.baseline.is_none() {
-            self.baseline = Some(counts.map(f64::from));
-        }
-    }
-
     fn take_status(&mut self, s: ServoStatus) {
-        if s.state == ServoStateCode::NoContact as u32
-            && let Some(c) = self.counts
-        {
-            let now = c.map(f64::from);
-            self.baseline = Some(match self.baseline {
-                // A slow average, so one noisy reading does not move the bars' zero.
-                Some(b) if self.baseline_off_contact => {
-                    std::array::from_fn(|i| b[i] + 0.1 * (now[i] - b[i]))
-                }
-                _ => now,
-            });
-            self.baseline_off_contact = true;
-        }
         self.status = Some(s);
         self.status_at = Some(Instant::now());
     }
@@ -102,7 +78,7 @@ impl View {
 pub fn run(names: &ServiceNames, timeout: Duration) -> Result<(), ClientError> {
     let reader = StatusReader::connect(names, false)?;
     let client = Client::connect(names, timeout)?;
-    let samples = sample_subscriber(names)?;
+    let readings = readings_subscriber(names)?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGHUP] {
         let _ = signal_hook::flag::register(sig, Arc::clone(&stop));
@@ -110,9 +86,7 @@ pub fn run(names: &ServiceNames, timeout: Duration) -> Result<(), ClientError> {
     let mut view = View {
         status: None,
         status_at: None,
-        counts: None,
-        baseline: None,
-        baseline_off_contact: false,
+        readings: None,
         trend: VecDeque::with_capacity(TREND),
         stats: None,
         model: None,
@@ -123,47 +97,43 @@ pub fn run(names: &ServiceNames, timeout: Duration) -> Result<(), ClientError> {
     // ratatui::init: raw mode, the alternate screen, and a panic hook that restores both.
     let mut terminal = ratatui::try_init()
         .map_err(|e| ClientError::BadInput(format!("top needs a terminal: {e}")))?;
-    let out = event_loop(&mut terminal, &reader, &client, &samples, &mut view, &stop);
+    let out = event_loop(&mut terminal, &reader, &client, &readings, &mut view, &stop);
     ratatui::restore();
     out
 }
 
-fn sample_subscriber(names: &ServiceNames) -> Result<SampleSub, ClientError> {
+fn readings_subscriber(names: &ServiceNames) -> Result<ReadingsSub, ClientError> {
     let node = NodeBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| ClientError::Ipc(format!("cannot create a node: {e:?}")))?;
-    let port = tactile_ipc::services::tactile_sample(&node, names, Access::Open)
-        .map_err(|e| ClientError::Ipc(format!("{}: {e}", names.tactile_sample())))?
+    let service = names.servo_readings();
+    let port = tactile_ipc::services::servo_readings(&node, names, Access::Open)
+        .map_err(|e| ClientError::Ipc(format!("{service}: {e}")))?
         .subscriber_builder()
-        .buffer_size(tactile_ipc::services::SAMPLE_VIEWER_BUFFER)
+        .buffer_size(tactile_ipc::services::READINGS_VIEWER_BUFFER)
         .create()
-        .map_err(|e| {
-            ClientError::Ipc(format!(
-                "cannot subscribe to {}: {e:?}",
-                names.tactile_sample()
-            ))
-        })?;
-    Ok(SampleSub { port, _node: node })
+        .map_err(|e| ClientError::Ipc(format!("cannot subscribe to {service}: {e:?}")))?;
+    Ok(ReadingsSub { port, _node: node })
 }
 
 fn event_loop(
     terminal: &mut DefaultTerminal,
     reader: &StatusReader,
     client: &Client,
-    samples: &SampleSub,
+    readings: &ReadingsSub,
     view: &mut View,
     stop: &AtomicBool,
 ) -> Result<(), ClientError> {
     let mut next_stats = Instant::now();
     let mut next_model = Instant::now();
     loop {
-        while let Some(s) = samples
+        while let Some(r) = readings
             .port
             .receive()
-            .map_err(|e| ClientError::Ipc(format!("samples: {e:?}")))?
+            .map_err(|e| ClientError::Ipc(format!("readings: {e:?}")))?
         {
-            view.take_counts(s.counts);
+            view.readings = Some(*r);
         }
         reader.drain(|s| view.take_status(*s))?;
         view.frame_tick();
@@ -298,19 +268,16 @@ fn draw_state(f: &mut Frame<'_>, area: Rect, view: &View) {
 }
 
 fn draw_electrodes(f: &mut Frame<'_>, area: Rect, view: &View) {
-    let title = if view.baseline_off_contact {
-        " electrodes: change from the last reading off contact (counts) "
-    } else {
-        " electrodes: change since top started (no reading off contact seen yet; counts) "
-    };
+    let title = " electrodes: the daemon's tared, filtered readings (|counts|) ";
     let block = Block::bordered().title(title);
-    let (Some(c), Some(b)) = (view.counts, view.baseline) else {
-        f.render_widget(Paragraph::new("no tactile samples yet").block(block), area);
+    let Some(r) = view.readings else {
+        f.render_widget(
+            Paragraph::new("no readings from tactiled yet").block(block),
+            area,
+        );
         return;
     };
-    let deltas: Vec<u64> = (0..N_ELECTRODES)
-        .map(|i| (f64::from(c[i]) - b[i]).abs().round() as u64)
-        .collect();
+    let deltas: Vec<u64> = r.filtered.iter().map(|v| v.abs().round() as u64).collect();
     let bars: Vec<Bar<'_>> = deltas
         .iter()
         .enumerate()
@@ -329,7 +296,7 @@ fn draw_electrodes(f: &mut Frame<'_>, area: Rect, view: &View) {
         .bar_style(Style::default().fg(Color::Cyan))
         .value_style(Style::default().fg(Color::Black).bg(Color::Cyan))
         .data(BarGroup::default().bars(&bars))
-        // Scaled to the largest change, but never so that a few counts of noise fill the panel.
+        // Scaled to the largest, but never so that a few counts of noise fill the panel.
         .max(deltas.iter().copied().max().unwrap_or(0).max(20));
     f.render_widget(chart, area);
 }

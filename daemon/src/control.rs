@@ -41,13 +41,37 @@ type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
 /// The control thread's ports.
 pub struct ControlPorts {
-    _node: Node<ipc::Service>,
     server: Server,
     updates: Sub<ModelUpdate>,
+    readings: iceoryx2::port::publisher::Publisher<ipc::Service, tactile_ipc::ServoReadings, ()>,
+    readings_seq: u64,
+    // The node after its ports: fields drop in order.
+    _node: Node<ipc::Service>,
 }
 
 impl ControlPorts {
-    /// Open the control and model-update services under `names`.
+    /// The tared, filtered readings of one served cycle, for viewers (a full or absent
+    /// subscriber is not this thread's problem).
+    fn publish_readings(&mut self, r: &CycleReport) {
+        let msg = tactile_ipc::ServoReadings {
+            seq: self.readings_seq,
+            timestamp_ns: tactile_ipc::clock::monotonic_ns(),
+            sample_seq: r.sample_seq,
+            cycles: r.cycles,
+            pressure: r.pressure,
+            filtered: r.filtered,
+            in_contact: u32::from(r.in_contact),
+            _reserved: 0,
+        };
+        self.readings_seq += 1;
+        let _ = self.readings.send_copy(msg);
+        if self.readings_seq.is_multiple_of(128) {
+            use iceoryx2::port::update_connections::UpdateConnections;
+            let _ = self.readings.update_connections();
+        }
+    }
+
+    /// Open the control, model-update and readings services under `names`.
     pub fn open(names: &ServiceNames) -> anyhow::Result<Self> {
         use tactile_ipc::services::{self, Access::OpenOrCreate};
         let node = services::node()?;
@@ -66,10 +90,19 @@ impl ControlPorts {
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("model update subscriber: {e:?}"))?;
+        // One publisher of the readings (`services::SERVO_READINGS`): this thread.
+        let readings = services::servo_readings(&node, names, OpenOrCreate)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| {
+                anyhow::anyhow!("readings publisher of {}: {e:?}", names.servo_readings())
+            })?;
         Ok(Self {
-            _node: node,
             server,
             updates,
+            readings,
+            readings_seq: 0,
+            _node: node,
         })
     }
 }
@@ -360,6 +393,7 @@ impl Control {
 
     fn drain_reports(&mut self) {
         while let Ok(r) = self.reports.pop() {
+            self.ports.publish_readings(&r);
             if r.compute_ns > 0 {
                 let _ = self.compute.record(r.compute_ns);
             }

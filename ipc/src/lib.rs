@@ -456,6 +456,32 @@ pub struct ModelUpdate {
     pub bytes: [u8; MODEL_CAPACITY],
 }
 
+/// What the daemon makes of each sample it served: the tared, low-passed electrode readings its
+/// model encodes, published by its control thread (never the loop) from the loop's cycle
+/// reports, for viewers (`tactilectl serve-foxglove`). Service: [`ServiceNames::servo_readings`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tactile::ServoReadings")]
+pub struct ServoReadings {
+    /// Increments by one per message.
+    pub seq: u64,
+    /// When it was published (monotonic ns).
+    pub timestamp_ns: u64,
+    /// The tactile sample served.
+    pub sample_seq: u64,
+    /// The loop's cycle count after serving it.
+    pub cycles: u64,
+    /// Contact pressure: minus the mean of `filtered` (counts; electrodes read lower in contact).
+    pub pressure: f64,
+    /// Each electrode's reading minus its offset, after the 1 Hz low-pass (counts), electrode 1
+    /// first.
+    pub filtered: [f64; N_ELECTRODES],
+    /// 1 when the pressure is over the model's contact threshold.
+    pub in_contact: u32,
+    /// Zero.
+    pub _reserved: u32,
+}
+
 /// What only a simulator knows, for evaluation; never read by the daemon.
 /// Service: [`ServiceNames::ground_truth`].
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]

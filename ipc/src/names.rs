@@ -90,6 +90,11 @@ impl ServiceNames {
         self.name("servo/status")
     }
 
+    /// [`crate::ServoReadings`], publish-subscribe.
+    pub fn servo_readings(&self) -> String {
+        self.name("servo/readings")
+    }
+
     /// [`crate::ControlRequest`] / [`crate::ControlResponse`], request-response.
     pub fn control(&self) -> String {
         self.name("servo/control")
@@ -112,12 +117,13 @@ impl ServiceNames {
     }
 
     /// Every name, for listing and clean-up.
-    pub fn all(&self) -> [String; 8] {
+    pub fn all(&self) -> [String; 9] {
         [
             self.tactile_sample(),
             self.robot_state(),
             self.twist_command(),
             self.servo_status(),
+            self.servo_readings(),
             self.control(),
             self.model_update(),
             self.ground_truth(),

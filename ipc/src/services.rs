@@ -20,7 +20,7 @@ use iceoryx2::service::port_factory::{event, publish_subscribe, request_response
 
 use crate::{
     ControlRequest, ControlResponse, GroundTruth, IpcError, ModelUpdate, RobotState, ServiceNames,
-    ServoStatus, SimControlRequest, SimControlResponse, TactileSample, TwistCommand,
+    ServoReadings, ServoStatus, SimControlRequest, SimControlResponse, TactileSample, TwistCommand,
 };
 
 /// A publish-subscribe service's factory for payload `T`.
@@ -99,9 +99,15 @@ pub const SERVO_STATUS: TopicShape = TopicShape {
 /// The status buffer a client such as `tactilectl` keeps (of [`SERVO_STATUS`]'s 256): its
 /// subscriber's `buffer_size`.
 pub const STATUS_CLIENT_BUFFER: usize = 16;
-/// The sample buffer a viewer of the tactile stream such as `tactilectl top` keeps (of
-/// [`TACTILE_SAMPLE`]'s 64): it shows only the newest.
-pub const SAMPLE_VIEWER_BUFFER: usize = 4;
+/// The readings buffer a viewer such as `tactilectl top` keeps (of [`SERVO_READINGS`]'s 16): it
+/// shows only the newest.
+pub const READINGS_VIEWER_BUFFER: usize = 4;
+/// `servo/readings`: the daemon's tared, filtered readings, one publisher (its control thread).
+pub const SERVO_READINGS: TopicShape = TopicShape {
+    buffer: 16,
+    publishers: 1,
+    subscribers: 16,
+};
 /// `model/update`: models from `tactile-train publish`. Several publishers, since each publish
 /// is a short-lived process of its own and a killed one's slot is freed only at the next start;
 /// the daemon checks each update (length, SHA-256, reserved fields, sequence, the model itself).
@@ -301,6 +307,15 @@ pub fn servo_status(
     access: Access,
 ) -> Result<Topic<ServoStatus>, IpcError> {
     topic(node, &names.servo_status(), SERVO_STATUS, access)
+}
+
+/// `servo/readings` ([`SERVO_READINGS`]).
+pub fn servo_readings(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Topic<ServoReadings>, IpcError> {
+    topic(node, &names.servo_readings(), SERVO_READINGS, access)
 }
 
 /// `model/update` ([`MODEL_UPDATE`]).

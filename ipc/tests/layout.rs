@@ -142,6 +142,21 @@ fn message_layouts_are_pinned() {
         ]
     );
     layout!(
+        ServoReadings,
+        200,
+        8,
+        [
+            (seq, 0),
+            (timestamp_ns, 8),
+            (sample_seq, 16),
+            (cycles, 24),
+            (pressure, 32),
+            (filtered, 40),
+            (in_contact, 192),
+            (_reserved, 196)
+        ]
+    );
+    layout!(
         GroundTruth,
         96,
         8,
@@ -207,6 +222,7 @@ fn type_names_are_stable() {
     );
     assert_eq!(type_name_of::<ModelUpdate>(), "tactile::ModelUpdate");
     assert_eq!(type_name_of::<GroundTruth>(), "tactile::GroundTruth");
+    assert_eq!(type_name_of::<ServoReadings>(), "tactile::ServoReadings");
     assert_eq!(
         type_name_of::<SimControlRequest>(),
         "tactile::SimControlRequest"

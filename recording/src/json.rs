@@ -109,6 +109,20 @@ impl Kind {
     }
 }
 
+/// The live-only topic `/servo/readings` ([`crate::topics::SERVO_READINGS`]): its schema name and
+/// JSON Schema, generated once.
+pub(crate) fn readings_schema() -> (&'static str, &'static str) {
+    static SCHEMA: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    let name = "tactile::ServoReadings";
+    let schema = SCHEMA.get_or_init(|| schema_of::<crate::mirror::ServoReadingsJson>(name));
+    (name, schema)
+}
+
+/// The JSON form of a [`tactile_ipc::ServoReadings`].
+pub(crate) fn readings_json(m: &tactile_ipc::ServoReadings) -> Vec<u8> {
+    serde_json::to_vec(&crate::mirror::ServoReadingsJson::from(m)).unwrap_or_default()
+}
+
 /// The JSON Schema of `T` as the files carry it: JSON Schema 2020-12 with every subschema
 /// inline (no `$ref`: Foxglove and the Python reader take a topic's fields from its top-level
 /// `properties`), titled with the topic's schema name.

@@ -95,6 +95,10 @@ pub mod topics {
     pub const FLIGHT_EVENT: &str = "/flight/event";
     /// [`crate::Record::Keyframe`]: [`crate::FlightKeyframe`].
     pub const FLIGHT_KEYFRAME: &str = "/flight/keyframe";
+    /// [`tactile_ipc::ServoReadings`], the daemon's tared, filtered readings: a live topic
+    /// only (`tactilectl serve-foxglove`), never in a file (the flight recorder's
+    /// `/flight/cycle` has them), so not in [`ALL`].
+    pub const SERVO_READINGS: &str = "/servo/readings";
     /// All of them, in channel-id order (channel 1 first).
     pub const ALL: [&str; 9] = [
         TACTILE_SAMPLE,
@@ -109,12 +113,22 @@ pub mod topics {
     ];
 }
 
-/// The schema of `topic` (one of [`topics::ALL`]) as the files carry it: its name (the ipc type
-/// it mirrors, `tactile::TactileSample`) and its JSON Schema (encoding `jsonschema`, messages
-/// encoded `json`). None for a topic this crate does not know. For a live peer that serves the
-/// same channels, so that one Foxglove layout reads live and recorded data alike.
+/// The schema of `topic` (one of [`topics::ALL`], or the live-only
+/// [`topics::SERVO_READINGS`]) as the files carry it: its name (the ipc type it mirrors,
+/// `tactile::TactileSample`) and its JSON Schema (encoding `jsonschema`, messages encoded
+/// `json`). None for a topic this crate does not know. For a live peer that serves the same
+/// channels, so that one Foxglove layout reads live and recorded data alike.
 pub fn topic_schema(topic: &str) -> Option<(&'static str, &'static str)> {
+    if topic == topics::SERVO_READINGS {
+        return Some(json::readings_schema());
+    }
     json::Kind::from_topic(topic).map(|k| (k.schema_name(), k.schema()))
+}
+
+/// The JSON form of `m` on the live-only topic [`topics::SERVO_READINGS`] (its schema:
+/// [`topic_schema`]).
+pub fn readings_json(m: &tactile_ipc::ServoReadings) -> Vec<u8> {
+    json::readings_json(m)
 }
 
 /// The format this crate writes, stored under the key `format` of the `tactile` metadata record.

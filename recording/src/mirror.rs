@@ -9,7 +9,8 @@ use serde::ser::Serializer;
 use serde::{Deserialize, Serialize};
 use tactile_core::serde_num::Num;
 use tactile_ipc::{
-    GroundTruth, N_ELECTRODES, N_JOINTS, RobotState, ServoStatus, TactileSample, TwistCommand,
+    GroundTruth, N_ELECTRODES, N_JOINTS, RobotState, ServoReadings, ServoStatus, TactileSample,
+    TwistCommand,
 };
 
 pub(crate) fn nums<const N: usize>(a: [f64; N]) -> [Num; N] {
@@ -357,6 +358,46 @@ impl From<ServoStatusJson> for ServoStatus {
             compute_ns: j.compute_ns,
             latency_ns: j.latency_ns,
             model_hash: j.model_hash.0,
+        }
+    }
+}
+
+/// What the daemon made of each sample it served (100 Hz): its tared, low-passed readings. A
+/// live topic (`tactilectl serve-foxglove`); the flight recorder keeps the same in
+/// `/flight/cycle`. Mirrors tactile-ipc's ServoReadings without its padding. A number that is not
+/// finite is written as null.
+#[derive(Debug, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct ServoReadingsJson {
+    /// Increments by one per message.
+    seq: u64,
+    /// When it was published (ns, CLOCK_MONOTONIC).
+    timestamp_ns: u64,
+    /// seq of the tactile sample served.
+    sample_seq: u64,
+    /// The loop's cycle count after serving it.
+    cycles: u64,
+    /// Contact pressure: minus the mean of filtered (counts).
+    #[schemars(with = "f64")]
+    pressure: Num,
+    /// Each electrode's reading minus its offset, after the 1 Hz low-pass (counts), electrode
+    /// i + 1 at index i.
+    #[schemars(with = "[f64; N_ELECTRODES]")]
+    filtered: [Num; N_ELECTRODES],
+    /// 1 when the pressure is over the model's contact threshold.
+    in_contact: u32,
+}
+
+impl From<&ServoReadings> for ServoReadingsJson {
+    fn from(m: &ServoReadings) -> Self {
+        Self {
+            seq: m.seq,
+            timestamp_ns: m.timestamp_ns,
+            sample_seq: m.sample_seq,
+            cycles: m.cycles,
+            pressure: Num(m.pressure),
+            filtered: nums(m.filtered),
+            in_contact: m.in_contact,
         }
     }
 }

@@ -133,6 +133,8 @@ fn a_rogue_process_cannot_command_the_arm_answer_clients_or_disturb_the_loop() {
     refused("robot state publisher", robot.publisher_builder().create());
     let st = services::servo_status(&rogue, &names, OpenOrCreate).expect("open");
     refused("status publisher", st.publisher_builder().create());
+    let readings = services::servo_readings(&rogue, &names, OpenOrCreate).expect("open");
+    refused("readings publisher", readings.publisher_builder().create());
     let truth = services::ground_truth(&rogue, &names, OpenOrCreate).expect("open");
     refused("ground truth publisher", truth.publisher_builder().create());
     let control = services::control(&rogue, &names, OpenOrCreate).expect("open");

@@ -29,11 +29,12 @@ use tungstenite::{Message, WebSocket};
 type Ws = WebSocket<MaybeTlsStream<TcpStream>>;
 
 /// The JSON topics the bridge serves.
-const JSON_TOPICS: [&str; 5] = [
+const JSON_TOPICS: [&str; 6] = [
     "/tactile/sample",
     "/robot/state",
     "/robot/twist",
     "/servo/status",
+    "/servo/readings",
     "/sim/ground_truth",
 ];
 
@@ -378,8 +379,11 @@ fn tactilectl_top_in_a_real_terminal_shows_the_loop_and_its_keys_drive_the_daemo
         &cmd,
     ]);
     assert!(out.status.success(), "tmux new-session: {out:?}");
-    tmux.wait_screen(20, "the dashboard", |s| {
-        s.contains("tactilectl top") && s.contains("no_contact") && s.contains("electrodes")
+    tmux.wait_screen(20, "the dashboard with the daemon's readings", |s| {
+        s.contains("tactilectl top")
+            && s.contains("no_contact")
+            && s.contains("electrodes")
+            && !s.contains("no readings from tactiled yet")
     });
 
     // In contact (the simulator's control), then the keys.
