@@ -112,6 +112,19 @@ fn range_of(v: impl Iterator<Item = f64>, from_zero: bool) -> std::ops::Range<f6
     (lo - pad)..(hi + pad)
 }
 
+/// The chart's legend, the same on every panel.
+fn legend<'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, CT>,
+) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .label_font((FONT, 14))
+        .border_style(BLACK)
+        .background_style(WHITE.mix(0.8))
+        .draw()
+        .map_err(draw_err)
+}
+
 /// A line over time, broken where the value is not finite.
 fn time_series(
     area: &Area<'_>,
@@ -160,13 +173,7 @@ fn time_series(
             .map_err(draw_err)?
             .label(label)
             .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], series_colour(1)));
-        chart
-            .configure_series_labels()
-            .label_font((FONT, 14))
-            .border_style(BLACK)
-            .background_style(WHITE.mix(0.8))
-            .draw()
-            .map_err(draw_err)?;
+        legend(&mut chart)?;
     }
     Ok(())
 }
@@ -246,13 +253,7 @@ fn draw_skin_path(area: &Area<'_>, trace: &TrialTrace, skin: &Skin) -> Result<()
         .map_err(draw_err)?
         .label("target")
         .legend(|(x, y)| Cross::new((x + 10, y), 5, series_colour(1).stroke_width(2)));
-    chart
-        .configure_series_labels()
-        .label_font((FONT, 14))
-        .border_style(BLACK)
-        .background_style(WHITE.mix(0.8))
-        .draw()
-        .map_err(draw_err)
+    legend(&mut chart)
 }
 
 fn draw_trial(
@@ -388,13 +389,7 @@ fn draw_errors(area: &Area<'_>, trials: &[Trial], tolerance_mm: f64) -> Result<(
             .label(*kind)
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.filled()));
     }
-    chart
-        .configure_series_labels()
-        .label_font((FONT, 14))
-        .border_style(BLACK)
-        .background_style(WHITE.mix(0.8))
-        .draw()
-        .map_err(draw_err)
+    legend(&mut chart)
 }
 
 fn draw_converged(area: &Area<'_>, trials: &[Trial], timeout_s: f64) -> Result<(), String> {
@@ -452,13 +447,7 @@ fn draw_converged(area: &Area<'_>, trials: &[Trial], timeout_s: f64) -> Result<(
             .label(*kind)
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], c.filled()));
     }
-    chart
-        .configure_series_labels()
-        .label_font((FONT, 14))
-        .border_style(BLACK)
-        .background_style(WHITE.mix(0.8))
-        .draw()
-        .map_err(draw_err)
+    legend(&mut chart)
 }
 
 fn draw_summary(

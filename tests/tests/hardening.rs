@@ -9,26 +9,14 @@ mod common;
 use std::ffi::CString;
 use std::time::{Duration, Instant};
 
-use common::{node, realtime_configs, status_sub, wait_status};
+use common::{node, realtime_configs, start_sim_and_daemon as start, status_sub, wait_status};
 use iceoryx2::prelude::*;
 use tactile_client::Client;
 use tactile_ipc::services::{self, Access::OpenOrCreate};
 use tactile_ipc::*;
-use tactile_tests::Proc;
 
 fn prefix(test: &str) -> ServiceNames {
     ServiceNames::unique(&format!("test-harden/{test}")).expect("prefix")
-}
-
-/// `tactile-sim` (real time) and `tactiled` with the shipped model under `names`, serving.
-fn start(dir: &std::path::Path, names: &ServiceNames) -> (Proc, Proc) {
-    let (dcfg, scfg) = realtime_configs(dir, names, 10, "");
-    let sim = Proc::spawn(
-        "tactile-sim",
-        &["--config", scfg.to_str().expect("utf8"), "run"],
-    );
-    let daemon = Proc::spawn("tactiled", &["--config", dcfg.to_str().expect("utf8")]);
-    (sim, daemon)
 }
 
 #[allow(clippy::panic)] // a test helper

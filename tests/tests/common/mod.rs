@@ -80,3 +80,29 @@ pub fn realtime_configs(
     .expect("sim.toml");
     (daemon, sim)
 }
+
+/// `tactile-sim` (real time) and `tactiled` with the shipped model under `names` (the configs of
+/// [`realtime_configs`] in `dir`, 10 calibration samples), serving.
+#[allow(dead_code)] // not every test binary that includes this module starts them
+pub fn start_sim_and_daemon(
+    dir: &Path,
+    names: &ServiceNames,
+) -> (tactile_tests::Proc, tactile_tests::Proc) {
+    let (dcfg, scfg) = realtime_configs(dir, names, 10, "");
+    let sim = tactile_tests::Proc::spawn(
+        "tactile-sim",
+        &["--config", scfg.to_str().expect("utf8"), "run"],
+    );
+    let daemon =
+        tactile_tests::Proc::spawn("tactiled", &["--config", dcfg.to_str().expect("utf8")]);
+    (sim, daemon)
+}
+
+/// Wait until the daemon has calibrated its offsets off contact (no contact, not calibrating).
+#[allow(dead_code)] // as above
+pub fn wait_calibrated(sub: &StatusSub) -> ServoStatus {
+    let calibrating = tactile_ipc::ServoReason::Calibrating as u32;
+    wait_status(sub, 30, "the daemon calibrated, off contact", |s| {
+        s.state == tactile_ipc::ServoStateCode::NoContact as u32 && s.reason != calibrating
+    })
+}
