@@ -1,8 +1,9 @@
-//! The hardware bring-up path (issue 17, item 4): `ipc/examples/minimal_driver.rs`, a driver
-//! written on `tactile-ipc` alone, drives a real `tactiled` over real iceoryx2 services under a
-//! prefix of its own: the daemon calibrates on its readings and serves every sample; the
-//! driver accepts the daemon's commands and, when the daemon is stopped, its own watchdog stops
-//! the arm. `docs/HARDWARE.md` gives the same services as `ipc/README.md`.
+//! The hardware bring-up path (issue 17, item 4): the two minimal drivers,
+//! `ipc/examples/minimal_driver.rs` (on `tactile-ipc` alone) and `ipc/examples/minimal_driver.py`
+//! (on PyPI's iceoryx2 and ctypes alone), each drive a real `tactiled` over real iceoryx2
+//! services under a prefix of its own: the daemon calibrates on its readings and serves every
+//! sample; the driver accepts the daemon's commands and, when the daemon is stopped, its own
+//! watchdog stops the arm. `docs/HARDWARE.md` gives the same services as `ipc/README.md`.
 
 mod common;
 
@@ -29,20 +30,17 @@ fn example(name: &str) -> std::path::PathBuf {
     path
 }
 
-#[test]
-fn the_minimal_driver_on_ipc_alone_drives_tactiled_and_its_watchdog_stops_the_arm() {
-    let names = ServiceNames::unique("test-hw/minimal").expect("prefix");
-    let dir = tempfile::tempdir().expect("tmp");
-    let (dcfg, _) = common::realtime_configs(dir.path(), &names, 10, "");
+/// `driver` (started by the caller, under `names`) against a fresh `tactiled`.
+fn drives_tactiled(
+    names: &ServiceNames,
+    driver: std::process::Child,
+    what: &str,
+    dir: &std::path::Path,
+) {
+    let (dcfg, _) = common::realtime_configs(dir, names, 10, "");
     let node = node();
-    let status = status_sub(&node, &names);
-    let driver = Command::new(example("minimal_driver"))
-        .args(["--prefix", names.prefix(), "--seconds", "60"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start the example driver");
-    let mut driver = Proc::adopt("minimal_driver", driver);
+    let status = status_sub(&node, names);
+    let mut driver = Proc::adopt(what, driver);
     let mut daemon = Proc::spawn("tactiled", &["--config", dcfg.to_str().expect("utf8")]);
 
     let calibrating = ServoReason::Calibrating as u32;
@@ -61,7 +59,7 @@ fn the_minimal_driver_on_ipc_alone_drives_tactiled_and_its_watchdog_stops_the_ar
     let served = later.cycles - first.cycles;
     let samples = later.sample_seq - first.sample_seq;
     println!(
-        "{samples} samples, {served} cycles, {} misses",
+        "{what}: {samples} samples, {served} cycles, {} misses",
         later.deadline_misses
     );
     assert_eq!(served, samples, "every sample of the driver served");
@@ -80,6 +78,36 @@ fn the_minimal_driver_on_ipc_alone_drives_tactiled_and_its_watchdog_stops_the_ar
         out.contains("no fresh command for 2 periods: arm stopped"),
         "the driver's watchdog stopped the arm when the daemon went:\n{out}"
     );
+}
+
+#[test]
+fn the_minimal_driver_on_ipc_alone_drives_tactiled_and_its_watchdog_stops_the_arm() {
+    let names = ServiceNames::unique("test-hw/minimal").expect("prefix");
+    let dir = tempfile::tempdir().expect("tmp");
+    let driver = Command::new(example("minimal_driver"))
+        .args(["--prefix", names.prefix(), "--seconds", "60"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start the example driver");
+    drives_tactiled(&names, driver, "minimal_driver", dir.path());
+}
+
+#[test]
+fn the_python_minimal_driver_drives_tactiled_and_its_watchdog_stops_the_arm() {
+    if !common::python_or_skip("the Python driver") {
+        return;
+    }
+    let names = ServiceNames::unique("test-hw/python").expect("prefix");
+    let dir = tempfile::tempdir().expect("tmp");
+    let driver = Command::new("python3")
+        .arg(workspace_root().join("ipc/examples/minimal_driver.py"))
+        .args(["--prefix", names.prefix(), "--seconds", "60"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start python3 ipc/examples/minimal_driver.py");
+    drives_tactiled(&names, driver, "minimal_driver.py", dir.path());
 }
 
 /// Every service `docs/HARDWARE.md` names is one of `ipc/README.md`'s, with the same pattern

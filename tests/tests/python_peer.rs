@@ -17,36 +17,6 @@ use serde_json::Value;
 use tactile_ipc::{ServiceNames, ServoReason, ServoStateCode};
 use tactile_tests::{Proc, binary, workspace_root};
 
-/// The PyPI iceoryx2 the peer needs: the version of the Rust crate (shared-memory layouts of
-/// iceoryx2 itself differ between versions).
-const PYTHON_ICEORYX2: &str = "0.10.0";
-
-/// Whether the Python side can run; `Err` says why not.
-fn python_ready() -> Result<(), String> {
-    let install = format!("install it with `python3 -m pip install iceoryx2=={PYTHON_ICEORYX2}`");
-    let out = Command::new("python3")
-        .args([
-            "-c",
-            "import importlib.metadata, iceoryx2; print(importlib.metadata.version('iceoryx2'))",
-        ])
-        .output()
-        .map_err(|e| format!("cannot run python3 ({e}); {install}"))?;
-    if !out.status.success() {
-        let err = String::from_utf8_lossy(&out.stderr);
-        return Err(format!(
-            "python3 cannot import iceoryx2 ({}); {install}",
-            err.trim().lines().last().unwrap_or("no message")
-        ));
-    }
-    let version = String::from_utf8_lossy(&out.stdout).trim().to_owned();
-    if version != PYTHON_ICEORYX2 {
-        return Err(format!(
-            "python3 has iceoryx2 {version}, not {PYTHON_ICEORYX2} as the Rust side; {install}"
-        ));
-    }
-    Ok(())
-}
-
 /// `python3 client/python/tactile_peer.py --prefix P --timeout 10 ARGS`.
 fn peer(prefix: &str, args: &[&str]) -> Output {
     Command::new("python3")
@@ -145,11 +115,7 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
 
 #[test]
 fn a_python_peer_reads_the_status_and_sets_targets() {
-    if let Err(why) = python_ready() {
-        if std::env::var("TACTILE_REQUIRE_PYTHON").as_deref() == Ok("1") {
-            panic!("TACTILE_REQUIRE_PYTHON=1 but the Python peer cannot run: {why}");
-        }
-        eprintln!("skipping the Python peer test: {why}");
+    if !common::python_or_skip("the Python peer") {
         return;
     }
     let names = ServiceNames::unique("test-python/peer").expect("prefix");

@@ -106,3 +106,52 @@ pub fn wait_calibrated(sub: &StatusSub) -> ServoStatus {
         s.state == tactile_ipc::ServoStateCode::NoContact as u32 && s.reason != calibrating
     })
 }
+
+/// The PyPI iceoryx2 the Python peers need: the version of the Rust crate (shared-memory layouts of
+/// iceoryx2 itself differ between versions).
+#[allow(dead_code)] // used by the Python tests only
+pub const PYTHON_ICEORYX2: &str = "0.10.0";
+
+/// Whether the Python side can run; `Err` says why not.
+#[allow(dead_code)] // as above
+pub fn python_ready() -> Result<(), String> {
+    let install = format!("install it with `python3 -m pip install iceoryx2=={PYTHON_ICEORYX2}`");
+    let out = std::process::Command::new("python3")
+        .args([
+            "-c",
+            "import importlib.metadata, iceoryx2; print(importlib.metadata.version('iceoryx2'))",
+        ])
+        .output()
+        .map_err(|e| format!("cannot run python3 ({e}); {install}"))?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        return Err(format!(
+            "python3 cannot import iceoryx2 ({}); {install}",
+            err.trim().lines().last().unwrap_or("no message")
+        ));
+    }
+    let version = String::from_utf8_lossy(&out.stdout).trim().to_owned();
+    if version != PYTHON_ICEORYX2 {
+        return Err(format!(
+            "python3 has iceoryx2 {version}, not {PYTHON_ICEORYX2} as the Rust side; {install}"
+        ));
+    }
+    Ok(())
+}
+
+/// Whether a test of `what` (a Python peer) can run: true when python3 has the right iceoryx2;
+/// otherwise it says why and the test is skipped, unless `TACTILE_REQUIRE_PYTHON=1` (as in
+/// `.ci/run`), where it fails.
+#[allow(dead_code, clippy::panic)] // not every test binary runs Python; a test helper
+pub fn python_or_skip(what: &str) -> bool {
+    match python_ready() {
+        Ok(()) => true,
+        Err(why) if std::env::var("TACTILE_REQUIRE_PYTHON").as_deref() == Ok("1") => {
+            panic!("TACTILE_REQUIRE_PYTHON=1 but {what} cannot run: {why}")
+        }
+        Err(why) => {
+            eprintln!("skipping {what}: {why}");
+            false
+        }
+    }
+}
