@@ -247,10 +247,26 @@ pub(crate) fn sim_request(
     req: SimControlRequest,
     timeout: Duration,
 ) -> anyhow::Result<SimControlResponse> {
-    let pending = client
-        .send_copy(req)
-        .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
+    let send = || {
+        client
+            .send_copy(req)
+            .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))
+    };
     let deadline = Instant::now() + timeout;
+    let mut pending = send()?;
+    // A request sent before the simulator's server is attached reaches nobody and is never
+    // answered (a simulator just started has created the service but not yet its server):
+    // nothing was done, so sending again is safe.
+    while pending.number_of_server_connections() == 0 {
+        if Instant::now() > deadline {
+            bail!(
+                "no simulator serves its control service (no server attached within {timeout:?}); \
+                 is it running with this prefix?"
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        pending = send()?;
+    }
     loop {
         if let Some(r) = pending
             .receive()
