@@ -32,6 +32,8 @@ use crate::client::ClientError;
 
 /// How often the bridge looks for new messages.
 const POLL: Duration = Duration::from_millis(2);
+/// How often it looks for a service that does not exist yet.
+const REOPEN: Duration = Duration::from_millis(500);
 
 type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
@@ -40,6 +42,9 @@ struct Topic<T: std::fmt::Debug + ZeroCopySend + 'static> {
     sub: Option<Sub<T>>,
     channel: Arc<RawChannel>,
     open: fn(&Node<ipc::Service>, &ServiceNames) -> Option<Sub<T>>,
+    /// When to look for the service again while it does not exist (a topic of the simulator's
+    /// on real hardware never will).
+    next_open: Instant,
     forwarded: u64,
 }
 
@@ -59,6 +64,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
             sub: None,
             channel,
             open,
+            next_open: Instant::now(),
             forwarded: 0,
         })
     }
@@ -72,8 +78,9 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
         encode: fn(&T) -> (u64, Vec<u8>),
         mut also: impl FnMut(&T),
     ) {
-        if self.sub.is_none() {
+        if self.sub.is_none() && Instant::now() >= self.next_open {
             self.sub = (self.open)(node, names);
+            self.next_open = Instant::now() + REOPEN;
         }
         let Some(sub) = &self.sub else { return };
         loop {
@@ -175,15 +182,14 @@ pub fn serve(names: &ServiceNames, listen: SocketAddr) -> Result<(), ClientError
         .map_err(|e| {
             ClientError::BadInput(format!("serve-foxglove: cannot listen on {listen}: {e}"))
         })?;
-    let port = server.port();
     // The address on stdout (a script or test reads it there), the advice on stderr.
-    println!("ws://{}:{port}", listen.ip());
+    let bound = SocketAddr::new(listen.ip(), server.port());
+    println!("ws://{bound}");
     eprintln!(
-        "tactilectl serve-foxglove: serving prefix {:?} on ws://{}:{port}; in Foxglove: Open \
+        "tactilectl serve-foxglove: serving prefix {:?} on ws://{bound}; in Foxglove: Open \
          connection, Foxglove WebSocket, that address (layout: docs/foxglove-layout.json). \
          Ctrl-C stops.",
-        names.prefix(),
-        listen.ip()
+        names.prefix()
     );
     let mut next_report = Instant::now() + Duration::from_secs(10);
     while !stop.load(Ordering::Relaxed) {
