@@ -116,7 +116,8 @@ pub fn check_status(resp: &ControlResponse) -> Result<(), ClientError> {
     }
 }
 
-fn node(mode: SignalHandlingMode) -> Result<Node<ipc::Service>, ClientError> {
+/// A node of this process, with `mode` for its signals.
+pub(crate) fn node(mode: SignalHandlingMode) -> Result<Node<ipc::Service>, ClientError> {
     NodeBuilder::new()
         .signal_handling_mode(mode)
         .create::<ipc::Service>()
@@ -124,7 +125,7 @@ fn node(mode: SignalHandlingMode) -> Result<Node<ipc::Service>, ClientError> {
 }
 
 /// A service that could not be opened: nobody serves it, or it is not this system's.
-fn open_error(names: &ServiceNames, e: tactile_ipc::IpcError) -> ClientError {
+pub(crate) fn open_error(names: &ServiceNames, e: tactile_ipc::IpcError) -> ClientError {
     match e {
         tactile_ipc::IpcError::Missing { name } => ClientError::NotRunning {
             prefix: names.prefix().to_owned(),

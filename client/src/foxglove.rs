@@ -159,10 +159,7 @@ pub fn serve(names: &ServiceNames, listen: SocketAddr) -> Result<(), ClientError
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .map_err(|e| ClientError::Ipc(format!("installing signal handlers: {e}")))?;
     }
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| ClientError::Ipc(format!("cannot create a node: {e:?}")))?;
+    let node = crate::client::node(SignalHandlingMode::Disabled)?;
     let mut tactile =
         Topic::<TactileSample>::new(topics::TACTILE_SAMPLE, opener!(services::tactile_sample))?;
     let mut robot = Topic::<RobotState>::new(topics::ROBOT_STATE, opener!(services::robot_state))?;

@@ -103,13 +103,10 @@ pub fn run(names: &ServiceNames, timeout: Duration) -> Result<(), ClientError> {
 }
 
 fn readings_subscriber(names: &ServiceNames) -> Result<ReadingsSub, ClientError> {
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| ClientError::Ipc(format!("cannot create a node: {e:?}")))?;
+    let node = crate::client::node(SignalHandlingMode::Disabled)?;
     let service = names.servo_readings();
     let port = tactile_ipc::services::servo_readings(&node, names, Access::Open)
-        .map_err(|e| ClientError::Ipc(format!("{service}: {e}")))?
+        .map_err(|e| crate::client::open_error(names, e))?
         .subscriber_builder()
         .buffer_size(tactile_ipc::services::READINGS_VIEWER_BUFFER)
         .create()

@@ -19,7 +19,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::*;
 use tactile_core::Latent;
 use tactile_core::dynamics::DynamicsKind;
 use tactile_core::servo::ServoParams;
@@ -79,10 +78,7 @@ fn every_wait_mode_allocates_nothing_whether_the_sample_comes_or_not() {
     use std::sync::mpsc;
     use tactile_ipc::services::{self, Access::OpenOrCreate};
     let names = ServiceNames::unique("test-daemon/noalloc-wait").expect("prefix");
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .expect("node");
+    let node = tactile_ipc::services::node().expect("node");
     let subscriber = services::tactile_sample(&node, &names, OpenOrCreate)
         .expect("service")
         .subscriber_builder()
@@ -101,10 +97,7 @@ fn every_wait_mode_allocates_nothing_whether_the_sample_comes_or_not() {
     let driver = {
         let names = names.clone();
         std::thread::spawn(move || {
-            let node = NodeBuilder::new()
-                .signal_handling_mode(SignalHandlingMode::Disabled)
-                .create::<ipc::Service>()
-                .expect("node");
+            let node = tactile_ipc::services::node().expect("node");
             let publisher = services::tactile_sample(&node, &names, OpenOrCreate)
                 .expect("service")
                 .publisher_builder()
@@ -214,10 +207,7 @@ fn turns_allocate_only_iceoryx2s(
     )>,
 ) {
     let names = ServiceNames::unique(prefix).expect("prefix");
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .expect("node");
+    let node = tactile_ipc::services::node().expect("node");
     let samples = tactile_ipc::services::tactile_sample(
         &node,
         &names,
