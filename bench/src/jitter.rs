@@ -182,6 +182,7 @@ fn simulator_clock(seconds: f64) -> anyhow::Result<([f64; 3], u64)> {
             max_samples: None,
             max_seconds: Some(seconds),
         },
+        &serve::DemoPlan::default(),
     )
     .context("the simulator in real time")?;
     let us = |ns: u64| ns as f64 / 1e3;

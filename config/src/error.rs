@@ -17,6 +17,9 @@ pub enum ErrorKind {
     Syntax,
     /// A value out of its allowed range.
     Range,
+    /// Well-formed values that describe something impossible (a mesh with a hole, an
+    /// electrode far from the skin).
+    Invalid,
 }
 
 /// A configuration error with its location.
@@ -128,6 +131,24 @@ fn span_of(table: &DeTable<'_>, key: &str) -> Option<Range<usize>> {
 }
 
 impl ConfigError {
+    /// An error about the value at dotted `key` of the document `text` (read from `origin`),
+    /// placed at that key's line and column when the document has it.
+    pub fn at_key(text: &str, origin: &str, key: &str, kind: ErrorKind, message: String) -> Self {
+        let located = DeTable::parse(text)
+            .ok()
+            .and_then(|t| span_of(t.get_ref(), key))
+            .map(|s| line_col(text, s.start));
+        let (line, column) = located.unwrap_or((0, 0));
+        Self {
+            kind,
+            origin: origin.to_owned(),
+            line,
+            column,
+            key: Some(key.to_owned()),
+            message,
+        }
+    }
+
     pub(crate) fn io(path: &Path, e: &std::io::Error) -> Self {
         Self {
             kind: ErrorKind::Io,

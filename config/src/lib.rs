@@ -129,6 +129,28 @@ pub fn parse<T: Config>(text: &str, origin: &str) -> Result<T, ConfigError> {
     }
 }
 
+/// Parse and validate a TOML document that is not a process's configuration (a sensor
+/// description, for example) with the same located errors as [`parse`]: `check` records every
+/// out-of-range value, and the first one is reported at its key's line.
+///
+/// # Errors
+///
+/// Not TOML, an unknown key or a wrong type ([`ErrorKind::Syntax`]); a value `check` refused
+/// ([`ErrorKind::Range`]).
+pub fn parse_document<T: DeserializeOwned>(
+    text: &str,
+    origin: &str,
+    check: impl FnOnce(&T, &mut Check),
+) -> Result<T, ConfigError> {
+    let value: T = toml::from_str(text).map_err(|e| ConfigError::from_toml(&e, text, origin))?;
+    let mut c = Check::default();
+    check(&value, &mut c);
+    match c.into_first() {
+        None => Ok(value),
+        Some(v) => Err(ConfigError::from_violation(v, text, origin)),
+    }
+}
+
 /// Read, parse and validate a configuration file.
 pub fn load<T: Config>(path: &Path) -> Result<T, ConfigError> {
     let text = std::fs::read_to_string(path).map_err(|e| ConfigError::io(path, &e))?;

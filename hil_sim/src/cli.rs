@@ -87,6 +87,22 @@ enum Command {
         /// Stop after this many tactile samples.
         #[arg(long)]
         samples: Option<u64>,
+        /// Move the arm through these demonstrations of the set from the start (indices 0..48,
+        /// comma separated, ranges as 0-9), one after another, standing in for a person who
+        /// moves the arm by hand: record them live with `tactile-train record --sensor FILE`.
+        /// Twist commands are ignored until they end; then the simulator serves on.
+        #[arg(long, value_name = "LIST")]
+        demo: Option<String>,
+        /// Contact time per demonstration of --demo relative to the paper's.
+        #[arg(long, default_value_t = 1.0, requires = "demo")]
+        scale: f64,
+    },
+    /// Write the built-in skins as sensor description files (NAME.toml and NAME.stl for the
+    /// biotac, dome and pad) into DIR: the files shipped in sensors/.
+    SensorFiles {
+        /// Directory to write into (created if missing).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Send one request to a running simulator's control service and print the answer.
     Ctl {
@@ -229,11 +245,21 @@ pub fn run() -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Demos { out, scale, only } => demos(&cfg, out, *scale, only),
+        Command::SensorFiles { out } => sensor_files(out),
         Command::Run {
             mode,
             seconds,
             samples,
+            demo,
+            scale,
         } => {
+            let plan = serve::DemoPlan {
+                indices: match demo {
+                    Some(list) => demo_list(list)?,
+                    None => Vec::new(),
+                },
+                scale: *scale,
+            };
             let mut cfg = cfg.clone();
             if let Some(m) = mode {
                 cfg.sim.mode = SimMode::from(*m);
@@ -250,6 +276,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                     max_samples: *samples,
                     max_seconds: *seconds,
                 },
+                &plan,
             )?;
             println!(
                 "tactile-sim: {} samples, {} ticks, {} commands ({} refused), {} watchdog trips, \
@@ -318,6 +345,45 @@ pub fn run() -> anyhow::Result<ExitCode> {
             eval(&opts, *json)
         }
     }
+}
+
+/// `0,3,5-9` as the indices 0, 3, 5, 6, 7, 8, 9 (checked against the set by `serve::run`).
+fn demo_list(list: &str) -> anyhow::Result<Vec<u32>> {
+    let mut out = Vec::new();
+    for part in list.split(',').map(str::trim) {
+        let bad =
+            || anyhow::anyhow!("--demo {list:?}: {part:?} is not an index or a range like 0-9");
+        match part.split_once('-') {
+            Some((a, b)) => {
+                let (a, b): (u32, u32) = (
+                    a.trim().parse().map_err(|_| bad())?,
+                    b.trim().parse().map_err(|_| bad())?,
+                );
+                if a > b || b - a > 1000 {
+                    return Err(bad());
+                }
+                out.extend(a..=b);
+            }
+            None => out.push(part.parse().map_err(|_| bad())?),
+        }
+    }
+    Ok(out)
+}
+
+fn sensor_files(out: &std::path::Path) -> anyhow::Result<ExitCode> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    for g in [SkinGeometry::Biotac, SkinGeometry::Dome, SkinGeometry::Pad] {
+        let (toml, stl) = crate::sensor_files::files(g).map_err(anyhow::Error::msg)?;
+        let name = skin::geometry_name(g);
+        for (path, bytes) in [
+            (out.join(format!("{name}.toml")), toml.into_bytes()),
+            (out.join(format!("{name}.stl")), stl),
+        ] {
+            std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
+            println!("{}", path.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode> {

@@ -19,6 +19,7 @@ pub mod demo;
 pub mod eval_plot;
 pub mod oracle;
 pub mod sensor;
+pub mod sensor_files;
 pub mod serve;
 pub mod skin;
 pub mod supervise;

@@ -73,6 +73,17 @@ pub struct Limits {
     pub max_seconds: Option<f64>,
 }
 
+/// Demonstrations to run from the start, one after another, as a person moving the arm by hand
+/// would (`tactile-sim run --demo`): twist commands are ignored while they run, and the
+/// simulator goes on serving when they are done.
+#[derive(Debug, Clone, Default)]
+pub struct DemoPlan {
+    /// Indices into the demonstration set, in order.
+    pub indices: Vec<u32>,
+    /// Contact time per demonstration relative to the paper's (as `tactile-sim demos --scale`).
+    pub scale: f64,
+}
+
 /// What a run did.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Report {
@@ -107,6 +118,9 @@ pub enum ServeError {
     /// iceoryx2 failed.
     #[error("iceoryx2: {0}")]
     Ipc(String),
+    /// The demonstration plan names what is not there.
+    #[error("{0}")]
+    Plan(String),
 }
 
 fn ipc_err(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> ServeError + '_ {
@@ -200,6 +214,9 @@ struct Live {
     stale_after_ns: u64,
     last_sample_seq: Option<u64>,
     demo: Option<(Script, f64)>,
+    /// Demonstrations still to run after the current one, and their scale.
+    queue: std::collections::VecDeque<u32>,
+    queue_scale: f64,
     /// Lockstep: samples still granted by [`SimControlKind::Advance`] before holding; `None`:
     /// free running.
     grant: Option<u64>,
@@ -228,7 +245,7 @@ impl Live {
         resp.limit_hits = self.world.arm().limit_hits;
         resp.jitter_ns = [p50, p99, max];
         resp.overruns = self.report.overruns;
-        resp.demo_running = u32::from(self.demo.is_some());
+        resp.demo_running = u32::from(self.demo.is_some()) + self.queue.len() as u32;
         resp.lockstep = u32::from(self.lockstep);
     }
 
@@ -389,6 +406,11 @@ impl Live {
     /// The twist for this tick: the demonstrator's, or the fresh command, or zero.
     fn twist_now(&mut self, now: u64) -> Twist {
         let dt = self.world.robot_dt();
+        if self.demo.is_none()
+            && let Some(index) = self.queue.pop_front()
+        {
+            self.start_queued(index);
+        }
         if let Some((script, t)) = &mut self.demo {
             match script.twist(&self.world, *t, dt) {
                 Ok(Some(xi)) => {
@@ -416,6 +438,29 @@ impl Live {
             self.stale = true;
             self.applied = Twist::zeros();
             self.applied
+        }
+    }
+
+    /// Start demonstration `index` of the plan (checked by [`run`]); one that cannot start
+    /// from where the arm is is logged and skipped.
+    fn start_queued(&mut self, index: u32) {
+        let Some(id) = DemoId::nth(index) else {
+            return;
+        };
+        match Script::new(&mut self.world, id, self.queue_scale, self.seed) {
+            Ok(script) => {
+                tracing::info!(
+                    demo = index,
+                    seconds = script.duration(),
+                    left = self.queue.len(),
+                    "demonstration started"
+                );
+                self.demo = Some((script, 0.0));
+            }
+            Err(e) => tracing::warn!(demo = index, error = %e, "demonstration skipped"),
+        }
+        if self.queue.is_empty() {
+            tracing::info!("last planned demonstration; serving on when it ends");
         }
     }
 
@@ -462,6 +507,8 @@ impl Live {
             stale_after_ns: tactile_period_ns * u64::from(cfg.sim.watchdog_periods),
             last_sample_seq: None,
             demo: None,
+            queue: std::collections::VecDeque::new(),
+            queue_scale: 1.0,
             grant: (cfg.sim.mode == SimMode::Lockstep && cfg.sim.start_held).then_some(0),
             jitter: Histogram::new_with_bounds(1, 10_000_000_000, 3)
                 .map_err(|e| ServeError::Ipc(format!("histogram: {e}")))?,
@@ -533,7 +580,24 @@ fn serve_sample(
 }
 
 /// Serve the simulator until `stop` is set or a limit is reached.
-pub fn run(cfg: &SimConfig, stop: &Arc<AtomicBool>, limits: Limits) -> Result<Report, ServeError> {
+pub fn run(
+    cfg: &SimConfig,
+    stop: &Arc<AtomicBool>,
+    limits: Limits,
+    plan: &DemoPlan,
+) -> Result<Report, ServeError> {
+    if let Some(bad) = plan.indices.iter().find(|i| DemoId::nth(**i).is_none()) {
+        return Err(ServeError::Plan(format!(
+            "--demo {bad}: there is no such demonstration; the set has 49, numbered 0 to 48"
+        )));
+    }
+    let scale_ok = plan.scale.is_finite() && plan.scale > 0.0;
+    if !plan.indices.is_empty() && !scale_ok {
+        return Err(ServeError::Plan(format!(
+            "--scale {}: give a positive number (1 = the paper's contact time)",
+            plan.scale
+        )));
+    }
     let names = ServiceNames::new(&cfg.ipc.prefix).map_err(|e| ServeError::Ipc(e.to_string()))?;
     let cleaned = tactile_ipc::clean_dead_nodes();
     if cleaned > 0 {
@@ -544,6 +608,8 @@ pub fn run(cfg: &SimConfig, stop: &Arc<AtomicBool>, limits: Limits) -> Result<Re
     }
     let ports = Ports::open(&names)?;
     let mut live = Live::new(cfg, World::new(cfg)?)?;
+    live.queue = plan.indices.iter().copied().collect();
+    live.queue_scale = plan.scale;
     if !live.lockstep && !precise_timers() {
         tracing::warn!("cannot reduce the timer slack (prctl); tactile jitter will be higher");
     }

@@ -391,50 +391,18 @@ impl Skin {
     }
 }
 
-/// Recording header key of the geometry's name (`biotac`, `dome`, `pad`).
-pub const HEADER_GEOMETRY: &str = "skin.geometry";
-/// Recording header key of the sensing sites: a JSON array of [`N_SITES`] `[x, y, z]` positions
-/// (finger frame, m) in electrode order.
-pub const HEADER_ELECTRODES: &str = "skin.electrodes";
-/// Recording header key of the outer skin surface: a JSON array of `[x, y, z]` points (finger
-/// frame, m), the point cloud of [`Skin::points`] (every one while there are at most
-/// [`MAX_HEADER_POINTS`], else an even subsample).
-pub const HEADER_POINTS: &str = "skin.points";
-/// Most surface points a header carries (about 30 bytes each), so it stays well under 1 MB.
-pub const MAX_HEADER_POINTS: usize = 20_000;
-/// Resolution of the coordinates written to a header (m): 1 um, finer than the published
-/// electrode table (0.001 mm) and far finer than the point spacing ([`SPACING`]).
-pub const HEADER_RESOLUTION: f64 = 1e-6;
+pub use tactile_sensor::header::{
+    ELECTRODES as HEADER_ELECTRODES, GEOMETRY as HEADER_GEOMETRY, MAX_POINTS as MAX_HEADER_POINTS,
+    POINTS as HEADER_POINTS, RESOLUTION as HEADER_RESOLUTION,
+};
 
 /// The recording header entries that describe the sensor's geometry, for a reader that has no
-/// simulator (the trainer estimates contact points from electrode values with them): the keys
-/// [`HEADER_GEOMETRY`], [`HEADER_ELECTRODES`] and [`HEADER_POINTS`], coordinates in the finger
-/// frame (m) rounded to [`HEADER_RESOLUTION`]. Every writer of recordings uses this, so the keys
-/// and their format are the same everywhere.
+/// simulator (the trainer estimates contact points from electrode values with them):
+/// [`tactile_sensor::header::entries`] of this skin's name, sites and points.
 pub fn header_entries(skin: &Skin) -> Vec<(String, String)> {
-    // Dividing the whole number of steps by an exact 1e6 gives the double nearest the decimal,
-    // which JSON then writes in its shortest form (`0.0027`, not `0.0026999999999999997`);
-    // `+ 0.0` turns `-0.0` into `0.0`.
-    const STEPS_PER_METRE: f64 = 1e6;
-    let round = |v: &Vector3<f64>| {
-        [v.x, v.y, v.z].map(|c| (c * STEPS_PER_METRE).round() / STEPS_PER_METRE + 0.0)
-    };
-    let sites: Vec<[f64; 3]> = skin.sites().iter().map(|s| round(&s.position)).collect();
-    let points = skin.points();
-    let stride = points.len().div_ceil(MAX_HEADER_POINTS).max(1);
-    let surface: Vec<[f64; 3]> = points
-        .iter()
-        .step_by(stride)
-        .map(|p| round(&p.position))
-        .collect();
-    // Serialising plain finite numbers cannot fail; were it to, an empty array makes a reader
-    // refuse the recording (wrong electrode count, no points) instead of the writer panicking.
-    let json = |v: &[[f64; 3]]| serde_json::to_string(v).unwrap_or_else(|_| "[]".to_owned());
-    vec![
-        (HEADER_GEOMETRY.to_owned(), skin.name().to_owned()),
-        (HEADER_ELECTRODES.to_owned(), json(&sites)),
-        (HEADER_POINTS.to_owned(), json(&surface)),
-    ]
+    let sites: Vec<[f64; 3]> = skin.sites().iter().map(|s| s.position.into()).collect();
+    let points: Vec<[f64; 3]> = skin.points().iter().map(|p| p.position.into()).collect();
+    tactile_sensor::header::entries(skin.name(), &sites, &points)
 }
 
 /// Lower-case name of a geometry, as in the configuration.

@@ -23,6 +23,7 @@ const OURS: &[&str] = &[
     "tactile-config",
     "tactile-recording",
     "tactile-plot",
+    "tactile-sensor",
     "tactile-hil-sim",
     "tactile-trainer",
     "tactile-daemon",
@@ -120,6 +121,7 @@ fn the_daemon_links_no_plotting_crate() {
     assert!(deps.iter().any(|d| d == "tactile-core"), "{deps:?}");
     for bad in [
         "tactile-plot",
+        "tactile-sensor",
         "plotters",
         "plotters-bitmap",
         "ab_glyph",

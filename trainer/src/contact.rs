@@ -7,9 +7,10 @@
 //! makes the weights positive and lets the electrodes nearest the contact dominate. The
 //! simulator's ground truth is never used: a real sensor has none.
 //!
-//! The trainer does not know the skin, so the recording carries it: `tactile-sim demos` writes
-//! the header keys [`KEY_GEOMETRY`], [`KEY_ELECTRODES`] and [`KEY_POINTS`] (finger frame, metres;
-//! `skin::header_entries` in `tactile-hil-sim`), which [`SkinModel::from_header`] reads back.
+//! The trainer does not know the skin, so the recording carries it: `tactile-sim demos` and
+//! `tactile-train record --sensor FILE` write the header keys [`KEY_GEOMETRY`],
+//! [`KEY_ELECTRODES`] and [`KEY_POINTS`] (finger frame, metres; [`tactile_sensor::header`]),
+//! which [`SkinModel::from_header`] reads back.
 //!
 //! Accuracy: on the simulator's BioTac the weighted centroid is 1.17 mm from the true contact on
 //! average (3.7 mm at worst, at the edges of the electrode array; `hil_sim/README.md`), and the
@@ -21,13 +22,9 @@ use tactile_recording::Header;
 
 use crate::preprocess::Sample;
 
-/// Header key of the skin geometry's name (`biotac`, `dome` or `pad`).
-pub const KEY_GEOMETRY: &str = "skin.geometry";
-/// Header key of the electrode positions: a JSON array of [`N_ELECTRODES`] `[x, y, z]` (finger
-/// frame, m) in electrode order.
-pub const KEY_ELECTRODES: &str = "skin.electrodes";
-/// Header key of the outer skin surface: a JSON array of `[x, y, z]` points (finger frame, m).
-pub const KEY_POINTS: &str = "skin.points";
+pub use tactile_sensor::header::{
+    ELECTRODES as KEY_ELECTRODES, GEOMETRY as KEY_GEOMETRY, POINTS as KEY_POINTS,
+};
 
 /// Why a recording's header gives no [`SkinModel`].
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -1,0 +1,372 @@
+//! Tactile sensors described by files: a TOML description (name, electrodes, count range, which
+//! part of the mesh is skin) beside a closed triangle mesh of the sensor's outer surface (STL),
+//! read and checked with errors that name the file, line and key; the skin sampled into surface
+//! points; and the recording header entries that carry a sensor to the trainer.
+//!
+//! The format is specified in `sensors/README.md`; `sensors/` ships the BioTac, the dome and the
+//! pad. All lengths in a sensor file and its mesh are millimetres (the unit of CAD exports and
+//! of the published BioTac electrode table); everything this crate returns is in metres, in the
+//! finger frame (`+x` toward the fingertip, the sensing side toward `-z`).
+// Functions stay under 80 lines or say why; tests may read as one long scenario.
+#![cfg_attr(not(test), warn(clippy::too_many_lines))]
+
+pub mod header;
+pub mod mesh;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+use serde::Deserialize;
+use sha2::{Digest, Sha256};
+use tactile_config::{Check, ConfigError, ErrorKind};
+use tactile_core::N_ELECTRODES;
+
+pub use mesh::{Mesh, MeshError, SurfaceSample};
+
+/// The format version this crate reads (`format = 1`).
+pub const FORMAT: u32 = 1;
+/// Metres per unit of every length in a sensor file and its mesh (millimetres).
+pub const METRES_PER_UNIT: f64 = 1e-3;
+/// Spacing of the surface points sampled from the skin (m): the simulator's and the trainer's
+/// point cloud.
+pub const POINT_SPACING: f64 = 0.0005;
+/// Electrodes lie under the skin at most this many skin thicknesses deep (their distance to the
+/// outer surface).
+pub const MAX_DEPTH_IN_THICKNESSES: f64 = 2.0;
+
+/// One electrode (taxel): where it sits and which way it faces.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Electrode {
+    /// Position (finger frame, m).
+    pub position: Vector3<f64>,
+    /// Outward unit normal.
+    pub normal: Vector3<f64>,
+}
+
+/// A checked sensor description with its mesh.
+#[derive(Debug, Clone)]
+pub struct Sensor {
+    /// Short name (`biotac`): what recordings and models call the sensor.
+    pub name: String,
+    /// One line on what it is.
+    pub description: String,
+    /// Where its numbers come from.
+    pub source: String,
+    /// Smallest and largest raw count an electrode reports.
+    pub counts: [u16; 2],
+    /// Thickness of the compliant skin over the electrodes (m).
+    pub thickness: f64,
+    /// The electrodes in wire order (electrode 1 first).
+    pub electrodes: [Electrode; N_ELECTRODES],
+    /// The outer surface, skin and the rest.
+    pub mesh: Mesh,
+    /// Which faces of the mesh are skin.
+    pub skin: Vec<bool>,
+    /// Which faces are the rigid nail (skin that presses on no electrode); none when the file
+    /// has no `[nail]`.
+    pub nail: Vec<bool>,
+    /// The description file's text, as read.
+    pub text: String,
+    /// SHA-256 of the description and the mesh (hex, first 16 digits): two recordings of the
+    /// same sensor file carry the same one.
+    pub fingerprint: String,
+    /// The description file.
+    pub path: PathBuf,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileToml {
+    format: u32,
+    name: String,
+    #[serde(default)]
+    description: String,
+    #[serde(default)]
+    source: String,
+    mesh: String,
+    counts: CountsToml,
+    skin: RegionToml,
+    nail: Option<RegionToml>,
+    electrodes: BTreeMap<String, ElectrodeToml>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CountsToml {
+    min: u16,
+    max: u16,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RegionToml {
+    axis: [f64; 3],
+    within_deg: f64,
+    thickness: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ElectrodeToml {
+    position: [f64; 3],
+    normal: [f64; 3],
+}
+
+fn check_file(f: &FileToml, c: &mut Check) {
+    c.require("format", f.format == FORMAT, f.format, FORMAT);
+    let name_ok = !f.name.is_empty()
+        && f.name.len() <= 32
+        && f.name
+            .chars()
+            .all(|ch| ch.is_ascii_lowercase() || ch.is_ascii_digit() || ch == '-' || ch == '_');
+    c.require(
+        "name",
+        name_ok,
+        &f.name,
+        "1 to 32 characters from a-z 0-9 - _",
+    );
+    c.require(
+        "counts.max",
+        f.counts.min < f.counts.max,
+        f.counts.max,
+        format!("more than counts.min = {}", f.counts.min),
+    );
+    for (key, r) in [("skin", Some(&f.skin)), ("nail", f.nail.as_ref())] {
+        let Some(r) = r else { continue };
+        let n = r.axis.iter().map(|x| x * x).sum::<f64>().sqrt();
+        c.require(
+            &format!("{key}.axis"),
+            r.axis.iter().all(|x| x.is_finite()) && n > 1e-9,
+            format!("{:?}", r.axis),
+            "a non-zero direction [x, y, z] (finger frame)",
+        );
+        c.float(
+            &format!("{key}.within_deg"),
+            r.within_deg,
+            0.0,
+            false,
+            180.0,
+            "degrees",
+        );
+    }
+    match f.skin.thickness {
+        Some(t) => c.float("skin.thickness", t, 0.0, false, 20.0, "mm"),
+        None => c.require("skin.thickness", false, "(none)", "0 < value <= 20 (mm)"),
+    }
+    c.require(
+        "nail.thickness",
+        f.nail.as_ref().is_none_or(|n| n.thickness.is_none()),
+        "a value",
+        "no thickness (the nail is rigid)",
+    );
+    for (id, e) in &f.electrodes {
+        c.finite_array(
+            &format!("electrodes.{id}.position"),
+            &e.position,
+            1000.0,
+            "mm",
+        );
+        let n = e.normal.iter().map(|x| x * x).sum::<f64>().sqrt();
+        c.require(
+            &format!("electrodes.{id}.normal"),
+            e.normal.iter().all(|x| x.is_finite()) && n > 1e-9,
+            format!("{:?}", e.normal),
+            "a non-zero direction [x, y, z]",
+        );
+    }
+}
+
+impl Sensor {
+    /// Read and check the sensor description at `path` and the mesh it names (relative to the
+    /// description's directory).
+    ///
+    /// # Errors
+    ///
+    /// A [`ConfigError`] naming the file, line and key: unreadable files, TOML errors and
+    /// unknown keys, values out of range, a missing or unknown electrode, a mesh that is not
+    /// closed STL or encloses nothing, a skin of no area, an electrode far from the skin.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            kind: ErrorKind::Io,
+            origin: origin.clone(),
+            line: 0,
+            column: 0,
+            key: None,
+            message: format!(
+                "cannot read the sensor description ({e}); sensors/ has the shipped ones \
+                 (biotac.toml, dome.toml, pad.toml)"
+            ),
+        })?;
+        let file: FileToml = tactile_config::parse_document(&text, &origin, check_file)?;
+        let at = |key: &str, message: String| {
+            ConfigError::at_key(&text, &origin, key, ErrorKind::Invalid, message)
+        };
+        let electrodes = electrodes(&file.electrodes).map_err(|(key, m)| at(&key, m))?;
+        let mesh_path = path.parent().unwrap_or(Path::new(".")).join(&file.mesh);
+        let mesh_bytes = std::fs::read(&mesh_path).map_err(|e| {
+            at(
+                "mesh",
+                format!(
+                    "cannot read the mesh {} ({e}); `mesh` is a path relative to the description",
+                    mesh_path.display()
+                ),
+            )
+        })?;
+        let mesh = Mesh::read_stl(&mesh_bytes, METRES_PER_UNIT)
+            .map_err(|e| at("mesh", format!("mesh {}: {e}", mesh_path.display())))?;
+        let region = |r: &RegionToml, strict: bool| {
+            let axis = Vector3::from(r.axis).normalize();
+            mesh.faces_facing(&axis, r.within_deg.to_radians(), strict)
+        };
+        let skin = region(&file.skin, false);
+        let skin_area: f64 = (0..skin.len())
+            .filter(|&f| skin[f])
+            .map(|f| mesh.face_area(f))
+            .sum();
+        if skin_area <= 1e-8 {
+            return Err(at(
+                "skin",
+                format!(
+                    "no face of the mesh faces within {} degrees of {:?}: the skin has no area \
+                     ({:.4} mm^2); point `axis` at the sensing side",
+                    file.skin.within_deg,
+                    file.skin.axis,
+                    skin_area * 1e6
+                ),
+            ));
+        }
+        let nail = match &file.nail {
+            Some(r) => region(r, true)
+                .iter()
+                .zip(&skin)
+                .map(|(n, s)| *n && *s)
+                .collect(),
+            None => vec![false; skin.len()],
+        };
+        // `check_file` refused a missing thickness.
+        let thickness = file.skin.thickness.unwrap_or(0.0) * METRES_PER_UNIT;
+        check_depths(&mesh, &skin, &electrodes, thickness).map_err(|(key, m)| at(&key, m))?;
+        let mut hash = Sha256::new();
+        hash.update(text.as_bytes());
+        hash.update(&mesh_bytes);
+        let fingerprint = hex::encode(&hash.finalize()[..8]);
+        Ok(Self {
+            name: file.name,
+            description: file.description,
+            source: file.source,
+            counts: [file.counts.min, file.counts.max],
+            thickness,
+            electrodes,
+            mesh,
+            skin,
+            nail,
+            text,
+            fingerprint,
+            path: path.to_owned(),
+        })
+    }
+
+    /// The skin sampled every [`POINT_SPACING`] (m): the surface points of the simulator and
+    /// the trainer, with whether each lies on the nail.
+    pub fn surface(&self) -> Vec<(SurfaceSample, bool)> {
+        self.mesh
+            .sample(&self.skin, POINT_SPACING)
+            .into_iter()
+            .map(|s| (s, self.nail[s.face as usize]))
+            .collect()
+    }
+
+    /// The recording header entries of this sensor ([`header`]).
+    pub fn header_entries(&self) -> Vec<(String, String)> {
+        let electrodes: Vec<[f64; 3]> = self.electrodes.iter().map(|e| e.position.into()).collect();
+        let points: Vec<[f64; 3]> = self
+            .surface()
+            .iter()
+            .map(|(s, _)| s.position.into())
+            .collect();
+        let mut entries = header::entries(&self.name, &electrodes, &points);
+        entries.push((header::DESCRIPTION.to_owned(), self.text.clone()));
+        entries.push((header::FINGERPRINT.to_owned(), self.fingerprint.clone()));
+        entries
+    }
+}
+
+/// Every electrode at most [`MAX_DEPTH_IN_THICKNESSES`] skin thicknesses from the skin faces
+/// `skin`; the key and message of the first that is not.
+fn check_depths(
+    mesh: &Mesh,
+    skin: &[bool],
+    electrodes: &[Electrode; N_ELECTRODES],
+    thickness: f64,
+) -> Result<(), (String, String)> {
+    let deepest = MAX_DEPTH_IN_THICKNESSES * thickness;
+    for (i, e) in electrodes.iter().enumerate() {
+        let d = mesh
+            .closest(skin, &e.position)
+            .map_or(f64::INFINITY, |(_, d)| d);
+        if d > deepest {
+            return Err((
+                format!("electrodes.{}", i + 1),
+                format!(
+                    "electrode {} lies {:.2} mm from the skin; electrodes lie under it, at most \
+                     {MAX_DEPTH_IN_THICKNESSES} x skin.thickness = {:.2} mm deep: check its \
+                     coordinates (mm, finger frame) against the mesh's",
+                    i + 1,
+                    d * 1e3,
+                    deepest * 1e3
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The 19 electrodes from the `[electrodes]` table, keyed `1` to `19`; the key and message of
+/// what is wrong otherwise.
+fn electrodes(
+    table: &BTreeMap<String, ElectrodeToml>,
+) -> Result<[Electrode; N_ELECTRODES], (String, String)> {
+    let mut out = [Electrode {
+        position: Vector3::zeros(),
+        normal: -Vector3::z(),
+    }; N_ELECTRODES];
+    let mut seen = [false; N_ELECTRODES];
+    for (id, e) in table {
+        let index = id
+            .parse::<usize>()
+            .ok()
+            .filter(|i| (1..=N_ELECTRODES).contains(i))
+            .ok_or_else(|| {
+                (
+                    format!("electrodes.{id}"),
+                    format!(
+                        "`{id}` is not an electrode: the sensor has {N_ELECTRODES}, keyed 1 to \
+                         {N_ELECTRODES} in wire order"
+                    ),
+                )
+            })?;
+        seen[index - 1] = true;
+        let n = Vector3::from(e.normal);
+        out[index - 1] = Electrode {
+            position: Vector3::from(e.position) * METRES_PER_UNIT,
+            normal: n / n.norm(),
+        };
+    }
+    if let Some(missing) = seen.iter().position(|s| !s) {
+        return Err((
+            "electrodes".to_owned(),
+            format!(
+                "electrode {} is missing: the sensor has {N_ELECTRODES}, keyed 1 to \
+                 {N_ELECTRODES} in wire order (found {})",
+                missing + 1,
+                table.len()
+            ),
+        ));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests;
