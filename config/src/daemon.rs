@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 use tactile_core::dynamics::Method;
+use tactile_core::model::ServoFromData;
 use tactile_core::servo::{ServoParams, ServoTuning};
 
 use crate::trainer::MethodName;
@@ -159,7 +160,7 @@ pub struct ModelSection {
 
 /// `[servo]`: limits enforced whatever the model or target says. The servo's own tuning is
 /// `tactile_core::servo::ServoTuning`, embedded here as it is defined there.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ServoSection {
     /// Speed and acceleration limits, dead-band and the weights of the inverse dynamics.
@@ -171,6 +172,43 @@ pub struct ServoSection {
     pub target_range_margin: f64,
     /// Largest `max |R^T R - I|` accepted in a robot state's `R_e`.
     pub max_rotation_error: f64,
+    /// The keys of `[servo]` the configuration file sets (filled in by [`crate::parse`]): a
+    /// setting the file sets wins over the model's derived one.
+    #[serde(skip)]
+    #[schemars(skip)]
+    pub set_by_file: Vec<String>,
+}
+
+/// Equal settings, whichever keys the file spelt out ([`ServoSection::set_by_file`]).
+impl PartialEq for ServoSection {
+    fn eq(&self, other: &Self) -> bool {
+        self.tuning == other.tuning
+            && self.calibration_samples == other.calibration_samples
+            && self.target_range_margin == other.target_range_margin
+            && self.max_rotation_error == other.max_rotation_error
+    }
+}
+
+/// Where a servo setting in force comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SettingSource {
+    /// The daemon's configuration file sets it.
+    Configuration,
+    /// The model's metadata (derived by the trainer from the demonstrations).
+    Model,
+    /// Neither: the built-in default.
+    Default,
+}
+
+impl SettingSource {
+    /// Lower-case name, for messages.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Configuration => "the configuration",
+            Self::Model => "the model (derived from its demonstrations)",
+            Self::Default => "the default",
+        }
+    }
 }
 
 impl Default for ServoSection {
@@ -180,6 +218,7 @@ impl Default for ServoSection {
             calibration_samples: 100,
             target_range_margin: 0.25,
             max_rotation_error: 1e-3,
+            set_by_file: Vec::new(),
         }
     }
 }
@@ -192,6 +231,26 @@ impl ServoSection {
             method,
             tuning: self.tuning,
         }
+    }
+
+    /// The parameters with the settings a model derived from its demonstrations (`model`)
+    /// where the configuration file does not set them, and where `action_scale` comes from.
+    pub fn params_for(
+        &self,
+        period_s: f64,
+        method: Option<Method>,
+        model: Option<&ServoFromData>,
+    ) -> (ServoParams, SettingSource) {
+        let mut p = self.params(period_s, method);
+        let source = if self.set_by_file.iter().any(|k| k == "action_scale") {
+            SettingSource::Configuration
+        } else if let Some(m) = model {
+            p.tuning.action_scale = m.action_scale;
+            SettingSource::Model
+        } else {
+            SettingSource::Default
+        };
+        (p, source)
     }
 }
 
@@ -299,6 +358,15 @@ impl Config for DaemonConfig {
             servo: Option<ServoTuning>,
         }
         toml::from_str::<Probe>(text).err()
+    }
+
+    fn note_text(&mut self, text: &str) {
+        self.servo.set_by_file = text
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|t| t.get("servo").and_then(|s| s.as_table()).cloned())
+            .map(|s| s.keys().cloned().collect())
+            .unwrap_or_default();
     }
 
     fn keys_of(table: &str) -> Option<Vec<String>> {

@@ -35,7 +35,7 @@ use serde::de::DeserializeOwned;
 pub use client::ClientConfig;
 pub use daemon::{
     DaemonConfig, DeadlineClock, LogLevel, LoggingSection, ModelSection, RealtimeSection,
-    RecorderMode, RecorderSection, ServoSection, StatusSection, WaitMode,
+    RecorderMode, RecorderSection, ServoSection, SettingSource, StatusSection, WaitMode,
 };
 pub use error::{ConfigError, ErrorKind};
 pub use sim::{
@@ -101,11 +101,14 @@ pub trait Config: DeserializeOwned + Serialize + Default {
     fn keys_of(_table: &str) -> Option<Vec<String>> {
         None
     }
+    /// After parsing: note what only the text tells (which keys the file sets), for the
+    /// fields `#[serde(skip)]` keeps out of the file format.
+    fn note_text(&mut self, _text: &str) {}
 }
 
 /// Parse and validate configuration text; `origin` names it in errors (a path, or `<defaults>`).
 pub fn parse<T: Config>(text: &str, origin: &str) -> Result<T, ConfigError> {
-    let value: T = toml::from_str(text).map_err(|e| {
+    let mut value: T = toml::from_str(text).map_err(|e| {
         let e = T::refine(text).unwrap_or(e);
         let mut err = ConfigError::from_toml(&e, text, origin);
         let table = err
@@ -121,6 +124,7 @@ pub fn parse<T: Config>(text: &str, origin: &str) -> Result<T, ConfigError> {
         }
         err
     })?;
+    value.note_text(text);
     let mut check = Check::default();
     value.check(&mut check);
     match check.into_first() {

@@ -197,3 +197,29 @@ fn wait_modes_have_one_name_in_files_and_on_the_command_line() {
     let err = "sleepy".parse::<WaitMode>().expect_err("refused");
     assert!(err.contains("event, predictive, hybrid, spin"), "{err}");
 }
+
+#[test]
+fn the_servo_keys_a_file_sets_win_over_a_models_derived_settings() {
+    use tactile_core::model::ServoFromData;
+    let derived = ServoFromData {
+        action_scale: [1.0, 0.1, 0.1, 1.0, 0.3, 0.2],
+        source: "test".into(),
+    };
+    let plain: DaemonConfig = parse("[servo]\ndeadband = 0.03\n", "t.toml").expect("valid");
+    assert_eq!(plain.servo.set_by_file, vec!["deadband".to_owned()]);
+    let (p, source) = plain.servo.params_for(0.01, None, Some(&derived));
+    assert_eq!(source, SettingSource::Model);
+    assert_eq!(p.tuning.action_scale, derived.action_scale);
+    assert!((p.tuning.deadband - 0.03).abs() < 1e-12);
+    let (p, source) = plain.servo.params_for(0.01, None, None);
+    assert_eq!(source, SettingSource::Default);
+    assert_eq!(
+        p.tuning.action_scale,
+        ServoSection::default().tuning.action_scale
+    );
+    let set: DaemonConfig =
+        parse("[servo]\naction_scale = [1, 1, 1, 1, 1, 1]\n", "t.toml").expect("valid");
+    let (p, source) = set.servo.params_for(0.01, None, Some(&derived));
+    assert_eq!(source, SettingSource::Configuration);
+    assert_eq!(p.tuning.action_scale, [1.0; 6]);
+}

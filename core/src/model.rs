@@ -17,7 +17,9 @@
 //! (`NL` or `LL`), `inverse_dynamics` (`NJ`, `NG` need NL; `LL` needs LL), `sample_rate_hz`,
 //! `step_samples` (one model step, `dt = step_samples / sample_rate_hz`), `beta`, `ng_alpha`,
 //! `contact_threshold` (pressure `p`, in counts), `latent_min` and `latent_max` (three numbers
-//! each, comma-separated), `description`, and `content_hash`: the SHA-256 (hex) of
+//! each, comma-separated), `description`, optionally `servo.action_scale` (six comma-separated
+//! numbers the trainer derived from the demonstrations, absent in older files) with
+//! `servo.source` (how), and `content_hash`: the SHA-256 (hex) of
 //! [`Model::content_hash`]'s canonical form of every tensor and every other metadata entry.
 //!
 //! Reading checks everything: a missing, unexpected, mis-shaped, mistyped or non-finite tensor,
@@ -64,6 +66,19 @@ pub struct ModelMeta {
     pub latent_max: [f64; LATENT_DIM],
     /// Free text: how the model was made (trainer version, data, seed).
     pub description: String,
+    /// Servo settings the trainer derived from the demonstrations, which the daemon uses unless
+    /// its configuration sets them; `None` in model files made before there were any.
+    pub servo: Option<ServoFromData>,
+}
+
+/// Servo settings derived from a model's demonstrations (metadata `servo.action_scale`, six
+/// comma-separated numbers, and `servo.source`, free text).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServoFromData {
+    /// `tactile_core::servo::ServoTuning::action_scale`.
+    pub action_scale: [f64; 6],
+    /// How they were derived (from how many tuples, the demonstrated spread).
+    pub source: String,
 }
 
 impl ModelMeta {
@@ -285,6 +300,11 @@ impl Model {
             ("sample_rate_hz", m.sample_rate_hz.to_string()),
             ("step_samples", m.step_samples.to_string()),
         ];
+        if let Some(servo) = &m.servo {
+            let scale: Vec<String> = servo.action_scale.iter().map(f64::to_string).collect();
+            out.push(("servo.action_scale", scale.join(",")));
+            out.push(("servo.source", servo.source.clone()));
+        }
         out.sort_by(|a, b| a.0.cmp(b.0));
         out
     }
@@ -504,6 +524,33 @@ impl Model {
                 .get("description")
                 .map(|d| (*d).to_owned())
                 .unwrap_or_default(),
+            servo: match info.get("servo.action_scale") {
+                None => None,
+                Some(v) => {
+                    let expected = "six comma-separated numbers, each > 0 and <= 1000";
+                    let parts: Vec<f64> = v
+                        .split(',')
+                        .map(|p| p.trim().parse::<f64>())
+                        .collect::<Result<_, _>>()
+                        .map_err(|_| bad("servo.action_scale", v, expected))?;
+                    let action_scale: [f64; 6] = parts
+                        .try_into()
+                        .map_err(|_| bad("servo.action_scale", v, expected))?;
+                    if !action_scale
+                        .iter()
+                        .all(|x| x.is_finite() && *x > 0.0 && *x <= 1000.0)
+                    {
+                        return Err(bad("servo.action_scale", v, expected));
+                    }
+                    Some(ServoFromData {
+                        action_scale,
+                        source: info
+                            .get("servo.source")
+                            .map(|d| (*d).to_owned())
+                            .unwrap_or_default(),
+                    })
+                }
+            },
         };
 
         let mut reader = TensorReader {
@@ -710,6 +757,30 @@ mod tests {
                 back.to_safetensors().expect("valid") == bytes,
                 "writing is not deterministic"
             );
+        }
+    }
+
+    #[test]
+    fn derived_servo_settings_round_trip_and_older_files_have_none() {
+        let plain = random_model(3, DynamicsKind::NonLinear);
+        assert_eq!(plain.meta.servo, None);
+        let mut m = plain.clone();
+        m.meta.servo = Some(ServoFromData {
+            action_scale: [1.0, 0.1, 0.25, 1.0, 0.3, 0.125],
+            source: "derived from 12 tuples".into(),
+        });
+        let bytes = m.to_safetensors().expect("valid model");
+        let back = Model::from_safetensors(&bytes).expect("reads back");
+        assert_eq!(back.meta.servo, m.meta.servo);
+        // The settings are part of the content: another hash than the same weights without.
+        assert_ne!(back.content_hash(), plain.content_hash());
+        // Bad values are refused with the key.
+        for bad in ["1,2,3", "1,2,3,4,5,nan", "1,2,3,4,5,0", "a,b,c,d,e,f"] {
+            let edited = rewrite(&bytes, keep, |meta| {
+                meta.insert("servo.action_scale".into(), bad.into());
+            });
+            let e = Model::from_safetensors(&edited).expect_err(bad);
+            assert!(e.to_string().contains("servo.action_scale"), "{bad}: {e}");
         }
     }
 

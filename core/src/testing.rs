@@ -101,6 +101,7 @@ pub fn random_model(seed: u64, kind: DynamicsKind) -> Model {
             latent_min: [-1.0, -1.0, 0.0],
             latent_max: [1.0, 1.0, 1.0],
             description: format!("random weights, seed {seed}"),
+            servo: None,
         },
         input_norm: InputNormalization {
             mean: Reading::from_element(-50.0),

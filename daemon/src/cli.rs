@@ -98,10 +98,13 @@ fn effective(cli: &Cli) -> anyhow::Result<(DaemonConfig, Option<PathBuf>)> {
     if let Some(m) = &cli.model {
         cfg.model.path = Some(m.clone());
     }
-    let cfg = tactile_config::parse(
+    let set_by_file = std::mem::take(&mut cfg.servo.set_by_file);
+    let mut cfg: DaemonConfig = tactile_config::parse(
         &tactile_config::to_toml(&cfg),
         "<configuration with command-line overrides>",
     )?;
+    // The printed configuration has every key: which ones the file set is the file's.
+    cfg.servo.set_by_file = set_by_file;
     let path = match source {
         Source::File { path, .. } => Some(path),
         Source::Defaults => None,
@@ -387,7 +390,14 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let spawn = RtSpawn {
         cfg: cfg.realtime.clone(),
         names: names.clone(),
-        params: cfg.servo.params(settings.period_ns as f64 * 1e-9, method),
+        params: cfg
+            .servo
+            .params_for(
+                settings.period_ns as f64 * 1e-9,
+                method,
+                model.as_ref().and_then(|l| l.model.meta.servo.as_ref()),
+            )
+            .0,
         settings,
         rings: RtRings {
             commands: cmd_rx,

@@ -435,6 +435,22 @@ impl Control {
         })
     }
 
+    /// The servo parameters of configuration `cfg` with `model`'s derived settings where the
+    /// configuration does not set them, and where `action_scale` comes from.
+    fn params_of(
+        cfg: &DaemonConfig,
+        model: Option<&Loaded>,
+    ) -> (
+        tactile_core::servo::ServoParams,
+        tactile_config::SettingSource,
+    ) {
+        cfg.servo.params_for(
+            1.0 / f64::from(cfg.realtime.rate_hz),
+            cfg.model.inverse_dynamics.map(Method::from),
+            model.and_then(|l| l.model.meta.servo.as_ref()),
+        )
+    }
+
     fn swap(&mut self, loaded: Loaded) -> Result<(), (ControlStatus, String)> {
         // The recorder gets the model before the loop is told to run it (a recording names the
         // model by its hash and carries it).
@@ -442,6 +458,18 @@ impl Control {
             f.model(loaded.hash, &loaded.model);
         }
         self.send(Cmd::SwapModel(Box::new(loaded.model.clone()), loaded.hash))?;
+        // The new model's derived servo settings (or the defaults again, for a model without
+        // any) from its first cycle on, unless the configuration sets them.
+        let (old, _) = Self::params_of(&self.cfg, self.model.as_ref());
+        let (new, source) = Self::params_of(&self.cfg, Some(&loaded));
+        if new != old {
+            self.send(Cmd::Params(new))?;
+            tracing::info!(
+                action_scale = ?new.tuning.action_scale,
+                from = source.as_str(),
+                "servo settings of the new model"
+            );
+        }
         // A target given as a reading keeps its meaning under a new encoder; a latent point
         // does not and is cleared.
         let keep = match self.target.take() {
@@ -611,10 +639,7 @@ impl Control {
                         "SIGHUP: [ipc], [realtime] and [status] change only at a restart; applying [servo] and [model]"
                     );
                 }
-                let period = 1.0 / f64::from(self.cfg.realtime.rate_hz);
-                let params = new
-                    .servo
-                    .params(period, new.model.inverse_dynamics.map(Method::from));
+                let params = Self::params_of(&new, self.model.as_ref()).0;
                 if self.send(Cmd::Params(params)).is_ok() {
                     tracing::info!(path = %path.display(), "SIGHUP: configuration reloaded");
                 }
@@ -843,11 +868,17 @@ impl Control {
                 Ok(format!("model {h} loaded from {path}"))
             }
             ControlKind::ModelInfo => Ok(match &self.model {
-                Some(m) => format!(
-                    "model {} ({})",
-                    hex::encode(m.hash),
-                    m.model.meta.description
-                ),
+                Some(m) => {
+                    let (p, source) = Self::params_of(&self.cfg, Some(m));
+                    let scale = p.tuning.action_scale.map(|v| format!("{v:.3}"));
+                    // The hash is in `model_hash`; the message has room for the rest.
+                    format!(
+                        "action_scale [{}] from {}; {}",
+                        scale.join(", "),
+                        source.as_str(),
+                        m.model.meta.description
+                    )
+                }
                 None => "no model loaded".into(),
             }),
             ControlKind::Stats => Ok(format!(

@@ -169,6 +169,10 @@ enum Command {
         /// bound).
         #[arg(long, default_value = "tactiled")]
         controller: Controller,
+        /// Start nothing: evaluate the simulator and tactiled already running under --prefix
+        /// (a live system, its model published with `tactile-train publish`), in its clock.
+        #[arg(long, conflicts_with_all = ["record", "fifo", "servo", "inverse_dynamics"])]
+        attach: bool,
     },
     /// The geometry-aware servo, the upper bound of `eval`: serves tactiled's twist, status and
     /// control services from the simulator's ground truth (true contact point, normal, force)
@@ -315,6 +319,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             fifo,
             servo,
             controller,
+            attach,
         } => {
             let mut sim = cfg.clone();
             sim.sim.mode = SimMode::from(*mode);
@@ -332,6 +337,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 plot: plot.clone(),
                 fifo: *fifo,
                 geometry_aware: *controller == Controller::Geometry,
+                attach: *attach,
                 servo: servo
                     .iter()
                     .map(|kv| match kv.split_once('=') {
@@ -393,11 +399,13 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
             .context("installing signal handlers")?;
     }
     eprintln!(
-        "tactile-sim eval: {} trials of {} s with {}{}, {:?} clock; Ctrl-C stops and prints the \
+        "tactile-sim eval: {} trials of {} s with {}{}, {} clock; Ctrl-C stops and prints the \
          trials finished",
         opts.trials,
         opts.timeout_s,
-        if opts.geometry_aware {
+        if opts.attach {
+            format!("the running servo under {:?}", opts.sim.ipc.prefix)
+        } else if opts.geometry_aware {
             "the geometry-aware servo (ground truth, tactile-sim oracle)".to_owned()
         } else {
             format!("{}", opts.model.display())
@@ -405,7 +413,11 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
         opts.inverse_dynamics
             .as_deref()
             .map_or_else(String::new, |m| format!(" ({m})")),
-        opts.sim.sim.mode
+        if opts.attach {
+            "the running simulator's".to_owned()
+        } else {
+            format!("{:?}", opts.sim.sim.mode)
+        }
     );
     let trials = closed_loop::evaluate(opts, &stop, |t| {
         eprintln!(

@@ -77,6 +77,11 @@ pub struct EvalOptions {
     /// Run the geometry-aware servo (`tactile-sim oracle`, ground truth) instead of tactiled:
     /// the upper bound. `model`, `inverse_dynamics` and `servo` are then unused.
     pub geometry_aware: bool,
+    /// Start nothing: evaluate the simulator and servo already running under the prefix of
+    /// `sim` (a live system whose daemon got its model from `tactile-train publish`). The
+    /// daemon's settings are its own; `model`, `inverse_dynamics`, `servo`, `record` and
+    /// `fifo` are then unused.
+    pub attach: bool,
 }
 
 /// One trial's outcome.
@@ -287,8 +292,9 @@ pub(crate) fn sim_request(
 struct Rig<'a> {
     names: ServiceNames,
     ctl: PathBuf,
-    sim: ChildGuard,
-    daemon: ChildGuard,
+    /// The processes this evaluation started (none when attached).
+    sim: Option<ChildGuard>,
+    daemon: Option<ChildGuard>,
     truth: TruthSub,
     /// The daemon's statuses, read while waiting for it to be ready and when tracing.
     status: StatusSub,
@@ -305,6 +311,12 @@ struct Rig<'a> {
     stop: &'a AtomicBool,
     _node: Node<ipc::Service>,
     _dir: tempfile::TempDir,
+}
+
+/// Whether a child this evaluation started is still running ([`ChildGuard::check`]); nothing to
+/// check when attached.
+fn check(child: &mut Option<ChildGuard>) -> anyhow::Result<()> {
+    child.as_mut().map_or(Ok(()), ChildGuard::check)
 }
 
 /// The servo under test: `tactiled` with the model, or the geometry-aware oracle.
@@ -336,6 +348,9 @@ fn start_servo(
 
 impl<'a> Rig<'a> {
     fn start(opts: &EvalOptions, stop: &'a AtomicBool) -> anyhow::Result<Self> {
+        if opts.attach {
+            return Self::attach(opts, stop);
+        }
         let names = ServiceNames::unique("eval")?;
         let prefix = names.prefix().to_owned();
         let dir = tempfile::Builder::new()
@@ -391,8 +406,8 @@ impl<'a> Rig<'a> {
         let mut rig = Self {
             names,
             ctl: sibling("tactilectl")?,
-            sim,
-            daemon,
+            sim: Some(sim),
+            daemon: Some(daemon),
             truth,
             status,
             truths: std::collections::VecDeque::new(),
@@ -405,6 +420,64 @@ impl<'a> Rig<'a> {
             _node: node,
             _dir: dir,
         };
+        rig.calibrate()?;
+        Ok(rig)
+    }
+
+    /// The rig of a running simulator and servo under `opts.sim`'s prefix: the finger back at
+    /// the initial joints (off contact), the daemon calibrated there.
+    fn attach(opts: &EvalOptions, stop: &'a AtomicBool) -> anyhow::Result<Self> {
+        let names = ServiceNames::new(&opts.sim.ipc.prefix)?;
+        use tactile_ipc::services::{self, Access::OpenOrCreate};
+        let node = services::node()?;
+        let truth = services::ground_truth(&node, &names, OpenOrCreate)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("ground truth subscriber: {e:?}"))?;
+        let status = services::servo_status(&node, &names, services::Access::Open)
+            .map_err(|e| {
+                anyhow::anyhow!(
+                    "no servo is running under the prefix {:?} ({e}); start tactiled (same \
+                     --prefix) or run eval without --attach",
+                    names.prefix()
+                )
+            })?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("status subscriber: {e:?}"))?;
+        let sim_client = sim_client(&node, &names)?;
+        let dir = tempfile::Builder::new()
+            .prefix("tactile-eval-attach-")
+            .tempdir()
+            .context("creating the evaluation's directory")?;
+        let mut rig = Self {
+            names,
+            ctl: sibling("tactilectl")?,
+            sim: None,
+            daemon: None,
+            truth,
+            status,
+            truths: std::collections::VecDeque::new(),
+            statuses: std::collections::VecDeque::new(),
+            sim_client,
+            last: None,
+            lockstep: false,
+            misses: 0,
+            stop,
+            _node: node,
+            _dir: dir,
+        };
+        let s = rig.sim_request(SimControlRequest::new(1, SimControlKind::Status))?;
+        if s.demo_running != 0 {
+            bail!(
+                "the simulator is still running {} demonstration(s); evaluate when they are done",
+                s.demo_running
+            );
+        }
+        rig.lockstep = s.lockstep == 1;
+        rig.sim_request(SimControlRequest::new(1, SimControlKind::Reset))?;
+        // Off contact now, but the daemon's 1 Hz filter still remembers the last touch.
+        rig.advance(SETTLE_SAMPLES)?;
         rig.calibrate()?;
         Ok(rig)
     }
@@ -471,8 +544,8 @@ impl<'a> Rig<'a> {
                 }
             }
             if Instant::now() > deadline {
-                self.sim.check()?;
-                self.daemon.check()?;
+                check(&mut self.sim)?;
+                check(&mut self.daemon)?;
                 bail!(
                     "the simulator did not advance {samples} samples within {} s",
                     30 + samples / 20
@@ -560,7 +633,7 @@ impl<'a> Rig<'a> {
                 }
             }
             if Instant::now() > deadline {
-                self.daemon.check()?;
+                check(&mut self.daemon)?;
                 bail!("tactiled was not ready within 30 s ({what})");
             }
             self.advance(5)?;
@@ -575,7 +648,7 @@ impl<'a> Rig<'a> {
             .output()
             .context("running tactilectl")?;
         if !out.status.success() {
-            self.daemon.check()?;
+            check(&mut self.daemon)?;
             bail!(
                 "tactilectl {}: {}",
                 args.join(" "),
@@ -590,7 +663,7 @@ impl<'a> Rig<'a> {
         let r = match sim_request(&self.sim_client, req, Duration::from_secs(5)) {
             Ok(r) => r,
             Err(e) => {
-                self.sim.check()?;
+                check(&mut self.sim)?;
                 return Err(e);
             }
         };
@@ -927,7 +1000,7 @@ pub fn evaluate(
         if stop.load(Ordering::Relaxed) {
             break;
         }
-        if let Err(e) = rig.sim.check().and_then(|()| rig.daemon.check()) {
+        if let Err(e) = check(&mut rig.sim).and_then(|()| check(&mut rig.daemon)) {
             return Err(e.context(format!("before trial {i}")));
         }
         let outcome = run_trial(&mut rig, opts, i, stop, trace.as_mut(), duration_samples);
@@ -972,6 +1045,7 @@ mod tests {
             model: PathBuf::new(),
             inverse_dynamics: None,
             geometry_aware: false,
+            attach: false,
             timeout_s: 10.0,
             tolerance_mm: 2.0,
             tolerance_rad: 0.1,

@@ -20,13 +20,22 @@ fn the_shipped_sensor_files_are_the_simulators_skins() {
             "sensors/{name}.toml differs from what `tactile-sim sensor-files --out sensors` writes"
         );
         let shipped = std::fs::read(dir.join(format!("{name}.stl"))).expect("stl");
-        assert!(shipped == stl, "sensors/{name}.stl differs from `tactile-sim sensor-files`");
+        assert!(
+            shipped == stl,
+            "sensors/{name}.stl differs from `tactile-sim sensor-files`"
+        );
 
         let sensor = Sensor::load(&dir.join(format!("{name}.toml"))).expect("loads");
         let skin = Skin::new(g);
         for (e, s) in sensor.electrodes.iter().zip(skin.sites()) {
-            assert!((e.position - s.position).norm() < 1e-6, "{name}: electrode moved");
-            assert!((e.normal - s.normal).norm() < 1e-5, "{name}: electrode normal");
+            assert!(
+                (e.position - s.position).norm() < 1e-6,
+                "{name}: electrode moved"
+            );
+            assert!(
+                (e.normal - s.normal).norm() < 1e-5,
+                "{name}: electrode normal"
+            );
         }
         // Every sampled point on the analytic surface (the tessellation's chord error) with the
         // analytic normal, and on the nail exactly where the simulator's skin has its nail.
@@ -38,7 +47,11 @@ fn the_shipped_sensor_files_are_the_simulators_skins() {
                 p.position,
                 (q - p.position).norm()
             );
-            assert!(p.normal.dot(&n) > 0.99, "{name}: normal {:?} vs {n:?}", p.normal);
+            assert!(
+                p.normal.dot(&n) > 0.99,
+                "{name}: normal {:?} vs {n:?}",
+                p.normal
+            );
             if (p.position.z).abs() > 1e-3 {
                 assert_eq!(nail, p.position.z > 0.0 && name == "biotac", "{name}: nail");
             }

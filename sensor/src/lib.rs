@@ -293,6 +293,69 @@ impl Sensor {
     }
 }
 
+impl Sensor {
+    /// Whether a recording whose header entries are `extra` is of this sensor: the same name,
+    /// and the same fingerprint when the recording has one (a live recording made with
+    /// `--sensor`), else the same electrode positions (a simulator recording of a built-in
+    /// skin, within the header's rounding).
+    ///
+    /// # Errors
+    ///
+    /// What differs, and what to do.
+    pub fn check_recording(
+        &self,
+        extra: &BTreeMap<String, String>,
+        recording: &str,
+    ) -> Result<(), String> {
+        let Some(name) = extra.get(header::GEOMETRY) else {
+            return Err(format!(
+                "{recording} carries no sensor description; record it with `tactile-train \
+                 record --sensor {}`",
+                self.path.display()
+            ));
+        };
+        if *name != self.name {
+            return Err(format!(
+                "{recording} is a recording of the sensor `{name}`, not of `{}` ({}); train it \
+                 with that sensor's file, or record `{}` again",
+                self.name,
+                self.path.display(),
+                self.name
+            ));
+        }
+        if let Some(fp) = extra.get(header::FINGERPRINT) {
+            if *fp != self.fingerprint {
+                return Err(format!(
+                    "{recording} was recorded with another version of the `{name}` sensor file \
+                     (fingerprint {fp}; {} has {}): its electrodes or mesh changed since; \
+                     train with the file it was recorded with, or record again",
+                    self.path.display(),
+                    self.fingerprint
+                ));
+            }
+            return Ok(());
+        }
+        let positions: Vec<[f64; 3]> = extra
+            .get(header::ELECTRODES)
+            .and_then(|j| serde_json::from_str(j).ok())
+            .unwrap_or_default();
+        let same = positions.len() == N_ELECTRODES
+            && positions
+                .iter()
+                .zip(&self.electrodes)
+                .all(|(p, e)| (Vector3::from(*p) - e.position).norm() <= 2.0 * header::RESOLUTION);
+        if same {
+            Ok(())
+        } else {
+            Err(format!(
+                "{recording} names the sensor `{name}` but its electrode positions differ from \
+                 {}'s; train with the file it was recorded with",
+                self.path.display()
+            ))
+        }
+    }
+}
+
 /// Every electrode at most [`MAX_DEPTH_IN_THICKNESSES`] skin thicknesses from the skin faces
 /// `skin`; the key and message of the first that is not.
 fn check_depths(

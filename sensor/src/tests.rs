@@ -173,3 +173,40 @@ fn an_electrode_far_from_the_skin_is_refused() {
         "{e}"
     );
 }
+
+#[test]
+fn a_recording_is_checked_against_the_sensor_it_names() {
+    let biotac = Sensor::load(&shipped("biotac")).expect("biotac");
+    let dome = Sensor::load(&shipped("dome")).expect("dome");
+    let live: BTreeMap<String, String> = biotac.header_entries().into_iter().collect();
+    assert_eq!(biotac.check_recording(&live, "live.mcap"), Ok(()));
+    let e = dome
+        .check_recording(&live, "live.mcap")
+        .expect_err("another sensor");
+    assert!(
+        e.contains("is a recording of the sensor `biotac`, not of `dome`"),
+        "{e}"
+    );
+    // The simulator's recordings carry no fingerprint: the electrodes decide.
+    let mut sim = live.clone();
+    sim.remove(header::FINGERPRINT);
+    sim.remove(header::DESCRIPTION);
+    assert_eq!(biotac.check_recording(&sim, "sim.mcap"), Ok(()));
+    let mut moved = sim.clone();
+    moved.insert(header::ELECTRODES.to_owned(), "[[0, 0, 0]]".to_owned());
+    assert!(biotac.check_recording(&moved, "sim.mcap").is_err());
+    // Another version of the file.
+    let mut other = live;
+    other.insert(
+        header::FINGERPRINT.to_owned(),
+        "0123456789abcdef".to_owned(),
+    );
+    let e = biotac
+        .check_recording(&other, "old.mcap")
+        .expect_err("changed file");
+    assert!(e.contains("another version"), "{e}");
+    let e = biotac
+        .check_recording(&BTreeMap::new(), "bare.mcap")
+        .expect_err("no sensor");
+    assert!(e.contains("record --sensor"), "{e}");
+}

@@ -36,11 +36,16 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Record the live tactile, robot, twist and ground-truth streams to an MCAP file, until
-    /// Ctrl-C or --seconds. Example: `tactile-train record --out demo.mcap --seconds 60`.
+    /// Ctrl-C or --seconds. Example: `tactile-train record --sensor sensors/biotac.toml --out
+    /// demo.mcap --seconds 60`.
     Record {
         /// Output file (.mcap).
         #[arg(long)]
         out: PathBuf,
+        /// The sensor's description file (sensors/README.md), written into the recording so that
+        /// `tactile-train train` can learn from it. Without it the recording cannot be trained on.
+        #[arg(long, value_name = "FILE")]
+        sensor: Option<PathBuf>,
         /// Stop after this many seconds.
         #[arg(long)]
         seconds: Option<f64>,
@@ -54,8 +59,12 @@ enum Command {
     /// iterations by default). Example:
     /// `tactile-train train demos.mcap --out models/nj.safetensors`.
     Train {
-        /// The recording (.mcap), e.g. from `tactile-sim demos`.
+        /// The recording (.mcap), e.g. from `tactile-sim demos` or `tactile-train record`.
         recording: PathBuf,
+        /// Train only if the recording is of this sensor (its description file): the same name
+        /// and, for a live recording, the same file.
+        #[arg(long, value_name = "FILE")]
+        sensor: Option<PathBuf>,
         /// The model file to write (safetensors). Written only when training finishes.
         #[arg(long)]
         out: PathBuf,
@@ -193,7 +202,15 @@ pub fn run() -> anyhow::Result<ExitCode> {
             print!("{}", tactile_config::to_toml(&cfg));
             Ok(ExitCode::SUCCESS)
         }
-        Command::Record { out, seconds } => {
+        Command::Record {
+            out,
+            seconds,
+            sensor,
+        } => {
+            let sensor = sensor
+                .as_deref()
+                .map(tactile_sensor::Sensor::load)
+                .transpose()?;
             let duration = match seconds {
                 Some(s) if s.is_finite() && *s > 0.0 => Some(Duration::from_secs_f64(*s)),
                 Some(s) => bail!("--seconds {s}: give a positive number of seconds"),
@@ -207,8 +224,19 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 config_toml: tactile_config::to_toml(&cfg),
                 extra: [("prefix".to_owned(), cfg.ipc.prefix.clone())]
                     .into_iter()
+                    .chain(
+                        sensor
+                            .iter()
+                            .flat_map(tactile_sensor::Sensor::header_entries),
+                    )
                     .collect(),
             };
+            if sensor.is_none() {
+                eprintln!(
+                    "tactile-train record: no --sensor: the recording will carry no sensor \
+                     description and `tactile-train train` will refuse it (sensors/README.md)"
+                );
+            }
             let report = crate::record::record(&names, out, &header, duration, &stop)
                 .with_context(|| format!("recording to {}", out.display()))?;
             for (topic, n) in &report.counts {
@@ -219,6 +247,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         }
         Command::Train {
             recording,
+            sensor,
             out,
             checkpoint,
             resume,
@@ -257,6 +286,14 @@ pub fn run() -> anyhow::Result<ExitCode> {
             let cfg = checked(&cfg)?;
             let stop = stop_flag()?;
             let started = std::time::Instant::now();
+            if let Some(file) = sensor {
+                let sensor = tactile_sensor::Sensor::load(file)?;
+                let rec = Recording::read(recording)
+                    .with_context(|| format!("reading {}", recording.display()))?;
+                sensor
+                    .check_recording(&rec.header.extra, &recording.display().to_string())
+                    .map_err(anyhow::Error::msg)?;
+            }
             let prep = crate::pipeline::prepare(recording, &cfg)?;
             tracing::info!(
                 seconds = started.elapsed().as_secs_f64(),
@@ -380,6 +417,16 @@ pub fn run() -> anyhow::Result<ExitCode> {
                     data.contact_samples(split).len(),
                     data.tuples_of(split).len()
                 );
+            }
+            match crate::servo_settings::derive(&data) {
+                Some(d) => println!(
+                    "servo settings from the demonstrations: action_scale {:?} (rms of the \
+                     demonstrated twist {:?} m/s, rad/s over {} tuples)",
+                    d.action_scale.map(|v| (v * 1000.0).round() / 1000.0),
+                    d.rms.map(|v| (v * 1e5).round() / 1e5),
+                    d.tuples
+                ),
+                None => println!("servo settings from the demonstrations: none (no motion)"),
             }
             Ok(ExitCode::SUCCESS)
         }

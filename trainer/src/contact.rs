@@ -31,11 +31,12 @@ pub use tactile_sensor::header::{
 pub enum ContactError {
     /// A sensor-geometry key is not in the header.
     #[error(
-        "the recording (producer {producer:?}) has no header key `{key}`: it was not made by \
-         `tactile-sim demos`, or it lacks the sensor geometry (a live recording of \
-         `tactile-train record`, or one made before recordings carried the skin). Contact points \
-         need the electrode positions and the skin surface: record the demonstrations with \
-         `tactile-sim demos --out FILE.mcap`"
+        "the recording (producer {producer:?}) has no header key `{key}`: it carries no \
+         sensor description (a live recording made without `--sensor`, or one made before \
+         recordings carried the skin). Contact points need the electrode positions and the skin \
+         surface: record live demonstrations with `tactile-train record --sensor \
+         sensors/NAME.toml --out FILE.mcap` (sensors/README.md describes the file), or the \
+         simulator's with `tactile-sim demos --out FILE.mcap`"
     )]
     MissingKey {
         /// The missing key.

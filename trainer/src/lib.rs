@@ -29,4 +29,5 @@ pub mod publish;
 pub mod record;
 pub mod replay_figure;
 pub mod report;
+pub mod servo_settings;
 pub mod train;

@@ -16,7 +16,7 @@ use anyhow::{Context, bail};
 use sha2::{Digest, Sha256};
 use tactile_config::TrainerConfig;
 use tactile_core::dynamics::Method;
-use tactile_core::model::{Model, ModelMeta};
+use tactile_core::model::{Model, ModelMeta, ServoFromData};
 use tactile_recording::Recording;
 
 use crate::contact::SkinModel;
@@ -312,7 +312,7 @@ pub fn train(
     if let Some(b) = &bar {
         b.finish();
     }
-    let meta = model_meta(cfg, &prep.fingerprint);
+    let meta = model_meta(cfg, prep);
     let model = trainer.export(&prep.data, meta)?;
     let bytes = model.to_safetensors()?;
     crate::files::write_atomic(&opts.out, &bytes)?;
@@ -327,10 +327,16 @@ pub fn train(
     }))
 }
 
-/// The model's metadata from the configuration (the latent range and `ng_alpha` are filled in
-/// by [`Trainer::export`]).
-pub fn model_meta(cfg: &TrainerConfig, fingerprint: &str) -> ModelMeta {
+/// The model's metadata from the configuration and the servo settings derived from the
+/// prepared demonstrations ([`crate::servo_settings`]; the latent range and `ng_alpha` are
+/// filled in by [`Trainer::export`]).
+pub fn model_meta(cfg: &TrainerConfig, prep: &Prepared) -> ModelMeta {
     let t = &cfg.training;
+    let fingerprint = &prep.fingerprint;
+    let servo = crate::servo_settings::derive(&prep.dataset).map(|d| ServoFromData {
+        action_scale: d.action_scale,
+        source: d.describe(),
+    });
     ModelMeta {
         inverse_dynamics: Method::from(t.inverse_dynamics),
         sample_rate_hz: f64::from(tactile_ipc::TACTILE_RATE_HZ),
@@ -350,5 +356,6 @@ pub fn model_meta(cfg: &TrainerConfig, fingerprint: &str) -> ModelMeta {
             t.lat_struct,
             t.id_loss
         ),
+        servo,
     }
 }

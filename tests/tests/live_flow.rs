@@ -1,0 +1,203 @@
+//! The live flow of a real robot, end to end on one machine (issue 17): `tactiled` running with
+//! no model, the simulator in real time moving the arm through demonstrations (standing in for a
+//! person who moves it by hand), `tactile-train record --sensor` recording them, a small
+//! training of that recording, `tactile-train publish` to the running daemon, and the servo
+//! converging on most of a few targets with the published model (`tactile-sim eval --attach`).
+//! Real processes, real shared memory, a service prefix of its own.
+
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use tactile_ipc::ServiceNames;
+use tactile_tests::{Proc, binary, workspace_root};
+
+/// One demonstration per sub-part and motion (rotation 0-20, translation 21-48), shortened.
+const DEMOS: &str = "0,3,6,9,12,15,18,21,25,29,33,37,41,45";
+const SCALE: &str = "0.2";
+/// Iterations of the small training.
+const ITERATIONS: &str = "20000";
+const TRIALS: u32 = 6;
+
+fn run(bin: &str, args: &[&str]) -> Output {
+    let out = Command::new(binary(bin).expect("binary"))
+        .args(args)
+        .env_remove("TACTILE_TRAINER_CONFIG")
+        .env_remove("TACTILE_SIM_CONFIG")
+        .env_remove("TACTILE_CLIENT_CONFIG")
+        .env("RAYON_NUM_THREADS", "1")
+        .stdin(Stdio::null())
+        .output()
+        .expect("run");
+    println!(
+        "{bin} {}: {}\n  stdout: {}\n  stderr: {}",
+        args.join(" "),
+        out.status,
+        String::from_utf8_lossy(&out.stdout).trim(),
+        String::from_utf8_lossy(&out.stderr).trim()
+    );
+    out
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// Demonstrations still running or queued, from `tactile-sim ctl status`.
+fn demos_left(prefix: &str) -> Option<u32> {
+    let out = Command::new(binary("tactile-sim").expect("binary"))
+        .args(["--prefix", prefix, "ctl", "status"])
+        .stdin(Stdio::null())
+        .output()
+        .ok()?;
+    let s = text(&out.stdout);
+    let after = s.split("demo running ").nth(1)?;
+    after.split(',').next()?.trim().parse().ok()
+}
+
+#[test]
+fn record_live_demonstrations_train_publish_and_servo() {
+    let names = ServiceNames::unique("test-live-flow").expect("prefix");
+    let prefix = names.prefix().to_owned();
+    let dir = tempfile::tempdir().expect("tmp");
+    let sensor = workspace_root().join("sensors/biotac.toml");
+    let sensor = sensor.to_str().expect("utf8");
+    let recording = dir.path().join("live.mcap");
+    let model = dir.path().join("live.safetensors");
+
+    // The daemon, with no model yet, as on a robot before its first training.
+    let cfg = dir.path().join("daemon.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[ipc]\nprefix = \"{prefix}\"\n[realtime]\nsched_fifo = false\nlock_memory = false\n"
+        ),
+    )
+    .expect("daemon config");
+    let mut daemon = Proc::spawn("tactiled", &["--config", cfg.to_str().expect("utf8")]);
+
+    // The recorder first (it waits for the streams), then the simulator demonstrating.
+    let mut recorder = Proc::spawn(
+        "tactile-train",
+        &[
+            "--prefix",
+            &prefix,
+            "record",
+            "--sensor",
+            sensor,
+            "--out",
+            recording.to_str().expect("utf8"),
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let mut sim = Proc::spawn(
+        "tactile-sim",
+        &[
+            "--prefix", &prefix, "run", "--mode", "realtime", "--demo", DEMOS, "--scale", SCALE,
+        ],
+    );
+    let deadline = Instant::now() + Duration::from_secs(300);
+    let mut started = false;
+    loop {
+        match demos_left(&prefix) {
+            Some(0) if started => break,
+            Some(n) if n > 0 => started = true,
+            _ => {}
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the demonstrations did not end in 300 s"
+        );
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    recorder.signal(libc::SIGINT);
+    let (code, log) = recorder.stop();
+    assert_eq!(code, Some(0), "tactile-train record: {log}");
+    println!("record: {log}");
+
+    // A recording of another sensor than the one named is refused, with what to do.
+    let other = workspace_root().join("sensors/dome.toml");
+    let wrong = run(
+        "tactile-train",
+        &[
+            "train",
+            recording.to_str().expect("utf8"),
+            "--sensor",
+            other.to_str().expect("utf8"),
+            "--out",
+            model.to_str().expect("utf8"),
+            "--iterations",
+            "10",
+        ],
+    );
+    assert!(!wrong.status.success());
+    assert!(
+        text(&wrong.stderr).contains("is a recording of the sensor `biotac`, not of `dome`"),
+        "{}",
+        text(&wrong.stderr)
+    );
+    assert!(!model.exists());
+
+    let trained = run(
+        "tactile-train",
+        &[
+            "train",
+            recording.to_str().expect("utf8"),
+            "--sensor",
+            sensor,
+            "--out",
+            model.to_str().expect("utf8"),
+            "--iterations",
+            ITERATIONS,
+            "--no-progress",
+        ],
+    );
+    assert!(trained.status.success(), "{}", text(&trained.stderr));
+
+    let published = run(
+        "tactile-train",
+        &[
+            "--prefix",
+            &prefix,
+            "publish",
+            model.to_str().expect("utf8"),
+            "--timeout",
+            "20",
+        ],
+    );
+    assert!(
+        text(&published.stdout).starts_with("accepted"),
+        "{}",
+        text(&published.stderr)
+    );
+
+    let eval = run(
+        "tactile-sim",
+        &[
+            "--prefix",
+            &prefix,
+            "eval",
+            "--attach",
+            "--trials",
+            &TRIALS.to_string(),
+            "--json",
+        ],
+    );
+    assert!(eval.status.success(), "{}", text(&eval.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&eval.stdout).expect("eval JSON");
+    let trials = v["trials"].as_array().expect("trials");
+    assert_eq!(trials.len(), TRIALS as usize);
+    let ok = trials.iter().filter(|t| t["success"] == true).count();
+    assert!(
+        2 * ok > trials.len(),
+        "the servo with the published model reached {ok} of {} targets",
+        trials.len()
+    );
+
+    for p in [&mut sim, &mut daemon] {
+        p.signal(libc::SIGTERM);
+        let (code, log) = p.stop();
+        assert_eq!(code, Some(0), "{log}");
+    }
+    let _ = Path::new(&recording);
+}
