@@ -45,6 +45,22 @@ pub fn files(g: SkinGeometry) -> Result<(String, Vec<u8>), String> {
 
 fn description(g: SkinGeometry, skin: &Skin) -> String {
     let name = skin.name();
+    let ([u_lo, u_hi], [v_lo, v_hi]) = skin.location_range();
+    let chart = if g == SkinGeometry::Pad {
+        "# Skin coordinates: u is the position along x (mm) of the skin point at y = 0, v the \
+         finger's\n# yaw about the skin's normal (degrees).\n[coordinates]\nkind = \"planar\"\n"
+    } else {
+        "# Skin coordinates: v is the roll angle about +x (degrees, 0 on the -z side, + toward \
+         +y), u the\n# arc length along the skin in that roll's half-plane from where it crosses \
+         x = 0 (mm, + toward the tip).\n[coordinates]\nkind = \"meridian\"\n"
+    };
+    let coordinates = format!(
+        "{chart}u = [{:.3}, {:.3}]\nv = [{:.3}, {:.3}]\n",
+        u_lo * 1e3,
+        u_hi * 1e3,
+        v_lo.to_degrees(),
+        v_hi.to_degrees()
+    );
     let (about, source, skin_region, nail) = match g {
         SkinGeometry::Biotac => (
             "SynTouch BioTac: 19 impedance electrodes on a rigid core of radius 5.08 mm under a \
@@ -85,7 +101,7 @@ fn description(g: SkinGeometry, skin: &Skin) -> String {
          sensor-files`.\nformat = 1\nname = \"{name}\"\ndescription = \"{about}\"\nsource = \
          \"{source}\"\n# The outer surface: a closed, outward-wound triangle mesh (STL, mm), \
          relative to this file.\nmesh = \"{name}.stl\"\n\n# Raw electrode counts (12-bit \
-         ADC).\n[counts]\nmin = 0\nmax = 4095\n\n{skin_region}{nail}\n# The electrodes in wire \
+         ADC).\n[counts]\nmin = 0\nmax = 4095\n\n{skin_region}{nail}\n{coordinates}\n# The electrodes in wire \
          order: position (mm) and outward normal.\n[electrodes]\n"
     );
     for (i, s) in skin.sites().iter().enumerate() {

@@ -58,3 +58,67 @@ fn the_shipped_sensor_files_are_the_simulators_skins() {
         }
     }
 }
+
+#[test]
+fn the_files_skin_coordinates_are_the_simulators() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../sensors");
+    for g in [SkinGeometry::Biotac, SkinGeometry::Dome, SkinGeometry::Pad] {
+        let name = geometry_name(g);
+        let sensor = Sensor::load(&dir.join(format!("{name}.toml"))).expect("loads");
+        let skin = Skin::new(g);
+        let ([u0, u1], [v0, v1]) = skin.location_range();
+        assert!(
+            (sensor.coordinates.u[0] - u0).abs() < 1e-6,
+            "{name}: u range"
+        );
+        assert!(
+            (sensor.coordinates.v[1] - v1).abs() < 1e-5,
+            "{name}: v range"
+        );
+        let mut worst = 0.0_f64;
+        for i in 0..=10 {
+            for j in 0..=10 {
+                let u = u0 + (u1 - u0) * f64::from(i) / 10.0;
+                let v = v0 + (v1 - v0) * f64::from(j) / 10.0;
+                let Ok(truth) = skin.location(u, v) else {
+                    // The dome's rim: off the file's skin as well.
+                    assert!(
+                        sensor.place(u, v).is_err(),
+                        "{name}: ({u}, {v}) off the skin"
+                    );
+                    continue;
+                };
+                let p = sensor
+                    .place(u, v)
+                    .unwrap_or_else(|e| panic!("{name}: ({u}, {v}): {e}"));
+                let d = (p.point - truth.point).norm();
+                worst = worst.max(d);
+                assert!(
+                    d < 1e-4,
+                    "{name}: ({u}, {v}) {:?} vs {:?}",
+                    p.point,
+                    truth.point
+                );
+                assert!(
+                    p.normal.dot(&truth.normal) > 0.999,
+                    "{name}: normal at ({u}, {v})"
+                );
+                assert!((p.yaw - truth.yaw).abs() < 1e-12);
+                let (cu, cv) = sensor.coordinates_of(&truth.point).expect("coordinates");
+                assert!((cu - u).abs() < 1e-4, "{name}: u of ({u}, {v}) is {cu}");
+                if let Some(cv) = cv
+                    && truth.point.y.hypot(truth.point.z) > 1e-3
+                {
+                    let dv = (cv - v + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI)
+                        - std::f64::consts::PI;
+                    assert!(dv.abs() < 1e-3, "{name}: v of ({u}, {v}) is {cv}");
+                }
+            }
+        }
+        println!(
+            "{name}: places within {:.1} um of the simulator's",
+            worst * 1e6
+        );
+        assert!(sensor.place(u1 + 0.001, 0.0).is_err());
+    }
+}

@@ -174,11 +174,17 @@ def main():
     start = now_ns()
     end = start + int(args.seconds * 1e9) if args.seconds else None
     tally = {"samples": 0, "commands": 0, "refused": 0, "watchdog stops": 0}
-    last_fresh, held, k = start, True, 0
+    last_fresh, held, k, slot = start, True, 0, 0
     while not stop[0] and (end is None or now_ns() < end):
-        wait = (start + k * period_ns - now_ns()) * 1e-9
+        wait = (start + slot * period_ns - now_ns()) * 1e-9
         if wait > 0:
             time.sleep(wait)
+        elif -wait * 1e9 > period_ns / 2:
+            # Woken more than half a period late (a loaded machine): skip the slots missed, so
+            # that two samples are never closer than half a period (the daemon refuses those).
+            slot = (now_ns() - start) // period_ns + 1
+            continue
+        slot += 1
         hw.step(dt)
         t = now_ns()
         states.send_copy(RobotState(

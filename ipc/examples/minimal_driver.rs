@@ -200,11 +200,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut last_fresh = start;
     // The watchdog has stopped the arm and no acceptable command came since.
     let mut held = true;
+    let mut slot = 0u64;
     for k in 0u64.. {
         if STOP.load(Ordering::Relaxed) || end.is_some_and(|e| monotonic_ns() >= e) {
             break;
         }
-        sleep_until_ns(start + k * period_ns);
+        sleep_until_ns(start + slot * period_ns);
+        let late = monotonic_ns().saturating_sub(start + slot * period_ns);
+        if late > period_ns / 2 {
+            // Woken more than half a period late (a loaded machine): skip the slots missed, so
+            // that two samples are never closer than half a period (the daemon refuses those).
+            slot = (monotonic_ns() - start) / period_ns + 1;
+            sleep_until_ns(start + slot * period_ns);
+        }
+        slot += 1;
         hw.step(dt);
         // Measure, then publish: the state first, then the sample, both stamped now.
         let now = monotonic_ns();

@@ -10,6 +10,7 @@
 // Functions stay under 80 lines or say why; tests may read as one long scenario.
 #![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
+pub mod coordinates;
 pub mod header;
 pub mod mesh;
 
@@ -22,6 +23,7 @@ use sha2::{Digest, Sha256};
 use tactile_config::{Check, ConfigError, ErrorKind};
 use tactile_core::N_ELECTRODES;
 
+pub use coordinates::{Chart, Place};
 pub use mesh::{Mesh, MeshError, SurfaceSample};
 
 /// The format version this crate reads (`format = 1`).
@@ -59,6 +61,8 @@ pub struct Sensor {
     pub thickness: f64,
     /// The electrodes in wire order (electrode 1 first).
     pub electrodes: [Electrode; N_ELECTRODES],
+    /// How places on the skin are named, and the ranges they may have.
+    pub coordinates: Coordinates,
     /// The outer surface, skin and the rest.
     pub mesh: Mesh,
     /// Which faces of the mesh are skin.
@@ -75,6 +79,36 @@ pub struct Sensor {
     pub path: PathBuf,
 }
 
+/// The skin coordinates of a sensor ([`coordinates`]): the chart and the ranges of `u` (m) and
+/// `v` (rad) a place may have.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Coordinates {
+    /// Meridian or planar.
+    pub chart: Chart,
+    /// Smallest and largest `u` (m).
+    pub u: [f64; 2],
+    /// Smallest and largest `v` (rad).
+    pub v: [f64; 2],
+}
+
+impl From<&CoordinatesToml> for Coordinates {
+    fn from(c: &CoordinatesToml) -> Self {
+        Self {
+            chart: match c.kind {
+                ChartToml::Meridian => Chart::Meridian,
+                ChartToml::Planar => Chart::Planar,
+            },
+            u: c.u.map(|x| x * METRES_PER_UNIT),
+            v: c.v.map(f64::to_radians),
+        }
+    }
+}
+
+/// A place outside the skin or its coordinates' ranges.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct PlaceError(pub String);
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FileToml {
@@ -88,7 +122,23 @@ struct FileToml {
     counts: CountsToml,
     skin: RegionToml,
     nail: Option<RegionToml>,
+    coordinates: CoordinatesToml,
     electrodes: BTreeMap<String, ElectrodeToml>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "lowercase")]
+enum ChartToml {
+    Meridian,
+    Planar,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CoordinatesToml {
+    kind: ChartToml,
+    u: [f64; 2],
+    v: [f64; 2],
 }
 
 #[derive(Debug, Deserialize)]
@@ -148,6 +198,17 @@ fn check_file(f: &FileToml, c: &mut Check) {
             false,
             180.0,
             "degrees",
+        );
+    }
+    for (key, r, bound) in [
+        ("coordinates.u", f.coordinates.u, 1000.0),
+        ("coordinates.v", f.coordinates.v, 360.0),
+    ] {
+        c.require(
+            key,
+            r.iter().all(|x| x.is_finite() && x.abs() <= bound) && r[0] < r[1],
+            format!("{r:?}"),
+            format!("[min, max] with min < max, |each| <= {bound}"),
         );
     }
     match f.skin.thickness {
@@ -253,6 +314,7 @@ impl Sensor {
         hash.update(&mesh_bytes);
         let fingerprint = hex::encode(&hash.finalize()[..8]);
         Ok(Self {
+            coordinates: Coordinates::from(&file.coordinates),
             name: file.name,
             description: file.description,
             source: file.source,
@@ -276,6 +338,59 @@ impl Sensor {
             .into_iter()
             .map(|s| (s, self.nail[s.face as usize]))
             .collect()
+    }
+
+    /// The place at skin coordinates `(u, v)` (m, rad; [`coordinates`]).
+    ///
+    /// # Errors
+    ///
+    /// A coordinate outside the file's ranges, or a place off the skin, with the ranges.
+    pub fn place(&self, u: f64, v: f64) -> Result<Place, PlaceError> {
+        let c = &self.coordinates;
+        let range = || {
+            format!(
+                "u {:.1} to {:.1} mm, v {:.1} to {:.1} degrees",
+                c.u[0] * 1e3,
+                c.u[1] * 1e3,
+                c.v[0].to_degrees(),
+                c.v[1].to_degrees()
+            )
+        };
+        // The file's ranges are decimals (mm, degrees): allow their last bit.
+        let inside = |x: f64, r: [f64; 2]| x.is_finite() && x >= r[0] - 1e-12 && x <= r[1] + 1e-12;
+        if !inside(u, c.u) || !inside(v, c.v) {
+            return Err(PlaceError(format!(
+                "(u, v) = ({:.2} mm, {:.2} degrees) is outside the {} skin's coordinates ({})",
+                u * 1e3,
+                v.to_degrees(),
+                self.name,
+                range()
+            )));
+        }
+        let place = match c.chart {
+            Chart::Meridian => coordinates::meridian_place(&self.mesh, &self.skin, u, v),
+            Chart::Planar => coordinates::planar_place(&self.mesh, &self.skin, u, v),
+        };
+        place.ok_or_else(|| {
+            PlaceError(format!(
+                "(u, v) = ({:.2} mm, {:.2} degrees) is off the {} skin (its coordinates: {})",
+                u * 1e3,
+                v.to_degrees(),
+                self.name,
+                range()
+            ))
+        })
+    }
+
+    /// The skin coordinates of skin point `p` (m): `u` and, on a meridian chart, `v` (a planar
+    /// chart's `v` is the finger's yaw, which a point does not tell); `None` when `p` is not
+    /// near the skin's coordinates.
+    pub fn coordinates_of(&self, p: &Vector3<f64>) -> Option<(f64, Option<f64>)> {
+        match self.coordinates.chart {
+            Chart::Meridian => coordinates::meridian_coordinates(&self.mesh, &self.skin, p)
+                .map(|[u, v]| (u, Some(v))),
+            Chart::Planar => Some((p.x, None)),
+        }
     }
 
     /// The recording header entries of this sensor ([`header`]).

@@ -77,6 +77,8 @@ pub struct Mesh {
     /// Unit normal of each face from its winding (zero for a degenerate face).
     normals: Vec<Vector3<f64>>,
     areas: Vec<f64>,
+    /// The smoothed normal at each corner of each face ([`Mesh::normal_at`]).
+    corner_normals: Vec<[Vector3<f64>; 3]>,
 }
 
 /// A sample of the surface: a small patch of one face.
@@ -196,12 +198,15 @@ impl Mesh {
                 volume_mm3: volume * 1e9,
             });
         }
-        Ok(Self {
+        let mut mesh = Self {
             vertices,
             faces,
             normals,
             areas,
-        })
+            corner_normals: Vec::new(),
+        };
+        mesh.corner_normals = mesh.smoothed_corner_normals();
+        Ok(mesh)
     }
 
     /// The vertices (m).
@@ -252,7 +257,7 @@ impl Mesh {
     /// a sample at each one's centroid, standing for its area, with the normal interpolated
     /// from the face's smoothed corner normals.
     pub fn sample(&self, mask: &[bool], spacing: f64) -> Vec<SurfaceSample> {
-        let corner_normals = self.corner_normals();
+        let corner_normals = &self.corner_normals;
         let mut out = Vec::new();
         for (f, _) in mask
             .iter()
@@ -294,7 +299,7 @@ impl Mesh {
 
     /// The smoothed normal at each corner of each face: the area-weighted mean of the normals
     /// of the faces at that vertex that meet this face at less than [`CREASE_DEG`].
-    fn corner_normals(&self) -> Vec<[Vector3<f64>; 3]> {
+    fn smoothed_corner_normals(&self) -> Vec<[Vector3<f64>; 3]> {
         let mut at_vertex: Vec<Vec<u32>> = vec![Vec::new(); self.vertices.len()];
         for (f, face) in self.faces.iter().enumerate() {
             for &v in face {
@@ -319,6 +324,29 @@ impl Mesh {
                 })
             })
             .collect()
+    }
+
+    /// The smoothed outward normal at point `p` of face `f` (the corner normals interpolated
+    /// at `p`'s barycentric coordinates; the face's own normal where they cancel).
+    pub fn normal_at(&self, f: usize, p: &Vector3<f64>) -> Vector3<f64> {
+        let [a, b, c] = self.corners(f);
+        let (v0, v1, v2) = (b - a, c - a, p - a);
+        let (d00, d01, d11) = (v0.dot(&v0), v0.dot(&v1), v1.dot(&v1));
+        let (d20, d21) = (v2.dot(&v0), v2.dot(&v1));
+        let den = d00 * d11 - d01 * d01;
+        if den <= 0.0 {
+            return self.normals[f];
+        }
+        let s = (d11 * d20 - d01 * d21) / den;
+        let t = (d00 * d21 - d01 * d20) / den;
+        let cn = self.corner_normals[f];
+        let n = cn[0] * (1.0 - s - t) + cn[1] * s + cn[2] * t;
+        let norm = n.norm();
+        if norm > 0.0 {
+            n / norm
+        } else {
+            self.normals[f]
+        }
     }
 
     /// The closest point to `p` on the faces in `mask` and its distance; `None` when the mask

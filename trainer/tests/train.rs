@@ -160,10 +160,16 @@ fn a_resumed_run_is_the_uninterrupted_run() {
     }
     assert_eq!(&straight_losses[20..], &resumed_losses[..]);
     let a = straight
-        .export(&prep.data, tactile_trainer::pipeline::model_meta(&cfg, "x"))
+        .export(
+            &prep.data,
+            tactile_trainer::pipeline::model_meta(&cfg, &prep),
+        )
         .expect("export");
     let b = second
-        .export(&prep.data, tactile_trainer::pipeline::model_meta(&cfg, "x"))
+        .export(
+            &prep.data,
+            tactile_trainer::pipeline::model_meta(&cfg, &prep),
+        )
         .expect("export");
     assert_eq!(a.content_hash(), b.content_hash(), "bit-identical models");
 
@@ -267,7 +273,10 @@ fn the_nj_action_of_the_id_loss_is_cores() {
         trainer.step(&prep.data).expect("step");
     }
     let model = trainer
-        .export(&prep.data, tactile_trainer::pipeline::model_meta(&cfg, "x"))
+        .export(
+            &prep.data,
+            tactile_trainer::pipeline::model_meta(&cfg, &prep),
+        )
         .expect("export");
     let CoreDynamics::NonLinear(core_nl) = &model.dynamics else {
         panic!("NL model expected");
