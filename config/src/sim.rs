@@ -89,6 +89,10 @@ pub enum SkinGeometry {
 pub struct SkinSection {
     /// Geometry.
     pub geometry: SkinGeometry,
+    /// A sensor description file (`sensors/README.md`) to build the skin from instead of
+    /// `geometry`: any shape a file describes (it needs a `[demonstrations]` section).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sensor: Option<std::path::PathBuf>,
     /// Standard deviation of electrode noise (counts).
     pub noise_counts: f64,
     /// Rate of the slow thermal drift of offsets (counts per second, standard deviation).
@@ -103,6 +107,7 @@ impl Default for SkinSection {
     fn default() -> Self {
         Self {
             geometry: SkinGeometry::Biotac,
+            sensor: None,
             noise_counts: 2.0,
             drift_counts_per_s: 0.05,
             offset_min: 2000,

@@ -29,6 +29,10 @@ pub struct Cli {
     /// Skin geometry (overrides skin.geometry).
     #[arg(long, global = true)]
     geometry: Option<Geometry>,
+    /// A sensor description file to build the skin from instead of a built-in geometry
+    /// (sensors/README.md; overrides skin.sensor).
+    #[arg(long, global = true, value_name = "FILE", conflicts_with = "geometry")]
+    sensor: Option<PathBuf>,
     /// Seed of every random choice (overrides sim.seed).
     #[arg(long, global = true)]
     seed: Option<u64>,
@@ -323,7 +327,10 @@ pub fn run() -> anyhow::Result<ExitCode> {
         } => {
             let mut sim = cfg.clone();
             sim.sim.mode = SimMode::from(*mode);
+            let skin = Skin::from_config(&sim).map_err(anyhow::Error::msg)?;
             let opts = closed_loop::EvalOptions {
+                ranges: skin.ranges(),
+                planar: skin.is_planar(),
                 trials: *trials,
                 seed: cfg.sim.seed,
                 model: model.clone(),
@@ -431,9 +438,7 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
     })?;
     let interrupted = stop.load(std::sync::atomic::Ordering::Relaxed);
     if json {
-        println!(
-            "{}",
-            serde_json::json!({
+        let mut v = serde_json::json!({
                 "controller": if opts.geometry_aware { "geometry" } else { "tactiled" },
                 "model": (!opts.geometry_aware).then_some(&opts.model),
                 "inverse_dynamics": opts.inverse_dynamics,
@@ -445,8 +450,13 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
                 "interrupted": interrupted,
                 "summary": closed_loop::summarize(&trials),
                 "trials": trials,
-            })
-        );
+        });
+        if let Some(sensor) = &opts.sim.skin.sensor {
+            // A sensor file's skin: its file instead of the built-in geometry's name.
+            v["geometry"] = serde_json::Value::Null;
+            v["sensor"] = serde_json::json!(sensor);
+        }
+        println!("{v}");
     } else {
         print!("{}", closed_loop::table(&trials, opts));
     }
@@ -478,6 +488,10 @@ fn effective_config(cli: &Cli) -> anyhow::Result<SimConfig> {
             Geometry::Dome => SkinGeometry::Dome,
             Geometry::Pad => SkinGeometry::Pad,
         };
+    }
+    if let Some(p) = &cli.sensor {
+        // Absolute, so that the processes `eval` starts find it from any directory.
+        cfg.skin.sensor = Some(std::path::absolute(p).unwrap_or_else(|_| p.clone()));
     }
     if let Some(s) = cli.seed {
         cfg.sim.seed = s;

@@ -30,13 +30,12 @@ use iceoryx2::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use tactile_config::{SimConfig, SimMode, SkinGeometry};
+use tactile_config::{SimConfig, SimMode};
 use tactile_ipc::{
     ControlStatus, GroundTruth, ServiceNames, ServoStatus, SimControlKind, SimControlRequest,
     SimControlResponse,
 };
 
-use crate::demo::ranges;
 use crate::eval_plot::{Plotter, TrialTrace};
 use crate::supervise::{ChildGuard, sibling};
 
@@ -82,6 +81,11 @@ pub struct EvalOptions {
     /// daemon's settings are its own; `model`, `inverse_dynamics`, `servo`, `record` and
     /// `fifo` are then unused.
     pub attach: bool,
+    /// The demonstrations of the skin under test ([`crate::skin::Skin::ranges`]): the
+    /// trials' targets and starts lie inside them.
+    pub ranges: crate::demo::Ranges,
+    /// The skin is flat ([`crate::skin::Skin::is_planar`]): its rotation targets are yaws.
+    pub planar: bool,
 }
 
 /// One trial's outcome.
@@ -201,7 +205,7 @@ pub fn table(trials: &[Trial], opts: &EvalOptions) -> String {
     s.push_str(&format!(
         "\nsuccess = within {} mm at the timeout{}\n",
         opts.tolerance_mm,
-        if yaw_targets(opts.sim.skin.geometry) {
+        if opts.planar {
             format!(" (rotation targets: and within {} rad)", opts.tolerance_rad)
         } else {
             String::new()
@@ -785,12 +789,6 @@ fn wait_for(
     Ok(())
 }
 
-/// Whether the skin's rotation targets leave the contact point where it was (the pad turns
-/// about its own normal), so that only the orientation tells them apart.
-fn yaw_targets(g: SkinGeometry) -> bool {
-    g == SkinGeometry::Pad
-}
-
 /// The angle of the rotation between two row-major rotation matrices (rad).
 fn angle_between(a: &[f64; 9], b: &[f64; 9]) -> f64 {
     let (ra, rb) = (
@@ -821,7 +819,7 @@ fn draw(
     i: u32,
     opts: &EvalOptions,
 ) -> (&'static str, [f64; 2], [f64; 2], f64) {
-    let r = ranges(opts.sim.skin.geometry);
+    let r = opts.ranges;
     // Keep a margin inside the demonstrated ranges: the model knows nothing beyond them.
     let inner = |[lo, hi]: [f64; 2], f: f64| {
         let m = (hi - lo) * f;
@@ -955,9 +953,7 @@ fn run_trial(
         orientation_error_rad: orientation_error,
         converged_s: converged,
         success: converged.is_some()
-            && (motion != "rotation"
-                || !yaw_targets(opts.sim.skin.geometry)
-                || orientation_error <= opts.tolerance_rad),
+            && (motion != "rotation" || !opts.planar || orientation_error <= opts.tolerance_rad),
         lost_contact: lost,
         deadline_misses: rig.misses - misses0,
     };
@@ -986,7 +982,7 @@ pub fn evaluate(
     let plotter = match &opts.plot {
         Some(dir) => Some(Plotter::new(
             dir,
-            crate::skin::Skin::new(opts.sim.skin.geometry),
+            crate::skin::Skin::from_config(&opts.sim).map_err(anyhow::Error::msg)?,
             opts.tolerance_mm,
             opts.timeout_s,
         )?),
@@ -1046,6 +1042,8 @@ mod tests {
             inverse_dynamics: None,
             geometry_aware: false,
             attach: false,
+            ranges: crate::demo::ranges(tactile_config::SkinGeometry::Biotac),
+            planar: false,
             timeout_s: 10.0,
             tolerance_mm: 2.0,
             tolerance_rad: 0.1,
@@ -1061,7 +1059,7 @@ mod tests {
     #[test]
     fn trials_stay_inside_the_demonstrations_and_start_away_from_the_target() {
         let o = opts();
-        let r = ranges(o.sim.skin.geometry);
+        let r = o.ranges;
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for i in 0..200 {
             let (motion, target, start, force) = draw(&mut rng, i, &o);

@@ -256,7 +256,7 @@ impl Script {
         let mut rng = ChaCha8Rng::seed_from_u64(
             seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ u64::from(id.index),
         );
-        let r = ranges(world.skin().geometry());
+        let r = world.skin().ranges();
         let frac = (f64::from(id.sub_part) + 0.5) / f64::from(SUB_PARTS);
         let (station_range, sweep_range, speed) = match id.motion {
             Motion::Rotation => (r.rot_u, r.rot_v, r.rot_speed),

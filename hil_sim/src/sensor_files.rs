@@ -61,6 +61,22 @@ fn description(g: SkinGeometry, skin: &Skin) -> String {
         v_lo.to_degrees(),
         v_hi.to_degrees()
     );
+    let r = crate::demo::ranges(g);
+    let mm2 = |x: [f64; 2]| format!("[{:.3}, {:.3}]", x[0] * 1e3, x[1] * 1e3);
+    let deg2 = |x: [f64; 2]| format!("[{:.3}, {:.3}]", x[0].to_degrees(), x[1].to_degrees());
+    let demonstrations = format!(
+        "# What the simulator's demonstrator sweeps (skin coordinates): rotations stand at \
+         stations along u\n# and sweep v, translations stand across v and sweep u.\n\
+         [demonstrations]\nrotation_u = {}        # mm\nrotation_v = {}      # degrees\n\
+         translation_v = {}   # degrees\ntranslation_u = {}     # mm\nrotation_speed = {:.3}       \
+         # degrees/s\ntranslation_speed = {:.3}     # mm/s\n",
+        mm2(r.rot_u),
+        deg2(r.rot_v),
+        deg2(r.tr_v),
+        mm2(r.tr_u),
+        r.rot_speed.to_degrees(),
+        r.tr_speed * 1e3
+    );
     let (about, source, skin_region, nail) = match g {
         SkinGeometry::Biotac => (
             "SynTouch BioTac: 19 impedance electrodes on a rigid core of radius 5.08 mm under a \
@@ -101,7 +117,7 @@ fn description(g: SkinGeometry, skin: &Skin) -> String {
          sensor-files`.\nformat = 1\nname = \"{name}\"\ndescription = \"{about}\"\nsource = \
          \"{source}\"\n# The outer surface: a closed, outward-wound triangle mesh (STL, mm), \
          relative to this file.\nmesh = \"{name}.stl\"\n\n# Raw electrode counts (12-bit \
-         ADC).\n[counts]\nmin = 0\nmax = 4095\n\n{skin_region}{nail}\n{coordinates}\n# The electrodes in wire \
+         ADC).\n[counts]\nmin = 0\nmax = 4095\n\n{skin_region}{nail}\n{coordinates}\n{demonstrations}\n# The electrodes in wire \
          order: position (mm) and outward normal.\n[electrodes]\n"
     );
     for (i, s) in skin.sites().iter().enumerate() {

@@ -83,11 +83,7 @@ pub struct Placement {
 }
 
 /// A skin location outside what the geometry has.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error(
-    "skin location {name} = {value} is outside the {geometry} skin ({min} ..= {max}); see \
-     hil_sim/README.md for the skin coordinates of each geometry"
-)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct LocationError {
     /// Which coordinate.
     pub name: &'static str,
@@ -98,8 +94,26 @@ pub struct LocationError {
     /// Largest allowed.
     pub max: f64,
     /// Geometry name.
-    pub geometry: &'static str,
+    pub geometry: String,
+    /// A sensor file's skin: why the place is not on it (the whole explanation).
+    pub detail: Option<String>,
 }
+
+impl std::fmt::Display for LocationError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.detail {
+            Some(d) => write!(f, "{d}"),
+            None => write!(
+                f,
+                "skin location {} = {} is outside the {} skin ({} ..= {}); see \
+                 hil_sim/README.md for the skin coordinates of each geometry",
+                self.name, self.value, self.geometry, self.min, self.max
+            ),
+        }
+    }
+}
+
+impl std::error::Error for LocationError {}
 
 /// A run of surface points close together, with a sphere holding them all: the contact
 /// computation skips whole clusters far from the handle.
@@ -118,11 +132,32 @@ pub struct Cluster {
 /// Edge of the cubes the points are grouped by into clusters (m).
 const CLUSTER_CELL: f64 = 0.003;
 
+/// What a skin's shape is: one of the built-in analytic ones, or a sensor description file's
+/// mesh.
+#[derive(Debug, Clone)]
+enum Shape {
+    Analytic(SkinGeometry),
+    File(Box<FileShape>),
+}
+
+/// A skin from a sensor file: the description and, per surface point, the mesh face it lies on,
+/// with a k-d tree of the points for the projection.
+#[derive(Debug, Clone)]
+struct FileShape {
+    sensor: tactile_sensor::Sensor,
+    faces: Vec<u32>,
+    tree: kiddo::ImmutableKdTree<f64, 3>,
+    ranges: crate::demo::Ranges,
+}
+
 /// A skin: surface points with their neighbours, sensing sites, and its shape.
 #[derive(Debug, Clone)]
 pub struct Skin {
-    geometry: SkinGeometry,
+    shape: Shape,
+    name: String,
     points: Vec<SurfacePoint>,
+    /// The mesh face of each point (a file's skin, until the tree is built; else empty).
+    point_faces: Vec<u32>,
     /// Compressed neighbour lists: neighbours of point `i` are `adj[adj_start[i]..adj_start[i+1]]`.
     adj_start: Vec<u32>,
     adj: Vec<u32>,
@@ -135,16 +170,140 @@ pub struct Skin {
 impl Skin {
     /// Build a skin of `geometry`.
     pub fn new(geometry: SkinGeometry) -> Self {
-        let (mut points, sites) = match geometry {
+        let (points, sites) = match geometry {
             SkinGeometry::Biotac => (biotac_points(), biotac_sites()),
             SkinGeometry::Dome => (dome_points(), dome_sites()),
             SkinGeometry::Pad => (pad_points(), pad_sites()),
         };
+        let faces = vec![0; points.len()];
+        let mut skin = Self::build(
+            Shape::Analytic(geometry),
+            geometry_name(geometry).to_owned(),
+            points,
+            faces,
+            sites,
+        );
+        skin.point_faces = Vec::new();
+        skin
+    }
+
+    /// The skin a simulator configuration asks for: `skin.sensor`'s file if it names one,
+    /// else the built-in `skin.geometry`.
+    ///
+    /// # Errors
+    ///
+    /// The sensor file's error (file, line, key), or its missing `[demonstrations]`.
+    pub fn from_config(cfg: &tactile_config::SimConfig) -> Result<Self, String> {
+        match &cfg.skin.sensor {
+            None => Ok(Self::new(cfg.skin.geometry)),
+            Some(path) => {
+                let sensor = tactile_sensor::Sensor::load(path).map_err(|e| e.to_string())?;
+                Self::from_sensor(sensor)
+            }
+        }
+    }
+
+    /// The demonstrations the demonstrator makes on this skin.
+    pub fn ranges(&self) -> crate::demo::Ranges {
+        match &self.shape {
+            Shape::Analytic(g) => crate::demo::ranges(*g),
+            Shape::File(f) => f.ranges,
+        }
+    }
+
+    /// Whether the skin is flat (its rotation targets turn the finger about the skin's
+    /// normal, so that the contact point stays where it is).
+    pub fn is_planar(&self) -> bool {
+        match &self.shape {
+            Shape::Analytic(g) => *g == SkinGeometry::Pad,
+            Shape::File(f) => f.sensor.coordinates.chart == tactile_sensor::Chart::Planar,
+        }
+    }
+
+    /// The sensor description the skin was built from (none for a built-in skin).
+    pub fn sensor(&self) -> Option<&tactile_sensor::Sensor> {
+        match &self.shape {
+            Shape::Analytic(_) => None,
+            Shape::File(f) => Some(&f.sensor),
+        }
+    }
+
+    /// The skin a sensor description file describes (`sensors/README.md`): its surface sampled
+    /// from the mesh, its electrodes as the sites, its coordinates for placements and the
+    /// demonstrations of its `[demonstrations]`.
+    ///
+    /// # Errors
+    ///
+    /// A file without `[demonstrations]` (the demonstrator needs them).
+    pub fn from_sensor(sensor: tactile_sensor::Sensor) -> Result<Self, String> {
+        let Some(d) = sensor.demonstrations else {
+            return Err(format!(
+                "{}: the simulator needs a [demonstrations] section (what its demonstrator \
+                 sweeps, sensors/README.md)",
+                sensor.path.display()
+            ));
+        };
+        let ranges = crate::demo::Ranges {
+            rot_u: d.rotation_u,
+            rot_v: d.rotation_v,
+            tr_v: d.translation_v,
+            tr_u: d.translation_u,
+            rot_speed: d.rotation_speed,
+            tr_speed: d.translation_speed,
+        };
+        let (points, faces): (Vec<SurfacePoint>, Vec<u32>) = sensor
+            .surface()
+            .into_iter()
+            .map(|(p, nail)| {
+                (
+                    SurfacePoint {
+                        position: p.position,
+                        normal: p.normal,
+                        area: p.area,
+                        nail,
+                    },
+                    p.face,
+                )
+            })
+            .unzip();
+        let sites = sensor.electrodes.map(|e| Site {
+            position: e.position,
+            normal: e.normal,
+        });
+        let name = sensor.name.clone();
+        let empty: [[f64; 3]; 0] = [];
+        let shape = Shape::File(Box::new(FileShape {
+            sensor,
+            faces: Vec::new(),
+            tree: kiddo::ImmutableKdTree::new_from_slice(&empty),
+            ranges,
+        }));
+        let mut skin = Self::build(shape, name, points, faces, sites);
+        // The tree over the points in their final order, and each one's face.
+        let coords: Vec<[f64; 3]> = skin.points.iter().map(|p| p.position.into()).collect();
+        let faces = std::mem::take(&mut skin.point_faces);
+        if let Shape::File(f) = &mut skin.shape {
+            f.tree = kiddo::ImmutableKdTree::new_from_slice(&coords);
+            f.faces = faces;
+        }
+        Ok(skin)
+    }
+
+    fn build(
+        shape: Shape,
+        name: String,
+        points: Vec<SurfacePoint>,
+        faces: Vec<u32>,
+        sites: [Site; N_SITES],
+    ) -> Self {
         let cell = |p: &SurfacePoint| {
             let c = p.position / CLUSTER_CELL;
             (c.x.floor() as i64, c.y.floor() as i64, c.z.floor() as i64)
         };
-        points.sort_by_key(cell);
+        let mut order: Vec<usize> = (0..points.len()).collect();
+        order.sort_by_key(|&i| cell(&points[i]));
+        let point_faces: Vec<u32> = order.iter().map(|&i| faces[i]).collect();
+        let points: Vec<SurfacePoint> = order.iter().map(|&i| points[i]).collect();
         let mut clusters = Vec::new();
         let mut start = 0;
         while start < points.len() {
@@ -175,7 +334,9 @@ impl Skin {
             .map(|p| (p.position - bound_center).norm())
             .fold(0.0, f64::max);
         Self {
-            geometry,
+            shape,
+            name,
+            point_faces,
             points,
             adj_start,
             adj,
@@ -191,14 +352,9 @@ impl Skin {
         &self.clusters
     }
 
-    /// The geometry.
-    pub fn geometry(&self) -> SkinGeometry {
-        self.geometry
-    }
-
-    /// Lower-case name of the geometry.
-    pub fn name(&self) -> &'static str {
-        geometry_name(self.geometry)
+    /// Lower-case name of the geometry (a sensor file's `name`).
+    pub fn name(&self) -> &str {
+        &self.name
     }
 
     /// The surface point cloud.
@@ -227,7 +383,12 @@ impl Skin {
     /// frame by a point `c`, a unit axis `u` and radius `r`), from the analytic shape where there
     /// is one (capsule, sphere) and from the point cloud for the pad; negative when apart.
     pub fn max_penetration(&self, c: &Vector3<f64>, u: &Vector3<f64>, r: f64) -> f64 {
-        match self.geometry {
+        let geometry = match &self.shape {
+            Shape::Analytic(g) => *g,
+            // A file's skin: from the point cloud, as the pad's.
+            Shape::File(_) => SkinGeometry::Pad,
+        };
+        match geometry {
             SkinGeometry::Biotac => {
                 // The outer skin is the capsule of radius BIOTAC_RADIUS around the segment
                 // from (BIOTAC_BACK, 0, 0) to the origin (the back end is not a hemisphere, but
@@ -265,7 +426,11 @@ impl Skin {
 
     /// The closest point of the outer surface to `p`, with the outward normal there.
     pub fn project(&self, p: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
-        match self.geometry {
+        let geometry = match &self.shape {
+            Shape::Analytic(g) => *g,
+            Shape::File(f) => return f.project(p),
+        };
+        match geometry {
             SkinGeometry::Biotac => {
                 if p.x > 0.0 {
                     let n = unit_or(p, Vector3::x());
@@ -300,7 +465,11 @@ impl Skin {
 
     /// The valid ranges of the skin coordinates: `([u_min, u_max], [v_min, v_max])`.
     pub fn location_range(&self) -> ([f64; 2], [f64; 2]) {
-        match self.geometry {
+        let geometry = match &self.shape {
+            Shape::Analytic(g) => *g,
+            Shape::File(f) => return (f.sensor.coordinates.u, f.sensor.coordinates.v),
+        };
+        match geometry {
             SkinGeometry::Biotac => ([BIOTAC_BACK + 0.002, BIOTAC_RADIUS * 1.4], [-PI, PI]),
             SkinGeometry::Dome => {
                 let m = DOME_RADIUS * 1.2;
@@ -322,13 +491,32 @@ impl Skin {
                     value,
                     min: r[0],
                     max: r[1],
-                    geometry: self.name(),
+                    geometry: self.name.clone(),
+                    detail: None,
                 })
             }
         };
         check("u", u, ur)?;
         check("v", v, vr)?;
-        Ok(match self.geometry {
+        let geometry = match &self.shape {
+            Shape::Analytic(g) => *g,
+            Shape::File(f) => {
+                let place = f.sensor.place(u, v).map_err(|e| LocationError {
+                    name: "(u, v)",
+                    value: u,
+                    min: ur[0],
+                    max: ur[1],
+                    geometry: self.name.clone(),
+                    detail: Some(e.0),
+                })?;
+                return Ok(Placement {
+                    point: place.point,
+                    normal: place.normal,
+                    yaw: place.yaw,
+                });
+            }
+        };
+        Ok(match geometry {
             SkinGeometry::Biotac => {
                 if u <= 0.0 {
                     let n = Vector3::new(0.0, v.sin(), -v.cos());
@@ -356,7 +544,8 @@ impl Skin {
                         value: (-n.z).acos(),
                         min: 0.0,
                         max: DOME_MAX_POLAR,
-                        geometry: self.name(),
+                        geometry: self.name.clone(),
+                        detail: None,
                     });
                 }
                 Placement {
@@ -391,6 +580,41 @@ impl Skin {
     }
 }
 
+impl FileShape {
+    /// The closest point of the skin's faces to `p`, with the smoothed normal there: exact
+    /// over the faces of the 8 surface points nearest to `p`.
+    fn project(&self, p: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+        const CANDIDATES: std::num::NonZero<usize> = match std::num::NonZero::new(8) {
+            Some(n) => n,
+            None => std::num::NonZero::<usize>::MIN,
+        };
+        let mesh = &self.sensor.mesh;
+        let mut best: Option<(f64, Vector3<f64>, usize)> = None;
+        for nb in self
+            .tree
+            .nearest_n::<SquaredEuclidean>(&[p.x, p.y, p.z], CANDIDATES)
+        {
+            let Some(&face) = usize::try_from(nb.item)
+                .ok()
+                .and_then(|i| self.faces.get(i))
+            else {
+                continue;
+            };
+            let f = face as usize;
+            let [a, b, c] = mesh.corners(f);
+            let q = tactile_sensor::mesh::closest_on_triangle(p, &a, &b, &c);
+            let d = (q - p).norm_squared();
+            if best.is_none_or(|(bd, _, _)| d < bd) {
+                best = Some((d, q, f));
+            }
+        }
+        match best {
+            Some((_, q, f)) => (q, mesh.normal_at(f, &q)),
+            None => (*p, -Vector3::z()),
+        }
+    }
+}
+
 pub use tactile_sensor::header::{
     ELECTRODES as HEADER_ELECTRODES, GEOMETRY as HEADER_GEOMETRY, MAX_POINTS as MAX_HEADER_POINTS,
     POINTS as HEADER_POINTS, RESOLUTION as HEADER_RESOLUTION,
@@ -400,6 +624,11 @@ pub use tactile_sensor::header::{
 /// simulator (the trainer estimates contact points from electrode values with them):
 /// [`tactile_sensor::header::entries`] of this skin's name, sites and points.
 pub fn header_entries(skin: &Skin) -> Vec<(String, String)> {
+    if let Some(sensor) = skin.sensor() {
+        // A sensor file's skin: its description and fingerprint too, so that `tactile-train
+        // train --sensor FILE` can tell the file it was recorded with.
+        return sensor.header_entries();
+    }
     let sites: Vec<[f64; 3]> = skin.sites().iter().map(|s| s.position.into()).collect();
     let points: Vec<[f64; 3]> = skin.points().iter().map(|p| p.position.into()).collect();
     tactile_sensor::header::entries(skin.name(), &sites, &points)

@@ -23,6 +23,9 @@ pub enum SimError {
     /// No such place on the skin.
     #[error(transparent)]
     Location(#[from] LocationError),
+    /// The sensor description file of `skin.sensor` is refused.
+    #[error("{0}")]
+    Sensor(String),
     /// The pose would put the handle through the skin into the rigid core.
     #[error(
         "the handle would be inside the finger {context}: penetration {penetration_mm:.2} mm is \
@@ -47,7 +50,7 @@ pub enum SimError {
         /// Largest (N).
         max: f64,
         /// Geometry name.
-        geometry: &'static str,
+        geometry: String,
     },
     /// A pose with NaN, infinity, or a matrix that is not a rotation.
     #[error(
@@ -84,7 +87,7 @@ pub struct World {
 impl World {
     /// A world from a validated configuration, the arm at its initial joints.
     pub fn new(cfg: &SimConfig) -> Result<Self, SimError> {
-        let skin = Skin::new(cfg.skin.geometry);
+        let skin = Skin::from_config(cfg).map_err(SimError::Sensor)?;
         let sensor = Sensor::new(&skin, &cfg.skin, cfg.sim.seed);
         let solver = ContactSolver::new(&skin);
         let probe = solver.clone();
@@ -343,7 +346,7 @@ impl World {
             return Err(SimError::Force {
                 force,
                 max,
-                geometry: self.skin.name(),
+                geometry: self.skin.name().to_owned(),
             });
         }
         let (mut lo, mut hi) = (0.0, deepest);

@@ -63,6 +63,9 @@ pub struct Sensor {
     pub electrodes: [Electrode; N_ELECTRODES],
     /// How places on the skin are named, and the ranges they may have.
     pub coordinates: Coordinates,
+    /// What a demonstrator sweeps on this skin (the simulator's needs it); `None` when the file
+    /// has no `[demonstrations]`.
+    pub demonstrations: Option<Demonstrations>,
     /// The outer surface, skin and the rest.
     pub mesh: Mesh,
     /// Which faces of the mesh are skin.
@@ -89,6 +92,37 @@ pub struct Coordinates {
     pub u: [f64; 2],
     /// Smallest and largest `v` (rad).
     pub v: [f64; 2],
+}
+
+/// The demonstrations of a skin, in its coordinates: rotation demonstrations stand at stations
+/// along `u` and sweep `v`, translation ones stand across `v` and sweep `u`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Demonstrations {
+    /// Rotation: the stations along `u` (m).
+    pub rotation_u: [f64; 2],
+    /// Rotation: the sweep across `v` (rad).
+    pub rotation_v: [f64; 2],
+    /// Translation: the stations across `v` (rad).
+    pub translation_v: [f64; 2],
+    /// Translation: the sweep along `u` (m).
+    pub translation_u: [f64; 2],
+    /// Nominal sweep speed of a rotation (rad/s).
+    pub rotation_speed: f64,
+    /// Nominal sweep speed of a translation (m/s).
+    pub translation_speed: f64,
+}
+
+impl From<&DemonstrationsToml> for Demonstrations {
+    fn from(d: &DemonstrationsToml) -> Self {
+        Self {
+            rotation_u: d.rotation_u.map(|x| x * METRES_PER_UNIT),
+            rotation_v: d.rotation_v.map(f64::to_radians),
+            translation_v: d.translation_v.map(f64::to_radians),
+            translation_u: d.translation_u.map(|x| x * METRES_PER_UNIT),
+            rotation_speed: d.rotation_speed.to_radians(),
+            translation_speed: d.translation_speed * METRES_PER_UNIT,
+        }
+    }
 }
 
 impl From<&CoordinatesToml> for Coordinates {
@@ -123,7 +157,19 @@ struct FileToml {
     skin: RegionToml,
     nail: Option<RegionToml>,
     coordinates: CoordinatesToml,
+    demonstrations: Option<DemonstrationsToml>,
     electrodes: BTreeMap<String, ElectrodeToml>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DemonstrationsToml {
+    rotation_u: [f64; 2],
+    rotation_v: [f64; 2],
+    translation_v: [f64; 2],
+    translation_u: [f64; 2],
+    rotation_speed: f64,
+    translation_speed: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -209,6 +255,46 @@ fn check_file(f: &FileToml, c: &mut Check) {
             r.iter().all(|x| x.is_finite() && x.abs() <= bound) && r[0] < r[1],
             format!("{r:?}"),
             format!("[min, max] with min < max, |each| <= {bound}"),
+        );
+    }
+    if let Some(d) = &f.demonstrations {
+        let (u, v) = (f.coordinates.u, f.coordinates.v);
+        for (key, r, within, unit) in [
+            ("demonstrations.rotation_u", d.rotation_u, u, "mm"),
+            ("demonstrations.rotation_v", d.rotation_v, v, "degrees"),
+            (
+                "demonstrations.translation_v",
+                d.translation_v,
+                v,
+                "degrees",
+            ),
+            ("demonstrations.translation_u", d.translation_u, u, "mm"),
+        ] {
+            c.require(
+                key,
+                r.iter().all(|x| x.is_finite())
+                    && r[0] < r[1]
+                    && r[0] >= within[0]
+                    && r[1] <= within[1],
+                format!("{r:?}"),
+                format!("[min, max] with min < max inside the coordinates' {within:?} ({unit})"),
+            );
+        }
+        c.float(
+            "demonstrations.rotation_speed",
+            d.rotation_speed,
+            0.0,
+            false,
+            1000.0,
+            "degrees/s",
+        );
+        c.float(
+            "demonstrations.translation_speed",
+            d.translation_speed,
+            0.0,
+            false,
+            1000.0,
+            "mm/s",
         );
     }
     match f.skin.thickness {
@@ -315,6 +401,7 @@ impl Sensor {
         let fingerprint = hex::encode(&hash.finalize()[..8]);
         Ok(Self {
             coordinates: Coordinates::from(&file.coordinates),
+            demonstrations: file.demonstrations.as_ref().map(Demonstrations::from),
             name: file.name,
             description: file.description,
             source: file.source,
