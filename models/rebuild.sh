@@ -12,6 +12,8 @@
 #                    iteration 37,344)
 #   dome             the dome skin, NL/NJ
 #   pad              the flat pad skin, NL/NJ
+#   ellipsoid        the ellipsoidal fingertip of sensors/ellipsoid.toml (a sensor that exists
+#                    only as a file), NL/NJ
 #   all              each of the above in turn
 #
 # Without --install the rebuilt model is compared with models/MODEL.safetensors and its
@@ -27,9 +29,9 @@ model=default
 for arg in "$@"; do
     case "$arg" in
     --install) install=1 ;;
-    default | ll | no-lat-struct | dome | pad | all) model="$arg" ;;
+    default | ll | no-lat-struct | dome | pad | ellipsoid | all) model="$arg" ;;
     *)
-        echo "usage: models/rebuild.sh [--install] [default|ll|no-lat-struct|dome|pad|all]" >&2
+        echo "usage: models/rebuild.sh [--install] [default|ll|no-lat-struct|dome|pad|ellipsoid|all]" >&2
         exit 2
         ;;
     esac
@@ -37,12 +39,14 @@ done
 if [ "$model" = all ]; then
     flags=()
     if [ "$install" = 1 ]; then flags=(--install); fi
-    for m in default ll no-lat-struct dome pad; do
+    for m in default ll no-lat-struct dome pad ellipsoid; do
         "$0" "${flags[@]}" "$m"
     done
     exit 0
 fi
-geometry=biotac
+# The skin as the simulator builds it and the sensor file training checks the recording against.
+skin_args=(--geometry biotac)
+sensor=sensors/biotac.toml
 train_args=()
 learning_rate=
 case "$model" in
@@ -51,7 +55,14 @@ no-lat-struct)
     train_args=(--no-lat-struct)
     learning_rate=0.0005
     ;;
-dome | pad) geometry="$model" ;;
+dome | pad)
+    skin_args=(--geometry "$model")
+    sensor="sensors/$model.toml"
+    ;;
+ellipsoid)
+    skin_args=(--sensor sensors/ellipsoid.toml)
+    sensor=sensors/ellipsoid.toml
+    ;;
 esac
 
 export RAYON_NUM_THREADS="${RAYON_NUM_THREADS:-1}"
@@ -68,13 +79,14 @@ if [ -n "$learning_rate" ]; then
 fi
 # The repository's configuration files (equal to the defaults), so a /etc/tactile/*.toml on this
 # machine cannot change the result.
-"$target/release/tactile-sim" --config config/sim.toml --geometry "$geometry" \
+"$target/release/tactile-sim" --config config/sim.toml "${skin_args[@]}" \
     demos --out "$work/demos.mcap"
 # GNU time, when installed, adds the wall time and peak memory (maximum resident set size).
 timer=()
 if [ -x /usr/bin/time ]; then timer=(/usr/bin/time -v); fi
 "${timer[@]}" "$target/release/tactile-train" --config "$trainer_config" \
-    train "$work/demos.mcap" --out "$work/$model.safetensors" "${train_args[@]}" --no-progress
+    train "$work/demos.mcap" --sensor "$sensor" --out "$work/$model.safetensors" "${train_args[@]}" \
+    --no-progress
 "$target/release/tactile-train" --config "$trainer_config" \
     eval "$work/$model.safetensors" "$work/demos.mcap" --json >"$work/$model.eval.json"
 "$target/release/tactile-train" --config "$trainer_config" \

@@ -407,16 +407,29 @@ impl Skin {
                 let d = (w.norm_squared() - along * along).max(0.0).sqrt();
                 r + DOME_RADIUS - d
             }
-            SkinGeometry::Pad => self
-                .points
-                .iter()
-                .map(|p| {
-                    let w = p.position - c;
-                    let along = w.dot(u);
-                    r - (w.norm_squared() - along * along).max(0.0).sqrt()
-                })
-                .fold(f64::MIN, f64::max),
+            SkinGeometry::Pad => self.cloud_penetration(c, u, r),
         }
+    }
+
+    /// [`Skin::max_penetration`] from the point cloud: the largest `r - distance` of a point to
+    /// the axis, cluster by cluster, skipping each cluster whose bounding sphere cannot beat
+    /// the best so far (the maximum is the same, exactly, as over every point).
+    fn cloud_penetration(&self, c: &Vector3<f64>, u: &Vector3<f64>, r: f64) -> f64 {
+        let off_axis = |q: &Vector3<f64>| {
+            let w = q - c;
+            let along = w.dot(u);
+            (w.norm_squared() - along * along).max(0.0).sqrt()
+        };
+        let mut best = f64::MIN;
+        for cl in &self.clusters {
+            if r - (off_axis(&cl.center) - cl.radius) < best {
+                continue;
+            }
+            for p in &self.points[cl.start as usize..cl.end as usize] {
+                best = best.max(r - off_axis(&p.position));
+            }
+        }
+        best
     }
 
     /// Total skin area (m^2).

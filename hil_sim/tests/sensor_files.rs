@@ -122,3 +122,38 @@ fn the_files_skin_coordinates_are_the_simulators() {
         assert!(sensor.place(u1 + 0.001, 0.0).is_err());
     }
 }
+
+#[test]
+fn a_shape_that_exists_only_as_a_file_is_demonstrated_on() {
+    // sensors/ellipsoid.toml: no code of the project knows this shape.
+    let mut cfg = tactile_config::SimConfig::default();
+    cfg.skin.sensor = Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../sensors/ellipsoid.toml"));
+    let bytes = tactile_hil_sim::cli::demos_recording(&cfg, &[0, 30], 0.2).expect("demos");
+    let rec = tactile_recording::Recording::from_bytes(&bytes).expect("reads back");
+    assert_eq!(rec.header.extra["skin.geometry"], "ellipsoid");
+    assert!(rec.header.extra.contains_key("sensor.fingerprint"));
+    let in_contact = rec
+        .records
+        .iter()
+        .filter(|r| matches!(r, tactile_recording::Record::Truth(t) if t.in_contact == 1))
+        .count();
+    assert!(in_contact > 200, "{in_contact} samples in contact");
+    // A file without [demonstrations] is refused with what to add.
+    let dir = tempfile::tempdir().expect("tmp");
+    let text = std::fs::read_to_string(cfg.skin.sensor.as_ref().expect("set")).expect("toml");
+    let cut = text.find("[demonstrations]").expect("section");
+    let end = cut + text[cut..].find("\n\n").expect("blank line");
+    std::fs::write(
+        dir.path().join("e.toml"),
+        format!("{}{}", &text[..cut], &text[end..]),
+    )
+    .expect("write");
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../sensors/ellipsoid.stl"),
+        dir.path().join("ellipsoid.stl"),
+    )
+    .expect("mesh");
+    cfg.skin.sensor = Some(dir.path().join("e.toml"));
+    let e = tactile_hil_sim::world::World::new(&cfg).expect_err("no demonstrations");
+    assert!(e.to_string().contains("[demonstrations]"), "{e}");
+}
