@@ -317,6 +317,15 @@ struct Rig<'a> {
     _dir: tempfile::TempDir,
 }
 
+/// This process's ports of a rig.
+struct Endpoints {
+    names: ServiceNames,
+    node: Node<ipc::Service>,
+    truth: TruthSub,
+    status: StatusSub,
+    sim_client: SimClient,
+}
+
 /// Whether a child this evaluation started is still running ([`ChildGuard::check`]); nothing to
 /// check when attached.
 fn check(child: &mut Option<ChildGuard>) -> anyhow::Result<()> {
@@ -407,25 +416,48 @@ impl<'a> Rig<'a> {
         })?;
 
         let sim_client = sim_client(&node, &names)?;
-        let mut rig = Self {
-            names,
-            ctl: sibling("tactilectl")?,
-            sim: Some(sim),
-            daemon: Some(daemon),
-            truth,
-            status,
-            truths: std::collections::VecDeque::new(),
-            statuses: std::collections::VecDeque::new(),
-            sim_client,
-            last: None,
-            lockstep: opts.sim.sim.mode == SimMode::Lockstep,
-            misses: 0,
+        let mut rig = Self::assemble(
+            Endpoints {
+                names,
+                node,
+                truth,
+                status,
+                sim_client,
+            },
+            (Some(sim), Some(daemon)),
+            opts.sim.sim.mode == SimMode::Lockstep,
             stop,
-            _node: node,
-            _dir: dir,
-        };
+            dir,
+        )?;
         rig.calibrate()?;
         Ok(rig)
+    }
+
+    /// The rig from its parts, nothing read yet.
+    fn assemble(
+        e: Endpoints,
+        (sim, daemon): (Option<ChildGuard>, Option<ChildGuard>),
+        lockstep: bool,
+        stop: &'a AtomicBool,
+        dir: tempfile::TempDir,
+    ) -> anyhow::Result<Self> {
+        Ok(Self {
+            names: e.names,
+            ctl: sibling("tactilectl")?,
+            sim,
+            daemon,
+            truth: e.truth,
+            status: e.status,
+            truths: std::collections::VecDeque::new(),
+            statuses: std::collections::VecDeque::new(),
+            sim_client: e.sim_client,
+            last: None,
+            lockstep,
+            misses: 0,
+            stop,
+            _node: e.node,
+            _dir: dir,
+        })
     }
 
     /// The rig of a running simulator and servo under `opts.sim`'s prefix: the finger back at
@@ -454,23 +486,19 @@ impl<'a> Rig<'a> {
             .prefix("tactile-eval-attach-")
             .tempdir()
             .context("creating the evaluation's directory")?;
-        let mut rig = Self {
-            names,
-            ctl: sibling("tactilectl")?,
-            sim: None,
-            daemon: None,
-            truth,
-            status,
-            truths: std::collections::VecDeque::new(),
-            statuses: std::collections::VecDeque::new(),
-            sim_client,
-            last: None,
-            lockstep: false,
-            misses: 0,
+        let mut rig = Self::assemble(
+            Endpoints {
+                names,
+                node,
+                truth,
+                status,
+                sim_client,
+            },
+            (None, None),
+            false,
             stop,
-            _node: node,
-            _dir: dir,
-        };
+            dir,
+        )?;
         let s = rig.sim_request(SimControlRequest::new(1, SimControlKind::Status))?;
         if s.demo_running != 0 {
             bail!(
@@ -828,16 +856,16 @@ fn draw(
     let pick = |rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]| rng.random_range(lo..=hi);
     let force = rng.random_range(1.5..=2.5);
     if i.is_multiple_of(2) {
-        let u = pick(rng, inner(r.rot_u, 0.15));
-        let [lo, hi] = inner(r.rot_v, 0.15);
+        let u = pick(rng, inner(r.rotation_u, 0.15));
+        let [lo, hi] = inner(r.rotation_v, 0.15);
         // A sixth of the demonstrated roll (0.4 rad on the BioTac: about 3 mm of skin).
-        let (target, start) = apart(rng, lo, hi, (r.rot_v[1] - r.rot_v[0]) / 6.0);
+        let (target, start) = apart(rng, lo, hi, (r.rotation_v[1] - r.rotation_v[0]) / 6.0);
         ("rotation", [u, target], [u, start], force)
     } else {
-        let v = pick(rng, inner(r.tr_v, 0.15));
-        let [lo, hi] = inner(r.tr_u, 0.1);
+        let v = pick(rng, inner(r.translation_v, 0.15));
+        let [lo, hi] = inner(r.translation_u, 0.1);
         // A fifth of the demonstrated swipe (4 mm on the BioTac).
-        let (target, start) = apart(rng, lo, hi, (r.tr_u[1] - r.tr_u[0]) / 5.0);
+        let (target, start) = apart(rng, lo, hi, (r.translation_u[1] - r.translation_u[0]) / 5.0);
         ("translation", [target, v], [start, v], force)
     }
 }
@@ -1067,14 +1095,20 @@ mod tests {
             let inside = |x: f64, [lo, hi]: [f64; 2]| lo <= x && x <= hi;
             if motion == "rotation" {
                 assert_eq!(target[0], start[0], "rotation trials keep u");
-                assert!(inside(target[0], r.rot_u) && inside(target[1], r.rot_v));
-                assert!(inside(start[1], r.rot_v));
-                assert!((target[1] - start[1]).abs() >= (r.rot_v[1] - r.rot_v[0]) / 6.0 - 1e-12);
+                assert!(inside(target[0], r.rotation_u) && inside(target[1], r.rotation_v));
+                assert!(inside(start[1], r.rotation_v));
+                assert!(
+                    (target[1] - start[1]).abs()
+                        >= (r.rotation_v[1] - r.rotation_v[0]) / 6.0 - 1e-12
+                );
             } else {
                 assert_eq!(target[1], start[1], "translation trials keep v");
-                assert!(inside(target[0], r.tr_u) && inside(start[0], r.tr_u));
-                assert!(inside(target[1], r.tr_v));
-                assert!((target[0] - start[0]).abs() >= (r.tr_u[1] - r.tr_u[0]) / 5.0 - 1e-12);
+                assert!(inside(target[0], r.translation_u) && inside(start[0], r.translation_u));
+                assert!(inside(target[1], r.translation_v));
+                assert!(
+                    (target[0] - start[0]).abs()
+                        >= (r.translation_u[1] - r.translation_u[0]) / 5.0 - 1e-12
+                );
             }
         }
     }

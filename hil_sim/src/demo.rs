@@ -99,49 +99,37 @@ impl DemoId {
     }
 }
 
-/// The ranges a demonstration set covers on a skin, in skin coordinates `(u, v)`.
-#[derive(Debug, Clone, Copy)]
-pub struct Ranges {
-    /// Rotation: stations along `u`.
-    pub rot_u: [f64; 2],
-    /// Rotation: sweep across `v`.
-    pub rot_v: [f64; 2],
-    /// Translation: stations across `v`.
-    pub tr_v: [f64; 2],
-    /// Translation: sweep along `u`.
-    pub tr_u: [f64; 2],
-    /// Nominal sweep speed of rotation along `v` (per s).
-    pub rot_speed: f64,
-    /// Nominal sweep speed of translation along `u` (per s).
-    pub tr_speed: f64,
-}
+/// The ranges a demonstration set covers on a skin, in skin coordinates `(u, v)`: a sensor
+/// file's `[demonstrations]` ([`tactile_sensor::Demonstrations`], one definition for files and
+/// the built-in skins).
+pub type Ranges = tactile_sensor::Demonstrations;
 
 /// The ranges the demonstration set covers on skin `g`.
 pub fn ranges(g: SkinGeometry) -> Ranges {
     match g {
         SkinGeometry::Biotac => Ranges {
-            rot_u: [-0.016, 0.006],
-            rot_v: [-1.2, 1.2],
-            tr_v: [-1.0, 1.0],
-            tr_u: [-0.017, 0.004],
-            rot_speed: 0.9,
-            tr_speed: 0.006,
+            rotation_u: [-0.016, 0.006],
+            rotation_v: [-1.2, 1.2],
+            translation_v: [-1.0, 1.0],
+            translation_u: [-0.017, 0.004],
+            rotation_speed: 0.9,
+            translation_speed: 0.006,
         },
         SkinGeometry::Dome => Ranges {
-            rot_u: [-0.008, 0.008],
-            rot_v: [-0.9, 0.9],
-            tr_v: [-0.8, 0.8],
-            tr_u: [-0.009, 0.009],
-            rot_speed: 0.7,
-            tr_speed: 0.007,
+            rotation_u: [-0.008, 0.008],
+            rotation_v: [-0.9, 0.9],
+            translation_v: [-0.8, 0.8],
+            translation_u: [-0.009, 0.009],
+            rotation_speed: 0.7,
+            translation_speed: 0.007,
         },
         SkinGeometry::Pad => Ranges {
-            rot_u: [-0.008, 0.008],
-            rot_v: [-0.6, 0.6],
-            tr_v: [-0.5, 0.5],
-            tr_u: [-0.009, 0.009],
-            rot_speed: 0.45,
-            tr_speed: 0.007,
+            rotation_u: [-0.008, 0.008],
+            rotation_v: [-0.6, 0.6],
+            translation_v: [-0.5, 0.5],
+            translation_u: [-0.009, 0.009],
+            rotation_speed: 0.45,
+            translation_speed: 0.007,
         },
     }
 }
@@ -259,8 +247,8 @@ impl Script {
         let r = world.skin().ranges();
         let frac = (f64::from(id.sub_part) + 0.5) / f64::from(SUB_PARTS);
         let (station_range, sweep_range, speed) = match id.motion {
-            Motion::Rotation => (r.rot_u, r.rot_v, r.rot_speed),
-            Motion::Translation => (r.tr_v, r.tr_u, r.tr_speed),
+            Motion::Rotation => (r.rotation_u, r.rotation_v, r.rotation_speed),
+            Motion::Translation => (r.translation_v, r.translation_u, r.translation_speed),
         };
         let span = station_range[1] - station_range[0];
         let station = station_range[0] + span * frac + uniform(&mut rng, -0.08, 0.08) * span / 7.0;

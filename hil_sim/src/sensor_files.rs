@@ -70,12 +70,12 @@ fn description(g: SkinGeometry, skin: &Skin) -> String {
          [demonstrations]\nrotation_u = {}        # mm\nrotation_v = {}      # degrees\n\
          translation_v = {}   # degrees\ntranslation_u = {}     # mm\nrotation_speed = {:.3}       \
          # degrees/s\ntranslation_speed = {:.3}     # mm/s\n",
-        mm2(r.rot_u),
-        deg2(r.rot_v),
-        deg2(r.tr_v),
-        mm2(r.tr_u),
-        r.rot_speed.to_degrees(),
-        r.tr_speed * 1e3
+        mm2(r.rotation_u),
+        deg2(r.rotation_v),
+        deg2(r.translation_v),
+        mm2(r.translation_u),
+        r.rotation_speed.to_degrees(),
+        r.translation_speed * 1e3
     );
     let (about, source, skin_region, nail) = match g {
         SkinGeometry::Biotac => (

@@ -71,16 +71,9 @@ pub struct SurfacePoint {
     pub nail: bool,
 }
 
-/// Where to put a contact: the skin point, its outward normal and the yaw about that normal.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Placement {
-    /// Point on the outer skin (m).
-    pub point: Vector3<f64>,
-    /// Outward normal there.
-    pub normal: Vector3<f64>,
-    /// Rotation of the finger about the contact normal (rad); zero but on the pad.
-    pub yaw: f64,
-}
+/// Where to put a contact: the skin point, its outward normal and the yaw about that normal
+/// (zero but on a flat skin) — a sensor file's [`tactile_sensor::Place`], one definition.
+pub type Placement = tactile_sensor::Place;
 
 /// A skin location outside what the geometry has.
 #[derive(Debug, Clone, PartialEq)]
@@ -243,14 +236,7 @@ impl Skin {
                 sensor.path.display()
             ));
         };
-        let ranges = crate::demo::Ranges {
-            rot_u: d.rotation_u,
-            rot_v: d.rotation_v,
-            tr_v: d.translation_v,
-            tr_u: d.translation_u,
-            rot_speed: d.rotation_speed,
-            tr_speed: d.translation_speed,
-        };
+        let ranges = d;
         let (points, faces): (Vec<SurfacePoint>, Vec<u32>) = sensor
             .surface()
             .into_iter()
@@ -514,18 +500,13 @@ impl Skin {
         let geometry = match &self.shape {
             Shape::Analytic(g) => *g,
             Shape::File(f) => {
-                let place = f.sensor.place(u, v).map_err(|e| LocationError {
+                return f.sensor.place(u, v).map_err(|e| LocationError {
                     name: "(u, v)",
                     value: u,
                     min: ur[0],
                     max: ur[1],
                     geometry: self.name.clone(),
                     detail: Some(e.0),
-                })?;
-                return Ok(Placement {
-                    point: place.point,
-                    normal: place.normal,
-                    yaw: place.yaw,
                 });
             }
         };
