@@ -43,8 +43,8 @@ pub fn files(g: SkinGeometry) -> Result<(String, Vec<u8>), String> {
     ))
 }
 
-fn description(g: SkinGeometry, skin: &Skin) -> String {
-    let name = skin.name();
+/// The `[coordinates]` and `[demonstrations]` sections of built-in skin `g`.
+fn places(g: SkinGeometry, skin: &Skin) -> String {
     let ([u_lo, u_hi], [v_lo, v_hi]) = skin.location_range();
     let chart = if g == SkinGeometry::Pad {
         "# Skin coordinates: u is the position along x (mm) of the skin point at y = 0, v the \
@@ -77,6 +77,12 @@ fn description(g: SkinGeometry, skin: &Skin) -> String {
         r.rotation_speed.to_degrees(),
         r.translation_speed * 1e3
     );
+    format!("{coordinates}\n{demonstrations}")
+}
+
+fn description(g: SkinGeometry, skin: &Skin) -> String {
+    let name = skin.name();
+    let places = places(g, skin);
     let (about, source, skin_region, nail) = match g {
         SkinGeometry::Biotac => (
             "SynTouch BioTac: 19 impedance electrodes on a rigid core of radius 5.08 mm under a \
@@ -117,7 +123,7 @@ fn description(g: SkinGeometry, skin: &Skin) -> String {
          sensor-files`.\nformat = 1\nname = \"{name}\"\ndescription = \"{about}\"\nsource = \
          \"{source}\"\n# The outer surface: a closed, outward-wound triangle mesh (STL, mm), \
          relative to this file.\nmesh = \"{name}.stl\"\n\n# Raw electrode counts (12-bit \
-         ADC).\n[counts]\nmin = 0\nmax = 4095\n\n{skin_region}{nail}\n{coordinates}\n{demonstrations}\n# The electrodes in wire \
+         ADC).\n[counts]\nmin = 0\nmax = 4095\n\n{skin_region}{nail}\n{places}\n# The electrodes in wire \
          order: position (mm) and outward normal.\n[electrodes]\n"
     );
     for (i, s) in skin.sites().iter().enumerate() {

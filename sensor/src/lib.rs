@@ -209,43 +209,8 @@ struct ElectrodeToml {
     normal: [f64; 3],
 }
 
-fn check_file(f: &FileToml, c: &mut Check) {
-    c.require("format", f.format == FORMAT, f.format, FORMAT);
-    let name_ok = !f.name.is_empty()
-        && f.name.len() <= 32
-        && f.name
-            .chars()
-            .all(|ch| ch.is_ascii_lowercase() || ch.is_ascii_digit() || ch == '-' || ch == '_');
-    c.require(
-        "name",
-        name_ok,
-        &f.name,
-        "1 to 32 characters from a-z 0-9 - _",
-    );
-    c.require(
-        "counts.max",
-        f.counts.min < f.counts.max,
-        f.counts.max,
-        format!("more than counts.min = {}", f.counts.min),
-    );
-    for (key, r) in [("skin", Some(&f.skin)), ("nail", f.nail.as_ref())] {
-        let Some(r) = r else { continue };
-        let n = r.axis.iter().map(|x| x * x).sum::<f64>().sqrt();
-        c.require(
-            &format!("{key}.axis"),
-            r.axis.iter().all(|x| x.is_finite()) && n > 1e-9,
-            format!("{:?}", r.axis),
-            "a non-zero direction [x, y, z] (finger frame)",
-        );
-        c.float(
-            &format!("{key}.within_deg"),
-            r.within_deg,
-            0.0,
-            false,
-            180.0,
-            "degrees",
-        );
-    }
+/// The `[coordinates]` and `[demonstrations]` ranges.
+fn check_places(f: &FileToml, c: &mut Check) {
     for (key, r, bound) in [
         ("coordinates.u", f.coordinates.u, 1000.0),
         ("coordinates.v", f.coordinates.v, 360.0),
@@ -297,6 +262,46 @@ fn check_file(f: &FileToml, c: &mut Check) {
             "mm/s",
         );
     }
+}
+
+fn check_file(f: &FileToml, c: &mut Check) {
+    c.require("format", f.format == FORMAT, f.format, FORMAT);
+    let name_ok = !f.name.is_empty()
+        && f.name.len() <= 32
+        && f.name
+            .chars()
+            .all(|ch| ch.is_ascii_lowercase() || ch.is_ascii_digit() || ch == '-' || ch == '_');
+    c.require(
+        "name",
+        name_ok,
+        &f.name,
+        "1 to 32 characters from a-z 0-9 - _",
+    );
+    c.require(
+        "counts.max",
+        f.counts.min < f.counts.max,
+        f.counts.max,
+        format!("more than counts.min = {}", f.counts.min),
+    );
+    for (key, r) in [("skin", Some(&f.skin)), ("nail", f.nail.as_ref())] {
+        let Some(r) = r else { continue };
+        let n = r.axis.iter().map(|x| x * x).sum::<f64>().sqrt();
+        c.require(
+            &format!("{key}.axis"),
+            r.axis.iter().all(|x| x.is_finite()) && n > 1e-9,
+            format!("{:?}", r.axis),
+            "a non-zero direction [x, y, z] (finger frame)",
+        );
+        c.float(
+            &format!("{key}.within_deg"),
+            r.within_deg,
+            0.0,
+            false,
+            180.0,
+            "degrees",
+        );
+    }
+    check_places(f, c);
     match f.skin.thickness {
         Some(t) => c.float("skin.thickness", t, 0.0, false, 20.0, "mm"),
         None => c.require("skin.thickness", false, "(none)", "0 < value <= 20 (mm)"),
