@@ -604,7 +604,7 @@ pub struct SimControlResponse {
     pub jitter_ns: [u64; 3],
     /// Ticks that started more than one period late (real-time mode).
     pub overruns: u64,
-    /// 1 while a demonstration runs.
+    /// Demonstrations running or queued (`tactile-sim run --demo`): 0 when none is.
     pub demo_running: u32,
     /// 1 in lockstep mode, 0 in real time.
     pub lockstep: u32,
