@@ -174,7 +174,9 @@ enum Command {
         #[arg(long, default_value = "tactiled")]
         controller: Controller,
         /// Start nothing: evaluate the simulator and tactiled already running under --prefix
-        /// (a live system, its model published with `tactile-train publish`), in its clock.
+        /// (a live system, its model published with `tactile-train publish`), in its clock;
+        /// give the running simulator's --geometry or --sensor (the trials' places come from
+        /// the skin).
         #[arg(long, conflicts_with_all = ["record", "fifo", "servo", "inverse_dynamics"])]
         attach: bool,
     },
