@@ -149,8 +149,6 @@ pub struct Skin {
     shape: Shape,
     name: String,
     points: Vec<SurfacePoint>,
-    /// The mesh face of each point (a file's skin, until the tree is built; else empty).
-    point_faces: Vec<u32>,
     /// Compressed neighbour lists: neighbours of point `i` are `adj[adj_start[i]..adj_start[i+1]]`.
     adj_start: Vec<u32>,
     adj: Vec<u32>,
@@ -168,16 +166,12 @@ impl Skin {
             SkinGeometry::Dome => (dome_points(), dome_sites()),
             SkinGeometry::Pad => (pad_points(), pad_sites()),
         };
-        let faces = vec![0; points.len()];
-        let mut skin = Self::build(
-            Shape::Analytic(geometry),
+        Self::build(
+            |_, _| Shape::Analytic(geometry),
             geometry_name(geometry).to_owned(),
             points,
-            faces,
             sites,
-        );
-        skin.point_faces = Vec::new();
-        skin
+        )
     }
 
     /// The skin a simulator configuration asks for: `skin.sensor`'s file if it names one,
@@ -257,29 +251,25 @@ impl Skin {
             normal: e.normal,
         });
         let name = sensor.name.clone();
-        let empty: [[f64; 3]; 0] = [];
-        let shape = Shape::File(Box::new(FileShape {
-            sensor,
-            faces: Vec::new(),
-            tree: kiddo::ImmutableKdTree::new_from_slice(&empty),
-            ranges,
-        }));
-        let mut skin = Self::build(shape, name, points, faces, sites);
         // The tree over the points in their final order, and each one's face.
-        let coords: Vec<[f64; 3]> = skin.points.iter().map(|p| p.position.into()).collect();
-        let faces = std::mem::take(&mut skin.point_faces);
-        if let Shape::File(f) = &mut skin.shape {
-            f.tree = kiddo::ImmutableKdTree::new_from_slice(&coords);
-            f.faces = faces;
-        }
-        Ok(skin)
+        let shape = move |sorted: &[SurfacePoint], order: &[usize]| {
+            let coords: Vec<[f64; 3]> = sorted.iter().map(|p| p.position.into()).collect();
+            Shape::File(Box::new(FileShape {
+                sensor,
+                faces: order.iter().map(|&i| faces[i]).collect(),
+                tree: kiddo::ImmutableKdTree::new_from_slice(&coords),
+                ranges,
+            }))
+        };
+        Ok(Self::build(shape, name, points, sites))
     }
 
+    /// The skin of `points` (grouped into clusters here) and `sites`, its shape made by
+    /// `shape` from the points in their final order and, for each, its index in `points`.
     fn build(
-        shape: Shape,
+        shape: impl FnOnce(&[SurfacePoint], &[usize]) -> Shape,
         name: String,
         points: Vec<SurfacePoint>,
-        faces: Vec<u32>,
         sites: [Site; N_SITES],
     ) -> Self {
         let cell = |p: &SurfacePoint| {
@@ -288,8 +278,8 @@ impl Skin {
         };
         let mut order: Vec<usize> = (0..points.len()).collect();
         order.sort_by_key(|&i| cell(&points[i]));
-        let point_faces: Vec<u32> = order.iter().map(|&i| faces[i]).collect();
         let points: Vec<SurfacePoint> = order.iter().map(|&i| points[i]).collect();
+        let shape = shape(&points, &order);
         let mut clusters = Vec::new();
         let mut start = 0;
         while start < points.len() {
@@ -322,7 +312,6 @@ impl Skin {
         Self {
             shape,
             name,
-            point_faces,
             points,
             adj_start,
             adj,

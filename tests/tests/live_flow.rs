@@ -5,7 +5,6 @@
 //! converging on most of a few targets with the published model (`tactile-sim eval --attach`).
 //! Real processes, real shared memory, a service prefix of its own.
 
-use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -199,5 +198,4 @@ fn record_live_demonstrations_train_publish_and_servo() {
         let (code, log) = p.stop();
         assert_eq!(code, Some(0), "{log}");
     }
-    let _ = Path::new(&recording);
 }

@@ -38,7 +38,7 @@ fn bench(c: &mut Criterion) {
     let mut cfg = TrainerConfig::default();
     cfg.geodesic.bin_size = 400;
     cfg.data.split = [0.6, 0.2, 0.2];
-    let prep = prepare(&path, &cfg).expect("prepare");
+    let prep = prepare(&path, &cfg, None).expect("prepare");
 
     let mut group = c.benchmark_group("training iteration, batch 128");
     for (name, dynamics, method, precision) in [

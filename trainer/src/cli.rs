@@ -286,15 +286,11 @@ pub fn run() -> anyhow::Result<ExitCode> {
             let cfg = checked(&cfg)?;
             let stop = stop_flag()?;
             let started = std::time::Instant::now();
-            if let Some(file) = sensor {
-                let sensor = tactile_sensor::Sensor::load(file)?;
-                let rec = Recording::read(recording)
-                    .with_context(|| format!("reading {}", recording.display()))?;
-                sensor
-                    .check_recording(&rec.header.extra, &recording.display().to_string())
-                    .map_err(anyhow::Error::msg)?;
-            }
-            let prep = crate::pipeline::prepare(recording, &cfg)?;
+            let sensor = sensor
+                .as_deref()
+                .map(tactile_sensor::Sensor::load)
+                .transpose()?;
+            let prep = crate::pipeline::prepare(recording, &cfg, sensor.as_ref())?;
             tracing::info!(
                 seconds = started.elapsed().as_secs_f64(),
                 samples = prep.dataset.samples.len(),
@@ -345,7 +341,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 .with_context(|| format!("reading the model {}", model.display()))?;
             let m = tactile_core::model::Model::from_safetensors(&bytes)
                 .with_context(|| format!("the model {}", model.display()))?;
-            let prep = crate::pipeline::prepare(recording, &cfg)?;
+            let prep = crate::pipeline::prepare(recording, &cfg, None)?;
             let opts = crate::eval::EvalOptions {
                 mds_pairs: *pairs,
                 chain: *chain,
@@ -373,7 +369,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             }
             let cfg = checked(&cfg)?;
             let stop = stop_flag()?;
-            let prep = crate::pipeline::prepare(recording, &cfg)?;
+            let prep = crate::pipeline::prepare(recording, &cfg, None)?;
             let files = crate::compare::run(&prep, &cfg, out, &stop, *reuse)?;
             for f in files {
                 println!("{}", f.display());

@@ -42,10 +42,15 @@ pub struct Prepared {
 ///
 /// # Errors
 ///
-/// A missing, damaged (truncated) or wrong-schema recording, one without the sensor geometry,
+/// A missing, damaged (truncated) or wrong-schema recording, one without the sensor geometry
+/// or (with `sensor`) of another sensor than `sensor`,
 /// an empty split, too few contact points for one geodesic bin; each names the file and what to
 /// do.
-pub fn prepare(recording: &Path, cfg: &TrainerConfig) -> anyhow::Result<Prepared> {
+pub fn prepare(
+    recording: &Path,
+    cfg: &TrainerConfig,
+    sensor: Option<&tactile_sensor::Sensor>,
+) -> anyhow::Result<Prepared> {
     let bytes = std::fs::read(recording)
         .with_context(|| format!("reading the recording {}", recording.display()))?;
     let fingerprint = hex::encode(&Sha256::digest(&bytes)[..8]);
@@ -60,6 +65,11 @@ pub fn prepare(recording: &Path, cfg: &TrainerConfig) -> anyhow::Result<Prepared
             d.offset,
             d.reason
         );
+    }
+    if let Some(sensor) = sensor {
+        sensor
+            .check_recording(&rec.header.extra, &recording.display().to_string())
+            .map_err(anyhow::Error::msg)?;
     }
     let dataset = preprocess(&rec, &cfg.data)
         .with_context(|| format!("preprocessing {}", recording.display()))?;

@@ -63,7 +63,7 @@ fn a_small_run_improves_finite_losses_and_writes_a_model_core_reads() {
     let dir = tempfile::tempdir().expect("tempdir");
     let rec = write_recording(dir.path());
     let cfg = small_config(400);
-    let prep = prepare(&rec, &cfg).expect("prepare");
+    let prep = prepare(&rec, &cfg, None).expect("prepare");
     let opts = run_options(dir.path());
     let stop = Arc::new(AtomicBool::new(false));
     let summary = train(&prep, &cfg, &opts, &stop)
@@ -132,7 +132,7 @@ fn a_resumed_run_is_the_uninterrupted_run() {
     let dir = tempfile::tempdir().expect("tempdir");
     let rec = write_recording(dir.path());
     let cfg = small_config(40);
-    let prep = prepare(&rec, &cfg).expect("prepare");
+    let prep = prepare(&rec, &cfg, None).expect("prepare");
 
     let mut straight = Trainer::new(&cfg.training).expect("trainer");
     let mut straight_losses = Vec::new();
@@ -202,7 +202,7 @@ fn a_diverging_run_stops_with_the_iteration_and_leaves_no_model() {
     let dir = tempfile::tempdir().expect("tempdir");
     let rec = write_recording(dir.path());
     let cfg = small_config(50);
-    let mut prep = prepare(&rec, &cfg).expect("prepare");
+    let mut prep = prepare(&rec, &cfg, None).expect("prepare");
     for x in &mut prep.data.x {
         x[0] = f64::NAN;
     }
@@ -231,7 +231,7 @@ fn bad_recordings_and_settings_stop_with_what_and_where() {
     let rec = write_recording(dir.path());
     let cfg = small_config(10);
     let err = |path: &Path, cfg: &TrainerConfig| {
-        format!("{:#}", prepare(path, cfg).expect_err("refused"))
+        format!("{:#}", prepare(path, cfg, None).expect_err("refused"))
     };
 
     let missing = dir.path().join("missing.mcap");
@@ -267,7 +267,7 @@ fn the_nj_action_of_the_id_loss_is_cores() {
     let rec = write_recording(dir.path());
     let mut cfg = small_config(30);
     cfg.training.precision = tactile_config::Precision::F64;
-    let prep = prepare(&rec, &cfg).expect("prepare");
+    let prep = prepare(&rec, &cfg, None).expect("prepare");
     let mut trainer = Trainer::new(&cfg.training).expect("trainer");
     for _ in 0..30 {
         trainer.step(&prep.data).expect("step");
