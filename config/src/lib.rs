@@ -42,8 +42,8 @@ pub use sim::{
     ArmSection, HandleSection, SimConfig, SimMode, SimSection, SkinGeometry, SkinSection,
 };
 pub use trainer::{
-    DataSection, DynamicsName, FilterMode, GeodesicSection, LossWeights, MethodName, Precision,
-    TrainerConfig, TrainingSection,
+    Backend, DataSection, DynamicsName, FilterMode, GeodesicSection, LossWeights, MethodName,
+    Precision, TrainerConfig, TrainingSection,
 };
 pub use validate::{Check, Violation};
 

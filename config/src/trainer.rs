@@ -139,6 +139,19 @@ pub enum Precision {
     F64,
 }
 
+/// How a training step is computed; both give the same losses and gradients (to rounding:
+/// `trainer/tests/fused.rs`), but not the same bits, so a model is reproduced bit for bit
+/// only with the backend it was trained with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// The step written out by hand (`trainer/src/fused`), several times faster.
+    #[default]
+    Fused,
+    /// candle's autodiff: the reference the fused step is checked against.
+    Candle,
+}
+
 /// `[training.weights]`: the paper's loss weights, converted to our units. The paper's
 /// `w_MDS = w_CDP = 2e7` and `w_LFD = 1e8` weigh squared latent errors; our latent unit is a
 /// centimetre (`training.latent_per_metre = 100`), so the same weights on squared metres are
@@ -205,6 +218,8 @@ pub struct TrainingSection {
     pub seed: u64,
     /// Precision of the training computation.
     pub precision: Precision,
+    /// How the step is computed.
+    pub backend: Backend,
     /// Write a checkpoint every this many iterations; 0: only at the end.
     pub checkpoint_every: u64,
     /// Latent x-y units per metre of skin geodesic (100: the latent x-y is in centimetres,
@@ -237,6 +252,7 @@ impl Default for TrainingSection {
             id_loss: true,
             seed: 0,
             precision: Precision::default(),
+            backend: Backend::default(),
             checkpoint_every: 10_000,
             latent_per_metre: 100.0,
             latent_pressure_scale: 1e-2,

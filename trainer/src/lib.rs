@@ -6,6 +6,7 @@
 //!   geometry;
 //! - [`geodesic`]: approximate skin geodesics on the estimated contact points;
 //! - [`nets`]: the paper's networks in candle, BatchNorm folded into `core`'s layers at export;
+//! - [`fused`]: the training step written out by hand (the default; candle's is the reference);
 //! - [`train`]: the training loop (losses, two RMSProp optimizers, checkpoints, export);
 //! - [`pipeline`]: recording file to model file;
 //! - [`eval`]: the paper's evaluation of a model;
@@ -21,6 +22,7 @@ pub mod compare;
 pub mod contact;
 pub mod eval;
 pub mod files;
+pub mod fused;
 pub mod geodesic;
 pub mod nets;
 pub mod pipeline;

@@ -64,6 +64,8 @@ use tactile_core::model::{Model, ModelMeta};
 use tactile_core::network::InputNormalization;
 use tactile_core::{ACTION_DIM, LATENT_DIM, N_ELECTRODES, Reading};
 
+use crate::fused::kernels::Real;
+use crate::fused::{BatchView, Fused};
 use crate::geodesic::Bin;
 use crate::nets::{BatchNormConfig, Decoder, Dynamics, Networks};
 use crate::preprocess::{Dataset, Split, Tuple};
@@ -298,14 +300,145 @@ impl RmsProp {
     }
 }
 
+/// The fused step ([`crate::fused`]) in the training precision.
+#[derive(Debug)]
+enum FusedStep {
+    F32(Box<Fused<f32>>),
+    F64(Box<Fused<f64>>),
+}
+
+/// Values of a fused step's tensors by name: parameters, running statistics, RMSProp state.
+#[derive(Debug, Default)]
+struct FusedValues {
+    params: Vec<(String, Vec<f64>)>,
+    stats: Vec<(String, Vec<f64>)>,
+    square_avg: Vec<(String, Vec<f64>)>,
+}
+
+fn fused_values<T: Real>(f: &Fused<T>) -> FusedValues {
+    let nets = f.nets();
+    let take = |segs: Vec<(usize, crate::fused::mlp::Segment)>, of: &dyn Fn(usize) -> Vec<f64>| {
+        segs.into_iter()
+            .map(|(k, s)| {
+                let all = of(k);
+                (s.name.clone(), all[s.offset..s.offset + s.size()].to_vec())
+            })
+            .collect()
+    };
+    FusedValues {
+        params: take(f.param_segments(), &|k| {
+            nets[k].params.iter().map(|v| v.f64()).collect()
+        }),
+        stats: take(f.stat_segments(), &|k| {
+            nets[k].stats.iter().map(|v| v.f64()).collect()
+        }),
+        square_avg: take(f.param_segments(), &|k| f.square_avg[k].clone()),
+    }
+}
+
+/// Set a fused step's tensors from `get` (by name); a name it does not know is an error.
+fn set_fused<T: Real>(
+    f: &mut Fused<T>,
+    get: &dyn Fn(&str, Which) -> anyhow::Result<Vec<f64>>,
+) -> anyhow::Result<()> {
+    for (k, seg) in f.param_segments() {
+        let v = get(&seg.name, Which::Param)?;
+        let a = get(&seg.name, Which::SquareAvg)?;
+        if v.len() != seg.size() || a.len() != seg.size() {
+            bail!("{}: {} values, expected {}", seg.name, v.len(), seg.size());
+        }
+        let r = seg.offset..seg.offset + seg.size();
+        for (d, s) in f.nets_mut()[k].params[r.clone()].iter_mut().zip(&v) {
+            *d = T::of(*s);
+        }
+        f.square_avg[k][r].copy_from_slice(&a);
+    }
+    for (k, seg) in f.stat_segments() {
+        let v = get(&seg.name, Which::Stat)?;
+        if v.len() != seg.size() {
+            bail!("{}: {} values, expected {}", seg.name, v.len(), seg.size());
+        }
+        for (d, s) in f.nets_mut()[k].stats[seg.offset..seg.offset + seg.size()]
+            .iter_mut()
+            .zip(&v)
+        {
+            *d = T::of(*s);
+        }
+    }
+    Ok(())
+}
+
+/// Which of a tensor's values [`set_fused`] asks for.
+#[derive(Debug, Clone, Copy)]
+enum Which {
+    Param,
+    Stat,
+    SquareAvg,
+}
+
+impl FusedStep {
+    fn compute(&mut self, cfg: &TrainingSection, b: &BatchView<'_>) -> crate::fused::StepLosses {
+        match self {
+            Self::F32(f) => f.compute(cfg, b),
+            Self::F64(f) => f.compute(cfg, b),
+        }
+    }
+
+    fn rmsprop(&mut self, lr: f64, decay: f64) {
+        match self {
+            Self::F32(f) => f.rmsprop(lr, decay),
+            Self::F64(f) => f.rmsprop(lr, decay),
+        }
+    }
+
+    fn values(&self) -> FusedValues {
+        match self {
+            Self::F32(f) => fused_values(f),
+            Self::F64(f) => fused_values(f),
+        }
+    }
+
+    fn set(&mut self, get: &dyn Fn(&str, Which) -> anyhow::Result<Vec<f64>>) -> anyhow::Result<()> {
+        match self {
+            Self::F32(f) => set_fused(f, get),
+            Self::F64(f) => set_fused(f, get),
+        }
+    }
+
+    /// The gradients of the last step, by parameter name.
+    fn gradients(&self) -> Vec<(String, Vec<f64>)> {
+        fn of<T: Real>(f: &Fused<T>) -> Vec<(String, Vec<f64>)> {
+            let nets = f.nets();
+            f.param_segments()
+                .into_iter()
+                .map(|(k, s)| {
+                    let g = &nets[k].grads[s.offset..s.offset + s.size()];
+                    (s.name.clone(), g.iter().map(|v| v.f64()).collect())
+                })
+                .collect()
+        }
+        match self {
+            Self::F32(f) => of(f),
+            Self::F64(f) => of(f),
+        }
+    }
+}
+
+/// Every parameter's gradient, by name.
+pub type Gradients = Vec<(String, Vec<f64>)>;
+
 /// Networks, optimizers and the iteration count: everything a checkpoint holds.
+///
+/// With the fused backend the fused step holds the parameters, running statistics and
+/// RMSProp state; candle's variables are brought up to date from it when they are read
+/// ([`Self::networks`], [`Self::export`], [`Self::save_checkpoint`]).
 pub struct Trainer {
     cfg: TrainingSection,
     kind: DynamicsKind,
-    varmap: VarMap,
     nets: Networks,
     ae: RmsProp,
     dynamics: RmsProp,
+    fused: Option<FusedStep>,
     iteration: u64,
     device: Device,
     dtype: DType,
@@ -611,17 +744,101 @@ impl Trainer {
         let (dyn_vars, ae_vars): (Vec<_>, Vec<_>) = all
             .into_iter()
             .partition(|(k, _)| k.starts_with("dynamics"));
-        Ok(Self {
+        let mut trainer = Self {
             cfg: cfg.clone(),
             kind,
-            varmap,
             nets,
             ae: RmsProp::new(ae_vars),
             dynamics: RmsProp::new(dyn_vars),
+            fused: None,
             iteration: 0,
             device,
             dtype,
-        })
+        };
+        if cfg.backend == tactile_config::Backend::Fused {
+            let n = cfg.batch_size as usize;
+            let bn = BatchNormConfig::default();
+            let mut f = match cfg.precision {
+                tactile_config::Precision::F32 => {
+                    FusedStep::F32(Box::new(Fused::new(kind, n, bn.eps, bn.momentum)))
+                }
+                tactile_config::Precision::F64 => {
+                    FusedStep::F64(Box::new(Fused::new(kind, n, bn.eps, bn.momentum)))
+                }
+            };
+            f.set(&|name, which| trainer.candle_value(name, which))?;
+            trainer.fused = Some(f);
+        }
+        Ok(trainer)
+    }
+
+    /// A tensor's value in candle's variables (or the candle optimizers' state), by name.
+    fn candle_value(&self, name: &str, which: Which) -> anyhow::Result<Vec<f64>> {
+        let flat = |t: &Tensor| -> anyhow::Result<Vec<f64>> {
+            Ok(t.flatten_all()?.to_dtype(DType::F64)?.to_vec1::<f64>()?)
+        };
+        match which {
+            Which::Param => {
+                let (_, v) = self
+                    .ae
+                    .vars
+                    .iter()
+                    .chain(&self.dynamics.vars)
+                    .find(|(n, _)| n == name)
+                    .with_context(|| format!("no parameter {name}"))?;
+                flat(v.as_tensor())
+            }
+            Which::SquareAvg => {
+                for opt in [&self.ae, &self.dynamics] {
+                    if let Some(k) = opt.vars.iter().position(|(n, _)| n == name) {
+                        return Ok(opt.square_avg[k].clone());
+                    }
+                }
+                bail!("no optimizer state for {name}")
+            }
+            Which::Stat => {
+                let (_, v) = self
+                    .nets
+                    .buffer_vars()
+                    .into_iter()
+                    .find(|(n, _)| n == name)
+                    .with_context(|| format!("no running statistic {name}"))?;
+                flat(v.as_tensor())
+            }
+        }
+    }
+
+    /// Bring candle's variables up to date with the fused step's parameters and running
+    /// statistics (nothing to do with the candle backend).
+    fn sync_candle(&self) -> anyhow::Result<()> {
+        let Some(f) = &self.fused else {
+            return Ok(());
+        };
+        let values = f.values();
+        let set = |var: &Var, v: &[f64]| -> anyhow::Result<()> {
+            let t = Tensor::from_slice(v, var.shape(), &self.device)?.to_dtype(self.dtype)?;
+            var.set(&t)?;
+            Ok(())
+        };
+        for (name, v) in &values.params {
+            let (_, var) = self
+                .ae
+                .vars
+                .iter()
+                .chain(&self.dynamics.vars)
+                .find(|(n, _)| n == name)
+                .with_context(|| format!("no parameter {name}"))?;
+            set(var, v)?;
+        }
+        let buffers = self.nets.buffer_vars();
+        for (name, v) in &values.stats {
+            let (_, var) = buffers
+                .iter()
+                .find(|(n, _)| n == name)
+                .with_context(|| format!("no running statistic {name}"))?;
+            set(var, v)?;
+        }
+        Ok(())
     }
 
     /// The learning rate of the next iteration: exponential decay from `learning_rate` to
@@ -640,9 +857,14 @@ impl Trainer {
         self.iteration
     }
 
-    /// The networks.
-    pub fn networks(&self) -> &Networks {
-        &self.nets
+    /// The networks (candle's, up to date).
+    ///
+    /// # Errors
+    ///
+    /// A candle error copying the fused step's values in.
+    pub fn networks(&self) -> anyhow::Result<&Networks> {
+        self.sync_candle()?;
+        Ok(&self.nets)
     }
 
     /// The training settings.
@@ -701,7 +923,86 @@ impl Trainer {
     /// A candle error, or a non-finite loss (divergence); the parameters are then left as they
     /// were before this step.
     pub fn step(&mut self, data: &TrainingData) -> anyhow::Result<Losses> {
+        let (losses, grads) = self.pass(data)?;
+        if let Some(which) = losses.non_finite() {
+            bail!(
+                "iteration {}: {which} is not finite (the run diverged); lower \
+                 training.learning_rate or check the recording",
+                self.iteration + 1
+            );
+        }
+        let (lr, decay) = (self.learning_rate(), self.cfg.rmsprop_decay);
+        match (&mut self.fused, grads) {
+            (Some(f), _) => f.rmsprop(lr, decay),
+            (None, Some((ae, dynamics))) => {
+                self.ae.step(&ae, lr, decay)?;
+                self.dynamics.step(&dynamics, lr, decay)?;
+            }
+            (None, None) => bail!("the candle step gave no gradients"),
+        }
+        self.iteration += 1;
+        Ok(losses)
+    }
+
+    /// The losses and every parameter's gradient (by name) of the next iteration's batch,
+    /// without stepping (the running statistics are updated): what the tests compare between
+    /// the backends.
+    ///
+    /// # Errors
+    ///
+    /// As [`Self::step`], but a non-finite loss is returned, not refused.
+    pub fn gradients(&mut self, data: &TrainingData) -> anyhow::Result<(Losses, Gradients)> {
+        let (losses, grads) = self.pass(data)?;
+        if let Some(f) = &self.fused {
+            return Ok((losses, f.gradients()));
+        }
+        let Some((ae, dynamics)) = grads else {
+            bail!("the candle step gave no gradients");
+        };
+        let mut out = Vec::new();
+        for (opt, g) in [(&self.ae, &ae), (&self.dynamics, &dynamics)] {
+            for (name, var) in &opt.vars {
+                let v = match g.get(var.as_tensor()) {
+                    Some(t) => t.flatten_all()?.to_dtype(DType::F64)?.to_vec1::<f64>()?,
+                    None => vec![0.0; var.elem_count()],
+                };
+                out.push((name.clone(), v));
+            }
+        }
+        Ok((losses, out))
+    }
+
+    /// The losses of the next iteration's batch, and with the candle backend the gradients of
+    /// both totals (with the fused one they are in the fused step).
+    fn pass(
+        &mut self,
+        data: &TrainingData,
+    ) -> anyhow::Result<(Losses, Option<(GradStore, GradStore)>)> {
         let b = self.draw(data);
+        if let Some(f) = &mut self.fused {
+            let view = BatchView {
+                x: &b.x,
+                x_tuples: &b.x_tuples,
+                p: &b.p,
+                g: &b.g,
+                a_prev: &b.a_prev,
+                a_t: &b.a_t,
+                a_t_unit: &b.a_t_unit,
+                id_weight: &b.id_weight,
+                dt: &b.dt,
+            };
+            let [aer, mds, cdp, lfd, id, total_ae, total_dyn] = f.compute(&self.cfg, &view);
+            let losses = Losses {
+                aer,
+                mds,
+                cdp,
+                lfd,
+                id,
+                total_ae,
+                total_dyn,
+            };
+            return Ok((losses, None));
+        }
         let n = self.cfg.batch_size as usize;
         let host = Host {
             dev: &self.device,
@@ -753,24 +1054,14 @@ impl Trainer {
             total_ae: ae.total,
             total_dyn: dynamics.total,
         };
-        if let Some(which) = losses.non_finite() {
-            bail!(
-                "iteration {}: {which} is not finite (the run diverged); lower \
-                 training.learning_rate or check the recording",
-                self.iteration + 1
-            );
-        }
-        let (lr, decay) = (self.learning_rate(), self.cfg.rmsprop_decay);
-        self.ae.step(&ae.grads, lr, decay)?;
-        self.dynamics.step(&dynamics.grads, lr, decay)?;
-        self.iteration += 1;
-        Ok(losses)
+        Ok((losses, Some((ae.grads, dynamics.grads))))
     }
 
     /// `core`'s model: networks with batch normalisation folded in, `meta` as given but for the
     /// latent range (measured on `data`'s training samples) and `ng_alpha` (scaled so that NG
     /// actions are as long as the demonstrated ones on the training tuples).
     pub fn export(&self, data: &TrainingData, mut meta: ModelMeta) -> anyhow::Result<Model> {
+        self.sync_candle()?;
         let mut model = self.nets.export(meta.clone(), data.norm.clone())?;
         let mut lo = [f64::INFINITY; LATENT_DIM];
         let mut hi = [f64::NEG_INFINITY; LATENT_DIM];
@@ -794,6 +1085,8 @@ impl Trainer {
     /// Save everything needed to resume to `path` (written to a temporary file beside it and
     /// renamed, so `path` is never half written). `fingerprint` identifies the training data.
     pub fn save_checkpoint(&self, path: &Path, fingerprint: &str) -> anyhow::Result<()> {
+        self.sync_candle()?;
+        let fused_avg = self.fused.as_ref().map(|f| f.values().square_avg);
         let mut map: HashMap<String, Tensor> = HashMap::new();
         for (name, var) in self.ae.vars.iter().chain(&self.dynamics.vars) {
             map.insert(format!("param.{name}"), var.as_detached_tensor());
@@ -803,9 +1096,18 @@ impl Trainer {
         }
         for opt in [&self.ae, &self.dynamics] {
             for ((name, var), avg) in opt.vars.iter().zip(&opt.square_avg) {
+                // The fused step keeps its own optimizer state.
+                let avg = match &fused_avg {
+                    Some(f) => f
+                        .iter()
+                        .find(|(n, _)| n == name)
+                        .map(|(_, v)| v.clone())
+                        .with_context(|| format!("no optimizer state for {name}"))?,
+                    None => avg.clone(),
+                };
                 map.insert(
                     format!("rmsprop.{name}"),
-                    Tensor::from_vec(avg.clone(), var.shape(), &self.device)?,
+                    Tensor::from_vec(avg, var.shape(), &self.device)?,
                 );
             }
         }
@@ -893,12 +1195,12 @@ impl Trainer {
         }
         let it = get("state.iteration")?.to_vec1::<f64>()?;
         self.iteration = it.first().copied().unwrap_or(0.0) as u64;
+        if let Some(mut f) = self.fused.take() {
+            let set = f.set(&|name, which| self.candle_value(name, which));
+            self.fused = Some(f);
+            set.with_context(|| format!("checkpoint {}", path.display()))?;
+        }
         Ok(())
-    }
-
-    /// The variable map (every trainable parameter by name).
-    pub fn varmap(&self) -> &VarMap {
-        &self.varmap
     }
 }
 
@@ -917,6 +1219,9 @@ fn checkpoint_identity(cfg: &TrainingSection, fingerprint: &str) -> String {
     let mut c = cfg.clone();
     c.iterations = 0;
     c.checkpoint_every = 0;
+    // Either backend resumes either's checkpoint: the state is the same (a resumed run is bit
+    // for bit the uninterrupted one only with the same backend).
+    c.backend = tactile_config::Backend::default();
     format!(
         "data {fingerprint}\n{}",
         toml::to_string(&c).unwrap_or_default()

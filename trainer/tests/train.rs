@@ -281,7 +281,7 @@ fn the_nj_action_of_the_id_loss_is_cores() {
     let CoreDynamics::NonLinear(core_nl) = &model.dynamics else {
         panic!("NL model expected");
     };
-    let Dynamics::NonLinear(nl) = &trainer.networks().dynamics else {
+    let Dynamics::NonLinear(nl) = &trainer.networks().expect("networks").dynamics else {
         panic!("NL networks expected");
     };
     let tuples: Vec<_> = prep.data.train_tuples.iter().take(1000).collect();
