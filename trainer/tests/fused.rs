@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 
 use tactile_config::{Backend, DynamicsName, MethodName, Precision, SimConfig, TrainerConfig};
 use tactile_trainer::pipeline::{Prepared, prepare};
-use tactile_trainer::train::{Losses, Trainer};
+use tactile_trainer::train::{Gradients, Losses, Trainer};
 
 const DEMOS: [u32; 10] = [0, 3, 8, 15, 20, 24, 29, 33, 40, 46];
 
@@ -37,7 +37,7 @@ fn both(
     warm: u64,
     tag: &str,
     precision: Precision,
-) -> [(Losses, Vec<(String, Vec<f64>)>, Vec<(String, Vec<f64>)>); 2] {
+) -> [(Losses, Gradients, Gradients); 2] {
     let (dir, prep, _) = prepared();
     let ckpt = dir.path().join(format!("{tag}.ckpt"));
     let mut candle_cfg = cfg.clone();
@@ -108,10 +108,12 @@ fn check(cfg: &tactile_config::TrainingSection, tag: &str, precision: Precision)
         .fold(0.0f64, |m, v| m.max(v.abs()));
     let rel = (rel.0, rel.1 * largest);
     for (name, g) in &cg {
-        let (_, f) = fg
-            .iter()
-            .find(|(n, _)| n == name)
-            .unwrap_or_else(|| panic!("{tag}: the fused step has no gradient of {name}"));
+        let f = fg.iter().find(|(n, _)| n == name).map(|(_, f)| f);
+        assert!(
+            f.is_some(),
+            "{tag}: the fused step has no gradient of {name}"
+        );
+        let f = f.expect("checked");
         close(&format!("{tag}: d/d {name}"), g, f, rel);
         nonzero += usize::from(g.iter().any(|v| *v != 0.0));
     }
