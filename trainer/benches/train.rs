@@ -1,6 +1,6 @@
 //! The cost of one training iteration (draw the batches, all five losses, both backward
 //! passes, both RMSProp steps) with the paper's batch of 128, for the default NL/NJ model in
-//! `f32` and `f64` and for the LL model; the paper's 200,000 iterations take 200,000 times the
+//! `f32` and `f64` and for the LL model, with the fused step (the default) and candle's; the paper's 200,000 iterations take 200,000 times the
 //! median. The data is a small simulated recording: an iteration's cost does not depend on the
 //! recording's size.
 //!
@@ -12,7 +12,7 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use tactile_config::{DynamicsName, MethodName, Precision, SimConfig, TrainerConfig};
+use tactile_config::{Backend, DynamicsName, MethodName, Precision, SimConfig, TrainerConfig};
 use tactile_trainer::pipeline::prepare;
 use tactile_trainer::train::Trainer;
 
@@ -41,25 +41,55 @@ fn bench(c: &mut Criterion) {
     let prep = prepare(&path, &cfg, None).expect("prepare");
 
     let mut group = c.benchmark_group("training iteration, batch 128");
-    for (name, dynamics, method, precision) in [
+    for (name, dynamics, method, precision, backend) in [
         (
-            "NL NJ f32 (default)",
+            "fused NL NJ f32 (default)",
             DynamicsName::NL,
             MethodName::NJ,
             Precision::F32,
+            Backend::Fused,
         ),
         (
-            "NL NJ f64",
+            "fused NL NJ f64",
             DynamicsName::NL,
             MethodName::NJ,
             Precision::F64,
+            Backend::Fused,
         ),
-        ("LL f32", DynamicsName::LL, MethodName::LL, Precision::F32),
+        (
+            "fused LL f32",
+            DynamicsName::LL,
+            MethodName::LL,
+            Precision::F32,
+            Backend::Fused,
+        ),
+        (
+            "candle NL NJ f32",
+            DynamicsName::NL,
+            MethodName::NJ,
+            Precision::F32,
+            Backend::Candle,
+        ),
+        (
+            "candle NL NJ f64",
+            DynamicsName::NL,
+            MethodName::NJ,
+            Precision::F64,
+            Backend::Candle,
+        ),
+        (
+            "candle LL f32",
+            DynamicsName::LL,
+            MethodName::LL,
+            Precision::F32,
+            Backend::Candle,
+        ),
     ] {
         let mut t = cfg.training.clone();
         t.dynamics = dynamics;
         t.inverse_dynamics = method;
         t.precision = precision;
+        t.backend = backend;
         let mut trainer = Trainer::new(&t).expect("trainer");
         group.bench_function(name, |b| {
             b.iter(|| black_box(trainer.step(&prep.data).expect("step")))

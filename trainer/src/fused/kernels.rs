@@ -36,7 +36,8 @@ pub trait Real:
     fn f64(self) -> f64;
     /// Square root.
     fn sqrt(self) -> Self;
-    /// `tanh`, as the candle path computes it ([`crate::nets::FastTanh`]).
+    /// `tanh`: in `f64` as the candle path computes it ([`crate::nets::FastTanh`]); in `f32`
+    /// [`tanh_f32`], which has no branch and no `exp`, so the loops that call it vectorise.
     fn tanh(self) -> Self;
 }
 
@@ -61,7 +62,7 @@ impl Real for f32 {
     }
     #[inline]
     fn tanh(self) -> Self {
-        crate::nets::fast_tanh_f32(self)
+        tanh_f32(self)
     }
 }
 
@@ -84,6 +85,35 @@ impl Real for f64 {
     fn tanh(self) -> Self {
         crate::nets::fast_tanh_f64(self)
     }
+}
+
+/// `tanh` in `f32` as a rational function of `x` on `[-7.9, 7.9]` (`+-1` beyond, where `f32`'s
+/// `tanh` is 1): the odd polynomial of degree 13 over the even one of degree 6 that Eigen uses
+/// (its `generic_fast_tanh_float`), written without branches. Error at most 4e-7 (test
+/// `tanh_f32_matches_std`).
+#[inline]
+pub fn tanh_f32(x: f32) -> f32 {
+    const A: [f32; 7] = [
+        4.893_524_6e-3,
+        6.372_619_3e-4,
+        1.485_722_4e-5,
+        5.122_297e-8,
+        -8.604_672e-11,
+        2.000_188e-13,
+        -2.760_768_5e-16,
+    ];
+    const B: [f32; 4] = [4.893_525e-3, 2.268_434_6e-3, 1.185_347_1e-4, 1.198_258_4e-6];
+    let x = x.clamp(-7.905_311, 7.905_311);
+    let x2 = x * x;
+    let mut p = A[6];
+    for &a in A[..6].iter().rev() {
+        p = p * x2 + a;
+    }
+    let mut q = B[3];
+    for &b in B[..3].iter().rev() {
+        q = q * x2 + b;
+    }
+    x * p / q
 }
 
 /// Lanes of the vectorised reductions: eight partial sums, added in a fixed order, so the
@@ -140,6 +170,71 @@ pub fn axpy<T: Real>(y: &mut [T], k: T, x: &[T]) {
     }
 }
 
+/// The first [`LANES`] values of `s` (which has at least that many).
+#[inline]
+fn lanes<T: Real>(s: &[T]) -> [T; LANES] {
+    std::array::from_fn(|l| s[l])
+}
+
+/// Output rows computed together by the blocked kernels (each input row loaded once for all).
+const ROWS: usize = 4;
+
+/// `y[r] = init[r] + sum_k m(r, k) x[k]` for `r < o`, `k < i`, `x` `(i, n)` and `y` `(o, n)`
+/// feature-major: the forward pass (`m = W`, `init = b`) and the input gradient (`m = W^T`,
+/// `init = 0`) of a dense layer. Blocks of [`ROWS`] outputs by [`LANES`] samples are held in
+/// registers over the whole sum; each element is still `init + m_0 x_0 + m_1 x_1 + ...` in that
+/// order, so the result does not depend on the blocking.
+#[inline]
+fn affine<T: Real>(
+    m: impl Fn(usize, usize) -> T,
+    init: impl Fn(usize) -> T,
+    x: &[T],
+    y: &mut [T],
+    (i, o, n): (usize, usize, usize),
+) {
+    let full = n - n % LANES;
+    let mut r = 0;
+    while r + ROWS <= o {
+        let mut j = 0;
+        while j < full {
+            let mut acc = [[T::ZERO; LANES]; ROWS];
+            for (q, a) in acc.iter_mut().enumerate() {
+                *a = [init(r + q); LANES];
+            }
+            for k in 0..i {
+                let xv = lanes(&x[k * n + j..]);
+                for (q, a) in acc.iter_mut().enumerate() {
+                    let w = m(r + q, k);
+                    for l in 0..LANES {
+                        a[l] += w * xv[l];
+                    }
+                }
+            }
+            for (q, a) in acc.iter().enumerate() {
+                y[(r + q) * n + j..(r + q) * n + j + LANES].copy_from_slice(a);
+            }
+            j += LANES;
+        }
+        for j in full..n {
+            for q in 0..ROWS {
+                let mut v = init(r + q);
+                for k in 0..i {
+                    v += m(r + q, k) * x[k * n + j];
+                }
+                y[(r + q) * n + j] = v;
+            }
+        }
+        r += ROWS;
+    }
+    for r in r..o {
+        let yr = &mut y[r * n..(r + 1) * n];
+        yr.fill(init(r));
+        for k in 0..i {
+            axpy(yr, m(r, k), &x[k * n..(k + 1) * n]);
+        }
+    }
+}
+
 /// `y = W x + b` for a layer of `i` inputs and `o` outputs: `w` `(o, i)` row-major, `x`
 /// `(i, n)` and `y` `(o, n)` feature-major.
 pub fn dense_forward<T: Real>(
@@ -151,12 +246,44 @@ pub fn dense_forward<T: Real>(
     o: usize,
     n: usize,
 ) {
-    for r in 0..o {
-        let yr = &mut y[r * n..(r + 1) * n];
-        yr.fill(b[r]);
-        let wr = &w[r * i..(r + 1) * i];
-        for (k, &wk) in wr.iter().enumerate() {
-            axpy(yr, wk, &x[k * n..(k + 1) * n]);
+    affine(|r, k| w[r * i + k], |r| b[r], x, y, (i, o, n));
+}
+
+/// `out[q][k] += sum_j a[q][j] b[k][j]` for the [`ROWS`] rows `a_rows` of `a` and every row `k`
+/// of `b` (`(_, n)` each): the weight gradient `dy x^T`. Each sum is [`dot`]'s, lane by lane
+/// and folded in the same order.
+#[inline]
+fn outer_dots<T: Real>(a: &[T], a_rows: usize, b: &[T], b_rows: usize, n: usize, out: &mut [T]) {
+    let full = n - n % LANES;
+    let mut r = 0;
+    while r + ROWS <= a_rows {
+        for k in 0..b_rows {
+            let bk = &b[k * n..(k + 1) * n];
+            let mut acc = [[T::ZERO; LANES]; ROWS];
+            let mut j = 0;
+            while j < full {
+                let bv = lanes(&bk[j..]);
+                for (q, acc) in acc.iter_mut().enumerate() {
+                    let av = &a[(r + q) * n + j..(r + q) * n + j + LANES];
+                    for l in 0..LANES {
+                        acc[l] += av[l] * bv[l];
+                    }
+                }
+                j += LANES;
+            }
+            for (q, acc) in acc.iter().enumerate() {
+                let mut tail = T::ZERO;
+                for jj in full..n {
+                    tail += a[(r + q) * n + jj] * bk[jj];
+                }
+                out[(r + q) * b_rows + k] += fold(*acc) + tail;
+            }
+        }
+        r += ROWS;
+    }
+    for r in r..a_rows {
+        for k in 0..b_rows {
+            out[r * b_rows + k] += dot(&a[r * n..(r + 1) * n], &b[k * n..(k + 1) * n]);
         }
     }
 }
@@ -178,21 +305,11 @@ pub fn dense_backward<T: Real>(
     (i, o, n): (usize, usize, usize),
 ) {
     for r in 0..o {
-        let dyr = &dy[r * n..(r + 1) * n];
-        db[r] += sum(dyr);
-        for k in 0..i {
-            dw[r * i + k] += dot(dyr, &x[k * n..(k + 1) * n]);
-        }
+        db[r] += sum(&dy[r * n..(r + 1) * n]);
     }
+    outer_dots(dy, o, x, i, n, dw);
     if let Some(dx) = dx {
-        let dx = &mut dx[..i * n];
-        dx.fill(T::ZERO);
-        for r in 0..o {
-            let dyr = &dy[r * n..(r + 1) * n];
-            for k in 0..i {
-                axpy(&mut dx[k * n..(k + 1) * n], w[r * i + k], dyr);
-            }
-        }
+        affine(|k, r| w[r * i + k], |_| T::ZERO, dy, dx, (o, i, n));
     }
 }
 
@@ -202,6 +319,68 @@ pub fn transpose_in<T: Real>(src: &[f64], f: usize, rows: std::ops::Range<usize>
     for (j, row) in rows.enumerate() {
         for k in 0..f {
             out[k * n + j] = T::of(src[row * f + k]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tanh_f32_matches_std() {
+        let mut worst = 0.0f64;
+        for k in -200_000..=200_000 {
+            let x = k as f32 * 1e-4;
+            let e = (f64::from(tanh_f32(x)) - f64::from(x).tanh()).abs();
+            worst = worst.max(e);
+        }
+        for x in [f32::MAX, 1e6, 20.0, 8.0] {
+            assert_eq!(tanh_f32(x), 1.0);
+            assert_eq!(tanh_f32(-x), -1.0);
+        }
+        assert!(worst <= 4e-7, "worst {worst:e}");
+    }
+
+    #[test]
+    fn blocked_kernels_are_the_plain_sums() {
+        // Sizes that leave remainders of rows and lanes.
+        let (i, o, n) = (7, 6, 21);
+        let val = |k: usize| ((k * 37 % 101) as f64 - 50.0) / 17.0;
+        let w: Vec<f64> = (0..o * i).map(val).collect();
+        let b: Vec<f64> = (0..o).map(|k| val(k + 5)).collect();
+        let x: Vec<f64> = (0..i * n).map(|k| val(k + 11)).collect();
+        let mut y = vec![0.0; o * n];
+        dense_forward(&w, &b, &x, &mut y, i, o, n);
+        for r in 0..o {
+            for j in 0..n {
+                let mut v = b[r];
+                for k in 0..i {
+                    v += w[r * i + k] * x[k * n + j];
+                }
+                assert_eq!(y[r * n + j], v);
+            }
+        }
+        let dy: Vec<f64> = (0..o * n).map(|k| val(k + 3)).collect();
+        let (mut dw, mut db, mut dx) = (vec![0.0; o * i], vec![0.0; o], vec![0.0; i * n]);
+        dense_backward(&w, &x, &dy, &mut dw, &mut db, Some(&mut dx), (i, o, n));
+        for r in 0..o {
+            assert_eq!(db[r], sum(&dy[r * n..(r + 1) * n]));
+            for k in 0..i {
+                assert_eq!(
+                    dw[r * i + k],
+                    dot(&dy[r * n..(r + 1) * n], &x[k * n..(k + 1) * n])
+                );
+            }
+        }
+        for k in 0..i {
+            for j in 0..n {
+                let mut v = 0.0;
+                for r in 0..o {
+                    v += w[r * i + k] * dy[r * n + j];
+                }
+                assert_eq!(dx[k * n + j], v);
+            }
         }
     }
 }
