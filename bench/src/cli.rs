@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 use crate::echo::{self, EchoSettings};
 use crate::latency::{self, LatencyResult, LatencySettings};
 use crate::offline::{self, OfflineSettings};
+use crate::peers::{self, PeersSettings};
 use crate::report::{Machine, RecorderResult, Report};
 use crate::soak::{self, SoakSettings};
 use crate::stats::{self, Interval};
@@ -119,6 +120,17 @@ enum Command {
         #[arg(long)]
         iterations: Option<u64>,
     },
+    /// Our training step against the same step in JAX, in one invocation: the same losses and
+    /// gradients checked first, then ms per iteration (not part of `all`: it makes a Python
+    /// environment with pip the first time).
+    Peers {
+        /// Iterations per timed run (default 2,048; 256 with --short).
+        #[arg(long)]
+        iterations: Option<u64>,
+        /// The Python environment, made when it has no JAX (default target/peers-venv).
+        #[arg(long, default_value = "target/peers-venv")]
+        venv: PathBuf,
+    },
     /// The floor's bare echo (started by `latency`).
     #[command(hide = true)]
     Echo {
@@ -216,6 +228,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         jitter: None,
         footprint: None,
         offline: None,
+        peers: None,
     };
     let started = std::time::Instant::now();
     let progress = |m: &str| {
@@ -234,6 +247,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Command::Jitter { .. } => "jitter",
         Command::Footprint { .. } => "footprint",
         Command::Offline { .. } => "offline",
+        Command::Peers { .. } => "peers",
         Command::Echo { .. } => "echo",
     };
     if all || matches!(cli.command, Command::Step { .. }) {
@@ -362,6 +376,14 @@ pub fn run() -> anyhow::Result<ExitCode> {
             runs,
         };
         report.offline = Some(offline::run(&set, progress)?);
+    }
+    if let Command::Peers { iterations, venv } = &cli.command {
+        let set = PeersSettings {
+            iterations: iterations.unwrap_or(if short { 256 } else { 2048 }),
+            runs,
+            venv: venv.clone(),
+        };
+        report.peers = Some(peers::run(&set, progress)?);
     }
     print!("{}", report.tables());
     let path = cli.out.join(format!("{name}.json"));

@@ -13,6 +13,7 @@
 //!   without SCHED_FIFO (item 3);
 //! - [`footprint`]: allocations per cycle of the real-time loop (item 4);
 //! - [`offline`]: trainer, geodesics, demonstrations (item 5);
+//! - [`peers`]: our training step against the same step in JAX (issue 18);
 //! - `recorder` (in [`latency`]): the same latency with `tactiled`'s flight recorder off and on
 //!   (issue 9);
 //! - [`soak`]: the closed loop in real time for an hour, with the recording checked (issue 8);
@@ -29,6 +30,7 @@ pub mod footprint;
 pub mod jitter;
 pub mod latency;
 pub mod offline;
+pub mod peers;
 pub mod procfs;
 pub mod report;
 pub mod script;

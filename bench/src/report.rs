@@ -100,6 +100,9 @@ pub struct Report {
     /// Item 5.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub offline: Option<OfflineResult>,
+    /// The training step against its JAX peer (issue 18).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub peers: Option<crate::peers::PeersResult>,
 }
 
 fn pct(p: &Percentiles) -> String {
@@ -344,6 +347,9 @@ impl Report {
                 "tactile-sim demos (scale {}): {:.0}x real time (median of runs)\n",
                 o.demos.scale, o.demos.real_time_multiple
             );
+        }
+        if let Some(p) = &self.peers {
+            s += &p.table();
         }
         s
     }

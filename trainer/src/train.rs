@@ -65,15 +65,11 @@ use tactile_core::network::InputNormalization;
 use tactile_core::{ACTION_DIM, LATENT_DIM, N_ELECTRODES, Reading};
 
 use crate::fused::kernels::Real;
-use crate::fused::{BatchView, Fused};
+use crate::fused::{BatchView, Fused, NORM_EPS, RMSPROP_EPS};
 use crate::geodesic::Bin;
 use crate::nets::{BatchNormConfig, Decoder, Dynamics, Networks};
 use crate::preprocess::{Dataset, Split, Tuple};
 
-/// RMSProp's `eps`.
-const RMSPROP_EPS: f64 = 1e-10;
-/// Added under the square roots of norms, so that a zero distance or action has a gradient.
-const NORM_EPS: f64 = 1e-12;
 /// Smallest per-electrode scale of the input normalisation (counts): an electrode that never
 /// moves is not blown up.
 const MIN_SCALE: f64 = 1.0;
@@ -453,20 +449,31 @@ impl std::fmt::Debug for Trainer {
     }
 }
 
-/// Host buffers of one iteration's batches.
-struct Batch {
-    /// Encoder inputs of `L_totalAE`: AE rows, then MDS a rows and MDS b rows.
-    x: Vec<f64>,
+/// Host buffers of one iteration's batches, row-major (what a peer implementation of the step
+/// is given: `tactile-bench peers`).
+#[derive(Debug, Clone)]
+pub struct Batch {
+    /// Encoder inputs of `L_totalAE` (normalised readings, 19 per row): AE rows, then (latent
+    /// structure) MDS a rows and MDS b rows.
+    pub x: Vec<f64>,
     /// Tuple rows t-1, t, t+1.
-    x_tuples: Vec<f64>,
-    x_ae: Vec<f64>,
-    p: Vec<f64>,
-    g: Vec<f64>,
-    a_prev: Vec<f64>,
-    a_t: Vec<f64>,
-    a_t_unit: Vec<f64>,
-    id_weight: Vec<f64>,
-    dt: Vec<f64>,
+    pub x_tuples: Vec<f64>,
+    /// The AE rows again (the reconstruction targets).
+    pub x_ae: Vec<f64>,
+    /// `L_CDP`'s targets.
+    pub p: Vec<f64>,
+    /// `L_MDS`'s latent distances.
+    pub g: Vec<f64>,
+    /// `a_{t-1}`, 6 per tuple.
+    pub a_prev: Vec<f64>,
+    /// `a_t`.
+    pub a_t: Vec<f64>,
+    /// `a_t / ||a_t||` (0 for tuples left out of `L_ID`).
+    pub a_t_unit: Vec<f64>,
+    /// `L_ID`'s weight of each tuple (summing to 1).
+    pub id_weight: Vec<f64>,
+    /// Each tuple's step (s).
+    pub dt: Vec<f64>,
 }
 
 /// What `L_totalAE` needs beyond the networks: the encoder's training-mode output for the AE
@@ -867,15 +874,80 @@ impl Trainer {
         Ok(&self.nets)
     }
 
+    /// Every trainable parameter: name, shape and values.
+    ///
+    /// # Errors
+    ///
+    /// A candle error reading a variable.
+    pub fn parameters(&self) -> anyhow::Result<Vec<(String, Vec<usize>, Vec<f64>)>> {
+        if let Some(f) = &self.fused {
+            let shapes: HashMap<&str, Vec<usize>> = self
+                .ae
+                .vars
+                .iter()
+                .chain(&self.dynamics.vars)
+                .map(|(n, v)| (n.as_str(), v.dims().to_vec()))
+                .collect();
+            return f
+                .values()
+                .params
+                .into_iter()
+                .map(|(n, v)| {
+                    let shape = shapes
+                        .get(n.as_str())
+                        .cloned()
+                        .unwrap_or_else(|| vec![v.len()]);
+                    Ok((n, shape, v))
+                })
+                .collect();
+        }
+        self.ae
+            .vars
+            .iter()
+            .chain(&self.dynamics.vars)
+            .map(|(n, v)| {
+                Ok((
+                    n.clone(),
+                    v.dims().to_vec(),
+                    self.candle_value(n, Which::Param)?,
+                ))
+            })
+            .collect()
+    }
+
+    /// Every running statistic of the batch normalisations: name and values.
+    ///
+    /// # Errors
+    ///
+    /// A candle error reading a variable.
+    pub fn running_statistics(&self) -> anyhow::Result<Vec<(String, Vec<f64>)>> {
+        if let Some(f) = &self.fused {
+            return Ok(f.values().stats);
+        }
+        self.nets
+            .buffer_vars()
+            .into_iter()
+            .map(|(n, _)| {
+                let v = self.candle_value(&n, Which::Stat)?;
+                Ok((n, v))
+            })
+            .collect()
+    }
+
     /// The training settings.
     pub fn config(&self) -> &TrainingSection {
         &self.cfg
     }
 
     fn draw(&self, data: &TrainingData) -> Batch {
+        self.draw_at(data, self.iteration)
+    }
+
+    /// The batches iteration `iteration` (counted from 0) draws.
+    pub fn draw_at(&self, data: &TrainingData, iteration: u64) -> Batch {
         let n = self.cfg.batch_size as usize;
         let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
-        rng.set_stream(self.iteration + 1);
+        rng.set_stream(iteration + 1);
         let mut x = Vec::with_capacity(3 * n * N_ELECTRODES);
         let mut x_ae = Vec::with_capacity(n * N_ELECTRODES);
         let mut p = Vec::with_capacity(n);

@@ -35,10 +35,11 @@ use tactile_core::{ACTION_DIM, LATENT_DIM, N_ELECTRODES};
 use kernels::{Real, transpose_in};
 use mlp::{FirstLayerExtra, Mode, Net, Segment, Tape};
 
-/// Added under the square roots of norms (as the candle step).
-const NORM_EPS: f64 = 1e-12;
-/// RMSProp's `eps` (as the candle step).
-const RMSPROP_EPS: f64 = 1e-10;
+/// Added under the square roots of norms, so that a zero distance or action has a gradient
+/// (both steps).
+pub const NORM_EPS: f64 = 1e-12;
+/// RMSProp's `eps` (both steps).
+pub const RMSPROP_EPS: f64 = 1e-10;
 /// `h_fcnnNL`'s input, `[z; a]`.
 const NL_IN: usize = LATENT_DIM + ACTION_DIM;
 
