@@ -130,6 +130,9 @@ enum Command {
         /// The Python environment, made when it has no JAX (default target/peers-venv).
         #[arg(long, default_value = "target/peers-venv")]
         venv: PathBuf,
+        /// A Python that has JAX, instead of the environment.
+        #[arg(long)]
+        python: Option<PathBuf>,
     },
     /// The floor's bare echo (started by `latency`).
     #[command(hide = true)]
@@ -377,11 +380,17 @@ pub fn run() -> anyhow::Result<ExitCode> {
         };
         report.offline = Some(offline::run(&set, progress)?);
     }
-    if let Command::Peers { iterations, venv } = &cli.command {
+    if let Command::Peers {
+        iterations,
+        venv,
+        python,
+    } = &cli.command
+    {
         let set = PeersSettings {
             iterations: iterations.unwrap_or(if short { 256 } else { 2048 }),
             runs,
             venv: venv.clone(),
+            python: python.clone(),
         };
         report.peers = Some(peers::run(&set, progress)?);
     }

@@ -52,6 +52,8 @@ pub struct PeersSettings {
     pub runs: u32,
     /// The Python environment (created with `python3 -m venv` and pip when it has no JAX).
     pub venv: PathBuf,
+    /// A Python interpreter that has JAX, used instead of the environment.
+    pub python: Option<PathBuf>,
 }
 
 /// The comparison.
@@ -143,7 +145,16 @@ pub fn run(set: &PeersSettings, progress: impl Fn(&str)) -> anyhow::Result<Peers
     std::fs::write(&script, JAX_STEP).context("writing the peer's script")?;
     let (losses, grads) = Trainer::new(&cfg.training)?.gradients(&prep.data)?;
 
-    let python = ensure_venv(&set.venv, &progress)?;
+    let python = match &set.python {
+        Some(py) if has_jax(py) => py.clone(),
+        Some(py) => bail!(
+            "{} cannot import jax and numpy: `{} -m pip install jax[cpu]=={JAX_VERSION}`, or leave \
+             out --python to have an environment made",
+            py.display(),
+            py.display()
+        ),
+        None => ensure_venv(&set.venv, &progress)?,
+    };
     let mut ours_ms = Vec::new();
     let (mut scan, mut step) = (Vec::new(), Vec::new());
     let mut version = String::new();
@@ -243,17 +254,19 @@ fn time_ours(cfg: &TrainerConfig, data: &TrainingData, iterations: u64) -> anyho
     Ok(started.elapsed().as_secs_f64() * 1e3 / iterations.max(1) as f64)
 }
 
+/// Whether `python` can import JAX and numpy.
+fn has_jax(python: &Path) -> bool {
+    Command::new(python)
+        .args(["-c", "import jax, numpy"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
 /// The environment's Python, made (`python3 -m venv`, `pip install jax[cpu]`) when it has no JAX.
 fn ensure_venv(venv: &Path, progress: &impl Fn(&str)) -> anyhow::Result<PathBuf> {
     let python = venv.join("bin").join("python");
-    let has_jax = |py: &Path| {
-        Command::new(py)
-            .args(["-c", "import jax, numpy"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
     if has_jax(&python) {
         return Ok(python);
     }
