@@ -391,6 +391,28 @@ fn compare(losses: &Losses, grads: &Gradients, peer: &PeerChecked) -> anyhow::Re
     Ok(check)
 }
 
+/// The step's settings as the peer reads them.
+fn peer_config(cfg: &TrainerConfig) -> serde_json::Value {
+    let t = &cfg.training;
+    let bn = BatchNormConfig::default();
+    serde_json::json!({
+        "n": t.batch_size,
+        "weights": t.weights,
+        "beta": t.beta,
+        "eps": bn.eps,
+        "momentum": bn.momentum,
+        "learning_rate": t.learning_rate,
+        "final_learning_rate": t.final_learning_rate,
+        "iterations": t.iterations,
+        "rmsprop_decay": t.rmsprop_decay,
+        "rmsprop_eps": tactile_trainer::fused::RMSPROP_EPS,
+        "norm_eps": tactile_trainer::fused::NORM_EPS,
+    })
+}
+
+/// A batch field: its name, shape per batch, and where it is in a [`Batch`].
+type Field = (&'static str, Vec<usize>, fn(&Batch) -> &Vec<f64>);
+
 /// The peer's folder: `manifest.json` (settings, and where each tensor is in the blob) and
 /// `data.bin` (every value as little-endian `f32`).
 fn write_peer_data(
@@ -420,7 +442,7 @@ fn write_peer_data(
     let batches: Vec<Batch> = (0..BATCHES).map(|k| trainer.draw_at(data, k)).collect();
     let e = tactile_core::N_ELECTRODES;
     let a = tactile_core::ACTION_DIM;
-    let fields: Vec<(&str, Vec<usize>, fn(&Batch) -> &Vec<f64>)> = vec![
+    let fields: Vec<Field> = vec![
         ("x", vec![3 * n, e], |b| &b.x),
         ("xt", vec![3 * n, e], |b| &b.x_tuples),
         ("p", vec![n], |b| &b.p),
@@ -447,23 +469,9 @@ fn write_peer_data(
         }
         field_entries.push(put(name, shape, &all));
     }
-    let t = &cfg.training;
-    let bn = BatchNormConfig::default();
     let manifest = serde_json::json!({
         "blob": "data.bin",
-        "config": {
-            "n": n,
-            "weights": t.weights,
-            "beta": t.beta,
-            "eps": bn.eps,
-            "momentum": bn.momentum,
-            "learning_rate": t.learning_rate,
-            "final_learning_rate": t.final_learning_rate,
-            "iterations": t.iterations,
-            "rmsprop_decay": t.rmsprop_decay,
-            "rmsprop_eps": tactile_trainer::fused::RMSPROP_EPS,
-            "norm_eps": tactile_trainer::fused::NORM_EPS,
-        },
+        "config": peer_config(cfg),
         "params": params,
         "stats": stats,
         "batches": { "count": BATCHES, "fields": field_entries },

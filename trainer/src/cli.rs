@@ -132,6 +132,21 @@ enum Command {
         /// Reuse models already in OUT/models made with the same settings.
         #[arg(long)]
         reuse: bool,
+        /// Training seeds; every variant is trained once with each (default 0,1,2,3,4).
+        #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4")]
+        seeds: Vec<u64>,
+        /// Trainings at a time (default: the number of CPUs).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Closed-loop trials per model (tactile-sim eval --trials).
+        #[arg(long, default_value_t = 100)]
+        trials: u32,
+        /// Skip the closed-loop evaluation.
+        #[arg(long)]
+        no_closed_loop: bool,
+        /// The tactile-sim binary (default: beside this one).
+        #[arg(long)]
+        sim: Option<PathBuf>,
     },
     /// Send a model file to a running tactiled over iceoryx2 and report whether it was
     /// accepted. Example: `tactile-train publish models/nj.safetensors`.
@@ -362,6 +377,11 @@ pub fn run() -> anyhow::Result<ExitCode> {
             out,
             iterations,
             reuse,
+            seeds,
+            jobs,
+            trials,
+            no_closed_loop,
+            sim,
         } => {
             let mut cfg = cfg.clone();
             if let Some(n) = iterations {
@@ -370,7 +390,24 @@ pub fn run() -> anyhow::Result<ExitCode> {
             let cfg = checked(&cfg)?;
             let stop = stop_flag()?;
             let prep = crate::pipeline::prepare(recording, &cfg, None)?;
-            let files = crate::compare::run(&prep, &cfg, out, &stop, *reuse)?;
+            let sim = match sim {
+                Some(p) => p.clone(),
+                None => std::env::current_exe()
+                    .context("where tactile-train is")?
+                    .with_file_name("tactile-sim"),
+            };
+            let opts = crate::compare::ReportOptions {
+                seeds: seeds.clone(),
+                jobs: jobs.unwrap_or_else(|| {
+                    std::thread::available_parallelism().map_or(1, std::num::NonZero::get)
+                }),
+                reuse: *reuse,
+                closed_loop: (!*no_closed_loop).then_some(crate::compare::ClosedLoopOptions {
+                    sim,
+                    trials: *trials,
+                }),
+            };
+            let files = crate::compare::run(&prep, &cfg, out, &stop, &opts)?;
             for f in files {
                 println!("{}", f.display());
             }

@@ -206,6 +206,56 @@ fn chain_nmse(
     prep: &Prepared,
     opts: &EvalOptions,
 ) -> anyhow::Result<(Vec<f64>, usize)> {
+    let c = chains(model, prep, opts)?;
+    let chain_nmse: Vec<f64> = (0..c.truth.len())
+        .map(|k| nmse(&c.truth[k], &c.pred[k]))
+        .collect();
+    Ok((chain_nmse, c.truth[0].len()))
+}
+
+/// The chained predictions of [`Evaluation::chain_nmse`] in more detail: per latent dimension,
+/// and against the no-motion baseline (the latent state at the chain's start predicted for
+/// every length), which tells how much of the error is the dynamics' and how much the data's.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ChainDetails {
+    /// NMSE of latent x, y and pressure, index 0 = one step.
+    pub per_dim: Vec<[f64; 3]>,
+    /// The no-motion baseline's NMSE (mean over the dimensions), per length.
+    pub baseline: Vec<f64>,
+    /// The no-motion baseline's NMSE per dimension.
+    pub baseline_per_dim: Vec<[f64; 3]>,
+}
+
+/// See [`ChainDetails`].
+///
+/// # Errors
+///
+/// As [`evaluate`], when the test split has no chain.
+pub fn chain_details(
+    model: &Model,
+    prep: &Prepared,
+    opts: &EvalOptions,
+) -> anyhow::Result<ChainDetails> {
+    let c = chains(model, prep, opts)?;
+    let mut d = ChainDetails::default();
+    for k in 0..c.truth.len() {
+        let still = &c.start;
+        d.per_dim.push(nmse_per_dim(&c.truth[k], &c.pred[k]));
+        d.baseline.push(nmse(&c.truth[k], still));
+        d.baseline_per_dim.push(nmse_per_dim(&c.truth[k], still));
+    }
+    Ok(d)
+}
+
+/// The test split's chains: the encoded truth and the prediction at each length, and the
+/// encoded start.
+struct Chains {
+    truth: Vec<Vec<Latent>>,
+    pred: Vec<Vec<Latent>>,
+    start: Vec<Latent>,
+}
+
+fn chains(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::Result<Chains> {
     let ds = &prep.dataset;
     let encode = encoder(model, prep);
     let k = opts.step_samples;
@@ -213,10 +263,12 @@ fn chain_nmse(
     let c_max = opts.chain.max(1);
     let mut truth: Vec<Vec<Latent>> = vec![Vec::new(); c_max];
     let mut pred: Vec<Vec<Latent>> = vec![Vec::new(); c_max];
+    let mut start = Vec::new();
     for seg in ds.segments.iter().filter(|s| s.split == Split::Test) {
         let mut t = seg.start;
         while t + c_max * k < seg.end {
             let mut z = encode(t);
+            start.push(z);
             for c in 0..c_max {
                 let a =
                     Action::from_column_slice(&mean_twist(&ds.samples[t + c * k..t + (c + 1) * k]));
@@ -233,10 +285,7 @@ fn chain_nmse(
             c_max * k
         );
     }
-    let chain_nmse: Vec<f64> = (0..c_max).map(|c| nmse(&truth[c], &pred[c])).collect();
-    let chains = truth[0].len();
-
-    Ok((chain_nmse, chains))
+    Ok(Chains { truth, pred, start })
 }
 
 /// The inverse dynamics' cosine distances in the paper's three settings, for each method of the
@@ -346,6 +395,15 @@ impl CosAcc {
 }
 
 /// Mean over dimensions of (MSE / variance of the truth), skipping constant dimensions.
+/// [`nmse`] of each latent dimension (NaN where the truth does not vary).
+fn nmse_per_dim(truth: &[Latent], pred: &[Latent]) -> [f64; 3] {
+    std::array::from_fn(|d| {
+        let t: Vec<Latent> = truth.iter().map(|v| Latent::new(v[d], 0.0, 0.0)).collect();
+        let p: Vec<Latent> = pred.iter().map(|v| Latent::new(v[d], 0.0, 0.0)).collect();
+        nmse(&t, &p)
+    })
+}
+
 fn nmse<const N: usize>(
     truth: &[nalgebra::SVector<f64, N>],
     pred: &[nalgebra::SVector<f64, N>],

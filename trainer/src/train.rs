@@ -420,6 +420,9 @@ impl FusedStep {
     }
 }
 
+/// A parameter: name, shape and values.
+pub type Parameter = (String, Vec<usize>, Vec<f64>);
+
 /// Every parameter's gradient, by name.
 pub type Gradients = Vec<(String, Vec<f64>)>;
 
@@ -879,7 +882,7 @@ impl Trainer {
     /// # Errors
     ///
     /// A candle error reading a variable.
-    pub fn parameters(&self) -> anyhow::Result<Vec<(String, Vec<usize>, Vec<f64>)>> {
+    pub fn parameters(&self) -> anyhow::Result<Vec<Parameter>> {
         if let Some(f) = &self.fused {
             let shapes: HashMap<&str, Vec<usize>> = self
                 .ae

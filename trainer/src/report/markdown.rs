@@ -7,8 +7,8 @@ use super::*;
 /// Write [`REPORT_MD`] into `dir` (created if missing) and return its path.
 ///
 /// The report has `title` as its heading, `intro_lines` under it (markdown as given, each its
-/// own paragraph), the claims table `| claim | paper | ours | holds |` (holds: `yes`, `no` or
-/// `n/a`), the figures among [`LATENT_XY_PNG`], [`CHAIN_NMSE_PNG`] and [`ID_COSINE_PNG`] that
+/// own paragraph), the claims table `| claim | paper | ours | verdict |` (`holds`, `does not
+/// hold` or `not resolved`), the figures among [`LATENT_XY_PNG`], [`CHAIN_NMSE_PNG`] and [`ID_COSINE_PNG`] that
 /// exist in `dir`, each with its caption, then `extra_tables`. Table cells are escaped (`|`,
 /// line breaks).
 pub fn write_markdown(
@@ -31,13 +31,13 @@ pub fn write_markdown(
     if claims.is_empty() {
         md.push_str("No claims were checked.\n\n");
     } else {
-        md.push_str(&table_row(["claim", "paper", "ours", "holds"]));
+        md.push_str(&table_row(["claim", "paper", "ours", "verdict"]));
         md.push_str("| --- | --- | --- | --- |\n");
         for c in claims {
             let holds = match c.holds {
-                Some(true) => "yes",
-                Some(false) => "no",
-                None => "n/a",
+                Some(true) => "holds",
+                Some(false) => "does not hold",
+                None => "not resolved",
             };
             md.push_str(&table_row([
                 c.claim.as_str(),

@@ -118,7 +118,8 @@ pub struct Claim {
     pub paper: String,
     /// Our figure.
     pub ours: String,
-    /// Whether ours bears the claim out; `None` where that cannot be judged (shown as `n/a`).
+    /// Whether ours bears the claim out (`holds`, `does not hold`); `None` where that cannot be
+    /// decided (`not resolved`).
     pub holds: Option<bool>,
 }
 
@@ -463,14 +464,16 @@ mod tests {
         let md = fs::read_to_string(&written[3]).unwrap();
         assert!(md.starts_with("# Tactile servoing: evaluation\n"));
         assert!(md.contains("Synthetic data for the report writer's tests."));
-        assert!(md.contains("| claim | paper | ours | holds |\n| --- | --- | --- | --- |\n"));
+        assert!(md.contains("| claim | paper | ours | verdict |\n| --- | --- | --- | --- |\n"));
         assert!(md.contains(
-            "| AE reconstruction NMSE, every split | < 0.25 | 0.11 / 0.13 / 0.12 | yes |"
+            "| AE reconstruction NMSE, every split | < 0.25 | 0.11 / 0.13 / 0.12 | holds |"
         ));
-        assert!(md.contains("| MDS x-y distance vs geodesic NMSE | < 0.02 | 0.031 | no |"));
         assert!(
-            md.contains("| NJ is the best ID model \\| pipe | qualitative | see figure | n/a |")
+            md.contains("| MDS x-y distance vs geodesic NMSE | < 0.02 | 0.031 | does not hold |")
         );
+        assert!(md.contains(
+            "| NJ is the best ID model \\| pipe | qualitative | see figure | not resolved |"
+        ));
         for name in [LATENT_XY_PNG, CHAIN_NMSE_PNG, ID_COSINE_PNG] {
             assert!(md.contains(&format!("]({name})")), "{name} not linked");
         }
@@ -597,7 +600,7 @@ mod tests {
         let md = fs::read_to_string(path).unwrap();
         assert!(md.contains(&format!("]({CHAIN_NMSE_PNG})")));
         assert!(!md.contains(LATENT_XY_PNG));
-        assert_eq!(md.matches("| yes |").count(), 1);
+        assert_eq!(md.matches("| holds |").count(), 1);
     }
 
     #[test]

@@ -1,0 +1,351 @@
+//! `tactile-train report`: train what the paper's comparison needs over several seeds, evaluate
+//! each model offline (the paper's measures) and in the closed loop (`tactile-sim eval`, which
+//! the paper never gave), and write the figures and the claim-by-claim table with intervals
+//! over the seeds ([`crate::report`], [`claims`]).
+//!
+//! Variants (all on the same prepared recording; each trained once per seed):
+//!
+//! | label | dynamics | latent structure | `L_ID` | used for |
+//! |---|---|---|---|---|
+//! | `NL_LatStruct_ID` | NL (NJ) | yes | yes | the default model; AE, MDS, chains, NJ and NG |
+//! | `NL_LatStruct_noID` | NL | yes | no | chains; `NJ_noID` |
+//! | `NL_noLatStruct_ID` | NL | no | yes | chains |
+//! | `NL_noLatStruct_noID` | NL | no | no | chains |
+//! | `LL_LatStruct_ID` | LL | yes | yes | LL inverse dynamics |
+//!
+//! The trainings run `jobs` at a time (each is one thread); the closed-loop evaluation of a
+//! model trained with seed `s` runs `tactile-sim --seed s eval`, so the variants of one seed meet
+//! the same targets (paired comparisons).
+
+mod claims;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use tactile_config::{DynamicsName, MethodName, TrainerConfig};
+use tactile_core::model::Model;
+
+use crate::eval::{ChainDetails, EvalOptions, Evaluation, chain_details, evaluate};
+use crate::pipeline::{Prepared, RunOptions, train};
+use crate::report::write_report;
+
+/// One trained variant.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Variant {
+    pub(crate) label: &'static str,
+    dynamics: DynamicsName,
+    lat_struct: bool,
+    id_loss: bool,
+}
+
+pub(crate) const VARIANTS: [Variant; 5] = [
+    Variant {
+        label: "NL_LatStruct_ID",
+        dynamics: DynamicsName::NL,
+        lat_struct: true,
+        id_loss: true,
+    },
+    Variant {
+        label: "NL_LatStruct_noID",
+        dynamics: DynamicsName::NL,
+        lat_struct: true,
+        id_loss: false,
+    },
+    Variant {
+        label: "NL_noLatStruct_ID",
+        dynamics: DynamicsName::NL,
+        lat_struct: false,
+        id_loss: true,
+    },
+    Variant {
+        label: "NL_noLatStruct_noID",
+        dynamics: DynamicsName::NL,
+        lat_struct: false,
+        id_loss: false,
+    },
+    Variant {
+        label: "LL_LatStruct_ID",
+        dynamics: DynamicsName::LL,
+        lat_struct: true,
+        id_loss: true,
+    },
+];
+
+/// How the report runs.
+#[derive(Debug, Clone)]
+pub struct ReportOptions {
+    /// Training seeds; every variant is trained once with each.
+    pub seeds: Vec<u64>,
+    /// Trainings at a time.
+    pub jobs: usize,
+    /// Reuse models already in `DIR/models` made with the same settings.
+    pub reuse: bool,
+    /// The closed-loop evaluation, if any.
+    pub closed_loop: Option<ClosedLoopOptions>,
+}
+
+/// The closed-loop evaluation of each model.
+#[derive(Debug, Clone)]
+pub struct ClosedLoopOptions {
+    /// The `tactile-sim` binary.
+    pub sim: PathBuf,
+    /// Trials per model (`tactile-sim eval --trials`).
+    pub trials: u32,
+}
+
+/// One model's closed-loop result.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ClosedLoop {
+    /// Targets reached.
+    pub successes: u32,
+    /// Targets set.
+    pub trials: u32,
+}
+
+impl ClosedLoop {
+    /// Successes as a fraction.
+    pub fn rate(&self) -> f64 {
+        f64::from(self.successes) / f64::from(self.trials.max(1))
+    }
+}
+
+/// Everything measured of one model (written as `DIR/eval/LABEL.seedS.json`).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct Measured {
+    /// The variant.
+    pub variant: String,
+    /// The training seed.
+    pub seed: u64,
+    /// The paper's offline measures.
+    pub evaluation: Evaluation,
+    /// The chained predictions per latent dimension and against the no-motion baseline.
+    pub chains: ChainDetails,
+    /// The closed loop (none when not run).
+    pub closed_loop: Option<ClosedLoop>,
+    /// Training's ms per iteration (NaN for a reused model).
+    pub ms_per_iteration: f64,
+}
+
+/// One model of the report.
+pub(crate) struct Trained {
+    pub(crate) variant: Variant,
+    pub(crate) model: Model,
+    pub(crate) m: Measured,
+}
+
+/// Train every variant with every seed on `prep` (models under `dir/models/`, measures as
+/// `dir/eval/LABEL.seedS.json`), then write the report into `dir`. Returns the written files.
+pub fn run(
+    prep: &Prepared,
+    cfg: &TrainerConfig,
+    dir: &Path,
+    stop: &Arc<AtomicBool>,
+    opts: &ReportOptions,
+) -> anyhow::Result<Vec<PathBuf>> {
+    if opts.seeds.is_empty() {
+        bail!("the report needs at least one seed");
+    }
+    let models_dir = dir.join("models");
+    let eval_dir = dir.join("eval");
+    for d in [&models_dir, &eval_dir] {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    let tasks: Vec<(Variant, u64)> = opts
+        .seeds
+        .iter()
+        .flat_map(|&s| VARIANTS.iter().map(move |&v| (v, s)))
+        .collect();
+    let started = Instant::now();
+    let next = AtomicUsize::new(0);
+    let done: Mutex<Vec<anyhow::Result<Trained>>> = Mutex::new(Vec::new());
+    let jobs = opts.jobs.clamp(1, tasks.len());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(v, seed)) = tasks.get(k) else {
+                        break;
+                    };
+                    let r = one(prep, cfg, dir, stop, opts, v, seed)
+                        .with_context(|| format!("{} with seed {seed}", v.label));
+                    let failed = r.is_err();
+                    if let Ok(mut d) = done.lock() {
+                        d.push(r);
+                    }
+                    if failed {
+                        // The others stop after their current model.
+                        next.store(tasks.len(), Ordering::Relaxed);
+                    }
+                }
+            });
+        }
+    });
+    let mut trained = Vec::with_capacity(tasks.len());
+    for r in done
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("a report worker panicked"))?
+    {
+        trained.push(r?);
+    }
+    if trained.len() != tasks.len() {
+        bail!(
+            "interrupted: {} of {} models made; no report written",
+            trained.len(),
+            tasks.len()
+        );
+    }
+    let order = |t: &Trained| {
+        (
+            opts.seeds.iter().position(|&s| s == t.m.seed),
+            VARIANTS.iter().position(|v| v.label == t.variant.label),
+        )
+    };
+    trained.sort_by_key(order);
+    let report = claims::build(prep, cfg, opts, &trained, started.elapsed().as_secs_f64());
+    Ok(write_report(dir, &report)?)
+}
+
+/// Train (or reuse), evaluate and drive one model.
+fn one(
+    prep: &Prepared,
+    cfg: &TrainerConfig,
+    dir: &Path,
+    stop: &Arc<AtomicBool>,
+    opts: &ReportOptions,
+    v: Variant,
+    seed: u64,
+) -> anyhow::Result<Trained> {
+    let mut c = cfg.clone();
+    c.training.dynamics = v.dynamics;
+    c.training.inverse_dynamics = match v.dynamics {
+        DynamicsName::NL => MethodName::NJ,
+        DynamicsName::LL => MethodName::LL,
+    };
+    c.training.lat_struct = v.lat_struct;
+    c.training.id_loss = v.id_loss;
+    c.training.seed = seed;
+    let name = format!("{}.seed{seed}", v.label);
+    let models_dir = dir.join("models");
+    let out = models_dir.join(format!("{name}.safetensors"));
+    let (model, ms) = match opts.reuse.then(|| existing(&out, &c)).flatten() {
+        Some(m) => {
+            eprintln!("tactile-train report: reusing {}", out.display());
+            (m, f64::NAN)
+        }
+        None => {
+            eprintln!(
+                "tactile-train report: training {name} ({} iterations)",
+                c.training.iterations
+            );
+            let run = RunOptions {
+                out: out.clone(),
+                checkpoint: models_dir.join(format!("{name}.ckpt")),
+                resume: false,
+                metrics: Some(models_dir.join(format!("{name}.metrics.jsonl"))),
+                log_every: 1000,
+                progress: false,
+            };
+            let Some(s) = train(prep, &c, &run, stop)? else {
+                bail!("interrupted while training {name}; no report written");
+            };
+            // The checkpoint is only for resuming this one run.
+            let _ = std::fs::remove_file(&run.checkpoint);
+            (s.model, 1e3 * s.seconds / s.ran.max(1) as f64)
+        }
+    };
+    let eval_opts = EvalOptions {
+        step_samples: model.meta.step_samples as usize,
+        seed: cfg.data.seed,
+        latent_per_metre: cfg.training.latent_per_metre,
+        ..EvalOptions::default()
+    };
+    let evaluation = evaluate(&model, prep, &eval_opts)?;
+    let chains = chain_details(&model, prep, &eval_opts)?;
+    let closed_loop = match &opts.closed_loop {
+        Some(cl) => Some(closed_loop(cl, &out, seed)?),
+        None => None,
+    };
+    let m = Measured {
+        variant: v.label.to_owned(),
+        seed,
+        evaluation,
+        chains,
+        closed_loop,
+        ms_per_iteration: ms,
+    };
+    crate::files::write_atomic(
+        &dir.join("eval").join(format!("{name}.json")),
+        serde_json::to_string_pretty(&m)?.as_bytes(),
+    )?;
+    if let Some(cl) = &m.closed_loop {
+        eprintln!(
+            "tactile-train report: {name}: closed loop {}/{}",
+            cl.successes, cl.trials
+        );
+    }
+    Ok(Trained {
+        variant: v,
+        model,
+        m,
+    })
+}
+
+/// `tactile-sim --seed SEED eval --trials N --model MODEL --json`: the targets reached.
+fn closed_loop(cl: &ClosedLoopOptions, model: &Path, seed: u64) -> anyhow::Result<ClosedLoop> {
+    let out = Command::new(&cl.sim)
+        .args(["--seed", &seed.to_string(), "eval", "--trials"])
+        .arg(cl.trials.to_string())
+        .arg("--model")
+        .arg(model)
+        .arg("--json")
+        .output()
+        .with_context(|| {
+            format!(
+                "running {} (build it: cargo build --release -p tactile-hil-sim; or \
+                 --no-closed-loop)",
+                cl.sim.display()
+            )
+        })?;
+    if !out.status.success() {
+        bail!(
+            "{} eval failed ({}): {}",
+            cl.sim.display(),
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    let v: serde_json::Value =
+        serde_json::from_slice(&out.stdout).context("reading tactile-sim eval's JSON")?;
+    let all = v["summary"]
+        .as_array()
+        .and_then(|s| s.iter().find(|m| m["motion"] == "all"))
+        .context("tactile-sim eval's JSON has no summary of all motions")?;
+    let n = |k: &str| {
+        all[k]
+            .as_u64()
+            .and_then(|v| u32::try_from(v).ok())
+            .with_context(|| format!("tactile-sim eval's summary has no {k}"))
+    };
+    Ok(ClosedLoop {
+        successes: n("successes")?,
+        trials: n("trials")?,
+    })
+}
+
+/// The model at `path` if it exists, parses and was trained with `c`'s variant settings.
+fn existing(path: &Path, c: &TrainerConfig) -> Option<Model> {
+    let bytes = std::fs::read(path).ok()?;
+    let m = Model::from_safetensors(&bytes).ok()?;
+    let want = format!(
+        "{} iterations, seed {}, lat_struct {}, id_loss {}",
+        c.training.iterations, c.training.seed, c.training.lat_struct, c.training.id_loss
+    );
+    (m.meta.description.contains(&want)
+        && m.dynamics.kind() == tactile_core::dynamics::DynamicsKind::from(c.training.dynamics))
+    .then_some(m)
+}
