@@ -19,8 +19,8 @@
 # Without --install the rebuilt model is compared with models/MODEL.safetensors and its
 # evaluation with models/MODEL.eval.json, and the committed files are kept; with --install they
 # are replaced. Training is deterministic for any thread count, so a rebuilt model's SHA-256
-# equals the committed one's; a difference is reported and the exit code is 1. About 11 minutes
-# per model on a 2-core machine (LL: about 17), plus the build.
+# equals the committed one's; a difference is reported and the exit code is 1. About 2 minutes
+# of training per model on a 2-core machine (LL: about 3), plus the build and the evaluation.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 

@@ -420,6 +420,20 @@ impl FusedStep {
     }
 }
 
+/// A training step whose loss was not finite: the run diverged (the parameters are as before the
+/// step).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "iteration {iteration}: {loss} is not finite (the run diverged); lower \
+     training.learning_rate or check the recording"
+)]
+pub struct Diverged {
+    /// The iteration (counted from 1).
+    pub iteration: u64,
+    /// The loss, by name (`L_ID`).
+    pub loss: &'static str,
+}
+
 /// A parameter: name, shape and values.
 pub type Parameter = (String, Vec<usize>, Vec<f64>);
 
@@ -999,12 +1013,12 @@ impl Trainer {
     /// were before this step.
     pub fn step(&mut self, data: &TrainingData) -> anyhow::Result<Losses> {
         let (losses, grads) = self.pass(data)?;
-        if let Some(which) = losses.non_finite() {
-            bail!(
-                "iteration {}: {which} is not finite (the run diverged); lower \
-                 training.learning_rate or check the recording",
-                self.iteration + 1
-            );
+        if let Some(loss) = losses.non_finite() {
+            return Err(Diverged {
+                iteration: self.iteration + 1,
+                loss,
+            }
+            .into());
         }
         let (lr, decay) = (self.learning_rate(), self.cfg.rmsprop_decay);
         match (&mut self.fused, grads) {

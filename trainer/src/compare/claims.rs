@@ -12,7 +12,7 @@
 use tactile_core::Reading;
 
 use super::{ReportOptions, Trained, VARIANTS};
-use crate::eval::IdScore;
+use crate::eval::{Evaluation, IdScore};
 use crate::pipeline::Prepared;
 use crate::report::{
     ChainCurve, ChainCurves, Claim, CosineBar, CosineBars, CosineGroup, LatentMap, LatentPoint,
@@ -101,16 +101,23 @@ fn mean_cos(s: &IdScore) -> f64 {
 }
 
 impl Results<'_> {
+    /// Variant `label`'s model of this seed, if its training did not diverge.
     fn by(&self, label: &str) -> Option<&Trained> {
-        self.0.iter().copied().find(|r| r.variant.label == label)
+        self.0
+            .iter()
+            .copied()
+            .find(|r| r.variant.label == label && r.m.diverged.is_none())
+    }
+
+    /// Its offline evaluation.
+    fn ev(&self, label: &str) -> Option<&Evaluation> {
+        self.by(label)?.m.evaluation.as_ref()
     }
 
     /// The score of cosine bar `name` in `setting`.
     fn score(&self, name: &str, setting: &str) -> Option<IdScore> {
         let (_, label, method) = COSINE_SOURCES.iter().find(|s| s.0 == name)?;
-        self.by(label)?
-            .m
-            .evaluation
+        self.ev(label)?
             .inverse_dynamics
             .iter()
             .find(|s| s.method == *method && s.setting == setting)
@@ -119,7 +126,7 @@ impl Results<'_> {
 
     /// The mean chained NMSE of variant `label` over the chain lengths.
     fn mean_chain(&self, label: &str) -> Option<f64> {
-        let c = &self.by(label)?.m.evaluation.chain_nmse;
+        let c = &self.ev(label)?.chain_nmse;
         Some(c.iter().sum::<f64>() / c.len().max(1) as f64)
     }
 
@@ -231,7 +238,7 @@ fn specs() -> Vec<Spec> {
             claim: "AE reconstruction NMSE below 0.25 on every split".into(),
             paper: "all < 0.25".into(),
             pairs: vec![below("worst split", 0.25, |r| {
-                let a = r.by("NL_LatStruct_ID")?.m.evaluation.ae_nmse;
+                let a = r.ev("NL_LatStruct_ID")?.ae_nmse;
                 Some(a.train.max(a.validation).max(a.test))
             })],
             digits: 3,
@@ -240,7 +247,7 @@ fn specs() -> Vec<Spec> {
             claim: "MDS NMSE below 0.02 on 10,000 random Siamese pairs".into(),
             paper: "< 0.02".into(),
             pairs: vec![below("MDS NMSE", 0.02, |r| {
-                Some(r.by("NL_LatStruct_ID")?.m.evaluation.mds_nmse)
+                Some(r.ev("NL_LatStruct_ID")?.mds_nmse)
             })],
             digits: 4,
         },
@@ -336,6 +343,40 @@ pub(super) fn build(
     let seeds = by_seed(opts, trained);
     let claims: Vec<Claim> = specs().iter().map(|s| judge(s, &seeds)).collect();
     let main_first = seeds.first().and_then(|r| r.by("NL_LatStruct_ID"));
+    let intro = intro(prep, cfg, opts, trained, &seeds, seconds);
+    Report {
+        title: "Learning latent space dynamics for tactile servoing: our reproduction over seeds"
+            .into(),
+        intro,
+        latent: LatentMap {
+            points: main_first
+                .and_then(|m| m.model.as_ref())
+                .map_or_else(Vec::new, |m| latent_points(prep, m)),
+        },
+        chains: ChainCurves {
+            curves: chain_curves(&seeds),
+        },
+        cosine: CosineBars {
+            groups: cosine_groups(&seeds),
+        },
+        claims,
+        tables: vec![
+            variant_table(&seeds),
+            closed_loop_table(opts, &seeds),
+            chain_dims_table(&seeds),
+        ],
+    }
+}
+
+/// The paragraphs under the title.
+fn intro(
+    prep: &Prepared,
+    cfg: &TrainerConfig,
+    opts: &ReportOptions,
+    trained: &[Trained],
+    seeds: &[Results<'_>],
+    seconds: f64,
+) -> Vec<String> {
     let seed_list = opts
         .seeds
         .iter()
@@ -345,7 +386,7 @@ pub(super) fn build(
     let mut intro = vec![
         format!(
             "Recording {} ({} samples, {} tuples in the training split); {} variants x {} seeds \
-             ({seed_list}) of {} iterations each, {} at a time; {:.0} minutes in all; made by \
+             ({seed_list}) of {} iterations each, {} at a time; {:.1} minutes in all; made by \
              `tactile-train report` {} with the `{}` training step.",
             prep.fingerprint,
             prep.dataset.samples.len(),
@@ -377,32 +418,23 @@ pub(super) fn build(
             cl.trials
         ));
     }
-    intro.extend(pressure_note(&seeds));
+    let diverged = trained.iter().filter(|t| t.m.diverged.is_some()).count();
+    if diverged > 0 {
+        intro.push(format!(
+            "{diverged} of {} trainings diverged (a loss not finite; which, and where, is in the \
+             table \"Every variant over the seeds\"). They are results of the comparison: each \
+             variant is trained with the same settings, and a claim is judged on the seeds where \
+             every model it compares trained to the end.",
+            trained.len()
+        ));
+    }
+    intro.extend(pressure_note(seeds));
     intro.push(
         "The figures are drawn from the first seed's models (latent map) and from the means over \
          the seeds (chains, cosine distances)."
             .into(),
     );
-    Report {
-        title: "Learning latent space dynamics for tactile servoing: our reproduction over seeds"
-            .into(),
-        intro,
-        latent: LatentMap {
-            points: main_first.map_or_else(Vec::new, |m| latent_points(prep, &m.model)),
-        },
-        chains: ChainCurves {
-            curves: chain_curves(&seeds),
-        },
-        cosine: CosineBars {
-            groups: cosine_groups(&seeds),
-        },
-        claims,
-        tables: vec![
-            variant_table(&seeds),
-            closed_loop_table(opts, &seeds),
-            chain_dims_table(&seeds),
-        ],
-    }
+    intro
 }
 
 /// Per length, the default variant's chained NMSE per dimension and the no-motion baseline's,
@@ -411,7 +443,8 @@ fn chain_dims(seeds: &[Results<'_>]) -> Vec<[[Vec<f64>; 2]; 3]> {
     let len = seeds
         .iter()
         .filter_map(|r| r.by("NL_LatStruct_ID"))
-        .map(|t| t.m.chains.per_dim.len())
+        .filter_map(|t| t.m.chains.as_ref())
+        .map(|c| c.per_dim.len())
         .max()
         .unwrap_or(0);
     (0..len)
@@ -424,8 +457,8 @@ fn chain_dims(seeds: &[Results<'_>]) -> Vec<[[Vec<f64>; 2]; 3]> {
                         .collect()
                 };
                 [
-                    of(&|t| t.m.chains.per_dim.get(c).map(|v| v[d])),
-                    of(&|t| t.m.chains.baseline_per_dim.get(c).map(|v| v[d])),
+                    of(&|t| t.m.chains.as_ref()?.per_dim.get(c).map(|v| v[d])),
+                    of(&|t| t.m.chains.as_ref()?.baseline_per_dim.get(c).map(|v| v[d])),
                 ]
             })
         })
@@ -501,23 +534,32 @@ fn variant_table(seeds: &[Results<'_>]) -> Table {
         let chains: Vec<String> = (0..3)
             .map(|c| {
                 show(
-                    interval(&of(&|t| t.m.evaluation.chain_nmse.get(c).copied())),
+                    interval(&of(&|t| {
+                        t.m.evaluation.as_ref()?.chain_nmse.get(c).copied()
+                    })),
                     3,
                 )
             })
             .collect();
-        let ms = of(&|t| Some(t.m.ms_per_iteration));
+        let ms = of(&|t| t.m.ms_per_iteration);
         let ms = tactile_core::stats::median(ms.into_iter().filter(|x| x.is_finite()));
         rows.push(vec![
             v.label.to_owned(),
-            show(interval(&of(&|t| Some(t.m.evaluation.ae_nmse.test))), 3),
-            show(interval(&of(&|t| Some(t.m.evaluation.mds_nmse))), 4),
+            show(
+                interval(&of(&|t| Some(t.m.evaluation.as_ref()?.ae_nmse.test))),
+                3,
+            ),
+            show(
+                interval(&of(&|t| Some(t.m.evaluation.as_ref()?.mds_nmse))),
+                4,
+            ),
             chains.join(" / "),
             show(
                 interval(&of(&|t| t.m.closed_loop.map(|c| 100.0 * c.rate()))),
                 1,
             ),
             ms.map_or_else(|| "reused".to_owned(), |m| format!("{m:.2}")),
+            runs(v.label, seeds),
         ]);
     }
     Table {
@@ -529,11 +571,37 @@ fn variant_table(seeds: &[Results<'_>]) -> Table {
             "chain NMSE 1 / 2 / 3",
             "closed loop, % of targets",
             "ms per iteration (median)",
+            "trained",
         ]
         .iter()
         .map(|s| (*s).to_owned())
         .collect(),
         rows,
+    }
+}
+
+/// How many of a variant's seeds trained to the end, and where the others diverged.
+fn runs(label: &str, seeds: &[Results<'_>]) -> String {
+    let mine: Vec<&Trained> = seeds
+        .iter()
+        .filter_map(|r| r.0.iter().copied().find(|t| t.variant.label == label))
+        .collect();
+    let failed: Vec<String> = mine
+        .iter()
+        .filter_map(|t| {
+            t.m.diverged.as_ref().map(|d| {
+                format!(
+                    "seed {} diverged at iteration {} ({} not finite)",
+                    t.m.seed, d.iteration, d.loss
+                )
+            })
+        })
+        .collect();
+    let ok = mine.len() - failed.len();
+    if failed.is_empty() {
+        format!("{ok} of {}", mine.len())
+    } else {
+        format!("{ok} of {}; {}", mine.len(), failed.join("; "))
     }
 }
 
@@ -546,11 +614,12 @@ fn closed_loop_table(opts: &ReportOptions, seeds: &[Results<'_>]) -> Table {
         .map(|v| {
             let mut row = vec![v.label.to_owned()];
             for r in seeds {
-                row.push(
-                    r.by(v.label)
-                        .and_then(|t| t.m.closed_loop)
-                        .map_or_else(|| "-".into(), |c| format!("{}/{}", c.successes, c.trials)),
-                );
+                let t = r.0.iter().find(|t| t.variant.label == v.label);
+                row.push(match t.map(|t| (&t.m.diverged, t.m.closed_loop)) {
+                    Some((Some(d), _)) => format!("diverged ({})", d.iteration),
+                    Some((None, Some(c))) => format!("{}/{}", c.successes, c.trials),
+                    _ => "-".into(),
+                });
             }
             row
         })
@@ -606,7 +675,7 @@ fn chain_curves(seeds: &[Results<'_>]) -> Vec<ChainCurve> {
     .filter_map(|(l, name)| {
         let curves: Vec<&Vec<f64>> = seeds
             .iter()
-            .filter_map(|r| r.by(l).map(|t| &t.m.evaluation.chain_nmse))
+            .filter_map(|r| r.ev(l).map(|e| &e.chain_nmse))
             .collect();
         let len = curves.iter().map(|c| c.len()).min()?;
         Some(ChainCurve {

@@ -31,7 +31,7 @@ use tactile_core::model::Model;
 
 use crate::eval::{ChainDetails, EvalOptions, Evaluation, chain_details, evaluate};
 use crate::pipeline::{Prepared, RunOptions, train};
-use crate::report::write_report;
+use crate::report::write_report_leaving_out_empty;
 
 /// One trained variant.
 #[derive(Debug, Clone, Copy)]
@@ -75,6 +75,22 @@ pub(crate) const VARIANTS: [Variant; 5] = [
     },
 ];
 
+impl Variant {
+    /// `cfg` for this variant and `seed`.
+    fn config(&self, cfg: &TrainerConfig, seed: u64) -> TrainerConfig {
+        let mut c = cfg.clone();
+        c.training.dynamics = self.dynamics;
+        c.training.inverse_dynamics = match self.dynamics {
+            DynamicsName::NL => MethodName::NJ,
+            DynamicsName::LL => MethodName::LL,
+        };
+        c.training.lat_struct = self.lat_struct;
+        c.training.id_loss = self.id_loss;
+        c.training.seed = seed;
+        c
+    }
+}
+
 /// How the report runs.
 #[derive(Debug, Clone)]
 pub struct ReportOptions {
@@ -113,6 +129,15 @@ impl ClosedLoop {
     }
 }
 
+/// Where a training diverged.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct DivergedAt {
+    /// The iteration (counted from 1).
+    pub iteration: u64,
+    /// The loss that was not finite.
+    pub loss: String,
+}
+
 /// Everything measured of one model (written as `DIR/eval/LABEL.seedS.json`).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Measured {
@@ -120,20 +145,23 @@ pub struct Measured {
     pub variant: String,
     /// The training seed.
     pub seed: u64,
+    /// Where training diverged (then there is no model and nothing else was measured).
+    pub diverged: Option<DivergedAt>,
     /// The paper's offline measures.
-    pub evaluation: Evaluation,
+    pub evaluation: Option<Evaluation>,
     /// The chained predictions per latent dimension and against the no-motion baseline.
-    pub chains: ChainDetails,
+    pub chains: Option<ChainDetails>,
     /// The closed loop (none when not run).
     pub closed_loop: Option<ClosedLoop>,
-    /// Training's ms per iteration (NaN for a reused model).
-    pub ms_per_iteration: f64,
+    /// Training's ms per iteration (none for a reused model).
+    pub ms_per_iteration: Option<f64>,
 }
 
 /// One model of the report.
 pub(crate) struct Trained {
     pub(crate) variant: Variant,
-    pub(crate) model: Model,
+    /// None when training diverged.
+    pub(crate) model: Option<Model>,
     pub(crate) m: Measured,
 }
 
@@ -207,7 +235,7 @@ pub fn run(
     };
     trained.sort_by_key(order);
     let report = claims::build(prep, cfg, opts, &trained, started.elapsed().as_secs_f64());
-    Ok(write_report(dir, &report)?)
+    Ok(write_report_leaving_out_empty(dir, &report)?)
 }
 
 /// Train (or reuse), evaluate and drive one model.
@@ -220,15 +248,7 @@ fn one(
     v: Variant,
     seed: u64,
 ) -> anyhow::Result<Trained> {
-    let mut c = cfg.clone();
-    c.training.dynamics = v.dynamics;
-    c.training.inverse_dynamics = match v.dynamics {
-        DynamicsName::NL => MethodName::NJ,
-        DynamicsName::LL => MethodName::LL,
-    };
-    c.training.lat_struct = v.lat_struct;
-    c.training.id_loss = v.id_loss;
-    c.training.seed = seed;
+    let c = v.config(cfg, seed);
     let name = format!("{}.seed{seed}", v.label);
     let models_dir = dir.join("models");
     let out = models_dir.join(format!("{name}.safetensors"));
@@ -250,7 +270,21 @@ fn one(
                 log_every: 1000,
                 progress: false,
             };
-            let Some(s) = train(prep, &c, &run, stop)? else {
+            let started = Instant::now();
+            let summary = match train(prep, &c, &run, stop) {
+                Ok(s) => s,
+                Err(e) => {
+                    let Some(&d) = e.downcast_ref::<crate::train::Diverged>() else {
+                        return Err(e);
+                    };
+                    // A result of the comparison, not a failure of the report.
+                    eprintln!("tactile-train report: {name}: {d}");
+                    let _ = std::fs::remove_file(&run.checkpoint);
+                    let ms = 1e3 * started.elapsed().as_secs_f64() / d.iteration.max(1) as f64;
+                    return diverged(dir, v, seed, d, ms);
+                }
+            };
+            let Some(s) = summary else {
                 bail!("interrupted while training {name}; no report written");
             };
             // The checkpoint is only for resuming this one run.
@@ -273,15 +307,13 @@ fn one(
     let m = Measured {
         variant: v.label.to_owned(),
         seed,
-        evaluation,
-        chains,
+        diverged: None,
+        evaluation: Some(evaluation),
+        chains: Some(chains),
         closed_loop,
-        ms_per_iteration: ms,
+        ms_per_iteration: ms.is_finite().then_some(ms),
     };
-    crate::files::write_atomic(
-        &dir.join("eval").join(format!("{name}.json")),
-        serde_json::to_string_pretty(&m)?.as_bytes(),
-    )?;
+    write_measured(dir, &m)?;
     if let Some(cl) = &m.closed_loop {
         eprintln!(
             "tactile-train report: {name}: closed loop {}/{}",
@@ -290,9 +322,46 @@ fn one(
     }
     Ok(Trained {
         variant: v,
-        model,
+        model: Some(model),
         m,
     })
+}
+
+/// A model whose training diverged: recorded as such.
+fn diverged(
+    dir: &Path,
+    v: Variant,
+    seed: u64,
+    d: crate::train::Diverged,
+    ms: f64,
+) -> anyhow::Result<Trained> {
+    let m = Measured {
+        variant: v.label.to_owned(),
+        seed,
+        diverged: Some(DivergedAt {
+            iteration: d.iteration,
+            loss: d.loss.to_owned(),
+        }),
+        evaluation: None,
+        chains: None,
+        closed_loop: None,
+        ms_per_iteration: Some(ms),
+    };
+    write_measured(dir, &m)?;
+    Ok(Trained {
+        variant: v,
+        model: None,
+        m,
+    })
+}
+
+/// `DIR/eval/LABEL.seedS.json`.
+fn write_measured(dir: &Path, m: &Measured) -> anyhow::Result<()> {
+    crate::files::write_atomic(
+        &dir.join("eval")
+            .join(format!("{}.seed{}.json", m.variant, m.seed)),
+        serde_json::to_string_pretty(m)?.as_bytes(),
+    )
 }
 
 /// `tactile-sim --seed SEED eval --trials N --model MODEL --json`: the targets reached.

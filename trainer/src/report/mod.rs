@@ -224,18 +224,54 @@ pub enum ReportError {
 /// [`ReportError`]) leaves `dir` as it was. Counts of non-finite values left out of a figure
 /// are added to the report's introduction and logged.
 pub fn write_report(dir: &Path, r: &Report) -> Result<Vec<PathBuf>, ReportError> {
-    let latent = render_latent_xy(&dir.join(LATENT_XY_PNG), &r.latent)?;
-    let chains = render_chain_nmse(&dir.join(CHAIN_NMSE_PNG), &r.chains)?;
-    let cosine = render_id_cosine(&dir.join(ID_COSINE_PNG), &r.cosine)?;
+    write_report_with(dir, r, false)
+}
+
+/// [`write_report`], but a figure with nothing to draw is left out (an older file of its name
+/// removed) and said so under the title, instead of failing: for a report some of whose models
+/// may be missing (the report over seeds, where a training can diverge).
+pub fn write_report_leaving_out_empty(dir: &Path, r: &Report) -> Result<Vec<PathBuf>, ReportError> {
+    write_report_with(dir, r, true)
+}
+
+fn write_report_with(dir: &Path, r: &Report, leave_out: bool) -> Result<Vec<PathBuf>, ReportError> {
+    let mut intro = r.intro.clone();
+    let mut keep =
+        |rendered: Result<Rendered, ReportError>| -> Result<Option<Rendered>, ReportError> {
+            match rendered {
+                Err(ReportError::NoData { path, reason }) if leave_out => {
+                    intro.push(format!(
+                        "{}: not drawn, nothing to plot ({reason}).",
+                        file_name(&path)
+                    ));
+                    match fs::remove_file(&path) {
+                        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                            Err(ReportError::Io {
+                                path,
+                                op: "remove the older figure",
+                                source: e,
+                            })
+                        }
+                        _ => Ok(None),
+                    }
+                }
+                other => other.map(Some),
+            }
+        };
+    let latent = keep(render_latent_xy(&dir.join(LATENT_XY_PNG), &r.latent))?;
+    let chains = keep(render_chain_nmse(&dir.join(CHAIN_NMSE_PNG), &r.chains))?;
+    let cosine = keep(render_id_cosine(&dir.join(ID_COSINE_PNG), &r.cosine))?;
     check_tables(&dir.join(REPORT_MD), &r.tables)?;
     create_dir(dir)?;
-    let mut intro = r.intro.clone();
     let mut written = Vec::with_capacity(4);
     for (rendered, what) in [
         (latent, "latent points"),
         (chains, "NMSE values"),
         (cosine, "cosine distances"),
     ] {
+        let Some(rendered) = rendered else {
+            continue;
+        };
         let fig = rendered.write()?;
         if fig.skipped > 0 {
             let name = file_name(&fig.path);
