@@ -418,6 +418,15 @@ fn intro(
             cl.trials
         ));
     }
+    let reused = trained.iter().filter(|t| t.m.reused).count();
+    if reused > 0 {
+        intro.push(format!(
+            "{reused} of {} models were reused from an earlier run of the same settings in this \
+             directory (`--reuse`; their training times as measured then), so the minutes above \
+             are this run's, not their training's.",
+            trained.len()
+        ));
+    }
     let diverged = trained.iter().filter(|t| t.m.diverged.is_some()).count();
     if diverged > 0 {
         intro.push(format!(
@@ -475,8 +484,9 @@ fn pressure_note(seeds: &[Results<'_>]) -> Option<String> {
         "**Where the chained-prediction error is.** One step ahead, the default variant's NMSE is \
          {:.3} on latent x, {:.3} on y and {:.3} on pressure, against {:.3}, {:.3} and {:.3} for \
          predicting no motion at all (the table \"Chained prediction per latent dimension\"): \
-         the dynamics explain most of the x-y motion but little of the pressure's, which carries \
-         almost all of the error the paper's averaged NMSE shows. In the demonstrations the \
+         the dynamics cut the no-motion error {:.0}-fold on x and {:.0}-fold on y but only \
+         {:.1}-fold on pressure, which carries {:.0} % of the error the paper's averaged NMSE \
+         shows. In the demonstrations the \
          pressure is held by the demonstrator's force loop, so its changes are small, are driven \
          by the normal component of the twist (a sliver of each action) and reach the filtered \
          signal a second late (the 1 Hz low-pass filter). What would make them learnable: \
@@ -484,7 +494,16 @@ fn pressure_note(seeds: &[Results<'_>]) -> Option<String> {
          tangential one), the normal velocity weighed as much as the others in the action, and \
          a target the model can predict from one step (the unfiltered pressure, or the filter \
          state as an input).",
-        x.0, y.0, p.0, x.1, y.1, p.1
+        x.0,
+        y.0,
+        p.0,
+        x.1,
+        y.1,
+        p.1,
+        x.1 / x.0,
+        y.1 / y.0,
+        p.1 / p.0,
+        100.0 * p.0 / (x.0 + y.0 + p.0)
     ))
 }
 
@@ -558,7 +577,8 @@ fn variant_table(seeds: &[Results<'_>]) -> Table {
                 interval(&of(&|t| t.m.closed_loop.map(|c| 100.0 * c.rate()))),
                 1,
             ),
-            ms.map_or_else(|| "reused".to_owned(), |m| format!("{m:.2}")),
+            show(interval(&of(&|t| own_id_cosine(t))), 3),
+            ms.map_or_else(|| "-".to_owned(), |m| format!("{m:.2}")),
             runs(v.label, seeds),
         ]);
     }
@@ -570,6 +590,7 @@ fn variant_table(seeds: &[Results<'_>]) -> Table {
             "MDS NMSE",
             "chain NMSE 1 / 2 / 3",
             "closed loop, % of targets",
+            "its ID cosine distance, AEpred",
             "ms per iteration (median)",
             "trained",
         ]
@@ -578,6 +599,22 @@ fn variant_table(seeds: &[Results<'_>]) -> Table {
         .collect(),
         rows,
     }
+}
+
+/// The mean cosine distance (rotational and translational) of a model's own inverse dynamics
+/// (NJ for NL models, LL for LL) in the AEpred setting: the offline measure of what the servo
+/// does.
+fn own_id_cosine(t: &Trained) -> Option<f64> {
+    let method = match t.variant.label {
+        l if l.starts_with("LL") => "LL",
+        _ => "NJ",
+    };
+    t.m.evaluation
+        .as_ref()?
+        .inverse_dynamics
+        .iter()
+        .find(|s| s.method == method && s.setting == "AEpred")
+        .map(mean_cos)
 }
 
 /// How many of a variant's seeds trained to the end, and where the others diverged.

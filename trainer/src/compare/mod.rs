@@ -153,8 +153,12 @@ pub struct Measured {
     pub chains: Option<ChainDetails>,
     /// The closed loop (none when not run).
     pub closed_loop: Option<ClosedLoop>,
-    /// Training's ms per iteration (none for a reused model).
+    /// Training's ms per iteration (for a reused model, as measured when it was trained, if
+    /// that was recorded).
     pub ms_per_iteration: Option<f64>,
+    /// The model was reused from an earlier run in the same directory (`--reuse`).
+    #[serde(default)]
+    pub reused: bool,
 }
 
 /// One model of the report.
@@ -252,10 +256,13 @@ fn one(
     let name = format!("{}.seed{seed}", v.label);
     let models_dir = dir.join("models");
     let out = models_dir.join(format!("{name}.safetensors"));
-    let (model, ms) = match opts.reuse.then(|| existing(&out, &c)).flatten() {
+    let reused_model = opts.reuse.then(|| existing(&out, &c)).flatten();
+    let reused = reused_model.is_some();
+    let (model, ms) = match reused_model {
         Some(m) => {
             eprintln!("tactile-train report: reusing {}", out.display());
-            (m, f64::NAN)
+            let before = ms_before(dir, &name, &m);
+            (m, before.unwrap_or(f64::NAN))
         }
         None => {
             eprintln!(
@@ -312,6 +319,7 @@ fn one(
         chains: Some(chains),
         closed_loop,
         ms_per_iteration: ms.is_finite().then_some(ms),
+        reused,
     };
     write_measured(dir, &m)?;
     if let Some(cl) = &m.closed_loop {
@@ -325,6 +333,17 @@ fn one(
         model: Some(model),
         m,
     })
+}
+
+/// A reused model's training time as measured when it was trained, if recorded (its earlier
+/// `eval/NAME.json`, for the same model).
+fn ms_before(dir: &Path, name: &str, m: &Model) -> Option<f64> {
+    let bytes = std::fs::read(dir.join("eval").join(format!("{name}.json"))).ok()?;
+    let v: serde_json::Value = serde_json::from_slice(&bytes).ok()?;
+    if v["evaluation"]["model_hash"] != m.content_hash_hex().as_str() {
+        return None;
+    }
+    v["ms_per_iteration"].as_f64()
 }
 
 /// A model whose training diverged: recorded as such.
@@ -346,6 +365,7 @@ fn diverged(
         chains: None,
         closed_loop: None,
         ms_per_iteration: Some(ms),
+        reused: false,
     };
     write_measured(dir, &m)?;
     Ok(Trained {
