@@ -16,7 +16,7 @@ object: the losses and gradients of the first batch from the initial parameters 
 bench compares with ours before timing anything), and milliseconds per iteration with
 `jit` + `lax.scan` over the batches and with `jit` per step.
 
-    python step_jax.py --data DIR --iterations N --runs R
+    python step_jax.py --data DIR --iterations N --runs R [--cpu K]
 """
 
 import argparse
@@ -25,11 +25,12 @@ import os
 import sys
 import time
 
-# One thread, as our trainer: XLA's CPU client otherwise uses every core.
-os.environ["XLA_FLAGS"] = (
-    os.environ.get("XLA_FLAGS", "")
-    + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-)
+# One CPU, as our trainer's one thread: XLA's CPU client otherwise spreads its work over every
+# core (its thread flags do not stop it), so the process is pinned before JAX starts (`--cpu`;
+# the threads it starts inherit the pinning).
+if "--cpu" in sys.argv:
+    os.sched_setaffinity(0, {int(sys.argv[sys.argv.index("--cpu") + 1])})
+os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import numpy as np  # noqa: E402
@@ -192,6 +193,7 @@ def main():
     ap.add_argument("--data", required=True)
     ap.add_argument("--iterations", type=int, default=2000)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--cpu", type=int, help="the one CPU to run on (pinned before JAX starts)")
     args = ap.parse_args()
     cfg, params, stats, batches = load(args.data)
     count = next(iter(batches.values())).shape[0]

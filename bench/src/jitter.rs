@@ -63,7 +63,7 @@ pub struct JitterResult {
     pub pinning_refused: Option<String>,
 }
 
-fn cpus() -> u16 {
+pub(crate) fn cpus() -> u16 {
     std::thread::available_parallelism().map_or(1, |n| n.get().min(1024) as u16)
 }
 

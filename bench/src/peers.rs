@@ -8,8 +8,10 @@
 //! prints the losses and gradients of the first batch from the initial parameters; they are
 //! compared with ours before anything is timed, so the comparison is of the same work. Then our
 //! step and the peer's (`jit` + `lax.scan` over the batches, and `jit` per step) are timed in
-//! alternating runs. Our time includes drawing each batch; the peer's batches are drawn
-//! beforehand, which favours the peer.
+//! alternating runs, each pinned to the same one CPU (the last): ours is one thread, and XLA's
+//! CPU client otherwise runs its work on every core (1.7 cores here, whatever its thread flags).
+//! Our step is timed twice: as training runs it (drawing each iteration's batches), and on the
+//! same 64 batches the peer is given, drawn beforehand (the like-for-like figure).
 //!
 //! PyTorch is not a peer here: PyPI's Linux wheel of `torch` pulls in the CUDA libraries (about
 //! 3 GB), and the CPU-only wheels live on PyTorch's own index, which this machine cannot reach.
@@ -63,8 +65,12 @@ pub struct PeersResult {
     pub iterations: u64,
     /// Batch size.
     pub batch_size: u32,
-    /// Our step's ms per iteration, per run.
+    /// The one CPU both ran on.
+    pub cpu: u16,
+    /// Our iteration's ms (drawing its batches, as training runs), per run.
     pub ours_ms: Vec<f64>,
+    /// Our step's ms on the peer's batches, drawn beforehand, per run.
+    pub ours_step_ms: Vec<f64>,
     /// The peers' ms per iteration, per run.
     pub peers: Vec<PeerTiming>,
     /// The check before timing.
@@ -145,6 +151,7 @@ pub fn run(set: &PeersSettings, progress: impl Fn(&str)) -> anyhow::Result<Peers
     std::fs::write(&script, JAX_STEP).context("writing the peer's script")?;
     let (losses, grads) = Trainer::new(&cfg.training)?.gradients(&prep.data)?;
 
+    let cpu = crate::jitter::cpus().saturating_sub(1);
     let python = match &set.python {
         Some(py) if has_jax(py) => py.clone(),
         Some(py) => bail!(
@@ -156,14 +163,20 @@ pub fn run(set: &PeersSettings, progress: impl Fn(&str)) -> anyhow::Result<Peers
         None => ensure_venv(&set.venv, &progress)?,
     };
     let mut ours_ms = Vec::new();
+    let mut ours_step_ms = Vec::new();
+    let batches: Vec<Batch> = (0..BATCHES)
+        .map(|k| trainer.draw_at(&prep.data, k))
+        .collect();
     let (mut scan, mut step) = (Vec::new(), Vec::new());
     let mut version = String::new();
     let mut check = None;
     for r in 0..set.runs {
         progress(&format!("peers: run {} of {}: ours", r + 1, set.runs));
-        ours_ms.push(time_ours(&cfg, &prep.data, set.iterations)?);
+        let (full, alone) = time_ours(&cfg, &prep.data, &batches, set.iterations, cpu)?;
+        ours_ms.push(full);
+        ours_step_ms.push(alone);
         progress(&format!("peers: run {} of {}: jax", r + 1, set.runs));
-        let out = run_peer(&python, &script, &data_dir, set.iterations)?;
+        let out = run_peer(&python, &script, &data_dir, set.iterations, cpu)?;
         if check.is_none() {
             let c = compare(&losses, &grads, &out.check)?;
             progress(&format!(
@@ -179,7 +192,9 @@ pub fn run(set: &PeersSettings, progress: impl Fn(&str)) -> anyhow::Result<Peers
     Ok(PeersResult {
         iterations: set.iterations,
         batch_size: cfg.training.batch_size,
+        cpu,
         ours_ms,
+        ours_step_ms,
         peers: vec![
             PeerTiming {
                 name: "jax jit + lax.scan".into(),
@@ -199,15 +214,15 @@ pub fn run(set: &PeersSettings, progress: impl Fn(&str)) -> anyhow::Result<Peers
 impl PeersResult {
     /// The table: ms per iteration (median of runs and the range) and our ratio to each peer.
     pub fn table(&self) -> String {
-        let ours = median(self.ours_ms.iter().copied());
+        let ours = median(self.ours_step_ms.iter().copied());
         let range = |v: &[f64]| {
             let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
             let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             format!("{lo:.3}-{hi:.3}")
         };
         let mut s = format!(
-            "\ntraining step, batch {}, f32, one thread ({} iterations per run; ms per iteration)\n",
-            self.batch_size, self.iterations
+            "\ntraining step, batch {}, f32, each on CPU {} alone ({} iterations per run; ms per iteration)\n",
+            self.batch_size, self.cpu, self.iterations
         );
         s += &format!(
             "  {:<28} {:>8} {:>14} {:>12}\n",
@@ -215,10 +230,17 @@ impl PeersResult {
         );
         s += &format!(
             "  {:<28} {:>8.3} {:>14} {:>12}\n",
-            "tactile-train (fused)",
+            "tactile-train (fused) step",
             ours,
-            range(&self.ours_ms),
+            range(&self.ours_step_ms),
             "1.00"
+        );
+        s += &format!(
+            "  {:<28} {:>8.3} {:>14} {:>12.2}\n",
+            "  the same, drawing batches",
+            median(self.ours_ms.iter().copied()),
+            range(&self.ours_ms),
+            ours / median(self.ours_ms.iter().copied())
         );
         for p in &self.peers {
             let m = median(p.ms.iter().copied());
@@ -240,18 +262,43 @@ impl PeersResult {
     }
 }
 
-/// Our step's ms per iteration over `iterations` steps of a fresh trainer.
-fn time_ours(cfg: &TrainerConfig, data: &TrainingData, iterations: u64) -> anyhow::Result<f64> {
-    let mut t = Trainer::new(&cfg.training)?;
-    // A few steps first, as the peer's are compiled before timing.
-    for _ in 0..10 {
-        t.step(data)?;
-    }
-    let started = Instant::now();
-    for _ in 0..iterations {
-        t.step(data)?;
-    }
-    Ok(started.elapsed().as_secs_f64() * 1e3 / iterations.max(1) as f64)
+/// Our ms per iteration over `iterations` steps of a fresh trainer, on a thread pinned to
+/// `cpu`: drawing the batches as training does, and on `batches` drawn beforehand (cycled, as
+/// the peer's).
+fn time_ours(
+    cfg: &TrainerConfig,
+    data: &TrainingData,
+    batches: &[Batch],
+    iterations: u64,
+    cpu: u16,
+) -> anyhow::Result<(f64, f64)> {
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            tactile_daemon::system::pin_to_cpu(cpu).map_err(anyhow::Error::msg)?;
+            let per = |d: std::time::Duration| d.as_secs_f64() * 1e3 / iterations.max(1) as f64;
+            let mut t = Trainer::new(&cfg.training)?;
+            // A few steps first, as the peer's are compiled before timing.
+            for _ in 0..10 {
+                t.step(data)?;
+            }
+            let started = Instant::now();
+            for _ in 0..iterations {
+                t.step(data)?;
+            }
+            let full = per(started.elapsed());
+            let mut t = Trainer::new(&cfg.training)?;
+            for b in batches.iter().take(10) {
+                t.step_on(b)?;
+            }
+            let started = Instant::now();
+            for b in batches.iter().cycle().take(iterations as usize) {
+                t.step_on(b)?;
+            }
+            Ok((full, per(started.elapsed())))
+        })
+        .join()
+        .map_err(|_| anyhow::anyhow!("the timing thread panicked"))?
+    })
 }
 
 /// Whether `python` can import JAX and numpy.
@@ -303,12 +350,14 @@ fn run_peer(
     script: &Path,
     data: &Path,
     iterations: u64,
+    cpu: u16,
 ) -> anyhow::Result<PeerOutput> {
     let out = Command::new(python)
         .arg(script)
         .arg("--data")
         .arg(data)
         .args(["--iterations", &iterations.to_string(), "--runs", "1"])
+        .args(["--cpu", &cpu.to_string()])
         .stderr(Stdio::inherit())
         .output()
         .with_context(|| format!("running {}", script.display()))?;

@@ -1012,7 +1012,19 @@ impl Trainer {
     /// A candle error, or a non-finite loss (divergence); the parameters are then left as they
     /// were before this step.
     pub fn step(&mut self, data: &TrainingData) -> anyhow::Result<Losses> {
-        let (losses, grads) = self.pass(data)?;
+        let b = self.draw(data);
+        self.step_on(&b)
+    }
+
+    /// One iteration on given batches (as [`Self::draw_at`] gives them) instead of drawing
+    /// them: for timing the step alone, as a peer that draws its batches beforehand is timed
+    /// (`tactile-bench peers`).
+    ///
+    /// # Errors
+    ///
+    /// As [`Self::step`].
+    pub fn step_on(&mut self, b: &Batch) -> anyhow::Result<Losses> {
+        let (losses, grads) = self.pass(b)?;
         if let Some(loss) = losses.non_finite() {
             return Err(Diverged {
                 iteration: self.iteration + 1,
@@ -1041,7 +1053,8 @@ impl Trainer {
     ///
     /// As [`Self::step`], but a non-finite loss is returned, not refused.
     pub fn gradients(&mut self, data: &TrainingData) -> anyhow::Result<(Losses, Gradients)> {
-        let (losses, grads) = self.pass(data)?;
+        let b = self.draw(data);
+        let (losses, grads) = self.pass(&b)?;
         if let Some(f) = &self.fused {
             return Ok((losses, f.gradients()));
         }
@@ -1061,13 +1074,9 @@ impl Trainer {
         Ok((losses, out))
     }
 
-    /// The losses of the next iteration's batch, and with the candle backend the gradients of
-    /// both totals (with the fused one they are in the fused step).
-    fn pass(
-        &mut self,
-        data: &TrainingData,
-    ) -> anyhow::Result<(Losses, Option<(GradStore, GradStore)>)> {
-        let b = self.draw(data);
+    /// The losses of batches `b`, and with the candle backend the gradients of both totals
+    /// (with the fused one they are in the fused step).
+    fn pass(&mut self, b: &Batch) -> anyhow::Result<(Losses, Option<(GradStore, GradStore)>)> {
         if let Some(f) = &mut self.fused {
             let view = BatchView {
                 x: &b.x,
@@ -1098,11 +1107,11 @@ impl Trainer {
             dtype: self.dtype,
         };
         let rows = b.x.len() / N_ELECTRODES;
-        let x = host.tensor(b.x, (rows, N_ELECTRODES))?;
+        let x = host.tensor(b.x.clone(), (rows, N_ELECTRODES))?;
         let z = self.nets.encoder.forward_t(&x, true)?;
         // The tuples' latent states: eval mode (what `core` will compute), no gradient.
         let rows_t = b.x_tuples.len() / N_ELECTRODES;
-        let x_t = host.tensor(b.x_tuples, (rows_t, N_ELECTRODES))?;
+        let x_t = host.tensor(b.x_tuples.clone(), (rows_t, N_ELECTRODES))?;
         let zt = self.nets.encoder.forward_t(&x_t, false)?.detach();
 
         // From here on the two totals share no variable and no tensor with a gradient (`zt` is
@@ -1111,17 +1120,17 @@ impl Trainer {
         // the other (the determinism tests check it for any thread count).
         let ae_inputs = AeInputs {
             z,
-            x_ae: b.x_ae,
-            p: b.p,
-            g: b.g,
+            x_ae: b.x_ae.clone(),
+            p: b.p.clone(),
+            g: b.g.clone(),
         };
         let dyn_inputs = DynInputs {
             zt,
-            a_prev: b.a_prev,
-            a_t: b.a_t,
-            a_t_unit: b.a_t_unit,
-            id_weight: b.id_weight,
-            dt: b.dt,
+            a_prev: b.a_prev.clone(),
+            a_t: b.a_t.clone(),
+            a_t_unit: b.a_t_unit.clone(),
+            id_weight: b.id_weight.clone(),
+            dt: b.dt.clone(),
         };
         let cfg = &self.cfg;
         let nets = &self.nets;
