@@ -796,22 +796,24 @@ impl Trainer {
         Ok(trainer)
     }
 
+    /// candle's variable of the trainable parameter `name`.
+    fn param_var(&self, name: &str) -> anyhow::Result<&Var> {
+        self.ae
+            .vars
+            .iter()
+            .chain(&self.dynamics.vars)
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v)
+            .with_context(|| format!("no parameter {name}"))
+    }
+
     /// A tensor's value in candle's variables (or the candle optimizers' state), by name.
     fn candle_value(&self, name: &str, which: Which) -> anyhow::Result<Vec<f64>> {
         let flat = |t: &Tensor| -> anyhow::Result<Vec<f64>> {
             Ok(t.flatten_all()?.to_dtype(DType::F64)?.to_vec1::<f64>()?)
         };
         match which {
-            Which::Param => {
-                let (_, v) = self
-                    .ae
-                    .vars
-                    .iter()
-                    .chain(&self.dynamics.vars)
-                    .find(|(n, _)| n == name)
-                    .with_context(|| format!("no parameter {name}"))?;
-                flat(v.as_tensor())
-            }
+            Which::Param => flat(self.param_var(name)?.as_tensor()),
             Which::SquareAvg => {
                 for opt in [&self.ae, &self.dynamics] {
                     if let Some(k) = opt.vars.iter().position(|(n, _)| n == name) {
@@ -845,14 +847,7 @@ impl Trainer {
             Ok(())
         };
         for (name, v) in &values.params {
-            let (_, var) = self
-                .ae
-                .vars
-                .iter()
-                .chain(&self.dynamics.vars)
-                .find(|(n, _)| n == name)
-                .with_context(|| format!("no parameter {name}"))?;
-            set(var, v)?;
+            set(self.param_var(name)?, v)?;
         }
         let buffers = self.nets.buffer_vars();
         for (name, v) in &values.stats {
