@@ -98,8 +98,8 @@ pub struct PeerCheck {
     pub peer: [f64; 7],
     /// The largest relative difference of a loss.
     pub worst_loss: f64,
-    /// The largest difference of a gradient, as a fraction of its tensor's scale (see
-    /// [`TOLERANCE`]), and the tensor.
+    /// The largest difference of a gradient, as a fraction of its tensor's scale (the larger
+    /// of its largest value and 1 % of the step's largest gradient).
     pub worst_gradient: f64,
     /// The tensor of `worst_gradient`.
     pub worst_tensor: String,

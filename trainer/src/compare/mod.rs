@@ -1,7 +1,7 @@
 //! `tactile-train report`: train what the paper's comparison needs over several seeds, evaluate
 //! each model offline (the paper's measures) and in the closed loop (`tactile-sim eval`, which
 //! the paper never gave), and write the figures and the claim-by-claim table with intervals
-//! over the seeds ([`crate::report`], [`claims`]).
+//! over the seeds ([`crate::report`], `claims.rs`).
 //!
 //! Variants (all on the same prepared recording; each trained once per seed):
 //!
