@@ -119,7 +119,8 @@ enum Command {
     },
     /// Train the variants the paper compares (NL/LL, with and without latent structure and
     /// L_ID), evaluate each, and write PNG figures and a claim-by-claim markdown table into
-    /// DIR. Example: `tactile-train report demos.mcap --out report/ --iterations 20000`.
+    /// DIR, each claim judged over the seeds. Example: `tactile-train report demos.mcap --out
+    /// report/` (5 variants x 5 seeds of 200,000 iterations: about 22 minutes on 2 cores).
     Report {
         /// The recording (.mcap).
         recording: PathBuf,
