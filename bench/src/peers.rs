@@ -146,7 +146,11 @@ pub fn run(set: &PeersSettings, progress: impl Fn(&str)) -> anyhow::Result<Peers
     let prep = prepare(&rec, &cfg, None)?;
     let trainer = Trainer::new(&cfg.training)?;
     let data_dir = dir.path().join("peer");
-    write_peer_data(&data_dir, &trainer, &prep.data, &cfg)?;
+    // The batches the peer is given and our step alone is timed on.
+    let batches: Vec<Batch> = (0..BATCHES)
+        .map(|k| trainer.draw_at(&prep.data, k))
+        .collect();
+    write_peer_data(&data_dir, &trainer, &batches, &cfg)?;
     let script = dir.path().join("step_jax.py");
     std::fs::write(&script, JAX_STEP).context("writing the peer's script")?;
     let (losses, grads) = Trainer::new(&cfg.training)?.gradients(&prep.data)?;
@@ -164,9 +168,6 @@ pub fn run(set: &PeersSettings, progress: impl Fn(&str)) -> anyhow::Result<Peers
     };
     let mut ours_ms = Vec::new();
     let mut ours_step_ms = Vec::new();
-    let batches: Vec<Batch> = (0..BATCHES)
-        .map(|k| trainer.draw_at(&prep.data, k))
-        .collect();
     let (mut scan, mut step) = (Vec::new(), Vec::new());
     let mut version = String::new();
     let mut check = None;
@@ -467,7 +468,7 @@ type Field = (&'static str, Vec<usize>, fn(&Batch) -> &Vec<f64>);
 fn write_peer_data(
     dir: &Path,
     trainer: &Trainer,
-    data: &TrainingData,
+    batches: &[Batch],
     cfg: &TrainerConfig,
 ) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -488,7 +489,6 @@ fn write_peer_data(
         stats.push(put(&name, vec![v.len()], &v));
     }
     let n = cfg.training.batch_size as usize;
-    let batches: Vec<Batch> = (0..BATCHES).map(|k| trainer.draw_at(data, k)).collect();
     let e = tactile_core::N_ELECTRODES;
     let a = tactile_core::ACTION_DIM;
     let fields: Vec<Field> = vec![
@@ -523,7 +523,7 @@ fn write_peer_data(
         "config": peer_config(cfg),
         "params": params,
         "stats": stats,
-        "batches": { "count": BATCHES, "fields": field_entries },
+        "batches": { "count": batches.len(), "fields": field_entries },
     });
     std::fs::write(
         dir.join("manifest.json"),
