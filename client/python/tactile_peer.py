@@ -117,6 +117,7 @@ class ControlRequest(ctypes.Structure):
         ("latent", f64 * 3),  # for kind 3 (set target by latent point)
         ("reading", f64 * N_ELECTRODES),  # for kind 2 (set target by reading)
         ("path", u8 * PATH_CAPACITY),  # for kind 8 (load model), UTF-8, NUL-padded
+        ("place", f64 * 3),  # for kind 12 (set target by place): u m, v rad, pressure or NaN
     ]
 
     @staticmethod
@@ -174,8 +175,9 @@ _pin_layout(ServoStatus, 232, {
     "rejected_samples": 168, "state_changes": 176, "compute_ns": 184, "latency_ns": 192,
     "model_hash": 200,
 })
-_pin_layout(ControlRequest, 448, {
+_pin_layout(ControlRequest, 472, {
     "request_id": 0, "kind": 8, "_reserved": 12, "latent": 16, "reading": 40, "path": 192,
+    "place": 448,
 })
 _pin_layout(ControlResponse, 432, {
     "request_id": 0, "kind": 8, "status": 12, "message": 16, "model_hash": 208,
@@ -199,7 +201,7 @@ KIND_SET_TARGET_LATENT = 3
 KIND_NAMES = {
     1: "set_target_capture", 2: "set_target_reading", 3: "set_target_latent", 4: "clear_target",
     5: "enable", 6: "disable", 7: "calibrate", 8: "load_model", 9: "model_info", 10: "stats",
-    11: "record_dump",
+    11: "record_dump", 12: "set_target_place",
 }
 STATUS_OK, STATUS_REFUSED, STATUS_ERROR = 0, 1, 2
 STATUS_NAMES = {0: "ok", 1: "refused", 2: "error"}

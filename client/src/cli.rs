@@ -174,6 +174,30 @@ Example:
         #[arg(allow_hyphen_values = true)]
         z: f64,
     },
+    /// The target becomes what the finger feels at a place on the skin, pressed with a pressure:
+    /// the model's place map gives the latent state (learned from the demonstrations).
+    #[command(after_help = "\
+U and V are the sensor file's skin coordinates (sensors/README.md): on a fingertip, U is the arc
+length along the finger from where the skin crosses x = 0 (mm, positive toward the tip) and V
+the roll about the finger's axis (degrees, 0 on the pad's centre line). `tactilectl status`
+shows the current contact's place in the same coordinates. Without --pressure, the pressure
+the demonstrations pressed that place with. A place or pressure the demonstrations did not
+reach is refused with the range they did.
+
+Examples:
+  tactilectl target at -8 20
+  tactilectl target at 2.5 -30 --pressure 150")]
+    At {
+        /// Skin coordinate u (mm).
+        #[arg(allow_hyphen_values = true)]
+        u: f64,
+        /// Skin coordinate v (degrees).
+        #[arg(allow_hyphen_values = true)]
+        v: f64,
+        /// Contact pressure (counts, as `tactilectl status` shows it).
+        #[arg(long, value_name = "P")]
+        pressure: Option<f64>,
+    },
     /// Forget the target (the servo idles).
     #[command(after_help = "Example:\n  tactilectl target clear")]
     Clear,
@@ -279,6 +303,43 @@ fn effective_config(cli: &Cli) -> anyhow::Result<ClientConfig> {
     )?)
 }
 
+/// The contact's estimated place in the daemon's newest readings (`servo/readings`, published
+/// each cycle), waiting up to `wait` for one; `None` when none came (an older daemon).
+fn newest_place(sub: &crate::top::ReadingsSub, wait: Duration) -> Option<[f64; 2]> {
+    let end = Instant::now() + wait;
+    loop {
+        let mut newest = None;
+        while let Ok(Some(s)) = sub.port.receive() {
+            newest = Some(s.payload().place);
+        }
+        if newest.is_some() || Instant::now() >= end {
+            return newest;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// `tactilectl status`: one status, with the contact's estimated place from the readings.
+fn status_once(
+    names: &ServiceNames,
+    timeout: Duration,
+    json: bool,
+) -> Result<ExitCode, ClientError> {
+    let reader = StatusReader::connect(names, false)?;
+    let readings = crate::top::readings_subscriber(names).ok();
+    let s = reader.first(timeout)?;
+    let place = readings.and_then(|r| newest_place(&r, Duration::from_millis(300)));
+    let text = if json {
+        let mut v = format::status_json(&s);
+        v["place"] = format::place_json(place);
+        v.to_string()
+    } else {
+        format!("{}\n{}", format::status_text(&s), format::place_text(place))
+    };
+    print_out(&text);
+    Ok(ExitCode::SUCCESS)
+}
+
 fn execute(cli: &Cli, cfg: &ClientConfig) -> Result<ExitCode, ClientError> {
     let names =
         ServiceNames::new(&cfg.ipc.prefix).map_err(|e| ClientError::BadInput(e.to_string()))?;
@@ -291,17 +352,7 @@ fn execute(cli: &Cli, cfg: &ClientConfig) -> Result<ExitCode, ClientError> {
         control_request(&client, req, json)
     };
     match &cli.command {
-        Command::Status { watch: false } => {
-            let reader = StatusReader::connect(&names, false)?;
-            let s = reader.first(timeout)?;
-            let text = if json {
-                format::status_json(&s).to_string()
-            } else {
-                format::status_text(&s)
-            };
-            print_out(&text);
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Status { watch: false } => status_once(&names, timeout, json),
         Command::Status { watch: true } => watch(&names, timeout, json),
         Command::Top => crate::top::run(&names, timeout).map(|()| ExitCode::SUCCESS),
         Command::ServeFoxglove { listen } => {
@@ -320,6 +371,18 @@ fn execute(cli: &Cli, cfg: &ClientConfig) -> Result<ExitCode, ClientError> {
                 )));
             }
             control(ControlKind::SetTargetLatent, &|r| r.latent = latent)
+        }
+        Command::Target(TargetCommand::At { u, v, pressure }) => {
+            if let Some(bad) = [*u, *v, pressure.unwrap_or(0.0)]
+                .iter()
+                .find(|x| !x.is_finite())
+            {
+                return Err(ClientError::BadInput(format!(
+                    "target at: {bad} is not a finite number"
+                )));
+            }
+            let place = [*u * 1e-3, v.to_radians(), pressure.unwrap_or(f64::NAN)];
+            control(ControlKind::SetTargetPlace, &|r| r.place = place)
         }
         Command::Target(TargetCommand::Clear) => control(ControlKind::ClearTarget, &|_| {}),
         Command::Enable => control(ControlKind::Enable, &|_| {}),

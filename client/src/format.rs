@@ -110,6 +110,31 @@ pub fn status_json(s: &ServoStatus) -> Value {
     })
 }
 
+/// The contact's estimated place (`ServoReadings::place`, m and rad) as a status line: `-` off
+/// contact or without the model's place map, `unknown` when no readings came.
+pub fn place_text(place: Option<[f64; 2]>) -> String {
+    let what = match place {
+        None => "unknown (no readings from the daemon)".to_owned(),
+        Some([u, v]) if u.is_finite() && v.is_finite() => format!(
+            "u {:.2} mm, v {:.1} degrees (estimated; tactilectl target at U V)",
+            u * 1e3,
+            v.to_degrees()
+        ),
+        Some(_) => "- (not in contact, or the model carries no place map)".to_owned(),
+    };
+    format!("place             {what}")
+}
+
+/// The contact's estimated place as JSON: `{"u_mm": .., "v_deg": ..}`, or `null`.
+pub fn place_json(place: Option<[f64; 2]>) -> Value {
+    match place {
+        Some([u, v]) if u.is_finite() && v.is_finite() => {
+            json!({ "u_mm": u * 1e3, "v_deg": v.to_degrees() })
+        }
+        _ => Value::Null,
+    }
+}
+
 fn yes_no(v: u8) -> &'static str {
     if v != 0 { "yes" } else { "no" }
 }
@@ -303,6 +328,7 @@ pub fn response_text(r: &ControlResponse) -> String {
             ControlKind::SetTargetCapture
             | ControlKind::SetTargetReading
             | ControlKind::SetTargetLatent
+            | ControlKind::SetTargetPlace
             | ControlKind::ClearTarget
             | ControlKind::Enable
             | ControlKind::Disable,

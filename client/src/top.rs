@@ -38,9 +38,9 @@ const REFRESH: Duration = Duration::from_millis(100);
 const TREND: usize = 600;
 
 /// A subscription to the daemon's tared, filtered readings (`servo/readings`).
-struct ReadingsSub {
+pub(crate) struct ReadingsSub {
     // The port before its node: fields drop in order.
-    port: iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoReadings, ()>,
+    pub(crate) port: iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoReadings, ()>,
     _node: Node<ipc::Service>,
 }
 
@@ -102,7 +102,7 @@ pub fn run(names: &ServiceNames, timeout: Duration) -> Result<(), ClientError> {
     out
 }
 
-fn readings_subscriber(names: &ServiceNames) -> Result<ReadingsSub, ClientError> {
+pub(crate) fn readings_subscriber(names: &ServiceNames) -> Result<ReadingsSub, ClientError> {
     let node = crate::client::node(SignalHandlingMode::Disabled)?;
     let service = names.servo_readings();
     let port = tactile_ipc::services::servo_readings(&node, names, Access::Open)

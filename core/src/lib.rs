@@ -11,6 +11,7 @@
 //! - [`frames`]: end-effector twist to base twist and back;
 //! - [`servo`]: the per-cycle step of the daemon, one pure function over an explicit state;
 //! - [`model`]: the model file (safetensors) with every network and its metadata;
+//! - [`place`]: places on the skin and the latent states felt there (targets by place);
 //! - [`report`]: what the daemon's loop reports after each cycle;
 //! - [`serde_num`]: numbers in JSON, `null` for one that is not finite;
 //! - [`stats`]: the median;
@@ -49,6 +50,7 @@ pub mod filter;
 pub mod frames;
 pub mod model;
 pub mod network;
+pub mod place;
 pub mod report;
 pub mod serde_num;
 pub mod servo;

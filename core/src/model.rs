@@ -19,7 +19,10 @@
 //! `contact_threshold` (pressure `p`, in counts), `latent_min` and `latent_max` (three numbers
 //! each, comma-separated), `description`, optionally `servo.action_scale` (six comma-separated
 //! numbers the trainer derived from the demonstrations, absent in older files) with
-//! `servo.source` (how), and `content_hash`: the SHA-256 (hex) of
+//! `servo.source` (how), optionally the place map ([`crate::place`]: tensors `place.latent`,
+//! `place.slope`, `place.pressure` `[nu, nv, 3]` and `place.supported` `[nu, nv]` (1 or 0),
+//! metadata `place.sensor`, `place.u` and `place.v` (the first and last node, m and rad),
+//! `place.pressure_ref` and `place.source`; absent in older files), and `content_hash`: the SHA-256 (hex) of
 //! [`Model::content_hash`]'s canonical form of every tensor and every other metadata entry.
 //!
 //! Reading checks everything: a missing, unexpected, mis-shaped, mistyped or non-finite tensor,
@@ -36,6 +39,7 @@ use thiserror::Error;
 
 use crate::dynamics::{Dynamics, DynamicsKind, LocallyLinearDynamics, Method, NonLinearDynamics};
 use crate::network::{Decoder, Dense, Encoder, InputNormalization};
+use crate::place::PlaceMap;
 use crate::{LATENT_DIM, Latent, Reading};
 
 /// Value of the `format` metadata key.
@@ -101,6 +105,10 @@ pub struct Model {
     pub decoder: Decoder,
     /// `f_fd`.
     pub dynamics: Dynamics,
+    /// Where on the skin each latent state is felt ([`crate::place`]), fitted by the trainer
+    /// from the demonstrations; `None` in files made before, or of a sensor whose charts give
+    /// no place to a contact point (a planar pad).
+    pub places: Option<PlaceMap>,
 }
 
 /// Why a model file or model was refused.
@@ -279,6 +287,35 @@ impl Model {
                 push_dense(&mut t, "dynamics_ll.out", &ll.out);
             }
         }
+        if let Some(p) = &self.places {
+            let shape = |k: usize| {
+                if k == 0 {
+                    vec![p.nu, p.nv]
+                } else {
+                    vec![p.nu, p.nv, k]
+                }
+            };
+            let flat = |rows: &[[f64; 3]]| rows.iter().flatten().copied().collect::<Vec<_>>();
+            for (name, shape, values) in [
+                ("place.latent", shape(3), flat(&p.latent)),
+                ("place.slope", shape(3), flat(&p.slope)),
+                ("place.pressure", shape(3), flat(&p.pressure)),
+                (
+                    "place.supported",
+                    shape(0),
+                    p.supported
+                        .iter()
+                        .map(|s| f64::from(u8::from(*s)))
+                        .collect(),
+                ),
+            ] {
+                t.push(Tensor {
+                    name: name.to_owned(),
+                    shape,
+                    values,
+                });
+            }
+        }
         t.sort_by(|a, b| a.name.cmp(&b.name));
         t
     }
@@ -304,6 +341,13 @@ impl Model {
             let scale: Vec<String> = servo.action_scale.iter().map(f64::to_string).collect();
             out.push(("servo.action_scale", scale.join(",")));
             out.push(("servo.source", servo.source.clone()));
+        }
+        if let Some(p) = &self.places {
+            out.push(("place.sensor", p.sensor.clone()));
+            out.push(("place.u", format!("{},{}", p.u[0], p.u[1])));
+            out.push(("place.v", format!("{},{}", p.v[0], p.v[1])));
+            out.push(("place.pressure_ref", p.pressure_ref.to_string()));
+            out.push(("place.source", p.source.clone()));
         }
         out.sort_by(|a, b| a.0.cmp(b.0));
         out
@@ -413,6 +457,10 @@ impl Model {
                 value: format!("element {i} = {s}"),
                 expected: "every element > 0".into(),
             });
+        }
+        if let Some(p) = &self.places {
+            p.validate()
+                .map_err(|e| bad("place", e, "a place map the trainer wrote"))?;
         }
         Ok(())
     }
@@ -585,6 +633,7 @@ impl Model {
                 out: reader.dense("dynamics_ll.out")?,
             }),
         };
+        let places = read_places(&info, &mut reader)?;
         let mut names = st.names();
         names.sort();
         if let Some(extra) = names.iter().find(|n| !reader.used.iter().any(|u| u == *n)) {
@@ -599,6 +648,7 @@ impl Model {
             encoder,
             decoder,
             dynamics,
+            places,
         };
         model.validate()?;
         let stored = get("content_hash", "64 hex digits")?;
@@ -610,6 +660,97 @@ impl Model {
             });
         }
         Ok(model)
+    }
+}
+
+/// The place map of a file whose metadata has `place.u` (tensors `place.*`), else `None`.
+fn read_places(
+    info: &BTreeMap<&str, &str>,
+    reader: &mut TensorReader<'_, '_>,
+) -> Result<Option<PlaceMap>, ModelError> {
+    let Some(u) = info.get("place.u") else {
+        return Ok(None);
+    };
+    let pair = |key: &'static str, v: &str| -> Result<[f64; 2], ModelError> {
+        let expected = "two comma-separated numbers, lowest first";
+        let parts: Vec<f64> = v
+            .split(',')
+            .map(|p| p.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad(key, v, expected))?;
+        parts.try_into().map_err(|_| bad(key, v, expected))
+    };
+    let get = |key: &'static str, expected: &'static str| {
+        info.get(key)
+            .copied()
+            .ok_or(ModelError::MissingMeta { key, expected })
+    };
+    let u = pair("place.u", u)?;
+    let v = pair(
+        "place.v",
+        get("place.v", "two comma-separated numbers (rad)")?,
+    )?;
+    let p_ref = get("place.pressure_ref", "a pressure in counts")?;
+    let pressure_ref = p_ref
+        .trim()
+        .parse::<f64>()
+        .map_err(|_| bad("place.pressure_ref", p_ref, "a pressure in counts"))?;
+    let [nu, nv] = grid_shape(reader)?;
+    let mut rows = |name: &str| -> Result<Vec<[f64; 3]>, ModelError> {
+        Ok(reader
+            .values(name, &[nu, nv, 3])?
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect())
+    };
+    let latent = rows("place.latent")?;
+    let slope = rows("place.slope")?;
+    let pressure = rows("place.pressure")?;
+    let supported = reader
+        .values("place.supported", &[nu, nv])?
+        .iter()
+        .map(|s| *s != 0.0)
+        .collect();
+    Ok(Some(PlaceMap {
+        sensor: info
+            .get("place.sensor")
+            .map(|s| (*s).to_owned())
+            .unwrap_or_default(),
+        u,
+        v,
+        nu,
+        nv,
+        pressure_ref,
+        latent,
+        slope,
+        pressure,
+        supported,
+        source: info
+            .get("place.source")
+            .map(|s| (*s).to_owned())
+            .unwrap_or_default(),
+    }))
+}
+
+/// The `[nu, nv]` of a file's place map, from `place.supported`'s shape.
+fn grid_shape(reader: &TensorReader<'_, '_>) -> Result<[usize; 2], ModelError> {
+    use crate::place::MAX_NODES;
+    let wrong = |found: Vec<usize>| ModelError::Shape {
+        name: "place.supported".into(),
+        expected: vec![MAX_NODES, MAX_NODES],
+        found,
+    };
+    let shape = reader
+        .st
+        .tensor("place.supported")
+        .map(|t| t.shape().to_vec())
+        .map_err(|_| ModelError::MissingTensor {
+            name: "place.supported".into(),
+            expected: vec![MAX_NODES, MAX_NODES],
+        })?;
+    match shape[..] {
+        [nu, nv] if (2..=MAX_NODES).contains(&nu) && (2..=MAX_NODES).contains(&nv) => Ok([nu, nv]),
+        _ => Err(wrong(shape)),
     }
 }
 
@@ -782,6 +923,43 @@ mod tests {
             let e = Model::from_safetensors(&edited).expect_err(bad);
             assert!(e.to_string().contains("servo.action_scale"), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn a_place_map_round_trips_and_bad_ones_are_refused() {
+        let plain = random_model(4, DynamicsKind::NonLinear);
+        let (nu, nv) = (3, 2);
+        let mut m = plain.clone();
+        m.places = Some(PlaceMap {
+            sensor: "biotac".into(),
+            u: [-0.017, 0.004],
+            v: [-1.2, 1.2],
+            nu,
+            nv,
+            pressure_ref: 120.0,
+            latent: (0..nu * nv).map(|k| [k as f64, 0.5, -0.25]).collect(),
+            slope: vec![[0.0, 0.0, 0.01]; nu * nv],
+            pressure: vec![[40.0, 120.0, 260.0]; nu * nv],
+            supported: vec![true, true, false, true, true, true],
+            source: "fitted from 10 samples".into(),
+        });
+        let bytes = m.to_safetensors().expect("valid model");
+        let back = Model::from_safetensors(&bytes).expect("reads back");
+        assert_eq!(back.places, m.places);
+        assert_ne!(back.content_hash(), plain.content_hash());
+        // A missing table, a wrong shape, a bad range: errors naming them.
+        let no_slope = rewrite(
+            &bytes,
+            |n, d, s, b| (n != "place.slope").then_some((d, s, b)),
+            |_| {},
+        );
+        let e = Model::from_safetensors(&no_slope).expect_err("no slope");
+        assert!(e.to_string().contains("place.slope"), "{e}");
+        let edited = rewrite(&bytes, keep, |meta| {
+            meta.insert("place.u".into(), "0.01,-0.01".into());
+        });
+        let e = Model::from_safetensors(&edited).expect_err("decreasing");
+        assert!(e.to_string().contains("place"), "{e}");
     }
 
     #[test]

@@ -120,6 +120,7 @@ pub fn random_model(seed: u64, kind: DynamicsKind) -> Model {
             l3: r.glorot(),
         },
         dynamics,
+        places: None,
     }
 }
 

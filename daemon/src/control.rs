@@ -27,6 +27,7 @@ use tactile_config::DaemonConfig;
 use tactile_core::dynamics::Method;
 use tactile_core::dynamics::{Dynamics, DynamicsKind};
 use tactile_core::model::Model;
+use tactile_core::place::PlaceMap;
 use tactile_core::{Latent, Reading};
 use tactile_ipc::{
     ControlKind, ControlRequest, ControlResponse, ControlStatus, DynamicsCode, FixedText,
@@ -51,8 +52,13 @@ pub struct ControlPorts {
 
 impl ControlPorts {
     /// The tared, filtered readings of one served cycle, for viewers (a full or absent
-    /// subscriber is not this thread's problem).
-    fn publish_readings(&mut self, r: &CycleReport) {
+    /// subscriber is not this thread's problem), with the contact's place on the skin when the
+    /// model carries a place map.
+    fn publish_readings(&mut self, r: &CycleReport, places: Option<&PlaceMap>) {
+        let place = places
+            .filter(|_| r.in_contact)
+            .and_then(|m| m.place_of(&Latent::from(r.latent), r.pressure))
+            .map_or([f64::NAN; 2], |(uv, _)| uv);
         let msg = tactile_ipc::ServoReadings {
             seq: self.readings_seq,
             timestamp_ns: tactile_ipc::clock::monotonic_ns(),
@@ -62,6 +68,7 @@ impl ControlPorts {
             filtered: r.filtered,
             in_contact: u32::from(r.in_contact),
             _reserved: 0,
+            place,
         };
         self.readings_seq += 1;
         let _ = self.readings.send_copy(msg);
@@ -221,6 +228,27 @@ pub fn load_model_file(path: &Path, method: Option<Method>) -> Result<Loaded, St
     check_model(&bytes, method).map_err(|e| format!("model file {}: {e}", path.display()))
 }
 
+/// What a target was given as.
+#[derive(Debug, Clone, Copy)]
+enum TargetSource {
+    /// A reading (captured or sent): re-encoded by a new model.
+    Reading(Reading),
+    /// A place on the skin and a pressure (`u` m, `v` rad, counts or NaN): mapped again by a
+    /// new model's place map.
+    Place([f64; 3]),
+    /// A latent point: meaningless under another encoder.
+    Latent,
+}
+
+/// The latent state `map` gives place `[u, v, pressure]` (a NaN pressure: the typical one
+/// there).
+fn resolve_place(
+    map: &PlaceMap,
+    [u, v, p]: [f64; 3],
+) -> Result<tactile_core::place::Resolved, tactile_core::place::PlaceError> {
+    map.latent_at(u, v, (!p.is_nan()).then_some(p))
+}
+
 /// A number for a message: plain with `decimals` when it is of a reasonable size, else in
 /// scientific notation (`1e308`, not 309 digits), so refusals fit their field.
 pub fn num(x: f64, decimals: usize) -> String {
@@ -240,8 +268,9 @@ pub struct Control {
     reports: Consumer<CycleReport>,
     garbage: Consumer<Box<Model>>,
     model: Option<Loaded>,
-    /// The target, and the reading it came from (re-encoded when the model changes).
-    target: Option<(Latent, Option<Reading>)>,
+    /// The target, and what it was given as (a reading or a place keeps its meaning when the
+    /// model changes).
+    target: Option<(Latent, TargetSource)>,
     last: Option<CycleReport>,
     compute: Histogram<u64>,
     latency: Histogram<u64>,
@@ -393,7 +422,8 @@ impl Control {
 
     fn drain_reports(&mut self) {
         while let Ok(r) = self.reports.pop() {
-            self.ports.publish_readings(&r);
+            let places = self.model.as_ref().and_then(|m| m.model.places.as_ref());
+            self.ports.publish_readings(&r, places);
             if r.compute_ns > 0 {
                 let _ = self.compute.record(r.compute_ns);
             }
@@ -470,15 +500,38 @@ impl Control {
                 "servo settings of the new model"
             );
         }
-        // A target given as a reading keeps its meaning under a new encoder; a latent point
-        // does not and is cleared.
+        // A target given as a reading or a place keeps its meaning under a new encoder (a
+        // place through the new model's place map, if it has one and reaches the place); a
+        // latent point does not and is cleared.
         let keep = match self.target.take() {
-            Some((_, Some(reading))) => {
+            Some((_, TargetSource::Reading(reading))) => {
                 let z = loaded.model.encode(&reading);
                 self.send(Cmd::SetTarget(z))?;
-                Some((z, Some(reading)))
+                Some((z, TargetSource::Reading(reading)))
             }
-            Some((_, None)) => {
+            Some((_, TargetSource::Place(place))) => {
+                match loaded
+                    .model
+                    .places
+                    .as_ref()
+                    .map(|m| resolve_place(m, place))
+                {
+                    Some(Ok(r)) => {
+                        self.send(Cmd::SetTarget(r.latent))?;
+                        Some((r.latent, TargetSource::Place(place)))
+                    }
+                    other => {
+                        let why = match other {
+                            Some(Err(e)) => e.to_string(),
+                            _ => "the new model carries no place map".to_owned(),
+                        };
+                        tracing::warn!(%why, "the target place is not the new model's: target cleared");
+                        self.send(Cmd::ClearTarget)?;
+                        None
+                    }
+                }
+            }
+            Some((_, TargetSource::Latent)) => {
                 self.send(Cmd::ClearTarget)?;
                 None
             }
@@ -693,6 +746,42 @@ impl Control {
         resp
     }
 
+    /// [`ControlKind::SetTargetPlace`]: the latent state the model's place map gives `place`
+    /// (`u` m, `v` rad, pressure counts or NaN).
+    fn target_place(&mut self, place: [f64; 3]) -> Result<String, (ControlStatus, String)> {
+        let Some(m) = &self.model else {
+            return Err((
+                ControlStatus::Refused,
+                "no model is loaded; load one first (tactilectl model load PATH)".into(),
+            ));
+        };
+        let Some(map) = &m.model.places else {
+            return Err((
+                ControlStatus::Refused,
+                "the model carries no place map (made before models had one, or of a sensor \
+                 whose skin coordinates a contact point does not give, as a flat pad's yaw): \
+                 retrain it with tactile-train, or touch the target and capture it"
+                    .into(),
+            ));
+        };
+        let r = resolve_place(map, place).map_err(|e| (ControlStatus::Refused, e.to_string()))?;
+        self.check_target(&r.latent)?;
+        self.send(Cmd::SetTarget(r.latent))?;
+        self.target = Some((r.latent, TargetSource::Place(place)));
+        Ok(format!(
+            "target at u {} mm, v {} degrees, pressure {} counts (demonstrated there: {} to {}): \
+             latent [{:.3}, {:.3}, {:.3}]",
+            num(place[0] * 1e3, 2),
+            num(place[1].to_degrees(), 1),
+            num(r.pressure, 1),
+            num(r.range[0], 1),
+            num(r.range[1], 1),
+            r.latent.x,
+            r.latent.y,
+            r.latent.z
+        ))
+    }
+
     fn check_target(&self, z: &Latent) -> Result<(), (ControlStatus, String)> {
         let Some(m) = &self.model else {
             return Err((
@@ -770,7 +859,7 @@ impl Control {
                 let z = Latent::from(r.latent);
                 self.check_target(&z)?;
                 self.send(Cmd::SetTarget(z))?;
-                self.target = Some((z, Some(reading)));
+                self.target = Some((z, TargetSource::Reading(reading)));
                 Ok(format!(
                     "target captured at latent [{:.3}, {:.3}, {:.3}]",
                     z.x, z.y, z.z
@@ -793,7 +882,7 @@ impl Control {
                 let z = m.model.encode(&reading);
                 self.check_target(&z)?;
                 self.send(Cmd::SetTarget(z))?;
-                self.target = Some((z, Some(reading)));
+                self.target = Some((z, TargetSource::Reading(reading)));
                 Ok(format!(
                     "target set from the reading: latent [{:.3}, {:.3}, {:.3}]",
                     z.x, z.y, z.z
@@ -803,12 +892,13 @@ impl Control {
                 let z = Latent::from(req.latent);
                 self.check_target(&z)?;
                 self.send(Cmd::SetTarget(z))?;
-                self.target = Some((z, None));
+                self.target = Some((z, TargetSource::Latent));
                 Ok(format!(
                     "target set at latent [{:.3}, {:.3}, {:.3}]",
                     z.x, z.y, z.z
                 ))
             }
+            ControlKind::SetTargetPlace => self.target_place(req.place),
             ControlKind::ClearTarget => {
                 self.send(Cmd::ClearTarget)?;
                 self.target = None;

@@ -179,6 +179,12 @@ enum Command {
         /// the skin).
         #[arg(long, conflicts_with_all = ["record", "fifo", "servo", "inverse_dynamics"])]
         attach: bool,
+        /// How each trial's target is given: `capture` (touch it, `tactilectl target
+        /// capture`) or `by-place` (name its true place and pressure, `tactilectl target at U
+        /// V --pressure P`, which the model's place map turns into a latent state; the daemon
+        /// never feels the target).
+        #[arg(long, default_value = "capture", value_parser = ["capture", "by-place"])]
+        targets: String,
     },
     /// The geometry-aware servo, the upper bound of `eval`: serves tactiled's twist, status and
     /// control services from the simulator's ground truth (true contact point, normal, force)
@@ -326,6 +332,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             servo,
             controller,
             attach,
+            targets,
         } => {
             let mut sim = cfg.clone();
             sim.sim.mode = SimMode::from(*mode);
@@ -347,6 +354,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 fifo: *fifo,
                 geometry_aware: *controller == Controller::Geometry,
                 attach: *attach,
+                by_place: targets == "by-place",
                 servo: servo
                     .iter()
                     .map(|kv| match kv.split_once('=') {
@@ -449,6 +457,7 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
                 "timeout_s": opts.timeout_s,
                 "tolerance_mm": opts.tolerance_mm,
                 "tolerance_rad": opts.tolerance_rad,
+                "targets": if opts.by_place { "by-place" } else { "capture" },
                 "interrupted": interrupted,
                 "summary": closed_loop::summarize(&trials),
                 "trials": trials,

@@ -38,6 +38,7 @@ use tactile_ipc::{
 
 use crate::eval_plot::{Plotter, TrialTrace};
 use crate::supervise::{ChildGuard, sibling};
+use crate::world::World;
 
 /// Samples (at 100 Hz) given to the 1 Hz filter after each placement.
 const SETTLE_SAMPLES: u64 = 300;
@@ -86,6 +87,9 @@ pub struct EvalOptions {
     pub ranges: crate::demo::Ranges,
     /// The skin is flat ([`crate::skin::Skin::is_planar`]): its rotation targets are yaws.
     pub planar: bool,
+    /// Name each trial's target by its true place and pressure (`tactilectl target at U V
+    /// --pressure P`, the model's place map) instead of touching it and capturing the reading.
+    pub by_place: bool,
 }
 
 /// One trial's outcome.
@@ -101,6 +105,12 @@ pub struct Trial {
     pub start: [f64; 2],
     /// Pressing force of both placements (N).
     pub force_n: f64,
+    /// By place: the target's true pressure, the noise-free one at that place and force
+    /// (counts); `None` when the target was captured.
+    pub target_pressure: Option<f64>,
+    /// Targets drawn again before this one was taken (capture: below the contact threshold;
+    /// by place: refused by the daemon as not demonstrated).
+    pub targets_refused: u32,
     /// Contact error when the servo was enabled (mm).
     pub start_error_mm: f64,
     /// Contact error at the timeout (mm).
@@ -870,6 +880,47 @@ fn draw(
     }
 }
 
+/// The target, touched and captured: its ground truth, the finger's rotation there, no named
+/// pressure.
+fn capture_target(
+    rig: &mut Rig<'_>,
+    target: [f64; 2],
+    force: f64,
+) -> anyhow::Result<(GroundTruth, [f64; 9], Option<f64>)> {
+    let goal = rig.place(target, force).context("placing the target")?;
+    rig.ctl(&["target", "capture"])?;
+    Ok((goal, rig.finger_rotation()?, None))
+}
+
+/// The target named by its true place and pressure (`tactilectl target at`): the ground truth
+/// and the finger's rotation of `world` placed there, and the noise-free pressure it reads.
+fn name_target(
+    rig: &mut Rig<'_>,
+    world: &mut World,
+    target: [f64; 2],
+    force: f64,
+) -> anyhow::Result<(GroundTruth, [f64; 9], Option<f64>)> {
+    world.reset();
+    world
+        .place_contact(target[0], target[1], force)
+        .map_err(|e| anyhow::anyhow!("placing the evaluation's world at the target: {e}"))?;
+    let goal = world.truth(0, 0);
+    if goal.in_contact != 1 {
+        bail!("the target place {target:?} at {force} N is not in contact");
+    }
+    let pressure = tactile_core::pressure(&tactile_core::Reading::from(world.clean_tared()));
+    let rotation = world.peek_robot_state(0).ee_rotation;
+    rig.ctl(&[
+        "target",
+        "at",
+        &(target[0] * 1e3).to_string(),
+        &target[1].to_degrees().to_string(),
+        "--pressure",
+        &pressure.to_string(),
+    ])?;
+    Ok((goal, rotation, Some(pressure)))
+}
+
 /// Two values in `[lo, hi]` at least `min_gap` and at most twice that apart.
 fn apart(rng: &mut ChaCha8Rng, lo: f64, hi: f64, min_gap: f64) -> (f64, f64) {
     let gap = rng.random_range(min_gap..=(2.0 * min_gap).min(hi - lo));
@@ -890,6 +941,7 @@ fn apart(rng: &mut ChaCha8Rng, lo: f64, hi: f64, min_gap: f64) -> (f64, f64) {
 )]
 fn run_trial(
     rig: &mut Rig<'_>,
+    mut world: Option<&mut World>,
     opts: &EvalOptions,
     i: u32,
     stop: &AtomicBool,
@@ -904,24 +956,24 @@ fn run_trial(
     rng.set_stream(u64::from(i));
     rig.sim_request(SimControlRequest::new(1, SimControlKind::Reset))?;
     rig.advance(5)?;
-    // A target the daemon cannot capture (the reading below the model's contact threshold
-    // at that place and force) is drawn again.
+    // A target the daemon cannot take (captured: the reading below the model's contact
+    // threshold at that place and force; by place: not demonstrated there) is drawn again.
     let mut attempt = 0;
-    let (motion, target, start, force, goal) = loop {
+    let (motion, target, start, force, (goal, goal_rotation, target_pressure)) = loop {
         attempt += 1;
         let (motion, target, start, force) = draw(&mut rng, i, opts);
-        let goal = rig
-            .place(target, force)
-            .with_context(|| format!("trial {i}: placing the target"))?;
-        match rig.ctl(&["target", "capture"]) {
-            Ok(()) => break (motion, target, start, force, goal),
+        let named = match world.as_deref_mut() {
+            None => capture_target(rig, target, force),
+            Some(w) => name_target(rig, w, target, force),
+        };
+        match named {
+            Ok(named) => break (motion, target, start, force, named),
             Err(e) if attempt < 20 => {
                 eprintln!("trial {i}: target drawn again: {e:#}");
             }
             Err(e) => return Err(e.context(format!("trial {i}: 20 targets refused"))),
         }
     };
-    let goal_rotation = rig.finger_rotation()?;
     let from = rig.place(start, force)?;
     let e0 = distance_mm(&from.contact_point, &goal.contact_point);
     rig.trace(i, None)?;
@@ -974,6 +1026,8 @@ fn run_trial(
         target,
         start,
         force_n: force,
+        target_pressure,
+        targets_refused: attempt - 1,
         start_error_mm: e0,
         final_error_mm: if now.in_contact == 1 { e1 } else { f64::NAN },
         best_error_mm: best,
@@ -1017,6 +1071,14 @@ pub fn evaluate(
         None => None,
     };
     let mut rig = Rig::start(opts, stop)?;
+    // By place, the targets' true pressures come from a world of this process (the same
+    // configuration and seed as the simulator's, so the same skin and sensor), placed where
+    // the target is: the daemon never feels the target.
+    let mut world = if opts.by_place {
+        Some(World::new(&opts.sim).context("the evaluation's own world (true pressures)")?)
+    } else {
+        None
+    };
     let mut trials = Vec::new();
     let rate = f64::from(opts.sim.sim.tactile_rate_hz);
     let duration_samples = (opts.timeout_s * rate).round() as u64;
@@ -1027,7 +1089,15 @@ pub fn evaluate(
         if let Err(e) = check(&mut rig.sim).and_then(|()| check(&mut rig.daemon)) {
             return Err(e.context(format!("before trial {i}")));
         }
-        let outcome = run_trial(&mut rig, opts, i, stop, trace.as_mut(), duration_samples);
+        let outcome = run_trial(
+            &mut rig,
+            world.as_mut(),
+            opts,
+            i,
+            stop,
+            trace.as_mut(),
+            duration_samples,
+        );
         match outcome {
             Ok(Some((trial, course))) => {
                 if let Some(p) = &plotter {
@@ -1070,6 +1140,7 @@ mod tests {
             inverse_dynamics: None,
             geometry_aware: false,
             attach: false,
+            by_place: false,
             ranges: crate::demo::ranges(tactile_config::SkinGeometry::Biotac),
             planar: false,
             timeout_s: 10.0,
@@ -1121,6 +1192,8 @@ mod tests {
             target: [0.0; 2],
             start: [0.0; 2],
             force_n: 2.0,
+            target_pressure: None,
+            targets_refused: 0,
             start_error_mm: e0,
             final_error_mm: e1,
             best_error_mm: e1,

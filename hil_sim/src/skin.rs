@@ -467,6 +467,29 @@ impl Skin {
         }
     }
 
+    /// The skin coordinates `(u, v)` of skin point `p` (the inverse of [`Skin::location`]'s
+    /// point); `None` on a planar skin (whose `v` is a yaw, which a point does not tell) or where
+    /// `p` has none.
+    pub fn coordinates_of(&self, p: &Vector3<f64>) -> Option<[f64; 2]> {
+        let geometry = match &self.shape {
+            Shape::Analytic(g) => *g,
+            Shape::File(f) => {
+                return f
+                    .sensor
+                    .coordinates_of(p)
+                    .and_then(|(u, v)| v.map(|v| [u, v]));
+            }
+        };
+        let v = p.y.atan2(-p.z);
+        let ring = p.y.hypot(p.z);
+        match geometry {
+            SkinGeometry::Biotac if p.x <= 0.0 => Some([p.x, v]),
+            SkinGeometry::Biotac => Some([BIOTAC_RADIUS * p.x.atan2(ring), v]),
+            SkinGeometry::Dome => Some([DOME_RADIUS * p.x.atan2(ring), v]),
+            SkinGeometry::Pad => None,
+        }
+    }
+
     /// The placement for skin coordinates `(u, v)` (see the module docs).
     pub fn location(&self, u: f64, v: f64) -> Result<Placement, LocationError> {
         let (ur, vr) = self.location_range();
@@ -614,7 +637,13 @@ pub fn header_entries(skin: &Skin) -> Vec<(String, String)> {
     }
     let sites: Vec<[f64; 3]> = skin.sites().iter().map(|s| s.position.into()).collect();
     let points: Vec<[f64; 3]> = skin.points().iter().map(|p| p.position.into()).collect();
-    tactile_sensor::header::entries(skin.name(), &sites, &points)
+    let coordinates: Option<Vec<Option<[f64; 2]>>> = (!skin.is_planar()).then(|| {
+        skin.points()
+            .iter()
+            .map(|p| skin.coordinates_of(&p.position))
+            .collect()
+    });
+    tactile_sensor::header::entries(skin.name(), &sites, &points, coordinates.as_deref())
 }
 
 /// Lower-case name of a geometry, as in the configuration.
@@ -949,6 +978,38 @@ mod tests {
             let e = skin.location(1.0, 0.0).unwrap_err().to_string();
             assert!(e.contains("outside") && e.contains(skin.name()), "{e}");
         }
+    }
+
+    #[test]
+    fn coordinates_of_a_placement_are_its_coordinates() {
+        for g in [SkinGeometry::Biotac, SkinGeometry::Dome] {
+            let skin = Skin::new(g);
+            let r = skin.ranges();
+            for (u, v) in [
+                (r.rotation_u[0], r.rotation_v[0]),
+                (r.rotation_u[1], r.rotation_v[1]),
+                (r.translation_u[0], 0.0),
+                (r.translation_u[1], r.translation_v[1]),
+            ] {
+                let p = skin.location(u, v).expect("inside").point;
+                let [cu, cv] = skin.coordinates_of(&p).expect("has coordinates");
+                assert!(
+                    (cu - u).abs() < 1e-9 && (cv - v).abs() < 1e-9,
+                    "{g:?} {u} {v}"
+                );
+            }
+            let entries: std::collections::BTreeMap<String, String> =
+                header_entries(&skin).into_iter().collect();
+            let uv: Vec<Option<[f64; 2]>> =
+                serde_json::from_str(&entries[tactile_sensor::header::COORDINATES]).expect("JSON");
+            assert_eq!(uv.len(), skin.points().len(), "{g:?}");
+        }
+        let pad = Skin::new(SkinGeometry::Pad);
+        assert!(
+            !header_entries(&pad)
+                .iter()
+                .any(|(k, _)| k == tactile_sensor::header::COORDINATES)
+        );
     }
 
     #[test]

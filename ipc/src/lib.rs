@@ -338,6 +338,10 @@ pub enum ControlKind {
     /// Write the flight recorder's ring to a file now (ring mode), or flush the current file
     /// (continuous mode); the response's message names the file.
     RecordDump = 11,
+    /// Target = the latent state the model's place map gives for [`ControlRequest::place`]
+    /// (a place on the skin and a pressure); refused, with the demonstrated range, for a place
+    /// or pressure the demonstrations did not reach, or a model without a place map.
+    SetTargetPlace = 12,
 }
 
 /// A request to the daemon's control service ([`ServiceNames::control`], request-response).
@@ -357,6 +361,10 @@ pub struct ControlRequest {
     pub reading: [f64; N_ELECTRODES],
     /// Model file path for [`ControlKind::LoadModel`].
     pub path: FixedText<PATH_CAPACITY>,
+    /// For [`ControlKind::SetTargetPlace`]: `u` (m) and `v` (rad) in the sensor file's skin
+    /// coordinates, and the pressure (counts), NaN for the one typical of the demonstrations
+    /// there.
+    pub place: [f64; 3],
 }
 
 impl ControlRequest {
@@ -369,6 +377,7 @@ impl ControlRequest {
             latent: [0.0; 3],
             reading: [0.0; N_ELECTRODES],
             path: FixedText::empty(),
+            place: [0.0; 3],
         }
     }
 }
@@ -480,6 +489,10 @@ pub struct ServoReadings {
     pub in_contact: u32,
     /// Zero.
     pub _reserved: u32,
+    /// The contact's estimated place on the skin, `[u, v]` in the sensor file's skin
+    /// coordinates (m, rad; `sensors/README.md`): where the model's place map puts this latent
+    /// state at this pressure. NaN when not in contact or when the model carries no place map.
+    pub place: [f64; 2],
 }
 
 /// What only a simulator knows, for evaluation; never read by the daemon.

@@ -91,7 +91,7 @@ fn message_layouts_are_pinned() {
     );
     layout!(
         ControlRequest,
-        448,
+        472,
         8,
         [
             (request_id, 0),
@@ -99,7 +99,8 @@ fn message_layouts_are_pinned() {
             (_reserved, 12),
             (latent, 16),
             (reading, 40),
-            (path, 192)
+            (path, 192),
+            (place, 448)
         ]
     );
     layout!(
@@ -143,7 +144,7 @@ fn message_layouts_are_pinned() {
     );
     layout!(
         ServoReadings,
-        200,
+        216,
         8,
         [
             (seq, 0),
@@ -153,7 +154,8 @@ fn message_layouts_are_pinned() {
             (pressure, 32),
             (filtered, 40),
             (in_contact, 192),
-            (_reserved, 196)
+            (_reserved, 196),
+            (place, 200)
         ]
     );
     layout!(

@@ -386,6 +386,10 @@ pub(crate) struct ServoReadingsJson {
     filtered: [Num; N_ELECTRODES],
     /// 1 when the pressure is over the model's contact threshold.
     in_contact: u32,
+    /// The contact's estimated place [u, v] (m, rad) in the sensor file's skin coordinates;
+    /// null off contact or without a place map.
+    #[schemars(with = "[f64; 2]")]
+    place: [Num; 2],
 }
 
 impl From<&ServoReadings> for ServoReadingsJson {
@@ -398,6 +402,7 @@ impl From<&ServoReadings> for ServoReadingsJson {
             pressure: Num(m.pressure),
             filtered: nums(m.filtered),
             in_contact: m.in_contact,
+            place: nums(m.place),
         }
     }
 }

@@ -493,7 +493,17 @@ impl Sensor {
             .iter()
             .map(|(s, _)| s.position.into())
             .collect();
-        let mut entries = header::entries(&self.name, &electrodes, &points);
+        let coordinates: Option<Vec<Option<[f64; 2]>>> =
+            (self.coordinates.chart == Chart::Meridian).then(|| {
+                self.surface()
+                    .iter()
+                    .map(|(s, _)| {
+                        self.coordinates_of(&s.position)
+                            .and_then(|(u, v)| v.map(|v| [u, v]))
+                    })
+                    .collect()
+            });
+        let mut entries = header::entries(&self.name, &electrodes, &points, coordinates.as_deref());
         entries.push((header::DESCRIPTION.to_owned(), self.text.clone()));
         entries.push((header::FINGERPRINT.to_owned(), self.fingerprint.clone()));
         entries

@@ -23,7 +23,8 @@ use tactile_recording::Header;
 use crate::preprocess::Sample;
 
 pub use tactile_sensor::header::{
-    ELECTRODES as KEY_ELECTRODES, GEOMETRY as KEY_GEOMETRY, POINTS as KEY_POINTS,
+    COORDINATES as KEY_COORDINATES, ELECTRODES as KEY_ELECTRODES, GEOMETRY as KEY_GEOMETRY,
+    POINTS as KEY_POINTS,
 };
 
 /// Why a recording's header gives no [`SkinModel`].
@@ -63,6 +64,15 @@ pub enum ContactError {
         /// Positions found.
         found: usize,
     },
+    /// The skin coordinates table does not parse or does not match the points.
+    #[error(
+        "header key `{KEY_COORDINATES}` is not a JSON array of [u, v] pairs (or null), one per \
+         skin point: {message}"
+    )]
+    BadCoordinates {
+        /// What is wrong.
+        message: String,
+    },
     /// No skin points at all.
     #[error(
         "header key `{KEY_POINTS}` holds no skin points; the contact points cannot be projected \
@@ -88,6 +98,9 @@ pub struct SkinModel {
     geometry: String,
     electrodes: [[f64; 3]; N_ELECTRODES],
     points: Vec<[f64; 3]>,
+    /// Each point's skin coordinates `(u, v)` (header [`KEY_COORDINATES`]), when the
+    /// recording carries them.
+    coordinates: Option<Vec<Option<[f64; 2]>>>,
     tree: ImmutableKdTree<f64, 3>,
 }
 
@@ -118,7 +131,24 @@ impl SkinModel {
         let geometry = get(KEY_GEOMETRY)?.clone();
         let electrodes = parse(KEY_ELECTRODES)?;
         let points = parse(KEY_POINTS)?;
-        Self::new(geometry, &electrodes, points)
+        let mut skin = Self::new(geometry, &electrodes, points)?;
+        if let Some(text) = header.extra.get(KEY_COORDINATES) {
+            let coordinates: Vec<Option<[f64; 2]>> =
+                serde_json::from_str(text).map_err(|e| ContactError::BadCoordinates {
+                    message: e.to_string(),
+                })?;
+            if coordinates.len() != skin.points.len() {
+                return Err(ContactError::BadCoordinates {
+                    message: format!(
+                        "{} entries for {} skin points",
+                        coordinates.len(),
+                        skin.points.len()
+                    ),
+                });
+            }
+            skin.coordinates = Some(coordinates);
+        }
+        Ok(skin)
     }
 
     /// A skin from its parts: the geometry's name, [`N_ELECTRODES`] electrode positions in
@@ -157,6 +187,7 @@ impl SkinModel {
             geometry,
             electrodes,
             points,
+            coordinates: None,
             tree,
         })
     }
@@ -197,13 +228,28 @@ impl SkinModel {
 
     /// The skin point nearest to `p`.
     pub fn project(&self, p: &[f64; 3]) -> [f64; 3] {
-        let nearest = self.tree.nearest_one::<SquaredEuclidean>(p);
-        usize::try_from(nearest.item)
-            .ok()
-            .and_then(|i| self.points.get(i))
+        self.points.get(self.nearest(p)).copied().unwrap_or(*p)
+    }
+
+    /// The index of the skin point nearest to `p`.
+    fn nearest(&self, p: &[f64; 3]) -> usize {
+        // The tree holds exactly the indices of `points`, which is not empty.
+        usize::try_from(self.tree.nearest_one::<SquaredEuclidean>(p).item).unwrap_or(0)
+    }
+
+    /// The skin coordinates `(u, v)` of the skin point nearest to `p` (finger frame, m); `None`
+    /// without coordinates, or where that point has none.
+    pub fn coordinates_near(&self, p: &[f64; 3]) -> Option<[f64; 2]> {
+        self.coordinates
+            .as_ref()?
+            .get(self.nearest(p))
             .copied()
-            // The tree holds exactly the indices of `points`, which is not empty.
-            .unwrap_or(*p)
+            .flatten()
+    }
+
+    /// Whether the recording gave the points' skin coordinates.
+    pub fn has_coordinates(&self) -> bool {
+        self.coordinates.is_some()
     }
 
     /// The contact point estimated from one sample's tared electrode values (counts): the

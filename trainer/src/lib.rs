@@ -26,6 +26,7 @@ pub mod fused;
 pub mod geodesic;
 pub mod nets;
 pub mod pipeline;
+pub mod place_map;
 pub mod preprocess;
 pub mod publish;
 pub mod record;

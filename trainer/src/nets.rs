@@ -748,6 +748,7 @@ impl Networks {
             encoder: self.encoder.export()?,
             decoder: self.decoder.export()?,
             dynamics: self.dynamics.export()?,
+            places: None,
         })
     }
 }

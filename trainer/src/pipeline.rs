@@ -35,6 +35,11 @@ pub struct Prepared {
     pub fingerprint: String,
     /// Estimated contact points of the samples in contact (sample index, point).
     pub contact_points: Vec<(usize, [f64; 3])>,
+    /// The skin coordinates `(u, v)` of each of [`Prepared::contact_points`], when the
+    /// recording carries the skin's coordinates (`skin.coordinates`).
+    pub places: Vec<Option<[f64; 2]>>,
+    /// The sensor's name (`skin.geometry`).
+    pub sensor: String,
 }
 
 /// Read `recording` and prepare it with `cfg`: preprocessing, contact estimation from the
@@ -86,6 +91,7 @@ pub fn prepare(
             _ => None,
         })
         .collect();
+    let places = crate::place_map::demonstrated_places(&skin, &dataset, &contact_points);
     let points: Vec<[f64; 3]> = contact_points.iter().map(|(_, p)| *p).collect();
     let params = GeodesicParams::from(&cfg.geodesic);
     let mut bins = bin_geodesics(&points, &params, cfg.data.seed).with_context(|| {
@@ -113,6 +119,8 @@ pub fn prepare(
         data,
         fingerprint,
         contact_points,
+        places,
+        sensor: skin.geometry().to_owned(),
     })
 }
 
@@ -323,7 +331,8 @@ pub fn train(
         b.finish();
     }
     let meta = model_meta(cfg, prep);
-    let model = trainer.export(&prep.data, meta)?;
+    let mut model = trainer.export(&prep.data, meta)?;
+    model.places = crate::place_map::fit(&model, prep);
     let bytes = model.to_safetensors()?;
     crate::files::write_atomic(&opts.out, &bytes)?;
     trainer.save_checkpoint(&opts.checkpoint, &prep.fingerprint)?;

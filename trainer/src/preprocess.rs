@@ -49,6 +49,9 @@ pub struct Sample {
     pub segment: Option<u32>,
     /// Mean end-effector twist (end-effector frame) from this sample to the next one.
     pub twist_ee: [f64; 6],
+    /// The finger's pose at this sample (base frame: position in m, rotation row-major): the
+    /// latest robot state stamped at or before it; `None` before the first.
+    pub pose: Option<([f64; 3], [f64; 9])>,
 }
 
 /// A training tuple: indices into [`Dataset::samples`] and the actions over its two steps.
@@ -212,6 +215,7 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
     }
     // 4. Actions: mean end-effector twist between consecutive samples.
     let twist_ee = per_sample_twists(&tactile, &robot);
+    let poses = per_sample_poses(&tactile, &robot);
     let samples: Vec<Sample> = (0..n)
         .map(|i| {
             let mut reading = [0.0; N_ELECTRODES];
@@ -223,6 +227,7 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
                 pressure: pressure[i],
                 segment: seg_of[i],
                 twist_ee: twist_ee[i],
+                pose: poses[i],
             }
         })
         .collect();
@@ -398,6 +403,24 @@ pub fn mean_twist(samples: &[Sample]) -> [f64; 6] {
     }
     let n = samples.len().max(1) as f64;
     out.map(|v| v / n)
+}
+
+/// For each tactile sample, the pose of the latest robot state stamped at or before it.
+fn per_sample_poses(
+    tactile: &[tactile_ipc::TactileSample],
+    robot: &[tactile_ipc::RobotState],
+) -> Vec<Option<([f64; 3], [f64; 9])>> {
+    let mut r = 0;
+    tactile
+        .iter()
+        .map(|s| {
+            while r < robot.len() && robot[r].timestamp_ns <= s.timestamp_ns {
+                r += 1;
+            }
+            r.checked_sub(1)
+                .map(|k| (robot[k].ee_position, robot[k].ee_rotation))
+        })
+        .collect()
 }
 
 /// For each tactile sample, the mean end-effector twist (end-effector frame) of the robot states
