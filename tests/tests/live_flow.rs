@@ -193,6 +193,34 @@ fn record_live_demonstrations_train_publish_and_servo() {
         trials.len()
     );
 
+    // The trained model carries a place map (the recording carries the sensor's skin
+    // coordinates): a target by place is taken, and one off the demonstrated places is refused
+    // with their range.
+    let at = run(
+        "tactilectl",
+        &["--prefix", &prefix, "target", "at", "-5", "10"],
+    );
+    assert!(at.status.success(), "{}", text(&at.stderr));
+    assert!(
+        text(&at.stdout).contains("target at u -5.00 mm"),
+        "{}",
+        text(&at.stdout)
+    );
+    let off = run(
+        "tactilectl",
+        &["--prefix", &prefix, "target", "at", "-40", "0"],
+    );
+    assert!(!off.status.success());
+    assert!(
+        text(&off.stderr).contains("outside the demonstrated places")
+            && text(&off.stderr).contains("the model knows places with u"),
+        "{}",
+        text(&off.stderr)
+    );
+    let status = run("tactilectl", &["--prefix", &prefix, "status", "--json"]);
+    let status: serde_json::Value = serde_json::from_slice(&status.stdout).expect("status JSON");
+    assert!(status.get("place").is_some(), "{status}");
+
     for p in [&mut sim, &mut daemon] {
         p.signal(libc::SIGTERM);
         let (code, log) = p.stop();

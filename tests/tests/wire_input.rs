@@ -229,6 +229,26 @@ fn every_bad_input_on_the_wire_is_refused_counted_and_bounded() {
         );
     }
 
+    // Targets by place (the shipped model carries a place map): not finite, off the
+    // demonstrated places or at a pressure not demonstrated there are refused, and the target
+    // set before stands (the loop below servoes toward it).
+    for place in [
+        [f64::NAN, 0.0, f64::NAN],
+        [-0.008, f64::INFINITY, f64::NAN],
+        [-0.008, 0.35, f64::INFINITY],
+        [-0.2, 0.0, f64::NAN],
+        [-0.008, 0.35, 1e9],
+    ] {
+        let mut req = client.new_request(ControlKind::SetTargetPlace);
+        req.place = place;
+        let resp = client.exchange(req).expect("an answer");
+        assert_eq!(
+            ControlStatus::from_repr(resp.status),
+            Some(ControlStatus::Refused),
+            "place {place:?} accepted"
+        );
+    }
+
     let mut frames = script.on.iter().cycle();
     let mut good = |rig: &mut Rig, seq: &mut u64, ts: &mut u64| {
         let f = frames.next().expect("frames");

@@ -35,9 +35,9 @@ pub struct Prepared {
     pub fingerprint: String,
     /// Estimated contact points of the samples in contact (sample index, point).
     pub contact_points: Vec<(usize, [f64; 3])>,
-    /// The skin coordinates `(u, v)` of each of [`Prepared::contact_points`], when the
-    /// recording carries the skin's coordinates (`skin.coordinates`).
-    pub places: Vec<Option<[f64; 2]>>,
+    /// The places on the skin `(u, v)` of [`Prepared::contact_points`], when the recording
+    /// carries the skin's coordinates (`skin.coordinates`; [`crate::place_map`]).
+    pub places: crate::place_map::Places,
     /// The sensor's name (`skin.geometry`).
     pub sensor: String,
 }

@@ -49,21 +49,38 @@ use crate::preprocess::Dataset;
 /// path to be taken as its places.
 pub const RIGID_LIMIT: f64 = 0.003;
 
+/// The places of a recording's contact points.
+#[derive(Debug, Clone, Default)]
+pub struct Places {
+    /// The place `(u, v)` (m, rad) of each contact point; `None` where the skin point has no
+    /// coordinates (or the recording carries none).
+    pub places: Vec<Option<[f64; 2]>>,
+    /// Contact segments whose places follow the arm's motion.
+    pub rigid: usize,
+    /// Contact segments.
+    pub contacts: usize,
+}
+
 /// The place `(u, v)` of each of `contact_points` (sample index, estimated point): from the
 /// arm's motion over its contact segment (module docs), or its estimate where that does not
-/// hold; `None` where the skin point has no coordinates (or the recording carries none).
+/// hold.
 pub fn demonstrated_places(
     skin: &SkinModel,
     dataset: &Dataset,
     contact_points: &[(usize, [f64; 3])],
-) -> Vec<Option<[f64; 2]>> {
+) -> Places {
     use nalgebra::{Matrix3, Vector3};
     let mut places: Vec<Option<[f64; 2]>> = contact_points
         .iter()
         .map(|(_, p)| skin.coordinates_near(p))
         .collect();
+    let (mut rigid, mut contacts) = (0, 0);
     if !skin.has_coordinates() {
-        return places;
+        return Places {
+            places,
+            rigid,
+            contacts,
+        };
     }
     let pose = |i: usize| {
         dataset.samples[i]
@@ -78,6 +95,7 @@ pub fn demonstrated_places(
             .find(|&j| dataset.samples[contact_points[j].0].segment != segment)
             .unwrap_or(contact_points.len());
         let run = &contact_points[k..end];
+        contacts += 1;
         let poses: Option<Vec<_>> = run.iter().map(|(i, _)| pose(*i)).collect();
         if let Some(poses) = poses {
             let spot = run
@@ -98,6 +116,7 @@ pub fn demonstrated_places(
                 / run.len() as f64)
                 .sqrt();
             if rms <= RIGID_LIMIT {
+                rigid += 1;
                 for (place, q) in places[k..end].iter_mut().zip(&path) {
                     *place = skin.coordinates_near(&[q.x, q.y, q.z]);
                 }
@@ -105,7 +124,11 @@ pub fn demonstrated_places(
         }
         k = end;
     }
-    places
+    Places {
+        places,
+        rigid,
+        contacts,
+    }
 }
 
 /// Grid nodes along each axis.
@@ -153,7 +176,7 @@ pub fn fit(model: &Model, prep: &Prepared) -> Option<PlaceMap> {
     let felt: Vec<Felt> = prep
         .contact_points
         .iter()
-        .zip(&prep.places)
+        .zip(&prep.places.places)
         .filter_map(|((i, _), place)| {
             let s = prep.dataset.samples.get(*i)?;
             let [u, v] = (*place)?;
@@ -215,11 +238,14 @@ pub fn fit(model: &Model, prep: &Prepared) -> Option<PlaceMap> {
     }
     let supported = map.supported.iter().filter(|s| **s).count();
     map.source = format!(
-        "fitted by tactile-train {} from {} in-contact samples' estimated contact points: a \
-         {NODES} x {NODES} grid (cells {:.2} mm x {:.2} degrees), {supported} nodes supported, \
-         local linear fits with Gaussian weights of {BANDWIDTH} cells",
+        "fitted by tactile-train {} from {} in-contact samples' places ({} of {} contacts \
+         carried by the arm's motion, the rest as estimated from the electrodes): a {NODES} x \
+         {NODES} grid (cells {:.2} mm x {:.2} degrees), {supported} nodes supported, local \
+         linear fits with Gaussian weights of {BANDWIDTH} cells",
         env!("CARGO_PKG_VERSION"),
         felt.len(),
+        prep.places.rigid,
+        prep.places.contacts,
         cell[0] * 1e3,
         cell[1].to_degrees()
     );
