@@ -452,6 +452,15 @@ impl Config for DaemonConfig {
         for v in t.action_scale {
             c.float("servo.action_scale", v, 0.0, false, 1000.0, "each element");
         }
+        c.float(
+            "servo.regain_fraction",
+            t.regain_fraction,
+            0.0,
+            false,
+            1.0,
+            "of the contact threshold",
+        );
+        c.float("servo.regain_s", t.regain_s, 0.0, true, 60.0, "s");
         c.int(
             "servo.calibration_samples",
             s.calibration_samples,

@@ -71,6 +71,20 @@ pub struct ServoTuning {
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "[f64; 6]")]
     pub action_scale: [f64; 6],
+    /// A contact fading while servoing: when the pressure falls under the model's contact
+    /// threshold but stays at or above this fraction of it, the finger is still touching, and
+    /// the servo presses along the pad's normal at half `max_normal_speed` to regain it, for at
+    /// most `regain_s`; below the fraction, or after that, it is off contact (zero twist), as
+    /// when the surface is gone. 0 < x <= 1.
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
+    pub regain_fraction: f64,
+    /// Longest a fading contact is pressed for (s); 0: never (zero twist as soon as the pressure
+    /// falls under the threshold, the paper's servo). Bounds the distance: `regain_s` times
+    /// half `max_normal_speed` (2 mm by default).
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
+    pub regain_s: f64,
 }
 
 impl Default for ServoTuning {
@@ -85,6 +99,8 @@ impl Default for ServoTuning {
             pressure_weight: 0.3,
             pressure_gain: 0.01,
             action_scale: [1.0, 0.3, 1.0, 1.0, 0.3, 0.3],
+            regain_fraction: 0.5,
+            regain_s: 2.0,
         }
     }
 }
@@ -174,6 +190,22 @@ impl ServoParams {
                 expected: "a finite number >= 0",
             });
         }
+        let f = self.tuning.regain_fraction;
+        if !(f.is_finite() && f > 0.0 && f <= 1.0) {
+            return Err(ParamError {
+                name: "regain_fraction",
+                value: f,
+                expected: "a number in (0, 1]",
+            });
+        }
+        let t = self.tuning.regain_s;
+        if !(t.is_finite() && (0.0..=60.0).contains(&t)) {
+            return Err(ParamError {
+                name: "regain_s",
+                value: t,
+                expected: "0 to 60 s",
+            });
+        }
         if !(self.tuning.deadband.is_finite() && self.tuning.deadband >= 0.0) {
             return Err(ParamError {
                 name: "deadband",
@@ -192,7 +224,8 @@ pub enum ServoMode {
     Idle,
     /// Pressure below the model's contact threshold: zero twist.
     NoContact,
-    /// Moving toward the target.
+    /// Moving toward the target (or, the contact fading, pressing to regain it:
+    /// [`ServoTuning::regain_fraction`]).
     Servoing,
     /// Within the dead-band of the target: zero twist.
     TargetReached,
@@ -254,6 +287,7 @@ pub struct ServoState {
     head: usize,
     history_valid: bool,
     last_command: Action,
+    regain_left: u32,
 }
 
 impl ServoState {
@@ -268,6 +302,7 @@ impl ServoState {
             head: 0,
             history_valid: false,
             last_command: Action::zeros(),
+            regain_left: 0,
         }
     }
 
@@ -310,6 +345,7 @@ impl ServoState {
             head: self.head,
             history_valid: self.history_valid,
             last_command: self.last_command.into(),
+            regain_left: self.regain_left,
         }
     }
 
@@ -333,6 +369,7 @@ impl ServoState {
             head: s.head,
             history_valid: s.history_valid,
             last_command: s.last_command.into(),
+            regain_left: s.regain_left,
         })
     }
 
@@ -418,6 +455,10 @@ pub struct ServoSnapshot {
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "[f64; 6]")]
     pub last_command: [f64; 6],
+    /// Cycles a fading contact may still be pressed for ([`ServoTuning::regain_s`]); 0 in
+    /// recordings made before there was a regain.
+    #[serde(default)]
+    pub regain_left: u32,
 }
 
 /// Mean of readings taken off contact: the offsets of [`ServoState::new`]. Fixed size.
@@ -533,8 +574,22 @@ pub fn step(
     let latent_error = input.target.map(|t| (t - z).norm());
 
     let in_contact = p >= model.meta.contact_threshold;
-    let (mode, command, limited) = if !in_contact {
+    let fading = !in_contact
+        && state.regain_left > 0
+        && input.enabled
+        && input.target.is_some()
+        && p >= params.tuning.regain_fraction * model.meta.contact_threshold;
+    let (mode, command, limited) = if fading {
+        // Still touching, lightly: press along the pad's normal (it faces -z) to regain it.
         state.history_valid = false;
+        state.regain_left -= 1;
+        let mut desired = Action::zeros();
+        desired[2] = -0.5 * params.tuning.max_normal_speed;
+        let (a, limited) = limit(desired, &state.last_command, params);
+        (ServoMode::Servoing, a, limited)
+    } else if !in_contact {
+        state.history_valid = false;
+        state.regain_left = 0;
         (ServoMode::NoContact, Action::zeros(), false)
     } else {
         if !state.history_valid {
@@ -547,7 +602,11 @@ pub fn step(
             (true, Some(_), Some(err)) if err <= params.tuning.deadband => {
                 (ServoMode::TargetReached, Action::zeros(), false)
             }
-            (true, Some(target), Some(_)) => servo_toward(model, params, state, z, target),
+            (true, Some(target), Some(_)) => {
+                // Servoing in contact: a fade from here may be pressed for `regain_s`.
+                state.regain_left = (params.tuning.regain_s / params.period_s).round() as u32;
+                servo_toward(model, params, state, z, target)
+            }
             _ => (ServoMode::Idle, Action::zeros(), false),
         }
     };
@@ -814,6 +873,80 @@ mod tests {
             .expect("servoing");
         for j in [0, 1, 3, 4, 5] {
             assert_eq!(first.0.twist_ee[j], first.1.twist_ee[j], "component {j}");
+        }
+    }
+
+    /// A contact fading while servoing is pressed along -z at half the normal speed limit,
+    /// only while it is felt above `regain_fraction` of the threshold and for `regain_s` at
+    /// most; a contact lost for good, or one never servoed on, gets zero twist.
+    #[test]
+    fn a_fading_contact_is_pressed_for_a_bounded_time() {
+        let model = random_model(12, DynamicsKind::NonLinear);
+        let params = ServoParams::default();
+        let threshold = model.meta.contact_threshold;
+        let press = |p: f64| Reading::from_element(OFFSET - p);
+        let target = Some(Latent::new(0.3, -0.2, 0.5));
+        // Pressed hard, servoing; then the pressure eases down to `light` over 4 s (slowly: a
+        // step would make the 1 Hz filter overshoot below it) and stays there.
+        let trace = |light: f64, enabled: bool| {
+            let mut state = ServoState::new(Reading::from_element(OFFSET));
+            let mut out = Vec::new();
+            for k in 0..1200 {
+                let eased = ((k as f64 - 300.0) / 400.0).clamp(0.0, 1.0);
+                let raw = press(200.0 + (light - 200.0) * eased);
+                let input = CycleInput {
+                    raw,
+                    r_e: Matrix3::identity(),
+                    target,
+                    enabled,
+                };
+                out.push(step(&model, &params, &mut state, &input));
+            }
+            out
+        };
+        let fading = trace(0.7 * threshold, true);
+        let pressing: Vec<&CycleOutput> = fading
+            .iter()
+            .filter(|o| o.pressure < threshold && o.mode == ServoMode::Servoing)
+            .collect();
+        let cycles = (params.tuning.regain_s / params.period_s).round() as usize;
+        assert_eq!(pressing.len(), cycles, "pressed for regain_s");
+        let v = 0.5 * params.tuning.max_normal_speed;
+        // The last servo command ramps away within the acceleration limits (under half a
+        // second here); from there on only the press along z is left.
+        for o in &pressing[50..] {
+            let mut only_z = o.twist_ee;
+            only_z[2] = 0.0;
+            assert!(only_z.norm() < 1e-12 * v, "only along z: {:?}", o.twist_ee);
+        }
+        // After the acceleration ramp, at half the normal speed limit, pressing (-z).
+        assert!((pressing[cycles - 1].twist_ee[2] + v).abs() < 1e-12 * v);
+        // Then off contact: zero twist.
+        let last = fading.last().expect("cycles");
+        assert_eq!(
+            (last.mode, last.twist_ee),
+            (ServoMode::NoContact, Action::zeros())
+        );
+        // Felt under the fraction (the surface gone): no pressing once it is below.
+        let gone = trace(0.2 * threshold, true);
+        for o in gone
+            .iter()
+            .filter(|o| o.pressure < params.tuning.regain_fraction * threshold)
+        {
+            assert_eq!(
+                (o.mode, o.twist_ee),
+                (ServoMode::NoContact, Action::zeros())
+            );
+        }
+        // Not servoing (disabled): never pressed.
+        for o in trace(0.7 * threshold, false)
+            .iter()
+            .filter(|o| o.pressure < threshold)
+        {
+            assert_eq!(
+                (o.mode, o.twist_ee),
+                (ServoMode::NoContact, Action::zeros())
+            );
         }
     }
 

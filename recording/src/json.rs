@@ -381,6 +381,7 @@ mod tests {
                     head: 41,
                     history_valid: true,
                     last_command: std::array::from_fn(|i| f(i + 150)),
+                    regain_left: 54,
                 },
                 params: params(f),
                 model_hash: Some([0x34; 32]),
@@ -431,6 +432,8 @@ mod tests {
                 pressure_weight: f(7),
                 pressure_gain: f(8),
                 action_scale: std::array::from_fn(|i| f(i + 9)),
+                regain_fraction: f(15),
+                regain_s: f(16),
             },
         }
     }
