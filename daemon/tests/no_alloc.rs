@@ -368,3 +368,139 @@ fn turns_allocate_only_iceoryx2s(
         "{states_seen:?}"
     );
 }
+
+/// The loop waiting for its samples as it does live (hybrid wait, stamps on this clock, a
+/// driver thread publishing every 4 ms): the twist loaned while it polls is the one it sends,
+/// so its turns still allocate exactly iceoryx2's one per message published, whether the
+/// sample came while it polled (the loan made early) or before it woke (made on sending).
+#[test]
+fn a_waiting_loop_loans_only_the_twists_it_sends() {
+    use tactile_ipc::services::{self, Access::OpenOrCreate};
+    let names = ServiceNames::unique("test-daemon/noalloc-live").expect("prefix");
+    let ports = RtPorts::open(&names).expect("ports");
+    let node = services::node().expect("node");
+    let twists = services::twist_command(&node, &names, OpenOrCreate)
+        .expect("service")
+        .subscriber_builder()
+        .create()
+        .expect("sub");
+    let period = 4_000_000u64;
+    let stop = Arc::new(AtomicBool::new(false));
+    let driver = {
+        let (names, stop) = (names.clone(), Arc::clone(&stop));
+        std::thread::spawn(move || {
+            let node = services::node().expect("node");
+            let samples = services::tactile_sample(&node, &names, OpenOrCreate)
+                .expect("service")
+                .publisher_builder()
+                .create()
+                .expect("pub");
+            let wake = services::tactile_wake(&node, &names, OpenOrCreate)
+                .expect("event")
+                .notifier_builder()
+                .create()
+                .expect("notifier");
+            let states = services::robot_state(&node, &names, OpenOrCreate)
+                .expect("service")
+                .publisher_builder()
+                .create()
+                .expect("pub");
+            let start = clock::monotonic_ns();
+            let mut k = 0u64;
+            while !stop.load(Ordering::Relaxed) {
+                let slot = start + k * period;
+                while clock::monotonic_ns() < slot {
+                    std::thread::sleep(std::time::Duration::from_micros(200));
+                }
+                let _ = samples.update_connections();
+                let _ = states.update_connections();
+                let ts = clock::monotonic_ns();
+                let mut counts = [2500u16; N_ELECTRODES];
+                if k >= 5 {
+                    for c in counts.iter_mut().take(8) {
+                        *c = 2350;
+                    }
+                }
+                states
+                    .send_copy(RobotState {
+                        seq: k,
+                        timestamp_ns: ts,
+                        joint_positions: [0.0; 7],
+                        ee_position: [0.7, 0.0, 0.55],
+                        ee_rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                        joint_velocities: [0.0; 7],
+                        ee_twist: [0.0; 6],
+                    })
+                    .expect("state");
+                samples
+                    .send_copy(TactileSample {
+                        seq: k,
+                        timestamp_ns: ts,
+                        counts,
+                        _reserved: 0,
+                    })
+                    .expect("sample");
+                wake.notify().expect("notify");
+                k += 1;
+            }
+        })
+    };
+    let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::new(64);
+    let (rep_tx, mut rep_rx) = rtrb::RingBuffer::new(256);
+    let (gar_tx, _gar_rx) = rtrb::RingBuffer::new(8);
+    let set = RtSettings {
+        period_ns: period,
+        deadline_ns: 3 * period,
+        wait: WaitMode::Hybrid,
+        wake_lead_ns: 1_000_000,
+        status_every: 1,
+        max_rotation_error: 1e-3,
+        calibration_samples: 5,
+        driver_clock: false,
+    };
+    let model = random_model(3, DynamicsKind::NonLinear);
+    let hash = model.content_hash();
+    let mut rt = Rt::new(
+        ports,
+        set,
+        RtRings {
+            commands: cmd_rx,
+            reports: rep_tx,
+            garbage: gar_tx,
+        },
+        Arc::new(AtomicU64::new(0)),
+        ServoParams::default(),
+        Some((Box::new(model), hash)),
+    );
+    for c in [
+        Cmd::SetTarget(Latent::new(0.1, -0.1, 0.5)),
+        Cmd::Enable(true),
+    ] {
+        cmd_tx.push(c).map_err(|_| ()).expect("push");
+    }
+    let (mut allocs, mut measured, mut published) = (0, 0u64, 0u64);
+    for k in 0..300 {
+        let before = tactile_core::testing::allocations();
+        let turn = rt.turn().expect("turn");
+        let after = tactile_core::testing::allocations();
+        let mut reports = 0;
+        while rep_rx.pop().is_ok() {
+            reports += 1;
+        }
+        // The first turns connect ports and fill iceoryx2's internal tables.
+        if k >= 30 && turn == Turn::Cycle {
+            allocs += after.0 - before.0;
+            measured += 1;
+            // A cycle publishes its twist and its status (status_every = 1).
+            published += 2 * reports;
+        }
+        while twists.receive().expect("twist").is_some() {}
+    }
+    stop.store(true, Ordering::Relaxed);
+    driver.join().expect("the driver thread");
+    assert!(measured > 200, "only {measured} cycles");
+    assert_eq!(
+        allocs, published,
+        "allocations in {measured} waiting turns beyond iceoryx2's one per published message"
+    );
+}
