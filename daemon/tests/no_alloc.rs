@@ -299,25 +299,7 @@ fn turns_allocate_only_iceoryx2s(
             }
         }
         let ts = 1_000_000_000 + k * 10_000_000;
-        states
-            .send_copy(RobotState {
-                seq: k,
-                timestamp_ns: ts,
-                joint_positions: [0.0; 7],
-                ee_position: [0.7, 0.0, 0.55],
-                ee_rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                joint_velocities: [0.0; 7],
-                ee_twist: [0.0; 6],
-            })
-            .expect("state");
-        samples
-            .send_copy(TactileSample {
-                seq: k,
-                timestamp_ns: ts,
-                counts,
-                _reserved: 0,
-            })
-            .expect("sample");
+        publish(&states, &samples, k, ts, counts);
         if k == 300 {
             // A model swap mid-run: the new box is made here, the old one comes back to be freed.
             let m = random_model(4, DynamicsKind::NonLinear);
@@ -421,25 +403,7 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
                         *c = 2350;
                     }
                 }
-                states
-                    .send_copy(RobotState {
-                        seq: k,
-                        timestamp_ns: ts,
-                        joint_positions: [0.0; 7],
-                        ee_position: [0.7, 0.0, 0.55],
-                        ee_rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                        joint_velocities: [0.0; 7],
-                        ee_twist: [0.0; 6],
-                    })
-                    .expect("state");
-                samples
-                    .send_copy(TactileSample {
-                        seq: k,
-                        timestamp_ns: ts,
-                        counts,
-                        _reserved: 0,
-                    })
-                    .expect("sample");
+                publish(&states, &samples, k, ts, counts);
                 wake.notify().expect("notify");
                 k += 1;
             }
@@ -503,4 +467,37 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
         allocs, published,
         "allocations in {measured} waiting turns beyond iceoryx2's one per published message"
     );
+}
+
+/// A robot state (the finger still, its frame the base's) and tactile sample `k`, stamped `ts`.
+fn publish(
+    states: &iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, RobotState, ()>,
+    samples: &iceoryx2::port::publisher::Publisher<
+        iceoryx2::prelude::ipc::Service,
+        TactileSample,
+        (),
+    >,
+    k: u64,
+    ts: u64,
+    counts: [u16; N_ELECTRODES],
+) {
+    states
+        .send_copy(RobotState {
+            seq: k,
+            timestamp_ns: ts,
+            joint_positions: [0.0; 7],
+            ee_position: [0.7, 0.0, 0.55],
+            ee_rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            joint_velocities: [0.0; 7],
+            ee_twist: [0.0; 6],
+        })
+        .expect("state");
+    samples
+        .send_copy(TactileSample {
+            seq: k,
+            timestamp_ns: ts,
+            counts,
+            _reserved: 0,
+        })
+        .expect("sample");
 }
