@@ -210,9 +210,28 @@ pub(crate) fn decode(kind: Kind, data: &[u8]) -> Result<Record, FieldError> {
         Kind::Status => Record::Status(parse::<ServoStatusJson>(data)?.into()),
         Kind::Segment => Record::Segment(parse::<DemoSegment>(data)?),
         Kind::Cycle => Record::Cycle(Box::new(parse::<FlightCycle>(data)?)),
-        Kind::Event => Record::Event(parse::<FlightEvent>(data)?),
-        Kind::Keyframe => Record::Keyframe(Box::new(parse::<FlightKeyframe>(data)?)),
+        Kind::Event => {
+            let mut e = parse::<FlightEvent>(data)?;
+            if let Some(p) = e.params.as_mut() {
+                before_regain(p, data);
+            }
+            Record::Event(e)
+        }
+        Kind::Keyframe => {
+            let mut k = parse::<FlightKeyframe>(data)?;
+            before_regain(&mut k.params, data);
+            Record::Keyframe(Box::new(k))
+        }
     })
+}
+
+/// Servo parameters recorded before the servo regained a fading contact (no `regain_s` among
+/// them) are those of a servo that never did: `regain_s = 0`, so that the recording replays the
+/// servo of its time (a missing key elsewhere, in a configuration, means the default).
+fn before_regain(p: &mut tactile_core::servo::ServoParams, data: &[u8]) {
+    if !data.windows(10).any(|w| w == b"\"regain_s\"") {
+        p.tuning.regain_s = 0.0;
+    }
 }
 
 /// Parses at full speed; only when that fails, parses again to find the field's path.

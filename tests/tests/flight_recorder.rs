@@ -300,7 +300,9 @@ fn a_ring_dump_on_request_replays_bit_identical_from_its_first_keyframe() {
 
 /// A flight recording written before the servo's parameters, state and report were defined once
 /// in `tactile-core` (commit 835bce2: one lockstep trial of `tactile-sim eval --record` with the
-/// shipped model) still reads, and replays bit for bit: the recorded form did not change.
+/// shipped model) still reads, and replays bit for bit: the recorded form did not change. It
+/// was also made before the servo regained a fading contact: its parameters, without
+/// `regain_s`, replay the servo of its time (`regain_s = 0`).
 #[test]
 fn a_recording_from_before_the_types_moved_to_core_still_replays_bit_identical() {
     let file = workspace_root().join("tests/fixtures/flight-before-one-definition.mcap");
