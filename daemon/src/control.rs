@@ -510,21 +510,16 @@ impl Control {
                 Some((z, TargetSource::Reading(reading)))
             }
             Some((_, TargetSource::Place(place))) => {
-                match loaded
-                    .model
-                    .places
-                    .as_ref()
-                    .map(|m| resolve_place(m, place))
-                {
-                    Some(Ok(r)) => {
+                let resolved = match &loaded.model.places {
+                    Some(m) => resolve_place(m, place).map_err(|e| e.to_string()),
+                    None => Err("the new model carries no place map".to_owned()),
+                };
+                match resolved {
+                    Ok(r) => {
                         self.send(Cmd::SetTarget(r.latent))?;
                         Some((r.latent, TargetSource::Place(place)))
                     }
-                    other => {
-                        let why = match other {
-                            Some(Err(e)) => e.to_string(),
-                            _ => "the new model carries no place map".to_owned(),
-                        };
+                    Err(why) => {
                         tracing::warn!(%why, "the target place is not the new model's: target cleared");
                         self.send(Cmd::ClearTarget)?;
                         None

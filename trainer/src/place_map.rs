@@ -15,8 +15,8 @@
 //! estimated point carried into the base frame by the finger's pose, and each sample's place is
 //! that spot carried back into the finger frame by its own pose, then projected onto the skin.
 //! The motion between samples is then the arm's, exactly; what is left of the estimate is its
-//! mean over the contact. (On the simulated BioTac, against the true contact: median 0.70 mm and
-//! 90th percentile 1.4 mm, against 0.96 and 2.5 for the estimates.) A contact whose estimates
+//! mean over the contact. (On the simulated BioTac, against the true contact: median 0.74 mm and
+//! 90th percentile 1.29 mm, against 0.92 and 2.34 for the estimates: `tests/place_map.rs`.) A contact whose estimates
 //! stray from that rigid path by more than [`RIGID_LIMIT`] (rms: the finger slid over the
 //! object, or the object moved) keeps its estimates, and so does one without robot states.
 //!
