@@ -32,6 +32,19 @@ pub struct Driver {
     robot_seq: u64,
 }
 
+/// A sample published: its sequence number and stamp, and when the driver was done with it.
+#[derive(Debug, Clone, Copy)]
+pub struct Published {
+    /// The sample's sequence number.
+    pub seq: u64,
+    /// Its time stamp (monotonic ns), taken just before its send.
+    pub timestamp_ns: u64,
+    /// Sent (monotonic ns): a polling peer can take it from here.
+    pub sent_ns: u64,
+    /// The peer's event notified (monotonic ns): the driver looks for the answer from here.
+    pub done_ns: u64,
+}
+
 /// An answer: when it arrived and what it was.
 #[derive(Debug, Clone, Copy)]
 pub struct Answer {
@@ -101,8 +114,7 @@ impl Driver {
     }
 
     /// Publish `frame`'s robot state and then its sample, both stamped now, and wake the peer.
-    /// Returns the sample's sequence number and time stamp.
-    pub fn publish(&mut self, frame: &Frame) -> anyhow::Result<(u64, u64)> {
+    pub fn publish(&mut self, frame: &Frame) -> anyhow::Result<Published> {
         let now = monotonic_ns();
         let mut state = frame.robot;
         state.seq = self.robot_seq;
@@ -122,8 +134,14 @@ impl Driver {
                 _reserved: 0,
             })
             .map_err(|e| ipc_err("sample send")(&e))?;
+        let sent_ns = monotonic_ns();
         let _ = self.sample_wake.notify();
-        Ok((seq, ts))
+        Ok(Published {
+            seq,
+            timestamp_ns: ts,
+            sent_ns,
+            done_ns: monotonic_ns(),
+        })
     }
 
     /// Wait for the answer to sample `seq` until `until_ns`, polling (`block` false) or

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc;
-use tactile_daemon::rt::{Schedule, WaitMode, wait_scheduled};
+use tactile_daemon::rt::{Schedule, StreamWake, WaitMode, wait_scheduled};
 use tactile_daemon::system;
 use tactile_ipc::clock::{monotonic_ns, precise_timers};
 use tactile_ipc::{ServiceNames, TactileSample, TwistCommand};
@@ -42,7 +42,7 @@ type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 /// The echo's ends of the daemon's services.
 struct EchoPorts {
     samples: Sub<TactileSample>,
-    wake: iceoryx2::port::listener::Listener<ipc::Service>,
+    wake: StreamWake,
     robot: Sub<tactile_ipc::RobotState>,
     twist: iceoryx2::port::publisher::Publisher<ipc::Service, TwistCommand, ()>,
     twist_wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
@@ -57,10 +57,7 @@ impl EchoPorts {
                 .subscriber_builder()
                 .create()
                 .map_err(|e| ipc_err("sample subscriber")(&e))?,
-            wake: services::tactile_wake(&node, names, OpenOrCreate)?
-                .listener_builder()
-                .create()
-                .map_err(|e| ipc_err("sample listener")(&e))?,
+            wake: StreamWake::open(&services::tactile_wake(&node, names, OpenOrCreate)?)?,
             robot: services::robot_state(&node, names, OpenOrCreate)?
                 .subscriber_builder()
                 .create()
@@ -138,7 +135,10 @@ pub fn run(set: &EchoSettings) -> anyhow::Result<u64> {
     while !stop.load(Ordering::Relaxed) {
         let sample = match last_arrival {
             None => {
-                let _ = ports.wake.timed_wait(|_| {}, Duration::from_millis(10));
+                let _ = ports
+                    .wake
+                    .listener()
+                    .timed_wait(|_| {}, Duration::from_millis(10));
                 ports.receive()?
             }
             Some(last) => wait_scheduled(

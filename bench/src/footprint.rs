@@ -184,7 +184,7 @@ pub fn run(model_path: &std::path::Path, cycles: u64) -> anyhow::Result<Footprin
             &script.on[on]
         };
         sleep_until_ns(t0 + k * period);
-        let (seq, _) = driver.publish(frame)?;
+        let seq = driver.publish(frame)?.seq;
         let _ = driver.answer(seq, t0 + k * period + period / 2, false)?;
         if k.is_multiple_of(128) {
             driver.update_connections();

@@ -90,6 +90,11 @@ pub struct SideRun {
     pub round_trip: Percentiles,
     /// Sample published to command published by the peer (the peer's own stamp).
     pub to_publish: Percentiles,
+    /// Sample published to the driver done publishing it (its send and the event's notify):
+    /// until then it cannot see an answer, however early the peer gives one.
+    pub driver_publish: Percentiles,
+    /// The driver's notify of the sample's event alone (a system call per listener).
+    pub driver_notify: Percentiles,
     /// Samples with no answer within the side's share of the period after they were published
     /// (the next side's sample is due then). Each is in `round_trip` at that bound, so
     /// percentiles above `1 - misses / count` are lower bounds.
@@ -596,6 +601,8 @@ struct Side {
     clock: Option<ThreadClock>,
     round_trip: Histogram<u64>,
     to_publish: Histogram<u64>,
+    driver_publish: Histogram<u64>,
+    driver_notify: Histogram<u64>,
     misses: u64,
     slow: Vec<Slow>,
 }
@@ -646,6 +653,8 @@ impl Side {
             clock: None,
             round_trip: stats::histogram(),
             to_publish: stats::histogram(),
+            driver_publish: stats::histogram(),
+            driver_notify: stats::histogram(),
             misses: 0,
             slow: Vec::new(),
         };
@@ -675,6 +684,8 @@ impl Side {
         SideRun {
             round_trip: Percentiles::of(&self.round_trip),
             to_publish: Percentiles::of(&self.to_publish),
+            driver_publish: Percentiles::of(&self.driver_publish),
+            driver_notify: Percentiles::of(&self.driver_notify),
             misses: self.misses,
             slow: self.slow.clone(),
         }
@@ -895,10 +906,19 @@ fn exchange(
     while monotonic_ns() < slot.at_ns {
         std::hint::spin_loop();
     }
-    let (seq, ts) = side.driver.publish(frame)?;
+    let published = side.driver.publish(frame)?;
+    let (seq, ts) = (published.seq, published.timestamp_ns);
     let late = ts.saturating_sub(slot.at_ns);
     if slot.measuring {
         stats::record(&mut g.driver_late, late);
+        stats::record(
+            &mut side.driver_publish,
+            published.done_ns.saturating_sub(ts),
+        );
+        stats::record(
+            &mut side.driver_notify,
+            published.done_ns.saturating_sub(published.sent_ns),
+        );
     }
     let deadline_ns = ts + slot.window_ns;
     let answer = side.driver.answer(seq, deadline_ns, side.block)?;

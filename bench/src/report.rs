@@ -135,6 +135,26 @@ fn causes_line(l: &LatencyResult) -> String {
     s
 }
 
+/// The driver's notify of each side's sample event, the system call a waiting peer costs it
+/// (nearly nothing while the peer holds a notification pending).
+fn notify_line(l: &LatencyResult) -> String {
+    let mut parts = Vec::new();
+    for (k, name) in SIDES.iter().enumerate() {
+        let per_run: Vec<String> = l
+            .runs
+            .iter()
+            .filter_map(|r| r.sides()[k].map(|side| format!("{:.1}", side.driver_notify.p50_us)))
+            .collect();
+        if !per_run.is_empty() {
+            parts.push(format!("{name} {}", per_run.join("/")));
+        }
+    }
+    format!(
+        "  (the driver's notify of the sample's event, p50 per run: {} µs)\n",
+        parts.join(", ")
+    )
+}
+
 /// The latency benchmark at one rate: each run's sides, the medians, the ratios, the slow
 /// answers by cause.
 fn latency_table(l: &LatencyResult) -> String {
@@ -199,6 +219,7 @@ fn latency_table(l: &LatencyResult) -> String {
             .collect::<Vec<_>>()
             .join(", ")
     );
+    s += &notify_line(l);
     s += &causes_line(l);
     s += &format!(
         "  tactiled: RSS max {:.1} MB, CPU {:.1} % of a core (median of runs), deadline misses {}\n",

@@ -82,7 +82,7 @@ fn err(what: &'static str) -> impl Fn(&dyn std::fmt::Debug) -> RtError {
 pub struct RtPorts {
     _node: Node<ipc::Service>,
     samples: Sub<TactileSample>,
-    sample_wake: iceoryx2::port::listener::Listener<ipc::Service>,
+    sample_wake: StreamWake,
     robot: Sub<RobotState>,
     twist: Pub<TwistCommand>,
     /// The next twist's sample, loaned while the loop polls for its sample: the loan is the
@@ -111,11 +111,10 @@ impl RtPorts {
             .subscriber_builder()
             .create()
             .map_err(|e| err("sample subscriber")(&e))?;
-        let sample_wake = services::tactile_wake(&node, names, OpenOrCreate)
-            .map_err(ipc_err("tactile event"))?
-            .listener_builder()
-            .create()
-            .map_err(|e| err("sample listener")(&e))?;
+        let sample_wake = StreamWake::open(
+            &services::tactile_wake(&node, names, OpenOrCreate)
+                .map_err(ipc_err("tactile event"))?,
+        )?;
         let robot = services::robot_state(&node, names, OpenOrCreate)
             .map_err(ipc_err("robot state"))?
             .subscriber_builder()
@@ -150,6 +149,62 @@ impl RtPorts {
             twist_wake,
             status,
         })
+    }
+}
+
+/// A periodic stream's event as its waiter holds it: the listener it blocks on, and a notifier
+/// of its own to that listener alone, with which it keeps a notification pending while it polls.
+///
+/// iceoryx2 coalesces notifications: while one is pending (sent, not yet taken by the listener),
+/// a further notify sets a bit in shared memory and skips the socket's system call. A waiter that
+/// polls has no use for the publisher's wake-up, which costs the publisher that system call (3 µs
+/// warm, 10 µs after a period asleep here: `driver_notify` in `tactile-bench latency`) between
+/// its send and whatever it does next; a driver that waits for the answer has all of it in its
+/// round trip. So on reaching its poll the waiter notifies itself ([`StreamWake::hold`]), and the
+/// publisher's notify is then nearly free; before it blocks again the waiter takes the pending
+/// notification (its own or the publisher's) as it always did, so a message that comes while it
+/// blocks wakes it as before. The stream's event has a notifier for this beside the publisher's
+/// (`tactile_ipc::services::TACTILE_WAKE`).
+pub struct StreamWake {
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    own: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    key: Option<iceoryx2::port::notifier::ListenerKey>,
+}
+
+impl StreamWake {
+    /// A listener on `event` and the notifier that holds its notifications.
+    pub fn open(event: &tactile_ipc::services::Wake) -> Result<Self, RtError> {
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(|e| err("sample listener")(&e))?;
+        let own = event.notifier_builder().create().map_err(|e| {
+            err("the loop's own notifier on the sample event (is another process holding it?)")(&e)
+        })?;
+        let id = listener.id();
+        let mut key = None;
+        own.for_each_listener(|m, d| {
+            if d.listener_id == id {
+                key = Some(m.listener_key());
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        Ok(Self { listener, own, key })
+    }
+
+    /// The listener.
+    pub fn listener(&self) -> &iceoryx2::port::listener::Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Leave a notification pending on the listener, so that the publisher's next notify skips
+    /// its system call. Taken by the next wait on the listener.
+    pub fn hold(&self) {
+        if let Some(key) = &self.key {
+            let _ = self.own.notify_single_listener(key);
+        }
     }
 }
 
@@ -201,14 +256,15 @@ impl Schedule {
 }
 
 /// Wait for the next message of a periodic stream, the way the loop waits for its samples (module
-/// doc, "Waiting"): `receive` polls the subscriber, `wake` is the stream's event. The next message
+/// doc, "Waiting"): `receive` polls the subscriber, `stream` is the stream's event. The next message
 /// is due one period after `last_stamp_ns`, the time stamp of the last one. In the predictive and
 /// hybrid modes, when that stamp is on this machine's clock (recent, not in the future) and the
 /// lead is not 0, the wait lasts until the lead (plus the timer's lateness seen so far) before it
 /// is due (hybrid: on the event's descriptor with that precise timeout, so that a message that
 /// comes early ends it; predictive: on the clock), then polls until the lead after, then waits on
 /// the event until `deadline_ns`; otherwise it waits on the event (or polls throughout, `spin`).
-/// Returns `None` when the deadline passed without a message.
+/// Returns `None` when the deadline passed without a message. From the poll on, a notification
+/// is held pending on the event ([`StreamWake`]), so that the publisher's notify is free.
 ///
 /// `warm` runs once on waking before the polling: the loop re-runs its last step on a scratch
 /// state there, so that the model and the step's code are back in the caches when the sample
@@ -217,13 +273,14 @@ impl Schedule {
 /// transport floors) wakes exactly as the daemon does.
 pub fn wait_scheduled<T, E>(
     schedule: &mut Schedule,
-    wake: &iceoryx2::port::listener::Listener<ipc::Service>,
+    stream: &StreamWake,
     mut receive: impl FnMut() -> Result<Option<T>, E>,
     mut warm: impl FnMut(),
     last_stamp_ns: u64,
     deadline_ns: u64,
 ) -> Result<Option<T>, E> {
     let mode = schedule.mode;
+    let wake = stream.listener();
     if mode == WaitMode::Spin {
         return poll_until(&mut receive, deadline_ns);
     }
@@ -261,6 +318,8 @@ pub fn wait_scheduled<T, E>(
                 schedule.saw_late(monotonic_ns().saturating_sub(wake_at));
             }
         }
+        // Polling from here: the publisher's wake-up would only cost it a system call.
+        stream.hold();
         warm();
         if let Some(s) = poll_until(&mut receive, (due + schedule.lead_ns).min(deadline_ns))? {
             return Ok(Some(s));
@@ -643,6 +702,7 @@ impl Rt {
             let _ = self
                 .ports
                 .sample_wake
+                .listener()
                 .timed_wait(|_| {}, Duration::from_millis(10));
             return receive_sample(&self.ports.samples);
         };
@@ -652,6 +712,7 @@ impl Rt {
             let _ = self
                 .ports
                 .sample_wake
+                .listener()
                 .timed_wait(|_| {}, Duration::from_millis(10));
             return receive_sample(&self.ports.samples);
         }
@@ -783,6 +844,80 @@ impl Rt {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Whether the listener's descriptor has a datagram (a notification sent through the
+    /// socket), without waiting.
+    fn readable(wake: &StreamWake) -> bool {
+        use iceoryx2::prelude::FileDescriptorBased;
+        // SAFETY: the descriptor belongs to the listener, which outlives this call.
+        let fd = unsafe { wake.listener().file_descriptor().native_handle() };
+        let mut pfd = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd, no timeout.
+        unsafe { libc::poll(&mut pfd, 1, 0) == 1 }
+    }
+
+    /// Take the datagrams off the listener's socket behind iceoryx2's back (its pending state
+    /// stays as it was): what is sent from here on can be seen.
+    fn empty_socket(wake: &StreamWake) {
+        use iceoryx2::prelude::FileDescriptorBased;
+        // SAFETY: as above; the buffer is valid for its length.
+        let fd = unsafe { wake.listener().file_descriptor().native_handle() };
+        let mut buf = [0u8; 64];
+        while unsafe { libc::recv(fd, buf.as_mut_ptr().cast(), buf.len(), libc::MSG_DONTWAIT) } > 0
+        {
+        }
+    }
+
+    /// What the hold relies on in iceoryx2, checked so that an upgrade that changes it fails
+    /// here: while the loop's own notification is pending the driver's notify sends nothing
+    /// through the socket (the system call saved), and once the loop has taken the pending
+    /// notification (as every wait that blocks does first) the driver's notify wakes it again.
+    #[test]
+    fn a_held_notification_saves_the_drivers_send_and_never_hides_the_next_one() {
+        use tactile_ipc::services::{self, Access::OpenOrCreate};
+        let names = ServiceNames::unique("test-daemon/hold").expect("prefix");
+        let node = services::node().expect("node");
+        let event = services::tactile_wake(&node, &names, OpenOrCreate).expect("event");
+        let wake = StreamWake::open(&event).expect("wake");
+        let driver = event
+            .notifier_builder()
+            .create()
+            .expect("the driver's notifier");
+        // A third notifier is refused: the driver and the loop hold the two.
+        assert!(event.notifier_builder().create().is_err());
+
+        // Not held: the driver's notify goes through the socket.
+        driver.notify().expect("notify");
+        assert!(readable(&wake));
+        wake.listener().try_wait(|_| {}).expect("take");
+        assert!(!readable(&wake));
+
+        for _ in 0..3 {
+            // Held: the loop's own datagram is there; with it taken off the socket (iceoryx2
+            // still counts the notification pending), the driver's notify sends nothing.
+            wake.hold();
+            assert!(readable(&wake), "the hold sent no notification");
+            empty_socket(&wake);
+            driver.notify().expect("notify");
+            assert!(
+                !readable(&wake),
+                "the driver's notify went through the socket while one was pending"
+            );
+            // The loop takes the pending notification before it blocks: the next notify wakes.
+            wake.listener().try_wait(|_| {}).expect("take");
+            driver.notify().expect("notify");
+            assert!(
+                readable(&wake),
+                "a notify after the hold was taken was lost"
+            );
+            wake.listener().try_wait(|_| {}).expect("take");
+            assert!(!readable(&wake));
+        }
+    }
 
     #[test]
     fn the_schedule_learns_the_timers_lateness_quickly_and_forgets_it_slowly() {

@@ -24,7 +24,7 @@ use tactile_core::dynamics::DynamicsKind;
 use tactile_core::servo::ServoParams;
 use tactile_core::testing::random_model;
 use tactile_daemon::rt::{
-    Rt, RtPorts, RtRings, RtSettings, Schedule, Turn, WaitMode, wait_scheduled,
+    Rt, RtPorts, RtRings, RtSettings, Schedule, StreamWake, Turn, WaitMode, wait_scheduled,
 };
 use tactile_daemon::shared::Cmd;
 use tactile_ipc::*;
@@ -84,11 +84,9 @@ fn every_wait_mode_allocates_nothing_whether_the_sample_comes_or_not() {
         .subscriber_builder()
         .create()
         .expect("sub");
-    let listener = services::tactile_wake(&node, &names, OpenOrCreate)
-        .expect("event")
-        .listener_builder()
-        .create()
-        .expect("listener");
+    let listener =
+        StreamWake::open(&services::tactile_wake(&node, &names, OpenOrCreate).expect("event"))
+            .expect("listener");
     // The driver, the samples' one publisher, on its own thread (ports are not `Send`): asked
     // for sample `seq` after `delay`, it sends it then (and says so), while this thread waits
     // or not.
@@ -173,6 +171,29 @@ fn every_wait_mode_allocates_nothing_whether_the_sample_comes_or_not() {
                 assert_eq!(
                     after, before,
                     "{mode:?}: allocations in a wait the sample ended"
+                );
+            }
+            seq += 1;
+            // It comes on time (due in 4 ms, comes then): the poll finds it, the loop's own
+            // notification held (or, the driver's thread late, the event wait after).
+            ask.send((seq, 4)).expect("ask");
+            let last = clock::monotonic_ns();
+            let before = tactile_core::testing::allocations();
+            let got = wait_scheduled(
+                &mut schedule,
+                &listener,
+                receive,
+                || {},
+                last,
+                last + 50 * period,
+            );
+            let after = tactile_core::testing::allocations();
+            assert_eq!(got.expect("wait"), Some(seq), "{mode:?}");
+            sent_rx.recv().expect("sent");
+            if round > 0 {
+                assert_eq!(
+                    after, before,
+                    "{mode:?}: allocations in a wait the sample ended on time"
                 );
             }
             seq += 1;

@@ -66,9 +66,11 @@ pub const TACTILE_SAMPLE: TopicShape = TopicShape {
     publishers: 1,
     subscribers: 16,
 };
-/// The event of `tactile/sample`: one notifier (the driver), so nothing else can wake the loop.
+/// The event of `tactile/sample`: two notifiers, the driver and `tactiled`'s loop, which keeps a
+/// notification pending on its own listener while it polls so that the driver's notify costs no
+/// system call (`tactile_daemon::rt::StreamWake`); once both run nothing else can wake the loop.
 pub const TACTILE_WAKE: WakeShape = WakeShape {
-    notifiers: 1,
+    notifiers: 2,
     listeners: 16,
 };
 /// `robot/state`: the driver's arm state. One publisher, the driver.
