@@ -327,13 +327,123 @@ impl LinearDynamics {
         w: &Latent,
         s: &Action,
     ) -> Option<Action> {
-        let wb =
-            SMatrix::<f64, LATENT_DIM, ACTION_DIM>::from_fn(|i, j| w[i] * self.b[(i, j)] * s[j]);
+        LeastEffort::factor(&self.b, dt, beta, w, s)?.solve(self, z_t, z_target, dt, w, s)
+    }
+}
+
+/// The part of [`LinearDynamics::scaled_least_effort_action`] that `B`, `dt`, `beta` and the
+/// weights decide alone: `W B S` and the Cholesky factor of its 3 x 3 system. Split out so that
+/// NJ, whose `B` is known one sample ahead, can factor it before the sample comes
+/// ([`NjPrepared`]); the two halves are the whole computation in its order, so the action is the
+/// same to the bit either way.
+#[derive(Debug, Clone, Copy)]
+struct LeastEffort {
+    wb: SMatrix<f64, LATENT_DIM, ACTION_DIM>,
+    chol: nalgebra::Cholesky<f64, nalgebra::U3>,
+}
+
+impl LeastEffort {
+    /// `None` when the system is singular.
+    #[inline]
+    fn factor(
+        b: &SMatrix<f64, LATENT_DIM, ACTION_DIM>,
+        dt: f64,
+        beta: f64,
+        w: &Latent,
+        s: &Action,
+    ) -> Option<Self> {
+        let wb = SMatrix::<f64, LATENT_DIM, ACTION_DIM>::from_fn(|i, j| w[i] * b[(i, j)] * s[j]);
         let m = wb * wb.transpose() + Matrix3::identity() * (beta / (dt * dt));
-        let rhs = ((z_target - z_t) / dt - self.a * z_t - self.c).component_mul(w);
-        let y = m.cholesky()?.solve(&rhs);
-        let a = (wb.transpose() * y).component_mul(s);
+        Some(Self {
+            wb,
+            chol: m.cholesky()?,
+        })
+    }
+
+    /// The action for `z_t` and the target under `lin`, whose `B` this was factored from.
+    #[inline]
+    fn solve(
+        &self,
+        lin: &LinearDynamics,
+        z_t: &Latent,
+        z_target: &Latent,
+        dt: f64,
+        w: &Latent,
+        s: &Action,
+    ) -> Option<Action> {
+        let rhs = ((z_target - z_t) / dt - lin.a * z_t - lin.c).component_mul(w);
+        let y = self.chol.solve(&rhs);
+        let a = (self.wb.transpose() * y).component_mul(s);
         a.iter().all(|v| v.is_finite()).then_some(a)
+    }
+}
+
+/// NJ's work that does not depend on the sample it serves: the linearisation at `(z_{t-1},
+/// a_{t-1})` and the factor of its system, which the state one model step back, the model step,
+/// `beta` and the weights decide. The loop computes it while it waits for the sample
+/// (`servo::prepare`), which takes more than half of NJ's step off the way from sample to
+/// command; [`NjPrepared::action`] gives exactly [`neural_jacobian`]'s action for a query with
+/// the same such inputs (compared to the bit), and `None` for any other (compute it afresh).
+/// It does not know the network: whoever holds one drops it when the model changes.
+#[derive(Debug, Clone, Copy)]
+pub struct NjPrepared {
+    z_prev: Latent,
+    a_prev: Action,
+    dt: f64,
+    beta: f64,
+    weights: Latent,
+    action_scale: Action,
+    lin: LinearDynamics,
+    /// `None`: the system is singular (the action is `None` too).
+    system: Option<LeastEffort>,
+}
+
+impl NjPrepared {
+    /// NJ's sample-free part for queries with `q`'s `z_prev`, `a_prev`, `dt`, `beta`, weights
+    /// and action scale (its `z_t` and target are not used).
+    pub fn new(nl: &NonLinearDynamics, q: &Query) -> Self {
+        let lin = neural_jacobian_dynamics(nl, &q.z_prev, &q.a_prev, q.dt);
+        let system = LeastEffort::factor(&lin.b, q.dt, q.beta, &q.weights, &q.action_scale);
+        Self {
+            z_prev: q.z_prev,
+            a_prev: q.a_prev,
+            dt: q.dt,
+            beta: q.beta,
+            weights: q.weights,
+            action_scale: q.action_scale,
+            lin,
+            system,
+        }
+    }
+
+    /// Whether this was prepared for `q` (every input it used equal to the bit).
+    pub fn serves(&self, q: &Query) -> bool {
+        fn same(a: &[f64], b: &[f64]) -> bool {
+            a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+        }
+        same(self.z_prev.as_slice(), q.z_prev.as_slice())
+            && same(self.a_prev.as_slice(), q.a_prev.as_slice())
+            && same(&[self.dt, self.beta], &[q.dt, q.beta])
+            && same(self.weights.as_slice(), q.weights.as_slice())
+            && same(self.action_scale.as_slice(), q.action_scale.as_slice())
+    }
+
+    /// NJ's action for `q`: `None` when this was not prepared for it ([`Self::serves`]),
+    /// `Some` of what [`neural_jacobian`] gives otherwise.
+    pub fn action(&self, q: &Query) -> Option<Option<Action>> {
+        if !self.serves(q) {
+            return None;
+        }
+        Some(self.system.and_then(|sys| {
+            sys.solve(
+                &self.lin,
+                &q.z_t,
+                &q.z_target,
+                q.dt,
+                &q.weights,
+                &q.action_scale,
+            )
+        }))
     }
 }
 

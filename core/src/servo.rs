@@ -15,7 +15,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::dynamics::{ActionError, Method, Query};
+use crate::dynamics::{ActionError, Dynamics, Method, NjPrepared, Query};
 use crate::filter::{Biquad, CausalLowPass};
 use crate::frames;
 use crate::model::{MAX_STEP_SAMPLES, Model};
@@ -547,6 +547,35 @@ pub fn step(
     state: &mut ServoState,
     input: &CycleInput,
 ) -> CycleOutput {
+    step_prepared(model, params, state, input, None)
+}
+
+/// What the next [`step`] from `state` can compute before its sample comes: NJ's linearisation
+/// at the state one model step back and the factor of its system ([`NjPrepared`]), when `model`
+/// runs NJ and the finger is in contact with a history (else `None`). The loop computes it while
+/// it waits for the sample and hands it to [`step_prepared`]; dropped when the model changes.
+pub fn prepare(model: &Model, params: &ServoParams, state: &ServoState) -> Option<NjPrepared> {
+    let method = params.method.unwrap_or(model.meta.inverse_dynamics);
+    let (Method::NeuralJacobian, Dynamics::NonLinear(nl)) = (method, &model.dynamics) else {
+        return None;
+    };
+    if !state.history_valid {
+        return None;
+    }
+    // Only the fields NJ's sample-free part reads are meaningful here.
+    let q = query(model, params, state, Latent::zeros(), Latent::zeros());
+    Some(NjPrepared::new(nl, &q))
+}
+
+/// [`step`], with NJ's sample-free part computed ahead ([`prepare`]) when it was prepared for
+/// this step's query (else computed here): the output is the same to the bit either way.
+pub fn step_prepared(
+    model: &Model,
+    params: &ServoParams,
+    state: &mut ServoState,
+    input: &CycleInput,
+    prepared: Option<&NjPrepared>,
+) -> CycleOutput {
     let finite_input = input.raw.iter().all(|v| v.is_finite())
         && input.r_e.iter().all(|v| v.is_finite())
         && input.target.is_none_or(|t| t.iter().all(|v| v.is_finite()));
@@ -605,7 +634,7 @@ pub fn step(
             (true, Some(target), Some(_)) => {
                 // Servoing in contact: a fade from here may be pressed for `regain_s`.
                 state.regain_left = (params.tuning.regain_s / params.period_s).round() as u32;
-                servo_toward(model, params, state, z, target)
+                servo_toward(model, params, state, z, target, prepared)
             }
             _ => (ServoMode::Idle, Action::zeros(), false),
         }
@@ -628,6 +657,30 @@ pub fn step(
     }
 }
 
+/// The inverse dynamics' query for the latent state `z` and the target, from `state`'s
+/// history, the model and the tuning.
+#[inline]
+fn query(
+    model: &Model,
+    params: &ServoParams,
+    state: &ServoState,
+    z: Latent,
+    target: Latent,
+) -> Query {
+    let (z_prev, a_prev) = state.one_step_back(model.meta.step_samples as usize);
+    Query {
+        z_target: target,
+        z_t: z,
+        z_prev,
+        a_prev,
+        dt: model.dt(),
+        beta: model.meta.beta,
+        alpha: model.meta.ng_alpha,
+        weights: Latent::new(1.0, 1.0, params.tuning.pressure_weight),
+        action_scale: Action::from_column_slice(&params.tuning.action_scale),
+    }
+}
+
 /// Steps 5 and 6 in contact with a target outside the dead-band: the inverse dynamics' action
 /// (with the optional pressure hold) within the limits; the mode, the command (end-effector
 /// frame) and whether a limit changed it.
@@ -638,21 +691,18 @@ fn servo_toward(
     state: &ServoState,
     z: Latent,
     target: Latent,
+    prepared: Option<&NjPrepared>,
 ) -> (ServoMode, Action, bool) {
-    let (z_prev, a_prev) = state.one_step_back(model.meta.step_samples as usize);
-    let q = Query {
-        z_target: target,
-        z_t: z,
-        z_prev,
-        a_prev,
-        dt: model.dt(),
-        beta: model.meta.beta,
-        alpha: model.meta.ng_alpha,
-        weights: Latent::new(1.0, 1.0, params.tuning.pressure_weight),
-        action_scale: Action::from_column_slice(&params.tuning.action_scale),
-    };
+    let q = query(model, params, state, z, target);
     let method = params.method.unwrap_or(model.meta.inverse_dynamics);
-    let mut desired = match model.dynamics.action(method, &q) {
+    let ahead = prepared
+        .filter(|_| method == Method::NeuralJacobian)
+        .and_then(|p| p.action(&q));
+    let action = match ahead {
+        Some(a) => a.ok_or(ActionError::NoSolution),
+        None => model.dynamics.action(method, &q),
+    };
+    let mut desired = match action {
         Ok(a) => a,
         Err(ActionError::MethodMismatch) => {
             return (
@@ -754,6 +804,53 @@ mod tests {
             ..snap
         };
         assert!(ServoState::from_snapshot(&bad).is_none());
+    }
+
+    /// NJ's part computed before the sample gives the same step to the bit, and is used: every
+    /// servoing step with a history was served by what was prepared before it. One prepared
+    /// for another state (here, one step stale) is not used.
+    #[test]
+    fn a_step_with_nj_prepared_ahead_is_the_same_to_the_bit() {
+        let model = random_model(9, DynamicsKind::NonLinear);
+        let params = ServoParams::default();
+        let mut plain = ServoState::new(Reading::from_element(OFFSET));
+        let mut ahead = plain.clone();
+        let (mut served, mut servoing, mut stale_serves) = (0, 0, 0);
+        let mut stale: Option<NjPrepared> = None;
+        for k in 0..6000 {
+            let input = CycleInput {
+                raw: raw_at(k),
+                r_e: r_e_at(k),
+                target: Some(Latent::new(0.3, -0.2, 0.5)),
+                enabled: true,
+            };
+            let prepared = prepare(&model, &params, &ahead);
+            if let Some(p) = &prepared {
+                let q = query(&model, &params, &ahead, Latent::zeros(), Latent::zeros());
+                served += usize::from(p.serves(&q));
+                stale_serves += usize::from(stale.as_ref().is_some_and(|old| old.serves(&q)));
+            }
+            // Every other step gets the one prepared for the step before (stale): not used.
+            let given = if k % 2 == 0 {
+                prepared.as_ref()
+            } else {
+                stale.as_ref()
+            };
+            let a = step(&model, &params, &mut plain, &input);
+            let b = step_prepared(&model, &params, &mut ahead, &input, given);
+            assert_eq!(bits(&a), bits(&b), "cycle {k}");
+            assert_eq!(a.mode, b.mode, "cycle {k}");
+            servoing += usize::from(a.mode == ServoMode::Servoing);
+            stale = prepared;
+        }
+        assert!(servoing > 1000, "{servoing} servoing steps");
+        assert!(served > 1000, "{served} steps prepared for");
+        // The stale one fits only where the history stood still (out of contact): so the odd
+        // steps above did run with one that does not fit, and were computed afresh.
+        assert!(stale_serves < served / 2, "{stale_serves} of {served}");
+        // Another model's method (LL) prepares nothing.
+        let ll = random_model(9, DynamicsKind::LocallyLinear);
+        assert!(prepare(&ll, &params, &ahead).is_none());
     }
 
     #[test]

@@ -22,6 +22,7 @@
 //!   starts from rest.
 
 use nalgebra::Matrix3;
+use tactile_core::dynamics::NjPrepared;
 use tactile_core::model::Model;
 use tactile_core::servo::{
     self, CycleInput, Fault, OffsetEstimator, ServoMode, ServoParams, ServoSnapshot, ServoState,
@@ -107,6 +108,9 @@ pub struct Machine {
     servo: ServoState,
     /// The last step's input (for the loop's cache warming).
     last_input: Option<CycleInput>,
+    /// NJ's part of the next step, computed while the loop waits ([`Machine::warm`]); dropped
+    /// when the model changes (it was computed with the old one's network).
+    prepared: Option<NjPrepared>,
     target: Option<Latent>,
     enabled: bool,
     calibration: Option<(OffsetEstimator, u32)>,
@@ -136,6 +140,7 @@ impl Machine {
             params,
             servo: ServoState::new(Reading::zeros()),
             last_input: None,
+            prepared: None,
             target: None,
             enabled: false,
             calibration: Some((OffsetEstimator::default(), calibration_samples)),
@@ -161,6 +166,7 @@ impl Machine {
             params: s.params,
             servo,
             last_input: None,
+            prepared: None,
             target: s.target.map(Latent::from),
             enabled: s.enabled,
             calibration: s
@@ -246,6 +252,7 @@ impl Machine {
                 self.model_hash = hash;
                 // Old latent states mean nothing to a new encoder.
                 self.servo.reset_history();
+                self.prepared = None;
                 self.report.swaps += 1;
                 return self.model.replace(m);
             }
@@ -254,12 +261,16 @@ impl Machine {
         None
     }
 
-    /// Re-run the last step on `scratch` (the loop's cache warming while it waits); changes
-    /// nothing here.
-    pub fn warm(&self, scratch: &mut ServoState) {
+    /// While the loop waits for a sample: re-run the last step on `scratch` (cache warming), and
+    /// compute what the next step can know before its sample ([`servo::prepare`]: NJ's
+    /// linearisation and the factor of its system, more than half of its step), which the next
+    /// [`Machine::cycle`] uses when it still fits. The servo's outputs are the same to the bit
+    /// with or without it (a replay, which never waits, computes it in the step).
+    pub fn warm(&mut self, scratch: &mut ServoState) {
         if let (Some(m), Some(input)) = (self.model.as_deref(), &self.last_input) {
             scratch.clone_from(&self.servo);
             std::hint::black_box(servo::step(m, &self.params, scratch, input));
+            self.prepared = servo::prepare(m, &self.params, &self.servo);
         }
     }
 
@@ -378,7 +389,14 @@ impl Machine {
             enabled: self.enabled,
         };
         let t0 = monotonic_ns();
-        let out = servo::step(model, &self.params, &mut self.servo, &input);
+        let prepared = self.prepared.take();
+        let out = servo::step_prepared(
+            model,
+            &self.params,
+            &mut self.servo,
+            &input,
+            prepared.as_ref(),
+        );
         let compute_ns = monotonic_ns().saturating_sub(t0);
         self.last_input = Some(input);
         let (state, reason) = match out.mode {

@@ -16,6 +16,8 @@
 //! deadline (`deadline_periods` periods after the last sample). A sample on time finds the loop
 //! polling (the median of a busy poll); a sample that comes early (the driver was late once and
 //! is on time again) wakes it through the event at once, so the tail is never the timer's.
+//! While it polls it keeps a notification of its own pending on its listener ([`StreamWake`]),
+//! so that the driver's notify of a sample on time costs the driver no system call.
 //! `predictive` sleeps on the clock instead (such a sample then waits for the timer), `event`
 //! waits on the event alone (as does `wake_lead_us = 0`), `spin` polls throughout.
 //!
@@ -269,7 +271,8 @@ impl Schedule {
 /// `warm` runs once on waking before the polling: the loop re-runs its last step on a scratch
 /// state there, so that the model and the step's code are back in the caches when the sample
 /// comes (after 10 ms asleep they are not: the step takes 20 µs cold against 1.5 µs warm,
-/// `tactile-bench latency`). Public so that a benchmark's bare echo (`tactile-bench`'s
+/// `tactile-bench latency`), and computes the part of the next step that does not need the
+/// sample (`Machine::warm`: NJ's linearisation and the factor of its system). Public so that a benchmark's bare echo (`tactile-bench`'s
 /// transport floors) wakes exactly as the daemon does.
 pub fn wait_scheduled<T, E>(
     schedule: &mut Schedule,
@@ -724,7 +727,8 @@ impl Rt {
             twist_loan,
             ..
         } = &mut self.ports;
-        let (machine, scratch) = (&self.machine, &mut self.scratch);
+        let last_ts = self.machine.last_sample_ts();
+        let (machine, scratch) = (&mut self.machine, &mut self.scratch);
         wait_scheduled(
             &mut self.schedule,
             sample_wake,
@@ -735,7 +739,7 @@ impl Rt {
                     *twist_loan = twist.loan_uninit().ok();
                 }
             },
-            self.machine.last_sample_ts(),
+            last_ts,
             deadline,
         )
     }

@@ -376,10 +376,25 @@ fn turns_allocate_only_iceoryx2s(
 /// driver thread publishing every 4 ms): the twist loaned while it polls is the one it sends,
 /// so its turns still allocate exactly iceoryx2's one per message published, whether the
 /// sample came while it polled (the loan made early) or before it woke (made on sending).
+/// What it did, with NJ's part of each step computed while it waited, is recorded and replays
+/// bit for bit (a replay never waits: it computes that part in the step).
 #[test]
 fn a_waiting_loop_loans_only_the_twists_it_sends() {
     use tactile_ipc::services::{self, Access::OpenOrCreate};
     let names = ServiceNames::unique("test-daemon/noalloc-live").expect("prefix");
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut cfg = tactile_config::DaemonConfig::default();
+    cfg.recorder.mode = tactile_config::RecorderMode::Continuous;
+    cfg.recorder.dir = dir.path().to_owned();
+    cfg.recorder.keyframe_every = 50;
+    let recorder_stop = Arc::new(AtomicBool::new(false));
+    let rules = tactile_daemon::machine::Rules {
+        period_ns: 4_000_000,
+        deadline_ns: 12_000_000,
+        max_rotation_error: 1e-3,
+    };
+    let recorder =
+        tactile_daemon::recorder::spawn(&cfg, rules, Arc::clone(&recorder_stop)).expect("recorder");
     let ports = RtPorts::open(&names).expect("ports");
     let node = services::node().expect("node");
     let twists = services::twist_command(&node, &names, OpenOrCreate)
@@ -445,6 +460,7 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
     };
     let model = random_model(3, DynamicsKind::NonLinear);
     let hash = model.content_hash();
+    recorder.control.model(hash, &model);
     let mut rt = Rt::new(
         ports,
         set,
@@ -456,21 +472,23 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
         Arc::new(AtomicU64::new(0)),
         ServoParams::default(),
         Some((Box::new(model), hash)),
-    );
+    )
+    .with_recorder(recorder.tx);
     for c in [
         Cmd::SetTarget(Latent::new(0.1, -0.1, 0.5)),
         Cmd::Enable(true),
     ] {
         cmd_tx.push(c).map_err(|_| ()).expect("push");
     }
-    let (mut allocs, mut measured, mut published) = (0, 0u64, 0u64);
+    let (mut allocs, mut measured, mut published, mut servoing) = (0, 0u64, 0u64, 0u64);
     for k in 0..300 {
         let before = tactile_core::testing::allocations();
         let turn = rt.turn().expect("turn");
         let after = tactile_core::testing::allocations();
         let mut reports = 0;
-        while rep_rx.pop().is_ok() {
+        while let Ok(r) = rep_rx.pop() {
             reports += 1;
+            servoing += u64::from(r.state == ServoStateCode::Servoing as u32);
         }
         // The first turns connect ports and fill iceoryx2's internal tables.
         if k >= 30 && turn == Turn::Cycle {
@@ -483,11 +501,24 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
     }
     stop.store(true, Ordering::Relaxed);
     driver.join().expect("the driver thread");
+    drop(rt);
+    recorder_stop.store(true, Ordering::Relaxed);
+    recorder.writer.join().expect("writer");
     assert!(measured > 200, "only {measured} cycles");
     assert_eq!(
         allocs, published,
         "allocations in {measured} waiting turns beyond iceoryx2's one per published message"
     );
+    assert!(servoing > 200, "only {servoing} servoing cycles");
+    let file = std::fs::read_dir(dir.path())
+        .expect("dir")
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .expect("a recording");
+    let (report, _) = tactile_daemon::replay::replay(&file, None).expect("replay");
+    assert!(report.identical(), "{report:?}");
+    assert!(report.cycles_replayed > 200, "{report:?}");
 }
 
 /// A robot state (the finger still, its frame the base's) and tactile sample `k`, stamped `ts`.
