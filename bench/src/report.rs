@@ -257,14 +257,15 @@ impl Report {
                 "\nservo step (core::servo::step, {} steps per run, median of runs; µs)\n",
                 st.steps
             );
-            s += "  method      p50      p99    p99.9       max\n";
+            s += "  method           p50      p99    p99.9       max\n";
             for c in &st.cases {
-                s += &format!("  {:<6} {}\n", c.method, pct(&c.median));
+                s += &format!("  {:<11} {}\n", c.method, pct(&c.median));
             }
             s += &format!(
-                "  clock  {}   (two clock reads: the timing's own cost)\n",
+                "  clock       {}   (two clock reads: the timing's own cost)\n",
                 pct(&st.clock)
             );
+            s += "  (NJ prepared: the part after the sample, NJ's linearisation and factor computed before it, as the loop does while it waits)\n";
         }
         for l in &self.latency {
             s += &latency_table(l);

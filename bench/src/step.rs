@@ -15,7 +15,7 @@ use nalgebra::Matrix3;
 use serde::Serialize;
 use tactile_core::dynamics::Method;
 use tactile_core::model::Model;
-use tactile_core::servo::{CycleInput, ServoParams, ServoState, step};
+use tactile_core::servo::{CycleInput, ServoParams, ServoState, prepare, step, step_prepared};
 use tactile_core::{Latent, Reading};
 use tactile_ipc::clock::monotonic_ns;
 
@@ -24,7 +24,9 @@ use crate::stats::{self, Percentiles};
 /// One inverse dynamics' runs.
 #[derive(Debug, Clone, Serialize)]
 pub struct StepCase {
-    /// NJ, NG or LL.
+    /// NJ, NG or LL; "NJ prepared": NJ's step with its sample-free part computed before the
+    /// clock starts, as the loop does while it waits (`servo::prepare`), so only the part after
+    /// the sample is timed.
     pub method: String,
     /// The model file.
     pub model: String,
@@ -64,10 +66,29 @@ pub fn run(models: &Path, steps: u64, runs: u32) -> anyhow::Result<StepResult> {
         enabled: true,
     };
     let mut cases = Vec::new();
-    for (name, file, m, method) in [
-        ("NJ", "default.safetensors", &nl, Method::NeuralJacobian),
-        ("NG", "default.safetensors", &nl, Method::NegativeGradient),
-        ("LL", "ll.safetensors", &ll, Method::LocallyLinear),
+    for (name, file, m, method, ahead) in [
+        (
+            "NJ",
+            "default.safetensors",
+            &nl,
+            Method::NeuralJacobian,
+            false,
+        ),
+        (
+            "NJ prepared",
+            "default.safetensors",
+            &nl,
+            Method::NeuralJacobian,
+            true,
+        ),
+        (
+            "NG",
+            "default.safetensors",
+            &nl,
+            Method::NegativeGradient,
+            false,
+        ),
+        ("LL", "ll.safetensors", &ll, Method::LocallyLinear, false),
     ] {
         let params = ServoParams {
             method: Some(method),
@@ -87,8 +108,21 @@ pub fn run(models: &Path, steps: u64, runs: u32) -> anyhow::Result<StepResult> {
             );
             let mut h = stats::histogram();
             for _ in 0..steps {
+                let prepared = if ahead {
+                    let p = prepare(m, &params, &state);
+                    anyhow::ensure!(p.is_some(), "{name}: nothing to prepare");
+                    p
+                } else {
+                    None
+                };
                 let t0 = monotonic_ns();
-                black_box(step(m, &params, &mut state, black_box(&input)));
+                black_box(step_prepared(
+                    m,
+                    &params,
+                    &mut state,
+                    black_box(&input),
+                    prepared.as_ref(),
+                ));
                 stats::record(&mut h, monotonic_ns() - t0);
             }
             per_run.push(Percentiles::of(&h));
