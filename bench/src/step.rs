@@ -52,6 +52,49 @@ fn load(path: &Path) -> anyhow::Result<Model> {
     Model::from_safetensors(&bytes).with_context(|| format!("loading {}", path.display()))
 }
 
+/// One run of `steps` timed steps of `m` from a settled state (`ahead`: each with its NJ part
+/// prepared before the clock starts).
+fn one_run(
+    name: &str,
+    m: &Model,
+    params: &ServoParams,
+    input: &CycleInput,
+    offsets: Reading,
+    steps: u64,
+    ahead: bool,
+) -> anyhow::Result<Percentiles> {
+    let mut state = ServoState::new(offsets);
+    for _ in 0..1000 {
+        step(m, params, &mut state, input);
+    }
+    let out = step(m, params, &mut state, input);
+    anyhow::ensure!(
+        out.latent_error.is_some(),
+        "{name}: the bench input is not servoing ({:?})",
+        out.mode
+    );
+    let mut h = stats::histogram();
+    for _ in 0..steps {
+        let prepared = if ahead {
+            let p = prepare(m, params, &state);
+            anyhow::ensure!(p.is_some(), "{name}: nothing to prepare");
+            p
+        } else {
+            None
+        };
+        let t0 = monotonic_ns();
+        black_box(step_prepared(
+            m,
+            params,
+            &mut state,
+            black_box(input),
+            prepared.as_ref(),
+        ));
+        stats::record(&mut h, monotonic_ns() - t0);
+    }
+    Ok(Percentiles::of(&h))
+}
+
 /// Time `steps` steps per run, `runs` runs, with the models in `models`.
 pub fn run(models: &Path, steps: u64, runs: u32) -> anyhow::Result<StepResult> {
     let nl = load(&models.join("default.safetensors"))?;
@@ -96,36 +139,7 @@ pub fn run(models: &Path, steps: u64, runs: u32) -> anyhow::Result<StepResult> {
         };
         let mut per_run = Vec::new();
         for _ in 0..runs {
-            let mut state = ServoState::new(offsets);
-            for _ in 0..1000 {
-                step(m, &params, &mut state, &input);
-            }
-            let out = step(m, &params, &mut state, &input);
-            anyhow::ensure!(
-                out.latent_error.is_some(),
-                "{name}: the bench input is not servoing ({:?})",
-                out.mode
-            );
-            let mut h = stats::histogram();
-            for _ in 0..steps {
-                let prepared = if ahead {
-                    let p = prepare(m, &params, &state);
-                    anyhow::ensure!(p.is_some(), "{name}: nothing to prepare");
-                    p
-                } else {
-                    None
-                };
-                let t0 = monotonic_ns();
-                black_box(step_prepared(
-                    m,
-                    &params,
-                    &mut state,
-                    black_box(&input),
-                    prepared.as_ref(),
-                ));
-                stats::record(&mut h, monotonic_ns() - t0);
-            }
-            per_run.push(Percentiles::of(&h));
+            per_run.push(one_run(name, m, &params, &input, offsets, steps, ahead)?);
         }
         cases.push(StepCase {
             method: name.into(),
