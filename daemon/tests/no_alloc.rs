@@ -152,51 +152,32 @@ fn every_wait_mode_allocates_nothing_whether_the_sample_comes_or_not() {
                 );
             }
             seq += 1;
-            // It comes while waiting (before it is due: the schedule says 4 ms, it comes in 1).
-            ask.send((seq, 1)).expect("ask");
-            let last = clock::monotonic_ns();
-            let before = tactile_core::testing::allocations();
-            let got = wait_scheduled(
-                &mut schedule,
-                &listener,
-                receive,
-                || {},
-                last,
-                last + 50 * period,
-            );
-            let after = tactile_core::testing::allocations();
-            assert_eq!(got.expect("wait"), Some(seq), "{mode:?}");
-            sent_rx.recv().expect("sent");
-            if round > 0 {
-                assert_eq!(
-                    after, before,
-                    "{mode:?}: allocations in a wait the sample ended"
+            // It comes while waiting: before it is due (the schedule says 4 ms, it comes in 1),
+            // and on time (the poll finds it, the loop's own notification held; or, the
+            // driver's thread late, the event wait after).
+            for (delay_ms, when) in [(1, "early"), (4, "on time")] {
+                ask.send((seq, delay_ms)).expect("ask");
+                let last = clock::monotonic_ns();
+                let before = tactile_core::testing::allocations();
+                let got = wait_scheduled(
+                    &mut schedule,
+                    &listener,
+                    receive,
+                    || {},
+                    last,
+                    last + 50 * period,
                 );
+                let after = tactile_core::testing::allocations();
+                assert_eq!(got.expect("wait"), Some(seq), "{mode:?}, {when}");
+                sent_rx.recv().expect("sent");
+                if round > 0 {
+                    assert_eq!(
+                        after, before,
+                        "{mode:?}: allocations in a wait the sample ended ({when})"
+                    );
+                }
+                seq += 1;
             }
-            seq += 1;
-            // It comes on time (due in 4 ms, comes then): the poll finds it, the loop's own
-            // notification held (or, the driver's thread late, the event wait after).
-            ask.send((seq, 4)).expect("ask");
-            let last = clock::monotonic_ns();
-            let before = tactile_core::testing::allocations();
-            let got = wait_scheduled(
-                &mut schedule,
-                &listener,
-                receive,
-                || {},
-                last,
-                last + 50 * period,
-            );
-            let after = tactile_core::testing::allocations();
-            assert_eq!(got.expect("wait"), Some(seq), "{mode:?}");
-            sent_rx.recv().expect("sent");
-            if round > 0 {
-                assert_eq!(
-                    after, before,
-                    "{mode:?}: allocations in a wait the sample ended on time"
-                );
-            }
-            seq += 1;
             // None comes: the deadline passes (1.5 periods after the last stamp).
             let last = clock::monotonic_ns();
             let deadline = last + period * 3 / 2;
