@@ -40,25 +40,42 @@ fn the_loop_allocates_nothing_of_its_own_per_turn() {
 #[test]
 fn the_loop_allocates_nothing_with_the_flight_recorder_on() {
     let dir = tempfile::tempdir().expect("tmp");
-    let mut cfg = tactile_config::DaemonConfig::default();
-    cfg.recorder.mode = tactile_config::RecorderMode::Continuous;
-    cfg.recorder.dir = dir.path().to_owned();
-    cfg.recorder.keyframe_every = 50;
     let stop = Arc::new(AtomicBool::new(false));
-    let rules = tactile_daemon::machine::Rules {
-        period_ns: 10_000_000,
-        deadline_ns: 15_000_000,
-        max_rotation_error: 1e-3,
-    };
-    let recorder =
-        tactile_daemon::recorder::spawn(&cfg, rules, Arc::clone(&stop)).expect("recorder");
+    let recorder = recorder_into(dir.path(), 10_000_000, 15_000_000, &stop);
     let control = recorder.control;
     turns_allocate_only_iceoryx2s("test-daemon/noalloc-rec", Some((recorder.tx, &control)));
     stop.store(true, Ordering::Relaxed);
     recorder.writer.join().expect("writer");
     assert_eq!(control.dropped(), 0, "records dropped");
     // What was recorded replays bit for bit.
-    let file = std::fs::read_dir(dir.path())
+    let report = replay_the_recording(dir.path());
+    assert_eq!(report.cycles_replayed, 600, "{report:?}");
+    assert!(report.keyframes_checked >= 10, "{report:?}");
+}
+
+/// A continuous flight recorder into `dir` (a keyframe every 50 cycles), for a loop with this
+/// period and deadline.
+fn recorder_into(
+    dir: &std::path::Path,
+    period_ns: u64,
+    deadline_ns: u64,
+    stop: &Arc<AtomicBool>,
+) -> tactile_daemon::recorder::Recorder {
+    let mut cfg = tactile_config::DaemonConfig::default();
+    cfg.recorder.mode = tactile_config::RecorderMode::Continuous;
+    cfg.recorder.dir = dir.to_owned();
+    cfg.recorder.keyframe_every = 50;
+    let rules = tactile_daemon::machine::Rules {
+        period_ns,
+        deadline_ns,
+        max_rotation_error: 1e-3,
+    };
+    tactile_daemon::recorder::spawn(&cfg, rules, Arc::clone(stop)).expect("recorder")
+}
+
+/// Replay the recording in `dir`, which must be bit-identical.
+fn replay_the_recording(dir: &std::path::Path) -> tactile_daemon::replay::ReplayReport {
+    let file = std::fs::read_dir(dir)
         .expect("dir")
         .filter_map(Result::ok)
         .map(|e| e.path())
@@ -66,8 +83,7 @@ fn the_loop_allocates_nothing_with_the_flight_recorder_on() {
         .expect("a recording");
     let (report, _) = tactile_daemon::replay::replay(&file, None).expect("replay");
     assert!(report.identical(), "{report:?}");
-    assert_eq!(report.cycles_replayed, 600, "{report:?}");
-    assert!(report.keyframes_checked >= 10, "{report:?}");
+    report
 }
 
 /// Each wait mode, as the loop calls it, allocates nothing: neither when the sample is there, nor
@@ -129,34 +145,15 @@ fn every_wait_mode_allocates_nothing_whether_the_sample_comes_or_not() {
     for mode in WaitMode::ALL {
         let mut schedule = Schedule::new(mode, period, lead);
         for round in 0..3 {
-            // There already (and its event pending): returned at once.
-            ask.send((seq, 0)).expect("ask");
-            sent_rx.recv().expect("sent");
-            let last = clock::monotonic_ns();
-            let before = tactile_core::testing::allocations();
-            let got = wait_scheduled(
-                &mut schedule,
-                &listener,
-                receive,
-                || {},
-                last,
-                last + period,
-            );
-            let after = tactile_core::testing::allocations();
-            assert_eq!(got.expect("wait"), Some(seq), "{mode:?}");
-            // The first round fills iceoryx2's tables.
-            if round > 0 {
-                assert_eq!(
-                    after, before,
-                    "{mode:?}: allocations in a wait with the sample there"
-                );
-            }
-            seq += 1;
-            // It comes while waiting: before it is due (the schedule says 4 ms, it comes in 1),
-            // and on time (the poll finds it, the loop's own notification held; or, the
-            // driver's thread late, the event wait after).
-            for (delay_ms, when) in [(1, "early"), (4, "on time")] {
+            // There already (its event pending: returned at once); it comes while waiting,
+            // before it is due (the schedule says 4 ms, it comes in 1); it comes on time (the
+            // poll finds it, the loop's own notification held; or, the driver's thread late,
+            // the event wait after). The first round fills iceoryx2's tables.
+            for (delay_ms, when) in [(0, "there"), (1, "early"), (4, "on time")] {
                 ask.send((seq, delay_ms)).expect("ask");
+                if delay_ms == 0 {
+                    sent_rx.recv().expect("sent");
+                }
                 let last = clock::monotonic_ns();
                 let before = tactile_core::testing::allocations();
                 let got = wait_scheduled(
@@ -169,11 +166,13 @@ fn every_wait_mode_allocates_nothing_whether_the_sample_comes_or_not() {
                 );
                 let after = tactile_core::testing::allocations();
                 assert_eq!(got.expect("wait"), Some(seq), "{mode:?}, {when}");
-                sent_rx.recv().expect("sent");
+                if delay_ms > 0 {
+                    sent_rx.recv().expect("sent");
+                }
                 if round > 0 {
                     assert_eq!(
                         after, before,
-                        "{mode:?}: allocations in a wait the sample ended ({when})"
+                        "{mode:?}: allocations in a wait with the sample {when}"
                     );
                 }
                 seq += 1;
@@ -364,18 +363,8 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
     use tactile_ipc::services::{self, Access::OpenOrCreate};
     let names = ServiceNames::unique("test-daemon/noalloc-live").expect("prefix");
     let dir = tempfile::tempdir().expect("tmp");
-    let mut cfg = tactile_config::DaemonConfig::default();
-    cfg.recorder.mode = tactile_config::RecorderMode::Continuous;
-    cfg.recorder.dir = dir.path().to_owned();
-    cfg.recorder.keyframe_every = 50;
     let recorder_stop = Arc::new(AtomicBool::new(false));
-    let rules = tactile_daemon::machine::Rules {
-        period_ns: 4_000_000,
-        deadline_ns: 12_000_000,
-        max_rotation_error: 1e-3,
-    };
-    let recorder =
-        tactile_daemon::recorder::spawn(&cfg, rules, Arc::clone(&recorder_stop)).expect("recorder");
+    let recorder = recorder_into(dir.path(), 4_000_000, 12_000_000, &recorder_stop);
     let ports = RtPorts::open(&names).expect("ports");
     let node = services::node().expect("node");
     let twists = services::twist_command(&node, &names, OpenOrCreate)
@@ -491,14 +480,7 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
         "allocations in {measured} waiting turns beyond iceoryx2's one per published message"
     );
     assert!(servoing > 200, "only {servoing} servoing cycles");
-    let file = std::fs::read_dir(dir.path())
-        .expect("dir")
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .find(|p| p.extension().is_some_and(|e| e == "mcap"))
-        .expect("a recording");
-    let (report, _) = tactile_daemon::replay::replay(&file, None).expect("replay");
-    assert!(report.identical(), "{report:?}");
+    let report = replay_the_recording(dir.path());
     assert!(report.cycles_replayed > 200, "{report:?}");
 }
 
