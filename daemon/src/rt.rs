@@ -258,8 +258,8 @@ impl Schedule {
 }
 
 /// Wait for the next message of a periodic stream, the way the loop waits for its samples (module
-/// doc, "Waiting"): `receive` polls the subscriber, `stream` is the stream's event. The next message
-/// is due one period after `last_stamp_ns`, the time stamp of the last one. In the predictive and
+/// doc, "Waiting"): `receive` polls the subscriber, `stream` is the stream's event. The next
+/// message is due one period after `last_stamp_ns`, the time stamp of the last one. In the predictive and
 /// hybrid modes, when that stamp is on this machine's clock (recent, not in the future) and the
 /// lead is not 0, the wait lasts until the lead (plus the timer's lateness seen so far) before it
 /// is due (hybrid: on the event's descriptor with that precise timeout, so that a message that
@@ -272,8 +272,8 @@ impl Schedule {
 /// state there, so that the model and the step's code are back in the caches when the sample
 /// comes (after 10 ms asleep they are not: the step takes 20 µs cold against 1.5 µs warm,
 /// `tactile-bench latency`), and computes the part of the next step that does not need the
-/// sample (`Machine::warm`: NJ's linearisation and the factor of its system). Public so that a benchmark's bare echo (`tactile-bench`'s
-/// transport floors) wakes exactly as the daemon does.
+/// sample (`Machine::warm`: NJ's linearisation and the factor of its system). Public so that a
+/// benchmark's bare echo (`tactile-bench`'s transport floors) wakes exactly as the daemon does.
 pub fn wait_scheduled<T, E>(
     schedule: &mut Schedule,
     stream: &StreamWake,
