@@ -261,16 +261,23 @@ impl Machine {
         None
     }
 
-    /// While the loop waits for a sample: re-run the last step on `scratch` (cache warming), and
-    /// compute what the next step can know before its sample ([`servo::prepare`]: NJ's
-    /// linearisation and the factor of its system, more than half of its step), which the next
-    /// [`Machine::cycle`] uses when it still fits. The servo's outputs are the same to the bit
-    /// with or without it (a replay, which never waits, computes it in the step).
+    /// While the loop waits for a sample: compute what the next step can know before its sample
+    /// ([`servo::prepare`]: NJ's linearisation and the factor of its system, more than half of
+    /// its step), which the next [`Machine::cycle`] uses when it still fits, then re-run the last
+    /// step with it on `scratch` (cache warming: the code and data the next step will run). The
+    /// servo's outputs are the same to the bit with or without it (a replay, which never waits,
+    /// computes it in the step).
     pub fn warm(&mut self, scratch: &mut ServoState) {
         if let (Some(m), Some(input)) = (self.model.as_deref(), &self.last_input) {
-            scratch.clone_from(&self.servo);
-            std::hint::black_box(servo::step(m, &self.params, scratch, input));
             self.prepared = servo::prepare(m, &self.params, &self.servo);
+            scratch.clone_from(&self.servo);
+            std::hint::black_box(servo::step_prepared(
+                m,
+                &self.params,
+                scratch,
+                input,
+                self.prepared.as_ref(),
+            ));
         }
     }
 
