@@ -461,6 +461,22 @@ impl Config for DaemonConfig {
             "of the contact threshold",
         );
         c.float("servo.regain_s", t.regain_s, 0.0, true, 60.0, "s");
+        c.float(
+            "servo.time_constant_s",
+            t.time_constant_s,
+            0.0,
+            true,
+            60.0,
+            "s (0: one model step)",
+        );
+        c.float(
+            "servo.resume_factor",
+            t.resume_factor,
+            1.0,
+            true,
+            100.0,
+            "times the dead band",
+        );
         c.int(
             "servo.calibration_samples",
             s.calibration_samples,

@@ -197,6 +197,16 @@ pub enum Dynamics {
 }
 
 impl Dynamics {
+    /// `B`, how the latent state's rate answers the action, where the inverse dynamics use it:
+    /// NL linearised at `(z_prev, a_prev)` (as NJ and NG are), LL at `z_t`.
+    #[inline]
+    pub fn action_jacobian(&self, q: &Query) -> SMatrix<f64, LATENT_DIM, ACTION_DIM> {
+        match self {
+            Dynamics::NonLinear(nl) => nl.linearize(&q.z_prev, &q.a_prev).j_a,
+            Dynamics::LocallyLinear(ll) => ll.matrices(&q.z_t).b,
+        }
+    }
+
     /// Which variant this is.
     pub fn kind(&self) -> DynamicsKind {
         match self {
@@ -426,6 +436,12 @@ impl NjPrepared {
             && same(&[self.dt, self.beta], &[q.dt, q.beta])
             && same(self.weights.as_slice(), q.weights.as_slice())
             && same(self.action_scale.as_slice(), q.action_scale.as_slice())
+    }
+
+    /// `B` of the linearisation ([`Dynamics::action_jacobian`] for `q`) when this was prepared
+    /// for `q`.
+    pub fn action_jacobian(&self, q: &Query) -> Option<SMatrix<f64, LATENT_DIM, ACTION_DIM>> {
+        self.serves(q).then_some(self.lin.b)
     }
 
     /// NJ's action for `q`: `None` when this was not prepared for it ([`Self::serves`]),

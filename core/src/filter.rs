@@ -77,6 +77,17 @@ impl Biquad {
         })
     }
 
+    /// The delay of slow signals through the filter (s): its group delay at zero frequency,
+    /// `sum(k b_k) / sum(b_k) - sum(k a_k) / sum(a_k)` samples (`a_0 = 1`) at `sample_rate_hz`.
+    /// For the paper's filter 0.225 s (a second-order Butterworth: `sqrt(2) / (2 pi f_c)`):
+    /// what the servo sees of the skin is that much late.
+    pub fn dc_group_delay_s(&self, sample_rate_hz: f64) -> f64 {
+        let [b0, b1, b2] = self.b;
+        let [a1, a2] = self.a;
+        let samples = (b1 + 2.0 * b2) / (b0 + b1 + b2) - (a1 + 2.0 * a2) / (1.0 + a1 + a2);
+        samples / sample_rate_hz
+    }
+
     /// Complex gain `|H(e^{jw})|` at `freq_hz` for samples at `sample_rate_hz`.
     pub fn gain_at(&self, sample_rate_hz: f64, freq_hz: f64) -> f64 {
         let w = 2.0 * std::f64::consts::PI * freq_hz / sample_rate_hz;
@@ -330,5 +341,23 @@ mod tests {
         let mut one = [3.0];
         zero_phase(&c, &mut one, 100);
         assert!((one[0] - 3.0).abs() < 1e-12);
+    }
+
+    /// The delay the servo's time constant is derived from: the analogue prototype's
+    /// `sqrt(2) / (2 pi f_c)`, and what a slow ramp through the filter shows.
+    #[test]
+    fn the_dc_group_delay_is_the_butterworth_s_and_a_ramp_lags_by_it() {
+        let f = Biquad::paper();
+        let d = f.dc_group_delay_s(TACTILE_RATE_HZ);
+        let analogue = std::f64::consts::SQRT_2 / (2.0 * std::f64::consts::PI * PAPER_CUTOFF_HZ);
+        assert!((d - analogue).abs() < 1e-3, "{d} against {analogue}");
+        // A ramp of one count per sample, after the transient, trails by the delay in samples.
+        let (mut s1, mut s2) = f.steady_state(0.0);
+        let mut y = 0.0;
+        for k in 0..2000 {
+            y = f.run(&mut s1, &mut s2, f64::from(k));
+        }
+        let lag = 1999.0 - y;
+        assert!((lag - d * TACTILE_RATE_HZ).abs() < 1e-6, "{lag} samples");
     }
 }

@@ -2,9 +2,15 @@
 //! over an explicit state.
 //!
 //! Each tactile sample goes through: offset subtraction, the causal 1 Hz low-pass, contact
-//! pressure, the encoder, inverse dynamics against the target (with `z_{t-1}` and `a_{t-1}`
+//! pressure, the encoder, inverse dynamics toward the target (with `z_{t-1}` and `a_{t-1}`
 //! taken one model step back from a ring buffer), speed and acceleration limits and the dead-band,
 //! and the conversion of the end-effector twist to the base frame.
+//!
+//! So that the servo settles and stays settled (docs/SERVO-IN-CLOSED-LOOP.md, "Holding
+//! still"), two things differ from the paper's servo, each a [`ServoTuning`] field whose other
+//! value gives the paper's: the filter's delay is compensated with the model's own dynamics
+//! (`delay_compensation`) and the dead band has hysteresis (`resume_factor`); the approach's
+//! time constant (`time_constant_s`) stays one model step unless set.
 //!
 //! [`step`] allocates nothing, takes no lock, reads no clock and logs nothing; the same inputs
 //! from the same state give bit-identical outputs. Faults (a non-finite input, an inverse
@@ -19,7 +25,7 @@ use crate::dynamics::{ActionError, Dynamics, Method, NjPrepared, Query};
 use crate::filter::{Biquad, CausalLowPass};
 use crate::frames;
 use crate::model::{MAX_STEP_SAMPLES, Model};
-use crate::{Action, Latent, N_ELECTRODES, Reading, pressure};
+use crate::{ACTION_DIM, Action, Latent, N_ELECTRODES, Reading, pressure};
 
 /// Depth of the history ring: more than [`MAX_STEP_SAMPLES`] entries.
 pub const HISTORY: usize = MAX_STEP_SAMPLES as usize + 1;
@@ -85,6 +91,33 @@ pub struct ServoTuning {
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
     pub regain_s: f64,
+    /// Closed-loop time constant of the approach (s): the inverse dynamics aim, each cycle, at
+    /// the point `dt / time_constant_s` of the way from the latent state to the target (`dt`
+    /// the model step) instead of at the target itself, so that the latent error decays with
+    /// this time constant. 0 (the default): one model step, `dt`, the paper's. With the
+    /// filter's delay compensated ([`ServoTuning::delay_compensation`]) one model step is well
+    /// damped; without it, a time constant of at least twice the filter's delay
+    /// ([`crate::filter::Biquad::dc_group_delay_s`], 0.225 s) is needed to keep the loop from
+    /// hunting (docs/SERVO-IN-CLOSED-LOOP.md, "Holding still").
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
+    pub time_constant_s: f64,
+    /// The filter's delay compensated with the model's own dynamics: the servo decides on the
+    /// latent state now, `z + B lead` (`lead` the commanded motion the filtered readings do not
+    /// show yet: the motion commanded since contact began minus the same through the readings'
+    /// 1 Hz filter; `B` the model's action Jacobian), and the command history NJ linearises at
+    /// (`a_{t-1}`) is seen through the same filter, so that it matches the latent motion the
+    /// filtered readings show. Without it (`false`, the paper's servo) the servo sees the skin
+    /// 0.225 s late and reads the lag as its commands having done too little: it pushes harder
+    /// each step, overshoots at its speed limit and hunts (docs/SERVO-IN-CLOSED-LOOP.md).
+    pub delay_compensation: bool,
+    /// Hysteresis of the dead band: once the target is reached (latent error within
+    /// `deadband`), the servo holds still until the error grows past `resume_factor *
+    /// deadband`; 1: no hysteresis (the servo resumes as soon as the error leaves the dead
+    /// band). At least 1.
+    #[serde(with = "crate::serde_num")]
+    #[schemars(with = "f64")]
+    pub resume_factor: f64,
 }
 
 impl Default for ServoTuning {
@@ -101,6 +134,9 @@ impl Default for ServoTuning {
             action_scale: [1.0, 0.3, 1.0, 1.0, 0.3, 0.3],
             regain_fraction: 0.5,
             regain_s: 2.0,
+            time_constant_s: 0.0,
+            delay_compensation: true,
+            resume_factor: 2.0,
         }
     }
 }
@@ -206,6 +242,22 @@ impl ServoParams {
                 expected: "0 to 60 s",
             });
         }
+        let tc = self.tuning.time_constant_s;
+        if !(tc.is_finite() && (0.0..=60.0).contains(&tc)) {
+            return Err(ParamError {
+                name: "time_constant_s",
+                value: tc,
+                expected: "0 to 60 s",
+            });
+        }
+        let r = self.tuning.resume_factor;
+        if !(r.is_finite() && (1.0..=100.0).contains(&r)) {
+            return Err(ParamError {
+                name: "resume_factor",
+                value: r,
+                expected: "1 to 100",
+            });
+        }
         if !(self.tuning.deadband.is_finite() && self.tuning.deadband >= 0.0) {
             return Err(ParamError {
                 name: "deadband",
@@ -288,6 +340,20 @@ pub struct ServoState {
     history_valid: bool,
     last_command: Action,
     regain_left: u32,
+    /// The command filter's delay lines ([`ServoTuning::delay_compensation`]).
+    cmd_s1: [f64; ACTION_DIM],
+    cmd_s2: [f64; ACTION_DIM],
+    /// Holding still at the target until the error passes the resume band.
+    holding: bool,
+    /// The commanded motion since contact began (twist integrated over time, end-effector
+    /// frame), and its filter's delay lines: the part of it the filtered readings do not show
+    /// yet is [`ServoState::lead`].
+    moved: Action,
+    moved_s1: [f64; ACTION_DIM],
+    moved_s2: [f64; ACTION_DIM],
+    /// `moved` minus `moved` through the readings' filter: the commanded motion still hidden by
+    /// the filter's delay.
+    lead: Action,
 }
 
 impl ServoState {
@@ -303,6 +369,13 @@ impl ServoState {
             history_valid: false,
             last_command: Action::zeros(),
             regain_left: 0,
+            cmd_s1: [0.0; ACTION_DIM],
+            cmd_s2: [0.0; ACTION_DIM],
+            holding: false,
+            moved: Action::zeros(),
+            moved_s1: [0.0; ACTION_DIM],
+            moved_s2: [0.0; ACTION_DIM],
+            lead: Action::zeros(),
         }
     }
 
@@ -311,6 +384,7 @@ impl ServoState {
         self.offsets = offsets;
         self.filter.reset();
         self.history_valid = false;
+        self.holding = false;
     }
 
     /// The offsets in use.
@@ -346,6 +420,13 @@ impl ServoState {
             history_valid: self.history_valid,
             last_command: self.last_command.into(),
             regain_left: self.regain_left,
+            command_filter_s1: self.cmd_s1,
+            command_filter_s2: self.cmd_s2,
+            holding: self.holding,
+            moved: self.moved.into(),
+            moved_filter_s1: self.moved_s1,
+            moved_filter_s2: self.moved_s2,
+            lead: self.lead.into(),
         }
     }
 
@@ -370,6 +451,13 @@ impl ServoState {
             history_valid: s.history_valid,
             last_command: s.last_command.into(),
             regain_left: s.regain_left,
+            cmd_s1: s.command_filter_s1,
+            cmd_s2: s.command_filter_s2,
+            holding: s.holding,
+            moved: s.moved.into(),
+            moved_s1: s.moved_filter_s1,
+            moved_s2: s.moved_filter_s2,
+            lead: s.lead.into(),
         })
     }
 
@@ -385,10 +473,46 @@ impl ServoState {
     pub fn reset_history(&mut self) {
         self.history_valid = false;
         self.last_command = Action::zeros();
+        self.holding = false;
     }
 
     fn back(&self, k: usize) -> usize {
         (self.head + HISTORY - k) % HISTORY
+    }
+
+    /// `command` as the history should hold it for the model's linearisation: through the
+    /// readings' causal filter under [`ServoTuning::delay_compensation`] (so it lags as the
+    /// filtered latent state does), else as commanded.
+    fn seen_command(&mut self, params: &ServoParams, command: &Action) -> Action {
+        if !params.tuning.delay_compensation {
+            return *command;
+        }
+        let c = *self.filter.coefficients();
+        self.moved += command * params.period_s;
+        let seen_moved =
+            Action::from_fn(|i, _| c.run(&mut self.moved_s1[i], &mut self.moved_s2[i], self.moved[i]));
+        self.lead = self.moved - seen_moved;
+        Action::from_fn(|i, _| c.run(&mut self.cmd_s1[i], &mut self.cmd_s2[i], command[i]))
+    }
+
+    /// The latent state now, as the servo decides on it: under
+    /// [`ServoTuning::delay_compensation`] the filtered reading's `z` moved on by the commanded
+    /// motion the filter still hides (`z + B lead`, `B` the model's action Jacobian where the
+    /// inverse dynamics linearise, [`Dynamics::action_jacobian`]); else `z`.
+    fn latent_now(
+        &self,
+        model: &Model,
+        params: &ServoParams,
+        q: &Query,
+        prepared: Option<&NjPrepared>,
+    ) -> Latent {
+        if !params.tuning.delay_compensation {
+            return q.z_t;
+        }
+        let b = prepared
+            .and_then(|p| p.action_jacobian(q))
+            .unwrap_or_else(|| model.dynamics.action_jacobian(q));
+        q.z_t + b * self.lead
     }
 
     fn push(&mut self, z: Latent, a: Action) {
@@ -459,6 +583,36 @@ pub struct ServoSnapshot {
     /// recordings made before there was a regain.
     #[serde(default)]
     pub regain_left: u32,
+    /// The command filter's first delay line, per twist component
+    /// ([`ServoTuning::delay_compensation`]); zeros in recordings made before it.
+    #[serde(default, with = "crate::serde_num")]
+    #[schemars(with = "[f64; 6]")]
+    pub command_filter_s1: [f64; 6],
+    /// The command filter's second delay line, per twist component.
+    #[serde(default, with = "crate::serde_num")]
+    #[schemars(with = "[f64; 6]")]
+    pub command_filter_s2: [f64; 6],
+    /// Holding at the target ([`ServoTuning::resume_factor`]); false in recordings made before
+    /// the hold.
+    #[serde(default)]
+    pub holding: bool,
+    /// The commanded motion since contact began (end-effector frame); zeros in recordings
+    /// made before the delay compensation.
+    #[serde(default, with = "crate::serde_num")]
+    #[schemars(with = "[f64; 6]")]
+    pub moved: [f64; 6],
+    /// Its filter's first delay line.
+    #[serde(default, with = "crate::serde_num")]
+    #[schemars(with = "[f64; 6]")]
+    pub moved_filter_s1: [f64; 6],
+    /// Its filter's second delay line.
+    #[serde(default, with = "crate::serde_num")]
+    #[schemars(with = "[f64; 6]")]
+    pub moved_filter_s2: [f64; 6],
+    /// The commanded motion the filtered readings do not show yet.
+    #[serde(default, with = "crate::serde_num")]
+    #[schemars(with = "[f64; 6]")]
+    pub lead: [f64; 6],
 }
 
 /// Mean of readings taken off contact: the offsets of [`ServoState::new`]. Fixed size.
@@ -610,7 +764,11 @@ pub fn step_prepared(
         && p >= params.tuning.regain_fraction * model.meta.contact_threshold;
     let (mode, command, limited) = if fading {
         // Still touching, lightly: press along the pad's normal (it faces -z) to regain it.
-        state.history_valid = false;
+        // With the delay compensated the history goes on through the fade (the filtered
+        // readings still show the motion before it); the paper's servo starts afresh.
+        if !params.tuning.delay_compensation {
+            state.history_valid = false;
+        }
         state.regain_left -= 1;
         let mut desired = Action::zeros();
         desired[2] = -0.5 * params.tuning.max_normal_speed;
@@ -619,28 +777,52 @@ pub fn step_prepared(
     } else if !in_contact {
         state.history_valid = false;
         state.regain_left = 0;
+        state.holding = false;
         (ServoMode::NoContact, Action::zeros(), false)
     } else {
         if !state.history_valid {
             // Contact begins: the finger was at rest here, as far as the model can know.
             state.z_hist = [z; HISTORY];
             state.a_hist = [Action::zeros(); HISTORY];
+            state.cmd_s1 = [0.0; ACTION_DIM];
+            state.cmd_s2 = [0.0; ACTION_DIM];
+            state.moved = Action::zeros();
+            state.moved_s1 = [0.0; ACTION_DIM];
+            state.moved_s2 = [0.0; ACTION_DIM];
+            state.lead = Action::zeros();
             state.history_valid = true;
         }
-        match (input.enabled, input.target, latent_error) {
-            (true, Some(_), Some(err)) if err <= params.tuning.deadband => {
-                (ServoMode::TargetReached, Action::zeros(), false)
-            }
-            (true, Some(target), Some(_)) => {
-                // Servoing in contact: a fade from here may be pressed for `regain_s`.
-                state.regain_left = (params.tuning.regain_s / params.period_s).round() as u32;
-                servo_toward(model, params, state, z, target, prepared)
+        if !(input.enabled && input.target.is_some()) {
+            state.holding = false;
+        }
+        // The dead band, wider while holding (hysteresis): a held servo resumes only when the
+        // error grows past `resume_factor` times it.
+        let band = params.tuning.deadband
+            * if state.holding {
+                params.tuning.resume_factor
+            } else {
+                1.0
+            };
+        match (input.enabled, input.target) {
+            (true, Some(target)) => {
+                let q = query(model, params, state, z, target);
+                let z_now = state.latent_now(model, params, &q, prepared);
+                if (target - z_now).norm() <= band {
+                    state.holding = true;
+                    (ServoMode::TargetReached, Action::zeros(), false)
+                } else {
+                    state.holding = false;
+                    // Servoing in contact: a fade from here may be pressed for `regain_s`.
+                    state.regain_left = (params.tuning.regain_s / params.period_s).round() as u32;
+                    servo_toward(model, params, &state.last_command, q, z_now, prepared)
+                }
             }
             _ => (ServoMode::Idle, Action::zeros(), false),
         }
     };
-    if in_contact {
-        state.push(z, command);
+    if in_contact || (fading && state.history_valid) {
+        let seen = state.seen_command(params, &command);
+        state.push(z, seen);
     }
     state.last_command = command;
 
@@ -682,18 +864,32 @@ fn query(
 }
 
 /// Steps 5 and 6 in contact with a target outside the dead-band: the inverse dynamics' action
-/// (with the optional pressure hold) within the limits; the mode, the command (end-effector
-/// frame) and whether a limit changed it.
+/// toward the point of the way to the target that the time constant asks for (from the latent
+/// state `z_now` the filter's delay hides, under delay compensation), with the optional pressure
+/// hold, within the limits; the mode, the command (end-effector frame) and whether a limit
+/// changed it. `q` is the query for the target itself.
 #[inline]
 fn servo_toward(
     model: &Model,
     params: &ServoParams,
-    state: &ServoState,
-    z: Latent,
-    target: Latent,
+    last: &Action,
+    q: Query,
+    z_now: Latent,
     prepared: Option<&NjPrepared>,
 ) -> (ServoMode, Action, bool) {
-    let q = query(model, params, state, z, target);
+    let (z, target) = (q.z_t, q.z_target);
+    let dt = q.dt;
+    let tc = params.tuning.time_constant_s;
+    let toward = if tc <= dt && !params.tuning.delay_compensation {
+        // The paper's: the whole way in one model step.
+        target
+    } else {
+        z + (target - z_now) * if tc > 0.0 { dt / tc } else { 1.0 }
+    };
+    let q = Query {
+        z_target: toward,
+        ..q
+    };
     let method = params.method.unwrap_or(model.meta.inverse_dynamics);
     let ahead = prepared
         .filter(|_| method == Method::NeuralJacobian)
@@ -720,7 +916,7 @@ fn servo_toward(
     if params.tuning.pressure_gain > 0.0 {
         desired[2] = -params.tuning.pressure_gain * (target[2] - z[2]);
     }
-    let (a, limited) = limit(desired, &state.last_command, params);
+    let (a, limited) = limit(desired, last, params);
     (ServoMode::Servoing, a, limited)
 }
 

@@ -12,7 +12,7 @@ use tactile_config::{SimConfig, SimMode, SkinGeometry};
 use tactile_ipc::{ControlStatus, ServiceNames, SimControlKind, SimControlRequest};
 use tactile_recording::{DemoSegment, Header, Motion as RecMotion, Record, Writer};
 
-use crate::closed_loop;
+use crate::eval;
 use crate::demo::{self, Event, Motion, N_DEMOS};
 use crate::serve::{self, Limits};
 use crate::skin::{self, Skin};
@@ -140,6 +140,13 @@ enum Command {
         /// Success tolerance on the contact point (mm).
         #[arg(long, default_value_t = 2.0)]
         tolerance_mm: f64,
+        /// Success also needs the trial to end still: the true contact moving less than this
+        /// over the trial's last `--hold-window` seconds (mm).
+        #[arg(long, default_value_t = 0.2)]
+        still_mm: f64,
+        /// The closing window over which holding still is measured (s of simulated time).
+        #[arg(long, default_value_t = 3.0)]
+        hold_window: f64,
         /// Success tolerance on the finger's orientation (rad) for the targets the contact point
         /// cannot tell apart: the pad's rotation (yaw) targets.
         #[arg(long, default_value_t = 0.1)]
@@ -323,6 +330,8 @@ pub fn run() -> anyhow::Result<ExitCode> {
             mode,
             timeout,
             tolerance_mm,
+            still_mm,
+            hold_window,
             tolerance_rad,
             json,
             trace,
@@ -337,7 +346,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             let mut sim = cfg.clone();
             sim.sim.mode = SimMode::from(*mode);
             let skin = Skin::from_config(&sim).map_err(anyhow::Error::msg)?;
-            let opts = closed_loop::EvalOptions {
+            let opts = eval::EvalOptions {
                 ranges: skin.ranges(),
                 planar: skin.is_planar(),
                 trials: *trials,
@@ -346,6 +355,10 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 inverse_dynamics: inverse_dynamics.clone(),
                 timeout_s: *timeout,
                 tolerance_mm: *tolerance_mm,
+                hold: eval::HoldRule {
+                    window_s: *hold_window,
+                    still_mm: *still_mm,
+                },
                 tolerance_rad: *tolerance_rad,
                 sim,
                 trace: trace.clone(),
@@ -409,7 +422,7 @@ fn sensor_files(out: &std::path::Path) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode> {
+fn eval(opts: &eval::EvalOptions, json: bool) -> anyhow::Result<ExitCode> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
@@ -436,14 +449,22 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
             format!("{:?}", opts.sim.sim.mode)
         }
     );
-    let trials = closed_loop::evaluate(opts, &stop, |t| {
+    let trials = eval::evaluate(opts, &stop, |t| {
         eprintln!(
-            "trial {:>3} {:<11} {:>6.2} mm -> {:>6.2} mm  {}",
+            "trial {:>3} {:<11} {:>6.2} mm -> {:>6.2} mm  settled {}  travel {:.2} mm  {}",
             t.index,
             t.motion,
             t.start_error_mm,
             t.final_error_mm,
-            if t.success { "ok" } else { "failed" }
+            t.holding
+                .settled_s
+                .map_or_else(|| "-".to_owned(), |s| format!("{s:.2} s")),
+            t.holding.travel_mm,
+            match (t.success, t.reached) {
+                (true, _) => "ok",
+                (false, true) => "failed (reached, not still)",
+                (false, false) => "failed",
+            }
         );
     })?;
     let interrupted = stop.load(std::sync::atomic::Ordering::Relaxed);
@@ -456,10 +477,11 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
                 "seed": opts.seed,
                 "timeout_s": opts.timeout_s,
                 "tolerance_mm": opts.tolerance_mm,
+                "hold": opts.hold,
                 "tolerance_rad": opts.tolerance_rad,
                 "targets": if opts.by_place { "by-place" } else { "capture" },
                 "interrupted": interrupted,
-                "summary": closed_loop::summarize(&trials),
+                "summary": eval::summarize(&trials),
                 "trials": trials,
         });
         if let Some(sensor) = &opts.sim.skin.sensor {
@@ -469,7 +491,7 @@ fn eval(opts: &closed_loop::EvalOptions, json: bool) -> anyhow::Result<ExitCode>
         }
         println!("{v}");
     } else {
-        print!("{}", closed_loop::table(&trials, opts));
+        print!("{}", eval::table(&trials, opts));
     }
     Ok(if interrupted {
         ExitCode::from(130)
@@ -665,7 +687,7 @@ fn ctl(cfg: &SimConfig, request: &CtlRequest, timeout: Duration) -> anyhow::Resu
         }
         CtlRequest::StopDemo => req.kind = SimControlKind::StopDemo as u32,
     }
-    let resp = closed_loop::sim_request(&client, req, timeout)?;
+    let resp = eval::sim_request(&client, req, timeout)?;
     let status = ControlStatus::from_repr(resp.status);
     let t = &resp.truth;
     println!(

@@ -214,12 +214,14 @@ pub(crate) fn decode(kind: Kind, data: &[u8]) -> Result<Record, FieldError> {
             let mut e = parse::<FlightEvent>(data)?;
             if let Some(p) = e.params.as_mut() {
                 before_regain(p, data);
+                before_hold(p, data);
             }
             Record::Event(e)
         }
         Kind::Keyframe => {
             let mut k = parse::<FlightKeyframe>(data)?;
             before_regain(&mut k.params, data);
+            before_hold(&mut k.params, data);
             Record::Keyframe(Box::new(k))
         }
     })
@@ -231,6 +233,17 @@ pub(crate) fn decode(kind: Kind, data: &[u8]) -> Result<Record, FieldError> {
 fn before_regain(p: &mut tactile_core::servo::ServoParams, data: &[u8]) {
     if !data.windows(10).any(|w| w == b"\"regain_s\"") {
         p.tuning.regain_s = 0.0;
+    }
+}
+
+/// Servo parameters recorded before the servo held still at its target (no `time_constant_s`
+/// among them) are those of the one-step servo of that time: no time constant, no delay
+/// compensation, no hysteresis, so that the recording replays as it ran.
+fn before_hold(p: &mut tactile_core::servo::ServoParams, data: &[u8]) {
+    if !data.windows(17).any(|w| w == b"\"time_constant_s\"") {
+        p.tuning.time_constant_s = 0.0;
+        p.tuning.delay_compensation = false;
+        p.tuning.resume_factor = 1.0;
     }
 }
 
@@ -401,6 +414,13 @@ mod tests {
                     history_valid: true,
                     last_command: std::array::from_fn(|i| f(i + 150)),
                     regain_left: 54,
+                    command_filter_s1: std::array::from_fn(|i| f(i + 170)),
+                    command_filter_s2: std::array::from_fn(|i| f(i + 180)),
+                    holding: true,
+                    moved: std::array::from_fn(|i| f(i + 190)),
+                    moved_filter_s1: std::array::from_fn(|i| f(i + 200)),
+                    moved_filter_s2: std::array::from_fn(|i| f(i + 210)),
+                    lead: std::array::from_fn(|i| f(i + 220)),
                 },
                 params: params(f),
                 model_hash: Some([0x34; 32]),
@@ -453,6 +473,9 @@ mod tests {
                 action_scale: std::array::from_fn(|i| f(i + 9)),
                 regain_fraction: f(15),
                 regain_s: f(16),
+                time_constant_s: f(17),
+                delay_compensation: true,
+                resume_factor: f(18),
             },
         }
     }

@@ -13,34 +13,8 @@ use nalgebra::Vector3;
 use plotters::prelude::*;
 use tactile_plot::{Area, FONT, PlotError, draw_err, render, series_colour};
 
-use crate::closed_loop::Trial;
+use super::score::{Trial, TrialTrace};
 use crate::skin::Skin;
-
-/// What a trial's figure needs that its [`Trial`] does not keep: the course of the servo, one
-/// point per tenth of a second of simulated time.
-#[derive(Debug, Clone, Default)]
-pub struct TrialTrace {
-    /// Simulated time since the servo was enabled (s).
-    pub t_s: Vec<f64>,
-    /// Distance from the true contact point to the target's (mm; NaN off contact).
-    pub contact_error_mm: Vec<f64>,
-    /// The daemon's latent error as its newest status gave it (NaN when it had none).
-    pub latent_error: Vec<f64>,
-    /// The true contact point (finger frame, m).
-    pub contact: Vec<[f64; 3]>,
-    /// The target's contact point and outward normal (finger frame).
-    pub goal: ([f64; 3], [f64; 3]),
-}
-
-impl TrialTrace {
-    /// One more point of the course.
-    pub fn push(&mut self, t_s: f64, contact_error_mm: f64, latent_error: f64, contact: [f64; 3]) {
-        self.t_s.push(t_s);
-        self.contact_error_mm.push(contact_error_mm);
-        self.latent_error.push(latent_error);
-        self.contact.push(contact);
-    }
-}
 
 /// Where the figures go and what they are drawn against.
 pub struct Plotter {
