@@ -8,15 +8,15 @@
 //!
 //! So that the servo settles and stays settled (docs/SERVO-IN-CLOSED-LOOP.md, "Holding
 //! still"), two things differ from the paper's servo, each a [`ServoTuning`] field whose other
-//! value gives the paper's: the filter's delay is compensated with the model's own dynamics
-//! (`delay_compensation`) and the dead band has hysteresis (`resume_factor`); the approach's
-//! time constant (`time_constant_s`) stays one model step unless set.
+//! value gives the paper's: the filter's delay is compensated with the model's own dynamics and
+//! the action scaled to a closed-loop time constant (`delay_compensation`, `time_constant_s`),
+//! and the dead band has hysteresis (`resume_factor`).
 //!
 //! [`step`] allocates nothing, takes no lock, reads no clock and logs nothing; the same inputs
 //! from the same state give bit-identical outputs. Faults (a non-finite input, an inverse
 //! dynamics with no solution) give a zero twist and say why in [`CycleOutput::mode`].
 
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, SMatrix};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -25,7 +25,7 @@ use crate::dynamics::{ActionError, Dynamics, Method, NjPrepared, Query};
 use crate::filter::{Biquad, CausalLowPass};
 use crate::frames;
 use crate::model::{MAX_STEP_SAMPLES, Model};
-use crate::{ACTION_DIM, Action, Latent, N_ELECTRODES, Reading, pressure};
+use crate::{ACTION_DIM, Action, LATENT_DIM, Latent, N_ELECTRODES, Reading, pressure};
 
 /// Depth of the history ring: more than [`MAX_STEP_SAMPLES`] entries.
 pub const HISTORY: usize = MAX_STEP_SAMPLES as usize + 1;
@@ -91,25 +91,24 @@ pub struct ServoTuning {
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
     pub regain_s: f64,
-    /// Closed-loop time constant of the approach (s): the inverse dynamics aim, each cycle, at
-    /// the point `dt / time_constant_s` of the way from the latent state to the target (`dt`
-    /// the model step) instead of at the target itself, so that the latent error decays with
-    /// this time constant. 0 (the default): one model step, `dt`, the paper's. With the
-    /// filter's delay compensated ([`ServoTuning::delay_compensation`]) one model step is well
-    /// damped; without it, a time constant of at least twice the filter's delay
-    /// ([`crate::filter::Biquad::dc_group_delay_s`], 0.225 s) is needed to keep the loop from
-    /// hunting (docs/SERVO-IN-CLOSED-LOOP.md, "Holding still").
+    /// Closed-loop time constant of the approach (s), under
+    /// [`ServoTuning::delay_compensation`]: the inverse dynamics' action is scaled so that the
+    /// latent error it removes decays with this time constant ([`MAX_ACTION_SCALE`] at most),
+    /// instead of being shrunk by the regularisation wherever the model's `B` is weak. 0 (the
+    /// default): one model step, `dt`. Without delay compensation it is not used (the paper's
+    /// servo).
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
     pub time_constant_s: f64,
     /// The filter's delay compensated with the model's own dynamics: the servo decides on the
     /// latent state now, `z + B lead` (`lead` the commanded motion the filtered readings do not
     /// show yet: the motion commanded since contact began minus the same through the readings'
-    /// 1 Hz filter; `B` the model's action Jacobian), and the command history NJ linearises at
+    /// 1 Hz filter; `B` the model's action Jacobian), the command history NJ linearises at
     /// (`a_{t-1}`) is seen through the same filter, so that it matches the latent motion the
-    /// filtered readings show. Without it (`false`, the paper's servo) the servo sees the skin
-    /// 0.225 s late and reads the lag as its commands having done too little: it pushes harder
-    /// each step, overshoots at its speed limit and hunts (docs/SERVO-IN-CLOSED-LOOP.md).
+    /// filtered readings show, and the action is scaled to [`ServoTuning::time_constant_s`].
+    /// Without it (`false`, the paper's servo) the servo sees the skin 0.225 s late and reads
+    /// the lag as its commands having done too little: it pushes harder each step, overshoots
+    /// at its speed limit and hunts (docs/SERVO-IN-CLOSED-LOOP.md).
     pub delay_compensation: bool,
     /// Hysteresis of the dead band: once the target is reached (latent error within
     /// `deadband`), the servo holds still until the error grows past `resume_factor *
@@ -489,8 +488,9 @@ impl ServoState {
         }
         let c = *self.filter.coefficients();
         self.moved += command * params.period_s;
-        let seen_moved =
-            Action::from_fn(|i, _| c.run(&mut self.moved_s1[i], &mut self.moved_s2[i], self.moved[i]));
+        let seen_moved = Action::from_fn(|i, _| {
+            c.run(&mut self.moved_s1[i], &mut self.moved_s2[i], self.moved[i])
+        });
         self.lead = self.moved - seen_moved;
         Action::from_fn(|i, _| c.run(&mut self.cmd_s1[i], &mut self.cmd_s2[i], command[i]))
     }
@@ -505,14 +505,14 @@ impl ServoState {
         params: &ServoParams,
         q: &Query,
         prepared: Option<&NjPrepared>,
-    ) -> Latent {
+    ) -> (Latent, Option<SMatrix<f64, LATENT_DIM, ACTION_DIM>>) {
         if !params.tuning.delay_compensation {
-            return q.z_t;
+            return (q.z_t, None);
         }
         let b = prepared
             .and_then(|p| p.action_jacobian(q))
             .unwrap_or_else(|| model.dynamics.action_jacobian(q));
-        q.z_t + b * self.lead
+        (q.z_t + b * self.lead, Some(b))
     }
 
     fn push(&mut self, z: Latent, a: Action) {
@@ -806,7 +806,7 @@ pub fn step_prepared(
         match (input.enabled, input.target) {
             (true, Some(target)) => {
                 let q = query(model, params, state, z, target);
-                let z_now = state.latent_now(model, params, &q, prepared);
+                let (z_now, b) = state.latent_now(model, params, &q, prepared);
                 if (target - z_now).norm() <= band {
                     state.holding = true;
                     (ServoMode::TargetReached, Action::zeros(), false)
@@ -814,7 +814,7 @@ pub fn step_prepared(
                     state.holding = false;
                     // Servoing in contact: a fade from here may be pressed for `regain_s`.
                     state.regain_left = (params.tuning.regain_s / params.period_s).round() as u32;
-                    servo_toward(model, params, &state.last_command, q, z_now, prepared)
+                    servo_toward(model, params, &state.last_command, q, (z_now, b), prepared)
                 }
             }
             _ => (ServoMode::Idle, Action::zeros(), false),
@@ -874,21 +874,18 @@ fn servo_toward(
     params: &ServoParams,
     last: &Action,
     q: Query,
-    z_now: Latent,
+    (z_now, b): (Latent, Option<SMatrix<f64, LATENT_DIM, ACTION_DIM>>),
     prepared: Option<&NjPrepared>,
 ) -> (ServoMode, Action, bool) {
     let (z, target) = (q.z_t, q.z_target);
-    let dt = q.dt;
-    let tc = params.tuning.time_constant_s;
-    let toward = if tc <= dt && !params.tuning.delay_compensation {
-        // The paper's: the whole way in one model step.
-        target
-    } else {
-        z + (target - z_now) * if tc > 0.0 { dt / tc } else { 1.0 }
-    };
-    let q = Query {
-        z_target: toward,
-        ..q
+    // Under delay compensation, toward the target from the state now: the target as far ahead
+    // of the filtered `z` as it is of `z_now`.
+    let q = match b {
+        Some(_) => Query {
+            z_target: z + (target - z_now),
+            ..q
+        },
+        None => q,
     };
     let method = params.method.unwrap_or(model.meta.inverse_dynamics);
     let ahead = prepared
@@ -911,6 +908,9 @@ fn servo_toward(
             return (ServoMode::Fault(Fault::NoSolution), Action::zeros(), false);
         }
     };
+    if let Some(b) = b {
+        desired *= time_constant_scale(&b, &desired, &(target - z_now), &q, params);
+    }
     // Optional pressure hold: the motion along the pad's normal comes from the latent pressure
     // error instead of the inverse dynamics (the pad faces -z, so pressing is -z).
     if params.tuning.pressure_gain > 0.0 {
@@ -919,6 +919,43 @@ fn servo_toward(
     let (a, limited) = limit(desired, last, params);
     (ServoMode::Servoing, a, limited)
 }
+
+/// The scale that makes `action`'s latent rate along the error `e` (weighted as the inverse
+/// dynamics weigh it) `e / tau`, `tau` the closed-loop time constant
+/// ([`ServoTuning::time_constant_s`], one model step when 0): the least-squares `k` of
+/// `k W B a = W e / tau`. The inverse dynamics' regularisation shrinks its action by how well
+/// `B` is excited, so near the target the approach crawled; scaled, the error decays with the
+/// time constant in every direction the action moves it. At most [`MAX_ACTION_SCALE`]; 1 when
+/// the action does not move the state toward the target (there the inverse dynamics' own answer
+/// stands).
+#[inline]
+fn time_constant_scale(
+    b: &SMatrix<f64, LATENT_DIM, ACTION_DIM>,
+    action: &Action,
+    e: &Latent,
+    q: &Query,
+    params: &ServoParams,
+) -> f64 {
+    let tau = if params.tuning.time_constant_s > 0.0 {
+        params.tuning.time_constant_s
+    } else {
+        q.dt
+    };
+    let rate = (b * action).component_mul(&q.weights);
+    let wanted = e.component_mul(&q.weights) / tau;
+    let rr = rate.norm_squared();
+    let k = rate.dot(&wanted) / rr;
+    if rr > 0.0 && k.is_finite() && k > 0.0 {
+        k.min(MAX_ACTION_SCALE)
+    } else {
+        1.0
+    }
+}
+
+/// The largest factor the time constant's scaling multiplies the inverse dynamics' action by: far
+/// larger would mean the model sees the action barely moving the latent state, where its
+/// direction is not to be trusted either (the limits clip what remains).
+pub const MAX_ACTION_SCALE: f64 = 10.0;
 
 #[cfg(test)]
 mod tests {
@@ -1259,8 +1296,11 @@ mod tests {
                 max_angular_accel: 1e12,
                 max_normal_speed: 1e9,
                 deadband: 0.0,
-                // The NJ action exactly: no pressure hold replacing its normal component.
+                // The NJ action exactly: no pressure hold replacing its normal component, and
+                // the paper's one-step servo (no delay compensation, which shifts the target
+                // by the lead and scales the action).
                 pressure_gain: 0.0,
+                delay_compensation: false,
                 ..ServoTuning::default()
             },
             ..ServoParams::default()
@@ -1481,5 +1521,156 @@ mod tests {
             ..ServoParams::default()
         };
         assert!(bad.validate().is_err());
+    }
+
+    /// The delay compensation's `lead` is the commanded motion the filter hides: after a long
+    /// constant command, that command times the filter's delay (0.225 s).
+    #[test]
+    fn the_lead_is_the_motion_the_filter_still_hides() {
+        let params = ServoParams::default();
+        let mut state = ServoState::new(Reading::from_element(OFFSET));
+        let v = Action::new(0.004, 0.0, -0.001, 0.2, 0.0, 0.0);
+        for _ in 0..2000 {
+            let seen = state.seen_command(&params, &v);
+            // The history holds the command as the filter shows it: after the transient, the
+            // command itself (the filter's gain at zero frequency is one).
+            assert!(seen.iter().all(|x| x.is_finite()));
+        }
+        let delay = Biquad::paper().dc_group_delay_s(crate::filter::TACTILE_RATE_HZ);
+        assert!(
+            (state.lead - v * delay).norm() < 1e-9,
+            "{:?} against {:?}",
+            state.lead,
+            v * delay
+        );
+        // Without compensation nothing is tracked.
+        let paper = ServoParams {
+            tuning: ServoTuning {
+                delay_compensation: false,
+                ..ServoTuning::default()
+            },
+            ..ServoParams::default()
+        };
+        let mut plain = ServoState::new(Reading::from_element(OFFSET));
+        assert_eq!(plain.seen_command(&paper, &v), v);
+        assert_eq!(plain.lead, Action::zeros());
+    }
+
+    /// The action is scaled so that its latent rate along the error is the error over the time
+    /// constant; an action that does not move the state toward the target is left alone, and
+    /// the scale is bounded.
+    #[test]
+    fn the_action_is_scaled_to_the_time_constant() {
+        let params = ServoParams::default();
+        let b = SMatrix::<f64, LATENT_DIM, ACTION_DIM>::from_fn(|i, j| {
+            [
+                [2.0, 0.0, 0.0, 0.5, 0.0, 0.0],
+                [0.0, 1.0, 0.0, 0.0, 0.0, 0.0],
+                [0.0, 0.0, 3.0, 0.0, 0.0, 0.0],
+            ][i][j]
+        });
+        let q = Query {
+            z_target: Latent::zeros(),
+            z_t: Latent::zeros(),
+            z_prev: Latent::zeros(),
+            a_prev: Action::zeros(),
+            dt: 0.31,
+            beta: 1.0,
+            alpha: 1.0,
+            weights: Latent::new(1.0, 1.0, 0.3),
+            action_scale: Action::repeat(1.0),
+        };
+        let e = Latent::new(0.05, 0.0, 0.0);
+        // An action that moves along the error, too slowly: scaled to e / dt exactly.
+        let a = Action::new(0.02, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let k = time_constant_scale(&b, &a, &e, &q, &params);
+        assert!(k > 1.0 && k < MAX_ACTION_SCALE, "{k}");
+        assert!(((b * a * k)[0] - e[0] / q.dt).abs() < 1e-12, "{k}");
+        // With a time constant of its own.
+        let slow = ServoParams {
+            tuning: ServoTuning {
+                time_constant_s: 0.62,
+                ..ServoTuning::default()
+            },
+            ..params
+        };
+        let k2 = time_constant_scale(&b, &a, &e, &q, &slow);
+        assert!((k2 - k / 2.0).abs() < 1e-12, "{k2} against {k}");
+        // Away from the target: left as it is.
+        assert_eq!(time_constant_scale(&b, &(-a), &e, &q, &params), 1.0);
+        // Orthogonal: left as it is.
+        let sideways = Action::new(0.0, 0.02, 0.0, 0.0, 0.0, 0.0);
+        assert_eq!(time_constant_scale(&b, &sideways, &e, &q, &params), 1.0);
+        // A tiny action is not blown up past the bound.
+        assert_eq!(
+            time_constant_scale(&b, &(a * 1e-6), &e, &q, &params),
+            MAX_ACTION_SCALE
+        );
+    }
+
+    /// The dead band has hysteresis: reached within it, held until the error passes
+    /// `resume_factor` times it, then servoing again; with `resume_factor = 1` (the paper's)
+    /// the servo resumes as soon as the error leaves the dead band.
+    #[test]
+    fn a_reached_target_is_held_until_the_error_passes_the_resume_band() {
+        let model = random_model(13, DynamicsKind::NonLinear);
+        let threshold = model.meta.contact_threshold;
+        let raw = Reading::from_element(OFFSET - 40.0 * threshold.max(1.0));
+        let modes = |params: &ServoParams| {
+            let mut state = ServoState::new(Reading::from_element(OFFSET));
+            // The filter settles on the constant reading: the latent state stands still.
+            let mut z = Latent::zeros();
+            for _ in 0..50 {
+                z = step(
+                    &model,
+                    params,
+                    &mut state,
+                    &CycleInput {
+                        raw,
+                        r_e: Matrix3::identity(),
+                        target: None,
+                        enabled: true,
+                    },
+                )
+                .latent;
+            }
+            let db = params.tuning.deadband;
+            let dir = Latent::new(1.0, 0.0, 0.0);
+            [0.5, 1.5, 1.9, 2.5].map(|f| {
+                let input = CycleInput {
+                    raw,
+                    r_e: Matrix3::identity(),
+                    target: Some(z + dir * (f * db)),
+                    enabled: true,
+                };
+                step(&model, params, &mut state, &input).mode
+            })
+        };
+        let params = ServoParams::default();
+        assert_eq!(
+            modes(&params),
+            [
+                ServoMode::TargetReached,
+                ServoMode::TargetReached,
+                ServoMode::TargetReached,
+                ServoMode::Servoing
+            ]
+        );
+        let paper = ServoParams {
+            tuning: ServoTuning {
+                resume_factor: 1.0,
+                ..ServoTuning::default()
+            },
+            ..ServoParams::default()
+        };
+        assert_eq!(
+            modes(&paper),
+            [
+                ServoMode::TargetReached,
+                ServoMode::Servoing,
+                ServoMode::Servoing,
+                ServoMode::Servoing
+            ]
+        );
     }
 }

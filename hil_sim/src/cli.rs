@@ -12,8 +12,8 @@ use tactile_config::{SimConfig, SimMode, SkinGeometry};
 use tactile_ipc::{ControlStatus, ServiceNames, SimControlKind, SimControlRequest};
 use tactile_recording::{DemoSegment, Header, Motion as RecMotion, Record, Writer};
 
-use crate::eval;
 use crate::demo::{self, Event, Motion, N_DEMOS};
+use crate::eval;
 use crate::serve::{self, Limits};
 use crate::skin::{self, Skin};
 use crate::world::World;
@@ -147,6 +147,11 @@ enum Command {
         /// The closing window over which holding still is measured (s of simulated time).
         #[arg(long, default_value_t = 3.0)]
         hold_window: f64,
+        /// Push the finger back to the trial's start contact this long after enabling (s),
+        /// the servo still enabled, and run on for the timeout from there: is it servoed back
+        /// and does it settle again?
+        #[arg(long, value_name = "S")]
+        disturb_at: Option<f64>,
         /// Success tolerance on the finger's orientation (rad) for the targets the contact point
         /// cannot tell apart: the pad's rotation (yaw) targets.
         #[arg(long, default_value_t = 0.1)]
@@ -332,6 +337,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             tolerance_mm,
             still_mm,
             hold_window,
+            disturb_at,
             tolerance_rad,
             json,
             trace,
@@ -359,6 +365,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                     window_s: *hold_window,
                     still_mm: *still_mm,
                 },
+                disturb_at_s: *disturb_at,
                 tolerance_rad: *tolerance_rad,
                 sim,
                 trace: trace.clone(),

@@ -18,8 +18,13 @@ use tactile_tests::{binary, workspace_root};
 /// `tactile-sim eval --trials 8 --json ARGS`: the report, after checking every trial starts
 /// more than 2 mm away; (trials ending closer, trials succeeding).
 fn eval(args: &[&str]) -> (serde_json::Value, usize, usize) {
+    eval_n(8, args)
+}
+
+/// The same with `trials` trials.
+fn eval_n(trials: usize, args: &[&str]) -> (serde_json::Value, usize, usize) {
     let out = Command::new(binary("tactile-sim").expect("tactile-sim"))
-        .args(["eval", "--trials", "8", "--json"])
+        .args(["eval", "--trials", &trials.to_string(), "--json"])
         .args(args)
         .env("TACTILE_LOG", "warn")
         .output()
@@ -29,7 +34,7 @@ fn eval(args: &[&str]) -> (serde_json::Value, usize, usize) {
     eprintln!("{stderr}");
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
     let trials = report["trials"].as_array().expect("trials");
-    assert_eq!(trials.len(), 8, "{report}");
+    assert_eq!(trials.len(), trials_asked(&report, trials), "{report}");
 
     for t in trials {
         let e0 = t["start_error_mm"].as_f64().expect("start error");
@@ -87,4 +92,70 @@ fn the_geometry_aware_servo_reaches_every_target() {
     assert_eq!(report["controller"], "geometry", "{report}");
     assert_eq!(closer, 8, "{report}");
     assert_eq!(ok, 8, "{}", report["summary"]);
+}
+
+/// `trials`, after checking the report has as many.
+fn trials_asked(report: &serde_json::Value, trials: usize) -> usize {
+    assert_eq!(report["trials"].as_array().map(Vec::len), Some(trials));
+    trials
+}
+
+/// Trials of `report` that ended still (their contact moved under 0.2 mm in the last 3 s).
+fn still(report: &serde_json::Value) -> usize {
+    report["trials"]
+        .as_array()
+        .expect("trials")
+        .iter()
+        .filter(|t| t["still"].as_bool() == Some(true))
+        .count()
+}
+
+/// The servo holds still at its target (issue 31): on the same 8 trials the shipped model ends
+/// still in all but at most one, where the one-step servo of before (no delay compensation, a
+/// dead band without hysteresis: `--servo delay_compensation=false --servo resume_factor=1`)
+/// reaches as often but slides back and forth across the target at its speed limit in most
+/// (5 of these 8; 81 of 100 trials on this seed).
+#[test]
+fn the_servo_holds_still_where_the_one_step_servo_hunts() {
+    let (held, _, ok) = eval(&[]);
+    let (hunting, _, _) = eval(&[
+        "--servo",
+        "delay_compensation=false",
+        "--servo",
+        "resume_factor=1",
+    ]);
+    let reached = |r: &serde_json::Value| r["summary"][2]["reached"].as_u64().unwrap_or(0);
+    assert!(still(&held) >= 7, "{}", held["summary"]);
+    assert!(ok >= 7, "only {ok} of 8 succeeded: {}", held["summary"]);
+    assert!(reached(&hunting) >= 6, "{}", hunting["summary"]);
+    assert!(
+        still(&hunting) <= 4,
+        "the one-step servo ended still in {} of 8: this test no longer shows the hunting ({})",
+        still(&hunting),
+        hunting["summary"]
+    );
+}
+
+/// A settled contact pushed away (the finger put back at the trial's start, 3-8 mm from the
+/// target, 5 s after enabling, the servo still enabled) is servoed back and settles again.
+#[test]
+fn a_settled_contact_pushed_away_is_servoed_back_and_settles_again() {
+    let (report, _, ok) = eval_n(4, &["--disturb-at", "5"]);
+    for t in report["trials"].as_array().expect("trials") {
+        let pushed = t["disturbed_error_mm"].as_f64().expect("disturbed");
+        assert!(
+            pushed > 2.0,
+            "the push moved the contact only {pushed:.2} mm: {t}"
+        );
+        let settled = t["settled_s"].as_f64();
+        assert!(
+            settled.is_none_or(|s| s > 5.0),
+            "settled at {settled:?} s, before the push: {t}"
+        );
+    }
+    assert!(
+        ok >= 3,
+        "only {ok} of 4 came back and held: {}",
+        report["summary"]
+    );
 }

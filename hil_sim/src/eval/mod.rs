@@ -35,8 +35,8 @@ use tactile_ipc::{GroundTruth, SimControlKind, SimControlRequest};
 
 use crate::world::World;
 use plot::Plotter;
-use rig::{Rig, check};
 pub(crate) use rig::sim_request;
+use rig::{Rig, check};
 use score::distance_mm;
 pub use score::{
     HoldRule, Holding, REST_ANGULAR_SPEED, REST_LINEAR_SPEED, Summary, Trial, TrialTrace, holding,
@@ -63,6 +63,10 @@ pub struct EvalOptions {
     pub tolerance_mm: f64,
     /// What ending still means ([`HoldRule`]).
     pub hold: HoldRule,
+    /// A disturbance: this long after enabling (s), the finger is pushed back to the trial's
+    /// start contact (the simulator's control service, the servo still enabled), and the
+    /// trial runs on for the timeout from there.
+    pub disturb_at_s: Option<f64>,
     /// Success tolerance on the finger's orientation (rad), for the targets whose contact point
     /// equals the start's (the pad's yaw targets).
     pub tolerance_rad: f64,
@@ -237,7 +241,11 @@ fn run_trial(
     // Time counts in samples from the settled start placement (so it includes the enable's
     // round trip): in lockstep the simulator keeps running while this process works.
     let enabled_at = from.sample_seq;
-    let end = enabled_at + duration_samples;
+    let disturb_at = opts
+        .disturb_at_s
+        .map(|t| enabled_at + (t * rate).round() as u64);
+    let end = disturb_at.unwrap_or(enabled_at) + duration_samples;
+    let mut disturbed = None;
     let mut now = from;
     let (mut best, mut converged, mut lost) = (e0, None, false);
     let mut course = TrialTrace {
@@ -264,6 +272,17 @@ fn run_trial(
             latent_error,
             now.contact_point,
         );
+        if disturbed.is_none() && disturb_at.is_some_and(|at| now.sample_seq >= at) {
+            // Pushed away while holding: the finger put back at the start contact at once.
+            let mut req = SimControlRequest::new(1, SimControlKind::PlaceContact);
+            req.skin_location = start;
+            req.force = force;
+            rig.sim_request(req)?;
+            now = rig.advance(1)?;
+            disturbed = Some(distance_mm(&now.contact_point, &goal.contact_point));
+            converged = None;
+            continue;
+        }
         lost |= now.in_contact != 1;
         best = best.min(e);
         if now.in_contact == 1 && e <= opts.tolerance_mm {
@@ -307,6 +326,7 @@ fn run_trial(
         success: reached
             && still
             && (motion != "rotation" || !opts.planar || orientation_error <= opts.tolerance_rad),
+        disturbed_error_mm: disturbed,
         lost_contact: lost,
         deadline_misses: rig.misses - misses0,
     };
@@ -335,6 +355,11 @@ pub fn evaluate(
             opts.timeout_s,
             opts.hold.window_s
         );
+    }
+    if let Some(t) = opts.disturb_at_s
+        && !(t.is_finite() && t > 0.0)
+    {
+        bail!("--disturb-at must be a positive number of seconds, not {t}");
     }
     if !(opts.hold.still_mm.is_finite() && opts.hold.still_mm > 0.0) {
         bail!(
@@ -433,6 +458,7 @@ mod tests {
             timeout_s: 10.0,
             tolerance_mm: 2.0,
             hold: HoldRule::default(),
+            disturb_at_s: None,
             tolerance_rad: 0.1,
             sim: SimConfig::default(),
             servo: Vec::new(),

@@ -467,7 +467,10 @@ impl<'a> Rig<'a> {
     }
 
     /// A simulator control request; its answer (refusals are errors).
-    pub(super) fn sim_request(&mut self, req: SimControlRequest) -> anyhow::Result<SimControlResponse> {
+    pub(super) fn sim_request(
+        &mut self,
+        req: SimControlRequest,
+    ) -> anyhow::Result<SimControlResponse> {
         let r = match sim_request(&self.sim_client, req, Duration::from_secs(5)) {
             Ok(r) => r,
             Err(e) => {
@@ -597,4 +600,3 @@ fn toml_string(p: &Path) -> String {
     let s = p.display().to_string();
     format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
 }
-

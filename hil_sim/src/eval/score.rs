@@ -13,11 +13,11 @@ use serde::Serialize;
 use super::EvalOptions;
 
 /// Commanded linear speed under which the servo counts as at rest for the time to settle (m/s):
-/// a tenth of the daemon's default `max_linear_speed`.
-pub const REST_LINEAR_SPEED: f64 = 0.5e-3;
-/// Commanded angular speed under which the servo counts as at rest (rad/s): a tenth of the
+/// a fifth of the daemon's default `max_linear_speed`.
+pub const REST_LINEAR_SPEED: f64 = 1e-3;
+/// Commanded angular speed under which the servo counts as at rest (rad/s): a fifth of the
 /// daemon's default `max_angular_speed`.
-pub const REST_ANGULAR_SPEED: f64 = 0.03;
+pub const REST_ANGULAR_SPEED: f64 = 0.06;
 
 /// What ending still means: over the last `window_s` of a trial, the true contact point stays
 /// within `still_mm` of itself (the largest distance between two of its positions).
@@ -101,7 +101,13 @@ pub fn holding(trace: &TrialTrace, end_s: f64, tolerance_mm: f64, rule: &HoldRul
         .zip(&trace.contact_error_mm)
         .zip(&trace.contact)
         .filter(|((t, _), _)| **t >= from)
-        .map(|((_, e), c)| if e.is_finite() { *c } else { [f64::INFINITY; 3] })
+        .map(|((_, e), c)| {
+            if e.is_finite() {
+                *c
+            } else {
+                [f64::INFINITY; 3]
+            }
+        })
         .collect();
     let mut travel: f64 = 0.0;
     for (i, a) in window.iter().enumerate() {
@@ -154,7 +160,6 @@ pub(super) fn distance_mm(a: &[f64; 3], b: &[f64; 3]) -> f64 {
         * 1e3
 }
 
-
 /// One trial's outcome.
 #[derive(Debug, Clone, Serialize)]
 pub struct Trial {
@@ -199,6 +204,9 @@ pub struct Trial {
     pub still: bool,
     /// Reached and still (and, for the pad's yaw targets, within the orientation tolerance).
     pub success: bool,
+    /// With `--disturb-at`: the contact error just after the finger was pushed back to the
+    /// start (mm; none without a disturbance).
+    pub disturbed_error_mm: Option<f64>,
     /// The finger lost contact with the handle at some point.
     pub lost_contact: bool,
     /// Deadline misses the daemon counted during the trial (in real time, a loaded machine; in
@@ -389,6 +397,7 @@ mod tests {
             },
             still: ok,
             success: ok,
+            disturbed_error_mm: None,
             lost_contact: false,
             deadline_misses: 0,
         };
@@ -435,7 +444,11 @@ mod tests {
         let hunting = course(10.0, |t| {
             let phase = (t / 0.4).floor() as i64;
             let s = t / 0.4 - phase as f64;
-            let x = if phase % 2 == 0 { -1.0 + 2.0 * s } else { 1.0 - 2.0 * s };
+            let x = if phase % 2 == 0 {
+                -1.0 + 2.0 * s
+            } else {
+                1.0 - 2.0 * s
+            };
             (x, 0.005)
         });
         let h = holding(&hunting, 10.0, 2.0, &rule);
