@@ -522,7 +522,9 @@ pub fn locally_linear(ll: &LocallyLinearDynamics, q: &Query) -> Option<Action> {
 impl LinearDynamics {
     /// [`Self::scaled_least_effort_action`] with everything from the query.
     #[inline]
-    fn action_for(&self, q: &Query) -> Option<Action> {
+    /// The least-effort action for `q` under these dynamics (LL's action when they are
+    /// `h_fcnnLL(q.z_t)`'s).
+    pub fn action_for(&self, q: &Query) -> Option<Action> {
         self.scaled_least_effort_action(
             &q.z_t,
             &q.z_target,

@@ -498,21 +498,34 @@ impl ServoState {
     /// The latent state now, as the servo decides on it: under
     /// [`ServoTuning::delay_compensation`] the filtered reading's `z` moved on by the commanded
     /// motion the filter still hides (`z + B lead`, `B` the model's action Jacobian where the
-    /// inverse dynamics linearise, [`Dynamics::action_jacobian`]); else `z`.
+    /// inverse dynamics linearise, [`Dynamics::action_jacobian`]); else `z` (and no
+    /// linearisation). An LL model's linearisation at `z` is kept for its action.
     fn latent_now(
         &self,
         model: &Model,
         params: &ServoParams,
         q: &Query,
         prepared: Option<&NjPrepared>,
-    ) -> (Latent, Option<SMatrix<f64, LATENT_DIM, ACTION_DIM>>) {
+    ) -> (Latent, Option<Linearised>) {
         if !params.tuning.delay_compensation {
             return (q.z_t, None);
         }
-        let b = prepared
-            .and_then(|p| p.action_jacobian(q))
-            .unwrap_or_else(|| model.dynamics.action_jacobian(q));
-        (q.z_t + b * self.lead, Some(b))
+        let lin = match &model.dynamics {
+            Dynamics::LocallyLinear(ll) => {
+                let at_z = ll.matrices(&q.z_t);
+                Linearised {
+                    b: at_z.b,
+                    ll: Some(at_z),
+                }
+            }
+            Dynamics::NonLinear(_) => Linearised {
+                b: prepared
+                    .and_then(|p| p.action_jacobian(q))
+                    .unwrap_or_else(|| model.dynamics.action_jacobian(q)),
+                ll: None,
+            },
+        };
+        (q.z_t + lin.b * self.lead, Some(lin))
     }
 
     fn push(&mut self, z: Latent, a: Action) {
@@ -806,7 +819,7 @@ pub fn step_prepared(
         match (input.enabled, input.target) {
             (true, Some(target)) => {
                 let q = query(model, params, state, z, target);
-                let (z_now, b) = state.latent_now(model, params, &q, prepared);
+                let (z_now, lin) = state.latent_now(model, params, &q, prepared);
                 if (target - z_now).norm() <= band {
                     state.holding = true;
                     (ServoMode::TargetReached, Action::zeros(), false)
@@ -814,7 +827,7 @@ pub fn step_prepared(
                     state.holding = false;
                     // Servoing in contact: a fade from here may be pressed for `regain_s`.
                     state.regain_left = (params.tuning.regain_s / params.period_s).round() as u32;
-                    servo_toward(model, params, &state.last_command, q, (z_now, b), prepared)
+                    servo_toward(model, params, &state.last_command, q, (z_now, lin), prepared)
                 }
             }
             _ => (ServoMode::Idle, Action::zeros(), false),
@@ -874,13 +887,13 @@ fn servo_toward(
     params: &ServoParams,
     last: &Action,
     q: Query,
-    (z_now, b): (Latent, Option<SMatrix<f64, LATENT_DIM, ACTION_DIM>>),
+    (z_now, lin): (Latent, Option<Linearised>),
     prepared: Option<&NjPrepared>,
 ) -> (ServoMode, Action, bool) {
     let (z, target) = (q.z_t, q.z_target);
     // Under delay compensation, toward the target from the state now: the target as far ahead
     // of the filtered `z` as it is of `z_now`.
-    let q = match b {
+    let q = match lin {
         Some(_) => Query {
             z_target: z + (target - z_now),
             ..q
@@ -891,9 +904,12 @@ fn servo_toward(
     let ahead = prepared
         .filter(|_| method == Method::NeuralJacobian)
         .and_then(|p| p.action(&q));
-    let action = match ahead {
-        Some(a) => a.ok_or(ActionError::NoSolution),
-        None => model.dynamics.action(method, &q),
+    let ll = lin.and_then(|l| l.ll).filter(|_| method == Method::LocallyLinear);
+    let action = match (ahead, ll) {
+        (Some(a), _) => a.ok_or(ActionError::NoSolution),
+        // The same as the dispatch's `locally_linear` (its `z_t` is this `z`), computed once.
+        (None, Some(at_z)) => at_z.action_for(&q).ok_or(ActionError::NoSolution),
+        (None, None) => model.dynamics.action(method, &q),
     };
     let mut desired = match action {
         Ok(a) => a,
@@ -908,8 +924,8 @@ fn servo_toward(
             return (ServoMode::Fault(Fault::NoSolution), Action::zeros(), false);
         }
     };
-    if let Some(b) = b {
-        desired *= time_constant_scale(&b, &desired, &(target - z_now), &q, params);
+    if let Some(l) = lin {
+        desired *= time_constant_scale(&l.b, &desired, &(target - z_now), &q, params);
     }
     // Optional pressure hold: the motion along the pad's normal comes from the latent pressure
     // error instead of the inverse dynamics (the pad faces -z, so pressing is -z).
@@ -918,6 +934,14 @@ fn servo_toward(
     }
     let (a, limited) = limit(desired, last, params);
     (ServoMode::Servoing, a, limited)
+}
+
+/// What the delay compensation linearised: `B` ([`Dynamics::action_jacobian`]), and for an LL
+/// model its whole linearisation at `z_t`, which its action needs too (computed once).
+#[derive(Debug, Clone, Copy)]
+struct Linearised {
+    b: SMatrix<f64, LATENT_DIM, ACTION_DIM>,
+    ll: Option<crate::dynamics::LinearDynamics>,
 }
 
 /// The scale that makes `action`'s latent rate along the error `e` (weighted as the inverse

@@ -1,6 +1,7 @@
 //! `tactile-sim eval --plot DIR`: a figure per trial (the contact error and the latent error over
 //! time, the contact point's path on the skin) and a summary of the whole evaluation (success by
-//! motion type, each trial's error before and after, the time to converge), as PNG.
+//! motion type, each trial's error before and after, the time to settle), as PNG; each trial's
+//! figure also shows the commanded speed, which holds at zero once the servo settled.
 //!
 //! The path on the skin is drawn as seen from outside along the target's contact normal: the
 //! skin's surface points that face that way in grey, the start, the target and the path between
@@ -13,7 +14,7 @@ use nalgebra::Vector3;
 use plotters::prelude::*;
 use tactile_plot::{Area, FONT, PlotError, draw_err, render, series_colour};
 
-use super::score::{Trial, TrialTrace};
+use super::score::{REST_LINEAR_SPEED, Trial, TrialTrace};
 use crate::skin::Skin;
 
 /// Where the figures go and what they are drawn against.
@@ -41,7 +42,7 @@ impl Plotter {
     /// `trial-NNN.png` for `trial`; returns its path.
     pub fn trial(&self, trial: &Trial, trace: &TrialTrace) -> anyhow::Result<PathBuf> {
         let path = self.dir.join(format!("trial-{:03}.png", trial.index));
-        let png = render((1500, 480), |root| {
+        let png = render((2000, 480), |root| {
             draw_trial(root, trial, trace, &self.skin, self.tolerance_mm)
         });
         write(&path, png)
@@ -244,13 +245,19 @@ fn draw_trial(
         trial.force_n,
         trial.start_error_mm,
         trial.final_error_mm,
-        match trial.converged_s {
-            Some(t) if trial.success => format!("reached in {t:.1} s"),
+        match (trial.converged_s, trial.holding.settled_s) {
+            (Some(r), Some(s)) if trial.success => {
+                format!("reached in {r:.1} s, settled in {s:.1} s")
+            }
+            _ if trial.reached => format!(
+                "failed: reached, not still ({:.2} mm in the last seconds)",
+                trial.holding.travel_mm
+            ),
             _ => "failed".to_owned(),
         }
     );
     let root = root.titled(&title, (FONT, 22)).map_err(draw_err)?;
-    let panels = root.split_evenly((1, 3));
+    let panels = root.split_evenly((1, 4));
     time_series(
         &panels[0],
         "contact error",
@@ -267,7 +274,16 @@ fn draw_trial(
         &trace.latent_error,
         None,
     )?;
-    draw_skin_path(&panels[2], trace, skin)
+    let (t, speed): (Vec<f64>, Vec<f64>) = trace.command.iter().map(|c| (c.0, c.1 * 1e3)).unzip();
+    time_series(
+        &panels[2],
+        "commanded linear speed",
+        "mm/s",
+        &t,
+        &speed,
+        Some((REST_LINEAR_SPEED * 1e3, "at rest under")),
+    )?;
+    draw_skin_path(&panels[3], trace, skin)
 }
 
 /// The motion types in the trials, in first-seen order.
@@ -294,7 +310,7 @@ fn draw_success(area: &Area<'_>, trials: &[Trial]) -> Result<(), String> {
         .configure_mesh()
         .disable_x_mesh()
         .x_labels(0)
-        .y_desc("trials reaching the target (%)")
+        .y_desc("trials reaching and holding the target (%)")
         .label_style((FONT, 14))
         .axis_desc_style((FONT, 15))
         .draw()
@@ -366,14 +382,17 @@ fn draw_errors(area: &Area<'_>, trials: &[Trial], tolerance_mm: f64) -> Result<(
     legend(&mut chart)
 }
 
-fn draw_converged(area: &Area<'_>, trials: &[Trial], timeout_s: f64) -> Result<(), String> {
+fn draw_settled(area: &Area<'_>, trials: &[Trial], timeout_s: f64) -> Result<(), String> {
     let kinds = motions(trials);
     let t_max = timeout_s.max(0.1);
     let bins = 20usize;
     let width = t_max / bins as f64;
     let mut counts = vec![vec![0u32; bins]; kinds.len()];
     for t in trials.iter().filter(|t| t.success) {
-        if let (Some(s), Some(k)) = (t.converged_s, kinds.iter().position(|k| *k == t.motion)) {
+        if let (Some(s), Some(k)) = (
+            t.holding.settled_s,
+            kinds.iter().position(|k| *k == t.motion),
+        ) {
             counts[k][((s / width) as usize).min(bins - 1)] += 1;
         }
     }
@@ -383,7 +402,7 @@ fn draw_converged(area: &Area<'_>, trials: &[Trial], timeout_s: f64) -> Result<(
         .unwrap_or(1)
         .max(1);
     let mut chart = ChartBuilder::on(area)
-        .caption("time to converge (successes)", (FONT, 20))
+        .caption("time to settle (successes)", (FONT, 20))
         .margin(10)
         .x_label_area_size(40)
         .y_label_area_size(50)
@@ -439,5 +458,5 @@ fn draw_summary(
     let panels = root.split_evenly((1, 3));
     draw_success(&panels[0], trials)?;
     draw_errors(&panels[1], trials, tolerance_mm)?;
-    draw_converged(&panels[2], trials, timeout_s)
+    draw_settled(&panels[2], trials, timeout_s)
 }
