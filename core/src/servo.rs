@@ -218,13 +218,6 @@ impl ServoParams {
                 expected: "six finite numbers > 0",
             });
         }
-        if !(self.tuning.pressure_gain.is_finite() && self.tuning.pressure_gain >= 0.0) {
-            return Err(ParamError {
-                name: "pressure_gain",
-                value: self.tuning.pressure_gain,
-                expected: "a finite number >= 0",
-            });
-        }
         let f = self.tuning.regain_fraction;
         if !(f.is_finite() && f > 0.0 && f <= 1.0) {
             return Err(ParamError {
@@ -233,38 +226,37 @@ impl ServoParams {
                 expected: "a number in (0, 1]",
             });
         }
-        let t = self.tuning.regain_s;
-        if !(t.is_finite() && (0.0..=60.0).contains(&t)) {
-            return Err(ParamError {
-                name: "regain_s",
-                value: t,
-                expected: "0 to 60 s",
-            });
+        let t = &self.tuning;
+        let closed = [
+            (
+                "pressure_gain",
+                t.pressure_gain,
+                0.0,
+                f64::MAX,
+                "a finite number >= 0",
+            ),
+            ("regain_s", t.regain_s, 0.0, 60.0, "0 to 60 s"),
+            ("time_constant_s", t.time_constant_s, 0.0, 60.0, "0 to 60 s"),
+            ("resume_factor", t.resume_factor, 1.0, 100.0, "1 to 100"),
+            (
+                "deadband",
+                t.deadband,
+                0.0,
+                f64::MAX,
+                "a finite number >= 0",
+            ),
+        ];
+        match closed
+            .into_iter()
+            .find(|(_, v, lo, hi, _)| !(v.is_finite() && (*lo..=*hi).contains(v)))
+        {
+            Some((name, value, _, _, expected)) => Err(ParamError {
+                name,
+                value,
+                expected,
+            }),
+            None => Ok(()),
         }
-        let tc = self.tuning.time_constant_s;
-        if !(tc.is_finite() && (0.0..=60.0).contains(&tc)) {
-            return Err(ParamError {
-                name: "time_constant_s",
-                value: tc,
-                expected: "0 to 60 s",
-            });
-        }
-        let r = self.tuning.resume_factor;
-        if !(r.is_finite() && (1.0..=100.0).contains(&r)) {
-            return Err(ParamError {
-                name: "resume_factor",
-                value: r,
-                expected: "1 to 100",
-            });
-        }
-        if !(self.tuning.deadband.is_finite() && self.tuning.deadband >= 0.0) {
-            return Err(ParamError {
-                name: "deadband",
-                value: self.tuning.deadband,
-                expected: "a finite number >= 0",
-            });
-        }
-        Ok(())
     }
 }
 
@@ -793,45 +785,7 @@ pub fn step_prepared(
         state.holding = false;
         (ServoMode::NoContact, Action::zeros(), false)
     } else {
-        if !state.history_valid {
-            // Contact begins: the finger was at rest here, as far as the model can know.
-            state.z_hist = [z; HISTORY];
-            state.a_hist = [Action::zeros(); HISTORY];
-            state.cmd_s1 = [0.0; ACTION_DIM];
-            state.cmd_s2 = [0.0; ACTION_DIM];
-            state.moved = Action::zeros();
-            state.moved_s1 = [0.0; ACTION_DIM];
-            state.moved_s2 = [0.0; ACTION_DIM];
-            state.lead = Action::zeros();
-            state.history_valid = true;
-        }
-        if !(input.enabled && input.target.is_some()) {
-            state.holding = false;
-        }
-        // The dead band, wider while holding (hysteresis): a held servo resumes only when the
-        // error grows past `resume_factor` times it.
-        let band = params.tuning.deadband
-            * if state.holding {
-                params.tuning.resume_factor
-            } else {
-                1.0
-            };
-        match (input.enabled, input.target) {
-            (true, Some(target)) => {
-                let q = query(model, params, state, z, target);
-                let (z_now, lin) = state.latent_now(model, params, &q, prepared);
-                if (target - z_now).norm() <= band {
-                    state.holding = true;
-                    (ServoMode::TargetReached, Action::zeros(), false)
-                } else {
-                    state.holding = false;
-                    // Servoing in contact: a fade from here may be pressed for `regain_s`.
-                    state.regain_left = (params.tuning.regain_s / params.period_s).round() as u32;
-                    servo_toward(model, params, &state.last_command, q, (z_now, lin), prepared)
-                }
-            }
-            _ => (ServoMode::Idle, Action::zeros(), false),
-        }
+        in_contact_step(model, params, state, z, input, prepared)
     };
     if in_contact || (fading && state.history_valid) {
         let seen = state.seen_command(params, &command);
@@ -849,6 +803,65 @@ pub fn step_prepared(
         latent_error,
         mode,
         limited,
+    }
+}
+
+/// A cycle in contact: the history started if contact just began, then idle, held at the
+/// target (within the dead band, or the resume band while holding) or servoing toward it.
+#[inline]
+fn in_contact_step(
+    model: &Model,
+    params: &ServoParams,
+    state: &mut ServoState,
+    z: Latent,
+    input: &CycleInput,
+    prepared: Option<&NjPrepared>,
+) -> (ServoMode, Action, bool) {
+    if !state.history_valid {
+        // Contact begins: the finger was at rest here, as far as the model can know.
+        state.z_hist = [z; HISTORY];
+        state.a_hist = [Action::zeros(); HISTORY];
+        state.cmd_s1 = [0.0; ACTION_DIM];
+        state.cmd_s2 = [0.0; ACTION_DIM];
+        state.moved = Action::zeros();
+        state.moved_s1 = [0.0; ACTION_DIM];
+        state.moved_s2 = [0.0; ACTION_DIM];
+        state.lead = Action::zeros();
+        state.history_valid = true;
+    }
+    if !(input.enabled && input.target.is_some()) {
+        state.holding = false;
+    }
+    // The dead band, wider while holding (hysteresis): a held servo resumes only when the
+    // error grows past `resume_factor` times it.
+    let band = params.tuning.deadband
+        * if state.holding {
+            params.tuning.resume_factor
+        } else {
+            1.0
+        };
+    match (input.enabled, input.target) {
+        (true, Some(target)) => {
+            let q = query(model, params, state, z, target);
+            let (z_now, lin) = state.latent_now(model, params, &q, prepared);
+            if (target - z_now).norm() <= band {
+                state.holding = true;
+                (ServoMode::TargetReached, Action::zeros(), false)
+            } else {
+                state.holding = false;
+                // Servoing in contact: a fade from here may be pressed for `regain_s`.
+                state.regain_left = (params.tuning.regain_s / params.period_s).round() as u32;
+                servo_toward(
+                    model,
+                    params,
+                    &state.last_command,
+                    q,
+                    (z_now, lin),
+                    prepared,
+                )
+            }
+        }
+        _ => (ServoMode::Idle, Action::zeros(), false),
     }
 }
 
@@ -904,7 +917,9 @@ fn servo_toward(
     let ahead = prepared
         .filter(|_| method == Method::NeuralJacobian)
         .and_then(|p| p.action(&q));
-    let ll = lin.and_then(|l| l.ll).filter(|_| method == Method::LocallyLinear);
+    let ll = lin
+        .and_then(|l| l.ll)
+        .filter(|_| method == Method::LocallyLinear);
     let action = match (ahead, ll) {
         (Some(a), _) => a.ok_or(ActionError::NoSolution),
         // The same as the dispatch's `locally_linear` (its `z_t` is this `z`), computed once.

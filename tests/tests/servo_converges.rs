@@ -22,9 +22,9 @@ fn eval(args: &[&str]) -> (serde_json::Value, usize, usize) {
 }
 
 /// The same with `trials` trials.
-fn eval_n(trials: usize, args: &[&str]) -> (serde_json::Value, usize, usize) {
+fn eval_n(n: usize, args: &[&str]) -> (serde_json::Value, usize, usize) {
     let out = Command::new(binary("tactile-sim").expect("tactile-sim"))
-        .args(["eval", "--trials", &trials.to_string(), "--json"])
+        .args(["eval", "--trials", &n.to_string(), "--json"])
         .args(args)
         .env("TACTILE_LOG", "warn")
         .output()
@@ -34,7 +34,7 @@ fn eval_n(trials: usize, args: &[&str]) -> (serde_json::Value, usize, usize) {
     eprintln!("{stderr}");
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
     let trials = report["trials"].as_array().expect("trials");
-    assert_eq!(trials.len(), trials_asked(&report, trials), "{report}");
+    assert_eq!(trials.len(), n, "{report}");
 
     for t in trials {
         let e0 = t["start_error_mm"].as_f64().expect("start error");
@@ -92,12 +92,6 @@ fn the_geometry_aware_servo_reaches_every_target() {
     assert_eq!(report["controller"], "geometry", "{report}");
     assert_eq!(closer, 8, "{report}");
     assert_eq!(ok, 8, "{}", report["summary"]);
-}
-
-/// `trials`, after checking the report has as many.
-fn trials_asked(report: &serde_json::Value, trials: usize) -> usize {
-    assert_eq!(report["trials"].as_array().map(Vec::len), Some(trials));
-    trials
 }
 
 /// Trials of `report` that ended still (their contact moved under 0.2 mm in the last 3 s).

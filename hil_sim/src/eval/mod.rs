@@ -79,7 +79,7 @@ pub struct EvalOptions {
     pub trace: Option<PathBuf>,
     /// Turn the daemon's flight recorder on (continuous) into this directory.
     pub record: Option<PathBuf>,
-    /// Draw a figure per trial and a summary into this directory ([`crate::eval_plot`]).
+    /// Draw a figure per trial and a summary into this directory (module `eval::plot`).
     pub plot: Option<PathBuf>,
     /// Run the daemon with SCHED_FIFO and locked memory (its defaults) instead of without.
     pub fifo: bool,
@@ -333,13 +333,8 @@ fn run_trial(
     Ok(Some((trial, course)))
 }
 
-/// Run the evaluation; `progress` sees each trial as it ends. Stops early (with the trials so
-/// far) when `stop` is set.
-pub fn evaluate(
-    opts: &EvalOptions,
-    stop: &AtomicBool,
-    mut progress: impl FnMut(&Trial),
-) -> anyhow::Result<Vec<Trial>> {
+/// The options' numbers in range, or an error naming the flag.
+fn check_options(opts: &EvalOptions) -> anyhow::Result<()> {
     if !(opts.timeout_s.is_finite() && opts.timeout_s > 0.0) {
         bail!(
             "--timeout must be a positive number of seconds, not {}",
@@ -367,6 +362,17 @@ pub fn evaluate(
             opts.hold.still_mm
         );
     }
+    Ok(())
+}
+
+/// Run the evaluation; `progress` sees each trial as it ends. Stops early (with the trials so
+/// far) when `stop` is set.
+pub fn evaluate(
+    opts: &EvalOptions,
+    stop: &AtomicBool,
+    mut progress: impl FnMut(&Trial),
+) -> anyhow::Result<Vec<Trial>> {
+    check_options(opts)?;
     let mut trace = match &opts.trace {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,

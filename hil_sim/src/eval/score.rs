@@ -137,7 +137,7 @@ pub fn holding(trace: &TrialTrace, end_s: f64, tolerance_mm: f64, rule: &HoldRul
         .map_or(f64::NEG_INFINITY, |c| c.0);
     let mut settled = None;
     for (t, e) in trace.t_s.iter().zip(&trace.contact_error_mm).rev() {
-        if !(*e <= tolerance_mm) || *t < last_moving {
+        if e.is_nan() || *e > tolerance_mm || *t < last_moving {
             break;
         }
         settled = Some(*t);
@@ -288,36 +288,7 @@ pub fn table(trials: &[Trial], opts: &EvalOptions) -> String {
          converged   settled  travel  force err  angle err  result\n",
     );
     for t in trials {
-        s.push_str(&format!(
-            "{:>5} {:<12} ({:>6.1}, {:>5.2})        ({:>6.1}, {:>5.2})        {:>6.2} -> {:>6.2}         \
-             {:>9} {:>9} {:>7}  {:>+7.2} N  {:>5.3} rad  {}\n",
-            t.index,
-            t.motion,
-            t.target[0] * 1e3,
-            t.target[1],
-            t.start[0] * 1e3,
-            t.start[1],
-            t.start_error_mm,
-            t.final_error_mm,
-            t.converged_s
-                .map_or_else(|| "-".to_owned(), |c| format!("{c:.2} s")),
-            t.holding
-                .settled_s
-                .map_or_else(|| "-".to_owned(), |c| format!("{c:.2} s")),
-            if t.holding.travel_mm.is_finite() {
-                format!("{:.2}", t.holding.travel_mm)
-            } else {
-                "lost".to_owned()
-            },
-            t.force_error_n,
-            t.orientation_error_rad,
-            match (t.success, t.lost_contact, t.reached) {
-                (true, _, _) => "ok",
-                (false, _, true) if !t.still => "FAILED (reached, not still)",
-                (false, true, _) => "FAILED (lost contact)",
-                (false, false, _) => "FAILED",
-            }
-        ));
+        s.push_str(&row(t));
     }
     s.push_str(&format!(
         "\nsuccess = reached (within {} mm at the timeout, having stayed within it) and still (the \
@@ -366,6 +337,40 @@ pub fn table(trials: &[Trial], opts: &EvalOptions) -> String {
         ));
     }
     s
+}
+
+/// One trial's line of [`table`].
+fn row(t: &Trial) -> String {
+    format!(
+        "{:>5} {:<12} ({:>6.1}, {:>5.2})        ({:>6.1}, {:>5.2})        {:>6.2} -> {:>6.2}         \
+         {:>9} {:>9} {:>7}  {:>+7.2} N  {:>5.3} rad  {}\n",
+        t.index,
+        t.motion,
+        t.target[0] * 1e3,
+        t.target[1],
+        t.start[0] * 1e3,
+        t.start[1],
+        t.start_error_mm,
+        t.final_error_mm,
+        t.converged_s
+            .map_or_else(|| "-".to_owned(), |c| format!("{c:.2} s")),
+        t.holding
+            .settled_s
+            .map_or_else(|| "-".to_owned(), |c| format!("{c:.2} s")),
+        if t.holding.travel_mm.is_finite() {
+            format!("{:.2}", t.holding.travel_mm)
+        } else {
+            "lost".to_owned()
+        },
+        t.force_error_n,
+        t.orientation_error_rad,
+        match (t.success, t.lost_contact, t.reached) {
+            (true, _, _) => "ok",
+            (false, _, true) if !t.still => "FAILED (reached, not still)",
+            (false, true, _) => "FAILED (lost contact)",
+            (false, false, _) => "FAILED",
+        }
+    )
 }
 
 #[cfg(test)]
