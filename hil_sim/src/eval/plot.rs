@@ -450,8 +450,10 @@ fn draw_summary(
     timeout_s: f64,
 ) -> Result<(), String> {
     let ok = trials.iter().filter(|t| t.success).count();
+    let reached = trials.iter().filter(|t| t.reached).count();
     let title = format!(
-        "{ok} of {} trials reached the target within {tolerance_mm} mm",
+        "{ok} of {} trials reached the target within {tolerance_mm} mm and held still there \
+         ({reached} reached)",
         trials.len()
     );
     let root = root.titled(&title, (FONT, 22)).map_err(draw_err)?;
