@@ -137,7 +137,7 @@ pub fn holding(trace: &TrialTrace, end_s: f64, tolerance_mm: f64, rule: &HoldRul
         .map_or(f64::NEG_INFINITY, |c| c.0);
     let mut settled = None;
     for (t, e) in trace.t_s.iter().zip(&trace.contact_error_mm).rev() {
-        if e.is_nan() || *e > tolerance_mm || *t < last_moving {
+        if e.is_nan() || *e > tolerance_mm || *t <= last_moving {
             break;
         }
         settled = Some(*t);
