@@ -79,14 +79,18 @@ fn a_closed_loop_run_replays_bit_identical_and_a_changed_input_byte_is_found() {
         String::from_utf8_lossy(&out.stderr)
     );
     // `--plot`: a figure per trial and the summary, each a PNG of the size drawn.
-    for name in ["trial-000.png", "trial-001.png", "summary.png"] {
+    for (name, width) in [
+        ("trial-000.png", 2000),
+        ("trial-001.png", 2000),
+        ("summary.png", 1500),
+    ] {
         let png = std::fs::read(dir.path().join("plots").join(name)).expect(name);
         assert_eq!(&png[1..4], b"PNG", "{name}");
         let (w, h) = (
             u32::from_be_bytes(png[16..20].try_into().expect("width")),
             u32::from_be_bytes(png[20..24].try_into().expect("height")),
         );
-        assert_eq!((w, h), (1500, 480), "{name}");
+        assert_eq!((w, h), (width, 480), "{name}");
     }
     let files = recordings(&rec_dir);
     assert_eq!(files.len(), 1, "{files:?}");

@@ -274,7 +274,8 @@ fn in_contact_step(
             let q = query(model, params, state, z, target);
             let (z_now, lin) = state.latent_now(model, params, &q, prepared);
             if (target - z_now).norm() <= band {
-                state.holding = true;
+                // Without hysteresis (the paper's) there is no holding to remember.
+                state.holding = params.tuning.resume_factor > 1.0;
                 (ServoMode::TargetReached, Action::zeros(), false)
             } else {
                 state.holding = false;
