@@ -94,6 +94,14 @@ fn the_geometry_aware_servo_reaches_every_target() {
     assert_eq!(ok, 8, "{}", report["summary"]);
 }
 
+/// The shipped model's path (the tests run in `tests/`, not at the workspace root).
+fn shipped_model() -> String {
+    workspace_root()
+        .join("models/default.safetensors")
+        .display()
+        .to_string()
+}
+
 /// Trials of `report` that ended still (their contact moved under 0.2 mm in the last 3 s).
 fn still(report: &serde_json::Value) -> usize {
     report["trials"]
@@ -111,8 +119,11 @@ fn still(report: &serde_json::Value) -> usize {
 /// (5 of these 8; 81 of 100 trials on this seed).
 #[test]
 fn the_servo_holds_still_where_the_one_step_servo_hunts() {
-    let (held, _, ok) = eval(&[]);
+    let model = shipped_model();
+    let (held, _, ok) = eval(&["--model", &model]);
     let (hunting, _, _) = eval(&[
+        "--model",
+        &model,
         "--servo",
         "delay_compensation=false",
         "--servo",
@@ -134,7 +145,8 @@ fn the_servo_holds_still_where_the_one_step_servo_hunts() {
 /// target, 5 s after enabling, the servo still enabled) is servoed back and settles again.
 #[test]
 fn a_settled_contact_pushed_away_is_servoed_back_and_settles_again() {
-    let (report, _, ok) = eval_n(4, &["--disturb-at", "5"]);
+    let model = shipped_model();
+    let (report, _, ok) = eval_n(4, &["--model", &model, "--disturb-at", "5"]);
     for t in report["trials"].as_array().expect("trials") {
         let pushed = t["disturbed_error_mm"].as_f64().expect("disturbed");
         assert!(
