@@ -214,8 +214,15 @@ pub struct TrainingSection {
     pub lat_struct: bool,
     /// Train through `L_ID`.
     pub id_loss: bool,
-    /// Seed of initialisation and batches.
+    /// Seed of initialisation and batches (of the first candidate; the others' are derived
+    /// from it).
     pub seed: u64,
+    /// Models trained, each from its own seed, of which the one with the best servo agreement
+    /// on the held-out demonstrations is kept (`tactile_trainer::validation`); 1: one model,
+    /// as the paper trains.
+    pub candidates: u32,
+    /// Candidates trained at once (threads, each runs one); 0: one per core.
+    pub jobs: u32,
     /// Precision of the training computation.
     pub precision: Precision,
     /// How the step is computed.
@@ -251,6 +258,8 @@ impl Default for TrainingSection {
             lat_struct: true,
             id_loss: true,
             seed: 0,
+            candidates: 3,
+            jobs: 0,
             precision: Precision::default(),
             backend: Backend::default(),
             checkpoint_every: 10_000,
@@ -335,6 +344,8 @@ impl Config for TrainerConfig {
         );
         c.int("training.iterations", t.iterations, 1, 100_000_000);
         c.int("training.chain", t.chain, 1, 16);
+        c.int("training.candidates", t.candidates, 1, 64);
+        c.int("training.jobs", t.jobs, 0, 1024);
         c.float(
             "training.learning_rate",
             t.learning_rate,

@@ -19,7 +19,9 @@
 //! `contact_threshold` (pressure `p`, in counts), `latent_min` and `latent_max` (three numbers
 //! each, comma-separated), `description`, optionally `servo.action_scale` (six comma-separated
 //! numbers the trainer derived from the demonstrations, absent in older files) with
-//! `servo.source` (how), optionally the place map ([`crate::place`]: tensors `place.latent`,
+//! `servo.source` (how), optionally `validation.agreement` (the trainer's servo agreement on
+//! held-out demonstrations, -1 to 1; absent in older files) with `validation.source`, optionally
+//! the place map ([`crate::place`]: tensors `place.latent`,
 //! `place.slope`, `place.pressure` `[nu, nv, 3]` and `place.supported` `[nu, nv]` (1 or 0),
 //! metadata `place.sensor`, `place.u` and `place.v` (the first and last node, m and rad),
 //! `place.pressure_ref` and `place.source`; absent in older files), and `content_hash`: the SHA-256 (hex) of
@@ -73,6 +75,33 @@ pub struct ModelMeta {
     /// Servo settings the trainer derived from the demonstrations, which the daemon uses unless
     /// its configuration sets them; `None` in model files made before there were any.
     pub servo: Option<ServoFromData>,
+    /// How good the trainer found the model on held-out demonstrations; `None` in model files
+    /// made before it measured.
+    pub validation: Option<Validation>,
+}
+
+/// Models whose [`Validation::agreement`] is below this reached under 90 % of their targets in
+/// closed loop, in the models measured (README.md, "A model you can trust"): the trainer and
+/// `tactilectl model info` warn.
+pub const TRUSTED_AGREEMENT: f64 = 0.5;
+
+/// The trainer's validation of a model (metadata `validation.agreement`, a number from -1 to 1,
+/// and `validation.source`, free text).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Validation {
+    /// The servo agreement on held-out demonstrations (`tactile_trainer::validation`): how well
+    /// the servo's action toward a demonstrated state agrees with the demonstrated motion, from
+    /// -1 to 1.
+    pub agreement: f64,
+    /// What it was measured on, and the candidates it was chosen from.
+    pub source: String,
+}
+
+impl Validation {
+    /// Whether the agreement reaches [`TRUSTED_AGREEMENT`].
+    pub fn trusted(&self) -> bool {
+        self.agreement >= TRUSTED_AGREEMENT
+    }
 }
 
 /// Servo settings derived from a model's demonstrations (metadata `servo.action_scale`, six
@@ -342,6 +371,10 @@ impl Model {
             out.push(("servo.action_scale", scale.join(",")));
             out.push(("servo.source", servo.source.clone()));
         }
+        if let Some(v) = &m.validation {
+            out.push(("validation.agreement", v.agreement.to_string()));
+            out.push(("validation.source", v.source.clone()));
+        }
         if let Some(p) = &self.places {
             out.push(("place.sensor", p.sensor.clone()));
             out.push(("place.u", format!("{},{}", p.u[0], p.u[1])));
@@ -594,6 +627,26 @@ impl Model {
                         action_scale,
                         source: info
                             .get("servo.source")
+                            .map(|d| (*d).to_owned())
+                            .unwrap_or_default(),
+                    })
+                }
+            },
+            validation: match info.get("validation.agreement") {
+                None => None,
+                Some(v) => {
+                    let expected = "a number from -1 to 1";
+                    let agreement: f64 = v
+                        .trim()
+                        .parse()
+                        .map_err(|_| bad("validation.agreement", v, expected))?;
+                    if !(-1.0..=1.0).contains(&agreement) {
+                        return Err(bad("validation.agreement", v, expected));
+                    }
+                    Some(Validation {
+                        agreement,
+                        source: info
+                            .get("validation.source")
                             .map(|d| (*d).to_owned())
                             .unwrap_or_default(),
                     })

@@ -102,6 +102,7 @@ pub fn random_model(seed: u64, kind: DynamicsKind) -> Model {
             latent_max: [1.0, 1.0, 1.0],
             description: format!("random weights, seed {seed}"),
             servo: None,
+            validation: None,
         },
         input_norm: InputNormalization {
             mean: Reading::from_element(-50.0),

@@ -956,9 +956,20 @@ impl Control {
                 Some(m) => {
                     let (p, source) = Self::params_of(&self.cfg, Some(m));
                     let scale = p.tuning.action_scale.map(|v| format!("{v:.3}"));
-                    // The hash is in `model_hash`; the message has room for the rest.
+                    // The hash is in `model_hash`; the message has room for the rest, the
+                    // validation first (a warning must not be cut off).
+                    let validation = match &m.model.meta.validation {
+                        Some(v) if v.trusted() => format!("agreement {:.3}", v.agreement),
+                        Some(v) => format!(
+                            "WARNING agreement {:.3} < {}: expect under 90 % of targets; \
+                             train again",
+                            v.agreement,
+                            tactile_core::model::TRUSTED_AGREEMENT
+                        ),
+                        None => "not validated (made before models were)".to_owned(),
+                    };
                     format!(
-                        "action_scale [{}] from {}; {}",
+                        "{validation}; action_scale [{}] from {}; {}",
                         scale.join(", "),
                         source.as_str(),
                         m.model.meta.description

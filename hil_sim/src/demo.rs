@@ -418,6 +418,12 @@ pub struct DemoStats {
 
 /// Run demonstrations `demos` (indices) of the set at `scale`, from where the world is, handing
 /// every event to `sink` in time order. Time stamps are simulated time.
+///
+/// Tick for tick what `tactile-sim run --demo` does live (`serve`): each tick reads the sensor
+/// when it is a sample tick (once), then takes the demonstrator's twist, starting the next
+/// demonstration on the tick after the last one ended (that tick still moves, with zero twist).
+/// So a live recording of the same demonstrations holds the same samples, sequence number for
+/// sequence number (tests/tests/live_equals_offline.rs).
 pub fn run<E>(
     world: &mut World,
     demos: impl IntoIterator<Item = u32>,
@@ -427,48 +433,62 @@ pub fn run<E>(
 ) -> Result<DemoStats, DemoError<E>> {
     let mut stats = DemoStats::default();
     let dt = world.robot_dt();
-    for index in demos {
-        let id = DemoId::nth(index).ok_or(DemoError::NoSuchDemo(index))?;
-        let script = Script::new(world, id, scale, seed).map_err(DemoError::Sim)?;
-        let start_ns = world.time_ns();
-        let mut contact_samples = 0;
-        let mut t = 0.0;
-        loop {
-            if world.is_sample_tick() {
-                let now = world.time_ns();
-                let (s, truth) = world.sample(now);
-                stats.tactile_samples += 1;
-                if truth.in_contact == 1 {
-                    contact_samples += 1;
-                }
-                sink(Event::Sample(s, truth)).map_err(DemoError::Sink)?;
+    let mut queue = demos.into_iter();
+    // The demonstration running: its script, time into it, start, contact samples so far.
+    let mut current: Option<(Script, f64, DemoId, u64, u64)> = None;
+    loop {
+        if world.is_sample_tick() {
+            let now = world.time_ns();
+            let (s, truth) = world.sample(now);
+            stats.tactile_samples += 1;
+            if let Some(c) = &mut current
+                && truth.in_contact == 1
+            {
+                c.4 += 1;
             }
-            let Some(xi) = script.twist(world, t, dt).map_err(DemoError::Sim)? else {
+            sink(Event::Sample(s, truth)).map_err(DemoError::Sink)?;
+        }
+        if current.is_none() {
+            let Some(index) = queue.next() else {
                 break;
             };
-            if let Some(want) = script.desired(world, t).map_err(DemoError::Sim)? {
-                let e = pose_error(&want, &world.pose());
-                stats.max_position_error =
-                    stats.max_position_error.max(e.fixed_rows::<3>(0).norm());
-                stats.max_rotation_error =
-                    stats.max_rotation_error.max(e.fixed_rows::<3>(3).norm());
-            }
-            world.step(&xi);
-            let now = world.time_ns();
-            let state = world.robot_state(now);
-            stats.robot_states += 1;
-            sink(Event::Robot(state)).map_err(DemoError::Sink)?;
-            t += dt;
+            let id = DemoId::nth(index).ok_or(DemoError::NoSuchDemo(index))?;
+            let script = Script::new(world, id, scale, seed).map_err(DemoError::Sim)?;
+            current = Some((script, 0.0, id, world.time_ns(), 0));
         }
-        let seg = Segment {
-            id,
-            start_ns,
-            end_ns: world.time_ns(),
-            contact_samples,
+        let Some((script, t, id, start_ns, contact_samples)) = &mut current else {
+            break;
         };
-        stats.contact_samples += contact_samples;
-        stats.demos += 1;
-        sink(Event::Segment(seg)).map_err(DemoError::Sink)?;
+        let xi = match script.twist(world, *t, dt).map_err(DemoError::Sim)? {
+            Some(xi) => {
+                if let Some(want) = script.desired(world, *t).map_err(DemoError::Sim)? {
+                    let e = pose_error(&want, &world.pose());
+                    stats.max_position_error =
+                        stats.max_position_error.max(e.fixed_rows::<3>(0).norm());
+                    stats.max_rotation_error =
+                        stats.max_rotation_error.max(e.fixed_rows::<3>(3).norm());
+                }
+                *t += dt;
+                xi
+            }
+            None => {
+                let seg = Segment {
+                    id: *id,
+                    start_ns: *start_ns,
+                    end_ns: world.time_ns(),
+                    contact_samples: *contact_samples,
+                };
+                stats.contact_samples += *contact_samples;
+                stats.demos += 1;
+                sink(Event::Segment(seg)).map_err(DemoError::Sink)?;
+                current = None;
+                Twist::zeros()
+            }
+        };
+        world.step(&xi);
+        let state = world.robot_state(world.time_ns());
+        stats.robot_states += 1;
+        sink(Event::Robot(state)).map_err(DemoError::Sink)?;
     }
     stats.sim_seconds = world.time_ns() as f64 * 1e-9;
     Ok(stats)

@@ -6,10 +6,11 @@
 //! Real processes, real shared memory, a service prefix of its own.
 
 use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant};
 
 use tactile_ipc::ServiceNames;
 use tactile_tests::{Proc, binary, workspace_root};
+
+mod demonstrating;
 
 /// One demonstration per sub-part and motion (rotation 0-20, translation 21-48), shortened.
 const DEMOS: &str = "0,3,6,9,12,15,18,21,25,29,33,37,41,45";
@@ -42,18 +43,6 @@ fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
-/// Demonstrations still running or queued, from `tactile-sim ctl status`.
-fn demos_left(prefix: &str) -> Option<u32> {
-    let out = Command::new(binary("tactile-sim").expect("binary"))
-        .args(["--prefix", prefix, "ctl", "status"])
-        .stdin(Stdio::null())
-        .output()
-        .ok()?;
-    let s = text(&out.stdout);
-    let after = s.split("demo running ").nth(1)?;
-    after.split(',').next()?.trim().parse().ok()
-}
-
 #[test]
 fn record_live_demonstrations_train_publish_and_servo() {
     let names = ServiceNames::unique("test-live-flow").expect("prefix");
@@ -75,42 +64,24 @@ fn record_live_demonstrations_train_publish_and_servo() {
     .expect("daemon config");
     let mut daemon = Proc::spawn("tactiled", &["--config", cfg.to_str().expect("utf8")]);
 
-    // The recorder first (it waits for the streams), then the simulator demonstrating.
-    let mut recorder = Proc::spawn(
-        "tactile-train",
-        &[
-            "--prefix",
-            &prefix,
-            "record",
-            "--sensor",
-            sensor,
-            "--out",
-            recording.to_str().expect("utf8"),
-        ],
+    // The recorder first, until it says it records (what the simulator sends before is not
+    // kept), then the simulator demonstrating.
+    let mut recorder = demonstrating::start_recorder(
+        &prefix,
+        std::path::Path::new(sensor),
+        &recording,
+        &dir.path().join("record.log"),
     );
-    std::thread::sleep(Duration::from_millis(500));
     let mut sim = Proc::spawn(
         "tactile-sim",
         &[
             "--prefix", &prefix, "run", "--mode", "realtime", "--demo", DEMOS, "--scale", SCALE,
         ],
     );
-    let deadline = Instant::now() + Duration::from_secs(300);
-    let mut started = false;
-    loop {
-        match demos_left(&prefix) {
-            Some(0) if started => break,
-            Some(n) if n > 0 => started = true,
-            _ => {}
-        }
-        assert!(
-            Instant::now() < deadline,
-            "the demonstrations did not end in 300 s"
-        );
-        std::thread::sleep(Duration::from_millis(250));
-    }
+    demonstrating::wait_demos_done(&prefix, 300);
     recorder.signal(libc::SIGINT);
-    let (code, log) = recorder.stop();
+    let (code, _) = recorder.stop();
+    let log = std::fs::read_to_string(dir.path().join("record.log")).unwrap_or_default();
     assert_eq!(code, Some(0), "tactile-train record: {log}");
     println!("record: {log}");
 

@@ -89,6 +89,11 @@ enum Command {
         /// Seed (overrides training.seed).
         #[arg(long)]
         seed: Option<u64>,
+        /// Models to train, each from its own seed, keeping the one with the best servo
+        /// agreement on the held-out demonstrations (overrides training.candidates; 1: one
+        /// model, as the paper trains).
+        #[arg(long)]
+        candidates: Option<u32>,
         /// Write the running losses as JSON lines to this file.
         #[arg(long)]
         metrics: Option<PathBuf>,
@@ -272,6 +277,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             no_lat_struct,
             no_id_loss,
             seed,
+            candidates,
             metrics,
             log_every,
             no_progress,
@@ -298,6 +304,9 @@ pub fn run() -> anyhow::Result<ExitCode> {
             }
             if let Some(s) = seed {
                 t.seed = *s;
+            }
+            if let Some(n) = candidates {
+                t.candidates = *n;
             }
             let cfg = checked(&cfg)?;
             let stop = stop_flag()?;
@@ -330,18 +339,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             match crate::pipeline::train(&prep, &cfg, &opts, &stop)? {
                 None => Ok(ExitCode::from(130)),
                 Some(s) => {
-                    println!(
-                        "{}: {} iterations ({} in this run, {:.2} ms per iteration), model {}",
-                        out.display(),
-                        s.iterations,
-                        s.ran,
-                        1e3 * s.seconds / s.ran.max(1) as f64,
-                        s.model_hash
-                    );
-                    println!(
-                        "running losses: AER {:.4} MDS {:.3e} CDP {:.3e} LFD {:.3e} ID {:.4}",
-                        s.losses.aer, s.losses.mds, s.losses.cdp, s.losses.lfd, s.losses.id
-                    );
+                    print_run(out, &s);
                     Ok(ExitCode::SUCCESS)
                 }
             }
@@ -464,5 +462,47 @@ pub fn run() -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+    }
+}
+
+/// What `train` prints when it has written the model: the run, each candidate, the agreement of
+/// the one kept (with a warning below the trusted level).
+fn print_run(out: &std::path::Path, s: &crate::pipeline::RunSummary) {
+    println!(
+        "{}: {} iterations x {} candidate{} ({} iterations in this run, {:.1} s), model {}",
+        out.display(),
+        s.iterations,
+        s.candidates.len(),
+        if s.candidates.len() == 1 { "" } else { "s" },
+        s.ran,
+        s.seconds,
+        s.model_hash
+    );
+    for (c, k) in s.candidates.iter().enumerate() {
+        let mark = if c == s.kept { "kept" } else { "    " };
+        match (&k.losses, &k.agreement) {
+            (Some(l), Some(a)) => println!(
+                "  {mark} candidate {c} (seed {}): agreement {:.3} (translation {:.3}, rotation \
+                 {:.3}); losses AER {:.4} MDS {:.3e} CDP {:.3e} LFD {:.3e} ID {:.4}",
+                k.seed, a.score, a.translational, a.rotational, l.aer, l.mds, l.cdp, l.lfd, l.id
+            ),
+            (Some(l), None) => println!(
+                "  {mark} candidate {c} (seed {}): no agreement (nothing held out to measure \
+                 on); losses AER {:.4} MDS {:.3e} CDP {:.3e} LFD {:.3e} ID {:.4}",
+                k.seed, l.aer, l.mds, l.cdp, l.lfd, l.id
+            ),
+            (None, _) => println!(
+                "  {mark} candidate {c} (seed {}): diverged ({})",
+                k.seed,
+                k.failed.as_deref().unwrap_or("no model")
+            ),
+        }
+    }
+    match &s.candidates[s.kept].agreement {
+        Some(a) => println!("{}", crate::validation::describe(a)),
+        None => println!(
+            "no servo agreement: the held-out demonstrations give no pair to measure on; the \
+             model is not validated (record longer demonstrations)"
+        ),
     }
 }

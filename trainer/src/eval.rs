@@ -97,6 +97,10 @@ pub struct Evaluation {
     pub chains: usize,
     /// Inverse dynamics.
     pub inverse_dynamics: Vec<IdScore>,
+    /// The servo agreement on the held-out segments ([`crate::validation`]); `None` in
+    /// evaluations written before it.
+    #[serde(default)]
+    pub agreement: Option<crate::validation::Agreement>,
 }
 
 /// Evaluate `model` on `prep`.
@@ -110,6 +114,11 @@ pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::R
     let (mds_nmse, mds_pairs) = mds_nmse(model, prep, opts)?;
     let (chain_nmse, chains) = chain_nmse(model, prep, opts)?;
     let inverse_dynamics = inverse_dynamics_scores(model, prep, opts)?;
+    let agreement = Some(crate::validation::agreement(
+        model,
+        prep,
+        opts.latent_per_metre,
+    )?);
     Ok(Evaluation {
         model_hash: model.content_hash_hex(),
         ae_nmse,
@@ -118,6 +127,7 @@ pub fn evaluate(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::R
         chain_nmse,
         chains,
         inverse_dynamics,
+        agreement,
     })
 }
 
@@ -495,6 +505,9 @@ pub fn to_text(e: &Evaluation) -> String {
             "  {:<6} {:<22} {:>10.4} {:>13.4} {:>7}",
             r.method, r.setting, r.rotational, r.translational, r.tuples
         );
+    }
+    if let Some(a) = &e.agreement {
+        let _ = writeln!(s, "{}", crate::validation::describe(a));
     }
     s
 }

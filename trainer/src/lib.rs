@@ -10,6 +10,8 @@
 //! - [`train`]: the training loop (losses, two RMSProp optimizers, checkpoints, export);
 //! - [`pipeline`]: recording file to model file;
 //! - [`eval`]: the paper's evaluation of a model;
+//! - [`validation`]: the servo agreement on held-out demonstrations, which predicts the closed
+//!   loop;
 //! - [`report`] and [`compare`]: the variants the paper compares, figures and claims;
 //! - [`publish`]: a model file to a running daemon;
 //! - [`files`]: output files that are never half written.
@@ -34,3 +36,4 @@ pub mod replay_figure;
 pub mod report;
 pub mod servo_settings;
 pub mod train;
+pub mod validation;

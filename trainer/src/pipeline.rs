@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use sha2::{Digest, Sha256};
-use tactile_config::TrainerConfig;
+use tactile_config::{TrainerConfig, TrainingSection};
 use tactile_core::dynamics::Method;
 use tactile_core::model::{Model, ModelMeta, ServoFromData};
 use tactile_recording::Recording;
@@ -144,41 +144,86 @@ pub struct RunOptions {
 /// What a finished run reports.
 #[derive(Debug, Clone)]
 pub struct RunSummary {
-    /// Iterations at the end.
+    /// Iterations at the end (of each candidate).
     pub iterations: u64,
-    /// Running losses at the end.
+    /// Running losses at the end, of the model kept.
     pub losses: Losses,
-    /// Wall time of the iterations this process ran (s).
+    /// Wall time of the iterations this process ran (s), all candidates.
     pub seconds: f64,
-    /// Iterations this process ran.
+    /// Iterations this process ran, all candidates.
     pub ran: u64,
     /// The model's content hash.
     pub model_hash: String,
-    /// The model.
+    /// The model kept.
     pub model: Model,
+    /// Every candidate, in order.
+    pub candidates: Vec<CandidateSummary>,
+    /// Which of them was kept.
+    pub kept: usize,
+}
+
+/// One candidate of a run ([`TrainingSection::candidates`](tactile_config::TrainingSection)).
+#[derive(Debug, Clone)]
+pub struct CandidateSummary {
+    /// Its seed ([`candidate_seed`]).
+    pub seed: u64,
+    /// Its running losses at the end (`None`: it diverged).
+    pub losses: Option<Losses>,
+    /// Its servo agreement on the held-out demonstrations (`None`: diverged, or nothing held
+    /// out to measure on).
+    pub agreement: Option<crate::validation::Agreement>,
+    /// Why it has no model, when it diverged.
+    pub failed: Option<String>,
 }
 
 /// One line of the metrics file.
 #[derive(Debug, serde::Serialize, serde::Deserialize)]
 pub struct MetricLine {
+    /// Candidate (0 when there is one).
+    #[serde(default)]
+    pub candidate: u32,
     /// Iteration.
     pub iteration: u64,
     /// Running losses (exponential average over about 100 iterations).
     pub losses: Losses,
 }
 
-/// Continue from the checkpoint of `opts` (`--resume`), which must exist.
-fn resume(trainer: &mut Trainer, prep: &Prepared, opts: &RunOptions) -> anyhow::Result<()> {
-    if !opts.checkpoint.exists() {
+/// The seed of candidate `c` of a run seeded `seed`: `seed` itself for the first, so that a
+/// run of one candidate trains exactly as before there were candidates; for the others a
+/// SplitMix64 mix of both, so that the candidates of seed `s` are not those of seed `s + 1`.
+pub fn candidate_seed(seed: u64, c: u32) -> u64 {
+    if c == 0 {
+        return seed;
+    }
+    let mut z = seed.wrapping_add(u64::from(c).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The checkpoint of candidate `c`: `opts.checkpoint` for the first, `<checkpoint>.<c>` after.
+pub fn candidate_checkpoint(opts: &RunOptions, c: u32) -> PathBuf {
+    if c == 0 {
+        return opts.checkpoint.clone();
+    }
+    let mut p = opts.checkpoint.clone().into_os_string();
+    p.push(format!(".{c}"));
+    PathBuf::from(p)
+}
+
+/// Continue candidate `c` from its checkpoint (`--resume`), which must exist.
+fn resume(trainer: &mut Trainer, prep: &Prepared, checkpoint: &Path, c: u32) -> anyhow::Result<()> {
+    if !checkpoint.exists() {
         bail!(
-            "--resume: no checkpoint {} to resume from",
-            opts.checkpoint.display()
+            "--resume: no checkpoint {} to resume candidate {c} from",
+            checkpoint.display()
         );
     }
-    trainer.load_checkpoint(&opts.checkpoint, &prep.fingerprint)?;
+    trainer.load_checkpoint(checkpoint, &prep.fingerprint)?;
     tracing::info!(
+        candidate = c,
         iteration = trainer.iteration(),
-        checkpoint = %opts.checkpoint.display(),
+        checkpoint = %checkpoint.display(),
         "resumed"
     );
     Ok(())
@@ -198,8 +243,7 @@ fn open_metrics(opts: &RunOptions) -> anyhow::Result<Option<std::io::BufWriter<s
         .with_context(|| format!("opening the metrics file {}", p.display()))?;
     Ok(Some(std::io::BufWriter::new(file)))
 }
-
-/// The progress bar of a run of `total` iterations, at `at`.
+/// The progress bar of a run of `total` iterations (all candidates), at `at`.
 fn progress_bar(total: u64, at: u64) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(total);
     bar.set_style(
@@ -213,39 +257,168 @@ fn progress_bar(total: u64, at: u64) -> indicatif::ProgressBar {
     bar
 }
 
-/// Iteration `it`'s running losses on the bar (every 50), or in the log (every tenth of the run)
-/// without one.
-fn show_progress(bar: Option<&indicatif::ProgressBar>, it: u64, total: u64, avg: &Losses) {
-    if let Some(b) = bar {
-        if it.is_multiple_of(50) || it == total {
-            b.set_position(it);
-            b.set_message(format!(
-                "AER {:.3} MDS {:.2e} CDP {:.2e} LFD {:.2e} ID {:.3}",
-                avg.aer, avg.mds, avg.cdp, avg.lfd, avg.id
-            ));
+/// What the candidates' threads share: the options, the stop flag, the progress bar and the
+/// metrics file.
+struct Shared<'a> {
+    prep: &'a Prepared,
+    opts: &'a RunOptions,
+    stop: &'a AtomicBool,
+    bar: Option<indicatif::ProgressBar>,
+    metrics: Option<std::sync::Mutex<std::io::BufWriter<std::fs::File>>>,
+    candidates: u32,
+}
+
+impl Shared<'_> {
+    /// Iteration `it` of candidate `c`: its running losses on the bar (every 50 iterations,
+    /// those of the first candidate), or in the log (every tenth of its run) without one; the
+    /// metrics line.
+    fn show(&self, c: u32, it: u64, total: u64, avg: &Losses) -> anyhow::Result<()> {
+        if let Some(b) = &self.bar {
+            if it.is_multiple_of(50) || it == total {
+                b.inc(if it.is_multiple_of(50) { 50 } else { it % 50 });
+                if c == 0 {
+                    b.set_message(format!(
+                        "AER {:.3} MDS {:.2e} CDP {:.2e} LFD {:.2e} ID {:.3}",
+                        avg.aer, avg.mds, avg.cdp, avg.lfd, avg.id
+                    ));
+                }
+            }
+        } else if total >= 10 && it.is_multiple_of(total / 10) {
+            tracing::info!(
+                candidate = c,
+                iteration = it,
+                aer = avg.aer,
+                mds = avg.mds,
+                cdp = avg.cdp,
+                lfd = avg.lfd,
+                id = avg.id,
+                "training"
+            );
         }
-    } else if total >= 10 && it.is_multiple_of(total / 10) {
-        tracing::info!(
-            iteration = it,
-            aer = avg.aer,
-            mds = avg.mds,
-            cdp = avg.cdp,
-            lfd = avg.lfd,
-            id = avg.id,
-            "training"
-        );
+        if let Some(m) = &self.metrics
+            && (it.is_multiple_of(self.opts.log_every.max(1)) || it == total)
+        {
+            let mut m = m
+                .lock()
+                .map_err(|_| anyhow::anyhow!("the metrics file's lock"))?;
+            serde_json::to_writer(
+                &mut *m,
+                &MetricLine {
+                    candidate: c,
+                    iteration: it,
+                    losses: *avg,
+                },
+            )?;
+            m.write_all(b"\n")?;
+        }
+        Ok(())
+    }
+
+    fn flush_metrics(&self) -> anyhow::Result<()> {
+        if let Some(m) = &self.metrics {
+            m.lock()
+                .map_err(|_| anyhow::anyhow!("the metrics file's lock"))?
+                .flush()?;
+        }
+        Ok(())
     }
 }
 
-/// The error of a training step that failed (diverged), saying what was kept.
-fn diverged(
-    e: anyhow::Error,
-    opts: &RunOptions,
-    bar: Option<&indicatif::ProgressBar>,
-) -> anyhow::Error {
-    if let Some(b) = bar {
-        b.abandon_with_message("diverged");
+/// How one candidate's training ended.
+enum Outcome {
+    /// All its iterations: the trainer, its running losses, the iterations this process ran.
+    Done(Box<Trainer>, Losses, u64),
+    /// Stopped early; its checkpoint was written.
+    Stopped(u64),
+    /// A step failed (diverged).
+    Failed(anyhow::Error),
+}
+
+/// Train candidate `c` (its seed set in `t`) to `t.iterations`, with checkpoints.
+fn run_candidate(sh: &Shared, t: &TrainingSection, c: u32) -> anyhow::Result<Outcome> {
+    let checkpoint = candidate_checkpoint(sh.opts, c);
+    let mut trainer = Trainer::new(t)?;
+    if sh.opts.resume {
+        resume(&mut trainer, sh.prep, &checkpoint, c)?;
+        if let Some(b) = &sh.bar {
+            b.inc(trainer.iteration());
+        }
     }
+    let start_iteration = trainer.iteration();
+    let total = t.iterations;
+    let mut running: Option<Losses> = None;
+    while trainer.iteration() < total {
+        if sh.stop.load(Ordering::Relaxed) {
+            trainer.save_checkpoint(&checkpoint, &sh.prep.fingerprint)?;
+            return Ok(Outcome::Stopped(trainer.iteration()));
+        }
+        let losses = match trainer.step(&sh.prep.data) {
+            Ok(l) => l,
+            Err(e) => return Ok(Outcome::Failed(e)),
+        };
+        let avg = match running {
+            None => losses,
+            Some(r) => r.blend(&losses, 0.01),
+        };
+        running = Some(avg);
+        let it = trainer.iteration();
+        sh.show(c, it, total, &avg)?;
+        if t.checkpoint_every > 0 && it % t.checkpoint_every == 0 && it < total {
+            trainer.save_checkpoint(&checkpoint, &sh.prep.fingerprint)?;
+            // What the checkpoint holds, the metrics file shows (for `tail -f` too).
+            sh.flush_metrics()?;
+        }
+    }
+    trainer.save_checkpoint(&checkpoint, &sh.prep.fingerprint)?;
+    let ran = trainer.iteration() - start_iteration;
+    Ok(Outcome::Done(
+        Box::new(trainer),
+        running.unwrap_or_default(),
+        ran,
+    ))
+}
+
+/// Run every candidate of `cfg`, `jobs` at a time; their outcomes in order.
+fn run_candidates(sh: &Shared, cfg: &TrainerConfig) -> anyhow::Result<Vec<Outcome>> {
+    let n = sh.candidates;
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    let jobs = match cfg.training.jobs {
+        0 => cores,
+        j => j as usize,
+    }
+    .clamp(1, n as usize);
+    let next = std::sync::atomic::AtomicU32::new(0);
+    let outcomes: std::sync::Mutex<Vec<Option<anyhow::Result<Outcome>>>> =
+        std::sync::Mutex::new((0..n).map(|_| None).collect());
+    std::thread::scope(|s| {
+        for _ in 0..jobs {
+            s.spawn(|| {
+                loop {
+                    let c = next.fetch_add(1, Ordering::Relaxed);
+                    if c >= n {
+                        break;
+                    }
+                    let mut t = cfg.training.clone();
+                    t.seed = candidate_seed(cfg.training.seed, c);
+                    let out = run_candidate(sh, &t, c);
+                    if let Ok(mut o) = outcomes.lock() {
+                        o[c as usize] = Some(out);
+                    }
+                }
+            });
+        }
+    });
+    outcomes
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("a candidate's thread panicked"))?
+        .into_iter()
+        .enumerate()
+        .map(|(c, o)| o.unwrap_or_else(|| Err(anyhow::anyhow!("candidate {c} did not run"))))
+        .collect()
+}
+
+/// The error of a run whose every candidate failed (diverged), saying what was kept.
+fn diverged(e: anyhow::Error, opts: &RunOptions) -> anyhow::Error {
     let kept = if opts.checkpoint.exists() {
         format!("the last checkpoint {} is kept", opts.checkpoint.display())
     } else {
@@ -257,15 +430,11 @@ fn diverged(
     ))
 }
 
-/// One line of the metrics file.
-fn write_metric(m: &mut impl std::io::Write, iteration: u64, losses: Losses) -> anyhow::Result<()> {
-    serde_json::to_writer(&mut *m, &MetricLine { iteration, losses })?;
-    m.write_all(b"\n")?;
-    Ok(())
-}
-
-/// Train on `prep` with `cfg` and write the model to `opts.out`. `stop` ends the run early
-/// (a checkpoint is written, no model).
+/// Train on `prep` with `cfg` and write the model to `opts.out`: `training.candidates` models,
+/// each from its own seed ([`candidate_seed`]), `training.jobs` at a time, of which the one
+/// with the best servo agreement on the held-out demonstrations ([`crate::validation`]) is
+/// kept; its metadata carries the agreement and the candidates'. `stop` ends the run early
+/// (each candidate writes its checkpoint, no model is written).
 pub fn train(
     prep: &Prepared,
     cfg: &TrainerConfig,
@@ -273,77 +442,111 @@ pub fn train(
     stop: &Arc<AtomicBool>,
 ) -> anyhow::Result<Option<RunSummary>> {
     let t = &cfg.training;
-    let mut trainer = Trainer::new(t)?;
-    if opts.resume {
-        resume(&mut trainer, prep, opts)?;
-    }
-    let mut metrics = open_metrics(opts)?;
-    let total = t.iterations;
-    let bar = opts
-        .progress
-        .then(|| progress_bar(total, trainer.iteration()));
-    let start_iteration = trainer.iteration();
+    let n = t.candidates.max(1);
+    let sh = Shared {
+        prep,
+        opts,
+        stop,
+        bar: opts
+            .progress
+            .then(|| progress_bar(t.iterations * u64::from(n), 0)),
+        metrics: open_metrics(opts)?.map(std::sync::Mutex::new),
+        candidates: n,
+    };
     let started = Instant::now();
-    let mut running: Option<Losses> = None;
-    while trainer.iteration() < total {
-        if stop.load(Ordering::Relaxed) {
-            trainer.save_checkpoint(&opts.checkpoint, &prep.fingerprint)?;
-            if let Some(b) = &bar {
-                b.abandon_with_message("interrupted");
-            }
-            eprintln!(
-                "tactile-train: interrupted at iteration {}; checkpoint {} written, no model; \
-                 continue with --resume",
-                trainer.iteration(),
-                opts.checkpoint.display()
-            );
-            return Ok(None);
-        }
-        let losses = match trainer.step(&prep.data) {
-            Ok(l) => l,
-            Err(e) => return Err(diverged(e, opts, bar.as_ref())),
-        };
-        let avg = match running {
-            None => losses,
-            Some(r) => r.blend(&losses, 0.01),
-        };
-        running = Some(avg);
-        let it = trainer.iteration();
-        if let Some(m) = &mut metrics
-            && (it % opts.log_every.max(1) == 0 || it == total)
-        {
-            write_metric(m, it, avg)?;
-        }
-        show_progress(bar.as_ref(), it, total, &avg);
-        if t.checkpoint_every > 0 && it % t.checkpoint_every == 0 && it < total {
-            trainer.save_checkpoint(&opts.checkpoint, &prep.fingerprint)?;
-            // What the checkpoint holds, the metrics file shows (for `tail -f` too).
-            if let Some(m) = &mut metrics {
-                m.flush()?;
-            }
-        }
-    }
-    if let Some(m) = &mut metrics {
-        m.flush()?;
-    }
+    let outcomes = run_candidates(&sh, cfg)?;
+    sh.flush_metrics()?;
     let seconds = started.elapsed().as_secs_f64();
-    if let Some(b) = &bar {
+    if let Some(at) = outcomes.iter().find_map(|o| match o {
+        Outcome::Stopped(at) => Some(*at),
+        _ => None,
+    }) {
+        if let Some(b) = &sh.bar {
+            b.abandon_with_message("interrupted");
+        }
+        eprintln!(
+            "tactile-train: interrupted (candidate at iteration {at}); the checkpoints {}{} are \
+             written, no model; continue with --resume",
+            opts.checkpoint.display(),
+            if n > 1 { " (and .1, .2, ...)" } else { "" }
+        );
+        return Ok(None);
+    }
+    if let Some(b) = &sh.bar {
         b.finish();
     }
+    keep_best(prep, cfg, opts, outcomes, seconds).map(Some)
+}
+
+/// Export every candidate that finished, measure its agreement, write the best one's model.
+fn keep_best(
+    prep: &Prepared,
+    cfg: &TrainerConfig,
+    opts: &RunOptions,
+    outcomes: Vec<Outcome>,
+    seconds: f64,
+) -> anyhow::Result<RunSummary> {
     let meta = model_meta(cfg, prep);
-    let mut model = trainer.export(&prep.data, meta)?;
-    model.places = crate::place_map::fit(&model, prep);
+    let mut summaries = Vec::new();
+    let mut best: Option<(usize, Model, Losses, u64, f64)> = None;
+    let mut first_error = None;
+    let mut ran_all = 0;
+    for (c, outcome) in outcomes.into_iter().enumerate() {
+        let seed = candidate_seed(cfg.training.seed, c as u32);
+        let (trainer, losses, ran) = match outcome {
+            Outcome::Done(t, l, r) => (t, l, r),
+            Outcome::Failed(e) => {
+                tracing::warn!(candidate = c, seed, error = %format!("{e:#}"), "candidate diverged");
+                summaries.push(CandidateSummary {
+                    seed,
+                    losses: None,
+                    agreement: None,
+                    failed: Some(format!("{e:#}")),
+                });
+                first_error.get_or_insert(e);
+                continue;
+            }
+            Outcome::Stopped(_) => bail!("candidate {c} stopped after the others finished"),
+        };
+        ran_all += ran;
+        let mut model = trainer.export(&prep.data, meta.clone())?;
+        model.places = crate::place_map::fit(&model, prep);
+        let agreement =
+            crate::validation::agreement(&model, prep, cfg.training.latent_per_metre).ok();
+        // Unmeasurable candidates rank last; among them the first is kept.
+        let score = agreement.map_or(f64::NEG_INFINITY, |a| a.score);
+        summaries.push(CandidateSummary {
+            seed,
+            losses: Some(losses),
+            agreement,
+            failed: None,
+        });
+        if best.as_ref().is_none_or(|b| score > b.4) {
+            best = Some((c, model, losses, trainer.iteration(), score));
+        }
+    }
+    let Some((kept, mut model, losses, iterations, _)) = best else {
+        let e = first_error.unwrap_or_else(|| anyhow::anyhow!("no candidate trained"));
+        return Err(diverged(e, opts));
+    };
+    if let Some(a) = summaries[kept].agreement {
+        model.meta.validation = Some(tactile_core::model::Validation {
+            agreement: a.score,
+            source: crate::validation::source(&a, &summaries, kept),
+        });
+    }
     let bytes = model.to_safetensors()?;
     crate::files::write_atomic(&opts.out, &bytes)?;
-    trainer.save_checkpoint(&opts.checkpoint, &prep.fingerprint)?;
-    Ok(Some(RunSummary {
-        iterations: trainer.iteration(),
-        losses: running.unwrap_or_default(),
+    Ok(RunSummary {
+        iterations,
+        losses,
         seconds,
-        ran: trainer.iteration() - start_iteration,
+        ran: ran_all,
         model_hash: model.content_hash_hex(),
         model,
-    }))
+        candidates: summaries,
+        kept,
+    })
 }
 
 /// The model's metadata from the configuration and the servo settings derived from the
@@ -376,5 +579,6 @@ pub fn model_meta(cfg: &TrainerConfig, prep: &Prepared) -> ModelMeta {
             t.id_loss
         ),
         servo,
+        validation: None,
     }
 }

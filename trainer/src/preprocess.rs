@@ -208,7 +208,8 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
     let filtered = low_pass(&tared, cfg)?;
     // 3. Pressure and segments.
     let pressure: Vec<f64> = filtered.iter().map(tactile_core::pressure).collect();
-    let (mut segments, seg_of) = contact_segments(&pressure, threshold);
+    let seqs: Vec<u64> = tactile.iter().map(|s| s.seq).collect();
+    let (mut segments, seg_of) = contact_segments(&pressure, &seqs, threshold);
     if segments.is_empty() {
         let largest = pressure.iter().copied().fold(f64::MIN, f64::max);
         return Err(PreprocessError::NoContact { threshold, largest });
@@ -302,15 +303,22 @@ fn low_pass(tared: &[Reading], cfg: &DataSection) -> Result<Vec<Reading>, Prepro
 }
 
 /// Step 3, the contact segments (pressure at or above `threshold`), all in the training split
-/// until [`split_segments`], and each sample's segment.
-fn contact_segments(pressure: &[f64], threshold: f64) -> (Vec<Segment>, Vec<Option<u32>>) {
+/// until [`split_segments`], and each sample's segment. A gap in the sequence numbers `seqs`
+/// (samples a live recording lost) ends a segment, so that no tuple's step spans one.
+fn contact_segments(
+    pressure: &[f64],
+    seqs: &[u64],
+    threshold: f64,
+) -> (Vec<Segment>, Vec<Option<u32>>) {
     let n = pressure.len();
     let mut segments = Vec::new();
     let mut seg_of = vec![None; n];
     let mut i = 0;
     while i < n {
         if pressure[i] >= threshold {
-            let j = (i..n).find(|&j| pressure[j] < threshold).unwrap_or(n);
+            let j = (i + 1..n)
+                .find(|&j| pressure[j] < threshold || seqs[j] != seqs[j - 1].wrapping_add(1))
+                .unwrap_or(n);
             for s in &mut seg_of[i..j] {
                 *s = Some(segments.len() as u32);
             }

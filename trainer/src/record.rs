@@ -71,6 +71,14 @@ pub fn record(
     let twist = sub::<TwistCommand>(services::twist_command(&node, names, OpenOrCreate))?;
     let truth = sub::<GroundTruth>(services::ground_truth(&node, names, OpenOrCreate))?;
     let mut writer = Writer::create(out, header)?;
+    // From here every message is kept: what a driver sent before is not (a subscriber gets no
+    // history), so the demonstrations should start after this line.
+    eprintln!(
+        "tactile-train record: recording to {} (the streams of prefix {}); start the \
+         demonstrations now",
+        out.display(),
+        names.prefix()
+    );
     let start = Instant::now();
     let mut last_flush = Instant::now();
     let mut gaps = [Gap(None, 0), Gap(None, 0), Gap(None, 0), Gap(None, 0)];

@@ -369,16 +369,69 @@ fn servo_toward(
             return (ServoMode::Fault(Fault::NoSolution), Action::zeros(), false);
         }
     };
-    if let Some(l) = lin {
-        desired *= time_constant_scale(&l.b, &desired, &(target - z_now), &q, params);
-    }
-    // Optional pressure hold: the motion along the pad's normal comes from the latent pressure
-    // error instead of the inverse dynamics (the pad faces -z, so pressing is -z).
-    if params.tuning.pressure_gain > 0.0 {
-        desired[2] = -params.tuning.pressure_gain * (target[2] - z[2]);
-    }
+    desired = shape(
+        desired,
+        lin.as_ref().map(|l| &l.b),
+        &(target - z_now),
+        target[2] - z[2],
+        &q,
+        params,
+    );
     let (a, limited) = limit(desired, last, params);
     (ServoMode::Servoing, a, limited)
+}
+
+/// The inverse dynamics' action `desired` made the servo's: scaled to the time constant when
+/// `b` is given (under delay compensation; `e` the latent error it removes), and with the
+/// optional pressure hold from the latent pressure error: the motion along the pad's normal
+/// comes from it instead of the inverse dynamics (the pad faces -z, so pressing is -z).
+#[inline]
+fn shape(
+    mut desired: Action,
+    b: Option<&SMatrix<f64, LATENT_DIM, ACTION_DIM>>,
+    e: &Latent,
+    pressure_error: f64,
+    q: &Query,
+    params: &ServoParams,
+) -> Action {
+    if let Some(b) = b {
+        desired *= time_constant_scale(b, &desired, e, q, params);
+    }
+    if params.tuning.pressure_gain > 0.0 {
+        desired[2] = -params.tuning.pressure_gain * pressure_error;
+    }
+    desired
+}
+
+/// The servo's action toward `q.z_target` from `q.z_t` when nothing it commanded is still
+/// hidden by the readings' filter: the inverse dynamics' action (the method of `params`, else
+/// the model's), scaled to the time constant under delay compensation, with the pressure hold;
+/// before the limits, which scale the whole twist and keep its direction. What the trainer's
+/// validation compares with the demonstrated motion (`tactile_trainer::validation`).
+///
+/// # Errors
+///
+/// As [`Model::dynamics`]' `action`: a method the model's dynamics do not support, or no
+/// solution.
+pub fn action_toward(
+    model: &Model,
+    params: &ServoParams,
+    q: &Query,
+) -> Result<Action, ActionError> {
+    let method = params.method.unwrap_or(model.meta.inverse_dynamics);
+    let desired = model.dynamics.action(method, q)?;
+    let b = params
+        .tuning
+        .delay_compensation
+        .then(|| model.dynamics.action_jacobian(q));
+    Ok(shape(
+        desired,
+        b.as_ref(),
+        &(q.z_target - q.z_t),
+        q.z_target[2] - q.z_t[2],
+        q,
+        params,
+    ))
 }
 
 /// What the delay compensation linearised: `B` ([`Dynamics::action_jacobian`]), and for an LL

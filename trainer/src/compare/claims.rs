@@ -363,6 +363,7 @@ pub(super) fn build(
         tables: vec![
             variant_table(&seeds),
             closed_loop_table(opts, &seeds),
+            agreement_table(opts, &seeds),
             chain_dims_table(&seeds),
         ],
     }
@@ -663,6 +664,49 @@ fn closed_loop_table(opts: &ReportOptions, seeds: &[Results<'_>]) -> Table {
         .collect();
     Table {
         title: "Closed loop, targets reached per model".into(),
+        header,
+        rows,
+    }
+}
+
+/// Each model's servo agreement on the held-out demonstrations against its closed loop, and
+/// their rank correlation over every model with both (the validation figure's test: README.md,
+/// "A model you can trust").
+fn agreement_table(opts: &ReportOptions, seeds: &[Results<'_>]) -> Table {
+    let mut header = vec!["variant".to_owned()];
+    header.extend(opts.seeds.iter().map(|s| format!("seed {s}")));
+    let mut pairs = Vec::new();
+    let rows = VARIANTS
+        .iter()
+        .map(|v| {
+            let mut row = vec![v.label.to_owned()];
+            for r in seeds {
+                let t = r.0.iter().find(|t| t.variant.label == v.label);
+                let a = t
+                    .and_then(|t| t.m.evaluation.as_ref())
+                    .and_then(|e| e.agreement);
+                let cl = t.and_then(|t| t.m.closed_loop);
+                if let (Some(a), Some(cl)) = (a, cl) {
+                    pairs.push((a.score, cl.rate()));
+                }
+                row.push(match (a, cl) {
+                    (Some(a), Some(cl)) => format!("{:.3} / {}", a.score, cl.successes),
+                    (Some(a), None) => format!("{:.3}", a.score),
+                    _ => "-".into(),
+                });
+            }
+            row
+        })
+        .collect();
+    let (x, y): (Vec<f64>, Vec<f64>) = pairs.into_iter().unzip();
+    let rho = crate::validation::spearman(&x, &y);
+    Table {
+        title: format!(
+            "Servo agreement on held-out demonstrations / closed-loop successes per model \
+             (Spearman's rank correlation over the {} models with both: {})",
+            x.len(),
+            rho.map_or_else(|| "-".to_owned(), |r| format!("{r:.2}"))
+        ),
         header,
         rows,
     }

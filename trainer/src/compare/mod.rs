@@ -87,6 +87,10 @@ impl Variant {
         c.training.lat_struct = self.lat_struct;
         c.training.id_loss = self.id_loss;
         c.training.seed = seed;
+        // The paper's protocol: one model per variant and seed (the report itself is the
+        // spread over seeds), each run on one thread (the report runs `jobs` of them).
+        c.training.candidates = 1;
+        c.training.jobs = 1;
         c
     }
 }

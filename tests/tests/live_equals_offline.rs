@@ -1,0 +1,163 @@
+//! Live equals offline (issue 32): the same demonstrations recorded live (`tactile-train
+//! record` beside `tactile-sim run --mode realtime --demo`, separate processes over shared
+//! memory, the time stamps the machine's clock) and written by the simulator to a file
+//! (`tactile-sim demos`) give the trainer the same data: the same samples, contact segments and
+//! training tuples, tuple for tuple, with the same actions.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use tactile_config::{DataSection, SimConfig};
+use tactile_recording::{Record, Recording};
+use tactile_tests::{Proc, workspace_root};
+use tactile_trainer::preprocess::{Dataset, preprocess};
+
+mod demonstrating;
+
+/// A rotation and a translation, short.
+const DEMOS: [u32; 2] = [0, 21];
+const SCALE: f64 = 0.2;
+
+/// The demonstrations recorded live under a prefix of this test's own.
+fn live(dir: &Path) -> Recording {
+    let names = tactile_ipc::ServiceNames::unique("test-live-offline").expect("prefix");
+    let prefix = names.prefix().to_owned();
+    let out = dir.join("live.mcap");
+    let sensor = workspace_root().join("sensors/biotac.toml");
+    let mut recorder =
+        demonstrating::start_recorder(&prefix, &sensor, &out, &dir.join("record.log"));
+    let demos = DEMOS.map(|d| d.to_string()).join(",");
+    let scale = SCALE.to_string();
+    let mut sim = Proc::spawn(
+        "tactile-sim",
+        &[
+            "--prefix", &prefix, "run", "--mode", "realtime", "--demo", &demos, "--scale", &scale,
+        ],
+    );
+    demonstrating::wait_demos_done(&prefix, 120);
+    recorder.signal(libc::SIGINT);
+    let (code, _) = recorder.stop();
+    let log = std::fs::read_to_string(dir.join("record.log")).unwrap_or_default();
+    assert_eq!(code, Some(0), "tactile-train record: {log}");
+    sim.signal(libc::SIGTERM);
+    let _ = sim.stop();
+    let rec = Recording::read(&out).expect("read the live recording");
+    assert!(rec.damage.is_none(), "{:?}", rec.damage);
+    rec
+}
+
+/// The tuples of `d` by (step, sequence number of `t`): the three samples' sequence numbers and
+/// the two actions.
+/// A tuple's three sequence numbers and its two actions.
+type TupleData = ([u64; 3], [f64; 6], [f64; 6]);
+
+fn tuples(d: &Dataset) -> BTreeMap<(u32, u64), TupleData> {
+    d.tuples
+        .iter()
+        .map(|t| {
+            let seq = t.index.map(|i| d.samples[i].seq);
+            ((t.step, seq[1]), (seq, t.a_prev, t.a_t))
+        })
+        .collect()
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_live_recording_gives_the_tuples_of_the_simulators_file() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let live = live(dir.path());
+    // The simulator's defaults, as the live `tactile-sim run` above has them.
+    let offline = Recording::from_bytes(
+        &tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, SCALE)
+            .expect("demos"),
+    )
+    .expect("read the offline recording");
+
+    let samples = |r: &Recording| -> Vec<tactile_ipc::TactileSample> {
+        r.records
+            .iter()
+            .filter_map(|x| match x {
+                Record::Tactile(s) => Some(*s),
+                _ => None,
+            })
+            .collect()
+    };
+    let (on, off) = (samples(&live), samples(&offline));
+    // Nothing missed at the start (the recorder said it records before the demonstrations
+    // began), none dropped or repeated: the live file holds every sample of the file, the same
+    // counts sequence number for sequence number, and then the rest the simulator served after
+    // the demonstrations until the recorder stopped.
+    assert_eq!(
+        on.first().map(|s| s.seq),
+        Some(0),
+        "the live recording missed its start"
+    );
+    assert!(
+        on.windows(2).all(|w| w[1].seq == w[0].seq + 1),
+        "a sample was dropped or repeated"
+    );
+    assert!(
+        on.len() >= off.len(),
+        "{} live samples, {} in the file",
+        on.len(),
+        off.len()
+    );
+    for (a, b) in on.iter().zip(&off) {
+        assert_eq!((a.seq, a.counts), (b.seq, b.counts), "sample {}", b.seq);
+    }
+
+    let cfg = DataSection::default();
+    let (dl, df) = (
+        preprocess(&live, &cfg).expect("preprocess live"),
+        preprocess(&offline, &cfg).expect("preprocess offline"),
+    );
+    // The same contact segments, by sequence number.
+    let segs = |d: &Dataset| -> Vec<(u64, u64)> {
+        d.segments
+            .iter()
+            .map(|s| (d.samples[s.start].seq, d.samples[s.end - 1].seq))
+            .collect()
+    };
+    assert_eq!(segs(&dl), segs(&df));
+    // The same tuples, with the same actions (the robot states fall between the same samples
+    // on the machine's clock as on the simulated one) and nearly the same tared, filtered
+    // readings (the zero-phase filter runs backwards from each file's end, and the live one
+    // ends later).
+    let (tl, tf) = (tuples(&dl), tuples(&df));
+    assert_eq!(
+        tl.keys().collect::<Vec<_>>(),
+        tf.keys().collect::<Vec<_>>(),
+        "{} live tuples, {} offline",
+        tl.len(),
+        tf.len()
+    );
+    let (mut worst_action, mut worst_reading) = (0.0_f64, 0.0_f64);
+    for (key, (seq, a_prev, a_t)) in &tf {
+        let (seq_l, a_prev_l, a_t_l) = &tl[key];
+        assert_eq!(seq, seq_l);
+        worst_action = worst_action
+            .max(max_abs_diff(a_prev, a_prev_l))
+            .max(max_abs_diff(a_t, a_t_l));
+    }
+    for (a, b) in dl.samples.iter().zip(&df.samples) {
+        if b.segment.is_some() {
+            worst_reading = worst_reading.max(max_abs_diff(&a.reading, &b.reading));
+        }
+    }
+    println!(
+        "{} tuples alike; largest difference: action {worst_action:e}, reading {worst_reading:e} \
+         counts",
+        tf.len()
+    );
+    assert!(worst_action < 1e-9, "actions differ by {worst_action}");
+    assert!(
+        worst_reading < 1e-3,
+        "readings differ by {worst_reading} counts"
+    );
+}
