@@ -88,6 +88,9 @@ pub struct DataSection {
     pub contact_threshold: f64,
     /// Train / validation / test fractions.
     pub split: [f64; 3],
+    /// The split's unit: blocks of this long (s) of each contact segment; 0: whole contact
+    /// segments (the paper's split).
+    pub split_block_s: f64,
     /// Seed of the split.
     pub seed: u64,
 }
@@ -101,6 +104,7 @@ impl Default for DataSection {
             cutoff_hz: 1.0,
             contact_threshold: 10.0,
             split: [0.85, 0.075, 0.075],
+            split_block_s: 2.0,
             seed: 0,
         }
     }
@@ -322,6 +326,14 @@ impl Config for TrainerConfig {
                 && (sum - 1.0).abs() < 1e-9,
             format!("{:?}", d.split),
             "three fractions in [0, 1], training > 0, adding up to 1",
+        );
+        c.float(
+            "data.split_block_s",
+            d.split_block_s,
+            0.0,
+            true,
+            3600.0,
+            "s",
         );
         let g = &self.geodesic;
         c.int("geodesic.neighbours", g.neighbours, 2, 256);

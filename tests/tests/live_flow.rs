@@ -119,6 +119,10 @@ fn record_live_demonstrations_train_publish_and_servo() {
             model.to_str().expect("utf8"),
             "--iterations",
             ITERATIONS,
+            // One candidate: the flow is what this test checks (the trainer's tests check the
+            // candidates), and CI's time is its cost.
+            "--candidates",
+            "1",
             "--no-progress",
         ],
     );

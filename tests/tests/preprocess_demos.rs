@@ -25,7 +25,12 @@ fn demos(indices: &[u32], scale: f64) -> (Recording, u64) {
 fn preprocessing_finds_each_contact_and_the_motion_of_each_demonstration() {
     let set: Vec<u32> = vec![0, 4, 9, 13, 18, 22, 27, 33, 38, 44];
     let (rec, truth_contact) = demos(&set, 0.3);
-    let data = preprocess(&rec, &DataSection::default()).expect("preprocess");
+    // Whole contacts as the split's unit (the paper's): one segment per contact.
+    let whole = DataSection {
+        split_block_s: 0.0,
+        ..DataSection::default()
+    };
+    let data = preprocess(&rec, &whole).expect("preprocess");
     // One contact segment per demonstration.
     assert_eq!(data.segments.len(), set.len(), "{:?}", data.segments);
     let contact: usize = data.segments.iter().map(|s| s.end - s.start).sum();
@@ -73,6 +78,56 @@ fn preprocessing_finds_each_contact_and_the_motion_of_each_demonstration() {
     for split in [Split::Train, Split::Validation, Split::Test] {
         assert!(!data.tuples_of(split).is_empty(), "{split:?} has no tuples");
     }
+
+    // The default split, by 2 s blocks: the same contacts, cut; every contact keeps samples in
+    // training (with one contact per place, a held-out whole contact is a place never trained
+    // on); a tuple stays in one contact and one split.
+    let blocks = preprocess(&rec, &DataSection::default()).expect("preprocess");
+    assert!(blocks.segments.len() > data.segments.len());
+    for (c, whole) in data.segments.iter().enumerate() {
+        let mine: Vec<_> = blocks
+            .segments
+            .iter()
+            .filter(|b| b.contact as usize == c)
+            .collect();
+        assert_eq!(mine.first().map(|b| b.start), Some(whole.start));
+        assert_eq!(mine.last().map(|b| b.end), Some(whole.end));
+        assert!(mine.windows(2).all(|w| w[0].end == w[1].start));
+        assert!(mine.iter().any(|b| b.split == Split::Train), "contact {c}");
+    }
+    for t in &blocks.tuples {
+        let seg =
+            |i: usize| blocks.segments[blocks.samples[i].segment.expect("in contact") as usize];
+        let (a, b, c) = (seg(t.index[0]), seg(t.index[1]), seg(t.index[2]));
+        assert!(a.contact == b.contact && b.contact == c.contact, "{t:?}");
+        assert!(a.split == b.split && b.split == c.split, "{t:?}");
+    }
+    let held: usize = [Split::Validation, Split::Test]
+        .iter()
+        .flat_map(|&s| blocks.runs(s))
+        .map(|r| r.len())
+        .sum();
+    let all: usize = blocks.segments.iter().map(|s| s.end - s.start).sum();
+    println!("{held} of {all} contact samples held out in blocks");
+    assert!(held > all / 20 && held < all / 4, "{held} of {all}");
+
+    // Samples a live recording lost (a gap in the sequence numbers) end a segment: no tuple's
+    // step spans them.
+    let mut lossy = rec.clone();
+    let mid = (data.segments[2].start + data.segments[2].end) / 2;
+    let lost = blocks.samples[mid].seq;
+    lossy
+        .records
+        .retain(|r| !matches!(r, Record::Tactile(s) if (lost..lost + 5).contains(&s.seq)));
+    let gaps = preprocess(&lossy, &DataSection::default()).expect("preprocess");
+    for t in &gaps.tuples {
+        let seq = t.index.map(|i| gaps.samples[i].seq);
+        assert_eq!(
+            seq[2] - seq[0],
+            (t.index[2] - t.index[0]) as u64,
+            "{t:?} spans the gap"
+        );
+    }
 }
 
 #[test]
@@ -93,6 +148,10 @@ fn recordings_that_cannot_train_are_refused_with_the_reason() {
     let e = preprocess(&rec, &cfg).unwrap_err();
     assert!(e.to_string().contains("contact threshold"), "{e}");
     // One demonstration is one segment: validation and test cannot both have one.
-    let e = preprocess(&rec, &DataSection::default()).unwrap_err();
+    let whole = DataSection {
+        split_block_s: 0.0,
+        ..DataSection::default()
+    };
+    let e = preprocess(&rec, &whole).unwrap_err();
     assert!(e.to_string().contains("split is empty"), "{e}");
 }

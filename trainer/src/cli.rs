@@ -94,6 +94,10 @@ enum Command {
         /// model, as the paper trains).
         #[arg(long)]
         candidates: Option<u32>,
+        /// Also write every candidate's model beside OUT, as OUT.candidateN.safetensors (to
+        /// compare them, or keep another).
+        #[arg(long)]
+        keep_candidates: bool,
         /// Write the running losses as JSON lines to this file.
         #[arg(long)]
         metrics: Option<PathBuf>,
@@ -278,6 +282,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             no_id_loss,
             seed,
             candidates,
+            keep_candidates,
             metrics,
             log_every,
             no_progress,
@@ -335,6 +340,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 metrics: metrics.clone(),
                 log_every: *log_every,
                 progress: !*no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+                keep_candidates: *keep_candidates,
             };
             match crate::pipeline::train(&prep, &cfg, &opts, &stop)? {
                 None => Ok(ExitCode::from(130)),
@@ -436,10 +442,12 @@ pub fn run() -> anyhow::Result<ExitCode> {
             }
             let data = preprocess(&rec, &cfg.data)?;
             let contact: usize = data.segments.iter().map(|s| s.end - s.start).sum();
+            let contacts = data.segments.last().map_or(0, |s| s.contact + 1);
             println!(
-                "{} samples, {} in contact in {} segments, {} tuples",
+                "{} samples, {} in contact in {} segments ({} blocks of the split), {} tuples",
                 data.samples.len(),
                 contact,
+                contacts,
                 data.segments.len(),
                 data.tuples.len()
             );
@@ -480,21 +488,28 @@ fn print_run(out: &std::path::Path, s: &crate::pipeline::RunSummary) {
     );
     for (c, k) in s.candidates.iter().enumerate() {
         let mark = if c == s.kept { "kept" } else { "    " };
-        match (&k.losses, &k.agreement) {
-            (Some(l), Some(a)) => println!(
+        let losses = k.losses.map_or_else(
+            || "no iteration in this run".to_owned(),
+            |l| {
+                format!(
+                    "losses AER {:.4} MDS {:.3e} CDP {:.3e} LFD {:.3e} ID {:.4}",
+                    l.aer, l.mds, l.cdp, l.lfd, l.id
+                )
+            },
+        );
+        match (&k.failed, &k.agreement) {
+            (Some(why), _) => {
+                println!("  {mark} candidate {c} (seed {}): diverged ({why})", k.seed)
+            }
+            (None, Some(a)) => println!(
                 "  {mark} candidate {c} (seed {}): agreement {:.3} (translation {:.3}, rotation \
-                 {:.3}); losses AER {:.4} MDS {:.3e} CDP {:.3e} LFD {:.3e} ID {:.4}",
-                k.seed, a.score, a.translational, a.rotational, l.aer, l.mds, l.cdp, l.lfd, l.id
+                 {:.3}); {losses}",
+                k.seed, a.score, a.translational, a.rotational
             ),
-            (Some(l), None) => println!(
+            (None, None) => println!(
                 "  {mark} candidate {c} (seed {}): no agreement (nothing held out to measure \
-                 on); losses AER {:.4} MDS {:.3e} CDP {:.3e} LFD {:.3e} ID {:.4}",
-                k.seed, l.aer, l.mds, l.cdp, l.lfd, l.id
-            ),
-            (None, _) => println!(
-                "  {mark} candidate {c} (seed {}): diverged ({})",
-                k.seed,
-                k.failed.as_deref().unwrap_or("no model")
+                 on); {losses}",
+                k.seed
             ),
         }
     }

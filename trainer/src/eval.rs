@@ -274,7 +274,7 @@ fn chains(model: &Model, prep: &Prepared, opts: &EvalOptions) -> anyhow::Result<
     let mut truth: Vec<Vec<Latent>> = vec![Vec::new(); c_max];
     let mut pred: Vec<Vec<Latent>> = vec![Vec::new(); c_max];
     let mut start = Vec::new();
-    for seg in ds.segments.iter().filter(|s| s.split == Split::Test) {
+    for seg in ds.runs(Split::Test) {
         let mut t = seg.start;
         while t + c_max * k < seg.end {
             let mut z = encode(t);

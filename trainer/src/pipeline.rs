@@ -139,6 +139,9 @@ pub struct RunOptions {
     pub log_every: u64,
     /// Show a progress bar (else a log line every 10 %).
     pub progress: bool,
+    /// Also write every candidate's model, as `<out>.candidate<c>.safetensors`
+    /// ([`candidate_model`]), each with its own validation.
+    pub keep_candidates: bool,
 }
 
 /// What a finished run reports.
@@ -167,7 +170,8 @@ pub struct RunSummary {
 pub struct CandidateSummary {
     /// Its seed ([`candidate_seed`]).
     pub seed: u64,
-    /// Its running losses at the end (`None`: it diverged).
+    /// Its running losses at the end (`None`: it diverged, or ran no iteration in this process,
+    /// resumed from a finished checkpoint).
     pub losses: Option<Losses>,
     /// Its servo agreement on the held-out demonstrations (`None`: diverged, or nothing held
     /// out to measure on).
@@ -209,6 +213,12 @@ pub fn candidate_checkpoint(opts: &RunOptions, c: u32) -> PathBuf {
     let mut p = opts.checkpoint.clone().into_os_string();
     p.push(format!(".{c}"));
     PathBuf::from(p)
+}
+
+/// Where `--keep-candidates` writes candidate `c`'s model: `<out>.candidate<c>.safetensors`
+/// (the extension of `out` replaced).
+pub fn candidate_model(opts: &RunOptions, c: u32) -> PathBuf {
+    opts.out.with_extension(format!("candidate{c}.safetensors"))
 }
 
 /// Continue candidate `c` from its checkpoint (`--resume`), which must exist.
@@ -326,8 +336,9 @@ impl Shared<'_> {
 
 /// How one candidate's training ended.
 enum Outcome {
-    /// All its iterations: the trainer, its running losses, the iterations this process ran.
-    Done(Box<Trainer>, Losses, u64),
+    /// All its iterations: the trainer, its running losses (none if this process ran none),
+    /// the iterations this process ran.
+    Done(Box<Trainer>, Option<Losses>, u64),
     /// Stopped early; its checkpoint was written.
     Stopped(u64),
     /// A step failed (diverged).
@@ -371,11 +382,7 @@ fn run_candidate(sh: &Shared, t: &TrainingSection, c: u32) -> anyhow::Result<Out
     }
     trainer.save_checkpoint(&checkpoint, &sh.prep.fingerprint)?;
     let ran = trainer.iteration() - start_iteration;
-    Ok(Outcome::Done(
-        Box::new(trainer),
-        running.unwrap_or_default(),
-        ran,
-    ))
+    Ok(Outcome::Done(Box::new(trainer), running, ran))
 }
 
 /// Run every candidate of `cfg`, `jobs` at a time; their outcomes in order.
@@ -488,7 +495,7 @@ fn keep_best(
 ) -> anyhow::Result<RunSummary> {
     let meta = model_meta(cfg, prep);
     let mut summaries = Vec::new();
-    let mut best: Option<(usize, Model, Losses, u64, f64)> = None;
+    let mut best: Option<(usize, Model, Option<Losses>, u64, f64)> = None;
     let mut first_error = None;
     let mut ran_all = 0;
     for (c, outcome) in outcomes.into_iter().enumerate() {
@@ -517,10 +524,20 @@ fn keep_best(
         let score = agreement.map_or(f64::NEG_INFINITY, |a| a.score);
         summaries.push(CandidateSummary {
             seed,
-            losses: Some(losses),
+            losses,
             agreement,
             failed: None,
         });
+        if opts.keep_candidates {
+            let mut own = model.clone();
+            if let Some(a) = &agreement {
+                own.meta.validation = Some(tactile_core::model::Validation {
+                    agreement: a.score,
+                    source: crate::validation::describe(a),
+                });
+            }
+            crate::files::write_atomic(&candidate_model(opts, c as u32), &own.to_safetensors()?)?;
+        }
         if best.as_ref().is_none_or(|b| score > b.4) {
             best = Some((c, model, losses, trainer.iteration(), score));
         }
@@ -529,6 +546,14 @@ fn keep_best(
         let e = first_error.unwrap_or_else(|| anyhow::anyhow!("no candidate trained"));
         return Err(diverged(e, opts));
     };
+    if summaries.len() > 1 {
+        model.meta.description = format!(
+            "{}; candidate {kept} of {} kept, seed {}",
+            model.meta.description,
+            summaries.len(),
+            summaries[kept].seed
+        );
+    }
     if let Some(a) = summaries[kept].agreement {
         model.meta.validation = Some(tactile_core::model::Validation {
             agreement: a.score,
@@ -539,7 +564,7 @@ fn keep_best(
     crate::files::write_atomic(&opts.out, &bytes)?;
     Ok(RunSummary {
         iterations,
-        losses,
+        losses: losses.unwrap_or_default(),
         seconds,
         ran: ran_all,
         model_hash: model.content_hash_hex(),

@@ -15,8 +15,11 @@
 //!    the end-effector frame with that state's `R_e`, averaged over each model step.
 //! 5. **Tuples** `(s_{t-1}, a_{t-1}, s_t, a_t, s_{t+1})` at each configured step (29 to 33
 //!    samples), all three samples inside one segment.
-//! 6. **Split** 85 / 7.5 / 7.5 by segment, seeded: the samples of one contact never straddle the
-//!    split, so validation and test measure generalisation, not interpolation.
+//! 6. **Split** 85 / 7.5 / 7.5, seeded, by blocks of `data.split_block_s` (2 s) of the contact
+//!    segments: with few demonstrations every place on the skin is touched by one contact, and a
+//!    split by whole contacts (`split_block_s = 0`, the paper's) would leave the places of the
+//!    held-out ones out of training altogether (docs/VALIDATION.md); tuples and validation pairs
+//!    stay within one run of blocks of one split, so held-out data never leaks into training.
 
 use nalgebra::{Matrix3, Vector3};
 use rand::SeedableRng;
@@ -78,7 +81,7 @@ pub enum Split {
     Test,
 }
 
-/// A contact segment.
+/// A contact segment, or a block of one (`data.split_block_s`): the unit of the split.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Segment {
     /// First sample index.
@@ -87,6 +90,8 @@ pub struct Segment {
     pub end: usize,
     /// Its split.
     pub split: Split,
+    /// The contact it is (a block of): blocks of one contact share it.
+    pub contact: u32,
 }
 
 /// Everything training needs from one recording.
@@ -107,6 +112,16 @@ impl Dataset {
             .iter()
             .filter(|s| s.split == split)
             .flat_map(|s| s.start..s.end)
+            .collect()
+    }
+
+    /// The runs of `split`: maximal stretches of consecutive blocks of one contact in it, as
+    /// sample ranges (with whole contacts as the unit, its contact segments).
+    pub fn runs(&self, split: Split) -> Vec<std::ops::Range<usize>> {
+        runs(&self.segments)
+            .into_iter()
+            .filter(|(_, sp)| *sp == split)
+            .map(|(r, _)| r)
             .collect()
     }
 
@@ -209,7 +224,7 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
     // 3. Pressure and segments.
     let pressure: Vec<f64> = filtered.iter().map(tactile_core::pressure).collect();
     let seqs: Vec<u64> = tactile.iter().map(|s| s.seq).collect();
-    let (mut segments, seg_of) = contact_segments(&pressure, &seqs, threshold);
+    let (segments, seg_of) = contact_segments(&pressure, &seqs, threshold);
     if segments.is_empty() {
         let largest = pressure.iter().copied().fold(f64::MIN, f64::max);
         return Err(PreprocessError::NoContact { threshold, largest });
@@ -217,6 +232,8 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
     // 4. Actions: mean end-effector twist between consecutive samples.
     let twist_ee = per_sample_twists(&tactile, &robot);
     let poses = per_sample_poses(&tactile, &robot);
+    let block = (cfg.split_block_s * f64::from(tactile_ipc::TACTILE_RATE_HZ)).round() as usize;
+    let (mut segments, seg_of) = blocks(&segments, &seg_of, block);
     let samples: Vec<Sample> = (0..n)
         .map(|i| {
             let mut reading = [0.0; N_ELECTRODES];
@@ -232,9 +249,9 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
             }
         })
         .collect();
-    // 5-6. Tuples within one segment; the split by segment.
-    let tuples = tuples(&segments, &samples, &cfg.step_samples);
+    // 5-6. The split by segment (or block); tuples within one run of a split.
     split_segments(&mut segments, cfg)?;
+    let tuples = tuples(&segments, &samples, &cfg.step_samples);
     Ok(Dataset {
         samples,
         segments,
@@ -326,6 +343,7 @@ fn contact_segments(
                 start: i,
                 end: j,
                 split: Split::Train,
+                contact: segments.len() as u32,
             });
             i = j;
         } else {
@@ -335,11 +353,53 @@ fn contact_segments(
     (segments, seg_of)
 }
 
-/// Step 5, every tuple `(t - k, t, t + k)` of each step `k` within one segment.
+/// Step 3b, the contact segments cut into blocks of `block` samples (the last block of a contact
+/// takes the rest, and a contact shorter than two blocks stays whole), the unit of the split;
+/// `block` 0: whole contacts. Each sample's block.
+fn blocks(
+    contacts: &[Segment],
+    seg_of: &[Option<u32>],
+    block: usize,
+) -> (Vec<Segment>, Vec<Option<u32>>) {
+    if block == 0 {
+        return (contacts.to_vec(), seg_of.to_vec());
+    }
+    let mut out = Vec::new();
+    let mut of = vec![None; seg_of.len()];
+    for c in contacts {
+        let n = ((c.end - c.start) / block).max(1);
+        for b in 0..n {
+            let start = c.start + b * block;
+            let end = if b + 1 == n { c.end } else { start + block };
+            for o in &mut of[start..end] {
+                *o = Some(out.len() as u32);
+            }
+            out.push(Segment { start, end, ..*c });
+        }
+    }
+    (out, of)
+}
+
+/// The maximal stretches of consecutive segments (blocks) of one contact in one split, as
+/// sample ranges with their split.
+fn runs(segments: &[Segment]) -> Vec<(std::ops::Range<usize>, Split)> {
+    let mut out: Vec<(std::ops::Range<usize>, Split, u32)> = Vec::new();
+    for s in segments {
+        match out.last_mut() {
+            Some((r, sp, c)) if *c == s.contact && *sp == s.split && r.end == s.start => {
+                r.end = s.end;
+            }
+            _ => out.push((s.start..s.end, s.split, s.contact)),
+        }
+    }
+    out.into_iter().map(|(r, sp, _)| (r, sp)).collect()
+}
+
+/// Step 5, every tuple `(t - k, t, t + k)` of each step `k` within one run of a split.
 fn tuples(segments: &[Segment], samples: &[Sample], steps: &[u32]) -> Vec<Tuple> {
     let mut tuples = Vec::new();
-    for seg in segments {
-        for t in seg.start..seg.end {
+    for (seg, _) in runs(segments) {
+        for t in seg.clone() {
             for &k in steps {
                 let k = k as usize;
                 if t < seg.start + k || t + k >= seg.end {

@@ -59,7 +59,7 @@ pub struct Agreement {
     pub pressure: f64,
     /// Pairs compared.
     pub pairs: usize,
-    /// Held-out contact segments they came from.
+    /// Held-out stretches of contact they came from (runs of held-out blocks).
     pub segments: usize,
 }
 
@@ -96,8 +96,9 @@ pub fn agreement(
         point[*i] = Some(*p);
     }
     let mut sums = Sums::default();
-    for seg in ds.segments.iter().filter(|s| s.split != Split::Train) {
-        for i in seg.start..seg.end {
+    let held_out = [ds.runs(Split::Validation), ds.runs(Split::Test)].concat();
+    for seg in &held_out {
+        for i in seg.clone() {
             sums.latent_z.push(encode(i)[2]);
             sums.pressure.push(ds.samples[i].pressure);
         }
@@ -163,7 +164,7 @@ struct Sums {
     rot: [f64; 2],
     /// [`distance_ratio`] of each pair that has one.
     ratios: Vec<f64>,
-    /// Latent z and pressure of each held-out contact sample.
+    /// Latent z and pressure (in latent units) of each held-out contact sample.
     latent_z: Vec<f64>,
     pressure: Vec<f64>,
     pairs: usize,

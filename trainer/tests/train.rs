@@ -38,6 +38,8 @@ fn small_config(iterations: u64) -> TrainerConfig {
     cfg.training.iterations = iterations;
     cfg.training.batch_size = 64;
     cfg.training.checkpoint_every = 0;
+    // One model per run, as the paper trains; the candidates' test asks for two.
+    cfg.training.candidates = 1;
     cfg
 }
 
@@ -55,6 +57,7 @@ fn run_options(dir: &Path) -> RunOptions {
         metrics: Some(dir.join("metrics.jsonl")),
         log_every: 10,
         progress: false,
+        keep_candidates: false,
     }
 }
 
@@ -62,7 +65,8 @@ fn run_options(dir: &Path) -> RunOptions {
 fn a_small_run_improves_finite_losses_and_writes_a_model_core_reads() {
     let dir = tempfile::tempdir().expect("tempdir");
     let rec = write_recording(dir.path());
-    let cfg = small_config(400);
+    let mut cfg = small_config(400);
+    cfg.training.candidates = 2;
     let prep = prepare(&rec, &cfg, None).expect("prepare");
     let opts = run_options(dir.path());
     let stop = Arc::new(AtomicBool::new(false));
@@ -71,11 +75,34 @@ fn a_small_run_improves_finite_losses_and_writes_a_model_core_reads() {
         .expect("not interrupted");
     assert_eq!(summary.iterations, 400);
 
-    let lines: Vec<MetricLine> = std::fs::read_to_string(dir.path().join("metrics.jsonl"))
+    // Two candidates of their own seeds; the one with the better servo agreement kept, its
+    // agreement in the model's metadata.
+    assert_eq!(summary.candidates.len(), 2);
+    assert_eq!(summary.candidates[0].seed, cfg.training.seed);
+    assert_ne!(summary.candidates[1].seed, summary.candidates[0].seed);
+    let scores: Vec<f64> = summary
+        .candidates
+        .iter()
+        .map(|c| c.agreement.expect("measured").score)
+        .collect();
+    let best = if scores[1] > scores[0] { 1 } else { 0 };
+    assert_eq!(summary.kept, best, "{scores:?}");
+    let v = summary.model.meta.validation.clone().expect("validation");
+    assert_eq!(v.agreement, scores[best]);
+    assert!(
+        v.source.contains("candidate") && v.source.contains("held-out"),
+        "{}",
+        v.source
+    );
+    assert!(dir.path().join("model.ckpt.1").exists());
+
+    let all_lines: Vec<MetricLine> = std::fs::read_to_string(dir.path().join("metrics.jsonl"))
         .expect("metrics")
         .lines()
         .map(|l| serde_json::from_str(l).expect("metric line"))
         .collect();
+    assert_eq!(all_lines.len(), 80);
+    let lines: Vec<&MetricLine> = all_lines.iter().filter(|l| l.candidate == 0).collect();
     assert_eq!(lines.len(), 40);
     for l in &lines {
         assert!(l.losses.non_finite().is_none(), "{l:?}");
@@ -95,6 +122,7 @@ fn a_small_run_improves_finite_losses_and_writes_a_model_core_reads() {
     let bytes = std::fs::read(&opts.out).expect("model file");
     let model = Model::from_safetensors(&bytes).expect("core reads the model");
     assert_eq!(model.content_hash_hex(), summary.model_hash);
+    assert_eq!(model.meta.validation, Some(v), "the validation round-trips");
     assert!(opts.checkpoint.exists());
 
     let e = evaluate(
@@ -333,4 +361,39 @@ fn the_nj_action_of_the_id_loss_is_cores() {
     }
     println!("largest NJ difference over {n} tuples: {worst:.2e}");
     assert!(worst < 1e-6, "{worst}");
+}
+
+/// A model file of the workspace's `models/`.
+fn shipped(name: &str) -> Model {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../models")
+        .join(name);
+    Model::from_safetensors(&std::fs::read(&path).expect("model file")).expect("model")
+}
+
+#[test]
+fn the_servo_agreement_trusts_the_shipped_model_and_flags_one_without_latent_structure() {
+    // In closed loop (docs/EVALUATION.md) the shipped model reaches and holds 100 % of its
+    // targets, LL 99 %, the model trained without latent structure 9 %.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rec = write_recording(dir.path());
+    let cfg = small_config(1);
+    let prep = prepare(&rec, &cfg, None).expect("prepare");
+    let per_metre = cfg.training.latent_per_metre;
+    let agree = |name: &str| {
+        let a = tactile_trainer::validation::agreement(&shipped(name), &prep, per_metre)
+            .expect("agreement");
+        println!("{name}: {}", tactile_trainer::validation::describe(&a));
+        a
+    };
+    for good in ["default.safetensors", "ll.safetensors"] {
+        let a = agree(good);
+        assert!(a.trusted(), "{good}: {a:?}");
+    }
+    let bad = agree("no-lat-struct.safetensors");
+    assert!(!bad.trusted(), "{bad:?}");
+    assert!(tactile_trainer::validation::describe(&bad).contains("WARNING"));
+    // Its directions alone would pass: what fails is the latent pressure the servo's pressure
+    // hold reads.
+    assert!(bad.translational > 0.5 && bad.pressure < 0.5, "{bad:?}");
 }

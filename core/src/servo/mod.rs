@@ -631,6 +631,44 @@ mod tests {
     }
 
     #[test]
+    fn action_toward_is_the_inverse_dynamics_shaped_as_the_servo_shapes_it() {
+        let model = random_model(5, DynamicsKind::NonLinear);
+        let q = Query {
+            z_target: Latent::new(0.4, -0.1, 0.3),
+            z_t: Latent::new(0.1, 0.1, 0.2),
+            z_prev: Latent::new(0.05, 0.12, 0.2),
+            a_prev: Action::new(0.002, 0.0, 0.0, 0.1, 0.0, 0.0),
+            dt: model.dt(),
+            beta: model.meta.beta,
+            alpha: model.meta.ng_alpha,
+            weights: Latent::new(1.0, 1.0, 0.3),
+            action_scale: Action::repeat(1.0),
+        };
+        let method = model.meta.inverse_dynamics;
+        let raw = model.dynamics.action(method, &q).expect("solution");
+        // The paper's servo: the inverse dynamics' action as it is.
+        let mut p = ServoParams::default();
+        p.tuning.delay_compensation = false;
+        p.tuning.pressure_gain = 0.0;
+        assert_eq!(action_toward(&model, &p, &q), Ok(raw));
+        // The pressure hold replaces the normal motion by the latent pressure error's.
+        p.tuning.pressure_gain = 0.05;
+        let held = action_toward(&model, &p, &q).expect("solution");
+        assert!((held[2] + 0.05 * 0.1).abs() < 1e-15, "{held:?}");
+        assert_eq!(held.fixed_rows::<2>(0), raw.fixed_rows::<2>(0));
+        // Under delay compensation the action is scaled to the time constant, its direction
+        // kept (but for the pressure hold's component).
+        p.tuning.pressure_gain = 0.0;
+        p.tuning.delay_compensation = true;
+        let scaled = action_toward(&model, &p, &q).expect("solution");
+        let k = scaled[0] / raw[0];
+        assert!(
+            k > 0.0 && (scaled - raw * k).norm() < 1e-12 * raw.norm(),
+            "{scaled:?} {raw:?}"
+        );
+    }
+
+    #[test]
     fn limits_scale_the_whole_twist_and_keep_its_direction() {
         let p = ServoParams::default();
         // A roll about a contact 7 mm off the axis, far over the angular limit: v = c x w.

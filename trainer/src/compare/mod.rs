@@ -280,6 +280,7 @@ fn one(
                 metrics: Some(models_dir.join(format!("{name}.metrics.jsonl"))),
                 log_every: 1000,
                 progress: false,
+                keep_candidates: false,
             };
             let started = Instant::now();
             let summary = match train(prep, &c, &run, stop) {
