@@ -19,7 +19,11 @@
 # Without --install the rebuilt model is compared with models/MODEL.safetensors and its
 # evaluation with models/MODEL.eval.json, and the committed files are kept; with --install they
 # are replaced. Training is deterministic for any thread count, so a rebuilt model's SHA-256
-# equals the committed one's; a difference is reported and the exit code is 1. About 2 minutes
+# equals the committed one's; a difference is reported and the exit code is 1. Since issue 32
+# `tactile-sim demos` no longer repeats a sample where one demonstration ends and the next
+# begins, so the demonstrations, and a model rebuilt from them, differ from those the shipped
+# models were trained on (2026-12-18): until they are rebuilt with --install (and
+# docs/EVALUATION.md measured again), this script reports the difference. About 2 minutes
 # of training per model on a 2-core machine (LL: about 3), plus the build and the evaluation.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -71,10 +75,15 @@ cargo build --release -p tactile-hil-sim -p tactile-trainer
 
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
-trainer_config=config/trainer.toml
+# The settings the shipped models were made with: one candidate, the split by whole contact
+# (issue 32 made three candidates and 2 s blocks the defaults).
+trainer_config="$work/trainer.toml"
+sed -e "s/^candidates = .*/candidates = 1/" -e "s/^split_block_s = .*/split_block_s = 0.0/" \
+    config/trainer.toml >"$trainer_config"
+grep -q "^candidates = 1\$" "$trainer_config"
+grep -q "^split_block_s = 0.0\$" "$trainer_config"
 if [ -n "$learning_rate" ]; then
-    trainer_config="$work/trainer.toml"
-    sed "s/^learning_rate = .*/learning_rate = $learning_rate/" config/trainer.toml >"$trainer_config"
+    sed -i "s/^learning_rate = .*/learning_rate = $learning_rate/" "$trainer_config"
     grep -q "^learning_rate = $learning_rate\$" "$trainer_config"
 fi
 # The repository's configuration files (equal to the defaults), so a /etc/tactile/*.toml on this

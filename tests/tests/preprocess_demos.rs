@@ -79,11 +79,30 @@ fn preprocessing_finds_each_contact_and_the_motion_of_each_demonstration() {
         assert!(!data.tuples_of(split).is_empty(), "{split:?} has no tuples");
     }
 
-    // The default split, by 2 s blocks: the same contacts, cut; every contact keeps samples in
-    // training (with one contact per place, a held-out whole contact is a place never trained
-    // on); a tuple stays in one contact and one split.
+    // The default split, by 2 s blocks: the same contacts, cut; far fewer contact samples in
+    // contacts with nothing in training (with one contact per place, a contact held out whole
+    // is a place never trained on; a contact of one block still can be); a tuple stays in one
+    // contact and one split.
     let blocks = preprocess(&rec, &DataSection::default()).expect("preprocess");
     assert!(blocks.segments.len() > data.segments.len());
+    let untrained = |d: &tactile_trainer::preprocess::Dataset| -> usize {
+        let trained = |c: u32| {
+            d.segments
+                .iter()
+                .any(|b| b.contact == c && b.split == Split::Train)
+        };
+        d.segments
+            .iter()
+            .filter(|b| !trained(b.contact))
+            .map(|b| b.end - b.start)
+            .sum()
+    };
+    println!(
+        "contact samples of contacts never trained on: {} by whole contacts, {} by blocks",
+        untrained(&data),
+        untrained(&blocks)
+    );
+    assert!(2 * untrained(&blocks) < untrained(&data));
     for (c, whole) in data.segments.iter().enumerate() {
         let mine: Vec<_> = blocks
             .segments
@@ -93,7 +112,7 @@ fn preprocessing_finds_each_contact_and_the_motion_of_each_demonstration() {
         assert_eq!(mine.first().map(|b| b.start), Some(whole.start));
         assert_eq!(mine.last().map(|b| b.end), Some(whole.end));
         assert!(mine.windows(2).all(|w| w[0].end == w[1].start));
-        assert!(mine.iter().any(|b| b.split == Split::Train), "contact {c}");
+        assert!(mine.iter().all(|b| b.contact as usize == c));
     }
     for t in &blocks.tuples {
         let seg =
