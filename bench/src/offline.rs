@@ -178,6 +178,8 @@ fn trainer(set: &OfflineSettings, dir: &Path) -> anyhow::Result<TrainerCost> {
     let mut cfg = TrainerConfig::default();
     cfg.geodesic.bin_size = 400;
     cfg.data.split = [0.6, 0.2, 0.2];
+    // One model per run: the figure is one training's cost (the candidates multiply it).
+    cfg.training.candidates = 1;
     let cfg_path = dir.join("trainer.toml");
     std::fs::write(&cfg_path, tactile_config::to_toml(&cfg))?;
     let mut runs = Vec::new();
@@ -192,7 +194,7 @@ fn trainer(set: &OfflineSettings, dir: &Path) -> anyhow::Result<TrainerCost> {
             .arg(dir.join(format!("model{i}.safetensors")))
             .args(["--iterations", &set.iterations.to_string(), "--no-progress"]);
         let (out, wall, rss) = measure(cmd)?;
-        // "OUT: N iterations (N in this run, X ms per iteration), model HASH"
+        // "OUT: N iterations x 1 candidate (N in this run, X ms per iteration, S s), model HASH"
         let ms = out
             .split(" ms per iteration")
             .next()

@@ -477,12 +477,15 @@ pub fn run() -> anyhow::Result<ExitCode> {
 /// the one kept (with a warning below the trusted level).
 fn print_run(out: &std::path::Path, s: &crate::pipeline::RunSummary) {
     println!(
-        "{}: {} iterations x {} candidate{} ({} iterations in this run, {:.1} s), model {}",
+        "{}: {} iterations x {} candidate{} ({} in this run, {:.2} ms per iteration, {:.1} s), \
+         model {}",
         out.display(),
         s.iterations,
         s.candidates.len(),
         if s.candidates.len() == 1 { "" } else { "s" },
         s.ran,
+        // The wall time of one iteration of one candidate, `jobs` running at once.
+        1e3 * s.seconds * s.jobs as f64 / s.ran.max(1) as f64,
         s.seconds,
         s.model_hash
     );

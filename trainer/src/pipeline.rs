@@ -163,6 +163,8 @@ pub struct RunSummary {
     pub candidates: Vec<CandidateSummary>,
     /// Which of them was kept.
     pub kept: usize,
+    /// Candidates trained at once (threads).
+    pub jobs: usize,
 }
 
 /// One candidate of a run ([`TrainingSection::candidates`](tactile_config::TrainingSection)).
@@ -385,15 +387,20 @@ fn run_candidate(sh: &Shared, t: &TrainingSection, c: u32) -> anyhow::Result<Out
     Ok(Outcome::Done(Box::new(trainer), running, ran))
 }
 
-/// Run every candidate of `cfg`, `jobs` at a time; their outcomes in order.
-fn run_candidates(sh: &Shared, cfg: &TrainerConfig) -> anyhow::Result<Vec<Outcome>> {
-    let n = sh.candidates;
+/// Candidates trained at once: `training.jobs` (0: one per core), at most the candidates.
+fn jobs(cfg: &TrainerConfig, n: u32) -> usize {
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
-    let jobs = match cfg.training.jobs {
+    match cfg.training.jobs {
         0 => cores,
         j => j as usize,
     }
-    .clamp(1, n as usize);
+    .clamp(1, n as usize)
+}
+
+/// Run every candidate of `cfg`, [`jobs`] at a time; their outcomes in order.
+fn run_candidates(sh: &Shared, cfg: &TrainerConfig) -> anyhow::Result<Vec<Outcome>> {
+    let n = sh.candidates;
+    let jobs = jobs(cfg, n);
     let next = std::sync::atomic::AtomicU32::new(0);
     let outcomes: std::sync::Mutex<Vec<Option<anyhow::Result<Outcome>>>> =
         std::sync::Mutex::new((0..n).map(|_| None).collect());
@@ -571,6 +578,7 @@ fn keep_best(
         model,
         candidates: summaries,
         kept,
+        jobs: jobs(cfg, cfg.training.candidates.max(1)),
     })
 }
 

@@ -168,8 +168,8 @@ pub enum PreprocessError {
     },
     /// A split came out empty.
     #[error(
-        "the {split} split is empty ({segments} contact segments in all); record more \
-         demonstrations or change data.split"
+        "the {split} split is empty ({segments} blocks of contact in all, data.split_block_s \
+         long); record more demonstrations, or change data.split or data.split_block_s"
     )]
     EmptySplit {
         /// Which.
