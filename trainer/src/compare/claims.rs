@@ -643,8 +643,12 @@ fn runs(label: &str, seeds: &[Results<'_>]) -> String {
     }
 }
 
-/// Closed-loop successes of each model.
-fn closed_loop_table(opts: &ReportOptions, seeds: &[Results<'_>]) -> Table {
+/// A row per variant and a column per seed, each cell `cell` of that model (`None`: none).
+fn per_model(
+    opts: &ReportOptions,
+    seeds: &[Results<'_>],
+    mut cell: impl FnMut(Option<&Trained>) -> String,
+) -> (Vec<String>, Vec<Vec<String>>) {
     let mut header = vec!["variant".to_owned()];
     header.extend(opts.seeds.iter().map(|s| format!("seed {s}")));
     let rows = VARIANTS
@@ -652,16 +656,25 @@ fn closed_loop_table(opts: &ReportOptions, seeds: &[Results<'_>]) -> Table {
         .map(|v| {
             let mut row = vec![v.label.to_owned()];
             for r in seeds {
-                let t = r.0.iter().find(|t| t.variant.label == v.label);
-                row.push(match t.map(|t| (&t.m.diverged, t.m.closed_loop)) {
-                    Some((Some(d), _)) => format!("diverged ({})", d.iteration),
-                    Some((None, Some(c))) => format!("{}/{}", c.successes, c.trials),
-                    _ => "-".into(),
-                });
+                row.push(cell(
+                    r.0.iter().copied().find(|t| t.variant.label == v.label),
+                ));
             }
             row
         })
         .collect();
+    (header, rows)
+}
+
+/// Closed-loop successes of each model.
+fn closed_loop_table(opts: &ReportOptions, seeds: &[Results<'_>]) -> Table {
+    let (header, rows) = per_model(opts, seeds, |t| {
+        match t.map(|t| (&t.m.diverged, t.m.closed_loop)) {
+            Some((Some(d), _)) => format!("diverged ({})", d.iteration),
+            Some((None, Some(c))) => format!("{}/{}", c.successes, c.trials),
+            _ => "-".into(),
+        }
+    });
     Table {
         title: "Closed loop, targets reached per model".into(),
         header,
@@ -673,31 +686,21 @@ fn closed_loop_table(opts: &ReportOptions, seeds: &[Results<'_>]) -> Table {
 /// their rank correlation over every model with both (the validation figure's test: README.md,
 /// "A model you can trust").
 fn agreement_table(opts: &ReportOptions, seeds: &[Results<'_>]) -> Table {
-    let mut header = vec!["variant".to_owned()];
-    header.extend(opts.seeds.iter().map(|s| format!("seed {s}")));
     let mut pairs = Vec::new();
-    let rows = VARIANTS
-        .iter()
-        .map(|v| {
-            let mut row = vec![v.label.to_owned()];
-            for r in seeds {
-                let t = r.0.iter().find(|t| t.variant.label == v.label);
-                let a = t
-                    .and_then(|t| t.m.evaluation.as_ref())
-                    .and_then(|e| e.agreement);
-                let cl = t.and_then(|t| t.m.closed_loop);
-                if let (Some(a), Some(cl)) = (a, cl) {
-                    pairs.push((a.score, cl.rate()));
-                }
-                row.push(match (a, cl) {
-                    (Some(a), Some(cl)) => format!("{:.3} / {}", a.score, cl.successes),
-                    (Some(a), None) => format!("{:.3}", a.score),
-                    _ => "-".into(),
-                });
-            }
-            row
-        })
-        .collect();
+    let (header, rows) = per_model(opts, seeds, |t| {
+        let a = t
+            .and_then(|t| t.m.evaluation.as_ref())
+            .and_then(|e| e.agreement);
+        let cl = t.and_then(|t| t.m.closed_loop);
+        if let (Some(a), Some(cl)) = (a, cl) {
+            pairs.push((a.score, cl.rate()));
+        }
+        match (a, cl) {
+            (Some(a), Some(cl)) => format!("{:.3} / {}", a.score, cl.successes),
+            (Some(a), None) => format!("{:.3}", a.score),
+            _ => "-".into(),
+        }
+    });
     let (x, y): (Vec<f64>, Vec<f64>) = pairs.into_iter().unzip();
     let rho = crate::validation::spearman(&x, &y);
     Table {
