@@ -89,7 +89,9 @@ class ServoStatus(ctypes.Structure):
         ("twist", f64 * 6),
         ("has_target", u8),
         ("enabled", u8),
-        ("_reserved", u8 * 6),
+        ("electrode_fault", u8),
+        ("_reserved", u8),
+        ("failed_electrodes", u32),
         ("cycles", u64),
         ("deadline_misses", u64),
         ("rejected_samples", u64),
@@ -171,7 +173,8 @@ def _pin_layout(cls, size, offsets):
 _pin_layout(ServoStatus, 232, {
     "seq": 0, "timestamp_ns": 8, "sample_seq": 16, "state": 24, "reason": 28, "latent": 32,
     "target": 56, "latent_error": 80, "pressure": 88, "twist": 96, "has_target": 144,
-    "enabled": 145, "_reserved": 146, "cycles": 152, "deadline_misses": 160,
+    "enabled": 145, "electrode_fault": 146, "_reserved": 147, "failed_electrodes": 148,
+    "cycles": 152, "deadline_misses": 160,
     "rejected_samples": 168, "state_changes": 176, "compute_ns": 184, "latency_ns": 192,
     "model_hash": 200,
 })
@@ -195,6 +198,7 @@ REASONS = {
     7: "inverse dynamics has no solution", 8: "inverse dynamics does not fit the model",
     9: "disabled", 10: "no target", 11: "sample refused",
     12: "control thread not answering: servoing disabled by the loop",
+    13: "electrode failed: servoing without it", 14: "offsets re-tared off contact",
 }
 KIND_SET_TARGET_CAPTURE = 1
 KIND_SET_TARGET_LATENT = 3
@@ -354,6 +358,9 @@ def status_json(s):
         "deadline_misses": s.deadline_misses,
         "rejected_samples": s.rejected_samples,
         "model_hash": hex_hash(s.model_hash),
+        # Bit i set: electrode i + 1 failed (ipc/README.md, ServoStatus).
+        "failed_electrodes": [i + 1 for i in range(N_ELECTRODES) if s.failed_electrodes >> i & 1],
+        "electrode_fault": s.electrode_fault,
     }
 
 

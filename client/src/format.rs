@@ -83,7 +83,8 @@ fn percentiles_json(p: &[u64; 4]) -> Value {
 /// `state_code`, `reason`, `enabled`, `has_target` (booleans), `latent`, `target` (`null`
 /// without a target), `latent_error` (`null` when not finite), `pressure`, `twist`, `cycles`,
 /// `deadline_misses`, `rejected_samples`, `state_changes`, `compute_ns`, `latency_ns`,
-/// `model_hash` (hex, `null` without a model).
+/// `model_hash` (hex, `null` without a model), `failed_electrodes` (their numbers, from 1) and
+/// `electrode_fault` (how the lowest-numbered one failed, `null` when none did).
 pub fn status_json(s: &ServoStatus) -> Value {
     json!({
         "seq": s.seq,
@@ -107,7 +108,25 @@ pub fn status_json(s: &ServoStatus) -> Value {
         "compute_ns": s.compute_ns,
         "latency_ns": s.latency_ns,
         "model_hash": hash_hex(&s.model_hash),
+        "failed_electrodes": (0..tactile_ipc::N_ELECTRODES)
+            .filter(|i| s.failed_electrodes & (1 << i) != 0)
+            .map(|i| i + 1)
+            .collect::<Vec<_>>(),
+        "electrode_fault": (s.failed_electrodes != 0)
+            .then(|| tactile_ipc::electrode_fault_text(s.electrode_fault)),
     })
+}
+
+/// The failed electrodes of a status, one line's worth.
+fn electrodes_text(s: &ServoStatus) -> String {
+    match tactile_ipc::failed_electrodes_text(s.failed_electrodes) {
+        None => "all working".into(),
+        Some(list) => format!(
+            "{list} FAILED: {}; servoing without {}",
+            tactile_ipc::electrode_fault_text(s.electrode_fault),
+            if s.failed_electrodes.count_ones() == 1 { "it" } else { "them" }
+        ),
+    }
 }
 
 /// The contact's estimated place (`ServoReadings::place`, m and rad) as a status line: `-` off
@@ -168,6 +187,7 @@ pub fn status_text(s: &ServoStatus) -> String {
         format!("target            {target}"),
         format!("latent error      {error}"),
         format!("pressure          {:.1} counts", s.pressure),
+        format!("electrodes        {}", electrodes_text(s)),
         format!(
             "twist             v {} m/s, w {} rad/s",
             vec_text(&s.twist[..3], 5),
@@ -194,7 +214,7 @@ pub fn status_line(s: &ServoStatus) -> String {
     };
     format!(
         "#{} {} (reason {}: {}) enabled={} target={} latent={} err={error} p={:.1} v={} w={} \
-         cycles={} misses={} rejected={} compute={}us latency={}us",
+         cycles={} misses={} rejected={} compute={}us latency={}us{}",
         s.seq,
         state_name(s.state),
         s.reason,
@@ -210,6 +230,8 @@ pub fn status_line(s: &ServoStatus) -> String {
         s.rejected_samples,
         us(s.compute_ns),
         us(s.latency_ns),
+        tactile_ipc::failed_electrodes_text(s.failed_electrodes)
+            .map_or_else(String::new, |l| format!(" failed={l}")),
     )
 }
 
@@ -368,7 +390,9 @@ mod tests {
             twist: [0.001, 0.0, -0.002, 0.0, 0.05, 0.0],
             has_target: 0,
             enabled: 1,
-            _reserved: [0; 6],
+            electrode_fault: 0,
+            _reserved: 0,
+            failed_electrodes: 0,
             cycles: 1000,
             deadline_misses: 2,
             rejected_samples: 3,
@@ -428,6 +452,8 @@ mod tests {
             "compute_ns",
             "latency_ns",
             "model_hash",
+            "failed_electrodes",
+            "electrode_fault",
         ] {
             assert!(v.get(key).is_some(), "missing {key}: {v}");
         }

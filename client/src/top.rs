@@ -248,6 +248,15 @@ fn draw_state(f: &mut Frame<'_>, area: Rect, view: &View) {
                     if s.has_target == 1 { "set" } else { "none" },
                 )),
             ];
+            if let Some(list) = tactile_ipc::failed_electrodes_text(s.failed_electrodes) {
+                spans.push(Span::styled(
+                    format!(
+                        "  {list} FAILED ({})",
+                        tactile_ipc::electrode_fault_text(s.electrode_fault)
+                    ),
+                    Style::default().fg(Color::Red).add_modifier(Modifier::BOLD),
+                ));
+            }
             if stale {
                 spans.push(Span::styled(
                     "  (no status for over a second: is tactiled running?)",

@@ -172,6 +172,14 @@ pub struct ServoSection {
     pub target_range_margin: f64,
     /// Largest `max |R^T R - I|` accepted in a robot state's `R_e`.
     pub max_rotation_error: f64,
+    /// Re-tare the offsets by itself while the finger is off contact (`tactile_core::watch`):
+    /// follows a sensor's baselines as it warms, never while in contact.
+    pub auto_tare: bool,
+    /// Off-contact samples averaged by each automatic re-tare.
+    pub auto_tare_samples: u32,
+    /// Watch for failed electrodes (stuck, at the rail, far noisier than the others), report
+    /// them and servo without them (their readings filled in by the model's auto-encoder).
+    pub electrode_watch: bool,
     /// The keys of `[servo]` the configuration file sets (filled in by [`crate::parse`]): a
     /// setting the file sets wins over the model's derived one.
     #[serde(skip)]
@@ -186,6 +194,9 @@ impl PartialEq for ServoSection {
             && self.calibration_samples == other.calibration_samples
             && self.target_range_margin == other.target_range_margin
             && self.max_rotation_error == other.max_rotation_error
+            && self.auto_tare == other.auto_tare
+            && self.auto_tare_samples == other.auto_tare_samples
+            && self.electrode_watch == other.electrode_watch
     }
 }
 
@@ -218,6 +229,9 @@ impl Default for ServoSection {
             calibration_samples: 100,
             target_range_margin: 0.25,
             max_rotation_error: 1e-3,
+            auto_tare: true,
+            auto_tare_samples: 50,
+            electrode_watch: true,
             set_by_file: Vec::new(),
         }
     }
@@ -483,6 +497,7 @@ impl Config for DaemonConfig {
             1,
             100_000,
         );
+        c.int("servo.auto_tare_samples", s.auto_tare_samples, 1, 100_000);
         c.float(
             "servo.target_range_margin",
             s.target_range_margin,

@@ -21,6 +21,7 @@
 #![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
 mod client;
+pub mod condition;
 mod daemon;
 mod error;
 mod sim;
@@ -39,7 +40,8 @@ pub use daemon::{
 };
 pub use error::{ConfigError, ErrorKind};
 pub use sim::{
-    ArmSection, HandleSection, SimConfig, SimMode, SimSection, SkinGeometry, SkinSection,
+    ArmSection, ElectrodeFailure, HandleSection, SimConfig, SimMode, SimSection, SkinGeometry,
+    SkinSection,
 };
 pub use trainer::{
     Backend, DataSection, DynamicsName, FilterMode, GeodesicSection, LossWeights, MethodName,

@@ -101,6 +101,45 @@ pub struct SkinSection {
     pub offset_min: u16,
     /// Largest resting offset (counts).
     pub offset_max: u16,
+    /// Relative spread of the per-electrode gains (uniform, +-), drawn per seed: how far one
+    /// unit's electrodes differ from another's.
+    pub gain_spread: f64,
+    /// Occasional spikes: how often each electrode jumps for one sample (per second).
+    pub spike_rate_hz: f64,
+    /// A spike's size (counts, either sign).
+    pub spike_counts: f64,
+    /// Warm-up: the largest shift of an electrode's baseline as the finger warms from power-on
+    /// (counts; each electrode draws its own shift in +-this).
+    pub warmup_counts: f64,
+    /// Warm-up: the time constant of the approach to the warm baseline (s; each electrode's
+    /// own within +-50 % of it, the fluid being no one temperature).
+    pub warmup_tau_s: f64,
+    /// Creep: under a held load the drop of a reading grows by this fraction of itself, and
+    /// relaxes the same way when the load goes (hysteresis).
+    pub creep_fraction: f64,
+    /// Creep: its time constant (s).
+    pub creep_tau_s: f64,
+    /// A failed electrode (1 to 19; 0: none).
+    pub failed_electrode: u32,
+    /// How it fails.
+    pub failure: ElectrodeFailure,
+    /// When it fails (s after power-on).
+    pub failure_at_s: f64,
+}
+
+/// How a failed electrode reads ([`SkinSection::failed_electrode`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ElectrodeFailure {
+    /// Frozen at the reading it had when it failed.
+    Stuck,
+    /// Flat at its resting offset, no noise, no response: a broken connection to the skin.
+    #[default]
+    Dead,
+    /// Working, with 15 times the noise.
+    Noisy,
+    /// At the top of the converter's range (4095): an open circuit.
+    Open,
 }
 
 impl Default for SkinSection {
@@ -112,6 +151,16 @@ impl Default for SkinSection {
             drift_counts_per_s: 0.05,
             offset_min: 2000,
             offset_max: 3500,
+            gain_spread: 0.15,
+            spike_rate_hz: 0.0,
+            spike_counts: 0.0,
+            warmup_counts: 0.0,
+            warmup_tau_s: 300.0,
+            creep_fraction: 0.0,
+            creep_tau_s: 2.0,
+            failed_electrode: 0,
+            failure: ElectrodeFailure::Dead,
+            failure_at_s: 0.0,
         }
     }
 }
@@ -262,6 +311,15 @@ impl Config for SimConfig {
             k.offset_max,
             format!("at least skin.offset_min ({})", k.offset_min),
         );
+        c.float("skin.gain_spread", k.gain_spread, 0.0, true, 0.9, "relative");
+        c.float("skin.spike_rate_hz", k.spike_rate_hz, 0.0, true, 100.0, "per s");
+        c.float("skin.spike_counts", k.spike_counts, 0.0, true, 4095.0, "counts");
+        c.float("skin.warmup_counts", k.warmup_counts, 0.0, true, 1000.0, "counts");
+        c.float("skin.warmup_tau_s", k.warmup_tau_s, 0.0, false, 1e5, "s");
+        c.float("skin.creep_fraction", k.creep_fraction, 0.0, true, 1.0, "relative");
+        c.float("skin.creep_tau_s", k.creep_tau_s, 0.0, false, 1e4, "s");
+        c.int("skin.failed_electrode", k.failed_electrode, 0, 19);
+        c.float("skin.failure_at_s", k.failure_at_s, 0.0, true, 1e7, "s");
         let h = &self.handle;
         c.float("handle.radius", h.radius, 0.0, false, 0.2, "m");
         c.finite_array("handle.position", &h.position, 2.0, "m");

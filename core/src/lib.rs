@@ -56,6 +56,7 @@ pub mod serde_num;
 pub mod servo;
 pub mod stats;
 pub mod testing;
+pub mod watch;
 
 use nalgebra::{SVector, Vector3, Vector6};
 

@@ -61,4 +61,13 @@ pub struct CycleReport {
     pub enabled: bool,
     /// A target is set.
     pub has_target: bool,
+    /// Automatic re-tares off contact so far (`tactile_core::watch`).
+    #[serde(default)]
+    pub retares: u64,
+    /// The failed electrodes, bit `i` for electrode `i + 1`.
+    #[serde(default)]
+    pub failed_electrodes: u32,
+    /// How the lowest-numbered one failed (`tactile_core::watch::ElectrodeFault` code).
+    #[serde(default)]
+    pub electrode_fault: u8,
 }

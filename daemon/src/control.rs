@@ -431,7 +431,12 @@ impl Control {
                 let _ = self.latency.record(r.latency_ns);
             }
             if let Some(prev) = &self.last {
-                if (prev.state, prev.reason) != (r.state, r.reason) {
+                // A re-tare's one-cycle reason is logged as the re-tare, not as two changes.
+                let retare = Reason::OffsetsRetared as u32;
+                if (prev.state, prev.reason) != (r.state, r.reason)
+                    && r.reason != retare
+                    && prev.reason != retare
+                {
                     tracing::info!(
                         state = &*tactile_ipc::ServoStateCode::name_of(r.state),
                         reason = Reason::describe(r.reason),
@@ -450,6 +455,21 @@ impl Control {
                 }
                 if r.calibrations > prev.calibrations {
                     tracing::info!("offsets calibrated");
+                }
+                if r.retares > prev.retares {
+                    tracing::info!(retares = r.retares, "offsets re-tared off contact");
+                }
+                if r.failed_electrodes != prev.failed_electrodes {
+                    match tactile_ipc::failed_electrodes_text(r.failed_electrodes) {
+                        Some(list) => tracing::warn!(
+                            electrodes = %list,
+                            fault = tactile_ipc::electrode_fault_text(r.electrode_fault),
+                            sample = r.sample_seq,
+                            "electrode failed: servoing without it, its reading filled in from \
+                             the others by the model"
+                        ),
+                        None => tracing::info!(sample = r.sample_seq, "every electrode working again"),
+                    }
                 }
             }
             self.last = Some(r);
@@ -978,11 +998,14 @@ impl Control {
                 None => "no model loaded".into(),
             }),
             ControlKind::Stats => Ok(format!(
-                "{} cycles, {} deadline misses, {} samples refused, {} model updates refused, {}",
+                "{} cycles, {} deadline misses, {} samples refused, {} model updates refused, {} \
+                 calibrations, {} automatic re-tares, {}",
                 self.last.map_or(0, |r| r.cycles),
                 self.last.map_or(0, |r| r.misses),
                 self.last.map_or(0, |r| r.rejected),
                 self.refused_updates,
+                self.last.map_or(0, |r| r.calibrations),
+                self.last.map_or(0, |r| r.retares),
                 match &self.flight {
                     Some(f) => format!("{} flight records dropped", f.dropped()),
                     None => "flight recorder off".to_owned(),

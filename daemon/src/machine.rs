@@ -27,6 +27,7 @@ use tactile_core::model::Model;
 use tactile_core::servo::{
     self, CycleInput, Fault, OffsetEstimator, ServoMode, ServoParams, ServoSnapshot, ServoState,
 };
+use tactile_core::watch::SensorWatch;
 use tactile_core::{Latent, Reading};
 use tactile_ipc::clock::monotonic_ns;
 use tactile_ipc::{N_ELECTRODES, RobotState, ServoStateCode, TactileSample};
@@ -45,6 +46,11 @@ pub struct Rules {
     pub deadline_ns: u64,
     /// Largest accepted `R_e` error.
     pub max_rotation_error: f64,
+    /// Off-contact samples averaged by each automatic re-tare; 0: none
+    /// (`servo.auto_tare`).
+    pub auto_tare_samples: u32,
+    /// Watch for failed electrodes and servo without them (`servo.electrode_watch`).
+    pub electrode_watch: bool,
 }
 
 /// How a sample or a miss was answered.
@@ -97,6 +103,8 @@ pub struct MachineSnapshot {
     pub last_twist: [f64; 6],
     /// The report (counters, state, latent state) after the last cycle.
     pub report: CycleReport,
+    /// The sensor watch: failed electrodes, the re-tare under way.
+    pub watch: SensorWatch,
 }
 
 /// The loop's decisions (module doc).
@@ -119,6 +127,8 @@ pub struct Machine {
     report: CycleReport,
     /// The last twist commanded (what a burst's extra samples are answered with).
     last_twist: [f64; 6],
+    /// Failed electrodes and the automatic re-tare ([`tactile_core::watch`]).
+    watch: SensorWatch,
 }
 
 impl Machine {
@@ -152,6 +162,7 @@ impl Machine {
                 ..CycleReport::default()
             },
             last_twist: [0.0; 6],
+            watch: SensorWatch::default(),
         }
     }
 
@@ -176,6 +187,7 @@ impl Machine {
             last_sample_ts: s.last_sample_ts,
             report: s.report,
             last_twist: s.last_twist,
+            watch: s.watch,
         })
     }
 
@@ -195,6 +207,7 @@ impl Machine {
             last_sample_ts: self.last_sample_ts,
             last_twist: self.last_twist,
             report: self.report,
+            watch: self.watch,
         }
     }
 
@@ -247,6 +260,7 @@ impl Machine {
             Cmd::Enable(on) => self.enabled = on,
             Cmd::Calibrate(n) => {
                 self.calibration = Some((OffsetEstimator::default(), n.max(1)));
+                self.watch.reset_tare();
             }
             Cmd::SwapModel(m, hash) => {
                 self.model_hash = hash;
@@ -354,7 +368,12 @@ impl Machine {
             );
         }
         self.last_sample_ts = sample.timestamp_ns;
-        let raw = Reading::from_fn(|i, _| f64::from(sample.counts[i]));
+        let mut raw = Reading::from_fn(|i, _| f64::from(sample.counts[i]));
+        if self.rules.electrode_watch {
+            self.watch.observe(&sample.counts);
+            self.report.failed_electrodes = self.watch.failed_mask();
+            self.report.electrode_fault = self.watch.first_failure().map_or(0, |(_, f)| f as u8);
+        }
 
         // Calibration: average off-contact readings, zero twist meanwhile.
         if let Some((est, left)) = &mut self.calibration {
@@ -388,6 +407,29 @@ impl Machine {
         let Some(model) = self.model.as_deref() else {
             return self.answer_zero(sample, ServoStateCode::Idle, Reason::NoModel);
         };
+        // Failed electrodes: read what the auto-encoder makes of the others (its
+        // reconstruction of the last latent state, so the filter and the encoder see a
+        // consistent reading that converges over a few cycles), tared as the rest.
+        let failed = self.report.failed_electrodes;
+        if failed != 0 {
+            let guess = model.decode(&Latent::from(self.report.latent));
+            for i in (0..N_ELECTRODES).filter(|i| failed & (1 << i) != 0) {
+                raw[i] = self.servo.offsets()[i] + guess[i];
+            }
+        }
+        let mut retared = false;
+        if self.rules.auto_tare_samples > 0
+            && let Some(off) = self.watch.tare_step(
+                &raw,
+                self.servo.offsets(),
+                model.meta.contact_threshold,
+                self.rules.auto_tare_samples,
+            )
+        {
+            self.servo.set_offsets(off);
+            self.report.retares += 1;
+            retared = true;
+        }
 
         let input = CycleInput {
             raw,
@@ -429,6 +471,12 @@ impl Machine {
             }
         };
         let in_contact = out.pressure >= model.meta.contact_threshold;
+        // Nothing else to say: a failed electrode, or a re-tare this cycle, says it.
+        let reason = match reason {
+            Reason::None if failed != 0 => Reason::ElectrodeFailed,
+            Reason::None if retared => Reason::OffsetsRetared,
+            r => r,
+        };
         self.set_state(state, reason);
         let mut twist = [0.0; 6];
         twist.copy_from_slice(out.twist_base.as_slice());

@@ -418,6 +418,10 @@ pub struct RtSettings {
     pub max_rotation_error: f64,
     /// Off-contact samples of the start-up calibration.
     pub calibration_samples: u32,
+    /// Off-contact samples of each automatic re-tare; 0: none.
+    pub auto_tare_samples: u32,
+    /// Watch for failed electrodes.
+    pub electrode_watch: bool,
     /// The sample deadline is counted in the driver's time stamps, not on this machine's clock
     /// (`realtime.clock = "driver"`, lockstep simulation): the loop waits for each sample as
     /// long as it takes and never declares a miss itself.
@@ -431,6 +435,8 @@ impl RtSettings {
             period_ns: self.period_ns,
             deadline_ns: self.deadline_ns,
             max_rotation_error: self.max_rotation_error,
+            auto_tare_samples: self.auto_tare_samples,
+            electrode_watch: self.electrode_watch,
         }
     }
 
@@ -445,6 +451,12 @@ impl RtSettings {
             status_every: u64::from(cfg.status.every_cycles),
             max_rotation_error: cfg.servo.max_rotation_error,
             calibration_samples: cfg.servo.calibration_samples,
+            auto_tare_samples: if cfg.servo.auto_tare {
+                cfg.servo.auto_tare_samples
+            } else {
+                0
+            },
+            electrode_watch: cfg.servo.electrode_watch,
             driver_clock: cfg.realtime.clock == tactile_config::DeadlineClock::Driver,
         }
     }
@@ -825,7 +837,9 @@ impl Rt {
                 twist: answer.twist,
                 has_target: u8::from(target.is_some()),
                 enabled: u8::from(self.machine.enabled()),
-                _reserved: [0; 6],
+                electrode_fault: r.electrode_fault,
+                _reserved: 0,
+                failed_electrodes: r.failed_electrodes,
                 cycles: r.cycles,
                 deadline_misses: r.misses,
                 rejected_samples: r.rejected,

@@ -53,6 +53,8 @@ fn the_loop_disables_servoing_when_the_control_thread_stops_turning() {
         status_every: 1,
         max_rotation_error: 1e-3,
         calibration_samples: 5,
+        auto_tare_samples: 50,
+        electrode_watch: true,
         driver_clock: false,
     };
     let model = random_model(3, DynamicsKind::NonLinear);

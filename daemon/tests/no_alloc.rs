@@ -49,7 +49,7 @@ fn the_loop_allocates_nothing_with_the_flight_recorder_on() {
     assert_eq!(control.dropped(), 0, "records dropped");
     // What was recorded replays bit for bit.
     let report = replay_the_recording(dir.path());
-    assert_eq!(report.cycles_replayed, 600, "{report:?}");
+    assert_eq!(report.cycles_replayed, 700, "{report:?}");
     assert!(report.keyframes_checked >= 10, "{report:?}");
 }
 
@@ -69,6 +69,8 @@ fn recorder_into(
         period_ns,
         deadline_ns,
         max_rotation_error: 1e-3,
+        auto_tare_samples: 50,
+        electrode_watch: true,
     };
     tactile_daemon::recorder::spawn(&cfg, rules, Arc::clone(stop)).expect("recorder")
 }
@@ -249,6 +251,8 @@ fn turns_allocate_only_iceoryx2s(
         status_every: 1,
         max_rotation_error: 1e-3,
         calibration_samples: 5,
+        auto_tare_samples: 50,
+        electrode_watch: true,
         driver_clock: false,
     };
     let model = random_model(3, DynamicsKind::NonLinear);
@@ -288,16 +292,25 @@ fn turns_allocate_only_iceoryx2s(
     let mut frees_in_turns = 0;
     let mut measured = 0u64;
     let mut states_seen = [0usize; 5];
-    let total = 600u64;
+    let total = 700u64;
+    let (mut retares, mut failed) = (0, 0);
     for k in 0..total {
-        // A contact that presses and slides after the calibration.
+        // A contact that presses and slides after the calibration, with a little noise; from
+        // sample 100 electrode 4 sticks (the watch finds it, the loop fills it in); from 550
+        // the finger is off contact (the loop re-tares).
         let mut counts = [2500u16; N_ELECTRODES];
-        if k >= 5 {
-            for (i, c) in counts.iter_mut().enumerate() {
+        for (i, c) in counts.iter_mut().enumerate() {
+            let noise = ((k * 7 + i as u64 * 13) % 5) as f64;
+            let dip = if (5..550).contains(&k) {
                 let centre = 9.0 + 6.0 * (0.02 * k as f64).sin();
-                let dip = 150.0 * (-((i as f64 - centre) / 3.0).powi(2)).exp();
-                *c = (2500.0 - dip) as u16;
-            }
+                150.0 * (-((i as f64 - centre) / 3.0).powi(2)).exp()
+            } else {
+                0.0
+            };
+            *c = (2500.0 + noise - dip) as u16;
+        }
+        if k >= 100 {
+            counts[3] = 2433;
         }
         let ts = 1_000_000_000 + k * 10_000_000;
         publish(&states, &samples, k, ts, counts);
@@ -329,6 +342,7 @@ fn turns_allocate_only_iceoryx2s(
         assert_eq!(turn, Turn::Cycle, "turn {k}");
         while let Ok(r) = rep_rx.pop() {
             states_seen[r.state as usize] += 1;
+            (retares, failed) = (r.retares, r.failed_electrodes);
         }
         while let Ok(old) = gar_rx.pop() {
             drop(old);
@@ -350,6 +364,9 @@ fn turns_allocate_only_iceoryx2s(
             > 100,
         "{states_seen:?}"
     );
+    // And watched the sensor: the stuck electrode found, the offsets re-tared off contact.
+    assert_eq!(failed, 1 << 3);
+    assert!(retares >= 1);
 }
 
 /// The loop waiting for its samples as it does live (hybrid wait, stamps on this clock, a
@@ -426,6 +443,8 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
         status_every: 1,
         max_rotation_error: 1e-3,
         calibration_samples: 5,
+        auto_tare_samples: 50,
+        electrode_watch: true,
         driver_clock: false,
     };
     let model = random_model(3, DynamicsKind::NonLinear);

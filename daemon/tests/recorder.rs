@@ -27,6 +27,8 @@ const RULES: Rules = Rules {
     period_ns: 10_000_000,
     deadline_ns: 15_000_000,
     max_rotation_error: 1e-3,
+    auto_tare_samples: 50,
+    electrode_watch: true,
 };
 
 fn config(dir: &Path, mode: RecorderMode, edit: impl FnOnce(&mut DaemonConfig)) -> DaemonConfig {

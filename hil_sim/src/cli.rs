@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand, ValueEnum};
+use tactile_config::condition::Condition;
 use tactile_config::{SimConfig, SimMode, SkinGeometry};
 use tactile_ipc::{ControlStatus, ServiceNames, SimControlKind, SimControlRequest};
 use tactile_recording::{DemoSegment, Header, Motion as RecMotion, Record, Writer};
@@ -39,6 +40,15 @@ pub struct Cli {
     /// Service name prefix (overrides ipc.prefix).
     #[arg(long, global = true)]
     prefix: Option<String>,
+    /// A sensor condition laid over `[skin]`: a name of config/conditions/ (built in: benign,
+    /// warmup, noise3x, spikes, unit, creep, dead, stuck, noisy-electrode, open) or a file of
+    /// that form. Example: `tactile-sim --condition warmup eval --trials 100`
+    #[arg(long, global = true, value_name = "NAME|FILE")]
+    condition: Option<String>,
+    /// A `[skin]` setting, `KEY=VALUE` (repeatable; after --condition), e.g. `--skin
+    /// failed_electrode=7`.
+    #[arg(long, global = true, value_name = "KEY=VALUE")]
+    skin: Vec<String>,
     #[command(subcommand)]
     command: Command,
 }
@@ -147,6 +157,11 @@ enum Command {
         /// The closing window over which holding still is measured (s of simulated time).
         #[arg(long, default_value_t = 3.0)]
         hold_window: f64,
+        /// Off contact at the start of each trial, after the arm's reset, for this long (s of
+        /// simulated time): the finger in free space between two targets, as when a person
+        /// works through a list of them (the daemon re-tares there, `servo.auto_tare`).
+        #[arg(long, default_value_t = 0.05, value_name = "S")]
+        rest: f64,
         /// Push the finger back to the trial's start contact this long after enabling (s),
         /// the servo still enabled, and run on for the timeout from there: is it servoed back
         /// and does it settle again?
@@ -337,6 +352,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             tolerance_mm,
             still_mm,
             hold_window,
+            rest,
             disturb_at,
             tolerance_rad,
             json,
@@ -366,6 +382,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                     still_mm: *still_mm,
                 },
                 disturb_at_s: *disturb_at,
+                rest_s: *rest,
                 tolerance_rad: *tolerance_rad,
                 sim,
                 trace: trace.clone(),
@@ -539,10 +556,15 @@ fn effective_config(cli: &Cli) -> anyhow::Result<SimConfig> {
     if let Some(p) = &cli.prefix {
         cfg.ipc.prefix = p.clone();
     }
-    Ok(tactile_config::parse(
+    let cfg: SimConfig = tactile_config::parse(
         &tactile_config::to_toml(&cfg),
         "<configuration with command-line overrides>",
-    )?)
+    )?;
+    Ok(match &cli.condition {
+        Some(name) => Condition::load(name)?.apply(&cfg, &cli.skin)?,
+        None if cli.skin.is_empty() => cfg,
+        None => tactile_config::condition::apply_skin_overrides(&cfg, &cli.skin)?,
+    })
 }
 
 fn demos(

@@ -179,6 +179,34 @@ pub enum ServoReason {
     /// (`realtime.control_timeout_ms`); enable again once it answers.
     #[strum(message = "control thread not answering: servoing disabled by the loop")]
     ControlStalled = 12,
+    /// An electrode failed ([`ServoStatus::failed_electrodes`]); the servo goes on without it,
+    /// its reading filled in from the others.
+    #[strum(message = "electrode failed: servoing without it")]
+    ElectrodeFailed = 13,
+    /// The offsets were re-tared off contact this cycle (`servo.auto_tare`).
+    #[strum(message = "offsets re-tared off contact")]
+    OffsetsRetared = 14,
+}
+
+/// A [`ServoStatus::electrode_fault`] code in words, for logs and the client.
+pub fn electrode_fault_text(code: u8) -> &'static str {
+    match code {
+        0 => "working",
+        1 => "stuck (the same count for 0.5 s: frozen, or dead at its offset)",
+        2 => "at the rail (0 or 4095: an open or shorted connection)",
+        3 => "noisy (far noisier than the other electrodes)",
+        _ => "failed (a code this version does not know)",
+    }
+}
+
+/// The electrodes set in a [`ServoStatus::failed_electrodes`] mask, numbered from 1, as text
+/// (`E4, E10`), or `None` when none.
+pub fn failed_electrodes_text(mask: u32) -> Option<String> {
+    let names: Vec<String> = (0..N_ELECTRODES)
+        .filter(|i| mask & (1 << i) != 0)
+        .map(|i| format!("E{}", i + 1))
+        .collect();
+    (!names.is_empty()).then(|| names.join(", "))
 }
 
 impl ServoReason {
@@ -290,8 +318,13 @@ pub struct ServoStatus {
     pub has_target: u8,
     /// 1 when servoing is enabled.
     pub enabled: u8,
+    /// How the lowest-numbered failed electrode failed: 0 none, 1 stuck (frozen or dead), 2 at
+    /// the rail (0 or 4095), 3 far noisier than the others.
+    pub electrode_fault: u8,
     /// Zero.
-    pub _reserved: [u8; 6],
+    pub _reserved: u8,
+    /// The failed electrodes: bit `i` set for electrode `i + 1` (0: none).
+    pub failed_electrodes: u32,
     /// Cycles run since start.
     pub cycles: u64,
     /// Deadline misses (samples or robot state late) since start.

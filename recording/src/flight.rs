@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use tactile_core::report::CycleReport;
 use tactile_core::serde_num as nn;
 use tactile_core::servo::{ServoParams, ServoSnapshot};
+use tactile_core::watch::SensorWatch;
 use tactile_ipc::{N_ELECTRODES, RobotState, TactileSample};
 
 /// One turn of the loop that answered: a sample served, or a deadline miss. Topic
@@ -185,6 +186,10 @@ pub struct FlightKeyframe {
     pub last_twist: [f64; 6],
     /// The counters and last outputs.
     pub report: CycleReport,
+    /// The sensor watch (failed electrodes, the re-tare under way); absent in recordings of
+    /// versions before it: a fresh watch.
+    #[serde(default)]
+    pub watch: SensorWatch,
 }
 
 /// The attachment name of the model with content hash `hash`: `model-<64 hex digits>.safetensors`.

@@ -339,7 +339,9 @@ mod tests {
                 twist: std::array::from_fn(|i| f(i + 6)),
                 has_target: 1,
                 enabled: 1,
-                _reserved: [0; 6],
+                electrode_fault: 0,
+                _reserved: 0,
+                failed_electrodes: 0,
                 cycles: 15,
                 deadline_misses: 16,
                 rejected_samples: 17,
@@ -451,11 +453,27 @@ mod tests {
                     swaps: 53,
                     enabled: true,
                     has_target: true,
+                    retares: 54,
+                    failed_electrodes: 1 << 9,
+                    electrode_fault: 2,
                     ..Default::default()
+                },
+                watch: {
+                    // A watch part way through: some samples seen, a re-tare under way.
+                    let mut w = tactile_core::watch::SensorWatch::default();
+                    let offsets = tactile_core::Reading::from_element(2000.0);
+                    for k in 0..40u16 {
+                        w.observe(&std::array::from_fn(|i| 2000 + (i as u16 + k * k) % 7));
+                        w.tare_step(&(offsets * 1.001), &offsets, 10.0, 50);
+                    }
+                    w
                 },
             })),
         ]
     }
+
+    /// Fields of the sample records that older recordings lack (read as their default).
+    const ADDED_LATER: [&str; 2] = ["electrode_fault", "failed_electrodes"];
 
     fn params(f: impl Fn(usize) -> f64) -> tactile_core::servo::ServoParams {
         tactile_core::servo::ServoParams {
@@ -581,7 +599,12 @@ mod tests {
                 .map(|r| r.as_str().unwrap())
                 .collect();
             required.sort_unstable();
-            let fields: Vec<&str> = object.keys().map(String::as_str).collect();
+            // Every field, but those added later with a default (older recordings lack them).
+            let fields: Vec<&str> = object
+                .keys()
+                .map(String::as_str)
+                .filter(|f| kind >= Kind::Cycle || !ADDED_LATER.contains(f))
+                .collect();
             if kind < Kind::Cycle {
                 assert_eq!(required, fields, "{}: required", kind.topic());
             } else {

@@ -184,6 +184,13 @@ pub(crate) struct ServoStatusJson {
     has_target: u8,
     /// 1 when servoing is enabled.
     enabled: u8,
+    /// How the lowest-numbered failed electrode failed (0 none, 1 stuck, 2 at the rail, 3
+    /// noisy); absent in older recordings.
+    #[serde(default)]
+    electrode_fault: u8,
+    /// The failed electrodes, bit `i` for electrode `i + 1`.
+    #[serde(default)]
+    failed_electrodes: u32,
     /// Cycles run since start.
     cycles: u64,
     /// Deadline misses (samples or robot state late) since start.
@@ -324,6 +331,8 @@ impl From<&ServoStatus> for ServoStatusJson {
             twist: nums(m.twist),
             has_target: m.has_target,
             enabled: m.enabled,
+            electrode_fault: m.electrode_fault,
+            failed_electrodes: m.failed_electrodes,
             cycles: m.cycles,
             deadline_misses: m.deadline_misses,
             rejected_samples: m.rejected_samples,
@@ -350,7 +359,9 @@ impl From<ServoStatusJson> for ServoStatus {
             twist: floats(j.twist),
             has_target: j.has_target,
             enabled: j.enabled,
-            _reserved: [0; 6],
+            electrode_fault: j.electrode_fault,
+            _reserved: 0,
+            failed_electrodes: j.failed_electrodes,
             cycles: j.cycles,
             deadline_misses: j.deadline_misses,
             rejected_samples: j.rejected_samples,

@@ -243,6 +243,8 @@ pub fn rules_header(rules: &Rules) -> std::collections::BTreeMap<String, String>
             "rules.max_rotation_error",
             rules.max_rotation_error.to_string(),
         ),
+        ("rules.auto_tare_samples", rules.auto_tare_samples.to_string()),
+        ("rules.electrode_watch", rules.electrode_watch.to_string()),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_owned(), v))
@@ -267,6 +269,15 @@ pub fn rules_from_header(h: &Header) -> Result<Rules, String> {
         max_rotation_error: get("rules.max_rotation_error")?
             .parse()
             .map_err(|_| bad("rules.max_rotation_error"))?,
+        // Absent from the recordings of versions before the sensor watch: off, as they ran.
+        auto_tare_samples: match h.extra.get("rules.auto_tare_samples") {
+            Some(v) => v.parse().map_err(|_| bad("rules.auto_tare_samples"))?,
+            None => 0,
+        },
+        electrode_watch: match h.extra.get("rules.electrode_watch") {
+            Some(v) => v.parse().map_err(|_| bad("rules.electrode_watch"))?,
+            None => false,
+        },
     })
 }
 
@@ -297,6 +308,7 @@ pub fn keyframe_record(n: u64, time_ns: u64, s: &MachineSnapshot) -> FlightKeyfr
         last_sample_ts: s.last_sample_ts,
         last_twist: s.last_twist,
         report: s.report,
+        watch: s.watch,
     }
 }
 
@@ -315,5 +327,6 @@ pub fn snapshot_from_keyframe(k: &FlightKeyframe) -> MachineSnapshot {
         last_sample_ts: k.last_sample_ts,
         last_twist: k.last_twist,
         report: k.report,
+        watch: k.watch,
     }
 }

@@ -67,6 +67,8 @@ pub struct EvalOptions {
     /// start contact (the simulator's control service, the servo still enabled), and the
     /// trial runs on for the timeout from there.
     pub disturb_at_s: Option<f64>,
+    /// Off contact at the start of each trial, after the reset (s; at least 5 samples).
+    pub rest_s: f64,
     /// Success tolerance on the finger's orientation (rad), for the targets whose contact point
     /// equals the start's (the pad's yaw targets).
     pub tolerance_rad: f64,
@@ -214,7 +216,7 @@ fn run_trial(
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     rng.set_stream(u64::from(i));
     rig.sim_request(SimControlRequest::new(1, SimControlKind::Reset))?;
-    rig.advance(5)?;
+    rig.advance(((opts.rest_s * rate).round() as u64).max(5))?;
     // A target the daemon cannot take (captured: the reading below the model's contact
     // threshold at that place and force; by place: not demonstrated there) is drawn again.
     let mut attempt = 0;
@@ -351,6 +353,12 @@ fn check_options(opts: &EvalOptions) -> anyhow::Result<()> {
             opts.hold.window_s
         );
     }
+    if !(opts.rest_s.is_finite() && (0.0..=600.0).contains(&opts.rest_s)) {
+        bail!(
+            "--rest must be between 0 and 600 seconds, not {}",
+            opts.rest_s
+        );
+    }
     if let Some(t) = opts.disturb_at_s
         && !(t.is_finite() && t > 0.0)
     {
@@ -465,6 +473,7 @@ mod tests {
             tolerance_mm: 2.0,
             hold: HoldRule::default(),
             disturb_at_s: None,
+            rest_s: 0.05,
             tolerance_rad: 0.1,
             sim: SimConfig::default(),
             servo: Vec::new(),
