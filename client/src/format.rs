@@ -124,7 +124,11 @@ fn electrodes_text(s: &ServoStatus) -> String {
         Some(list) => format!(
             "{list} FAILED: {}; servoing without {}",
             tactile_ipc::electrode_fault_text(s.electrode_fault),
-            if s.failed_electrodes.count_ones() == 1 { "it" } else { "them" }
+            if s.failed_electrodes.count_ones() == 1 {
+                "it"
+            } else {
+                "them"
+            }
         ),
     }
 }

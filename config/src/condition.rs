@@ -29,7 +29,10 @@ pub const BUILT_IN: [(&str, &str); 10] = [
     ("creep", include_str!("../conditions/creep.toml")),
     ("dead", include_str!("../conditions/dead.toml")),
     ("stuck", include_str!("../conditions/stuck.toml")),
-    ("noisy-electrode", include_str!("../conditions/noisy-electrode.toml")),
+    (
+        "noisy-electrode",
+        include_str!("../conditions/noisy-electrode.toml"),
+    ),
     ("open", include_str!("../conditions/open.toml")),
 ];
 
@@ -38,7 +41,10 @@ pub const BUILT_IN: [(&str, &str); 10] = [
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ConditionFile {
-    #[allow(dead_code, reason = "read for its check; the text is printed by `describe`")]
+    #[allow(
+        dead_code,
+        reason = "read for its check; the text is printed by `describe`"
+    )]
     description: String,
     #[serde(default)]
     #[allow(dead_code, reason = "checked here; applied key by key from the table")]
@@ -100,7 +106,12 @@ impl Condition {
     /// `cfg` with this condition's `[skin]` keys, then `overrides` (`KEY=VALUE` of `[skin]`, as
     /// TOML values), laid over it; checked as a whole configuration.
     pub fn apply(&self, cfg: &SimConfig, overrides: &[String]) -> Result<SimConfig, ConfigError> {
-        apply_skin(cfg, &self.skin, overrides, &format!("condition {}", self.name))
+        apply_skin(
+            cfg,
+            &self.skin,
+            overrides,
+            &format!("condition {}", self.name),
+        )
     }
 }
 
@@ -142,11 +153,12 @@ fn apply_skin(
             }
         };
         // A bare word is a string (`failure=stuck`).
-        let parsed: toml::Table = toml::from_str(&line).or_else(|_| {
-            let (k, v) = line.split_once(" = ").unwrap_or((&line, ""));
-            toml::from_str(&format!("{k} = {v:?}"))
-        })
-        .map_err(|e| ConfigError::from_toml(&e, &line, "--skin"))?;
+        let parsed: toml::Table = toml::from_str(&line)
+            .or_else(|_| {
+                let (k, v) = line.split_once(" = ").unwrap_or((&line, ""));
+                toml::from_str(&format!("{k} = {v:?}"))
+            })
+            .map_err(|e| ConfigError::from_toml(&e, &line, "--skin"))?;
         skin.extend(parsed);
     }
     doc.insert("skin".into(), toml::Value::Table(skin));

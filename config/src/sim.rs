@@ -311,12 +311,47 @@ impl Config for SimConfig {
             k.offset_max,
             format!("at least skin.offset_min ({})", k.offset_min),
         );
-        c.float("skin.gain_spread", k.gain_spread, 0.0, true, 0.9, "relative");
-        c.float("skin.spike_rate_hz", k.spike_rate_hz, 0.0, true, 100.0, "per s");
-        c.float("skin.spike_counts", k.spike_counts, 0.0, true, 4095.0, "counts");
-        c.float("skin.warmup_counts", k.warmup_counts, 0.0, true, 1000.0, "counts");
+        c.float(
+            "skin.gain_spread",
+            k.gain_spread,
+            0.0,
+            true,
+            0.9,
+            "relative",
+        );
+        c.float(
+            "skin.spike_rate_hz",
+            k.spike_rate_hz,
+            0.0,
+            true,
+            100.0,
+            "per s",
+        );
+        c.float(
+            "skin.spike_counts",
+            k.spike_counts,
+            0.0,
+            true,
+            4095.0,
+            "counts",
+        );
+        c.float(
+            "skin.warmup_counts",
+            k.warmup_counts,
+            0.0,
+            true,
+            1000.0,
+            "counts",
+        );
         c.float("skin.warmup_tau_s", k.warmup_tau_s, 0.0, false, 1e5, "s");
-        c.float("skin.creep_fraction", k.creep_fraction, 0.0, true, 1.0, "relative");
+        c.float(
+            "skin.creep_fraction",
+            k.creep_fraction,
+            0.0,
+            true,
+            1.0,
+            "relative",
+        );
         c.float("skin.creep_tau_s", k.creep_tau_s, 0.0, false, 1e4, "s");
         c.int("skin.failed_electrode", k.failed_electrode, 0, 19);
         c.float("skin.failure_at_s", k.failure_at_s, 0.0, true, 1e7, "s");

@@ -309,7 +309,10 @@ mod tests {
             }
             assert_eq!(w.failed_mask(), 1 << 6, "{fault:?}");
             assert_eq!(w.fault(6), fault);
-            assert!(found.is_some_and(|n| n < 100), "{fault:?} after {found:?} samples");
+            assert!(
+                found.is_some_and(|n| n < 100),
+                "{fault:?} after {found:?} samples"
+            );
         }
     }
 
@@ -360,7 +363,10 @@ mod tests {
         for k in 0..200 {
             let r = if k == 60 { pressed } else { raw };
             if let Some(o) = w.tare_step(&r, &offsets, 10.0, 50) {
-                assert!(k >= 60 + TARE_GUARD + 50, "re-tared at {k}, across the contact");
+                assert!(
+                    k >= 60 + TARE_GUARD + 50,
+                    "re-tared at {k}, across the contact"
+                );
                 assert_eq!(o, raw);
                 retares += 1;
             }

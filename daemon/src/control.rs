@@ -468,7 +468,9 @@ impl Control {
                             "electrode failed: servoing without it, its reading filled in from \
                              the others by the model"
                         ),
-                        None => tracing::info!(sample = r.sample_seq, "every electrode working again"),
+                        None => {
+                            tracing::info!(sample = r.sample_seq, "every electrode working again")
+                        }
                     }
                 }
             }

@@ -278,6 +278,13 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     init_logging();
     let cfg = effective_config(&cli)?;
+    if let Some(name) = &cli.condition {
+        let c = Condition::load(name)?;
+        eprintln!(
+            "tactile-sim: sensor condition {}: {}",
+            c.name, c.description
+        );
+    }
     match &cli.command {
         Command::Config => {
             print!("{}", tactile_config::to_toml(&cfg));

@@ -131,7 +131,13 @@ impl Sensor {
             spike_counts: cfg.spike_counts,
             failed: (1..=N_SITES as u32)
                 .contains(&cfg.failed_electrode)
-                .then(|| (cfg.failed_electrode as usize - 1, cfg.failure, cfg.failure_at_s)),
+                .then(|| {
+                    (
+                        cfg.failed_electrode as usize - 1,
+                        cfg.failure,
+                        cfg.failure_at_s,
+                    )
+                }),
             frozen: None,
             rng: qrng,
         };
@@ -428,7 +434,10 @@ mod tests {
         assert!(shifts.iter().any(|d| *d > 20.0) && shifts.iter().any(|d| *d < -20.0));
         // Monotonic, most of it within three time constants' worth (tau within 150-450 s).
         for i in 0..N_SITES {
-            let (a, b) = (s.offsets_at(300.0)[i] - start[i], s.offsets_at(1350.0)[i] - start[i]);
+            let (a, b) = (
+                s.offsets_at(300.0)[i] - start[i],
+                s.offsets_at(1350.0)[i] - start[i],
+            );
             assert!(a.abs() <= b.abs() + 1e-9 && b.abs() >= 0.95 * shifts[i].abs());
         }
     }
@@ -484,8 +493,13 @@ mod tests {
                 ..SkinSection::default()
             };
             let mut s = Sensor::new(&skin, &cfg, 9);
-            let before: Vec<u16> = (0..100).map(|k| s.read(&[], f64::from(k) * 0.01)[3]).collect();
-            assert!(before.windows(2).any(|w| w[0] != w[1]), "{how:?}: alive before");
+            let before: Vec<u16> = (0..100)
+                .map(|k| s.read(&[], f64::from(k) * 0.01)[3])
+                .collect();
+            assert!(
+                before.windows(2).any(|w| w[0] != w[1]),
+                "{how:?}: alive before"
+            );
             let after: Vec<u16> = (100..300)
                 .map(|k| {
                     let contact = if k >= 200 { &active[..] } else { &[] };
@@ -494,8 +508,7 @@ mod tests {
                 .collect();
             let spread = |v: &[u16]| {
                 let m = v.iter().map(|c| f64::from(*c)).sum::<f64>() / v.len() as f64;
-                (v.iter().map(|c| (f64::from(*c) - m).powi(2)).sum::<f64>() / v.len() as f64)
-                    .sqrt()
+                (v.iter().map(|c| (f64::from(*c) - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
             };
             match how {
                 ElectrodeFailure::Stuck => assert!(after.iter().all(|c| *c == after[0])),
@@ -511,5 +524,4 @@ mod tests {
             assert_eq!(s.failed_at(1.5), Some((3, how)));
         }
     }
-
 }

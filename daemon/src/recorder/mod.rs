@@ -243,7 +243,10 @@ pub fn rules_header(rules: &Rules) -> std::collections::BTreeMap<String, String>
             "rules.max_rotation_error",
             rules.max_rotation_error.to_string(),
         ),
-        ("rules.auto_tare_samples", rules.auto_tare_samples.to_string()),
+        (
+            "rules.auto_tare_samples",
+            rules.auto_tare_samples.to_string(),
+        ),
         ("rules.electrode_watch", rules.electrode_watch.to_string()),
     ]
     .into_iter()

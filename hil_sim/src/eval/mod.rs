@@ -217,6 +217,8 @@ fn run_trial(
     rng.set_stream(u64::from(i));
     rig.sim_request(SimControlRequest::new(1, SimControlKind::Reset))?;
     rig.advance(((opts.rest_s * rate).round() as u64).max(5))?;
+    // The rest's cycles (off contact: where the daemon re-tares) go into the trace too.
+    rig.trace(i, trace.as_deref_mut())?;
     // A target the daemon cannot take (captured: the reading below the model's contact
     // threshold at that place and force; by place: not demonstrated there) is drawn again.
     let mut attempt = 0;
@@ -310,6 +312,7 @@ fn run_trial(
     let still = held.travel_mm < opts.hold.still_mm;
     let trial = Trial {
         index: i,
+        ended_at_s: now.sample_seq as f64 / rate,
         motion,
         target,
         start,

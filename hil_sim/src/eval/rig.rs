@@ -391,6 +391,7 @@ impl<'a> Rig<'a> {
                 "latent_error": s.latent_error,
                 "pressure": s.pressure,
                 "twist": s.twist,
+                "failed_electrodes": s.failed_electrodes,
                 "contact_point": truth.map(|t| t.contact_point),
                 "normal_force": truth.map(|t| t.normal_force),
                 "in_contact": truth.map(|t| t.in_contact),

@@ -165,6 +165,8 @@ pub(super) fn distance_mm(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 pub struct Trial {
     /// Trial number.
     pub index: u32,
+    /// When the trial ended: simulated time since the simulator (its sensor) started (s).
+    pub ended_at_s: f64,
     /// `rotation` or `translation`.
     pub motion: &'static str,
     /// Target skin location `(u, v)`.
@@ -381,6 +383,7 @@ mod tests {
     fn summaries_count_and_take_medians_per_motion() {
         let trial = |motion, e0, e1, ok: bool| Trial {
             index: 0,
+            ended_at_s: 0.0,
             motion,
             target: [0.0; 2],
             start: [0.0; 2],
