@@ -223,3 +223,60 @@ fn the_servo_keys_a_file_sets_win_over_a_models_derived_settings() {
     assert_eq!(source, SettingSource::Configuration);
     assert_eq!(p.tuning.action_scale, [1.0; 6]);
 }
+
+#[test]
+fn every_built_in_condition_applies_and_only_sets_the_skin() {
+    use crate::condition::{BUILT_IN, Condition};
+    let base = SimConfig::default();
+    for (name, _) in BUILT_IN {
+        let c = Condition::load(name).expect(name);
+        assert!(!c.description.is_empty(), "{name}: a description");
+        let cfg = c.apply(&base, &[]).expect(name);
+        assert_eq!(cfg.sim, base.sim, "{name}");
+        assert_eq!(cfg.handle, base.handle, "{name}");
+        assert_eq!(cfg.arm, base.arm, "{name}");
+    }
+    // The benign one is the defaults; the others change something.
+    let benign = Condition::load("benign").expect("benign");
+    assert_eq!(benign.apply(&base, &[]).expect("benign"), base);
+    let warm = Condition::load("warmup")
+        .expect("warmup")
+        .apply(&base, &[])
+        .expect("warmup");
+    assert!((warm.skin.warmup_counts - 50.0).abs() < 1e-12);
+    // --skin after the condition, a bare word as a string.
+    let dead = Condition::load("dead")
+        .expect("dead")
+        .apply(
+            &base,
+            &["failed_electrode=3".into(), "failure=stuck".into()],
+        )
+        .expect("overrides");
+    assert_eq!(dead.skin.failed_electrode, 3);
+    assert_eq!(dead.skin.failure, crate::ElectrodeFailure::Stuck);
+}
+
+#[test]
+fn a_bad_condition_or_override_says_what_and_where() {
+    use crate::condition::{Condition, apply_skin_overrides};
+    let e = Condition::parse("x", "description = \"d\"\n[skin]\nwarmup = 3\n", "x.toml")
+        .expect_err("unknown key");
+    assert_eq!((e.origin.as_str(), e.line), ("x.toml", 3), "{e}");
+    assert!(e.to_string().contains("warmup"), "{e}");
+    let e = Condition::parse(
+        "x",
+        "description = \"d\"\n[arm]\ndls_damping = 1\n",
+        "x.toml",
+    )
+    .expect_err("another section");
+    assert!(e.to_string().contains("arm"), "{e}");
+    let e = Condition::load("no-such-condition").expect_err("missing");
+    assert!(e.to_string().contains("benign, warmup"), "{e}");
+    let base = SimConfig::default();
+    let e = apply_skin_overrides(&base, &["failed_electrode=30".into()]).expect_err("range");
+    assert_eq!(e.key.as_deref(), Some("skin.failed_electrode"), "{e}");
+    let e = apply_skin_overrides(&base, &["failed_electrode".into()]).expect_err("no value");
+    assert!(e.to_string().contains("KEY=VALUE"), "{e}");
+    let e = apply_skin_overrides(&base, &["failure=molten".into()]).expect_err("variant");
+    assert!(e.to_string().contains("failure"), "{e}");
+}
