@@ -33,8 +33,12 @@ run() {
     shift
     local out="$work/$name.json"
     if [ ! -s "$out" ]; then
-        "$bin/tactile-sim" --seed "$seed" "${sim[@]}" eval --trials "$trials" --rest 1 \
-            --model "$model" --json "$@" > "$out.tmp" 2> "$work/$name.err"
+        if ! "$bin/tactile-sim" --seed "$seed" "${sim[@]}" eval --trials "$trials" --rest 1 \
+            --model "$model" --json "$@" > "$out.tmp" 2> "$work/$name.err"; then
+            # A run that cannot go on (the daemon refuses every target) is a result too.
+            echo "| $name | failed: $(tail -n 1 "$work/$name.err" | cut -c1-160) | | | | |"
+            return 0
+        fi
         mv "$out.tmp" "$out"
     fi
     python3 - "$name" "$out" <<'EOF'

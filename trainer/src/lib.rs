@@ -27,6 +27,7 @@ pub mod files;
 pub mod fused;
 pub mod geodesic;
 pub mod nets;
+pub mod path_servo;
 pub mod pipeline;
 pub mod place_map;
 pub mod preprocess;

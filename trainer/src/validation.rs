@@ -1,8 +1,19 @@
-//! How good a model is, from held-out demonstrations alone (no simulator): the **servo
+//! How good a model is, from the demonstrations alone (no simulator): the **servo
 //! agreement**, which `tactile-train train` prints and stores in the model, and which predicts
 //! the closed loop (README.md, "A model you can trust").
 //!
-//! On the contact segments the training never saw (the validation and test splits), the servo's
+//! **The figure** is the servo's closed loop along the demonstrations
+//! ([`crate::path_servo`]: the daemon's own servo step steering a point along each demonstrated
+//! contact toward the reading of another point of it, scored by the evaluation's rule, reached
+//! and held), the mean of its success on all the demonstrations and on the held-out ones,
+//! times two checks of the latent structure the servo relies on (below). It replaced, as the
+//! figure, the direction of the servo's first action (next paragraph, still measured and
+//! printed): on the 15 small-data models of docs/VALIDATION.md, whose closed loop ranged from
+//! 42 to 99 %, the direction did not rank them (Spearman -0.07), the closed loop along the
+//! demonstrations did (0.76): a latent space that folds along a sweep makes the servo hunt at
+//! the speed limit, and only a closed loop shows that.
+//!
+//! **The direction.** On the contact segments the training never saw (the validation and test splits), the servo's
 //! first decision is asked for where the demonstration really went: from sample `i`, with the
 //! target the latent state of sample `j = i + h` of the same contact (`h` one to three model
 //! steps), the servo gives the action the daemon would take (`tactile_core::servo::action_toward`:
@@ -39,13 +50,26 @@ const STRUCTURE_NEEDED: f64 = 0.5;
 /// Pairs whose contact points are closer than this (m) say nothing of the latent scale.
 const MIN_CHORD_M: f64 = 1e-3;
 
-/// The servo agreement of a model on held-out demonstrations.
+/// Path-servo trials on each of the two sets (all demonstrations, the held-out ones).
+const PATH_TRIALS: usize = 300;
+
+/// The servo agreement of a model on its demonstrations.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Agreement {
-    /// The figure: the mean of [`Self::translational`] and [`Self::rotational`] (-1 to 1), times
-    /// the two structure parts ([`Self::distance`], [`Self::pressure`]) where they fall below
-    /// what the servo needs.
+    /// The figure (0 to 1): the mean of [`Self::along`] and [`Self::along_held_out`], times the
+    /// two structure parts ([`Self::distance`], [`Self::pressure`]) where they fall below what
+    /// the servo needs.
     pub score: f64,
+    /// The servo's closed loop along all the demonstrations: the fraction of trials reached
+    /// and held ([`crate::path_servo`]).
+    #[serde(default)]
+    pub along: f64,
+    /// The same along the held-out demonstrations only.
+    #[serde(default)]
+    pub along_held_out: f64,
+    /// Trials along the demonstrations (each of the two sets).
+    #[serde(default)]
+    pub along_trials: usize,
     /// Weighted cosine between the servo's and the demonstrated translation.
     pub translational: f64,
     /// Weighted cosine between the servo's and the demonstrated rotation.
@@ -153,7 +177,37 @@ pub fn agreement(
             2 * k
         );
     }
-    Ok(sums.agreement())
+    let mut a = sums.agreement();
+    (a.along, a.along_held_out, a.along_trials) = along(model, ds, &params);
+    a.score = 0.5 * (a.along + a.along_held_out) * structure(a.distance) * structure(a.pressure);
+    Ok(a)
+}
+
+/// The servo's closed loop along the demonstrations ([`crate::path_servo`]): the fraction of
+/// trials reached and held on all of them and on the held-out ones, and the trials of each.
+fn along(
+    model: &Model,
+    ds: &crate::preprocess::Dataset,
+    params: &ServoParams,
+) -> (f64, f64, usize) {
+    use crate::path_servo::path_servo;
+    let all = path_servo(
+        model,
+        ds,
+        &[Split::Train, Split::Validation, Split::Test],
+        params,
+        PATH_TRIALS,
+        1,
+    );
+    let held = path_servo(
+        model,
+        ds,
+        &[Split::Validation, Split::Test],
+        params,
+        PATH_TRIALS,
+        2,
+    );
+    (all.rate(), held.rate(), all.trials.min(held.trials))
 }
 
 /// What [`agreement`] adds up over the held-out segments.
@@ -183,7 +237,11 @@ impl Sums {
             .unwrap_or(0.0);
         let pressure = correlation(&self.latent_z, &self.pressure).max(0.0);
         Agreement {
-            score: 0.5 * (translational + rotational) * structure(distance) * structure(pressure),
+            // Set from the closed loop along the demonstrations by [`agreement`].
+            score: 0.0,
+            along: 0.0,
+            along_held_out: 0.0,
+            along_trials: 0,
             translational,
             rotational,
             distance,
@@ -249,10 +307,20 @@ pub fn describe(a: &Agreement) -> String {
         )
     };
     format!(
-        "servo agreement on held-out demonstrations: {:.3} (direction: translation {:.3}, \
-         rotation {:.3}; latent distance {:.3}, latent pressure {:.3}; {} pairs from {} \
+        "servo agreement: {:.3} (the servo along the demonstrations reaches and holds {:.0} % of \
+         {} targets, {:.0} % on the held-out ones; direction: translation {:.3}, rotation {:.3}; \
+         latent distance {:.3}, latent pressure {:.3}; {} pairs from {} held-out \
          segments){verdict}",
-        a.score, a.translational, a.rotational, a.distance, a.pressure, a.pairs, a.segments
+        a.score,
+        100.0 * a.along,
+        a.along_trials,
+        100.0 * a.along_held_out,
+        a.translational,
+        a.rotational,
+        a.distance,
+        a.pressure,
+        a.pairs,
+        a.segments
     )
 }
 
@@ -273,8 +341,12 @@ pub fn source(
         })
         .collect();
     format!(
-        "servo agreement on {} pairs of {} held-out contact segments: translation {:.3}, \
+        "servo agreement: along the demonstrations {:.3}, the held-out ones {:.3} ({} trials \
+         each); direction on {} pairs of {} held-out contact segments: translation {:.3}, \
          rotation {:.3}; candidate {kept} of {} kept (candidates: {})",
+        a.along,
+        a.along_held_out,
+        a.along_trials,
         a.pairs,
         a.segments,
         a.translational,
@@ -372,6 +444,9 @@ mod tests {
     fn below_the_trusted_level_the_description_warns() {
         let a = |score| Agreement {
             score,
+            along: score,
+            along_held_out: score,
+            along_trials: 300,
             translational: 0.9,
             rotational: 0.2,
             distance: 0.9,
