@@ -175,11 +175,17 @@ fn continuous_files_rotate_at_their_cap_and_each_replays_by_itself() {
         c.recorder.keyframe_every = 2_000;
     });
     let (mut l, control, writer, stop) = start(&cfg);
-    for k in 0..6000 {
+    // Ten times the real rate (a turn per millisecond), not faster however fast the turns
+    // are (an optimised build runs them at hundreds of times it): the writer drains every
+    // 10 ms.
+    let began = std::time::Instant::now();
+    for k in 0..6000u64 {
         l.turn();
         if k % 100 == 0 {
-            // Ten times the real rate, not faster: the writer drains every 10 ms.
-            std::thread::sleep(Duration::from_millis(1));
+            let due = began + Duration::from_millis(k);
+            if let Some(wait) = due.checked_duration_since(std::time::Instant::now()) {
+                std::thread::sleep(wait);
+            }
         }
     }
     stop.store(true, Ordering::Relaxed);
