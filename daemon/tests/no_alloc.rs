@@ -294,7 +294,14 @@ fn turns_allocate_only_iceoryx2s(
     let mut states_seen = [0usize; 5];
     let total = 700u64;
     let (mut retares, mut failed) = (0, 0);
+    // Ten times the real rate (a turn per millisecond) at most: the flight recorder's writer
+    // drains every 10 ms, and optimised turns would outrun it by far.
+    let began = std::time::Instant::now();
     for k in 0..total {
+        let due = began + std::time::Duration::from_millis(k);
+        if let Some(wait) = due.checked_duration_since(std::time::Instant::now()) {
+            std::thread::sleep(wait);
+        }
         // A contact that presses and slides after the calibration, with a little noise; from
         // sample 100 electrode 4 sticks (the watch finds it, the loop fills it in); from 550
         // the finger is off contact (the loop re-tares).
