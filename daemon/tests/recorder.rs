@@ -230,21 +230,65 @@ fn a_full_queue_drops_records_counts_them_and_the_replay_resumes_at_a_keyframe()
         c.recorder.keyframe_every = 50;
     });
     let (mut l, control, writer, stop) = start(&cfg);
-    // Faster than the writer drains (every 10 ms): 16 slots overflow.
-    for _ in 0..3000 {
-        l.turn();
+    // Bursts of 500 cycles, each far more than 16 slots hold between two drains (the writer
+    // drains every 10 ms), and a pause after each that lets the writer catch up however busy
+    // the machine is: records are dropped in every burst and kept after every pause.
+    for _ in 0..6 {
+        for _ in 0..500 {
+            l.turn();
+        }
+        std::thread::sleep(Duration::from_millis(40));
     }
     stop.store(true, Ordering::Relaxed);
     writer.join().expect("writer");
     let dropped = control.dropped();
-    assert!(dropped > 0, "a 16-record queue fed 3000 cycles at once");
+    assert!(dropped > 0, "a 16-record queue fed bursts of 500 cycles");
 
     let f = &files(dir.path(), "flight-")[0];
     let (report, _) = replay(f, None).expect("replay");
     assert!(report.identical(), "{report:?}");
-    assert!(report.gaps > 0 && report.skipped > 0, "{report:?}");
+    assert!(report.gaps > 0, "{report:?}");
     assert!(report.cycles_replayed > 0, "{report:?}");
+    assert_eq!(
+        report.cycles_replayed + report.skipped,
+        report.cycles_recorded,
+        "{report:?}"
+    );
     let rec = tactile_recording::Recording::read(f).expect("read");
+    // The keyframe a full queue refused is taken at the first turn with room, so a replay
+    // often resumes without skipping anything. Without the first keyframe after the first
+    // gap, it skips the cycles up to the next one and is identical again from there.
+    let mut cut = rec.clone();
+    let first_gap = cut
+        .records
+        .iter()
+        .position(|r| {
+            matches!(r, tactile_recording::Record::Event(e)
+                if e.event == tactile_recording::FlightEventKind::Dropped)
+        })
+        .expect("a gap is noted");
+    let key = first_gap
+        + cut.records[first_gap..]
+            .iter()
+            .position(|r| matches!(r, tactile_recording::Record::Keyframe(_)))
+            .expect("a keyframe after the gap");
+    // The cycles from it to the next keyframe or gap: replayed before, skipped now.
+    let lost = cut.records[key + 1..]
+        .iter()
+        .take_while(|r| match r {
+            tactile_recording::Record::Keyframe(_) => false,
+            tactile_recording::Record::Event(e) => {
+                e.event != tactile_recording::FlightEventKind::Dropped
+            }
+            _ => true,
+        })
+        .filter(|r| matches!(r, tactile_recording::Record::Cycle(_)))
+        .count() as u64;
+    cut.records.remove(key);
+    let (cut_report, _) = tactile_daemon::replay::replay_recording(&cut, None).expect("replay");
+    assert!(cut_report.identical(), "{cut_report:?}");
+    assert_eq!(cut_report.skipped, report.skipped + lost, "{cut_report:?}");
+    assert!(cut_report.cycles_replayed > 0, "{cut_report:?}");
     let noted: u64 = rec
         .records
         .iter()

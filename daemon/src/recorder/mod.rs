@@ -220,7 +220,8 @@ pub fn prepare(cfg: &DaemonConfig, rules: Rules) -> Result<Prepared, String> {
             keyframes: keys_tx,
             n: 0,
             keyframe_every: u64::from(rc.keyframe_every),
-            since_keyframe: 0,
+            // Due at once: the first turn takes a keyframe, whatever commands came before it.
+            since_keyframe: u64::from(rc.keyframe_every),
             want_keyframe,
             dropped: Arc::clone(&dropped),
         },

@@ -124,29 +124,37 @@ impl FlightTx {
     }
 
     /// Before a turn: a keyframe of `machine` when one is due (the first turn, every
-    /// `keyframe_every` cycles, or when the writer asks).
+    /// `keyframe_every` cycles, or when the writer asks). A keyframe that does not fit (either
+    /// ring full) is counted as dropped and stays due: the next turn tries again, so the replay
+    /// resumes as soon as the writer has caught up.
     pub fn turn(&mut self, snapshot: impl FnOnce() -> MachineSnapshot) {
         // A plain load first: the writer's request is rare, and a swap is a locked instruction.
         let asked = self.want_keyframe.load(Ordering::Relaxed);
         if asked {
             self.want_keyframe.store(false, Ordering::Relaxed);
+            self.since_keyframe = self.keyframe_every;
         }
-        let due = self.n == 0 || self.since_keyframe >= self.keyframe_every || asked;
-        if due {
-            self.since_keyframe = 0;
-            let n = self.number();
-            let key = KeyItem {
-                n,
-                time_ns: monotonic_ns(),
-                snap: snapshot(),
-            };
-            // The state first, then its marker: the writer sees the state when it sees the
-            // marker. Either one lost loses the keyframe (a gap in the numbers).
-            if self.keyframes.push(key).is_err() {
-                self.dropped.fetch_add(1, Ordering::Relaxed);
-            } else {
-                self.push(Item::Keyframe { n });
-            }
+        if self.since_keyframe < self.keyframe_every {
+            return;
+        }
+        // The state and its marker go together or not at all (a state without its marker is a
+        // keyframe lost); the loop is the rings' only producer, so free slots stay free.
+        if self.keyframes.slots() == 0 || self.items.slots() == 0 {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        self.since_keyframe = 0;
+        let n = self.number();
+        let key = KeyItem {
+            n,
+            time_ns: monotonic_ns(),
+            snap: snapshot(),
+        };
+        // The state first, then its marker: the writer sees the state when it sees the marker.
+        if self.keyframes.push(key).is_err() {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        } else {
+            self.push(Item::Keyframe { n });
         }
     }
 
