@@ -58,7 +58,7 @@ pub enum RecordingError {
 
     /// The recording was written in a format version this reader does not know.
     #[error(
-        "{file}: recording format {found:?}, this reader reads {expected:?}; read it with the \
+        "{file}: recording format {found:?}, this reader reads {expected}; read it with the \
          version of tactile-recording that wrote it (metadata \"tactile\", key \"producer\")"
     )]
     UnsupportedFormat {
@@ -66,8 +66,8 @@ pub enum RecordingError {
         file: String,
         /// The format the file declares.
         found: String,
-        /// The format this crate reads and writes.
-        expected: &'static str,
+        /// The formats this crate reads.
+        expected: String,
     },
 
     /// [`crate::Header::extra`] uses a key the header itself stores.

@@ -599,11 +599,16 @@ mod tests {
                 .map(|r| r.as_str().unwrap())
                 .collect();
             required.sort_unstable();
-            // Every field, but those added later with a default (older recordings lack them).
+            // Every field, but those added later with a default (older recordings lack them)
+            // and numbers (left out when not finite).
+            let number = |f: &str| {
+                let p = &properties[f];
+                p["type"] == "number" || p["items"]["type"] == "number"
+            };
             let fields: Vec<&str> = object
                 .keys()
                 .map(String::as_str)
-                .filter(|f| kind >= Kind::Cycle || !ADDED_LATER.contains(f))
+                .filter(|f| kind >= Kind::Cycle || !(ADDED_LATER.contains(f) || number(f)))
                 .collect();
             if kind < Kind::Cycle {
                 assert_eq!(required, fields, "{}: required", kind.topic());
@@ -640,6 +645,44 @@ mod tests {
         assert_eq!(back.0, h);
         assert!(serde_json::from_str::<Hash32>(&text.to_uppercase()).is_err());
         assert!(serde_json::from_str::<Hash32>("\"abc\"").is_err());
+    }
+
+    #[test]
+    fn a_number_that_is_not_finite_is_left_out_and_reads_as_nan() {
+        let Some(Record::Status(mut status)) = samples()
+            .into_iter()
+            .find(|r| matches!(r, Record::Status(_)))
+        else {
+            unreachable!("samples() has a status")
+        };
+        status.has_target = 0;
+        status.target = [f64::NAN; 3];
+        status.latent_error = f64::NAN;
+        status.latent[1] = f64::INFINITY;
+        let mut out = Vec::new();
+        encode(&Record::Status(status), &mut out).unwrap();
+        let value: Value = serde_json::from_slice(&out).unwrap();
+        for gone in ["target", "latent_error", "latent"] {
+            assert!(value.get(gone).is_none(), "{gone} in {value}");
+        }
+        assert!(value["pressure"].is_number());
+        let Record::Status(back) = decode(Kind::Status, &out).unwrap() else {
+            unreachable!()
+        };
+        assert!(back.latent_error.is_nan() && back.target.iter().all(|t| t.is_nan()));
+        assert!(back.latent.iter().all(|t| t.is_nan()));
+        assert_eq!(back.pressure.to_bits(), status.pressure.to_bits());
+        // What version 1 wrote: null.
+        let mut v1 = value.clone();
+        v1["latent_error"] = Value::Null;
+        v1["target"] = serde_json::json!([null, null, null]);
+        v1["latent"] = serde_json::json!([0.5, null, 0.25]);
+        let Record::Status(old) = decode(Kind::Status, v1.to_string().as_bytes()).unwrap() else {
+            unreachable!()
+        };
+        assert!(old.latent_error.is_nan() && old.target.iter().all(|t| t.is_nan()));
+        assert_eq!(old.latent[0], 0.5);
+        assert!(old.latent[1].is_nan());
     }
 
     #[test]

@@ -133,8 +133,12 @@ pub fn readings_json(m: &tactile_ipc::ServoReadings) -> Vec<u8> {
 
 /// The format this crate writes, stored under the key `format` of the `tactile` metadata record.
 /// It changes only when an old reader could not read the new files (a changed field); adding a
-/// topic does not change it, since readers skip unknown topics.
-pub const FORMAT: &str = "tactile-recording/1";
+/// topic does not change it, since readers skip unknown topics. Version 2 leaves out a number
+/// that is not finite where version 1 wrote `null` (an old reader refuses an absent array).
+pub const FORMAT: &str = "tactile-recording/2";
+
+/// The formats this crate reads: its own and every earlier one.
+pub const FORMATS_READ: [&str; 2] = ["tactile-recording/1", FORMAT];
 
 /// One message on one topic.
 #[derive(Debug, Clone, PartialEq)]

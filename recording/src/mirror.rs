@@ -1,6 +1,9 @@
 //! Serde mirrors of the `tactile-ipc` messages (which have no serde): the wire structs' fields
 //! by name, without the `_reserved` padding; arrays are JSON arrays, `model_hash` is 64
-//! lowercase hex digits, and a number that is not finite is `null` (`tactile_core::serde_num`).
+//! lowercase hex digits. A number field that is not finite (NaN, ±infinity), or an array of
+//! numbers with one such, is left out, and one left out reads back as NaN: so every message
+//! fits its schema (`"type": "number"`, one type per field as Foxglove reads them, and such a
+//! field is not `required`). `null` (what these files held before) still reads as NaN.
 //! Their JSON Schemas are derived with them (`crate::json` generates the files' schemas).
 
 use schemars::JsonSchema;
@@ -19,6 +22,26 @@ pub(crate) fn nums<const N: usize>(a: [f64; N]) -> [Num; N] {
 
 pub(crate) fn floats<const N: usize>(a: [Num; N]) -> [f64; N] {
     a.map(|n| n.0)
+}
+
+/// A number field left out (not finite: NaN when there is no target, no contact, ...).
+fn not_finite(n: &Num) -> bool {
+    !n.0.is_finite()
+}
+
+/// An array of numbers left out (one of them not finite).
+fn any_not_finite<const N: usize>(a: &[Num; N]) -> bool {
+    a.iter().any(not_finite)
+}
+
+/// A number field absent: NaN.
+fn nan() -> Num {
+    Num(f64::NAN)
+}
+
+/// An array of numbers absent: NaNs.
+fn nans<const N: usize>() -> [Num; N] {
+    [Num(f64::NAN); N]
 }
 
 /// 32 bytes as 64 lowercase hex digits (`model_hash`).
@@ -72,8 +95,7 @@ pub(crate) struct TactileSampleJson {
     counts: [u16; N_ELECTRODES],
 }
 
-/// Arm state (300 Hz). Mirrors tactile-ipc's RobotState. A number that is not finite is written as
-/// null.
+/// Arm state (300 Hz). Mirrors tactile-ipc's RobotState. A number that is not finite is left out.
 #[derive(Debug, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct RobotStateJson {
@@ -83,24 +105,29 @@ pub(crate) struct RobotStateJson {
     timestamp_ns: u64,
     /// Joint positions (rad), joint 1 first.
     #[schemars(with = "[f64; N_JOINTS]")]
+    #[serde(default = "nans::<N_JOINTS>", skip_serializing_if = "any_not_finite")]
     joint_positions: [Num; N_JOINTS],
     /// End-effector (finger frame) position in the base frame (m).
     #[schemars(with = "[f64; 3]")]
+    #[serde(default = "nans::<3>", skip_serializing_if = "any_not_finite")]
     ee_position: [Num; 3],
     /// End-effector orientation R_e in the base frame, row-major: r[3 * row + col].
     #[schemars(with = "[f64; 9]")]
+    #[serde(default = "nans::<9>", skip_serializing_if = "any_not_finite")]
     ee_rotation: [Num; 9],
     /// Joint velocities (rad/s) over the last control period, joint 1 first.
     #[schemars(with = "[f64; N_JOINTS]")]
+    #[serde(default = "nans::<N_JOINTS>", skip_serializing_if = "any_not_finite")]
     joint_velocities: [Num; N_JOINTS],
     /// End-effector twist actually executed over the last control period, base frame (J q_dot),
     /// [v_x, v_y, v_z, w_x, w_y, w_z] (m/s, rad/s); in a demonstration, the demonstrator's motion.
     #[schemars(with = "[f64; 6]")]
+    #[serde(default = "nans::<6>", skip_serializing_if = "any_not_finite")]
     ee_twist: [Num; 6],
 }
 
 /// A velocity command for the arm, one per tactile sample (100 Hz). Mirrors tactile-ipc's
-/// TwistCommand without its padding. A number that is not finite is written as null.
+/// TwistCommand without its padding. A number that is not finite is left out.
 #[derive(Debug, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct TwistCommandJson {
@@ -114,6 +141,7 @@ pub(crate) struct TwistCommandJson {
     sample_timestamp_ns: u64,
     /// End-effector twist in the base frame, [v_x, v_y, v_z, w_x, w_y, w_z] (m/s, rad/s).
     #[schemars(with = "[f64; 6]")]
+    #[serde(default = "nans::<6>", skip_serializing_if = "any_not_finite")]
     twist: [Num; 6],
     /// The daemon's servo state when it sent this: 0 idle, 1 servoing, 2 no contact, 3 target
     /// reached, 4 fault.
@@ -121,7 +149,7 @@ pub(crate) struct TwistCommandJson {
 }
 
 /// What only the simulator knows, for evaluation (100 Hz). Mirrors tactile-ipc's GroundTruth. A
-/// number that is not finite is written as null.
+/// number that is not finite is left out.
 #[derive(Debug, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct GroundTruthJson {
@@ -137,21 +165,25 @@ pub(crate) struct GroundTruthJson {
     contact_regions: u32,
     /// Contact point on the outer skin, finger frame (m); centroid of the main region.
     #[schemars(with = "[f64; 3]")]
+    #[serde(default = "nans::<3>", skip_serializing_if = "any_not_finite")]
     contact_point: [Num; 3],
     /// Outward skin normal at the contact point, finger frame (unit vector).
     #[schemars(with = "[f64; 3]")]
+    #[serde(default = "nans::<3>", skip_serializing_if = "any_not_finite")]
     contact_normal: [Num; 3],
     /// Total normal force (N).
     #[schemars(with = "f64")]
+    #[serde(default = "nan", skip_serializing_if = "not_finite")]
     normal_force: Num,
     /// Largest penetration of skin into the handle (m).
     #[schemars(with = "f64")]
+    #[serde(default = "nan", skip_serializing_if = "not_finite")]
     penetration: Num,
 }
 
 /// The daemon's status, one per cycle (100 Hz). Mirrors tactile-ipc's ServoStatus without its
-/// padding. A number that is not finite is written as null (latent_error is null whenever there is
-/// no target).
+/// padding. A number that is not finite is left out (latent_error and target whenever there is no
+/// target).
 #[derive(Debug, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct ServoStatusJson {
@@ -167,18 +199,23 @@ pub(crate) struct ServoStatusJson {
     reason: u32,
     /// Latent state of this cycle.
     #[schemars(with = "[f64; 3]")]
+    #[serde(default = "nans::<3>", skip_serializing_if = "any_not_finite")]
     latent: [Num; 3],
-    /// Target latent state (meaningful when has_target is 1).
+    /// Target latent state; absent (NaN) without a target.
     #[schemars(with = "[f64; 3]")]
+    #[serde(default = "nans::<3>", skip_serializing_if = "any_not_finite")]
     target: [Num; 3],
-    /// Distance from latent to target; null (NaN) without a target.
+    /// Distance from latent to target; absent (NaN) without a target.
     #[schemars(with = "f64")]
+    #[serde(default = "nan", skip_serializing_if = "not_finite")]
     latent_error: Num,
     /// Contact pressure p (counts).
     #[schemars(with = "f64")]
+    #[serde(default = "nan", skip_serializing_if = "not_finite")]
     pressure: Num,
     /// The twist command of this cycle, base frame, [v_x, v_y, v_z, w_x, w_y, w_z] (m/s, rad/s).
     #[schemars(with = "[f64; 6]")]
+    #[serde(default = "nans::<6>", skip_serializing_if = "any_not_finite")]
     twist: [Num; 6],
     /// 1 when a target is set.
     has_target: u8,
@@ -376,7 +413,7 @@ impl From<ServoStatusJson> for ServoStatus {
 /// What the daemon made of each sample it served (100 Hz): its tared, low-passed readings. A
 /// live topic (`tactilectl serve-foxglove`); the flight recorder keeps the same in
 /// `/flight/cycle`. Mirrors tactile-ipc's ServoReadings without its padding. A number that is not
-/// finite is written as null.
+/// finite is left out (place off contact).
 #[derive(Debug, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct ServoReadingsJson {
@@ -390,16 +427,22 @@ pub(crate) struct ServoReadingsJson {
     cycles: u64,
     /// Contact pressure: minus the mean of filtered (counts).
     #[schemars(with = "f64")]
+    #[serde(default = "nan", skip_serializing_if = "not_finite")]
     pressure: Num,
     /// Each electrode's reading minus its offset, after the 1 Hz low-pass (counts), electrode
     /// i + 1 at index i.
     #[schemars(with = "[f64; N_ELECTRODES]")]
+    #[serde(
+        default = "nans::<N_ELECTRODES>",
+        skip_serializing_if = "any_not_finite"
+    )]
     filtered: [Num; N_ELECTRODES],
     /// 1 when the pressure is over the model's contact threshold.
     in_contact: u32,
     /// The contact's estimated place [u, v] (m, rad) in the sensor file's skin coordinates;
-    /// null off contact or without a place map.
+    /// absent (NaN) off contact or without a place map.
     #[schemars(with = "[f64; 2]")]
+    #[serde(default = "nans::<2>", skip_serializing_if = "any_not_finite")]
     place: [Num; 2],
 }
 

@@ -7,7 +7,7 @@ use std::path::Path;
 use crate::container::op;
 use crate::container::{Cursor, MAGIC, RECORD_PREFIX, record_at};
 use crate::json::{self, Kind};
-use crate::{FORMAT, Header, METADATA_NAME, RESERVED_KEYS, Record, RecordingError};
+use crate::{FORMATS_READ, Header, METADATA_NAME, RESERVED_KEYS, Record, RecordingError};
 
 /// A chunk claiming more than this uncompressed is taken as a damaged header (this crate writes
 /// 256 KiB chunks; other writers use a few MiB).
@@ -291,11 +291,11 @@ impl Parser {
             reason: reason.to_owned(),
         };
         let format = get("format").ok_or_else(|| invalid("format", "missing"))?;
-        if format != FORMAT {
+        if !FORMATS_READ.contains(&format) {
             return Err(Stop::Error(RecordingError::UnsupportedFormat {
                 file: self.file.clone(),
                 found: format.to_owned(),
-                expected: FORMAT,
+                expected: FORMATS_READ.join(", "),
             }));
         }
         let producer = get("producer").ok_or_else(|| invalid("producer", "missing"))?;

@@ -115,9 +115,9 @@ fn python_reads_what_rust_writes() {
         py[topics::SERVO_STATUS]["model_hash"].as_str().unwrap(),
         hex::encode(s.model_hash)
     );
-    // seq 0 has no target: latent_error is NaN, null in JSON, None in Python.
+    // seq 0 has no target: latent_error is NaN, left out of the JSON, absent in Python.
     assert!(s.latent_error.is_nan());
-    assert!(py[topics::SERVO_STATUS]["latent_error"].is_null());
+    assert!(py[topics::SERVO_STATUS].get("latent_error").is_none());
     let Record::Segment(seg) = first(topics::DEMO_SEGMENT) else {
         panic!()
     };

@@ -495,10 +495,11 @@ fn a_message_that_does_not_match_its_schema_is_an_error_naming_it() {
         (
             {
                 let mut j = good.clone();
-                j.as_object_mut().unwrap().remove("ee_twist");
+                // A number left out is NaN (not finite); a count left out is an error.
+                j.as_object_mut().unwrap().remove("timestamp_ns");
                 j
             },
-            "ee_twist",
+            "timestamp_ns",
         ),
         (
             {

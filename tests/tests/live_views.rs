@@ -13,7 +13,7 @@
 
 mod common;
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::net::TcpStream;
 use std::process::{Command, Stdio};
@@ -184,28 +184,65 @@ fn message_data(bytes: &[u8], subs: &BTreeMap<u32, String>) -> Option<(String, V
     Some((subs.get(&id)?.clone(), bytes[13..].to_vec()))
 }
 
-/// `value` has exactly the top-level fields of `schema`, each of its declared JSON type.
+/// `value` is valid under `schema` (a JSON Schema validator: every field declared, of its type
+/// and length, every required one there; a number that is not finite is left out, never null).
 #[allow(clippy::panic)] // a test helper
 fn fits(topic: &str, value: &Value, schema: &Value) {
-    let props = schema["properties"].as_object().expect("properties");
-    let obj = value.as_object().expect("an object");
-    let have: BTreeSet<&String> = obj.keys().collect();
-    let want: BTreeSet<&String> = props.keys().collect();
-    assert_eq!(have, want, "{topic}: fields differ from its schema");
-    for (k, v) in obj {
-        let ty = props[k]["type"].as_str().unwrap_or("");
-        let ok = match ty {
-            "integer" => v.is_u64() || v.is_i64(),
-            // A number that is not finite is null (the recording's rule).
-            "number" => v.is_number() || v.is_null(),
-            "array" => v.is_array(),
-            "string" => v.is_string(),
-            "boolean" => v.is_boolean(),
-            "object" => v.is_object(),
-            _ => true,
+    let validator = jsonschema::validator_for(schema)
+        .unwrap_or_else(|e| panic!("{topic}: the schema does not compile: {e}"));
+    let errors: Vec<String> = validator
+        .iter_errors(value)
+        .map(|e| format!("{} at {}", e, e.instance_path()))
+        .collect();
+    assert!(
+        errors.is_empty(),
+        "{topic}: {value}\nfails its schema: {errors:?}"
+    );
+}
+
+/// Reads messages until every topic of `want` has had `n` of them, each checked: a
+/// FrameTransform on `/tf`, else valid under its channel's schema. `check` sees each JSON one
+/// and says whether it counts.
+fn read_valid(
+    ws: &mut Ws,
+    subs: &BTreeMap<u32, String>,
+    channels: &BTreeMap<String, Channel>,
+    want: &[&str],
+    n: usize,
+    mut check: impl FnMut(&str, &Value) -> bool,
+) -> BTreeMap<String, usize> {
+    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while want.iter().any(|t| seen.get(*t).copied().unwrap_or(0) < n) {
+        assert!(Instant::now() < deadline, "messages seen: {seen:?}");
+        let Some(Message::Binary(bytes)) = next(ws) else {
+            continue;
         };
-        assert!(ok, "{topic}.{k}: {v} is not of type {ty}");
+        let Some((topic, payload)) = message_data(&bytes, subs) else {
+            continue;
+        };
+        if topic == "/tf" {
+            use foxglove::Decode;
+            let tf = foxglove::schemas::FrameTransform::decode(payload.as_slice())
+                .expect("a FrameTransform");
+            assert_eq!(
+                (tf.parent_frame_id.as_str(), tf.child_frame_id.as_str()),
+                ("base", "finger")
+            );
+            let q = tf.rotation.expect("rotation");
+            let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
+            assert!((norm - 1.0).abs() < 1e-6, "quaternion norm {norm}");
+        } else {
+            let value: Value = serde_json::from_slice(&payload).expect("JSON message");
+            let schema: Value = serde_json::from_str(&channels[&topic].schema).expect("schema");
+            fits(&topic, &value, &schema);
+            if !check(&topic, &value) {
+                continue;
+            }
+        }
+        *seen.entry(topic).or_default() += 1;
     }
+    seen
 }
 
 #[test]
@@ -237,35 +274,25 @@ fn the_foxglove_bridge_serves_every_topic_with_its_schema_and_a_stalled_viewer_c
     assert_eq!(channels["/tf"].schema_name, "foxglove.FrameTransform");
     let subs = subscribe(&mut ws, &channels);
 
-    // At least five decodable messages on every channel.
-    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while want.iter().any(|t| seen.get(*t).copied().unwrap_or(0) < 5) {
-        assert!(Instant::now() < deadline, "messages seen: {seen:?}");
-        let Some(Message::Binary(bytes)) = next(&mut ws) else {
-            continue;
-        };
-        let Some((topic, payload)) = message_data(&bytes, &subs) else {
-            continue;
-        };
-        if topic == "/tf" {
-            use foxglove::Decode;
-            let tf = foxglove::schemas::FrameTransform::decode(payload.as_slice())
-                .expect("a FrameTransform");
-            assert_eq!(
-                (tf.parent_frame_id.as_str(), tf.child_frame_id.as_str()),
-                ("base", "finger")
+    // At least five valid messages on every channel, the daemon idle off contact: no target
+    // (target and latent_error left out), no place.
+    let mut idle_status = 0;
+    let seen = read_valid(&mut ws, &subs, &channels, &want, 5, |topic, v| {
+        if topic == "/servo/status" && v["has_target"] == 0 {
+            assert!(
+                v.get("latent_error").is_none() && v.get("target").is_none(),
+                "{v}"
             );
-            let q = tf.rotation.expect("rotation");
-            let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
-            assert!((norm - 1.0).abs() < 1e-6, "quaternion norm {norm}");
-        } else {
-            let value: Value = serde_json::from_slice(&payload).expect("JSON message");
-            let schema: Value = serde_json::from_str(&channels[&topic].schema).expect("schema");
-            fits(&topic, &value, &schema);
+            // What the bridge served before: null for NaN, which the schema refuses.
+            let mut old = v.clone();
+            old["latent_error"] = Value::Null;
+            let schema: Value = serde_json::from_str(&channels[topic].schema).expect("schema");
+            assert!(!jsonschema::is_valid(&schema, &old), "null fits {schema}");
+            idle_status += 1;
         }
-        *seen.entry(topic).or_default() += 1;
-    }
+        true
+    });
+    assert!(idle_status > 0, "no status without a target");
     println!("messages seen per topic: {seen:?}");
 
     // A second viewer subscribes to everything and stops reading for 4 s.
@@ -297,7 +324,61 @@ fn the_foxglove_bridge_serves_every_topic_with_its_schema_and_a_stalled_viewer_c
     assert!(samples >= 300, "the loop slowed: {samples} samples in 4 s");
     assert!(misses <= 2, "{misses} misses in 4 s");
     assert!(received > 1000, "the reading viewer starved: {received}");
-    drop((ws, stalled));
+    drop(stalled);
+
+    // Servoing: in contact, a target captured, enabled; every message still fits its schema,
+    // and the status carries the target and its distance.
+    let placed = Command::new(binary("tactile-sim").expect("tactile-sim"))
+        .arg("--config")
+        .arg(dir.path().join("sim.toml"))
+        .args(["ctl", "place-contact", "--", "-0.006", "0.3", "2"])
+        .output()
+        .expect("tactile-sim ctl");
+    assert!(placed.status.success(), "place-contact: {placed:?}");
+    wait_status(&status, 30, "in contact", |s| {
+        s.state == ServoStateCode::Idle as u32
+    });
+    let ctl = |args: &[&str]| {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            let out = Command::new(binary("tactilectl").expect("tactilectl"))
+                .args(["--prefix", names.prefix()])
+                .args(args)
+                .output()
+                .expect("tactilectl");
+            if out.status.success() {
+                break;
+            }
+            assert!(Instant::now() < deadline, "tactilectl {args:?}: {out:?}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    };
+    ctl(&["target", "capture"]);
+    ctl(&["enable"]);
+    wait_status(&status, 10, "enabled with a target", |s| {
+        s.enabled == 1 && s.has_target == 1
+    });
+    // Messages from before (still queued for this viewer) are checked, not counted.
+    let enabled_at = tactile_ipc::clock::monotonic_ns();
+    let seen = read_valid(&mut ws, &subs, &channels, &want, 5, |topic, v| {
+        if v["timestamp_ns"].as_u64().is_none_or(|t| t < enabled_at) {
+            return false;
+        }
+        match topic {
+            "/servo/status" => {
+                assert_eq!(v["has_target"], 1, "{v}");
+                assert!(
+                    v["latent_error"].is_number() && v["target"].is_array(),
+                    "{v}"
+                );
+            }
+            "/servo/readings" => assert_eq!(v["in_contact"], 1, "{v}"),
+            _ => {}
+        }
+        true
+    });
+    println!("messages seen per topic while servoing: {seen:?}");
+    drop(ws);
 
     let (code, log) = bridge.stop();
     assert_eq!(code, Some(0), "the bridge on SIGTERM: {log}");
