@@ -1,5 +1,6 @@
 //! The learning half of the paper: recordings to a trained model.
 //!
+//! - [`cli`]: the `tactile-train` command line;
 //! - [`record`]: live streams to a recording;
 //! - [`preprocess`]: offsets, filtering, segmentation, training tuples, the split;
 //! - [`contact`]: contact points estimated from electrode values and the recorded sensor
@@ -11,7 +12,10 @@
 //! - [`pipeline`]: recording file to model file;
 //! - [`eval`]: the paper's evaluation of a model;
 //! - [`validation`]: the servo agreement on held-out demonstrations, which predicts the closed
-//!   loop;
+//!   loop; [`path_servo`]: its closed loop along the demonstrations;
+//! - [`place_map`]: latent states to places on the skin, stored in the model;
+//! - [`servo_settings`]: the servo's per-sensor settings derived from the demonstrations;
+//! - [`replay_figure`]: a flight recording replayed under another model, as a figure;
 //! - [`report`] and [`compare`]: the variants the paper compares, figures and claims;
 //! - [`publish`]: a model file to a running daemon;
 //! - [`files`]: output files that are never half written.
