@@ -54,38 +54,24 @@ pub struct Answer {
     pub command: TwistCommand,
 }
 
-fn ipc_err(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> anyhow::Error + '_ {
-    move |e| anyhow::anyhow!("iceoryx2 ({what}): {e:?}")
+/// iceoryx2 failing to send or receive `what` (the bench's peers too).
+pub(crate) fn transport(what: &str, e: &dyn std::fmt::Debug) -> anyhow::Error {
+    anyhow::anyhow!("iceoryx2 ({what}): {e:?}")
 }
 
 impl Driver {
     /// Open the sample, robot-state and twist services under `names` (creating them if the peer
     /// has not yet), with the same service settings as the simulator and the daemon.
     pub fn open(names: &ServiceNames) -> anyhow::Result<Self> {
-        use tactile_ipc::services::{self, Access::OpenOrCreate};
+        use tactile_ipc::services::{self, Access::OpenOrCreate, Event};
         let node = services::node()?;
         let sample_service = services::tactile_sample(&node, names, OpenOrCreate)?;
-        let samples = sample_service
-            .publisher_builder()
-            .create()
-            .map_err(|e| ipc_err("sample publisher")(&e))?;
-        let sample_wake = services::tactile_wake(&node, names, OpenOrCreate)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| ipc_err("sample notifier")(&e))?;
-        let robot = services::robot_state(&node, names, OpenOrCreate)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| ipc_err("robot publisher")(&e))?;
+        let samples = services::publisher(&node, names, OpenOrCreate)?;
+        let sample_wake = services::notifier(&node, names, Event::TactileWake, OpenOrCreate)?;
+        let robot = services::publisher(&node, names, OpenOrCreate)?;
         let twist_service = services::twist_command(&node, names, OpenOrCreate)?;
-        let twists = twist_service
-            .subscriber_builder()
-            .create()
-            .map_err(|e| ipc_err("twist subscriber")(&e))?;
-        let twist_wake = services::twist_wake(&node, names, OpenOrCreate)?
-            .listener_builder()
-            .create()
-            .map_err(|e| ipc_err("twist listener")(&e))?;
+        let twists = services::subscriber(&node, names, OpenOrCreate)?;
+        let twist_wake = services::listener(&node, names, Event::TwistWake, OpenOrCreate)?;
         Ok(Self {
             _node: node,
             sample_service,
@@ -122,7 +108,7 @@ impl Driver {
         self.robot_seq += 1;
         self.robot
             .send_copy(state)
-            .map_err(|e| ipc_err("robot send")(&e))?;
+            .map_err(|e| transport("robot send", &e))?;
         let seq = self.seq;
         self.seq += 1;
         let ts = monotonic_ns();
@@ -133,7 +119,7 @@ impl Driver {
                 counts: frame.counts,
                 _reserved: 0,
             })
-            .map_err(|e| ipc_err("sample send")(&e))?;
+            .map_err(|e| transport("sample send", &e))?;
         let sent_ns = monotonic_ns();
         let _ = self.sample_wake.notify();
         Ok(Published {
@@ -152,7 +138,7 @@ impl Driver {
             while let Some(cmd) = self
                 .twists
                 .receive()
-                .map_err(|e| ipc_err("twist receive")(&e))?
+                .map_err(|e| transport("twist receive", &e))?
             {
                 let arrived_ns = monotonic_ns();
                 if cmd.sample_seq == seq {

@@ -33,9 +33,7 @@ pub struct EchoSettings {
     pub fifo_priority: Option<u8>,
 }
 
-fn ipc_err(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> anyhow::Error + '_ {
-    move |e| anyhow::anyhow!("iceoryx2 ({what}): {e:?}")
-}
+use crate::driver::transport;
 
 type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
@@ -50,26 +48,14 @@ struct EchoPorts {
 
 impl EchoPorts {
     fn open(names: &ServiceNames) -> anyhow::Result<Self> {
-        use tactile_ipc::services::{self, Access::OpenOrCreate};
+        use tactile_ipc::services::{self, Access::OpenOrCreate, Event};
         let node = services::node()?;
         Ok(Self {
-            samples: services::tactile_sample(&node, names, OpenOrCreate)?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| ipc_err("sample subscriber")(&e))?,
+            samples: services::subscriber(&node, names, OpenOrCreate)?,
             wake: StreamWake::open(&services::tactile_wake(&node, names, OpenOrCreate)?)?,
-            robot: services::robot_state(&node, names, OpenOrCreate)?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| ipc_err("robot subscriber")(&e))?,
-            twist: services::twist_command(&node, names, OpenOrCreate)?
-                .publisher_builder()
-                .create()
-                .map_err(|e| ipc_err("twist publisher")(&e))?,
-            twist_wake: services::twist_wake(&node, names, OpenOrCreate)?
-                .notifier_builder()
-                .create()
-                .map_err(|e| ipc_err("twist notifier")(&e))?,
+            robot: services::subscriber(&node, names, OpenOrCreate)?,
+            twist: services::publisher(&node, names, OpenOrCreate)?,
+            twist_wake: services::notifier(&node, names, Event::TwistWake, OpenOrCreate)?,
         })
     }
 
@@ -77,7 +63,7 @@ impl EchoPorts {
         Ok(self
             .samples
             .receive()
-            .map_err(|e| ipc_err("sample receive")(&e))?
+            .map_err(|e| transport("sample receive", &e))?
             .map(|s| *s))
     }
 
@@ -87,7 +73,7 @@ impl EchoPorts {
         while self
             .robot
             .receive()
-            .map_err(|e| ipc_err("robot receive")(&e))?
+            .map_err(|e| transport("robot receive", &e))?
             .is_some()
         {}
         let _ = self.twist.send_copy(TwistCommand {

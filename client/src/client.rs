@@ -160,11 +160,12 @@ impl Client {
         let service = names.control();
         // Opened with its shape checked (`services::CONTROL`: one server), so an answer can
         // come only from the one server there is.
-        let port = tactile_ipc::services::control(&node, names, Access::Open)
-            .map_err(|e| open_error(names, e))?
-            .client_builder()
-            .create()
-            .map_err(|e| ClientError::Ipc(format!("cannot create a client of {service}: {e:?}")))?;
+        let port = tactile_ipc::services::client::<tactile_ipc::services::Control>(
+            &node,
+            names,
+            Access::Open,
+        )
+        .map_err(|e| open_error(names, e))?;
         // Distinct ids per process and request, so a daemon's log tells requests apart.
         let first = u64::from(std::process::id()) << 32;
         Ok(Self {
@@ -259,12 +260,13 @@ impl StatusReader {
             SignalHandlingMode::Disabled
         })?;
         let service = names.servo_status();
-        let port = tactile_ipc::services::servo_status(&node, names, Access::Open)
-            .map_err(|e| open_error(names, e))?
-            .subscriber_builder()
-            .buffer_size(tactile_ipc::services::STATUS_CLIENT_BUFFER)
-            .create()
-            .map_err(|e| ClientError::Ipc(format!("cannot subscribe to {service}: {e:?}")))?;
+        let port = tactile_ipc::services::subscriber_with_buffer(
+            &node,
+            names,
+            Access::Open,
+            tactile_ipc::services::STATUS_CLIENT_BUFFER,
+        )
+        .map_err(|e| open_error(names, e))?;
         Ok(Self {
             port,
             node,

@@ -110,16 +110,13 @@ fn recorded(r: &Record) -> (u64, Vec<u8>) {
     (r.log_time_ns(), r.to_json())
 }
 
-macro_rules! opener {
-    ($f:path) => {
-        |node: &Node<ipc::Service>, names: &ServiceNames| {
-            $f(node, names, Access::Open)
-                .ok()?
-                .subscriber_builder()
-                .create()
-                .ok()
-        }
-    };
+/// A subscriber of `T`'s service if it exists (a topic of the simulator's does not on real
+/// hardware).
+fn open_sub<T: services::Stream>(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+) -> Option<Sub<T>> {
+    services::subscriber(node, names, Access::Open).ok()
 }
 
 /// The rotation matrix `r` (row-major) as a unit quaternion (Shepperd's method).
@@ -160,17 +157,12 @@ pub fn serve(names: &ServiceNames, listen: SocketAddr) -> Result<(), ClientError
             .map_err(|e| ClientError::Ipc(format!("installing signal handlers: {e}")))?;
     }
     let node = crate::client::node(SignalHandlingMode::Disabled)?;
-    let mut tactile =
-        Topic::<TactileSample>::new(topics::TACTILE_SAMPLE, opener!(services::tactile_sample))?;
-    let mut robot = Topic::<RobotState>::new(topics::ROBOT_STATE, opener!(services::robot_state))?;
-    let mut twist =
-        Topic::<TwistCommand>::new(topics::ROBOT_TWIST, opener!(services::twist_command))?;
-    let mut status =
-        Topic::<ServoStatus>::new(topics::SERVO_STATUS, opener!(services::servo_status))?;
-    let mut readings =
-        Topic::<ServoReadings>::new(topics::SERVO_READINGS, opener!(services::servo_readings))?;
-    let mut truth =
-        Topic::<GroundTruth>::new(topics::GROUND_TRUTH, opener!(services::ground_truth))?;
+    let mut tactile = Topic::<TactileSample>::new(topics::TACTILE_SAMPLE, open_sub)?;
+    let mut robot = Topic::<RobotState>::new(topics::ROBOT_STATE, open_sub)?;
+    let mut twist = Topic::<TwistCommand>::new(topics::ROBOT_TWIST, open_sub)?;
+    let mut status = Topic::<ServoStatus>::new(topics::SERVO_STATUS, open_sub)?;
+    let mut readings = Topic::<ServoReadings>::new(topics::SERVO_READINGS, open_sub)?;
+    let mut truth = Topic::<GroundTruth>::new(topics::GROUND_TRUTH, open_sub)?;
     let tf = ChannelBuilder::new("/tf").build::<FrameTransform>();
     let server = foxglove::WebSocketServer::new()
         .name(format!("tactile ({})", names.prefix()))

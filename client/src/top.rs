@@ -104,13 +104,13 @@ pub fn run(names: &ServiceNames, timeout: Duration) -> Result<(), ClientError> {
 
 pub(crate) fn readings_subscriber(names: &ServiceNames) -> Result<ReadingsSub, ClientError> {
     let node = crate::client::node(SignalHandlingMode::Disabled)?;
-    let service = names.servo_readings();
-    let port = tactile_ipc::services::servo_readings(&node, names, Access::Open)
-        .map_err(|e| crate::client::open_error(names, e))?
-        .subscriber_builder()
-        .buffer_size(tactile_ipc::services::READINGS_VIEWER_BUFFER)
-        .create()
-        .map_err(|e| ClientError::Ipc(format!("cannot subscribe to {service}: {e:?}")))?;
+    let port = tactile_ipc::services::subscriber_with_buffer(
+        &node,
+        names,
+        Access::Open,
+        tactile_ipc::services::READINGS_VIEWER_BUFFER,
+    )
+    .map_err(|e| crate::client::open_error(names, e))?;
     Ok(ReadingsSub { port, _node: node })
 }
 

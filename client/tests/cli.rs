@@ -118,14 +118,11 @@ impl FakeDaemon {
             let requests = Arc::clone(&requests);
             std::thread::spawn(move || {
                 let node = node();
-                let server = tactile_ipc::services::control(
+                let server = tactile_ipc::services::server::<tactile_ipc::services::Control>(
                     &node,
                     &names,
                     tactile_ipc::services::Access::OpenOrCreate,
                 )
-                .expect("control service")
-                .server_builder()
-                .create()
                 .expect("server");
                 ready_tx.send(()).expect("ready");
                 // Requests left unanswered stay alive until the end, like a daemon that hangs.
@@ -461,14 +458,11 @@ impl FakeStatus {
             let stop = Arc::clone(&stop);
             std::thread::spawn(move || {
                 let node = node();
-                let publisher = tactile_ipc::services::servo_status(
+                let publisher = tactile_ipc::services::publisher::<tactile_ipc::ServoStatus>(
                     &node,
                     &names,
                     tactile_ipc::services::Access::OpenOrCreate,
                 )
-                .expect("status service")
-                .publisher_builder()
-                .create()
                 .expect("publisher");
                 ready_tx.send(()).expect("ready");
                 let mut s = status;

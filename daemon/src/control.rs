@@ -84,26 +84,10 @@ impl ControlPorts {
         let node = services::node()?;
         // One server on the control service (`services::CONTROL`): a second daemon, or any
         // other process, cannot answer the clients.
-        let server = services::control(&node, names, OpenOrCreate)?
-            .server_builder()
-            .create()
-            .map_err(|e| {
-                anyhow::anyhow!(
-                    "control server of {} ({e:?}): is another tactiled running with this prefix?",
-                    names.control()
-                )
-            })?;
-        let updates = services::model_update(&node, names, OpenOrCreate)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("model update subscriber: {e:?}"))?;
+        let server = services::server::<services::Control>(&node, names, OpenOrCreate)?;
+        let updates = services::subscriber(&node, names, OpenOrCreate)?;
         // One publisher of the readings (`services::SERVO_READINGS`): this thread.
-        let readings = services::servo_readings(&node, names, OpenOrCreate)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| {
-                anyhow::anyhow!("readings publisher of {}: {e:?}", names.servo_readings())
-            })?;
+        let readings = services::publisher(&node, names, OpenOrCreate)?;
         Ok(Self {
             server,
             updates,

@@ -67,16 +67,26 @@ type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
 /// Failure of the loop's transport.
 #[derive(Debug, thiserror::Error)]
-#[error("iceoryx2 ({what}): {why}")]
-pub struct RtError {
-    what: &'static str,
-    why: String,
+pub enum RtError {
+    /// A service or port could not be opened (the error names which).
+    #[error(transparent)]
+    Open(#[from] tactile_ipc::IpcError),
+    /// iceoryx2 failed to receive from a subscriber the loop holds.
+    #[error("iceoryx2: receiving {what}: {why}")]
+    Receive {
+        /// What was received.
+        what: &'static str,
+        /// iceoryx2's reason.
+        why: String,
+    },
 }
 
-fn err(what: &'static str) -> impl Fn(&dyn std::fmt::Debug) -> RtError {
-    move |e| RtError {
-        what,
-        why: format!("{e:?}"),
+impl RtError {
+    fn receive(what: &'static str, e: impl std::fmt::Debug) -> Self {
+        RtError::Receive {
+            what,
+            why: format!("{e:?}"),
+        }
     }
 }
 
@@ -100,47 +110,17 @@ pub struct RtPorts {
 impl RtPorts {
     /// Open every service the loop uses under `names`.
     pub fn open(names: &ServiceNames) -> Result<Self, RtError> {
-        use tactile_ipc::services::{self, Access::OpenOrCreate};
-        let ipc_err = |what: &'static str| {
-            move |e: tactile_ipc::IpcError| RtError {
-                what,
-                why: e.to_string(),
-            }
-        };
-        let node = services::node().map_err(ipc_err("node"))?;
-        let samples = services::tactile_sample(&node, names, OpenOrCreate)
-            .map_err(ipc_err("tactile samples"))?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| err("sample subscriber")(&e))?;
-        let sample_wake = StreamWake::open(
-            &services::tactile_wake(&node, names, OpenOrCreate)
-                .map_err(ipc_err("tactile event"))?,
-        )?;
-        let robot = services::robot_state(&node, names, OpenOrCreate)
-            .map_err(ipc_err("robot state"))?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| err("robot subscriber")(&e))?;
+        use tactile_ipc::services::{self, Access::OpenOrCreate, Event};
+        let node = services::node()?;
+        let samples = services::subscriber(&node, names, OpenOrCreate)?;
+        let sample_wake =
+            StreamWake::open(&Event::TactileWake.service(&node, names, OpenOrCreate)?)?;
+        let robot = services::subscriber(&node, names, OpenOrCreate)?;
         // One publisher and one notifier on the arm's commands (`services::TWIST_COMMAND`): a
         // second daemon, or any other process, is refused here.
-        let twist = services::twist_command(&node, names, OpenOrCreate)
-            .map_err(ipc_err("twist"))?
-            .publisher_builder()
-            .create()
-            .map_err(|e| {
-                err("twist publisher (is another tactiled running with this prefix?)")(&e)
-            })?;
-        let twist_wake = services::twist_wake(&node, names, OpenOrCreate)
-            .map_err(ipc_err("twist event"))?
-            .notifier_builder()
-            .create()
-            .map_err(|e| err("twist notifier")(&e))?;
-        let status = services::servo_status(&node, names, OpenOrCreate)
-            .map_err(ipc_err("status"))?
-            .publisher_builder()
-            .create()
-            .map_err(|e| err("status publisher")(&e))?;
+        let twist = services::publisher(&node, names, OpenOrCreate)?;
+        let twist_wake = services::notifier(&node, names, Event::TwistWake, OpenOrCreate)?;
+        let status = services::publisher(&node, names, OpenOrCreate)?;
         Ok(Self {
             _node: node,
             samples,
@@ -176,13 +156,8 @@ pub struct StreamWake {
 impl StreamWake {
     /// A listener on `event` and the notifier that holds its notifications.
     pub fn open(event: &tactile_ipc::services::Wake) -> Result<Self, RtError> {
-        let listener = event
-            .listener_builder()
-            .create()
-            .map_err(|e| err("sample listener")(&e))?;
-        let own = event.notifier_builder().create().map_err(|e| {
-            err("the loop's own notifier on the sample event (is another process holding it?)")(&e)
-        })?;
+        let listener = tactile_ipc::services::listener_of(event)?;
+        let own = tactile_ipc::services::notifier_of(event)?;
         let id = listener.id();
         let mut key = None;
         own.for_each_listener(|m, d| {
@@ -396,7 +371,7 @@ fn wait_readable(wake: &iceoryx2::port::listener::Listener<ipc::Service>, until_
 fn receive_sample(samples: &Sub<TactileSample>) -> Result<Option<TactileSample>, RtError> {
     Ok(samples
         .receive()
-        .map_err(|e| err("sample receive")(&e))?
+        .map_err(|e| RtError::receive("a sample", e))?
         .map(|s| *s))
 }
 
@@ -693,7 +668,7 @@ impl Rt {
             .ports
             .robot
             .receive()
-            .map_err(|e| err("robot receive")(&e))?
+            .map_err(|e| RtError::receive("a robot state", e))?
         {
             // A repeat or an older state (its sequence number and time stamp not after the one
             // held) is ignored; a sequence that goes back with a later stamp is a restarted
@@ -901,12 +876,9 @@ mod tests {
         let node = services::node().expect("node");
         let event = services::tactile_wake(&node, &names, OpenOrCreate).expect("event");
         let wake = StreamWake::open(&event).expect("wake");
-        let driver = event
-            .notifier_builder()
-            .create()
-            .expect("the driver's notifier");
+        let driver = services::notifier_of(&event).expect("the driver's notifier");
         // A third notifier is refused: the driver and the loop hold the two.
-        assert!(event.notifier_builder().create().is_err());
+        assert!(services::notifier_of(&event).is_err());
 
         // Not held: the driver's notify goes through the socket.
         driver.notify().expect("notify");

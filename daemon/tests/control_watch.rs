@@ -25,21 +25,12 @@ use tactile_ipc::*;
 fn the_loop_disables_servoing_when_the_control_thread_stops_turning() {
     let names = ServiceNames::unique("test-daemon/control-watch").expect("prefix");
     let node = services::node().expect("node");
-    let samples = services::tactile_sample(&node, &names, OpenOrCreate)
-        .expect("service")
-        .publisher_builder()
-        .create()
+    let samples = services::publisher::<tactile_ipc::TactileSample>(&node, &names, OpenOrCreate)
         .expect("pub");
-    let states = services::robot_state(&node, &names, OpenOrCreate)
-        .expect("service")
-        .publisher_builder()
-        .create()
-        .expect("pub");
-    let status = services::servo_status(&node, &names, OpenOrCreate)
-        .expect("service")
-        .subscriber_builder()
-        .create()
-        .expect("sub");
+    let states =
+        services::publisher::<tactile_ipc::RobotState>(&node, &names, OpenOrCreate).expect("pub");
+    let status =
+        services::subscriber::<tactile_ipc::ServoStatus>(&node, &names, OpenOrCreate).expect("sub");
 
     let ports = RtPorts::open(&names).expect("ports");
     let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::new(64);

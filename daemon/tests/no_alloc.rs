@@ -97,11 +97,9 @@ fn every_wait_mode_allocates_nothing_whether_the_sample_comes_or_not() {
     use tactile_ipc::services::{self, Access::OpenOrCreate};
     let names = ServiceNames::unique("test-daemon/noalloc-wait").expect("prefix");
     let node = tactile_ipc::services::node().expect("node");
-    let subscriber = services::tactile_sample(&node, &names, OpenOrCreate)
-        .expect("service")
-        .subscriber_builder()
-        .create()
-        .expect("sub");
+    let subscriber =
+        services::subscriber::<tactile_ipc::TactileSample>(&node, &names, OpenOrCreate)
+            .expect("sub");
     let listener =
         StreamWake::open(&services::tactile_wake(&node, &names, OpenOrCreate).expect("event"))
             .expect("listener");
@@ -114,16 +112,16 @@ fn every_wait_mode_allocates_nothing_whether_the_sample_comes_or_not() {
         let names = names.clone();
         std::thread::spawn(move || {
             let node = tactile_ipc::services::node().expect("node");
-            let publisher = services::tactile_sample(&node, &names, OpenOrCreate)
-                .expect("service")
-                .publisher_builder()
-                .create()
-                .expect("pub");
-            let notifier = services::tactile_wake(&node, &names, OpenOrCreate)
-                .expect("event")
-                .notifier_builder()
-                .create()
-                .expect("notifier");
+            let publisher =
+                services::publisher::<tactile_ipc::TactileSample>(&node, &names, OpenOrCreate)
+                    .expect("pub");
+            let notifier = services::notifier(
+                &node,
+                &names,
+                tactile_ipc::services::Event::TactileWake,
+                OpenOrCreate,
+            )
+            .expect("notifier");
             while let Ok((seq, delay_ms)) = asked.recv() {
                 std::thread::sleep(std::time::Duration::from_millis(delay_ms));
                 publisher.update_connections().expect("connections");
@@ -211,32 +209,23 @@ fn turns_allocate_only_iceoryx2s(
 ) {
     let names = ServiceNames::unique(prefix).expect("prefix");
     let node = tactile_ipc::services::node().expect("node");
-    let samples = tactile_ipc::services::tactile_sample(
+    let samples = tactile_ipc::services::publisher::<tactile_ipc::TactileSample>(
         &node,
         &names,
         tactile_ipc::services::Access::OpenOrCreate,
     )
-    .expect("service")
-    .publisher_builder()
-    .create()
     .expect("pub");
-    let states = tactile_ipc::services::robot_state(
+    let states = tactile_ipc::services::publisher::<tactile_ipc::RobotState>(
         &node,
         &names,
         tactile_ipc::services::Access::OpenOrCreate,
     )
-    .expect("service")
-    .publisher_builder()
-    .create()
     .expect("pub");
-    let twists = tactile_ipc::services::twist_command(
+    let twists = tactile_ipc::services::subscriber::<tactile_ipc::TwistCommand>(
         &node,
         &names,
         tactile_ipc::services::Access::OpenOrCreate,
     )
-    .expect("service")
-    .subscriber_builder()
-    .create()
     .expect("sub");
 
     let ports = RtPorts::open(&names).expect("ports");
@@ -391,10 +380,7 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
     let recorder = recorder_into(dir.path(), 4_000_000, 12_000_000, &recorder_stop);
     let ports = RtPorts::open(&names).expect("ports");
     let node = services::node().expect("node");
-    let twists = services::twist_command(&node, &names, OpenOrCreate)
-        .expect("service")
-        .subscriber_builder()
-        .create()
+    let twists = services::subscriber::<tactile_ipc::TwistCommand>(&node, &names, OpenOrCreate)
         .expect("sub");
     let period = 4_000_000u64;
     let stop = Arc::new(AtomicBool::new(false));
@@ -402,21 +388,19 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
         let (names, stop) = (names.clone(), Arc::clone(&stop));
         std::thread::spawn(move || {
             let node = services::node().expect("node");
-            let samples = services::tactile_sample(&node, &names, OpenOrCreate)
-                .expect("service")
-                .publisher_builder()
-                .create()
-                .expect("pub");
-            let wake = services::tactile_wake(&node, &names, OpenOrCreate)
-                .expect("event")
-                .notifier_builder()
-                .create()
-                .expect("notifier");
-            let states = services::robot_state(&node, &names, OpenOrCreate)
-                .expect("service")
-                .publisher_builder()
-                .create()
-                .expect("pub");
+            let samples =
+                services::publisher::<tactile_ipc::TactileSample>(&node, &names, OpenOrCreate)
+                    .expect("pub");
+            let wake = services::notifier(
+                &node,
+                &names,
+                tactile_ipc::services::Event::TactileWake,
+                OpenOrCreate,
+            )
+            .expect("notifier");
+            let states =
+                services::publisher::<tactile_ipc::RobotState>(&node, &names, OpenOrCreate)
+                    .expect("pub");
             let start = clock::monotonic_ns();
             let mut k = 0u64;
             while !stop.load(Ordering::Relaxed) {

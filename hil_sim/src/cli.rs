@@ -689,7 +689,7 @@ pub fn demos_header(cfg: &SimConfig, skin: &Skin, scale: f64, indices: &[u32]) -
 fn ctl(cfg: &SimConfig, request: &CtlRequest, timeout: Duration) -> anyhow::Result<ExitCode> {
     let names = ServiceNames::new(&cfg.ipc.prefix)?;
     let node = tactile_ipc::services::node()?;
-    let service = tactile_ipc::services::sim_control(
+    let client = tactile_ipc::services::client::<tactile_ipc::services::SimControl>(
         &node,
         &names,
         tactile_ipc::services::Access::Open,
@@ -700,10 +700,6 @@ fn ctl(cfg: &SimConfig, request: &CtlRequest, timeout: Duration) -> anyhow::Resu
             names.sim_control()
         )
     })?;
-    let client = service
-        .client_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("control client: {e:?}"))?;
     let mut req = SimControlRequest::new(1, SimControlKind::Status);
     match request {
         CtlRequest::Status => {}

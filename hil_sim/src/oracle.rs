@@ -33,7 +33,7 @@ use tactile_core::servo::{ServoParams, limit};
 use tactile_ipc::clock::monotonic_ns;
 use tactile_ipc::{
     ControlKind, ControlRequest, ControlResponse, ControlStatus, FixedText, GroundTruth,
-    ServiceNames, ServoReason, ServoStateCode, ServoStatus, TwistCommand,
+    RobotState, ServiceNames, ServoReason, ServoStateCode, ServoStatus, TwistCommand,
 };
 
 /// Roll gain `k_r` (rad/s per rad of normal mismatch).
@@ -282,32 +282,13 @@ pub fn run(cfg: &SimConfig, stop: &AtomicBool) -> anyhow::Result<()> {
     let names = ServiceNames::new(&cfg.ipc.prefix)?;
     use tactile_ipc::services::{self, Access::OpenOrCreate};
     let node = services::node()?;
-    let ipc = |what: &'static str| move |e: &dyn std::fmt::Debug| anyhow::anyhow!("{what}: {e:?}");
     // The services' shapes are `tactile_ipc::services`', as for tactiled and the evaluation.
-    let truth = services::ground_truth(&node, &names, OpenOrCreate)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| ipc("ground truth subscriber")(&e))?;
-    let robot = services::robot_state(&node, &names, OpenOrCreate)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| ipc("robot subscriber")(&e))?;
-    let twist = services::twist_command(&node, &names, OpenOrCreate)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| ipc("twist publisher")(&e))?;
-    let twist_wake = services::twist_wake(&node, &names, OpenOrCreate)?
-        .notifier_builder()
-        .create()
-        .map_err(|e| ipc("twist notifier")(&e))?;
-    let status = services::servo_status(&node, &names, OpenOrCreate)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| ipc("status publisher")(&e))?;
-    let control = services::control(&node, &names, OpenOrCreate)?
-        .server_builder()
-        .create()
-        .map_err(|e| ipc("control server")(&e))?;
+    let truth = services::subscriber::<GroundTruth>(&node, &names, OpenOrCreate)?;
+    let robot = services::subscriber::<RobotState>(&node, &names, OpenOrCreate)?;
+    let twist = services::publisher::<TwistCommand>(&node, &names, OpenOrCreate)?;
+    let twist_wake = services::notifier(&node, &names, services::Event::TwistWake, OpenOrCreate)?;
+    let status = services::publisher::<ServoStatus>(&node, &names, OpenOrCreate)?;
+    let control = services::server::<services::Control>(&node, &names, OpenOrCreate)?;
 
     let mut o = Oracle::new(ServoParams {
         period_s: 1.0 / f64::from(cfg.sim.tactile_rate_hz),
@@ -316,16 +297,25 @@ pub fn run(cfg: &SimConfig, stop: &AtomicBool) -> anyhow::Result<()> {
     let (mut twist_seq, mut status_seq, mut idle_polls) = (0u64, 0u64, 0u64);
     while !stop.load(Ordering::Relaxed) {
         let mut busy = false;
-        while let Some(active) = control.receive().map_err(|e| ipc("control receive")(&e))? {
+        while let Some(active) = control
+            .receive()
+            .map_err(|e| transport("control receive", &e))?
+        {
             let (st, msg) = o.serve(&active);
             // A client that left before its answer is not our failure.
             let _ = active.send_copy(response(&active, st, &msg, &o));
             busy = true;
         }
-        while let Some(s) = robot.receive().map_err(|e| ipc("robot receive")(&e))? {
+        while let Some(s) = robot
+            .receive()
+            .map_err(|e| transport("robot receive", &e))?
+        {
             o.r_e = Some(Matrix3::from_row_slice(&s.ee_rotation));
         }
-        while let Some(t) = truth.receive().map_err(|e| ipc("truth receive")(&e))? {
+        while let Some(t) = truth
+            .receive()
+            .map_err(|e| transport("truth receive", &e))?
+        {
             let (twist_base, state, reason) = o.cycle(&t);
             twist_seq += 1;
             twist
@@ -338,12 +328,12 @@ pub fn run(cfg: &SimConfig, stop: &AtomicBool) -> anyhow::Result<()> {
                     state: state as u32,
                     _reserved: 0,
                 })
-                .map_err(|e| ipc("send twist")(&e))?;
+                .map_err(|e| transport("send twist", &e))?;
             let _ = twist_wake.notify();
             status_seq += 1;
             status
                 .send_copy(o.status(status_seq, t.sample_seq, reason, twist_base))
-                .map_err(|e| ipc("send status")(&e))?;
+                .map_err(|e| transport("send status", &e))?;
             busy = true;
         }
         if busy {
@@ -369,6 +359,11 @@ pub fn serve(cfg: &SimConfig) -> anyhow::Result<()> {
             .context("installing signal handlers")?;
     }
     run(cfg, &stop)
+}
+
+/// iceoryx2 failing to send or receive `what`.
+fn transport(what: &str, e: &dyn std::fmt::Debug) -> anyhow::Error {
+    anyhow::anyhow!("iceoryx2: {what}: {e:?}")
 }
 
 #[cfg(test)]

@@ -115,16 +115,35 @@ pub enum ServeError {
     /// The world refused the configuration.
     #[error(transparent)]
     Sim(#[from] SimError),
-    /// iceoryx2 failed.
-    #[error("iceoryx2: {0}")]
-    Ipc(String),
+    /// A service or port could not be opened (the error names which).
+    #[error(transparent)]
+    Open(#[from] tactile_ipc::IpcError),
+    /// iceoryx2 failed to send or receive on a port the simulator holds.
+    #[error("iceoryx2: {what}: {why}")]
+    Transport {
+        /// What was sent or received.
+        what: &'static str,
+        /// iceoryx2's reason.
+        why: String,
+    },
+    /// The configured service prefix is not one.
+    #[error(transparent)]
+    Prefix(#[from] tactile_ipc::PrefixError),
+    /// The jitter histogram could not be made.
+    #[error("the jitter histogram: {0}")]
+    Histogram(#[from] hdrhistogram::CreationError),
     /// The demonstration plan names what is not there.
     #[error("{0}")]
     Plan(String),
 }
 
-fn ipc_err(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> ServeError + '_ {
-    move |e| ServeError::Ipc(format!("{what}: {e:?}"))
+impl ServeError {
+    fn transport(what: &'static str, e: impl std::fmt::Debug) -> Self {
+        ServeError::Transport {
+            what,
+            why: format!("{e:?}"),
+        }
+    }
 }
 
 type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
@@ -144,46 +163,15 @@ struct Ports {
 
 impl Ports {
     fn open(names: &ServiceNames) -> Result<Self, ServeError> {
-        use tactile_ipc::services::{self, Access::OpenOrCreate};
-        let e = |w: &'static str| {
-            move |err: tactile_ipc::IpcError| ServeError::Ipc(format!("{w}: {err}"))
-        };
-        let node = services::node().map_err(e("node"))?;
-        let tactile = services::tactile_sample(&node, names, OpenOrCreate)
-            .map_err(e("tactile service"))?
-            .publisher_builder()
-            .create()
-            .map_err(|x| ipc_err("tactile publisher (is another driver running?)")(&x))?;
-        let tactile_wake = services::tactile_wake(&node, names, OpenOrCreate)
-            .map_err(e("tactile event"))?
-            .notifier_builder()
-            .create()
-            .map_err(|x| ipc_err("tactile notifier")(&x))?;
-        let robot = services::robot_state(&node, names, OpenOrCreate)
-            .map_err(e("robot state service"))?
-            .publisher_builder()
-            .create()
-            .map_err(|x| ipc_err("robot publisher")(&x))?;
-        let truth = services::ground_truth(&node, names, OpenOrCreate)
-            .map_err(e("ground truth service"))?
-            .publisher_builder()
-            .create()
-            .map_err(|x| ipc_err("ground truth publisher")(&x))?;
-        let twist = services::twist_command(&node, names, OpenOrCreate)
-            .map_err(e("twist service"))?
-            .subscriber_builder()
-            .create()
-            .map_err(|x| ipc_err("twist subscriber")(&x))?;
-        let twist_wake = services::twist_wake(&node, names, OpenOrCreate)
-            .map_err(e("twist event"))?
-            .listener_builder()
-            .create()
-            .map_err(|x| ipc_err("twist listener")(&x))?;
-        let control = services::sim_control(&node, names, OpenOrCreate)
-            .map_err(e("control service"))?
-            .server_builder()
-            .create()
-            .map_err(|x| ipc_err("control server (is another simulator running?)")(&x))?;
+        use tactile_ipc::services::{self, Access::OpenOrCreate, Event, SimControl};
+        let node = services::node()?;
+        let tactile = services::publisher(&node, names, OpenOrCreate)?;
+        let tactile_wake = services::notifier(&node, names, Event::TactileWake, OpenOrCreate)?;
+        let robot = services::publisher(&node, names, OpenOrCreate)?;
+        let truth = services::publisher(&node, names, OpenOrCreate)?;
+        let twist = services::subscriber(&node, names, OpenOrCreate)?;
+        let twist_wake = services::listener(&node, names, Event::TwistWake, OpenOrCreate)?;
+        let control = services::server::<SimControl>(&node, names, OpenOrCreate)?;
         Ok(Self {
             _node: node,
             tactile,
@@ -510,8 +498,7 @@ impl Live {
             queue: std::collections::VecDeque::new(),
             queue_scale: 1.0,
             grant: (cfg.sim.mode == SimMode::Lockstep && cfg.sim.start_held).then_some(0),
-            jitter: Histogram::new_with_bounds(1, 10_000_000_000, 3)
-                .map_err(|e| ServeError::Ipc(format!("histogram: {e}")))?,
+            jitter: Histogram::new_with_bounds(1, 10_000_000_000, 3)?,
             report: Report::default(),
         })
     }
@@ -566,12 +553,12 @@ fn serve_sample(
     ports
         .tactile
         .send_copy(sample)
-        .map_err(|e| ipc_err("send sample")(&e))?;
+        .map_err(|e| ServeError::transport("send sample", e))?;
     let _ = ports.tactile_wake.notify();
     ports
         .truth
         .send_copy(truth)
-        .map_err(|e| ipc_err("send truth")(&e))?;
+        .map_err(|e| ServeError::transport("send truth", e))?;
     live.report.samples += 1;
     if live.lockstep {
         wait_for_answer(ports, live, sample.seq, now, timeout_ns, stop)?;
@@ -598,7 +585,7 @@ pub fn run(
             plan.scale
         )));
     }
-    let names = ServiceNames::new(&cfg.ipc.prefix).map_err(|e| ServeError::Ipc(e.to_string()))?;
+    let names = ServiceNames::new(&cfg.ipc.prefix)?;
     let cleaned = tactile_ipc::clean_dead_nodes();
     if cleaned > 0 {
         tracing::info!(
@@ -642,7 +629,7 @@ pub fn run(
         ports
             .robot
             .send_copy(state)
-            .map_err(|e| ipc_err("send state")(&e))?;
+            .map_err(|e| ServeError::transport("send state", e))?;
         live.report.ticks += 1;
         if k.is_multiple_of(300) {
             // Late subscribers (a daemon started after us) are connected here, off the hot path.
@@ -666,7 +653,7 @@ fn drain(ports: &Ports, live: &mut Live, now: u64, control: bool) -> Result<(), 
     while let Some(c) = ports
         .twist
         .receive()
-        .map_err(|e| ipc_err("receive twist")(&e))?
+        .map_err(|e| ServeError::transport("receive twist", e))?
     {
         live.take_command(&c, now);
     }
@@ -674,7 +661,7 @@ fn drain(ports: &Ports, live: &mut Live, now: u64, control: bool) -> Result<(), 
         && let Some(active) = ports
             .control
             .receive()
-            .map_err(|e| ipc_err("receive control")(&e))?
+            .map_err(|e| ServeError::transport("receive control", e))?
     {
         let resp = live.handle(&active, now);
         // A client that left before its answer is not our failure.
@@ -734,7 +721,7 @@ fn wait_for_answer(
         while let Some(c) = ports
             .twist
             .receive()
-            .map_err(|e| ipc_err("receive twist")(&e))?
+            .map_err(|e| ServeError::transport("receive twist", e))?
         {
             let answers = c.sample_seq == seq;
             live.take_command(&c, now);
@@ -747,7 +734,7 @@ fn wait_for_answer(
             && let Some(active) = ports
                 .control
                 .receive()
-                .map_err(|e| ipc_err("receive control")(&e))?
+                .map_err(|e| ServeError::transport("receive control", e))?
         {
             let resp = live.handle(&active, now);
             let _ = active.send_copy(resp);

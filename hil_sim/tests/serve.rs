@@ -26,29 +26,32 @@ type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
 /// This test's twist publisher (it plays the daemon).
 fn twist_publisher(node: &Node<ipc::Service>, names: &ServiceNames) -> Pub<TwistCommand> {
-    tactile_ipc::services::twist_command(node, names, tactile_ipc::services::Access::OpenOrCreate)
-        .expect("service")
-        .publisher_builder()
-        .create()
-        .expect("pub")
+    tactile_ipc::services::publisher::<tactile_ipc::TwistCommand>(
+        node,
+        names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("pub")
 }
 
 /// A subscriber of the simulator's robot states.
 fn state_subscriber(node: &Node<ipc::Service>, names: &ServiceNames) -> Sub<RobotState> {
-    tactile_ipc::services::robot_state(node, names, tactile_ipc::services::Access::OpenOrCreate)
-        .expect("service")
-        .subscriber_builder()
-        .create()
-        .expect("sub")
+    tactile_ipc::services::subscriber::<tactile_ipc::RobotState>(
+        node,
+        names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("sub")
 }
 
 /// A subscriber of the simulator's tactile samples.
 fn sample_subscriber(node: &Node<ipc::Service>, names: &ServiceNames) -> Sub<TactileSample> {
-    tactile_ipc::services::tactile_sample(node, names, tactile_ipc::services::Access::OpenOrCreate)
-        .expect("service")
-        .subscriber_builder()
-        .create()
-        .expect("sub")
+    tactile_ipc::services::subscriber::<tactile_ipc::TactileSample>(
+        node,
+        names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("sub")
 }
 
 fn config(dir: &tempfile::TempDir, names: &ServiceNames, extra: &str) -> std::path::PathBuf {
@@ -195,11 +198,12 @@ fn control_client(
     node: &Node<ipc::Service>,
     names: &ServiceNames,
 ) -> iceoryx2::port::client::Client<ipc::Service, SimControlRequest, (), SimControlResponse, ()> {
-    tactile_ipc::services::sim_control(node, names, tactile_ipc::services::Access::OpenOrCreate)
-        .expect("control service")
-        .client_builder()
-        .create()
-        .expect("client")
+    tactile_ipc::services::client::<tactile_ipc::services::SimControl>(
+        node,
+        names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("client")
 }
 
 #[test]

@@ -172,18 +172,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let node = services::node()?;
     // The driver's ends: one publisher of samples and of states, the samples' notifier, and a
     // subscriber of the commands.
-    let samples = services::tactile_sample(&node, &names, OpenOrCreate)?
-        .publisher_builder()
-        .create()?;
-    let wake = services::tactile_wake(&node, &names, OpenOrCreate)?
-        .notifier_builder()
-        .create()?;
-    let states = services::robot_state(&node, &names, OpenOrCreate)?
-        .publisher_builder()
-        .create()?;
-    let twists = services::twist_command(&node, &names, OpenOrCreate)?
-        .subscriber_builder()
-        .create()?;
+    let samples = services::publisher::<TactileSample>(&node, &names, OpenOrCreate)?;
+    let wake = services::notifier(&node, &names, services::Event::TactileWake, OpenOrCreate)?;
+    let states = services::publisher::<RobotState>(&node, &names, OpenOrCreate)?;
+    let twists = services::subscriber::<TwistCommand>(&node, &names, OpenOrCreate)?;
 
     let mut hw = Hardware {
         noise: 1,

@@ -719,6 +719,20 @@ pub enum IpcError {
         /// iceoryx2's reason.
         reason: String,
     },
+    /// A port could not be created on an existing service: most often the service's one
+    /// publisher or server (`services`: the command streams and control services allow one) is
+    /// held by another process.
+    #[error("cannot create the {port} of service {name:?} ({reason}){hint}")]
+    Port {
+        /// The service's name.
+        name: String,
+        /// Which port (`publisher`, `subscriber`, `notifier`, `listener`, `server`, `client`).
+        port: &'static str,
+        /// iceoryx2's reason.
+        reason: String,
+        /// What to do, when iceoryx2's reason says (empty otherwise).
+        hint: &'static str,
+    },
     /// The service exists with other settings or types, or shared memory failed.
     #[error(
         "cannot open service {name:?} ({reason}); another process may use the same prefix with a \

@@ -13,6 +13,11 @@
 //! refuse a mismatch ([`IpcError::Shape`]), naming what differs: a service that was created with
 //! other settings is never used.
 //!
+//! Ports are opened here too, one call each ([`publisher`], [`subscriber`], [`notifier`],
+//! [`listener`], [`server`], [`client`]), with errors that name the service and the port; the
+//! factories (`tactile_sample`, ...) stay public for what needs the service itself (a test of
+//! the shapes, a process that is not part of the system).
+//!
 //! `ipc/README.md` ("Services") gives the same table for peers in other languages.
 
 use iceoryx2::prelude::*;
@@ -29,6 +34,18 @@ pub type Topic<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
 pub type Wake = event::PortFactory<ipc::Service>;
 /// A request-response service's factory.
 pub type Rpc<Q, R> = request_response::PortFactory<ipc::Service, Q, (), R, ()>;
+/// A publisher of `T`.
+pub type Publisher<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
+/// A subscriber of `T`.
+pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+/// A notifier of an event service.
+pub type Notifier = iceoryx2::port::notifier::Notifier<ipc::Service>;
+/// A listener of an event service.
+pub type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
+/// A server of requests `Q`, responses `R`.
+pub type Server<Q, R> = iceoryx2::port::server::Server<ipc::Service, Q, (), R, ()>;
+/// A client sending requests `Q`, receiving responses `R`.
+pub type Client<Q, R> = iceoryx2::port::client::Client<ipc::Service, Q, (), R, ()>;
 
 /// The shape of a publish-subscribe service: no history, safe overflow (a slow subscriber loses
 /// its oldest samples; a publisher never blocks), and these capacities.
@@ -365,4 +382,224 @@ pub fn node() -> Result<Node<ipc::Service>, IpcError> {
         .map_err(|e| IpcError::Node {
             reason: format!("{e:?}"),
         })
+}
+
+/// A message with a publish-subscribe service of its own: its shape and its name under a
+/// prefix. Each payload type travels on exactly one service.
+pub trait Stream: ZeroCopySend + std::fmt::Debug + Sized + 'static {
+    /// The service's shape.
+    const SHAPE: TopicShape;
+    /// The service's name under `names`.
+    fn service_name(names: &ServiceNames) -> String;
+    /// The service's factory.
+    fn topic(
+        node: &Node<ipc::Service>,
+        names: &ServiceNames,
+        access: Access,
+    ) -> Result<Topic<Self>, IpcError> {
+        topic(node, &Self::service_name(names), Self::SHAPE, access)
+    }
+}
+
+macro_rules! stream {
+    ($t:ty, $shape:expr, $name:ident) => {
+        impl Stream for $t {
+            const SHAPE: TopicShape = $shape;
+            fn service_name(names: &ServiceNames) -> String {
+                names.$name()
+            }
+        }
+    };
+}
+stream!(TactileSample, TACTILE_SAMPLE, tactile_sample);
+stream!(RobotState, ROBOT_STATE, robot_state);
+stream!(TwistCommand, TWIST_COMMAND, twist_command);
+stream!(ServoStatus, SERVO_STATUS, servo_status);
+stream!(ServoReadings, SERVO_READINGS, servo_readings);
+stream!(ModelUpdate, MODEL_UPDATE, model_update);
+stream!(GroundTruth, GROUND_TRUTH, ground_truth);
+
+/// The events that go with the periodic streams.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Event {
+    /// A tactile sample was published ([`TACTILE_WAKE`]).
+    TactileWake,
+    /// A twist command was published ([`TWIST_WAKE`]).
+    TwistWake,
+}
+
+impl Event {
+    /// The event service's factory.
+    pub fn service(
+        self,
+        node: &Node<ipc::Service>,
+        names: &ServiceNames,
+        access: Access,
+    ) -> Result<Wake, IpcError> {
+        match self {
+            Event::TactileWake => tactile_wake(node, names, access),
+            Event::TwistWake => twist_wake(node, names, access),
+        }
+    }
+}
+
+/// A request-response service of this system.
+pub trait Service: 'static {
+    /// The request.
+    type Request: ZeroCopySend + std::fmt::Debug + 'static;
+    /// The response.
+    type Response: ZeroCopySend + std::fmt::Debug + 'static;
+    /// The service's factory.
+    fn rpc(
+        node: &Node<ipc::Service>,
+        names: &ServiceNames,
+        access: Access,
+    ) -> Result<Rpc<Self::Request, Self::Response>, IpcError>;
+}
+
+/// `servo/control` ([`CONTROL`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Control;
+
+impl Service for Control {
+    type Request = ControlRequest;
+    type Response = ControlResponse;
+    fn rpc(
+        node: &Node<ipc::Service>,
+        names: &ServiceNames,
+        access: Access,
+    ) -> Result<Rpc<ControlRequest, ControlResponse>, IpcError> {
+        control(node, names, access)
+    }
+}
+
+/// `sim/control` ([`SIM_CONTROL`]).
+#[derive(Debug, Clone, Copy)]
+pub struct SimControl;
+
+impl Service for SimControl {
+    type Request = SimControlRequest;
+    type Response = SimControlResponse;
+    fn rpc(
+        node: &Node<ipc::Service>,
+        names: &ServiceNames,
+        access: Access,
+    ) -> Result<Rpc<SimControlRequest, SimControlResponse>, IpcError> {
+        sim_control(node, names, access)
+    }
+}
+
+/// The error of creating `port` on service `name`.
+fn port_error(name: &str, port: &'static str, e: impl std::fmt::Debug) -> IpcError {
+    let reason = format!("{e:?}");
+    let hint = if reason.starts_with("ExceedsMaxSupported") {
+        ": the service allows no more of them (ipc/README.md, \"Services\") and other processes \
+         hold them: is another tactiled, or another process of the system, running with this \
+         prefix?"
+    } else {
+        ""
+    };
+    IpcError::Port {
+        name: name.to_owned(),
+        port,
+        reason,
+        hint,
+    }
+}
+
+/// The publisher of `T`'s service (one per service for the command streams: a second is
+/// refused).
+pub fn publisher<T: Stream>(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Publisher<T>, IpcError> {
+    T::topic(node, names, access)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| port_error(&T::service_name(names), "publisher", e))
+}
+
+/// A subscriber of `T`'s service with the service's whole buffer.
+pub fn subscriber<T: Stream>(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Subscriber<T>, IpcError> {
+    subscriber_with_buffer(node, names, access, T::SHAPE.buffer)
+}
+
+/// A subscriber of `T`'s service that keeps the newest `buffer` samples (at most the
+/// service's buffer).
+pub fn subscriber_with_buffer<T: Stream>(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+    buffer: usize,
+) -> Result<Subscriber<T>, IpcError> {
+    T::topic(node, names, access)?
+        .subscriber_builder()
+        .buffer_size(buffer)
+        .create()
+        .map_err(|e| port_error(&T::service_name(names), "subscriber", e))
+}
+
+/// A notifier of `event`.
+pub fn notifier(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    event: Event,
+    access: Access,
+) -> Result<Notifier, IpcError> {
+    notifier_of(&event.service(node, names, access)?)
+}
+
+/// A listener of `event`.
+pub fn listener(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    event: Event,
+    access: Access,
+) -> Result<Listener, IpcError> {
+    listener_of(&event.service(node, names, access)?)
+}
+
+/// A notifier on an event service already open (a waiter's own, beside its listener).
+pub fn notifier_of(service: &Wake) -> Result<Notifier, IpcError> {
+    service
+        .notifier_builder()
+        .create()
+        .map_err(|e| port_error(&service.name().to_string(), "notifier", e))
+}
+
+/// A listener on an event service already open.
+pub fn listener_of(service: &Wake) -> Result<Listener, IpcError> {
+    service
+        .listener_builder()
+        .create()
+        .map_err(|e| port_error(&service.name().to_string(), "listener", e))
+}
+
+/// The server of `S` (one per service: a second is refused).
+pub fn server<S: Service>(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Server<S::Request, S::Response>, IpcError> {
+    let rpc = S::rpc(node, names, access)?;
+    rpc.server_builder()
+        .create()
+        .map_err(|e| port_error(&rpc.name().to_string(), "server", e))
+}
+
+/// A client of `S`.
+pub fn client<S: Service>(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    access: Access,
+) -> Result<Client<S::Request, S::Response>, IpcError> {
+    let rpc = S::rpc(node, names, access)?;
+    rpc.client_builder()
+        .create()
+        .map_err(|e| port_error(&rpc.name().to_string(), "client", e))
 }

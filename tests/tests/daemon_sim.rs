@@ -179,14 +179,11 @@ fn bad_model_updates_are_refused_and_the_old_model_keeps_running() {
     let scfg = sim_config(dir.path(), &names, "lockstep");
     let node = node();
     let status = status_sub(&node, &names);
-    let updates = tactile_ipc::services::model_update(
+    let updates = tactile_ipc::services::publisher::<tactile_ipc::ModelUpdate>(
         &node,
         &names,
         tactile_ipc::services::Access::OpenOrCreate,
     )
-    .expect("service")
-    .publisher_builder()
-    .create()
     .expect("publisher");
     let _sim = Proc::spawn(
         "tactile-sim",

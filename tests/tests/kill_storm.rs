@@ -37,11 +37,12 @@ type SimClient =
     iceoryx2::port::client::Client<ipc::Service, SimControlRequest, (), SimControlResponse, ()>;
 
 fn sim_client(node: &Node<ipc::Service>, names: &ServiceNames) -> SimClient {
-    tactile_ipc::services::sim_control(node, names, tactile_ipc::services::Access::OpenOrCreate)
-        .expect("sim control service")
-        .client_builder()
-        .create()
-        .expect("sim control client")
+    tactile_ipc::services::client::<tactile_ipc::services::SimControl>(
+        node,
+        names,
+        tactile_ipc::services::Access::OpenOrCreate,
+    )
+    .expect("sim control client")
 }
 
 /// Ask the simulator, sending again until a (new) server answers; the answer's status.
@@ -152,14 +153,11 @@ fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
     );
     let node = node();
     let status = status_sub(&node, &names);
-    let robot = tactile_ipc::services::robot_state(
+    let robot = tactile_ipc::services::subscriber::<tactile_ipc::RobotState>(
         &node,
         &names,
         tactile_ipc::services::Access::OpenOrCreate,
     )
-    .expect("robot state service")
-    .subscriber_builder()
-    .create()
     .expect("robot state subscriber");
     let client = sim_client(&node, &names);
     let start_sim = || Proc::spawn("tactile-sim", &["--config", &scfg, "run"]);

@@ -245,15 +245,65 @@ fn read_valid(
     seen
 }
 
+/// A simulator and a daemon in real time under a prefix of their own, calibrated, this test's
+/// turn held.
+struct System {
+    _turn: std::sync::MutexGuard<'static, ()>,
+    names: ServiceNames,
+    dir: tempfile::TempDir,
+    _node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    status: common::StatusSub,
+    _sim: Proc,
+    daemon: Proc,
+}
+
+impl System {
+    fn start(prefix: &str) -> Self {
+        let turn = one_system_at_a_time();
+        let names = ServiceNames::unique(prefix).expect("prefix");
+        let dir = tempfile::tempdir().expect("tmp");
+        let node = node();
+        let status = status_sub(&node, &names);
+        let (sim, daemon) = start_sim_and_daemon(dir.path(), &names);
+        wait_calibrated(&status);
+        Self {
+            _turn: turn,
+            names,
+            dir,
+            _node: node,
+            status,
+            _sim: sim,
+            daemon,
+        }
+    }
+}
+
+/// The simulator's contact placed under the finger (`tactile-sim ctl place-contact`), and the
+/// daemon idle in contact.
+fn place_contact(dir: &std::path::Path, status: &common::StatusSub) {
+    let placed = Command::new(binary("tactile-sim").expect("tactile-sim"))
+        .arg("--config")
+        .arg(dir.join("sim.toml"))
+        .args(["ctl", "place-contact", "--", "-0.006", "0.3", "2"])
+        .output()
+        .expect("tactile-sim ctl");
+    assert!(placed.status.success(), "place-contact: {placed:?}");
+    wait_status(status, 30, "in contact", |s| {
+        s.state == ServoStateCode::Idle as u32
+    });
+}
+
 #[test]
 fn the_foxglove_bridge_serves_every_topic_with_its_schema_and_a_stalled_viewer_costs_nothing() {
-    let _turn = one_system_at_a_time();
-    let names = ServiceNames::unique("test-live/foxglove").expect("prefix");
-    let dir = tempfile::tempdir().expect("tmp");
-    let node = node();
-    let status = status_sub(&node, &names);
-    let (_sim, mut daemon) = start_sim_and_daemon(dir.path(), &names);
-    wait_calibrated(&status);
+    let System {
+        _turn,
+        names,
+        dir,
+        _node,
+        status,
+        _sim,
+        mut daemon,
+    } = System::start("test-live/foxglove");
     let (mut bridge, addr) = start_bridge(&names);
 
     let mut ws = connect(&addr);
@@ -328,16 +378,7 @@ fn the_foxglove_bridge_serves_every_topic_with_its_schema_and_a_stalled_viewer_c
 
     // Servoing: in contact, a target captured, enabled; every message still fits its schema,
     // and the status carries the target and its distance.
-    let placed = Command::new(binary("tactile-sim").expect("tactile-sim"))
-        .arg("--config")
-        .arg(dir.path().join("sim.toml"))
-        .args(["ctl", "place-contact", "--", "-0.006", "0.3", "2"])
-        .output()
-        .expect("tactile-sim ctl");
-    assert!(placed.status.success(), "place-contact: {placed:?}");
-    wait_status(&status, 30, "in contact", |s| {
-        s.state == ServoStateCode::Idle as u32
-    });
+    place_contact(dir.path(), &status);
     let ctl = |args: &[&str]| {
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
@@ -433,13 +474,15 @@ impl Drop for Tmux {
 
 #[test]
 fn tactilectl_top_in_a_real_terminal_shows_the_loop_and_its_keys_drive_the_daemon() {
-    let _turn = one_system_at_a_time();
-    let names = ServiceNames::unique("test-live/top").expect("prefix");
-    let dir = tempfile::tempdir().expect("tmp");
-    let node = node();
-    let status = status_sub(&node, &names);
-    let (_sim, mut daemon) = start_sim_and_daemon(dir.path(), &names);
-    wait_calibrated(&status);
+    let System {
+        _turn,
+        names,
+        dir,
+        _node,
+        status,
+        _sim,
+        mut daemon,
+    } = System::start("test-live/top");
     let tmux = Tmux {
         socket: format!("tactile-test-{}", std::process::id()),
     };
@@ -469,17 +512,7 @@ fn tactilectl_top_in_a_real_terminal_shows_the_loop_and_its_keys_drive_the_daemo
     });
 
     // In contact (the simulator's control), then the keys.
-    let scfg = dir.path().join("sim.toml");
-    let placed = Command::new(binary("tactile-sim").expect("tactile-sim"))
-        .arg("--config")
-        .arg(&scfg)
-        .args(["ctl", "place-contact", "--", "-0.006", "0.3", "2"])
-        .output()
-        .expect("tactile-sim ctl");
-    assert!(placed.status.success(), "place-contact: {placed:?}");
-    wait_status(&status, 30, "in contact", |s| {
-        s.state == ServoStateCode::Idle as u32
-    });
+    place_contact(dir.path(), &status);
     tmux.wait_screen(20, "idle on screen", |s| s.contains(" idle "));
     tmux.keys("t");
     wait_status(&status, 10, "a target captured by `t`", |s| {

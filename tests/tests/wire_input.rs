@@ -68,27 +68,24 @@ impl Rig {
             tactile_ipc::services::Access::OpenOrCreate,
         )
         .expect("sample service");
-        let samples = sample_service
-            .publisher_builder()
-            .create()
-            .expect("publisher");
-        let wake = tactile_ipc::services::tactile_wake(
+        let samples = tactile_ipc::services::publisher::<tactile_ipc::TactileSample>(
             &node,
             &names,
             tactile_ipc::services::Access::OpenOrCreate,
         )
-        .expect("event")
-        .notifier_builder()
-        .create()
+        .expect("publisher");
+        let wake = tactile_ipc::services::notifier(
+            &node,
+            &names,
+            tactile_ipc::services::Event::TactileWake,
+            tactile_ipc::services::Access::OpenOrCreate,
+        )
         .expect("notifier");
-        let robot = tactile_ipc::services::robot_state(
+        let robot = tactile_ipc::services::publisher::<tactile_ipc::RobotState>(
             &node,
             &names,
             tactile_ipc::services::Access::OpenOrCreate,
         )
-        .expect("robot service")
-        .publisher_builder()
-        .create()
         .expect("publisher");
         let twist_service = tactile_ipc::services::twist_command(
             &node,
@@ -96,10 +93,12 @@ impl Rig {
             tactile_ipc::services::Access::OpenOrCreate,
         )
         .expect("twist service");
-        let twists = twist_service
-            .subscriber_builder()
-            .create()
-            .expect("subscriber");
+        let twists = tactile_ipc::services::subscriber::<tactile_ipc::TwistCommand>(
+            &node,
+            &names,
+            tactile_ipc::services::Access::OpenOrCreate,
+        )
+        .expect("subscriber");
         let status = common::status_sub(&node, &names);
         let deadline = Instant::now() + Duration::from_secs(30);
         // The loop's ports and the control server, which the control thread opens after the
@@ -347,15 +346,22 @@ fn every_bad_input_on_the_wire_is_refused_counted_and_bounded() {
 
     // A second publisher on the sample service (another participant) is refused.
     let other = common::node();
-    let second = tactile_ipc::services::tactile_sample(
+    let second = tactile_ipc::services::publisher::<tactile_ipc::TactileSample>(
         &other,
         &rig.names,
         tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("open")
-    .publisher_builder()
-    .create();
-    assert!(second.is_err(), "a second publisher was accepted");
+    );
+    let Err(refused) = second else {
+        panic!("a second publisher was accepted")
+    };
+    // The refusal names the service, the port and what to check.
+    let text = refused.to_string();
+    assert!(
+        text.contains(&rig.names.tactile_sample())
+            && text.contains("publisher")
+            && text.contains("running with this prefix"),
+        "{text}"
+    );
 
     // Nothing the daemon commanded was unbounded: speeds, the normal speed (end-effector z) and,
     // into every servoing command from whatever came before it (a fault's zero twist too), the

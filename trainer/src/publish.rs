@@ -178,16 +178,10 @@ fn connect(
     names: &ServiceNames,
     deadline: Instant,
 ) -> anyhow::Result<Option<ControlPort>> {
-    let service = names.control();
+    use tactile_ipc::services::{self, Access, Control};
     loop {
-        match tactile_ipc::services::control(node, names, tactile_ipc::services::Access::Open) {
-            Ok(factory) => {
-                let port = factory
-                    .client_builder()
-                    .create()
-                    .map_err(|e| anyhow::anyhow!("cannot create a client of {service}: {e:?}"))?;
-                return Ok(Some(port));
-            }
+        match services::client::<Control>(node, names, Access::Open) {
+            Ok(port) => return Ok(Some(port)),
             Err(tactile_ipc::IpcError::Missing { .. }) => {
                 if Instant::now() >= deadline {
                     return Ok(None);
@@ -325,20 +319,13 @@ pub fn publish(
         );
     }
 
-    let publisher = tactile_ipc::services::model_update(
+    // Too many publishers, or ones of killed processes (tactiled removes those when it starts):
+    // the error says which service and port.
+    let publisher = tactile_ipc::services::publisher::<ModelUpdate>(
         &node,
         names,
         tactile_ipc::services::Access::OpenOrCreate,
-    )?
-    .publisher_builder()
-    .create()
-    .map_err(|e| {
-        anyhow::anyhow!(
-            "cannot create a publisher of {} ({e:?}); too many publishers, or ones of \
-                 killed processes (tactiled removes those when it starts)",
-            names.model_update()
-        )
-    })?;
+    )?;
     if !send_update(&node, &publisher, model, deadline, &mut 0)? {
         return Ok(Verdict::NoVerdict(NoVerdict::NotDelivered));
     }

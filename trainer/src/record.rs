@@ -26,18 +26,6 @@ pub struct RecordReport {
     pub gaps: BTreeMap<&'static str, u64>,
 }
 
-type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
-
-fn sub<T: ZeroCopySend + std::fmt::Debug + 'static>(
-    factory: Result<tactile_ipc::services::Topic<T>, tactile_ipc::IpcError>,
-) -> anyhow::Result<Sub<T>> {
-    let factory = factory?;
-    factory
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscribing to {}: {e:?}", factory.name()))
-}
-
 struct Gap(Option<u64>, u64);
 
 impl Gap {
@@ -66,10 +54,10 @@ pub fn record(
     // The buffers are those of the services (opened with the project's settings); a second of
     // the fastest stream fits.
     use tactile_ipc::services::{self, Access::OpenOrCreate};
-    let tactile = sub::<TactileSample>(services::tactile_sample(&node, names, OpenOrCreate))?;
-    let robot = sub::<RobotState>(services::robot_state(&node, names, OpenOrCreate))?;
-    let twist = sub::<TwistCommand>(services::twist_command(&node, names, OpenOrCreate))?;
-    let truth = sub::<GroundTruth>(services::ground_truth(&node, names, OpenOrCreate))?;
+    let tactile = services::subscriber::<TactileSample>(&node, names, OpenOrCreate)?;
+    let robot = services::subscriber::<RobotState>(&node, names, OpenOrCreate)?;
+    let twist = services::subscriber::<TwistCommand>(&node, names, OpenOrCreate)?;
+    let truth = services::subscriber::<GroundTruth>(&node, names, OpenOrCreate)?;
     let mut writer = Writer::create(out, header)?;
     // From here every message is kept: what a driver sent before is not (a subscriber gets no
     // history), so the demonstrations should start after this line.

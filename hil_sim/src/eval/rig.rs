@@ -160,15 +160,9 @@ impl<'a> Rig<'a> {
 
         use tactile_ipc::services::{self, Access::OpenOrCreate};
         let node = services::node()?;
-        let truth = services::ground_truth(&node, &names, OpenOrCreate)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("ground truth subscriber: {e:?}"))?;
+        let truth = services::subscriber(&node, &names, OpenOrCreate)?;
         // The largest buffer the status service gives: a trial's statuses between two reads.
-        let status = services::servo_status(&node, &names, OpenOrCreate)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("status subscriber: {e:?}"))?;
+        let status = services::subscriber(&node, &names, OpenOrCreate)?;
 
         let exe = std::env::current_exe().context("locating tactile-sim")?;
         let mut cmd = Command::new(&exe);
@@ -241,21 +235,14 @@ impl<'a> Rig<'a> {
         let names = ServiceNames::new(&opts.sim.ipc.prefix)?;
         use tactile_ipc::services::{self, Access::OpenOrCreate};
         let node = services::node()?;
-        let truth = services::ground_truth(&node, &names, OpenOrCreate)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("ground truth subscriber: {e:?}"))?;
-        let status = services::servo_status(&node, &names, services::Access::Open)
-            .map_err(|e| {
-                anyhow::anyhow!(
-                    "no servo is running under the prefix {:?} ({e}); start tactiled (same \
-                     --prefix) or run eval without --attach",
-                    names.prefix()
-                )
-            })?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("status subscriber: {e:?}"))?;
+        let truth = services::subscriber(&node, &names, OpenOrCreate)?;
+        let status = services::subscriber(&node, &names, services::Access::Open).map_err(|e| {
+            anyhow::anyhow!(
+                "no servo is running under the prefix {:?} ({e}); start tactiled (same \
+                 --prefix) or run eval without --attach",
+                names.prefix()
+            )
+        })?;
         let sim_client = sim_client(&node, &names)?;
         let dir = tempfile::Builder::new()
             .prefix("tactile-eval-attach-")
@@ -564,19 +551,15 @@ fn sim_client(
 ) -> anyhow::Result<SimClient> {
     use tactile_ipc::services;
     let deadline = Instant::now() + Duration::from_secs(20);
-    let service = loop {
-        match services::sim_control(node, names, services::Access::Open) {
-            Ok(s) => break s,
+    loop {
+        match services::client::<services::SimControl>(node, names, services::Access::Open) {
+            Ok(c) => return Ok(c),
             Err(e) if Instant::now() > deadline => {
                 bail!("the simulator did not start within 20 s: {e}")
             }
             Err(_) => std::thread::sleep(Duration::from_millis(20)),
         }
-    };
-    service
-        .client_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("simulator control client: {e:?}"))
+    }
 }
 
 /// Poll `ready` until it holds; past `deadline`, an error: the servo's exit if it exited, else

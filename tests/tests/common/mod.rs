@@ -21,10 +21,7 @@ pub type StatusSub = iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoS
 
 /// Subscribe to the daemon's status under `names`.
 pub fn status_sub(node: &Node<ipc::Service>, names: &ServiceNames) -> StatusSub {
-    services::servo_status(node, names, Access::OpenOrCreate)
-        .expect("status service")
-        .subscriber_builder()
-        .create()
+    services::subscriber::<tactile_ipc::ServoStatus>(node, names, Access::OpenOrCreate)
         .expect("status subscriber")
 }
 
