@@ -100,12 +100,12 @@ pub fn run(set: &EchoSettings) -> anyhow::Result<u64> {
     if let Some(p) = set.fifo_priority
         && let Err(e) = system::sched_fifo(p)
     {
-        warnings.push(e);
+        warnings.push(e.to_string());
     }
     let _ = precise_timers();
     let ports = EchoPorts::open(&ServiceNames::new(&set.prefix)?)?;
     if let Err(e) = system::lock_memory() {
-        warnings.push(e);
+        warnings.push(e.to_string());
     }
     if !warnings.is_empty() {
         eprintln!(

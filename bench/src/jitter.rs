@@ -123,8 +123,8 @@ pub fn run(
     Ok(JitterResult {
         seconds,
         conditions,
-        fifo_refused,
-        pinning_refused,
+        fifo_refused: fifo_refused.map(|e| e.to_string()),
+        pinning_refused: pinning_refused.map(|e| e.to_string()),
     })
 }
 

@@ -409,25 +409,19 @@ mod tests {
 
     fn response(kind: ControlKind, status: ControlStatus) -> ControlResponse {
         ControlResponse {
-            request_id: 9,
-            kind: kind as u32,
-            status: status as u32,
-            message: FixedText::truncated("model loaded"),
             model_hash: [1; 32],
             model_dynamics: 1,
             model_method: 3,
             model_step_samples: 5,
-            _reserved: 0,
             model_beta: 0.5,
             model_contact_threshold: 40.0,
             model_latent_min: [-1.0, -2.0, -3.0],
             model_latent_max: [1.0, 2.0, 3.0],
-            target: [f64::NAN; 3],
             cycles: 10,
             deadline_misses: 1,
-            rejected_samples: 0,
             compute_ns: [1_000, 2_000, 3_000, 4_000],
             latency_ns: [10_000, 20_000, 30_000, 40_000],
+            ..ControlResponse::to(9, kind as u32, status, "model loaded")
         }
     }
 

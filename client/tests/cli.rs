@@ -13,8 +13,8 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::{Node, NodeBuilder, SignalHandlingMode, ipc};
 use serde_json::Value;
 use tactile_ipc::{
-    ControlKind, ControlRequest, ControlResponse, ControlStatus, FixedText, N_ELECTRODES,
-    ServiceNames, ServoStateCode, ServoStatus,
+    ControlKind, ControlRequest, ControlResponse, ControlStatus, N_ELECTRODES, ServiceNames,
+    ServoStateCode, ServoStatus,
 };
 
 fn prefix(test: &str) -> ServiceNames {
@@ -74,27 +74,7 @@ fn tactilectl(names: &ServiceNames, args: &[&str]) -> Run {
 
 /// An answer of `status` to `req`, every other field as a daemon without a model would send.
 fn answer(req: &ControlRequest, status: ControlStatus, message: &str) -> ControlResponse {
-    ControlResponse {
-        request_id: req.request_id,
-        kind: req.kind,
-        status: status as u32,
-        message: FixedText::truncated(message),
-        model_hash: [0; 32],
-        model_dynamics: 0,
-        model_method: 0,
-        model_step_samples: 0,
-        _reserved: 0,
-        model_beta: 0.0,
-        model_contact_threshold: 0.0,
-        model_latent_min: [0.0; 3],
-        model_latent_max: [0.0; 3],
-        target: [f64::NAN; 3],
-        cycles: 0,
-        deadline_misses: 0,
-        rejected_samples: 0,
-        compute_ns: [0; 4],
-        latency_ns: [0; 4],
-    }
+    ControlResponse::answer(req, status, message)
 }
 
 type Answer = Box<dyn Fn(&ControlRequest) -> Option<ControlResponse> + Send>;

@@ -194,7 +194,7 @@ enum RtStart {
     /// Running with everything the configuration asked for.
     Ready,
     /// Running without some of it (SCHED_FIFO refused, memory not locked, ...): each why.
-    Degraded(Vec<String>),
+    Degraded(Vec<system::Refused>),
     /// Not running: why.
     Failed(String),
 }
@@ -216,7 +216,11 @@ struct RtSpawn {
 impl RtSpawn {
     /// The real-time thread's body: scheduling and memory as configured (what the system
     /// refuses is reported, not fatal), the ports, then the loop until `stop`.
-    fn run(self, ready: std::sync::mpsc::Sender<RtStart>, stop: &AtomicBool) -> Result<(), String> {
+    fn run(
+        self,
+        ready: std::sync::mpsc::Sender<RtStart>,
+        stop: &AtomicBool,
+    ) -> Result<(), crate::rt::RtError> {
         let mut missing = Vec::new();
         if let Some(cpu) = self.cfg.cpu
             && let Err(e) = system::pin_to_cpu(cpu)
@@ -233,7 +237,7 @@ impl RtSpawn {
             Ok(p) => p,
             Err(e) => {
                 let _ = ready.send(RtStart::Failed(e.to_string()));
-                return Err(e.to_string());
+                return Err(e);
             }
         };
         if self.cfg.lock_memory
@@ -258,7 +262,7 @@ impl RtSpawn {
         if let Some(tx) = self.flight {
             rt = rt.with_recorder(tx);
         }
-        rt.run(stop).map_err(|e| e.to_string())
+        rt.run(stop)
     }
 }
 
@@ -266,7 +270,7 @@ impl RtSpawn {
 fn startup_model(cfg: &DaemonConfig, method: Option<Method>) -> anyhow::Result<Option<Loaded>> {
     match &cfg.model.path {
         Some(p) => {
-            let loaded = load_model_file(p, method).map_err(anyhow::Error::msg)?;
+            let loaded = load_model_file(p, method)?;
             tracing::info!(path = %p.display(), "model loaded");
             Ok(Some(loaded))
         }
@@ -320,6 +324,7 @@ fn wait_for_loop(ready: &std::sync::mpsc::Receiver<RtStart>) -> anyhow::Result<(
             Ok(())
         }
         Ok(RtStart::Degraded(missing)) => {
+            let missing: Vec<String> = missing.iter().map(ToString::to_string).collect();
             tracing::warn!("real-time loop running without: {}", missing.join("; "));
             Ok(())
         }
@@ -469,7 +474,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         tracing::error!("the flight recorder's thread panicked");
     }
     served?;
-    looped.map_err(anyhow::Error::msg)?;
+    looped?;
     if let Some(rss) = system::rss_bytes() {
         tracing::info!(
             rss_mb = rss as f64 / 1e6,

@@ -86,18 +86,82 @@ fn same_all(a: &[f64], b: &[f64]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| same(*x, *y))
 }
 
+/// Why a flight recording cannot be replayed (from where on).
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The file could not be read.
+    #[error(transparent)]
+    Read(#[from] tactile_recording::RecordingError),
+    /// Its header lacks the loop's rules.
+    #[error(transparent)]
+    Header(#[from] crate::recorder::RecorderError),
+    /// The model file to replay under could not be loaded.
+    #[error(transparent)]
+    Model(#[from] crate::control::ModelFileError),
+    /// It does not carry a model it ran.
+    #[error(
+        "the recording does not carry the model {name} that it ran; it cannot be replayed past \
+         here"
+    )]
+    MissingModel {
+        /// The attachment's name.
+        name: String,
+    },
+    /// A model it carries is damaged.
+    #[error("attachment {name}: {why}")]
+    BadModel {
+        /// The attachment's name.
+        name: String,
+        /// Why.
+        why: String,
+    },
+    /// An event lacks what its kind needs.
+    #[error("event {n} ({kind}) has no {what}")]
+    Event {
+        /// Its record number.
+        n: u64,
+        /// Its kind.
+        kind: String,
+        /// The missing field.
+        what: &'static str,
+    },
+    /// A keyframe's servo state is out of range.
+    #[error("keyframe {0}: the servo state is damaged (history head out of range)")]
+    Keyframe(u64),
+    /// No cycle records at all.
+    #[error(
+        "the recording has no /flight/cycle records: not a flight recording of tactiled (record \
+         one with [recorder] mode = \"continuous\" or \"ring\")"
+    )]
+    NotFlight,
+    /// The comparison could not be written.
+    #[error("{}: {error}", path.display())]
+    Write {
+        /// The file or directory.
+        path: PathBuf,
+        /// Why.
+        error: std::io::Error,
+    },
+}
+
 /// The models of the recording, by hash, checked against their hash.
-fn load_model(rec: &Recording, hash: &[u8; 32]) -> Result<Box<Model>, String> {
+fn load_model(rec: &Recording, hash: &[u8; 32]) -> Result<Box<Model>, ReplayError> {
     let name = model_attachment_name(hash);
-    let a = rec.attachment(&name).ok_or_else(|| {
-        format!("the recording does not carry the model {name} that it ran; it cannot be replayed past here")
+    let Some(a) = rec.attachment(&name) else {
+        return Err(ReplayError::MissingModel { name });
+    };
+    let model = Model::from_safetensors(&a.data).map_err(|e| ReplayError::BadModel {
+        name: name.clone(),
+        why: e.to_string(),
     })?;
-    let model = Model::from_safetensors(&a.data).map_err(|e| format!("attachment {name}: {e}"))?;
     if model.content_hash() != *hash {
-        return Err(format!(
-            "attachment {name}: its content hash is {}, not the name's",
-            model.content_hash_hex()
-        ));
+        return Err(ReplayError::BadModel {
+            why: format!(
+                "its content hash is {}, not the name's",
+                model.content_hash_hex()
+            ),
+            name,
+        });
     }
     Ok(Box::new(model))
 }
@@ -159,8 +223,12 @@ fn cmd_of(
     e: &FlightEvent,
     rec: &Recording,
     other: Option<&(Box<Model>, [u8; 32])>,
-) -> Result<Option<Cmd>, String> {
-    let need = |what: &str| format!("event {} ({:?}) has no {what}", e.n, e.event);
+) -> Result<Option<Cmd>, ReplayError> {
+    let need = |what: &'static str| ReplayError::Event {
+        n: e.n,
+        kind: format!("{:?}", e.event),
+        what,
+    };
     Ok(Some(match e.event {
         FlightEventKind::Dropped => return Ok(None),
         FlightEventKind::SetTarget => {
@@ -186,7 +254,7 @@ fn cmd_of(
 pub fn replay_recording(
     rec: &Recording,
     other: Option<&(Box<Model>, [u8; 32])>,
-) -> Result<(ReplayReport, Comparison), String> {
+) -> Result<(ReplayReport, Comparison), ReplayError> {
     let mut r = Replayer {
         rec,
         other,
@@ -228,11 +296,7 @@ pub fn replay_recording(
         }
     }
     if r.report.cycles_recorded == 0 {
-        return Err(
-            "the recording has no /flight/cycle records: not a flight recording of tactiled \
-             (record one with [recorder] mode = \"continuous\" or \"ring\")"
-                .into(),
-        );
+        return Err(ReplayError::NotFlight);
     }
     Ok((r.report, r.comparison))
 }
@@ -252,7 +316,7 @@ struct Replayer<'a> {
 impl Replayer<'_> {
     /// Keyframe `n`: the start of a machine (the first, or the first after a gap), else a check
     /// of the replayed state against the recorded one (not under another model).
-    fn keyframe(&mut self, n: u64, k: &FlightKeyframe) -> Result<(), String> {
+    fn keyframe(&mut self, n: u64, k: &FlightKeyframe) -> Result<(), ReplayError> {
         let snap = snapshot_from_keyframe(k);
         match &self.machine {
             Some(m) if self.other.is_none() => {
@@ -276,9 +340,8 @@ impl Replayer<'_> {
                     (None, true) => Some(load_model(self.rec, &snap.model_hash)?),
                     (None, false) => None,
                 };
-                let m = Machine::restore(self.rules, &snap, model).ok_or_else(|| {
-                    format!("keyframe {n}: the servo state is damaged (history head out of range)")
-                })?;
+                let m =
+                    Machine::restore(self.rules, &snap, model).ok_or(ReplayError::Keyframe(n))?;
                 self.machine = Some(m);
             }
         }
@@ -385,8 +448,11 @@ pub fn report_text(path: &Path, r: &ReplayReport, other: Option<&Path>) -> Strin
 
 /// Write the comparison of a replay under another model: `compare.csv` in `dir` (its figure:
 /// `tactile-train plot-replay DIR/compare.csv`; the daemon links no plotting crate).
-pub fn write_comparison(dir: &Path, c: &Comparison) -> Result<Vec<PathBuf>, String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+pub fn write_comparison(dir: &Path, c: &Comparison) -> Result<Vec<PathBuf>, ReplayError> {
+    std::fs::create_dir_all(dir).map_err(|error| ReplayError::Write {
+        path: dir.to_owned(),
+        error,
+    })?;
     let csv = dir.join("compare.csv");
     let mut text = String::from(
         "t_s,rec_vx,rec_vy,rec_vz,rec_wx,rec_wy,rec_wz,new_vx,new_vy,new_vz,new_wx,new_wy,new_wz,diff_linear,diff_angular\n",
@@ -401,7 +467,10 @@ pub fn write_comparison(dir: &Path, c: &Comparison) -> Result<Vec<PathBuf>, Stri
         }
         let _ = writeln!(text, ",{lin},{ang}");
     }
-    std::fs::write(&csv, text).map_err(|e| format!("{}: {e}", csv.display()))?;
+    std::fs::write(&csv, text).map_err(|error| ReplayError::Write {
+        path: csv.clone(),
+        error,
+    })?;
     Ok(vec![csv])
 }
 
@@ -423,8 +492,11 @@ pub fn differences(c: &Comparison) -> ((f64, f64), (f64, f64)) {
 
 /// Read `path` and replay it (see [`replay_recording`]); `other` is a model file to replay
 /// under instead of the recorded ones.
-pub fn replay(path: &Path, other: Option<&Path>) -> Result<(ReplayReport, Comparison), String> {
-    let rec = Recording::read(path).map_err(|e| e.to_string())?;
+pub fn replay(
+    path: &Path,
+    other: Option<&Path>,
+) -> Result<(ReplayReport, Comparison), ReplayError> {
+    let rec = Recording::read(path)?;
     let other = match other {
         None => None,
         Some(p) => {

@@ -8,18 +8,18 @@
 //! the rings are pre-allocated, a replaced model is handed back to be freed elsewhere, and
 //! `tests/no_alloc.rs` counts the allocations of many turns (zero).
 //!
-//! **Waiting** (`realtime.wait`). A blocking wake-up through the event costs about 100 µs on a VM
-//! (DESIGN.md §6); the loop knows when the next sample is due (one period after the last one was
-//! taken, by its time stamp; in lockstep simulation, whose stamps are simulated, it waits on the
-//! event), so by default (`hybrid`) it waits on the sample's event with a timeout of `wake_lead`
-//! before that, polls until a little after it, and only then waits on the event again until the
-//! deadline (`deadline_periods` periods after the last sample). A sample on time finds the loop
-//! polling (the median of a busy poll); a sample that comes early (the driver was late once and
-//! is on time again) wakes it through the event at once, so the tail is never the timer's.
-//! While it polls it keeps a notification of its own pending on its listener ([`StreamWake`]),
-//! so that the driver's notify of a sample on time costs the driver no system call.
-//! `predictive` sleeps on the clock instead (such a sample then waits for the timer), `event`
-//! waits on the event alone (as does `wake_lead_us = 0`), `spin` polls throughout.
+//! **Waiting** (`realtime.wait`). A blocking wake-up through the event is slow on a VM (DESIGN.md
+//! §6; the event floor of docs/BENCHMARKS.md, section 2); the loop knows when the next sample is
+//! due (one period after the last one was taken, by its time stamp; in lockstep simulation, whose
+//! stamps are simulated, it waits on the event), so by default (`hybrid`) it waits on the sample's
+//! event with a timeout of `wake_lead` before that, polls until a little after it, and only then
+//! waits on the event again until the deadline (`deadline_periods` periods after the last sample).
+//! A sample on time finds the loop polling (the median of a busy poll); a sample that comes early
+//! (the driver was late once and is on time again) wakes it through the event at once, so the tail
+//! is never the timer's. While it polls it keeps a notification of its own pending on its listener
+//! ([`StreamWake`]), so that the driver's notify of a sample on time costs the driver no system
+//! call. `predictive` sleeps on the clock instead (such a sample then waits for the timer),
+//! `event` waits on the event alone (as does `wake_lead_us = 0`), `spin` polls throughout.
 //!
 //! **Deadlines.** No sample within the deadline: zero twist (answering the last sample), a miss is
 //! counted, the state is fault / sample deadline, and every further period without a sample counts
@@ -97,11 +97,11 @@ pub struct RtPorts {
     sample_wake: StreamWake,
     robot: Sub<RobotState>,
     twist: Pub<TwistCommand>,
-    /// The next twist's sample, loaned while the loop polls for its sample: the loan is the
-    /// cold part of a send after 10 ms asleep (a twist took 9-10 µs to reach its subscriber
-    /// against 4-5 from a thread that never sleeps), and loaning it early takes it off the way
-    /// from sample to command. It is the same loan `send_copy` makes (iceoryx2's one allocation
-    /// per message sent), only earlier; none is made that is not sent.
+    /// The next twist's sample, loaned while the loop polls for its sample: the loan is the cold
+    /// part of a send after 10 ms asleep (the figures: docs/EXPERIMENTS.md, "2026-12-18, commit
+    /// 4da7d63: the twist loaned while polling"), and loaning it early takes it off the way from
+    /// sample to command. It is the same loan `send_copy` makes (iceoryx2's one allocation per
+    /// message sent), only earlier; none is made that is not sent.
     twist_loan: Option<TwistLoan>,
     twist_wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
     status: Pub<ServoStatus>,
@@ -137,16 +137,16 @@ impl RtPorts {
 /// A periodic stream's event as its waiter holds it: the listener it blocks on, and a notifier
 /// of its own to that listener alone, with which it keeps a notification pending while it polls.
 ///
-/// iceoryx2 coalesces notifications: while one is pending (sent, not yet taken by the listener),
-/// a further notify sets a bit in shared memory and skips the socket's system call. A waiter that
-/// polls has no use for the publisher's wake-up, which costs the publisher that system call (3 µs
-/// warm, 10 µs after a period asleep here: `driver_notify` in `tactile-bench latency`) between
-/// its send and whatever it does next; a driver that waits for the answer has all of it in its
-/// round trip. So on reaching its poll the waiter notifies itself ([`StreamWake::hold`]), and the
-/// publisher's notify is then nearly free; before it blocks again the waiter takes the pending
-/// notification (its own or the publisher's) as it always did, so a message that comes while it
-/// blocks wakes it as before. The stream's event has a notifier for this beside the publisher's
-/// (`tactile_ipc::services::TACTILE_WAKE`).
+/// iceoryx2 coalesces notifications: while one is pending (sent, not yet taken by the listener), a
+/// further notify sets a bit in shared memory and skips the socket's system call. A waiter that
+/// polls has no use for the publisher's wake-up, which costs the publisher that system call
+/// (`driver_notify` in `tactile-bench latency`; the figures: docs/EXPERIMENTS.md, "2026-12-18,
+/// commit 1187bb6") between its send and whatever it does next; a driver that waits for the answer
+/// has all of it in its round trip. So on reaching its poll the waiter notifies itself
+/// ([`StreamWake::hold`]), and the publisher's notify is then nearly free; before it blocks again
+/// the waiter takes the pending notification (its own or the publisher's) as it always did, so a
+/// message that comes while it blocks wakes it as before. The stream's event has a notifier for
+/// this beside the publisher's (`tactile_ipc::services::TACTILE_WAKE`).
 pub struct StreamWake {
     listener: iceoryx2::port::listener::Listener<ipc::Service>,
     own: iceoryx2::port::notifier::Notifier<ipc::Service>,
@@ -244,11 +244,12 @@ impl Schedule {
 /// is held pending on the event ([`StreamWake`]), so that the publisher's notify is free.
 ///
 /// `warm` runs once on waking before the polling: the loop re-runs its last step on a scratch
-/// state there, so that the model and the step's code are back in the caches when the sample
-/// comes (after 10 ms asleep they are not: the step takes 20 µs cold against 1.5 µs warm,
-/// `tactile-bench latency`), and computes the part of the next step that does not need the
-/// sample (`Machine::warm`: NJ's linearisation and the factor of its system). Public so that a
-/// benchmark's bare echo (`tactile-bench`'s transport floors) wakes exactly as the daemon does.
+/// state there, so that the model and the step's code are back in the caches when the sample comes
+/// (after 10 ms asleep they are not: the step inside the daemon, warmed and cold, is in
+/// docs/BENCHMARKS.md, section 1, "Inside the daemon"), and computes the part of the next step
+/// that does not need the sample (`Machine::warm`: NJ's linearisation and the factor of its
+/// system). Public so that a benchmark's bare echo (`tactile-bench`'s transport floors) wakes
+/// exactly as the daemon does.
 pub fn wait_scheduled<T, E>(
     schedule: &mut Schedule,
     stream: &StreamWake,

@@ -6,6 +6,8 @@
 //! The loop runs here on this test's thread over real iceoryx2 services; the heartbeat is an
 //! atomic this test keeps fresh, or lets go stale as a stuck control thread would.
 
+mod common;
+
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
@@ -13,9 +15,8 @@ use std::time::Duration;
 use iceoryx2::port::update_connections::UpdateConnections;
 use tactile_core::Latent;
 use tactile_core::dynamics::DynamicsKind;
-use tactile_core::servo::ServoParams;
 use tactile_core::testing::random_model;
-use tactile_daemon::rt::{Rt, RtPorts, RtRings, RtSettings, Turn};
+use tactile_daemon::rt::{Rt, RtPorts, Turn};
 use tactile_daemon::shared::Cmd;
 use tactile_ipc::clock::monotonic_ns;
 use tactile_ipc::services::{self, Access::OpenOrCreate};
@@ -33,41 +34,14 @@ fn the_loop_disables_servoing_when_the_control_thread_stops_turning() {
         services::subscriber::<tactile_ipc::ServoStatus>(&node, &names, OpenOrCreate).expect("sub");
 
     let ports = RtPorts::open(&names).expect("ports");
-    let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::new(64);
-    let (rep_tx, _rep_rx) = rtrb::RingBuffer::new(1024);
-    let (gar_tx, _gar_rx) = rtrb::RingBuffer::new(8);
-    let set = RtSettings {
-        period_ns: 10_000_000,
-        deadline_ns: 15_000_000,
-        wait: tactile_daemon::rt::WaitMode::Event,
-        wake_lead_ns: 0,
-        status_every: 1,
-        max_rotation_error: 1e-3,
-        calibration_samples: 5,
-        auto_tare_samples: 50,
-        electrode_watch: true,
-        driver_clock: false,
-    };
     let model = random_model(3, DynamicsKind::NonLinear);
     let hash = model.content_hash();
     let beat = Arc::new(AtomicU64::new(monotonic_ns()));
     let timeout_ns = 100_000_000;
-    let mut rt = Rt::new(
-        ports,
-        set,
-        RtRings {
-            commands: cmd_rx,
-            reports: rep_tx,
-            garbage: gar_tx,
-        },
-        Arc::new(AtomicU64::new(0)),
-        ServoParams::default(),
-        Some((Box::new(model), hash)),
-    )
-    .with_control_watch(Arc::clone(&beat), timeout_ns);
-    let mut push = |cmd: Cmd| cmd_tx.push(cmd).map_err(|_| ()).expect("push");
-    push(Cmd::SetTarget(Latent::new(0.1, -0.1, 0.5)));
-    push(Cmd::Enable(true));
+    let (rt, mut control) = common::rt(ports, common::settings(), Some((Box::new(model), hash)));
+    let mut rt = rt.with_control_watch(Arc::clone(&beat), timeout_ns);
+    control.push(Cmd::SetTarget(Latent::new(0.1, -0.1, 0.5)));
+    control.push(Cmd::Enable(true));
     samples.update_connections().expect("connections");
     states.update_connections().expect("connections");
 
@@ -75,29 +49,11 @@ fn the_loop_disables_servoing_when_the_control_thread_stops_turning() {
     let mut k = 0u64;
     let mut cycle = |rt: &mut Rt| -> ServoStatus {
         let ts = monotonic_ns();
-        states
-            .send_copy(RobotState {
-                seq: k,
-                timestamp_ns: ts,
-                joint_positions: [0.0; 7],
-                ee_position: [0.7, 0.0, 0.55],
-                ee_rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                joint_velocities: [0.0; 7],
-                ee_twist: [0.0; 6],
-            })
-            .expect("state");
         let mut counts = [2500u16; N_ELECTRODES];
         if k >= 5 {
             counts[9] = 2300;
         }
-        samples
-            .send_copy(TactileSample {
-                seq: k,
-                timestamp_ns: ts,
-                counts,
-                _reserved: 0,
-            })
-            .expect("sample");
+        common::publish(&states, &samples, k, ts, counts);
         k += 1;
         assert_eq!(rt.turn().expect("turn"), Turn::Cycle);
         let mut last = None;
@@ -130,7 +86,7 @@ fn the_loop_disables_servoing_when_the_control_thread_stops_turning() {
         assert_eq!(s.enabled, 0, "{s:?}");
         assert_eq!(s.reason, ServoReason::ControlStalled as u32, "{s:?}");
     }
-    push(Cmd::Enable(true));
+    control.push(Cmd::Enable(true));
     beat.store(monotonic_ns(), Ordering::Relaxed);
     let s = cycle(&mut rt);
     assert_eq!(s.enabled, 1, "{s:?}");

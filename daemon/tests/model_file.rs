@@ -12,7 +12,10 @@ fn only_regular_files_of_a_models_size_are_read() {
         (dir.path().to_path_buf(), "not a regular file"),
         (dir.path().join("missing.safetensors"), "cannot read"),
     ] {
-        let err = load_model_file(&path, None).err().unwrap_or_default();
+        let err = load_model_file(&path, None)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
         assert!(err.contains(why), "{}: {err}", path.display());
     }
     // Sparse: the size is checked before a byte is read.
@@ -20,7 +23,10 @@ fn only_regular_files_of_a_models_size_are_read() {
     std::fs::File::create(&big)
         .and_then(|f| f.set_len(MAX_MODEL_BYTES + 1))
         .expect("sparse file");
-    let err = load_model_file(&big, None).err().unwrap_or_default();
+    let err = load_model_file(&big, None)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
     assert!(err.contains("more than a model"), "{err}");
 
     let shipped =

@@ -15,16 +15,18 @@
 //! and nothing more is allocated on the loop's thread (the writer thread allocates as it
 //! likes). The allocator counts on the thread that runs the turns only.
 
+mod common;
+
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use tactile_core::Latent;
 use tactile_core::dynamics::DynamicsKind;
-use tactile_core::servo::ServoParams;
+
 use tactile_core::testing::random_model;
 use tactile_daemon::rt::{
-    Rt, RtPorts, RtRings, RtSettings, Schedule, StreamWake, Turn, WaitMode, wait_scheduled,
+    RtPorts, RtSettings, Schedule, StreamWake, Turn, WaitMode, wait_scheduled,
 };
 use tactile_daemon::shared::Cmd;
 use tactile_ipc::*;
@@ -68,9 +70,7 @@ fn recorder_into(
     let rules = tactile_daemon::machine::Rules {
         period_ns,
         deadline_ns,
-        max_rotation_error: 1e-3,
-        auto_tare_samples: 50,
-        electrode_watch: true,
+        ..common::rules(&common::settings())
     };
     tactile_daemon::recorder::spawn(&cfg, rules, Arc::clone(stop)).expect("recorder")
 }
@@ -229,33 +229,11 @@ fn turns_allocate_only_iceoryx2s(
     .expect("sub");
 
     let ports = RtPorts::open(&names).expect("ports");
-    let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::new(64);
-    let (rep_tx, mut rep_rx) = rtrb::RingBuffer::new(256);
-    let (gar_tx, mut gar_rx) = rtrb::RingBuffer::new(8);
-    let set = RtSettings {
-        period_ns: 10_000_000,
-        deadline_ns: 15_000_000,
-        wait: WaitMode::Event,
-        wake_lead_ns: 0,
-        status_every: 1,
-        max_rotation_error: 1e-3,
-        calibration_samples: 5,
-        auto_tare_samples: 50,
-        electrode_watch: true,
-        driver_clock: false,
-    };
     let model = random_model(3, DynamicsKind::NonLinear);
     let hash = model.content_hash();
-    let mut rt = Rt::new(
+    let (mut rt, mut ends) = common::rt(
         ports,
-        set,
-        RtRings {
-            commands: cmd_rx,
-            reports: rep_tx,
-            garbage: gar_tx,
-        },
-        Arc::new(AtomicU64::new(0)),
-        ServoParams::default(),
+        common::settings(),
         Some((Box::new(model.clone()), hash)),
     );
     let (flight_tx, control) = match recorder {
@@ -266,14 +244,8 @@ fn turns_allocate_only_iceoryx2s(
         control.model(hash, &model);
         rt = rt.with_recorder(tx);
     }
-    cmd_tx
-        .push(Cmd::SetTarget(Latent::new(0.1, -0.1, 0.5)))
-        .map_err(|_| ())
-        .expect("push");
-    cmd_tx
-        .push(Cmd::Enable(true))
-        .map_err(|_| ())
-        .expect("push");
+    ends.push(Cmd::SetTarget(Latent::new(0.1, -0.1, 0.5)));
+    ends.push(Cmd::Enable(true));
     samples.update_connections().expect("connections");
     states.update_connections().expect("connections");
 
@@ -309,7 +281,7 @@ fn turns_allocate_only_iceoryx2s(
             counts[3] = 2433;
         }
         let ts = 1_000_000_000 + k * 10_000_000;
-        publish(&states, &samples, k, ts, counts);
+        common::publish(&states, &samples, k, ts, counts);
         if k == 300 {
             // A model swap mid-run: the new box is made here, the old one comes back to be freed.
             let m = random_model(4, DynamicsKind::NonLinear);
@@ -317,14 +289,8 @@ fn turns_allocate_only_iceoryx2s(
             if let Some(control) = control {
                 control.model(h, &m);
             }
-            cmd_tx
-                .push(Cmd::SwapModel(Box::new(m), h))
-                .map_err(|_| ())
-                .expect("push");
-            cmd_tx
-                .push(Cmd::SetTarget(Latent::new(0.0, 0.0, 0.5)))
-                .map_err(|_| ())
-                .expect("push");
+            ends.push(Cmd::SwapModel(Box::new(m), h));
+            ends.push(Cmd::SetTarget(Latent::new(0.0, 0.0, 0.5)));
         }
         let before = tactile_core::testing::allocations();
         let turn = rt.turn().expect("turn");
@@ -336,11 +302,11 @@ fn turns_allocate_only_iceoryx2s(
             measured += 1;
         }
         assert_eq!(turn, Turn::Cycle, "turn {k}");
-        while let Ok(r) = rep_rx.pop() {
+        while let Ok(r) = ends.reports.pop() {
             states_seen[r.state as usize] += 1;
             (retares, failed) = (r.retares, r.failed_electrodes);
         }
-        while let Ok(old) = gar_rx.pop() {
+        while let Ok(old) = ends.garbage.pop() {
             drop(old);
         }
         while twists.receive().expect("twist").is_some() {}
@@ -417,48 +383,29 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
                         *c = 2350;
                     }
                 }
-                publish(&states, &samples, k, ts, counts);
+                common::publish(&states, &samples, k, ts, counts);
                 wake.notify().expect("notify");
                 k += 1;
             }
         })
     };
-    let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::new(64);
-    let (rep_tx, mut rep_rx) = rtrb::RingBuffer::new(256);
-    let (gar_tx, _gar_rx) = rtrb::RingBuffer::new(8);
     let set = RtSettings {
         period_ns: period,
         deadline_ns: 3 * period,
         wait: WaitMode::Hybrid,
         wake_lead_ns: 1_000_000,
-        status_every: 1,
-        max_rotation_error: 1e-3,
-        calibration_samples: 5,
-        auto_tare_samples: 50,
-        electrode_watch: true,
-        driver_clock: false,
+        ..common::settings()
     };
     let model = random_model(3, DynamicsKind::NonLinear);
     let hash = model.content_hash();
     recorder.control.model(hash, &model);
-    let mut rt = Rt::new(
-        ports,
-        set,
-        RtRings {
-            commands: cmd_rx,
-            reports: rep_tx,
-            garbage: gar_tx,
-        },
-        Arc::new(AtomicU64::new(0)),
-        ServoParams::default(),
-        Some((Box::new(model), hash)),
-    )
-    .with_recorder(recorder.tx);
+    let (rt, mut ends) = common::rt(ports, set, Some((Box::new(model), hash)));
+    let mut rt = rt.with_recorder(recorder.tx);
     for c in [
         Cmd::SetTarget(Latent::new(0.1, -0.1, 0.5)),
         Cmd::Enable(true),
     ] {
-        cmd_tx.push(c).map_err(|_| ()).expect("push");
+        ends.push(c);
     }
     let (mut allocs, mut measured, mut published, mut servoing) = (0, 0u64, 0u64, 0u64);
     for k in 0..300 {
@@ -466,7 +413,7 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
         let turn = rt.turn().expect("turn");
         let after = tactile_core::testing::allocations();
         let mut reports = 0;
-        while let Ok(r) = rep_rx.pop() {
+        while let Ok(r) = ends.reports.pop() {
             reports += 1;
             servoing += u64::from(r.state == ServoStateCode::Servoing as u32);
         }
@@ -492,37 +439,4 @@ fn a_waiting_loop_loans_only_the_twists_it_sends() {
     assert!(servoing > 200, "only {servoing} servoing cycles");
     let report = replay_the_recording(dir.path());
     assert!(report.cycles_replayed > 200, "{report:?}");
-}
-
-/// A robot state (the finger still, its frame the base's) and tactile sample `k`, stamped `ts`.
-fn publish(
-    states: &iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, RobotState, ()>,
-    samples: &iceoryx2::port::publisher::Publisher<
-        iceoryx2::prelude::ipc::Service,
-        TactileSample,
-        (),
-    >,
-    k: u64,
-    ts: u64,
-    counts: [u16; N_ELECTRODES],
-) {
-    states
-        .send_copy(RobotState {
-            seq: k,
-            timestamp_ns: ts,
-            joint_positions: [0.0; 7],
-            ee_position: [0.7, 0.0, 0.55],
-            ee_rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            joint_velocities: [0.0; 7],
-            ee_twist: [0.0; 6],
-        })
-        .expect("state");
-    samples
-        .send_copy(TactileSample {
-            seq: k,
-            timestamp_ns: ts,
-            counts,
-            _reserved: 0,
-        })
-        .expect("sample");
 }

@@ -7,6 +7,8 @@
 //! before they are applied, each cycle after it is answered), on the same [`Machine`], without
 //! iceoryx2: the end-to-end tests with the real daemon are in `tests/tests/flight_recorder.rs`.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -21,15 +23,11 @@ use tactile_daemon::machine::{Machine, Rules};
 use tactile_daemon::recorder::{FlightControl, FlightTx, Recorder, spawn};
 use tactile_daemon::replay::replay;
 use tactile_daemon::shared::Cmd;
-use tactile_ipc::{N_ELECTRODES, RobotState, TactileSample};
+use tactile_ipc::N_ELECTRODES;
 
-const RULES: Rules = Rules {
-    period_ns: 10_000_000,
-    deadline_ns: 15_000_000,
-    max_rotation_error: 1e-3,
-    auto_tare_samples: 50,
-    electrode_watch: true,
-};
+fn rules() -> Rules {
+    common::rules(&common::settings())
+}
 
 fn config(dir: &Path, mode: RecorderMode, edit: impl FnOnce(&mut DaemonConfig)) -> DaemonConfig {
     let mut cfg = DaemonConfig::default();
@@ -53,7 +51,7 @@ impl Loop {
         control.model(hash, &model);
         let mut l = Self {
             machine: Machine::new(
-                RULES,
+                rules(),
                 ServoParams::default(),
                 Some((Box::new(model), hash)),
                 5,
@@ -85,22 +83,9 @@ impl Loop {
                 *c = (2500.0 - dip) as u16;
             }
         }
-        let ts = 1_000_000_000 + k * RULES.period_ns;
-        let robot = RobotState {
-            seq: k,
-            timestamp_ns: ts,
-            joint_positions: [0.0; 7],
-            ee_position: [0.7, 0.0, 0.55],
-            ee_rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            joint_velocities: [0.0; 7],
-            ee_twist: [0.0; 6],
-        };
-        let sample = TactileSample {
-            seq: k,
-            timestamp_ns: ts,
-            counts,
-            _reserved: 0,
-        };
+        let ts = 1_000_000_000 + k * common::PERIOD_NS;
+        let robot = common::robot_state(k, ts);
+        let sample = common::sample(k, ts, counts);
         let answer = self.machine.cycle(&sample, Some(&robot));
         self.tx.cycle(
             tactile_ipc::clock::monotonic_ns(),
@@ -143,7 +128,7 @@ fn start(
         tx,
         control,
         writer,
-    } = spawn(cfg, RULES, Arc::clone(&stop)).expect("recorder");
+    } = spawn(cfg, rules(), Arc::clone(&stop)).expect("recorder");
     let l = Loop::new(&control, tx);
     (l, control, writer, stop)
 }
@@ -386,9 +371,10 @@ fn the_recorder_refuses_a_directory_it_cannot_write() {
     let file = dir.path().join("a-file");
     std::fs::write(&file, b"x").expect("write");
     let cfg = config(&file.join("sub"), RecorderMode::Ring, |_| {});
-    let err = spawn(&cfg, RULES, Arc::new(AtomicBool::new(false)))
+    let err = spawn(&cfg, rules(), Arc::new(AtomicBool::new(false)))
         .err()
-        .expect("refused");
+        .expect("refused")
+        .to_string();
     assert!(
         err.contains("recorder.dir") && err.contains("cannot create"),
         "{err}"

@@ -32,8 +32,8 @@ use tactile_core::frames::ee_to_base;
 use tactile_core::servo::{ServoParams, limit};
 use tactile_ipc::clock::monotonic_ns;
 use tactile_ipc::{
-    ControlKind, ControlRequest, ControlResponse, ControlStatus, FixedText, GroundTruth,
-    RobotState, ServiceNames, ServoReason, ServoStateCode, ServoStatus, TwistCommand,
+    ControlKind, ControlRequest, ControlResponse, ControlStatus, GroundTruth, RobotState,
+    ServiceNames, ServoReason, ServoStateCode, ServoStatus, TwistCommand,
 };
 
 /// Roll gain `k_r` (rad/s per rad of normal mismatch).
@@ -254,25 +254,9 @@ fn response(
     o: &Oracle,
 ) -> ControlResponse {
     ControlResponse {
-        request_id: req.request_id,
-        kind: req.kind,
-        status: status as u32,
-        message: FixedText::truncated(message),
-        model_hash: [0; 32],
-        model_dynamics: 0,
-        model_method: 0,
-        model_step_samples: 0,
-        _reserved: 0,
-        model_beta: 0.0,
-        model_contact_threshold: 0.0,
-        model_latent_min: [0.0; 3],
-        model_latent_max: [0.0; 3],
         target: o.target_point(),
         cycles: o.cycles,
-        deadline_misses: 0,
-        rejected_samples: 0,
-        compute_ns: [0; 4],
-        latency_ns: [0; 4],
+        ..ControlResponse::answer(req, status, message)
     }
 }
 

@@ -175,6 +175,7 @@ def main():
     end = start + int(args.seconds * 1e9) if args.seconds else None
     tally = {"samples": 0, "commands": 0, "refused": 0, "watchdog stops": 0}
     last_fresh, held, k, slot = start, True, 0, 0
+    last_stamp = None
     while not stop[0] and (end is None or now_ns() < end):
         wait = (start + slot * period_ns - now_ns()) * 1e-9
         if wait > 0:
@@ -186,13 +187,20 @@ def main():
             continue
         slot += 1
         hw.step(dt)
+        # Never two samples closer than half a period (the daemon refuses those as a burst): a
+        # sample stamped late (the process preempted after waking) delays the next one.
+        if last_stamp is not None:
+            gap = (last_stamp + period_ns // 2 + 1 - now_ns()) * 1e-9
+            if gap > 0:
+                time.sleep(gap)
         t = now_ns()
         states.send_copy(RobotState(
             seq=k, timestamp_ns=t, joint_positions=(f64 * N_JOINTS)(),
             ee_position=(f64 * 3)(*hw.position), ee_rotation=(f64 * 9)(*hw.rotation),
             joint_velocities=(f64 * N_JOINTS)(), ee_twist=(f64 * 6)(*hw.twist)))
+        last_stamp = now_ns()
         samples.send_copy(TactileSample(
-            seq=k, timestamp_ns=now_ns(), counts=(u16 * N_ELECTRODES)(*hw.read_counts()),
+            seq=k, timestamp_ns=last_stamp, counts=(u16 * N_ELECTRODES)(*hw.read_counts()),
             _reserved=0))
         wake.notify()
         tally["samples"] += 1

@@ -193,6 +193,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // The watchdog has stopped the arm and no acceptable command came since.
     let mut held = true;
     let mut slot = 0u64;
+    let mut last_stamp: Option<u64> = None;
     for k in 0u64.. {
         if STOP.load(Ordering::Relaxed) || end.is_some_and(|e| monotonic_ns() >= e) {
             break;
@@ -207,6 +208,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         slot += 1;
         hw.step(dt);
+        // Never two samples closer than half a period (the daemon refuses those as a burst):
+        // a sample stamped late (the process preempted after waking) delays the next one.
+        if let Some(last) = last_stamp {
+            sleep_until_ns(last + period_ns / 2 + 1);
+        }
         // Measure, then publish: the state first, then the sample, both stamped now.
         let now = monotonic_ns();
         states.send_copy(RobotState {
@@ -218,9 +224,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             joint_velocities: [0.0; N_JOINTS],
             ee_twist: hw.twist,
         })?;
+        let stamp = monotonic_ns();
+        last_stamp = Some(stamp);
         samples.send_copy(TactileSample {
             seq: k,
-            timestamp_ns: monotonic_ns(),
+            timestamp_ns: stamp,
             counts: hw.read_counts(),
             _reserved: 0,
         })?;

@@ -476,6 +476,41 @@ pub struct ControlResponse {
     pub latency_ns: [u64; 4],
 }
 
+impl ControlResponse {
+    /// The answer to `req` with `status` and `message` (cut to [`MESSAGE_CAPACITY`] bytes at a
+    /// character boundary), as a daemon without a model and without statistics would send it:
+    /// no model (zeros), no target (NaN), zero counters. A server fills in what it has with
+    /// struct update syntax: `ControlResponse { cycles, ..ControlResponse::answer(req, ..) }`.
+    pub fn answer(req: &ControlRequest, status: ControlStatus, message: &str) -> Self {
+        Self::to(req.request_id, req.kind, status, message)
+    }
+
+    /// The same for a request known by its id and kind.
+    pub fn to(request_id: u64, kind: u32, status: ControlStatus, message: &str) -> Self {
+        Self {
+            request_id,
+            kind,
+            status: status as u32,
+            message: FixedText::truncated(message),
+            model_hash: [0; 32],
+            model_dynamics: 0,
+            model_method: 0,
+            model_step_samples: 0,
+            _reserved: 0,
+            model_beta: 0.0,
+            model_contact_threshold: 0.0,
+            model_latent_min: [0.0; 3],
+            model_latent_max: [0.0; 3],
+            target: [f64::NAN; 3],
+            cycles: 0,
+            deadline_misses: 0,
+            rejected_samples: 0,
+            compute_ns: [0; 4],
+            latency_ns: [0; 4],
+        }
+    }
+}
+
 /// A new model for the daemon, published by the trainer ([`ServiceNames::model_update`]).
 ///
 /// The daemon applies it only if `len` fits, the SHA-256 of `bytes[..len]` equals `sha256`, and

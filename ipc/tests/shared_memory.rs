@@ -135,25 +135,16 @@ fn every_message_round_trips_and_services_are_removed_after_use() {
         assert_eq!(*active, request);
         assert_eq!(active.path.as_str(), Ok("/tmp/model.safetensors"));
         let response = ControlResponse {
-            request_id: 42,
-            kind: ControlKind::LoadModel as u32,
-            status: ControlStatus::Refused as u32,
-            message: FixedText::truncated("file not found: /tmp/model.safetensors"),
-            model_hash: [0; 32],
-            model_dynamics: 0,
-            model_method: 0,
-            model_step_samples: 0,
-            _reserved: 0,
-            model_beta: 0.0,
-            model_contact_threshold: 0.0,
-            model_latent_min: [0.0; 3],
-            model_latent_max: [0.0; 3],
             target: [0.25, -0.5, 1.0],
             cycles: 1,
-            deadline_misses: 0,
-            rejected_samples: 0,
             compute_ns: [1, 2, 3, 4],
             latency_ns: [5, 6, 7, 8],
+            ..ControlResponse::to(
+                42,
+                ControlKind::LoadModel as u32,
+                ControlStatus::Refused,
+                "file not found: /tmp/model.safetensors",
+            )
         };
         active.send_copy(response).expect("respond");
         let got = loop {

@@ -59,7 +59,7 @@ impl ControlHarness {
         let (cmd_tx, commands) = rtrb::RingBuffer::new(COMMANDS);
         let (reports, rep_rx) = rtrb::RingBuffer::new(REPORTS);
         let (garbage, gar_rx) = rtrb::RingBuffer::new(8);
-        let loaded = check_model(model, None)?;
+        let loaded = check_model(model, None).map_err(|e| e.to_string())?;
         let control = Control::new(
             cfg,
             None,

@@ -2,12 +2,18 @@
 //!
 //! - `architecture.rs`: the dependency rules of `ARCHITECTURE.md`, checked with `cargo tree`.
 //! - [`fuzzing`]: the bodies of the fuzz targets in `fuzz/`, which `fuzz_corpus.rs` also runs on
-//!   every committed corpus and regression input.
+//!   every committed corpus and regression input;
+//! - [`system`]: what the multi-process tests share (a node, the daemon's status, the configs
+//!   of a real-time run, the Python check);
+//! - [`demonstrating`]: the recorder and the simulator's demonstrations, for the live tests;
+//! - [`binary`], [`Proc`], [`workspace_root`]: the workspace's binaries as supervised processes.
 // Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
 // tests may read as one long scenario.
 #![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
+pub mod demonstrating;
 pub mod fuzzing;
+pub mod system;
 
 use std::path::PathBuf;
 use std::process::Command;

@@ -3,19 +3,17 @@
 //! bad model updates refused while the old model runs, bad configurations refused at start and
 //! on SIGHUP. Each test has its own service prefix and temporary directory.
 
-mod common;
-
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{node, status_sub, wait_status};
 use iceoryx2::port::update_connections::UpdateConnections;
 use sha2::{Digest, Sha256};
 use tactile_core::dynamics::DynamicsKind;
 use tactile_core::testing::random_model;
 use tactile_ipc::*;
+use tactile_tests::system::{node, status_sub, wait_status};
 use tactile_tests::{Proc, binary};
 
 fn prefix(test: &str) -> ServiceNames {

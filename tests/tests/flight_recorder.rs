@@ -10,14 +10,12 @@
 //! - in ring mode, `tactilectl record dump` writes the last seconds of a real-time run, which
 //!   replay bit for bit from their first keyframe, and `tactilectl record summary` reads them.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use common::{node, status_sub, wait_status};
 use tactile_ipc::{ServiceNames, ServoStateCode};
 use tactile_recording::{Record, Recording, Writer};
+use tactile_tests::system::{node, status_sub, wait_status};
 use tactile_tests::{Proc, binary, workspace_root};
 
 fn recordings(dir: &Path) -> Vec<PathBuf> {
@@ -202,7 +200,7 @@ fn configs(dir: &Path, names: &ServiceNames, recorder: &str) -> (PathBuf, PathBu
         "[recorder]\n{recorder}\ndir = \"{}\"\n",
         dir.join("flight").display()
     );
-    common::realtime_configs(dir, names, 10, &extra)
+    tactile_tests::system::realtime_configs(dir, names, 10, &extra)
 }
 
 #[test]

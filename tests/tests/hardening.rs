@@ -4,16 +4,16 @@
 //! keeps serving within its limits. `tactiled` and `tactile-sim` run as real processes; this
 //! test process is the second, hostile one. Each test has its own service prefix.
 
-mod common;
-
 use std::ffi::CString;
 use std::time::{Duration, Instant};
 
-use common::{node, realtime_configs, start_sim_and_daemon as start, status_sub, wait_status};
 use iceoryx2::prelude::*;
 use tactile_client::Client;
 use tactile_ipc::services::{self, Access::OpenOrCreate};
 use tactile_ipc::*;
+use tactile_tests::system::{
+    node, realtime_configs, start_sim_and_daemon as start, status_sub, wait_status,
+};
 
 fn prefix(test: &str) -> ServiceNames {
     ServiceNames::unique(&format!("test-harden/{test}")).expect("prefix")

@@ -5,13 +5,11 @@
 //! sample; the driver accepts the daemon's commands and, when the daemon is stopped, its own
 //! watchdog stops the arm. `docs/HARDWARE.md` gives the same services as `ipc/README.md`.
 
-mod common;
-
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use common::{node, status_sub, wait_status};
 use tactile_ipc::{ServiceNames, ServoReason, ServoStateCode};
+use tactile_tests::system::{node, status_sub, wait_status};
 use tactile_tests::{Proc, binary, workspace_root};
 
 /// The example's binary, which `cargo test --workspace` builds with `tactile-ipc`'s tests.
@@ -37,7 +35,7 @@ fn drives_tactiled(
     what: &str,
     dir: &std::path::Path,
 ) {
-    let (dcfg, _) = common::realtime_configs(dir, names, 10, "");
+    let (dcfg, _) = tactile_tests::system::realtime_configs(dir, names, 10, "");
     let node = node();
     let status = status_sub(&node, names);
     let mut driver = Proc::adopt(what, driver);
@@ -58,11 +56,11 @@ fn drives_tactiled(
     }
     let served = later.cycles - first.cycles;
     let samples = later.sample_seq - first.sample_seq;
-    println!(
-        "{what}: {samples} samples, {served} cycles, {} misses",
-        later.deadline_misses
-    );
-    assert_eq!(served, samples, "every sample of the driver served");
+    let misses = later.deadline_misses - first.deadline_misses;
+    println!("{what}: {samples} samples, {served} cycles, {misses} misses");
+    // A cycle is a sample served or a miss; a miss is the driver late by more than the deadline,
+    // which a busy machine makes now and then: every sample that came is still served once.
+    assert_eq!(served - misses, samples, "every sample of the driver served");
     assert!(
         samples >= 150,
         "the driver keeps 100 Hz: {samples} in about 2 s"
@@ -95,7 +93,7 @@ fn the_minimal_driver_on_ipc_alone_drives_tactiled_and_its_watchdog_stops_the_ar
 
 #[test]
 fn the_python_minimal_driver_drives_tactiled_and_its_watchdog_stops_the_arm() {
-    if !common::python_or_skip("the Python driver") {
+    if !tactile_tests::system::python_or_skip("the Python driver") {
         return;
     }
     let names = ServiceNames::unique("test-hw/python").expect("prefix");

@@ -11,14 +11,12 @@
 //!
 //! One prefix of its own; the processes are killed when the test ends, whatever happens.
 
-mod common;
-
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{node, status_sub, wait_status};
 use iceoryx2::prelude::*;
 use tactile_ipc::*;
+use tactile_tests::system::{node, status_sub, wait_status};
 use tactile_tests::{Proc, binary};
 
 /// A small seeded generator (xorshift64*): the moments are random but the same every run.
@@ -79,7 +77,11 @@ fn ctl(names: &ServiceNames, args: &[&str]) -> bool {
 /// Lift the finger and calibrate, put it in contact, capture that as the target, move 4 mm
 /// along the finger and enable: the daemon servos (moves the arm) from then on. Whether it got there is returned
 /// (the storm's checks hold either way; the moving arm makes the daemon-kill check bite).
-fn engage(client: &SimClient, names: &ServiceNames, status: &common::StatusSub) -> bool {
+fn engage(
+    client: &SimClient,
+    names: &ServiceNames,
+    status: &tactile_tests::system::StatusSub,
+) -> bool {
     let place = |u: f64| {
         let mut req = SimControlRequest::new(1, SimControlKind::PlaceContact);
         req.skin_location = [u, 0.3];
@@ -145,8 +147,12 @@ fn engage(client: &SimClient, names: &ServiceNames, status: &common::StatusSub) 
 fn the_loop_survives_storms_of_kills_of_the_simulator_and_the_daemon() {
     let names = ServiceNames::unique("test-storm").expect("prefix");
     let dir = tempfile::tempdir().expect("tmp");
-    let (dcfg, scfg) =
-        common::realtime_configs(dir.path(), &names, 20, "[logging]\nlevel = \"warn\"\n");
+    let (dcfg, scfg) = tactile_tests::system::realtime_configs(
+        dir.path(),
+        &names,
+        20,
+        "[logging]\nlevel = \"warn\"\n",
+    );
     let (dcfg, scfg) = (
         dcfg.to_str().expect("utf8").to_owned(),
         scfg.to_str().expect("utf8").to_owned(),

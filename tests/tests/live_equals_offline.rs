@@ -12,8 +12,6 @@ use tactile_recording::{Record, Recording};
 use tactile_tests::{Proc, workspace_root};
 use tactile_trainer::preprocess::{Dataset, preprocess};
 
-mod demonstrating;
-
 /// A rotation and a translation, short.
 const DEMOS: [u32; 2] = [0, 21];
 const SCALE: f64 = 0.2;
@@ -24,8 +22,12 @@ fn live(dir: &Path) -> Recording {
     let prefix = names.prefix().to_owned();
     let out = dir.join("live.mcap");
     let sensor = workspace_root().join("sensors/biotac.toml");
-    let mut recorder =
-        demonstrating::start_recorder(&prefix, &sensor, &out, &dir.join("record.log"));
+    let mut recorder = tactile_tests::demonstrating::start_recorder(
+        &prefix,
+        &sensor,
+        &out,
+        &dir.join("record.log"),
+    );
     let demos = DEMOS.map(|d| d.to_string()).join(",");
     let scale = SCALE.to_string();
     let mut sim = Proc::spawn(
@@ -34,7 +36,7 @@ fn live(dir: &Path) -> Recording {
             "--prefix", &prefix, "run", "--mode", "realtime", "--demo", &demos, "--scale", &scale,
         ],
     );
-    demonstrating::wait_demos_done(&prefix, 120);
+    tactile_tests::demonstrating::wait_demos_done(&prefix, 120);
     recorder.signal(libc::SIGINT);
     let (code, _) = recorder.stop();
     let log = std::fs::read_to_string(dir.join("record.log")).unwrap_or_default();

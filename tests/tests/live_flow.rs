@@ -10,8 +10,6 @@ use std::process::{Command, Output, Stdio};
 use tactile_ipc::ServiceNames;
 use tactile_tests::{Proc, binary, workspace_root};
 
-mod demonstrating;
-
 /// One demonstration per sub-part and motion (rotation 0-20, translation 21-48), shortened.
 const DEMOS: &str = "0,3,6,9,12,15,18,21,25,29,33,37,41,45";
 const SCALE: &str = "0.2";
@@ -66,7 +64,7 @@ fn record_live_demonstrations_train_publish_and_servo() {
 
     // The recorder first, until it says it records (what the simulator sends before is not
     // kept), then the simulator demonstrating.
-    let mut recorder = demonstrating::start_recorder(
+    let mut recorder = tactile_tests::demonstrating::start_recorder(
         &prefix,
         std::path::Path::new(sensor),
         &recording,
@@ -78,7 +76,7 @@ fn record_live_demonstrations_train_publish_and_servo() {
             "--prefix", &prefix, "run", "--mode", "realtime", "--demo", DEMOS, "--scale", SCALE,
         ],
     );
-    demonstrating::wait_demos_done(&prefix, 300);
+    tactile_tests::demonstrating::wait_demos_done(&prefix, 300);
     recorder.signal(libc::SIGINT);
     let (code, _) = recorder.stop();
     let log = std::fs::read_to_string(dir.path().join("record.log")).unwrap_or_default();

@@ -11,17 +11,15 @@
 //! - `tactilectl top`, in a real pseudo-terminal under tmux: the screen shows the daemon's state,
 //!   the keys capture a target, enable and disable (seen in the daemon's status), `q` quits.
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::net::TcpStream;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{node, start_sim_and_daemon, status_sub, wait_calibrated, wait_status};
 use serde_json::Value;
 use tactile_ipc::{ServiceNames, ServoStateCode};
+use tactile_tests::system::{node, start_sim_and_daemon, status_sub, wait_calibrated, wait_status};
 use tactile_tests::{Proc, binary};
 use tungstenite::stream::MaybeTlsStream;
 use tungstenite::{Message, WebSocket};
@@ -252,7 +250,7 @@ struct System {
     names: ServiceNames,
     dir: tempfile::TempDir,
     _node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
-    status: common::StatusSub,
+    status: tactile_tests::system::StatusSub,
     _sim: Proc,
     daemon: Proc,
 }
@@ -280,7 +278,7 @@ impl System {
 
 /// The simulator's contact placed under the finger (`tactile-sim ctl place-contact`), and the
 /// daemon idle in contact.
-fn place_contact(dir: &std::path::Path, status: &common::StatusSub) {
+fn place_contact(dir: &std::path::Path, status: &tactile_tests::system::StatusSub) {
     let placed = Command::new(binary("tactile-sim").expect("tactile-sim"))
         .arg("--config")
         .arg(dir.join("sim.toml"))

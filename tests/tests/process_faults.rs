@@ -5,8 +5,6 @@
 //! its SHA-256, checked before use), answer the next client, and the dead processes' iceoryx2
 //! resources must be cleaned by the dead-node API without manual steps.
 
-mod common;
-
 use std::process::Command;
 use std::time::Duration;
 
@@ -54,11 +52,11 @@ fn killed_clients_and_publishers_leave_the_daemon_serving_and_nothing_to_clean_b
             names.prefix()
         ),
     );
-    let node = common::node();
-    let status = common::status_sub(&node, &names);
+    let node = tactile_tests::system::node();
+    let status = tactile_tests::system::status_sub(&node, &names);
     let _sim = Proc::spawn("tactile-sim", &["--config", &scfg, "run"]);
     let mut daemon = Proc::spawn("tactiled", &["--config", &dcfg]);
-    let first = common::wait_status(&status, 30, "serving", |s| s.cycles > 30);
+    let first = tactile_tests::system::wait_status(&status, 30, "serving", |s| s.cycles > 30);
     let (old_hash, new_hash) = (first.model_hash, {
         let bytes = std::fs::read(&new).expect("model");
         tactile_core::model::Model::from_safetensors(&bytes)
@@ -91,15 +89,16 @@ fn killed_clients_and_publishers_leave_the_daemon_serving_and_nothing_to_clean_b
         std::thread::sleep(Duration::from_millis((i * 53) % 400));
         let _ = p.kill();
         let _ = p.wait();
-        let s = common::wait_status(&status, 10, "serving after the kills", |_| true);
+        let s =
+            tactile_tests::system::wait_status(&status, 10, "serving after the kills", |_| true);
         assert!(
             s.model_hash == old_hash || s.model_hash == new_hash,
             "a model that is neither the old nor the new one is in use"
         );
     }
     // Still serving: the cycle count moves on, and a client that runs to its end is answered.
-    let before = common::wait_status(&status, 10, "status", |_| true).cycles;
-    common::wait_status(&status, 10, "cycles go on", |s| s.cycles > before + 20);
+    let before = tactile_tests::system::wait_status(&status, 10, "status", |_| true).cycles;
+    tactile_tests::system::wait_status(&status, 10, "cycles go on", |s| s.cycles > before + 20);
     let out = Command::new(&ctl)
         .args(["--prefix", names.prefix(), "stats"])
         .output()

@@ -6,15 +6,13 @@
 //! module at the version the Rust side uses is missing, unless `TACTILE_REQUIRE_PYTHON=1` (as in
 //! `.ci/run`), where that is a failure.
 
-mod common;
-
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use common::{node, status_sub, wait_status};
 use serde_json::Value;
 use tactile_ipc::{ServiceNames, ServoReason, ServoStateCode};
+use tactile_tests::system::{node, status_sub, wait_status};
 use tactile_tests::{Proc, binary, workspace_root};
 
 /// `python3 client/python/tactile_peer.py --prefix P --timeout 10 ARGS`.
@@ -115,7 +113,7 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
 
 #[test]
 fn a_python_peer_reads_the_status_and_sets_targets() {
-    if !common::python_or_skip("the Python peer") {
+    if !tactile_tests::system::python_or_skip("the Python peer") {
         return;
     }
     let names = ServiceNames::unique("test-python/peer").expect("prefix");

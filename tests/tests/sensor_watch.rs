@@ -19,8 +19,6 @@ use serde_json::Value;
 use tactile_ipc::ServiceNames;
 use tactile_tests::{Proc, binary, workspace_root};
 
-mod common;
-
 /// Electrode 7 sticks 3 s after power-on.
 const FAILED: u64 = 7;
 const FAILS_AT_SAMPLE: u64 = 300;
@@ -29,7 +27,7 @@ const FAILS_AT_SAMPLE: u64 = 300;
 fn tactilectl_status_names_a_failed_electrode_within_a_second() {
     let names = ServiceNames::unique("test-sensor-watch").expect("prefix");
     let dir = tempfile::tempdir().expect("tmp");
-    let (dcfg, scfg) = common::realtime_configs(dir.path(), &names, 10, "");
+    let (dcfg, scfg) = tactile_tests::system::realtime_configs(dir.path(), &names, 10, "");
     let mut sim_toml = std::fs::read_to_string(&scfg).expect("sim.toml");
     sim_toml.push_str(&format!(
         "[skin]\nfailed_electrode = {FAILED}\nfailure = \"stuck\"\nfailure_at_s = {}\n",
@@ -44,11 +42,11 @@ fn tactilectl_status_names_a_failed_electrode_within_a_second() {
     // Every status in order (the subscriber's buffer holds 2.5 s of them, however late this
     // process runs): none names a failure before it happened, and the first that does is of a
     // sample within a second (100 samples) after it.
-    let node = common::node();
-    let sub = common::status_sub(&node, &names);
-    common::wait_calibrated(&sub);
+    let node = tactile_tests::system::node();
+    let sub = tactile_tests::system::status_sub(&node, &names);
+    tactile_tests::system::wait_calibrated(&sub);
     let mut healthy_seen = 0;
-    let first = common::wait_status(&sub, 60, "electrode 7 named", |s| {
+    let first = tactile_tests::system::wait_status(&sub, 60, "electrode 7 named", |s| {
         if s.failed_electrodes == 0 {
             assert!(
                 s.sample_seq < FAILS_AT_SAMPLE + 100,

@@ -7,8 +7,6 @@
 //! The samples are stamped on a clock of the test's own (10 ms apart, not the wall clock), so the
 //! daemon waits on the event and the test does not depend on the machine's timing.
 
-mod common;
-
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -38,7 +36,7 @@ struct Rig {
     wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
     robot: Pub<RobotState>,
     twists: Sub<TwistCommand>,
-    status: common::StatusSub,
+    status: tactile_tests::system::StatusSub,
     /// Every command received with the `R_e` of its sample's robot state, to check the limits
     /// at the end.
     commands: Vec<(TwistCommand, [f64; 9])>,
@@ -61,7 +59,7 @@ impl Rig {
         )
         .expect("config");
         let daemon = Proc::spawn("tactiled", &["--config", &cfg.display().to_string()]);
-        let node = common::node();
+        let node = tactile_tests::system::node();
         let sample_service = tactile_ipc::services::tactile_sample(
             &node,
             &names,
@@ -99,7 +97,7 @@ impl Rig {
             tactile_ipc::services::Access::OpenOrCreate,
         )
         .expect("subscriber");
-        let status = common::status_sub(&node, &names);
+        let status = tactile_tests::system::status_sub(&node, &names);
         let deadline = Instant::now() + Duration::from_secs(30);
         // The loop's ports and the control server, which the control thread opens after the
         // loop runs (a client connecting before it exists is told the daemon is not running).
@@ -167,9 +165,10 @@ impl Rig {
             std::thread::sleep(Duration::from_micros(200));
         };
         self.commands.push((cmd, robot.ee_rotation));
-        let status = common::wait_status(&self.status, 10, "the status of that cycle", |s| {
-            s.sample_seq == seq
-        });
+        let status =
+            tactile_tests::system::wait_status(&self.status, 10, "the status of that cycle", |s| {
+                s.sample_seq == seq
+            });
         (cmd, status)
     }
 }
@@ -345,7 +344,7 @@ fn every_bad_input_on_the_wire_is_refused_counted_and_bounded() {
     );
 
     // A second publisher on the sample service (another participant) is refused.
-    let other = common::node();
+    let other = tactile_tests::system::node();
     let second = tactile_ipc::services::publisher::<tactile_ipc::TactileSample>(
         &other,
         &rig.names,

@@ -38,6 +38,70 @@ use tx::KEYFRAMES;
 pub use tx::{CmdRecord, FlightTx, Item, KeyItem};
 use writer::WriterState;
 
+/// Why the flight recorder could not start, dump or read a header: what, where, what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum RecorderError {
+    /// The directory could not be made or written.
+    #[error(
+        "recorder.dir {}: cannot {action}: {error}; make it writable by the daemon's user or set \
+         another",
+        dir.display()
+    )]
+    Dir {
+        /// `recorder.dir`.
+        dir: PathBuf,
+        /// What failed (`create it`, `write there`).
+        action: &'static str,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// The writer thread could not be started.
+    #[error("starting the flight recorder's thread: {0}")]
+    Thread(std::io::Error),
+    /// Writing the file failed.
+    #[error(transparent)]
+    Recording(#[from] tactile_recording::RecordingError),
+    /// A file's permissions could not be set to the owner's alone.
+    #[error("{}: {error}", path.display())]
+    Permissions {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// `[recorder] mode = "off"`.
+    #[error(
+        "the flight recorder is off; set [recorder] mode = \"ring\" or \"continuous\" in the \
+         daemon's configuration and restart it"
+    )]
+    Off,
+    /// The writer thread has ended.
+    #[error("the flight recorder's writer has stopped (see the log)")]
+    WriterStopped,
+    /// A dump took longer than [`DUMP_WAIT`].
+    #[error(
+        "the flight recorder is still writing the dump after {} ms; it will appear in {}",
+        DUMP_WAIT.as_millis(),
+        dir.display()
+    )]
+    StillWriting {
+        /// Where it will appear.
+        dir: PathBuf,
+    },
+    /// Continuous mode before the first cycle.
+    #[error("the flight recorder has no file open yet (no cycle so far)")]
+    NoFile,
+    /// Ring mode before the first keyframe.
+    #[error("the ring holds no keyframe yet (no cycle so far)")]
+    NoKeyframe,
+    /// A header key a flight recording has is missing.
+    #[error("the header has no `{0}`: not a flight recording of tactiled")]
+    HeaderMissing(&'static str),
+    /// A header key is not a number.
+    #[error("the header's `{0}` is not a number")]
+    HeaderNotNumber(&'static str),
+}
+
 /// How long the control thread waits for a dump (see [`FlightControl::dump`]).
 pub const DUMP_WAIT: Duration = Duration::from_millis(1000);
 
@@ -47,7 +111,7 @@ pub enum ToWriter {
     Model([u8; 32], Box<Model>),
     /// Write the ring now (ring mode) or flush the current file (continuous); answers with the
     /// file.
-    Dump(Sender<Result<PathBuf, String>>),
+    Dump(Sender<Result<PathBuf, RecorderError>>),
 }
 
 /// The control thread's end of the recorder.
@@ -70,18 +134,14 @@ impl FlightControl {
     /// gets an answer that the dump is still being written, and the file appears in the
     /// directory when it is done. `beat` is called while waiting (the control thread's
     /// heartbeat, which the loop watches).
-    pub fn dump(&self, dir: &std::path::Path, beat: &dyn Fn()) -> Result<PathBuf, String> {
+    pub fn dump(&self, dir: &std::path::Path, beat: &dyn Fn()) -> Result<PathBuf, RecorderError> {
         if self.mode == RecorderMode::Off {
-            return Err(
-                "the flight recorder is off; set [recorder] mode = \"ring\" or \"continuous\" in \
-                 the daemon's configuration and restart it"
-                    .into(),
-            );
+            return Err(RecorderError::Off);
         }
         let (tx, rx) = std::sync::mpsc::channel();
         self.to_writer
             .send(ToWriter::Dump(tx))
-            .map_err(|_| "the flight recorder's writer has stopped (see the log)".to_owned())?;
+            .map_err(|_| RecorderError::WriterStopped)?;
         let give_up = std::time::Instant::now() + DUMP_WAIT;
         loop {
             match rx.recv_timeout(std::time::Duration::from_millis(10)) {
@@ -92,12 +152,9 @@ impl FlightControl {
                     beat();
                 }
                 Err(_) => {
-                    return Err(format!(
-                        "the flight recorder is still writing the dump after {} ms; it will \
-                         appear in {}",
-                        DUMP_WAIT.as_millis(),
-                        dir.display()
-                    ));
+                    return Err(RecorderError::StillWriting {
+                        dir: dir.to_owned(),
+                    });
                 }
             }
         }
@@ -144,19 +201,26 @@ const WRITER_STACK: usize = 256 << 10;
 
 impl PendingWriter {
     /// Start the writer thread; it stops when `stop` is set, after writing what is queued.
-    pub fn start(self, stop: Arc<AtomicBool>) -> Result<std::thread::JoinHandle<()>, String> {
+    pub fn start(
+        self,
+        stop: Arc<AtomicBool>,
+    ) -> Result<std::thread::JoinHandle<()>, RecorderError> {
         let state = self.0;
         std::thread::Builder::new()
             .name("tactiled-rec".into())
             .stack_size(WRITER_STACK)
             .spawn(move || state.run(&stop))
-            .map_err(|e| format!("starting the flight recorder's thread: {e}"))
+            .map_err(RecorderError::Thread)
     }
 }
 
 /// Start the recorder of `cfg` (`[recorder]`, not off), for a loop with `rules`; the writer
 /// stops when `stop` is set. Fails when the directory cannot be made or written.
-pub fn spawn(cfg: &DaemonConfig, rules: Rules, stop: Arc<AtomicBool>) -> Result<Recorder, String> {
+pub fn spawn(
+    cfg: &DaemonConfig,
+    rules: Rules,
+    stop: Arc<AtomicBool>,
+) -> Result<Recorder, RecorderError> {
     let p = prepare(cfg, rules)?;
     Ok(Recorder {
         tx: p.tx,
@@ -166,22 +230,18 @@ pub fn spawn(cfg: &DaemonConfig, rules: Rules, stop: Arc<AtomicBool>) -> Result<
 }
 
 /// The recorder of `cfg` with its rings made and its directory checked, the writer not started.
-pub fn prepare(cfg: &DaemonConfig, rules: Rules) -> Result<Prepared, String> {
+pub fn prepare(cfg: &DaemonConfig, rules: Rules) -> Result<Prepared, RecorderError> {
     let rc = cfg.recorder.clone();
-    std::fs::create_dir_all(&rc.dir).map_err(|e| {
-        format!(
-            "recorder.dir {}: cannot create it: {e}; make it writable by the daemon's user or \
-             set another",
-            rc.dir.display()
-        )
+    std::fs::create_dir_all(&rc.dir).map_err(|error| RecorderError::Dir {
+        dir: rc.dir.clone(),
+        action: "create it",
+        error,
     })?;
     let probe = rc.dir.join(".tactiled-write-probe");
-    std::fs::write(&probe, b"").map_err(|e| {
-        format!(
-            "recorder.dir {}: cannot write there: {e}; make it writable by the daemon's user or \
-             set another",
-            rc.dir.display()
-        )
+    std::fs::write(&probe, b"").map_err(|error| RecorderError::Dir {
+        dir: rc.dir.clone(),
+        action: "write there",
+        error,
     })?;
     let _ = std::fs::remove_file(&probe);
     let (items_tx, items_rx) = RingBuffer::new(rc.queue as usize);
@@ -256,13 +316,9 @@ pub fn rules_header(rules: &Rules) -> std::collections::BTreeMap<String, String>
 }
 
 /// The rules stored by [`rules_header`], or what is missing.
-pub fn rules_from_header(h: &Header) -> Result<Rules, String> {
-    let get = |key: &str| {
-        h.extra
-            .get(key)
-            .ok_or_else(|| format!("the header has no `{key}`: not a flight recording of tactiled"))
-    };
-    let bad = |key: &str| format!("the header's `{key}` is not a number");
+pub fn rules_from_header(h: &Header) -> Result<Rules, RecorderError> {
+    let get = |key: &'static str| h.extra.get(key).ok_or(RecorderError::HeaderMissing(key));
+    let bad = RecorderError::HeaderNotNumber;
     Ok(Rules {
         period_ns: get("rules.period_ns")?
             .parse()

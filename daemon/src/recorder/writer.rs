@@ -49,7 +49,7 @@ pub(super) struct WriterState {
     /// The model in use as of the last record (a keyframe's or a swap's).
     pub(super) current_model: Option<[u8; 32]>,
     /// Dump requests that came while writing.
-    pub(super) pending_dumps: Vec<Sender<Result<PathBuf, String>>>,
+    pub(super) pending_dumps: Vec<Sender<Result<PathBuf, RecorderError>>>,
     pub(super) failed: bool,
 }
 
@@ -313,14 +313,18 @@ impl WriterState {
         self.models.get(h).cloned()
     }
 
-    pub(super) fn new_file(&mut self, name: String) -> Result<Out, String> {
+    pub(super) fn new_file(&mut self, name: String) -> Result<Out, RecorderError> {
         let path = self.rc.dir.join(name);
-        let writer = Writer::create(&path, &self.header).map_err(|e| e.to_string())?;
+        let writer = Writer::create(&path, &self.header)?;
         // What the robot saw and did is the operator's: owner-only, like the shared memory.
         {
             use std::os::unix::fs::PermissionsExt;
-            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600))
-                .map_err(|e| format!("{}: {e}", path.display()))?;
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).map_err(
+                |error| RecorderError::Permissions {
+                    path: path.clone(),
+                    error,
+                },
+            )?;
         }
         let mut out = Out {
             path,
@@ -374,15 +378,12 @@ impl WriterState {
     }
 
     /// Ring: write the ring to a new file; continuous: flush the current one.
-    pub(super) fn dump(&mut self, why: &str) -> Result<PathBuf, String> {
+    pub(super) fn dump(&mut self, why: &str) -> Result<PathBuf, RecorderError> {
         match self.rc.mode {
-            RecorderMode::Off => Err("the flight recorder is off".into()),
+            RecorderMode::Off => Err(RecorderError::Off),
             RecorderMode::Continuous => {
-                let out = self
-                    .out
-                    .as_mut()
-                    .ok_or("the flight recorder has no file open yet (no cycle so far)")?;
-                out.writer.flush().map_err(|e| e.to_string())?;
+                let out = self.out.as_mut().ok_or(RecorderError::NoFile)?;
+                out.writer.flush()?;
                 out.last_flush = Instant::now();
                 Ok(out.path.clone())
             }
@@ -392,7 +393,7 @@ impl WriterState {
                     _ => None,
                 });
                 let Some(first_model) = first_model else {
-                    return Err("the ring holds no keyframe yet (no cycle so far)".into());
+                    return Err(RecorderError::NoKeyframe);
                 };
                 let saved = self.current_model;
                 self.current_model = first_model;
@@ -412,10 +413,10 @@ impl WriterState {
                     {
                         attach(&mut out, h, bytes, flight_n_time(r).1)?;
                     }
-                    out.writer.write(r).map_err(|e| e.to_string())?;
+                    out.writer.write(r)?;
                 }
                 let path = out.path.clone();
-                out.writer.finish().map_err(|e| e.to_string())?;
+                out.writer.finish()?;
                 self.files.push_back(path.clone());
                 self.keep_newest();
                 Ok(path)
@@ -425,15 +426,18 @@ impl WriterState {
 }
 
 /// Attach the model `h` to `out` (once per file).
-pub(super) fn attach(out: &mut Out, h: &[u8; 32], bytes: &[u8], time: u64) -> Result<(), String> {
-    out.writer
-        .attach(
-            &model_attachment_name(h),
-            "application/octet-stream",
-            time,
-            bytes,
-        )
-        .map_err(|e| e.to_string())?;
+pub(super) fn attach(
+    out: &mut Out,
+    h: &[u8; 32],
+    bytes: &[u8],
+    time: u64,
+) -> Result<(), RecorderError> {
+    out.writer.attach(
+        &model_attachment_name(h),
+        "application/octet-stream",
+        time,
+        bytes,
+    )?;
     out.attached.push(*h);
     Ok(())
 }

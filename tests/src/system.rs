@@ -46,14 +46,13 @@ pub fn wait_status(
 
 /// Write `daemon.toml` (the shipped model, `calibration_samples`, no SCHED_FIFO, no locked
 /// memory, then `extra`) and `sim.toml` (real time) under `names` into `dir`; their paths.
-#[allow(dead_code)] // not every test binary that includes this module runs in real time
 pub fn realtime_configs(
     dir: &Path,
     names: &ServiceNames,
     calibration_samples: u32,
     extra: &str,
 ) -> (PathBuf, PathBuf) {
-    let model = tactile_tests::workspace_root().join("models/default.safetensors");
+    let model = crate::workspace_root().join("models/default.safetensors");
     let daemon = dir.join("daemon.toml");
     std::fs::write(
         &daemon,
@@ -80,23 +79,17 @@ pub fn realtime_configs(
 
 /// `tactile-sim` (real time) and `tactiled` with the shipped model under `names` (the configs of
 /// [`realtime_configs`] in `dir`, 10 calibration samples), serving.
-#[allow(dead_code)] // not every test binary that includes this module starts them
-pub fn start_sim_and_daemon(
-    dir: &Path,
-    names: &ServiceNames,
-) -> (tactile_tests::Proc, tactile_tests::Proc) {
+pub fn start_sim_and_daemon(dir: &Path, names: &ServiceNames) -> (crate::Proc, crate::Proc) {
     let (dcfg, scfg) = realtime_configs(dir, names, 10, "");
-    let sim = tactile_tests::Proc::spawn(
+    let sim = crate::Proc::spawn(
         "tactile-sim",
         &["--config", scfg.to_str().expect("utf8"), "run"],
     );
-    let daemon =
-        tactile_tests::Proc::spawn("tactiled", &["--config", dcfg.to_str().expect("utf8")]);
+    let daemon = crate::Proc::spawn("tactiled", &["--config", dcfg.to_str().expect("utf8")]);
     (sim, daemon)
 }
 
 /// Wait until the daemon has calibrated its offsets off contact (no contact, not calibrating).
-#[allow(dead_code)] // as above
 pub fn wait_calibrated(sub: &StatusSub) -> ServoStatus {
     let calibrating = tactile_ipc::ServoReason::Calibrating as u32;
     wait_status(sub, 30, "the daemon calibrated, off contact", |s| {
@@ -106,11 +99,9 @@ pub fn wait_calibrated(sub: &StatusSub) -> ServoStatus {
 
 /// The PyPI iceoryx2 the Python peers need: the version of the Rust crate (shared-memory layouts of
 /// iceoryx2 itself differ between versions).
-#[allow(dead_code)] // used by the Python tests only
 pub const PYTHON_ICEORYX2: &str = "0.10.0";
 
 /// Whether the Python side can run; `Err` says why not.
-#[allow(dead_code)] // as above
 pub fn python_ready() -> Result<(), String> {
     let install = format!("install it with `python3 -m pip install iceoryx2=={PYTHON_ICEORYX2}`");
     let out = std::process::Command::new("python3")
@@ -139,7 +130,7 @@ pub fn python_ready() -> Result<(), String> {
 /// Whether a test of `what` (a Python peer) can run: true when python3 has the right iceoryx2;
 /// otherwise it says why and the test is skipped, unless `TACTILE_REQUIRE_PYTHON=1` (as in
 /// `.ci/run`), where it fails.
-#[allow(dead_code, clippy::panic)] // not every test binary runs Python; a test helper
+#[allow(clippy::panic)] // a test helper
 pub fn python_or_skip(what: &str) -> bool {
     match python_ready() {
         Ok(()) => true,

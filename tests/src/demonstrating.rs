@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 /// Demonstrations still running or queued on the simulator under `prefix`, from `tactile-sim
 /// ctl status`; `None` while it does not answer.
 pub fn demos_left(prefix: &str) -> Option<u32> {
-    let out = std::process::Command::new(tactile_tests::binary("tactile-sim").ok()?)
+    let out = std::process::Command::new(crate::binary("tactile-sim").ok()?)
         .args(["--prefix", prefix, "ctl", "status"])
         .stdin(std::process::Stdio::null())
         .output()
@@ -39,9 +39,9 @@ pub fn wait_demos_done(prefix: &str, secs: u64) {
 /// Start `tactile-train --prefix PREFIX record --sensor SENSOR --out OUT` with its stderr in
 /// `log`, and wait (up to 60 s) for the line that says it records: what a driver sends before
 /// it is not kept.
-pub fn start_recorder(prefix: &str, sensor: &Path, out: &Path, log: &Path) -> tactile_tests::Proc {
+pub fn start_recorder(prefix: &str, sensor: &Path, out: &Path, log: &Path) -> crate::Proc {
     let err = std::fs::File::create(log).expect("recorder log");
-    let child = std::process::Command::new(tactile_tests::binary("tactile-train").expect("binary"))
+    let child = std::process::Command::new(crate::binary("tactile-train").expect("binary"))
         .args(["--prefix", prefix, "record", "--sensor"])
         .arg(sensor)
         .arg("--out")
@@ -51,7 +51,7 @@ pub fn start_recorder(prefix: &str, sensor: &Path, out: &Path, log: &Path) -> ta
         .stderr(err)
         .spawn()
         .expect("tactile-train record");
-    let proc = tactile_tests::Proc::adopt("tactile-train record", child);
+    let proc = crate::Proc::adopt("tactile-train record", child);
     let deadline = Instant::now() + Duration::from_secs(60);
     while !std::fs::read_to_string(log)
         .is_ok_and(|s| s.contains("tactile-train record: recording to"))
