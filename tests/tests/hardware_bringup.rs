@@ -60,7 +60,11 @@ fn drives_tactiled(
     println!("{what}: {samples} samples, {served} cycles, {misses} misses");
     // A cycle is a sample served or a miss; a miss is the driver late by more than the deadline,
     // which a busy machine makes now and then: every sample that came is still served once.
-    assert_eq!(served - misses, samples, "every sample of the driver served");
+    assert_eq!(
+        served - misses,
+        samples,
+        "every sample of the driver served"
+    );
     assert!(
         samples >= 150,
         "the driver keeps 100 Hz: {samples} in about 2 s"
