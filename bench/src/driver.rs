@@ -3,9 +3,10 @@
 //! twist command as it arrives.
 //!
 //! It waits for an answer by polling the twist subscriber: it is the measuring instrument and
-//! knows an answer is coming, and a blocking wake-up of its own (about 100 µs on a VM, DESIGN.md
-//! §6) would be added to every figure. Every peer is timed by the same code; only the plain event
-//! wait's floor, whose point is both sides blocking, is waited for on the twist's event.
+//! knows an answer is coming, and a blocking wake-up of its own (slow on a VM: the event floor of
+//! docs/BENCHMARKS.md, section 2; DESIGN.md §6) would be added to every figure. Every peer is
+//! timed by the same code; only the plain event wait's floor, whose point is both sides blocking,
+//! is waited for on the twist's event.
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;

@@ -7,7 +7,6 @@ use tactile_core::dynamics::Method;
 use tactile_core::model::ServoFromData;
 use tactile_core::servo::{ServoParams, ServoTuning};
 
-use crate::trainer::MethodName;
 use crate::{Check, Config, IpcSection};
 
 /// `tactiled`'s configuration file.
@@ -49,8 +48,8 @@ pub enum DeadlineClock {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum WaitMode {
-    /// Block on the sample's event until the deadline: the most robust tail, about 100 µs of
-    /// wake-up on a VM at the median.
+    /// Block on the sample's event until the deadline: the most robust tail, the slowest
+    /// median (the event floor of docs/BENCHMARKS.md, section 2).
     Event,
     /// Sleep on the clock until `wake_lead_us` before the sample is due, poll until as long
     /// after, then block on the event: the fastest median, but a sample that comes before the
@@ -155,7 +154,7 @@ pub struct ModelSection {
     /// Model file loaded at start-up; none: wait for `tactilectl model load` or a publish.
     pub path: Option<PathBuf>,
     /// Inverse dynamics to use instead of the model's own (`NJ`, `LL`, `NG`).
-    pub inverse_dynamics: Option<MethodName>,
+    pub inverse_dynamics: Option<Method>,
 }
 
 /// `[servo]`: limits enforced whatever the model or target says. The servo's own tuning is
@@ -311,7 +310,7 @@ impl Default for RealtimeSection {
             lock_memory: true,
             deadline_periods: 1.5,
             // tactile-bench latency at 100 Hz on the 2-core VM: 150 µs keeps the loop under 5 % of
-            // a core (4.6 %) with the same median as 300 (6.0 %); docs/BENCHMARKS.md.
+            // a core with the median of 300 (docs/EXPERIMENTS.md, the predictive wake).
             wait: WaitMode::Hybrid,
             wake_lead_us: 150,
             clock: DeadlineClock::Monotonic,

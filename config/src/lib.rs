@@ -44,8 +44,8 @@ pub use sim::{
     SkinSection,
 };
 pub use trainer::{
-    Backend, DataSection, DynamicsName, FilterMode, GeodesicSection, LossWeights, MethodName,
-    Precision, TrainerConfig, TrainingSection,
+    Backend, DataSection, FilterMode, GeodesicSection, LossWeights, Precision, TrainerConfig,
+    TrainingSection,
 };
 pub use validate::{Check, Violation};
 

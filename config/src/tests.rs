@@ -159,12 +159,9 @@ fn an_explicit_path_comes_first() {
 }
 
 #[test]
-fn servo_section_maps_to_core_params_that_validate() {
+fn servo_section_maps_to_core_params() {
     let cfg = DaemonConfig::default();
-    let p = cfg
-        .servo
-        .params(0.01, cfg.model.inverse_dynamics.map(Into::into));
-    assert!(p.validate().is_ok());
+    let p = cfg.servo.params(0.01, cfg.model.inverse_dynamics);
     assert_eq!(p.tuning.max_linear_speed, cfg.servo.tuning.max_linear_speed);
 }
 

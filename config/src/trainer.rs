@@ -7,46 +7,6 @@ use tactile_core::model::MAX_STEP_SAMPLES;
 
 use crate::{Check, Config, IpcSection};
 
-/// An inverse dynamics method as written in files.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
-pub enum MethodName {
-    /// Neural-network Jacobian.
-    NJ,
-    /// Locally linear.
-    LL,
-    /// Negative gradient.
-    NG,
-}
-
-impl From<MethodName> for Method {
-    fn from(m: MethodName) -> Self {
-        match m {
-            MethodName::NJ => Method::NeuralJacobian,
-            MethodName::LL => Method::LocallyLinear,
-            MethodName::NG => Method::NegativeGradient,
-        }
-    }
-}
-
-/// A latent dynamics variant as written in files.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
-pub enum DynamicsName {
-    /// Non-linear (`h_fcnnNL`).
-    #[default]
-    NL,
-    /// Locally linear (`h_fcnnLL`).
-    LL,
-}
-
-impl From<DynamicsName> for DynamicsKind {
-    fn from(d: DynamicsName) -> Self {
-        match d {
-            DynamicsName::NL => DynamicsKind::NonLinear,
-            DynamicsName::LL => DynamicsKind::LocallyLinear,
-        }
-    }
-}
-
 /// `tactile-train`'s configuration file.
 #[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
@@ -196,9 +156,9 @@ impl Default for LossWeights {
 #[serde(default, deny_unknown_fields)]
 pub struct TrainingSection {
     /// Latent dynamics variant.
-    pub dynamics: DynamicsName,
+    pub dynamics: DynamicsKind,
     /// Inverse dynamics trained through `L_ID` and written as the model's default.
-    pub inverse_dynamics: MethodName,
+    pub inverse_dynamics: Method,
     /// Iterations.
     pub iterations: u64,
     /// Batch size.
@@ -250,8 +210,8 @@ pub struct TrainingSection {
 impl Default for TrainingSection {
     fn default() -> Self {
         Self {
-            dynamics: DynamicsName::NL,
-            inverse_dynamics: MethodName::NJ,
+            dynamics: DynamicsKind::NonLinear,
+            inverse_dynamics: Method::NeuralJacobian,
             iterations: 200_000,
             batch_size: 128,
             chain: 2,
@@ -346,8 +306,8 @@ impl Config for TrainerConfig {
         );
         c.int("geodesic.threads", g.threads, 0, 1024);
         let t = &self.training;
-        let kind: DynamicsKind = t.dynamics.into();
-        let method: Method = t.inverse_dynamics.into();
+        let kind: DynamicsKind = t.dynamics;
+        let method: Method = t.inverse_dynamics;
         c.require(
             "training.inverse_dynamics",
             method.dynamics() == kind,

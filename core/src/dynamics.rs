@@ -27,9 +27,6 @@
 //! Cholesky, and a singular system (only possible with `beta = 0` and rank-deficient `B`) gives
 //! `None` rather than a huge action.
 
-use std::fmt;
-use std::str::FromStr;
-
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 use crate::network::Dense;
@@ -149,21 +146,49 @@ impl LocallyLinearDynamics {
     }
 }
 
-/// Which latent forward dynamics a model carries.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Which latent forward dynamics a model carries; in files and configuration `NL`, `LL` (the
+/// one place these names are written: serde, `FromStr`, `Display` and the command lines'
+/// possible values, [`strum::VariantNames`], derive from it).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::Display,
+    strum::VariantNames,
+)]
 pub enum DynamicsKind {
     /// `h_fcnnNL`.
+    #[default]
+    #[serde(rename = "NL")]
+    #[strum(serialize = "NL")]
     NonLinear,
     /// `h_fcnnLL`.
+    #[serde(rename = "LL")]
+    #[strum(serialize = "LL")]
     LocallyLinear,
 }
 
 impl DynamicsKind {
+    /// Every name, as the command lines offer them.
+    pub const NAMES: &'static [&'static str] = <Self as strum::VariantNames>::VARIANTS;
+
     /// `NL` or `LL`.
     pub fn as_str(self) -> &'static str {
+        self.into()
+    }
+
+    /// The inverse dynamics a model of this dynamics runs by default: NJ for NL, LL for LL.
+    pub fn default_method(self) -> Method {
         match self {
-            DynamicsKind::NonLinear => "NL",
-            DynamicsKind::LocallyLinear => "LL",
+            DynamicsKind::NonLinear => Method::NeuralJacobian,
+            DynamicsKind::LocallyLinear => Method::LocallyLinear,
         }
     }
 
@@ -175,12 +200,6 @@ impl DynamicsKind {
             .map(Method::as_str)
             .collect();
         names.join(" or ")
-    }
-}
-
-impl fmt::Display for DynamicsKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
     }
 }
 
@@ -224,7 +243,9 @@ impl Dynamics {
     }
 }
 
-/// The three inverse dynamics of the paper; in files `NJ`, `LL`, `NG`.
+/// The three inverse dynamics of the paper; in files and configuration `NJ`, `LL`, `NG` (the
+/// one place these names are written: serde, `FromStr`, `Display` and the command lines'
+/// possible values, [`strum::VariantNames`], derive from it).
 #[derive(
     Debug,
     Clone,
@@ -235,50 +256,34 @@ impl Dynamics {
     serde::Serialize,
     serde::Deserialize,
     schemars::JsonSchema,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::Display,
+    strum::VariantNames,
 )]
+#[strum(ascii_case_insensitive)]
 pub enum Method {
     /// Neural-network Jacobian (NJ): linearised `h_fcnnNL` one model step back. Needs NL dynamics.
     #[serde(rename = "NJ", alias = "nj")]
+    #[strum(serialize = "NJ")]
     NeuralJacobian,
     /// Locally linear (LL): `A`, `B`, `c` from `h_fcnnLL`. Needs LL dynamics.
     #[serde(rename = "LL", alias = "ll")]
+    #[strum(serialize = "LL")]
     LocallyLinear,
     /// Negative gradient (NG) of the predicted distance at `a = 0`. Needs NL dynamics.
     #[serde(rename = "NG", alias = "ng")]
+    #[strum(serialize = "NG")]
     NegativeGradient,
 }
 
 impl Method {
+    /// Every name, as the command lines offer them.
+    pub const NAMES: &'static [&'static str] = <Self as strum::VariantNames>::VARIANTS;
+
     /// Short name as written in files and configuration: `NJ`, `LL`, `NG`.
     pub fn as_str(self) -> &'static str {
-        match self {
-            Method::NeuralJacobian => "NJ",
-            Method::LocallyLinear => "LL",
-            Method::NegativeGradient => "NG",
-        }
-    }
-}
-
-impl fmt::Display for Method {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// A name that is not `NJ`, `LL` or `NG`.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown inverse dynamics method {0:?}; expected one of NJ, LL, NG")]
-pub struct UnknownMethod(pub String);
-
-impl FromStr for Method {
-    type Err = UnknownMethod;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "NJ" | "nj" => Ok(Method::NeuralJacobian),
-            "LL" | "ll" => Ok(Method::LocallyLinear),
-            "NG" | "ng" => Ok(Method::NegativeGradient),
-            other => Err(UnknownMethod(other.to_owned())),
-        }
+        self.into()
     }
 }
 

@@ -561,11 +561,10 @@ impl Model {
                 format!("{FORMAT_VERSION} (this build reads only that)"),
             ));
         }
-        let kind = match get("dynamics", "NL or LL")? {
-            "NL" => DynamicsKind::NonLinear,
-            "LL" => DynamicsKind::LocallyLinear,
-            other => return Err(bad("dynamics", other, "NL or LL")),
-        };
+        let kind_s = get("dynamics", "NL or LL")?;
+        let kind = kind_s
+            .parse::<DynamicsKind>()
+            .map_err(|_| bad("dynamics", kind_s, "NL or LL"))?;
         let num = |key: &'static str, expected: &'static str| -> Result<f64, ModelError> {
             let v = get(key, expected)?;
             v.trim().parse::<f64>().map_err(|_| bad(key, v, expected))

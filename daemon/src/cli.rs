@@ -145,11 +145,6 @@ fn init_logging(level: LogLevel) {
     };
 }
 
-/// The real-time thread's stack. Locked whole by `mlockall(MCL_CURRENT)`, so it counts whole in
-/// the RSS (the default is 2 MiB). Measured high-water marks (the stack mapping's RSS with
-/// `lock_memory = false`, through start-up, calibration, a requested and a fault dump of the
-/// flight recorder): 288 KiB optimised, 716 KiB unoptimised (every temporary in its own slot:
-/// a 512 KiB stack overflowed in the debug build). About 3.5x and 5.7x that.
 /// A thread that reports a stuck control thread: an error when its heartbeat is older than
 /// `timeout_ns` (the loop has then disabled servoing by itself), and when it turns again.
 fn watch_control(
@@ -183,6 +178,13 @@ fn watch_control(
         .context("starting the control watch thread")
 }
 
+/// The real-time thread's stack. Locked whole by `mlockall(MCL_CURRENT)`, so it counts whole in
+/// the RSS (the default is 2 MiB). Each size is several times the thread's measured high-water
+/// mark in its build (the stack mapping's RSS with `lock_memory = false`, through start-up,
+/// calibration, a requested and a fault dump of the flight recorder; unoptimised, every
+/// temporary has its own slot: a 512 KiB stack overflowed in the debug build). The marks:
+/// docs/EXPERIMENTS.md, "2026-12-16, after commit d892a16: the RSS, the recorder's code and the
+/// loop's stack".
 const RT_STACK: usize = if cfg!(debug_assertions) {
     4 << 20
 } else {
@@ -359,7 +361,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             "removed stale iceoryx2 resources of dead processes"
         );
     }
-    let method = cfg.model.inverse_dynamics.map(Method::from);
+    let method = cfg.model.inverse_dynamics;
     let model = startup_model(&cfg, method)?;
     let (stop, reload) = signal_flags()?;
 

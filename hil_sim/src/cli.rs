@@ -7,9 +7,11 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
+use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::{Parser, Subcommand, ValueEnum};
 use tactile_config::condition::Condition;
 use tactile_config::{SimConfig, SimMode, SkinGeometry};
+use tactile_core::dynamics::Method;
 use tactile_ipc::{ControlStatus, ServiceNames, SimControlKind, SimControlRequest};
 use tactile_recording::{DemoSegment, Header, Motion as RecMotion, Record, Writer};
 
@@ -138,8 +140,8 @@ enum Command {
         #[arg(long, default_value = "models/default.safetensors")]
         model: PathBuf,
         /// Inverse dynamics instead of the model's own.
-        #[arg(long, value_parser = ["NJ", "LL", "NG"])]
-        inverse_dynamics: Option<String>,
+        #[arg(long, value_parser = PossibleValuesParser::new(Method::NAMES).try_map(|s| s.parse::<Method>()))]
+        inverse_dynamics: Option<Method>,
         /// Clock of the simulator: lockstep (as fast as the loop runs, deterministic) or real
         /// time (as on hardware).
         #[arg(long, default_value = "lockstep")]
@@ -381,7 +383,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 trials: *trials,
                 seed: cfg.sim.seed,
                 model: model.clone(),
-                inverse_dynamics: inverse_dynamics.clone(),
+                inverse_dynamics: *inverse_dynamics,
                 timeout_s: *timeout,
                 tolerance_mm: *tolerance_mm,
                 hold: eval::HoldRule {
@@ -472,7 +474,6 @@ fn eval(opts: &eval::EvalOptions, json: bool) -> anyhow::Result<ExitCode> {
             format!("{}", opts.model.display())
         },
         opts.inverse_dynamics
-            .as_deref()
             .map_or_else(String::new, |m| format!(" ({m})")),
         if opts.attach {
             "the running simulator's".to_owned()

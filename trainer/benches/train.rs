@@ -12,7 +12,8 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use tactile_config::{Backend, DynamicsName, MethodName, Precision, SimConfig, TrainerConfig};
+use tactile_config::{Backend, Precision, SimConfig, TrainerConfig};
+use tactile_core::dynamics::{DynamicsKind, Method};
 use tactile_trainer::pipeline::prepare;
 use tactile_trainer::train::Trainer;
 
@@ -44,43 +45,43 @@ fn bench(c: &mut Criterion) {
     for (name, dynamics, method, precision, backend) in [
         (
             "fused NL NJ f32 (default)",
-            DynamicsName::NL,
-            MethodName::NJ,
+            DynamicsKind::NonLinear,
+            Method::NeuralJacobian,
             Precision::F32,
             Backend::Fused,
         ),
         (
             "fused NL NJ f64",
-            DynamicsName::NL,
-            MethodName::NJ,
+            DynamicsKind::NonLinear,
+            Method::NeuralJacobian,
             Precision::F64,
             Backend::Fused,
         ),
         (
             "fused LL f32",
-            DynamicsName::LL,
-            MethodName::LL,
+            DynamicsKind::LocallyLinear,
+            Method::LocallyLinear,
             Precision::F32,
             Backend::Fused,
         ),
         (
             "candle NL NJ f32",
-            DynamicsName::NL,
-            MethodName::NJ,
+            DynamicsKind::NonLinear,
+            Method::NeuralJacobian,
             Precision::F32,
             Backend::Candle,
         ),
         (
             "candle NL NJ f64",
-            DynamicsName::NL,
-            MethodName::NJ,
+            DynamicsKind::NonLinear,
+            Method::NeuralJacobian,
             Precision::F64,
             Backend::Candle,
         ),
         (
             "candle LL f32",
-            DynamicsName::LL,
-            MethodName::LL,
+            DynamicsKind::LocallyLinear,
+            Method::LocallyLinear,
             Precision::F32,
             Backend::Candle,
         ),

@@ -11,8 +11,10 @@ use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use anyhow::{Context, bail};
+use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::{Parser, Subcommand};
-use tactile_config::{DynamicsName, MethodName, TrainerConfig};
+use tactile_config::TrainerConfig;
+use tactile_core::dynamics::DynamicsKind;
 use tactile_ipc::ServiceNames;
 use tactile_recording::{Header, Recording};
 
@@ -78,8 +80,8 @@ enum Command {
         #[arg(long)]
         iterations: Option<u64>,
         /// Latent dynamics (overrides training.dynamics): NL (with NJ inverse dynamics) or LL.
-        #[arg(long, value_parser = ["NL", "LL"])]
-        dynamics: Option<String>,
+        #[arg(long, value_parser = PossibleValuesParser::new(DynamicsKind::NAMES).try_map(|s| s.parse::<DynamicsKind>()))]
+        dynamics: Option<DynamicsKind>,
         /// Train without latent structure (no L_MDS, no L_CDP).
         #[arg(long)]
         no_lat_struct: bool,
@@ -293,13 +295,8 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 t.iterations = *n;
             }
             if let Some(d) = dynamics {
-                let (kind, method) = if d == "LL" {
-                    (DynamicsName::LL, MethodName::LL)
-                } else {
-                    (DynamicsName::NL, MethodName::NJ)
-                };
-                t.dynamics = kind;
-                t.inverse_dynamics = method;
+                t.dynamics = *d;
+                t.inverse_dynamics = d.default_method();
             }
             if *no_lat_struct {
                 t.lat_struct = false;

@@ -15,7 +15,6 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use sha2::{Digest, Sha256};
 use tactile_config::{TrainerConfig, TrainingSection};
-use tactile_core::dynamics::Method;
 use tactile_core::model::{Model, ModelMeta, ServoFromData};
 use tactile_recording::Recording;
 
@@ -593,7 +592,7 @@ pub fn model_meta(cfg: &TrainerConfig, prep: &Prepared) -> ModelMeta {
         source: d.describe(),
     });
     ModelMeta {
-        inverse_dynamics: Method::from(t.inverse_dynamics),
+        inverse_dynamics: t.inverse_dynamics,
         sample_rate_hz: f64::from(tactile_ipc::TACTILE_RATE_HZ),
         step_samples: cfg.data.servo_step_samples,
         beta: t.beta,
@@ -605,7 +604,7 @@ pub fn model_meta(cfg: &TrainerConfig, prep: &Prepared) -> ModelMeta {
             "tactile-train {}: {} dynamics, {} iterations, seed {}, lat_struct {}, id_loss {}, \
              recording {fingerprint}",
             env!("CARGO_PKG_VERSION"),
-            tactile_core::dynamics::DynamicsKind::from(t.dynamics),
+            t.dynamics,
             t.iterations,
             t.seed,
             t.lat_struct,

@@ -6,7 +6,8 @@
 
 use std::sync::OnceLock;
 
-use tactile_config::{Backend, DynamicsName, MethodName, Precision, SimConfig, TrainerConfig};
+use tactile_config::{Backend, Precision, SimConfig, TrainerConfig};
+use tactile_core::dynamics::{DynamicsKind, Method};
 use tactile_trainer::pipeline::{Prepared, prepare};
 use tactile_trainer::train::{Gradients, Losses, Trainer};
 
@@ -126,7 +127,7 @@ fn check(cfg: &tactile_config::TrainingSection, tag: &str, precision: Precision)
 }
 
 fn variant(
-    dynamics: DynamicsName,
+    dynamics: DynamicsKind,
     lat_struct: bool,
     id_loss: bool,
     chain: u32,
@@ -135,8 +136,8 @@ fn variant(
     let mut t = cfg.training.clone();
     t.dynamics = dynamics;
     t.inverse_dynamics = match dynamics {
-        DynamicsName::NL => MethodName::NJ,
-        DynamicsName::LL => MethodName::LL,
+        DynamicsKind::NonLinear => Method::NeuralJacobian,
+        DynamicsKind::LocallyLinear => Method::LocallyLinear,
     };
     t.lat_struct = lat_struct;
     t.id_loss = id_loss;
@@ -147,7 +148,7 @@ fn variant(
 #[test]
 fn the_nl_nj_step_has_candles_gradients() {
     check(
-        &variant(DynamicsName::NL, true, true, 2),
+        &variant(DynamicsKind::NonLinear, true, true, 2),
         "nl",
         Precision::F64,
     );
@@ -156,7 +157,7 @@ fn the_nl_nj_step_has_candles_gradients() {
 #[test]
 fn the_ll_step_has_candles_gradients() {
     check(
-        &variant(DynamicsName::LL, true, true, 2),
+        &variant(DynamicsKind::LocallyLinear, true, true, 2),
         "ll",
         Precision::F64,
     );
@@ -165,22 +166,22 @@ fn the_ll_step_has_candles_gradients() {
 #[test]
 fn the_variants_without_latent_structure_id_loss_or_chain_have_candles_gradients() {
     check(
-        &variant(DynamicsName::NL, false, true, 2),
+        &variant(DynamicsKind::NonLinear, false, true, 2),
         "no-lat",
         Precision::F64,
     );
     check(
-        &variant(DynamicsName::NL, true, false, 2),
+        &variant(DynamicsKind::NonLinear, true, false, 2),
         "no-id",
         Precision::F64,
     );
     check(
-        &variant(DynamicsName::NL, true, true, 1),
+        &variant(DynamicsKind::NonLinear, true, true, 1),
         "chain-1",
         Precision::F64,
     );
     check(
-        &variant(DynamicsName::LL, false, false, 1),
+        &variant(DynamicsKind::LocallyLinear, false, false, 1),
         "ll-bare",
         Precision::F64,
     );
@@ -189,12 +190,12 @@ fn the_variants_without_latent_structure_id_loss_or_chain_have_candles_gradients
 #[test]
 fn the_f32_step_has_candles_f32_gradients_within_single_precision() {
     check(
-        &variant(DynamicsName::NL, true, true, 2),
+        &variant(DynamicsKind::NonLinear, true, true, 2),
         "nl-f32",
         Precision::F32,
     );
     check(
-        &variant(DynamicsName::LL, true, true, 2),
+        &variant(DynamicsKind::LocallyLinear, true, true, 2),
         "ll-f32",
         Precision::F32,
     );

@@ -16,7 +16,9 @@ use crate::script::Script;
 use crate::stats;
 
 /// How long before each slot the driver stops sleeping and polls the clock (at most an eighth
-/// of a side's share of the period): longer than its timer's lateness here (p99 about 120 µs).
+/// of a side's share of the period): longer than its timer's lateness here at p99
+/// (docs/EXPERIMENTS.md, "2026-12-17 and 2026-12-18, commits 357bc94 and c6c9bfc: the driver on
+/// time, quiet and loaded").
 pub(super) const DRIVER_SPIN_NS: u64 = 250_000;
 
 /// One exchange's timing: the slot, how long its answer may take, whether it is measured.
@@ -30,8 +32,9 @@ pub(super) struct Slot {
     /// Since measuring began (s).
     pub(super) since_s: f64,
     /// The driver sleeps until this long before the slot and polls the clock from there, so
-    /// that it publishes on time (woken by the timer alone it is 60-120 µs late here, and
-    /// a late publish is noise in every side's schedule and round trip).
+    /// that it publishes on time (woken by the timer alone it is late here: docs/EXPERIMENTS.md,
+    /// "2026-12-17 and 2026-12-18, commits 357bc94 and c6c9bfc: the driver on time, quiet and
+    /// loaded"; and a late publish is noise in every side's schedule and round trip).
     pub(super) spin_ns: u64,
 }
 
@@ -46,7 +49,8 @@ pub(super) fn exchange(
     slow_bound_ns: u64,
 ) -> anyhow::Result<Option<usize>> {
     // The scheduler statistics before the slot, read while there is time (each is a procfs
-    // read of some 10 µs, which would make the publish late), then on time to the slot.
+    // read, long enough to make the publish late: docs/BENCHMARKS.md, section 2, "The driver
+    // publishes on time"), then on time to the slot.
     sleep_until_ns(slot.at_ns.saturating_sub(slot.spin_ns));
     let peer0 = side.clock.as_mut().and_then(ThreadClock::read);
     let me0 = me.as_mut().and_then(ThreadClock::read);

@@ -206,7 +206,7 @@ impl Slow {
 }
 
 /// What counts as slow at a period: a quarter of it, at most 500 µs (a plain event wait's p99.9
-/// on this machine when it is quiet; docs/BENCHMARKS.md).
+/// on this machine when it is quiet; docs/BENCHMARKS.md, section 2).
 pub fn slow_bound_ns(period_ns: u64) -> u64 {
     (period_ns / 4).min(500_000)
 }

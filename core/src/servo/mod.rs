@@ -26,7 +26,7 @@ use crate::{ACTION_DIM, Action, LATENT_DIM, Latent, Reading, pressure};
 mod params;
 mod state;
 
-pub use params::{ParamError, ServoParams, ServoTuning};
+pub use params::{ServoParams, ServoTuning};
 pub use state::{OffsetEstimator, ServoSnapshot, ServoState};
 
 /// Depth of the history ring: more than [`MAX_STEP_SAMPLES`] entries.
@@ -1058,30 +1058,13 @@ mod tests {
     }
 
     #[test]
-    fn offsets_and_params_are_checked() {
+    fn offsets_are_checked() {
         let mut est = OffsetEstimator::default();
         assert_eq!(est.offsets(), None);
         assert!(est.push(&Reading::from_element(10.0)));
         assert!(est.push(&Reading::from_element(20.0)));
         assert!(!est.push(&Reading::from_element(f64::NAN)));
         assert_eq!(est.offsets(), Some(Reading::from_element(15.0)));
-        assert!(ServoParams::default().validate().is_ok());
-        let bad = ServoParams {
-            tuning: ServoTuning {
-                max_linear_speed: -1.0,
-                ..ServoTuning::default()
-            },
-            ..ServoParams::default()
-        };
-        assert_eq!(bad.validate().map_err(|e| e.name), Err("max_linear_speed"));
-        let bad = ServoParams {
-            tuning: ServoTuning {
-                deadband: f64::NAN,
-                ..ServoTuning::default()
-            },
-            ..ServoParams::default()
-        };
-        assert!(bad.validate().is_err());
     }
 
     /// The delay compensation's `lead` is the commanded motion the filter hides: after a long

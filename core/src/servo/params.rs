@@ -3,7 +3,6 @@
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 use crate::dynamics::Method;
 
@@ -141,98 +140,6 @@ impl Default for ServoParams {
             period_s: 0.01,
             method: None,
             tuning: ServoTuning::default(),
-        }
-    }
-}
-
-/// A servo parameter out of range.
-#[derive(Debug, Error, Clone, PartialEq)]
-#[error("servo parameter `{name}` = {value} is out of range; expected {expected}")]
-pub struct ParamError {
-    /// Which parameter.
-    pub name: &'static str,
-    /// Its value.
-    pub value: f64,
-    /// The allowed range.
-    pub expected: &'static str,
-}
-
-impl ServoParams {
-    /// Every limit finite and positive, the dead-band finite and not negative.
-    pub fn validate(&self) -> Result<(), ParamError> {
-        for (name, value) in [
-            ("period_s", self.period_s),
-            ("max_linear_speed", self.tuning.max_linear_speed),
-            ("max_angular_speed", self.tuning.max_angular_speed),
-            ("max_normal_speed", self.tuning.max_normal_speed),
-            ("max_linear_accel", self.tuning.max_linear_accel),
-            ("max_angular_accel", self.tuning.max_angular_accel),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(ParamError {
-                    name,
-                    value,
-                    expected: "a finite number > 0",
-                });
-            }
-        }
-        if !(self.tuning.pressure_weight.is_finite() && self.tuning.pressure_weight > 0.0) {
-            return Err(ParamError {
-                name: "pressure_weight",
-                value: self.tuning.pressure_weight,
-                expected: "a finite number > 0",
-            });
-        }
-        if let Some(&value) = self
-            .tuning
-            .action_scale
-            .iter()
-            .find(|v| !(v.is_finite() && **v > 0.0))
-        {
-            return Err(ParamError {
-                name: "action_scale",
-                value,
-                expected: "six finite numbers > 0",
-            });
-        }
-        let f = self.tuning.regain_fraction;
-        if !(f.is_finite() && f > 0.0 && f <= 1.0) {
-            return Err(ParamError {
-                name: "regain_fraction",
-                value: f,
-                expected: "a number in (0, 1]",
-            });
-        }
-        let t = &self.tuning;
-        let closed = [
-            (
-                "pressure_gain",
-                t.pressure_gain,
-                0.0,
-                f64::MAX,
-                "a finite number >= 0",
-            ),
-            ("regain_s", t.regain_s, 0.0, 60.0, "0 to 60 s"),
-            ("time_constant_s", t.time_constant_s, 0.0, 60.0, "0 to 60 s"),
-            ("resume_factor", t.resume_factor, 1.0, 100.0, "1 to 100"),
-            (
-                "deadband",
-                t.deadband,
-                0.0,
-                f64::MAX,
-                "a finite number >= 0",
-            ),
-        ];
-        match closed
-            .into_iter()
-            .find(|(_, v, lo, hi, _)| !(v.is_finite() && (*lo..=*hi).contains(v)))
-        {
-            Some((name, value, _, _, expected)) => Err(ParamError {
-                name,
-                value,
-                expected,
-            }),
-            None => Ok(()),
         }
     }
 }

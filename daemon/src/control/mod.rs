@@ -158,7 +158,7 @@ impl Control {
     }
 
     fn method(&self) -> Option<Method> {
-        self.cfg.model.inverse_dynamics.map(Method::from)
+        self.cfg.model.inverse_dynamics
     }
 
     /// Serve until `stop`; reload the configuration when `reload` is set.

@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 
 use sha2::{Digest, Sha256};
 use tactile_config::DaemonConfig;
-use tactile_core::dynamics::Method;
 
 use tactile_ipc::{MODEL_CAPACITY, ModelUpdate};
 
@@ -38,7 +37,7 @@ impl Control {
     ) {
         cfg.servo.params_for(
             1.0 / f64::from(cfg.realtime.rate_hz),
-            cfg.model.inverse_dynamics.map(Method::from),
+            cfg.model.inverse_dynamics,
             model.and_then(|l| l.model.meta.servo.as_ref()),
         )
     }

@@ -56,7 +56,7 @@ pub struct EvalOptions {
     /// The model file the daemon runs.
     pub model: PathBuf,
     /// Inverse dynamics instead of the model's own (`NJ`, `LL`, `NG`).
-    pub inverse_dynamics: Option<String>,
+    pub inverse_dynamics: Option<tactile_core::dynamics::Method>,
     /// Servo time per trial (s of simulated time).
     pub timeout_s: f64,
     /// Success tolerance on the contact point (mm).

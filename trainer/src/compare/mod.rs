@@ -26,7 +26,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use tactile_config::{DynamicsName, MethodName, TrainerConfig};
+use tactile_config::TrainerConfig;
+use tactile_core::dynamics::{DynamicsKind, Method};
 use tactile_core::model::Model;
 
 use crate::eval::{ChainDetails, EvalOptions, Evaluation, chain_details, evaluate};
@@ -37,7 +38,7 @@ use crate::report::write_report_leaving_out_empty;
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Variant {
     pub(crate) label: &'static str,
-    dynamics: DynamicsName,
+    dynamics: DynamicsKind,
     lat_struct: bool,
     id_loss: bool,
 }
@@ -45,31 +46,31 @@ pub(crate) struct Variant {
 pub(crate) const VARIANTS: [Variant; 5] = [
     Variant {
         label: "NL_LatStruct_ID",
-        dynamics: DynamicsName::NL,
+        dynamics: DynamicsKind::NonLinear,
         lat_struct: true,
         id_loss: true,
     },
     Variant {
         label: "NL_LatStruct_noID",
-        dynamics: DynamicsName::NL,
+        dynamics: DynamicsKind::NonLinear,
         lat_struct: true,
         id_loss: false,
     },
     Variant {
         label: "NL_noLatStruct_ID",
-        dynamics: DynamicsName::NL,
+        dynamics: DynamicsKind::NonLinear,
         lat_struct: false,
         id_loss: true,
     },
     Variant {
         label: "NL_noLatStruct_noID",
-        dynamics: DynamicsName::NL,
+        dynamics: DynamicsKind::NonLinear,
         lat_struct: false,
         id_loss: false,
     },
     Variant {
         label: "LL_LatStruct_ID",
-        dynamics: DynamicsName::LL,
+        dynamics: DynamicsKind::LocallyLinear,
         lat_struct: true,
         id_loss: true,
     },
@@ -81,8 +82,8 @@ impl Variant {
         let mut c = cfg.clone();
         c.training.dynamics = self.dynamics;
         c.training.inverse_dynamics = match self.dynamics {
-            DynamicsName::NL => MethodName::NJ,
-            DynamicsName::LL => MethodName::LL,
+            DynamicsKind::NonLinear => Method::NeuralJacobian,
+            DynamicsKind::LocallyLinear => Method::LocallyLinear,
         };
         c.training.lat_struct = self.lat_struct;
         c.training.id_loss = self.id_loss;
@@ -439,7 +440,5 @@ fn existing(path: &Path, c: &TrainerConfig) -> Option<Model> {
         "{} iterations, seed {}, lat_struct {}, id_loss {}",
         c.training.iterations, c.training.seed, c.training.lat_struct, c.training.id_loss
     );
-    (m.meta.description.contains(&want)
-        && m.dynamics.kind() == tactile_core::dynamics::DynamicsKind::from(c.training.dynamics))
-    .then_some(m)
+    (m.meta.description.contains(&want) && m.dynamics.kind() == c.training.dynamics).then_some(m)
 }

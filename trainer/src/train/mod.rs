@@ -133,7 +133,7 @@ impl Trainer {
     /// Fresh networks of `cfg.dynamics`, initialised from `cfg.seed`.
     pub fn new(cfg: &TrainingSection) -> anyhow::Result<Self> {
         let device = Device::Cpu;
-        let kind = DynamicsKind::from(cfg.dynamics);
+        let kind = cfg.dynamics;
         let varmap = VarMap::new();
         let dtype = match cfg.precision {
             tactile_config::Precision::F32 => DType::F32,
