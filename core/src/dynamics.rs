@@ -26,6 +26,11 @@
 //! `B B^T + beta/dt^2 I` is 3 x 3 and symmetric positive definite for `beta > 0`; it is solved by
 //! Cholesky, and a singular system (only possible with `beta = 0` and rank-deficient `B`) gives
 //! `None` rather than a huge action.
+//!
+//! # Size
+//!
+//! Over 800 lines, of which about 300 are the tests (each inverse dynamics against an independent
+//! solution); the code is the paper's section III-C and III-D in one place.
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 

@@ -30,6 +30,12 @@
 //! Reading checks everything: a missing, unexpected, mis-shaped, mistyped or non-finite tensor,
 //! missing or malformed metadata, and a hash that does not match are each an error naming the
 //! tensor or key and what was expected. The crate does no I/O: read the file's bytes yourself.
+//!
+//! # Size
+//!
+//! Over 800 lines, as one idea: the file's writer and its reader are one contract, each tensor and
+//! metadata key written and checked in the same file so the two cannot drift; a third of it is the
+//! tests (every refusal named).
 
 use std::collections::BTreeMap;
 use std::fmt;

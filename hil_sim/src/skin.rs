@@ -17,6 +17,12 @@
 //! finger axis from the pad's centre line (rad); on the pad `u` is the position along `x` (m) and
 //! `v` the finger's yaw about the pad normal (rad), since a flat pad touches a cylinder along a
 //! line whose position along `x` and angle are all there is to know.
+//!
+//! # Size
+//!
+//! Over 800 lines, as one idea: the skin of each built-in shape (BioTac, dome, pad: surface points,
+//! sites, skin coordinates) is data beside the code that projects and locates on it; the shapes
+//! share every function, so a file per shape would repeat them.
 
 use std::f64::consts::{FRAC_PI_2, PI};
 

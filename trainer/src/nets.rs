@@ -24,6 +24,12 @@
 //! it (1e-5 on outputs, 1e-6 on Jacobians) and the 3 x 3 solves of the inverse-dynamics loss
 //! are then free of single-precision round-off. Input normalisation ([`normalize_readings`]) is
 //! a fixed preprocessing step, not a trained layer.
+//!
+//! # Size
+//!
+//! Over 800 lines, as one idea: the paper's networks in candle (encoder, decoder, both dynamics,
+//! batch normalisation) and their export to `core`, whose layer-for-layer parity with `core` is
+//! checked in `tests/`; split, a network and its export would sit apart.
 
 use candle_core::{D, DType, Device, Result, Tensor, Var, bail};
 use candle_nn::{Init, VarBuilder};

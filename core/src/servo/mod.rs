@@ -15,6 +15,12 @@
 //! [`step`] allocates nothing, takes no lock, reads no clock and logs nothing; the same inputs
 //! from the same state give bit-identical outputs. Faults (a non-finite input, an inverse
 //! dynamics with no solution) give a zero twist and say why in [`CycleOutput::mode`].
+//!
+//! # Size
+//!
+//! Over 800 lines, of which about 740 are the tests (the servo's behaviour: limits, the dead band
+//! and hold, delay compensation, regain, faults), kept beside the step they specify; the code
+//! itself is under 500.
 
 use nalgebra::{Matrix3, SMatrix};
 

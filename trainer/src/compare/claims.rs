@@ -8,6 +8,11 @@
 //! with `k - 1` degrees of freedom, paired by seed): the claim **holds** when every interval it
 //! needs lies below zero, **does not hold** when one lies above zero, and is **not resolved**
 //! otherwise. With one seed there is no interval; the verdict is then the sign, and says so.
+//!
+//! # Size
+//!
+//! Over 800 lines, as one idea: each of the paper's claims with its judgement and the tables that
+//! show it, one function each, in the order of the report.
 
 use tactile_core::Reading;
 

@@ -20,6 +20,12 @@
 //! 3. `L_totalDyn`: the dynamics network in training mode on `(z_{t-1}, a_{t-1})` (the LL
 //!    network on `z_{t-1}` and `z_t` as one batch), `L_ID` through its Jacobian (NJ) or its
 //!    matrices (LL), the chained prediction in training mode again; backward.
+//!
+//! # Size
+//!
+//! Over 800 lines, as one idea: the forward and backward passes of one training step, written out
+//! by hand in the order they run (the kernels are in `kernels`); a split would cut a pass from its
+//! gradient.
 
 // The small per-sample matrices (3 x 3, 3 x 6, 3 x 9) are written with indices, as their
 // formulas are: one index addresses several arrays at once.
