@@ -657,17 +657,23 @@ fn drain(ports: &Ports, live: &mut Live, now: u64, control: bool) -> Result<(), 
     {
         live.take_command(&c, now);
     }
-    while control
-        && let Some(active) = ports
-            .control
-            .receive()
-            .map_err(|e| ServeError::transport("receive control", e))?
-    {
-        let resp = live.handle(&active, now);
-        // A client that left before its answer is not our failure.
-        let _ = active.send_copy(resp);
-    }
+    while control && answer_request(ports, live, now)? {}
     Ok(())
+}
+
+/// Answer one control request if one is there; whether one was.
+fn answer_request(ports: &Ports, live: &mut Live, now: u64) -> Result<bool, ServeError> {
+    let Some(active) = ports
+        .control
+        .receive()
+        .map_err(|e| ServeError::transport("receive control", e))?
+    else {
+        return Ok(false);
+    };
+    let resp = live.handle(&active, now);
+    // A client that left before its answer is not our failure.
+    let _ = active.send_copy(resp);
+    Ok(true)
 }
 
 /// Lockstep with a grant ([`SimControlKind::Advance`]): wait, serving control requests, until a
@@ -730,15 +736,7 @@ fn wait_for_answer(
             }
         }
         // Metered: requests wait for the hold (see `run`).
-        while live.grant.is_none()
-            && let Some(active) = ports
-                .control
-                .receive()
-                .map_err(|e| ServeError::transport("receive control", e))?
-        {
-            let resp = live.handle(&active, now);
-            let _ = active.send_copy(resp);
-        }
+        while live.grant.is_none() && answer_request(ports, live, now)? {}
         // During a demonstration nobody commands: do not wait.
         if live.demo.is_some() {
             return Ok(());

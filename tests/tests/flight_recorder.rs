@@ -203,18 +203,34 @@ fn configs(dir: &Path, names: &ServiceNames, recorder: &str) -> (PathBuf, PathBu
     tactile_tests::system::realtime_configs(dir, names, 10, &extra)
 }
 
+/// The simulator and a daemon whose `[recorder]` is `recorder`, under `names`, configured in
+/// `dir`: a node (kept for the subscriber), the daemon's status, the two processes.
+fn start(
+    dir: &Path,
+    names: &ServiceNames,
+    recorder: &str,
+) -> (
+    iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    tactile_tests::system::StatusSub,
+    Proc,
+    Proc,
+) {
+    let (dcfg, scfg) = configs(dir, names, recorder);
+    let node = node();
+    let status = status_sub(&node, names);
+    let sim = Proc::spawn(
+        "tactile-sim",
+        &["--config", scfg.to_str().expect("utf8"), "run"],
+    );
+    let daemon = Proc::spawn("tactiled", &["--config", dcfg.to_str().expect("utf8")]);
+    (node, status, sim, daemon)
+}
+
 #[test]
 fn a_recording_cut_short_by_sigkill_replays_up_to_its_last_complete_record() {
     let names = ServiceNames::unique("test-flight/killed").expect("prefix");
     let dir = tempfile::tempdir().expect("tmp");
-    let (dcfg, scfg) = configs(dir.path(), &names, "mode = \"continuous\"");
-    let node = node();
-    let status = status_sub(&node, &names);
-    let _sim = Proc::spawn(
-        "tactile-sim",
-        &["--config", scfg.to_str().expect("utf8"), "run"],
-    );
-    let mut daemon = Proc::spawn("tactiled", &["--config", dcfg.to_str().expect("utf8")]);
+    let (_node, status, _sim, mut daemon) = start(dir.path(), &names, "mode = \"continuous\"");
     // Over two seconds of cycles: the recorder has flushed (every second) at least once.
     wait_status(&status, 60, "300 cycles", |s| s.cycles > 300);
     daemon.kill9();
@@ -246,18 +262,11 @@ fn a_recording_cut_short_by_sigkill_replays_up_to_its_last_complete_record() {
 fn a_ring_dump_on_request_replays_bit_identical_from_its_first_keyframe() {
     let names = ServiceNames::unique("test-flight/ring").expect("prefix");
     let dir = tempfile::tempdir().expect("tmp");
-    let (dcfg, scfg) = configs(
+    let (_node, status, _sim, mut daemon) = start(
         dir.path(),
         &names,
         "mode = \"ring\"\nring_seconds = 2\nkeyframe_every = 50",
     );
-    let node = node();
-    let status = status_sub(&node, &names);
-    let _sim = Proc::spawn(
-        "tactile-sim",
-        &["--config", scfg.to_str().expect("utf8"), "run"],
-    );
-    let mut daemon = Proc::spawn("tactiled", &["--config", dcfg.to_str().expect("utf8")]);
     wait_status(&status, 60, "400 cycles", |s| s.cycles > 400);
 
     let ctl = |args: &[&str]| {

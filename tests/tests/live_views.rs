@@ -244,15 +244,15 @@ fn read_valid(
 }
 
 /// A simulator and a daemon in real time under a prefix of their own, calibrated, this test's
-/// turn held.
+/// turn held. (Fields drop in order: the processes first, the turn last.)
 struct System {
-    _turn: std::sync::MutexGuard<'static, ()>,
-    names: ServiceNames,
-    dir: tempfile::TempDir,
-    _node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
-    status: tactile_tests::system::StatusSub,
     _sim: Proc,
     daemon: Proc,
+    status: tactile_tests::system::StatusSub,
+    _node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    dir: tempfile::TempDir,
+    names: ServiceNames,
+    _turn: std::sync::MutexGuard<'static, ()>,
 }
 
 impl System {
@@ -293,16 +293,8 @@ fn place_contact(dir: &std::path::Path, status: &tactile_tests::system::StatusSu
 
 #[test]
 fn the_foxglove_bridge_serves_every_topic_with_its_schema_and_a_stalled_viewer_costs_nothing() {
-    let System {
-        _turn,
-        names,
-        dir,
-        _node,
-        status,
-        _sim,
-        mut daemon,
-    } = System::start("test-live/foxglove");
-    let (mut bridge, addr) = start_bridge(&names);
+    let mut sys = System::start("test-live/foxglove");
+    let (mut bridge, addr) = start_bridge(&sys.names);
 
     let mut ws = connect(&addr);
     let mut want: Vec<&str> = JSON_TOPICS.to_vec();
@@ -347,16 +339,16 @@ fn the_foxglove_bridge_serves_every_topic_with_its_schema_and_a_stalled_viewer_c
     let mut stalled = connect(&addr);
     let stalled_channels = advertised(&mut stalled, &want);
     let _ = subscribe(&mut stalled, &stalled_channels);
-    let before = wait_status(&status, 10, "a status", |_| true);
+    let before = wait_status(&sys.status, 10, "a status", |_| true);
     let t0 = Instant::now();
     let mut received = 0usize;
     while t0.elapsed() < Duration::from_secs(4) {
         if let Some(Message::Binary(_)) = next(&mut ws) {
             received += 1;
         }
-        while status.receive().expect("receive").is_some() {}
+        while sys.status.receive().expect("receive").is_some() {}
     }
-    let after = wait_status(&status, 10, "a status", |_| true);
+    let after = wait_status(&sys.status, 10, "a status", |_| true);
     let samples = after.sample_seq - before.sample_seq;
     let cycles = after.cycles - before.cycles;
     println!(
@@ -376,12 +368,12 @@ fn the_foxglove_bridge_serves_every_topic_with_its_schema_and_a_stalled_viewer_c
 
     // Servoing: in contact, a target captured, enabled; every message still fits its schema,
     // and the status carries the target and its distance.
-    place_contact(dir.path(), &status);
+    place_contact(sys.dir.path(), &sys.status);
     let ctl = |args: &[&str]| {
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
             let out = Command::new(binary("tactilectl").expect("tactilectl"))
-                .args(["--prefix", names.prefix()])
+                .args(["--prefix", sys.names.prefix()])
                 .args(args)
                 .output()
                 .expect("tactilectl");
@@ -394,7 +386,7 @@ fn the_foxglove_bridge_serves_every_topic_with_its_schema_and_a_stalled_viewer_c
     };
     ctl(&["target", "capture"]);
     ctl(&["enable"]);
-    wait_status(&status, 10, "enabled with a target", |s| {
+    wait_status(&sys.status, 10, "enabled with a target", |s| {
         s.enabled == 1 && s.has_target == 1
     });
     // Messages from before (still queued for this viewer) are checked, not counted.
@@ -421,7 +413,7 @@ fn the_foxglove_bridge_serves_every_topic_with_its_schema_and_a_stalled_viewer_c
 
     let (code, log) = bridge.stop();
     assert_eq!(code, Some(0), "the bridge on SIGTERM: {log}");
-    let (code, log) = daemon.stop();
+    let (code, log) = sys.daemon.stop();
     assert_eq!(code, Some(0), "{log}");
 }
 
@@ -472,15 +464,7 @@ impl Drop for Tmux {
 
 #[test]
 fn tactilectl_top_in_a_real_terminal_shows_the_loop_and_its_keys_drive_the_daemon() {
-    let System {
-        _turn,
-        names,
-        dir,
-        _node,
-        status,
-        _sim,
-        mut daemon,
-    } = System::start("test-live/top");
+    let mut sys = System::start("test-live/top");
     let tmux = Tmux {
         socket: format!("tactile-test-{}", std::process::id()),
     };
@@ -488,7 +472,7 @@ fn tactilectl_top_in_a_real_terminal_shows_the_loop_and_its_keys_drive_the_daemo
     let cmd = format!(
         "{} --prefix {} top; echo top-exited-$?; sleep 30",
         ctl.display(),
-        names.prefix()
+        sys.names.prefix()
     );
     let out = tmux.run(&[
         "new-session",
@@ -510,18 +494,18 @@ fn tactilectl_top_in_a_real_terminal_shows_the_loop_and_its_keys_drive_the_daemo
     });
 
     // In contact (the simulator's control), then the keys.
-    place_contact(dir.path(), &status);
+    place_contact(sys.dir.path(), &sys.status);
     tmux.wait_screen(20, "idle on screen", |s| s.contains(" idle "));
     tmux.keys("t");
-    wait_status(&status, 10, "a target captured by `t`", |s| {
+    wait_status(&sys.status, 10, "a target captured by `t`", |s| {
         s.has_target == 1
     });
     tmux.keys("e");
-    wait_status(&status, 10, "enabled by `e`", |s| s.enabled == 1);
+    wait_status(&sys.status, 10, "enabled by `e`", |s| s.enabled == 1);
     let screen = tmux.wait_screen(10, "enabled on screen", |s| s.contains("enabled"));
     println!("{screen}");
     tmux.keys("d");
-    wait_status(&status, 10, "disabled by `d`", |s| s.enabled == 0);
+    wait_status(&sys.status, 10, "disabled by `d`", |s| s.enabled == 0);
     tmux.keys("q");
     let screen = tmux.wait_screen(10, "top exiting with 0", |s| s.contains("top-exited-0"));
     // The alternate screen is gone: the shell's line is on the normal screen.
@@ -529,7 +513,7 @@ fn tactilectl_top_in_a_real_terminal_shows_the_loop_and_its_keys_drive_the_daemo
         !screen.contains("electrodes"),
         "the terminal was not restored:\n{screen}"
     );
-    let (code, log) = daemon.stop();
+    let (code, log) = sys.daemon.stop();
     assert_eq!(code, Some(0), "{log}");
 }
 

@@ -29,6 +29,11 @@ fn stdout(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// The peer exited with 0, or the test fails with what it printed.
+fn succeeded(out: &Output) {
+    assert_eq!(out.status.code(), Some(0), "{}{}", stdout(out), stderr(out));
+}
+
 fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
@@ -208,13 +213,7 @@ fn a_python_peer_reads_the_status_and_sets_targets() {
 
     // capture: ok in contact; the daemon's target is what Python printed.
     let out = peer(&prefix, &["capture"]);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}{}",
-        stdout(&out),
-        stderr(&out)
-    );
+    succeeded(&out);
     let resp = json_lines(&out).unwrap_or_else(|e| panic!("capture printed a non-JSON line: {e}"));
     assert_eq!(resp.len(), 1, "{}", stdout(&out));
     let resp = &resp[0];
@@ -258,13 +257,7 @@ fn a_python_peer_reads_the_status_and_sets_targets() {
             args[2].as_str(),
         ],
     );
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}{}",
-        stdout(&out),
-        stderr(&out)
-    );
+    succeeded(&out);
     let bits = mid.map(f64::to_bits);
     wait_status(&status, 10, "the latent target in the status", |s| {
         s.has_target == 1 && s.target.map(f64::to_bits) == bits

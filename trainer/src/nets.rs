@@ -347,105 +347,76 @@ impl Mlp3 {
     }
 }
 
-/// The encoder `f_enc`, normalised readings `(N, 19)` to latent states `(N, 3)`.
-#[derive(Debug, Clone)]
-pub struct Encoder(Mlp3);
+/// The encoder and the decoder: an [`Mlp3`] under a name, with the same passes and an export
+/// to `core`'s network of that name (written once here, for both).
+macro_rules! auto_encoder_half {
+    ($(#[$doc:meta])* $name:ident, $prefix:literal, $widths:expr, $core:ident, $input:literal) => {
+        $(#[$doc])*
+        #[derive(Debug, Clone)]
+        pub struct $name(Mlp3);
 
-impl Encoder {
-    /// Parameters `encoder.{0,1,2,3}.*` under `vb`, initialised from `rng`.
-    pub fn new<R: Rng + ?Sized>(vb: &VarBuilder, bn: BatchNormConfig, rng: &mut R) -> Result<Self> {
-        Mlp3::new(
-            "encoder",
-            "3",
-            [N_ELECTRODES, 19, 12, 6, LATENT_DIM],
-            bn,
-            vb,
-            rng,
-        )
-        .map(Self)
-    }
+        impl $name {
+            #[doc = concat!("Parameters `", $prefix, ".{0,1,2,3}.*` under `vb`, initialised from `rng`.")]
+            pub fn new<R: Rng + ?Sized>(
+                vb: &VarBuilder,
+                bn: BatchNormConfig,
+                rng: &mut R,
+            ) -> Result<Self> {
+                Mlp3::new($prefix, "3", $widths, bn, vb, rng).map(Self)
+            }
 
-    /// `z = f_enc(x)`; `train` selects batch statistics (and updates the running ones).
-    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        self.0.forward_t(x, train)
-    }
+            #[doc = concat!("The forward pass on `", $input, "`; `train` selects batch statistics (and updates the running ones).")]
+            pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+                self.0.forward_t(x, train)
+            }
 
-    /// Eval-mode forward pass (running statistics), the function [`Self::export`] gives `core`.
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.forward_t(x, false)
-    }
+            /// Eval-mode forward pass (running statistics), the function [`Self::export`] gives
+            /// `core`.
+            pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+                self.forward_t(x, false)
+            }
 
-    /// The hidden layers, in order.
-    pub fn hidden(&self) -> &[Hidden; 3] {
-        &self.0.hidden
-    }
+            /// The hidden layers, in order.
+            pub fn hidden(&self) -> &[Hidden; 3] {
+                &self.0.hidden
+            }
 
-    /// The running statistics, named `encoder.<i>.bn.running_{mean,var}`.
-    pub fn buffers(&self) -> Vec<(String, Tensor)> {
-        detached(self.0.buffers())
-    }
+            #[doc = concat!("The running statistics, named `", $prefix, ".<i>.bn.running_{mean,var}`.")]
+            pub fn buffers(&self) -> Vec<(String, Tensor)> {
+                detached(self.0.buffers())
+            }
 
-    /// `core`'s encoder, batch normalisation folded in.
-    pub fn export(&self) -> Result<network::Encoder> {
-        let m = &self.0;
-        Ok(network::Encoder {
-            l0: m.hidden[0].export(&m.name("0"))?,
-            l1: m.hidden[1].export(&m.name("1"))?,
-            l2: m.hidden[2].export(&m.name("2"))?,
-            l3: m.out.export(&m.name("3"))?,
-        })
-    }
+            /// `core`'s network, batch normalisation folded in.
+            pub fn export(&self) -> Result<network::$core> {
+                let m = &self.0;
+                Ok(network::$core {
+                    l0: m.hidden[0].export(&m.name("0"))?,
+                    l1: m.hidden[1].export(&m.name("1"))?,
+                    l2: m.hidden[2].export(&m.name("2"))?,
+                    l3: m.out.export(&m.name("3"))?,
+                })
+            }
+        }
+    };
 }
 
-/// The decoder `f_dec`, latent states `(N, 3)` to normalised readings `(N, 19)`.
-#[derive(Debug, Clone)]
-pub struct Decoder(Mlp3);
+auto_encoder_half!(
+    /// The encoder `f_enc`, normalised readings `(N, 19)` to latent states `(N, 3)`.
+    Encoder,
+    "encoder",
+    [N_ELECTRODES, 19, 12, 6, LATENT_DIM],
+    Encoder,
+    "normalised readings"
+);
 
-impl Decoder {
-    /// Parameters `decoder.{0,1,2,3}.*` under `vb`, initialised from `rng`.
-    pub fn new<R: Rng + ?Sized>(vb: &VarBuilder, bn: BatchNormConfig, rng: &mut R) -> Result<Self> {
-        Mlp3::new(
-            "decoder",
-            "3",
-            [LATENT_DIM, 6, 12, 19, N_ELECTRODES],
-            bn,
-            vb,
-            rng,
-        )
-        .map(Self)
-    }
-
-    /// `x = f_dec(z)`; `train` selects batch statistics (and updates the running ones).
-    pub fn forward_t(&self, z: &Tensor, train: bool) -> Result<Tensor> {
-        self.0.forward_t(z, train)
-    }
-
-    /// Eval-mode forward pass, the function [`Self::export`] gives `core`.
-    pub fn forward(&self, z: &Tensor) -> Result<Tensor> {
-        self.forward_t(z, false)
-    }
-
-    /// The hidden layers, in order.
-    pub fn hidden(&self) -> &[Hidden; 3] {
-        &self.0.hidden
-    }
-
-    /// The running statistics, named `decoder.<i>.bn.running_{mean,var}`.
-    pub fn buffers(&self) -> Vec<(String, Tensor)> {
-        detached(self.0.buffers())
-    }
-
-    /// `core`'s decoder, batch normalisation folded in.
-    pub fn export(&self) -> Result<network::Decoder> {
-        let m = &self.0;
-        Ok(network::Decoder {
-            l0: m.hidden[0].export(&m.name("0"))?,
-            l1: m.hidden[1].export(&m.name("1"))?,
-            l2: m.hidden[2].export(&m.name("2"))?,
-            l3: m.out.export(&m.name("3"))?,
-        })
-    }
-}
+auto_encoder_half!(
+    /// The decoder `f_dec`, latent states `(N, 3)` to normalised readings `(N, 19)`.
+    Decoder,
+    "decoder",
+    [LATENT_DIM, 6, 12, 19, N_ELECTRODES],
+    Decoder,
+    "latent states"
+);
 
 /// `h_fcnnNL` and its Jacobians for a batch (see [`NonLinearDynamics::linearize_t`]).
 #[derive(Debug, Clone)]

@@ -458,25 +458,20 @@ impl Rt {
         if let Some(s) = receive_sample(&self.ports.samples)? {
             return Ok(Some(s));
         }
-        let Some(last) = self.last_arrival else {
-            // Nothing yet from the driver: wait on the event, a little at a time.
-            let _ = self
-                .ports
-                .sample_wake
-                .listener()
-                .timed_wait(|_| {}, Duration::from_millis(10));
-            return receive_sample(&self.ports.samples);
+        // Nothing yet from the driver, or time is the driver's (no deadline on this machine's
+        // clock): wait on the event a little at a time (the caller checks for a stop between
+        // turns).
+        let last = match self.last_arrival {
+            Some(last) if !self.set.driver_clock => last,
+            _ => {
+                let _ = self
+                    .ports
+                    .sample_wake
+                    .listener()
+                    .timed_wait(|_| {}, Duration::from_millis(10));
+                return receive_sample(&self.ports.samples);
+            }
         };
-        if self.set.driver_clock {
-            // Time is the driver's: no deadline on this machine's clock. Wait on the event a
-            // little at a time (the caller checks for a stop between turns).
-            let _ = self
-                .ports
-                .sample_wake
-                .listener()
-                .timed_wait(|_| {}, Duration::from_millis(10));
-            return receive_sample(&self.ports.samples);
-        }
         let deadline = last + self.set.deadline_ns;
         let RtPorts {
             samples,
