@@ -1,16 +1,18 @@
 //! `tactilectl`'s configuration.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::{Check, Config, IpcSection};
 
 /// `tactilectl`'s configuration file.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ClientConfig {
     /// Services.
     pub ipc: IpcSection,
     /// How long to wait for the daemon's answer (ms).
+    #[schemars(range(min = 1, max = 600_000), extend("unit" = "ms"))]
     pub timeout_ms: u32,
 }
 
@@ -28,6 +30,5 @@ impl Config for ClientConfig {
 
     fn check(&self, c: &mut Check) {
         self.ipc.check(c);
-        c.int("timeout_ms", self.timeout_ms, 1, 600_000);
     }
 }

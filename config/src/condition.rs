@@ -37,8 +37,8 @@ pub const BUILT_IN: [(&str, &str); 10] = [
 ];
 
 /// A condition file (module doc). Parsed whole only to check its keys and types against its
-/// own text, so that an error points into it.
-#[derive(Debug, Deserialize)]
+/// own text, so that an error points into it (its types, and the ranges of `[skin]`).
+#[derive(Debug, Deserialize, serde::Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct ConditionFile {
     #[allow(

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use tactile_core::dynamics::Method;
 use tactile_core::model::ServoFromData;
@@ -10,7 +11,7 @@ use tactile_core::servo::{ServoParams, ServoTuning};
 use crate::{Check, Config, IpcSection};
 
 /// `tactiled`'s configuration file.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct DaemonConfig {
     /// Services.
@@ -30,7 +31,7 @@ pub struct DaemonConfig {
 }
 
 /// Which clock the loop's sample deadline is counted on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum DeadlineClock {
     /// This machine's monotonic clock (default; the only choice for real hardware): no sample
@@ -45,7 +46,7 @@ pub enum DeadlineClock {
 }
 
 /// How the real-time loop waits for its next sample (`realtime.wait`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum WaitMode {
     /// Block on the sample's event until the deadline: the most robust tail, the slowest
@@ -94,7 +95,7 @@ impl std::str::FromStr for WaitMode {
 }
 
 /// What the flight recorder keeps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum RecorderMode {
     /// Nothing recorded (default).
@@ -109,7 +110,7 @@ pub enum RecorderMode {
 }
 
 /// `[recorder]`: the flight recorder (daemon/README.md, "Flight recorder").
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RecorderSection {
     /// Off, continuous or ring.
@@ -118,17 +119,22 @@ pub struct RecorderSection {
     pub dir: PathBuf,
     /// Continuous: a file is closed and the next begun at the first keyframe after it reaches
     /// this size (MiB).
+    #[schemars(range(min = 1, max = 65_536), extend("unit" = "MiB"))]
     pub max_file_mb: u32,
     /// Files of this run kept (continuous files, or ring dumps); the oldest are deleted.
+    #[schemars(range(min = 1, max = 100_000))]
     pub max_files: u32,
     /// Ring: seconds kept in memory (at least; from the keyframe before them).
+    #[schemars(range(min = 1, max = 3_600), extend("unit" = "s"))]
     pub ring_seconds: u32,
     /// Ring: dump when the servo enters the fault state (at most once per `ring_seconds`).
     pub dump_on_fault: bool,
     /// A keyframe (the loop's whole state, where a replay can start) every this many cycles.
+    #[schemars(range(min = 1, max = 1_000_000), extend("unit" = "cycles"))]
     pub keyframe_every: u32,
     /// Records the queue from the loop to the writer holds; when it is full, records are
     /// dropped and counted, the loop is never delayed.
+    #[schemars(range(min = 16, max = 1 << 20), extend("unit" = "records"))]
     pub queue: u32,
 }
 
@@ -148,7 +154,7 @@ impl Default for RecorderSection {
 }
 
 /// `[model]`.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ModelSection {
     /// Model file loaded at start-up; none: wait for `tactilectl model load` or a publish.
@@ -159,22 +165,26 @@ pub struct ModelSection {
 
 /// `[servo]`: limits enforced whatever the model or target says. The servo's own tuning is
 /// `tactile_core::servo::ServoTuning`, embedded here as it is defined there.
-#[derive(Debug, Clone, Deserialize, Serialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ServoSection {
     /// Speed and acceleration limits, dead-band and the weights of the inverse dynamics.
     #[serde(flatten)]
     pub tuning: ServoTuning,
     /// Off-contact samples averaged by a calibration.
+    #[schemars(range(min = 1, max = 100_000))]
     pub calibration_samples: u32,
     /// Targets outside the model's latent range widened by this fraction of its span are refused.
+    #[schemars(range(min = 0.0, max = 10.0), extend("unit" = "fraction of the latent span"))]
     pub target_range_margin: f64,
     /// Largest `max |R^T R - I|` accepted in a robot state's `R_e`.
+    #[schemars(range(max = 0.1), extend("exclusiveMinimum" = 0.0))]
     pub max_rotation_error: f64,
     /// Re-tare the offsets by itself while the finger is off contact (`tactile_core::watch`):
     /// follows a sensor's baselines as it warms, never while in contact.
     pub auto_tare: bool,
     /// Off-contact samples averaged by each automatic re-tare.
+    #[schemars(range(min = 1, max = 100_000))]
     pub auto_tare_samples: u32,
     /// Watch for failed electrodes (stuck, at the rail, far noisier than the others), report
     /// them and servo without them (their readings filled in by the model's auto-encoder).
@@ -268,27 +278,32 @@ impl ServoSection {
 }
 
 /// `[realtime]`.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RealtimeSection {
     /// The tactile rate the driver publishes at (Hz). The shipped models are learned from 100 Hz
     /// demonstrations, and the simulator publishes at 100 Hz; other rates are for drivers that
     /// publish faster and for benchmarks of the loop (`tactile-bench latency --rate 1000`).
+    #[schemars(range(min = 10, max = 2000), extend("unit" = "Hz"))]
     pub rate_hz: u32,
     /// Ask for SCHED_FIFO (a warning, not an error, when the system refuses).
     pub sched_fifo: bool,
     /// SCHED_FIFO priority.
+    #[schemars(range(min = 1, max = 99))]
     pub priority: u8,
     /// CPU to pin the loop thread to; none: not pinned.
+    #[schemars(range(min = 0, max = 1023))]
     pub cpu: Option<u16>,
     /// `mlockall` the process.
     pub lock_memory: bool,
     /// A sample or robot state later than this many periods is a deadline miss.
+    #[schemars(range(min = 1.0, max = 10.0), extend("unit" = "tactile periods"))]
     pub deadline_periods: f64,
     /// How the loop waits for its next sample: `event`, `predictive`, `hybrid` or `spin`.
     pub wait: WaitMode,
     /// `predictive` and `hybrid`: wake this long before a sample is due, then poll until as long
     /// after (µs); 0: wait on the event only.
+    #[schemars(range(min = 0, max = 9_000), extend("unit" = "µs"))]
     pub wake_lead_us: u32,
     /// The clock of the sample deadline: `monotonic` (real hardware) or `driver` (lockstep
     /// simulation only).
@@ -296,6 +311,7 @@ pub struct RealtimeSection {
     /// The loop disables servoing (zero twist, fault / control thread not answering) when the
     /// control thread has not turned for this long (ms), so a stuck control thread cannot
     /// leave the arm moving with no way to stop it.
+    #[schemars(range(min = 100, max = 60_000), extend("unit" = "ms"))]
     pub control_timeout_ms: u32,
 }
 
@@ -320,10 +336,11 @@ impl Default for RealtimeSection {
 }
 
 /// `[status]`.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct StatusSection {
     /// Publish a status every this many cycles.
+    #[schemars(range(min = 1, max = 1000), extend("unit" = "cycles"))]
     pub every_cycles: u32,
 }
 
@@ -334,7 +351,7 @@ impl Default for StatusSection {
 }
 
 /// Log verbosity.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum LogLevel {
     /// Errors only.
@@ -351,7 +368,7 @@ pub enum LogLevel {
 }
 
 /// `[logging]`.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct LoggingSection {
     /// Verbosity (`RUST_LOG` overrides it).
@@ -390,162 +407,16 @@ impl Config for DaemonConfig {
         })
     }
 
-    #[allow(
-        clippy::too_many_lines,
-        reason = "one range check per key, in the order of the file's sections."
-    )]
     fn check(&self, c: &mut Check) {
         self.ipc.check(c);
-        let s = &self.servo;
-        let t = &self.servo.tuning;
-        c.float(
-            "servo.max_linear_speed",
-            t.max_linear_speed,
-            0.0,
-            false,
-            1.0,
-            "m/s",
-        );
-        c.float(
-            "servo.max_angular_speed",
-            t.max_angular_speed,
-            0.0,
-            false,
-            10.0,
-            "rad/s",
-        );
-        c.float(
-            "servo.max_linear_accel",
-            t.max_linear_accel,
-            0.0,
-            false,
-            20.0,
-            "m/s^2",
-        );
-        c.float(
-            "servo.max_normal_speed",
-            t.max_normal_speed,
-            0.0,
-            false,
-            1.0,
-            "m/s",
-        );
-        c.float(
-            "servo.max_angular_accel",
-            t.max_angular_accel,
-            0.0,
-            false,
-            200.0,
-            "rad/s^2",
-        );
-        c.float(
-            "servo.deadband",
-            t.deadband,
-            0.0,
-            true,
-            10.0,
-            "latent units",
-        );
-        c.float(
-            "servo.pressure_weight",
-            t.pressure_weight,
-            0.0,
-            false,
-            1000.0,
-            "",
-        );
-        c.float(
-            "servo.pressure_gain",
-            t.pressure_gain,
-            0.0,
-            true,
-            1.0,
-            "m/s per latent unit",
-        );
-        for v in t.action_scale {
-            c.float("servo.action_scale", v, 0.0, false, 1000.0, "each element");
-        }
-        c.float(
-            "servo.regain_fraction",
-            t.regain_fraction,
-            0.0,
-            false,
-            1.0,
-            "of the contact threshold",
-        );
-        c.float("servo.regain_s", t.regain_s, 0.0, true, 60.0, "s");
-        c.float(
-            "servo.time_constant_s",
-            t.time_constant_s,
-            0.0,
-            true,
-            60.0,
-            "s (0: one model step)",
-        );
-        c.float(
-            "servo.resume_factor",
-            t.resume_factor,
-            1.0,
-            true,
-            100.0,
-            "times the dead band",
-        );
-        c.int(
-            "servo.calibration_samples",
-            s.calibration_samples,
-            1,
-            100_000,
-        );
-        c.int("servo.auto_tare_samples", s.auto_tare_samples, 1, 100_000);
-        c.float(
-            "servo.target_range_margin",
-            s.target_range_margin,
-            0.0,
-            true,
-            10.0,
-            "fraction of the latent span",
-        );
-        c.float(
-            "servo.max_rotation_error",
-            s.max_rotation_error,
-            0.0,
-            false,
-            0.1,
-            "",
-        );
         let r = &self.realtime;
-        c.int("realtime.priority", r.priority, 1, 99);
-        if let Some(cpu) = r.cpu {
-            c.int("realtime.cpu", cpu, 0, 1023);
-        }
-        c.float(
-            "realtime.deadline_periods",
-            r.deadline_periods,
-            1.0,
-            true,
-            10.0,
-            "tactile periods",
-        );
-        c.int("realtime.rate_hz", r.rate_hz, 10, 2000);
-        c.int(
-            "realtime.control_timeout_ms",
-            r.control_timeout_ms,
-            100,
-            60_000,
-        );
         let rec = &self.recorder;
-        c.int("recorder.max_file_mb", rec.max_file_mb, 1, 65_536);
-        c.int("recorder.max_files", rec.max_files, 1, 100_000);
-        c.int("recorder.ring_seconds", rec.ring_seconds, 1, 3_600);
-        c.int("recorder.keyframe_every", rec.keyframe_every, 1, 1_000_000);
-        c.int("recorder.queue", rec.queue, 16, 1 << 20);
         c.require(
             "recorder.dir",
             rec.mode == RecorderMode::Off || !rec.dir.as_os_str().is_empty(),
             rec.dir.display(),
             "a directory for the recordings",
         );
-        c.int("realtime.wake_lead_us", r.wake_lead_us, 0, 9_000);
         if let Some(period_us) = 1_000_000u32.checked_div(r.rate_hz) {
             c.require(
                 "realtime.wake_lead_us",
@@ -554,7 +425,6 @@ impl Config for DaemonConfig {
                 format!("less than the tactile period, {period_us} µs at realtime.rate_hz"),
             );
         }
-        c.int("status.every_cycles", self.status.every_cycles, 1, 1000);
         if let Some(p) = &self.model.path {
             c.require(
                 "model.path",

@@ -30,6 +30,7 @@ mod validate;
 
 use std::path::{Path, PathBuf};
 
+use schemars::JsonSchema;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
@@ -47,10 +48,10 @@ pub use trainer::{
     Backend, DataSection, FilterMode, GeodesicSection, LossWeights, Precision, TrainerConfig,
     TrainingSection,
 };
-pub use validate::{Check, Violation};
+pub use validate::{Check, Violation, ranges};
 
 /// The shared `[ipc]` section: where the services live.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct IpcSection {
     /// Prefix of every service name, so several systems (or parallel tests) share a machine.
@@ -86,11 +87,12 @@ impl IpcSection {
     }
 }
 
-/// A configuration file type: parse, then validate.
-pub trait Config: DeserializeOwned + Serialize + Default {
+/// A configuration file type: parse, then validate (the ranges its schema declares, then
+/// [`Config::check`]).
+pub trait Config: DeserializeOwned + Serialize + Default + schemars::JsonSchema {
     /// The process name used in [`locate`] (`daemon`, `sim`, `trainer`, `client`).
     const PROCESS: &'static str;
-    /// Record every out-of-range value.
+    /// Record what the ranges declared on the fields cannot say: rules between keys.
     fn check(&self, c: &mut Check);
     /// When parsing failed: the same error located more precisely, if the type has a way
     /// (a section embedding another type's fields with `#[serde(flatten)]`, whose errors toml
@@ -128,33 +130,42 @@ pub fn parse<T: Config>(text: &str, origin: &str) -> Result<T, ConfigError> {
     })?;
     value.note_text(text);
     let mut check = Check::default();
+    validate::ranges(&value, &mut check);
     value.check(&mut check);
-    match check.into_first() {
-        None => Ok(value),
-        Some(v) => Err(ConfigError::from_violation(v, text, origin)),
-    }
+    first_in_file(check, text, origin).map_or(Ok(value), Err)
+}
+
+/// The violation whose key comes first in the file (those of keys the file does not set, in
+/// the order they were found, after them).
+fn first_in_file(check: Check, text: &str, origin: &str) -> Option<ConfigError> {
+    let mut errors: Vec<ConfigError> = check
+        .into_violations()
+        .into_iter()
+        .map(|v| ConfigError::from_violation(v, text, origin))
+        .collect();
+    errors.sort_by_key(|e| (e.line == 0, e.line, e.column));
+    errors.into_iter().next()
 }
 
 /// Parse and validate a TOML document that is not a process's configuration (a sensor
-/// description, for example) with the same located errors as [`parse`]: `check` records every
-/// out-of-range value, and the first one is reported at its key's line.
+/// description, for example) with the same located errors as [`parse`]: the ranges its schema
+/// declares ([`ranges`]) and what `check` records, the first in the file reported at its key's
+/// line.
 ///
 /// # Errors
 ///
 /// Not TOML, an unknown key or a wrong type ([`ErrorKind::Syntax`]); a value `check` refused
 /// ([`ErrorKind::Range`]).
-pub fn parse_document<T: DeserializeOwned>(
+pub fn parse_document<T: DeserializeOwned + Serialize + schemars::JsonSchema>(
     text: &str,
     origin: &str,
     check: impl FnOnce(&T, &mut Check),
 ) -> Result<T, ConfigError> {
     let value: T = toml::from_str(text).map_err(|e| ConfigError::from_toml(&e, text, origin))?;
     let mut c = Check::default();
+    ranges(&value, &mut c);
     check(&value, &mut c);
-    match c.into_first() {
-        None => Ok(value),
-        Some(v) => Err(ConfigError::from_violation(v, text, origin)),
-    }
+    first_in_file(c, text, origin).map_or(Ok(value), Err)
 }
 
 /// Read, parse and validate a configuration file.

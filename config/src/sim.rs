@@ -1,11 +1,12 @@
 //! `tactile-sim`'s configuration.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::{Check, Config, IpcSection};
 
 /// `tactile-sim`'s configuration file.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
     /// Services.
@@ -21,7 +22,7 @@ pub struct SimConfig {
 }
 
 /// How simulated time advances.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum SimMode {
     /// Its own absolute-deadline clock, like hardware.
@@ -32,7 +33,7 @@ pub enum SimMode {
 }
 
 /// `[sim]`.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimSection {
     /// Clock mode.
@@ -40,16 +41,20 @@ pub struct SimSection {
     /// Seed of every random choice (noise, drift, offsets).
     pub seed: u64,
     /// Tactile sampling rate (Hz).
+    #[schemars(range(min = 1, max = 10_000), extend("unit" = "Hz"))]
     pub tactile_rate_hz: u32,
     /// Robot state and control rate (Hz).
+    #[schemars(range(min = 1, max = 10_000), extend("unit" = "Hz"))]
     pub robot_rate_hz: u32,
     /// No fresh command for this many command periods (tactile periods: the daemon commands once
     /// per sample): zero velocity.
+    #[schemars(range(min = 1, max = 1000), extend("unit" = "tactile periods"))]
     pub watchdog_periods: u32,
     /// Lockstep: advance anyway when no command answers the last sample within this (ms, on
     /// this machine's clock); 0: wait for the answer however long it takes, so a loaded machine
     /// cannot change a run (`tactile-sim eval` sets 0; the simulator then never advances
     /// without its servo).
+    #[schemars(range(min = 0, max = 60_000), extend("unit" = "ms"))]
     pub lockstep_timeout_ms: u32,
     /// Lockstep: publish no sample until a client grants some (`SimControlKind::Advance`), so a
     /// run does not depend on when its client started metering the clock.
@@ -71,7 +76,7 @@ impl Default for SimSection {
 }
 
 /// Skin geometry.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum SkinGeometry {
     /// BioTac: cylinder with a hemispherical tip, 19 electrodes.
@@ -84,7 +89,7 @@ pub enum SkinGeometry {
 }
 
 /// `[skin]`.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct SkinSection {
     /// Geometry.
@@ -94,41 +99,54 @@ pub struct SkinSection {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sensor: Option<std::path::PathBuf>,
     /// Standard deviation of electrode noise (counts).
+    #[schemars(range(min = 0.0, max = 200.0), extend("unit" = "counts"))]
     pub noise_counts: f64,
     /// Rate of the slow thermal drift of offsets (counts per second, standard deviation).
+    #[schemars(range(min = 0.0, max = 100.0), extend("unit" = "counts/s"))]
     pub drift_counts_per_s: f64,
     /// Smallest resting offset (counts).
+    #[schemars(range(min = 0, max = 4095), extend("unit" = "counts"))]
     pub offset_min: u16,
     /// Largest resting offset (counts).
+    #[schemars(range(min = 0, max = 4095), extend("unit" = "counts"))]
     pub offset_max: u16,
     /// Relative spread of the per-electrode gains (uniform, +-), drawn per seed: how far one
     /// unit's electrodes differ from another's.
+    #[schemars(range(min = 0.0, max = 0.9), extend("unit" = "relative"))]
     pub gain_spread: f64,
     /// Occasional spikes: how often each electrode jumps for one sample (per second).
+    #[schemars(range(min = 0.0, max = 100.0), extend("unit" = "per s"))]
     pub spike_rate_hz: f64,
     /// A spike's size (counts, either sign).
+    #[schemars(range(min = 0.0, max = 4095.0), extend("unit" = "counts"))]
     pub spike_counts: f64,
     /// Warm-up: the largest shift of an electrode's baseline as the finger warms from power-on
     /// (counts; each electrode draws its own shift in +-this).
+    #[schemars(range(min = 0.0, max = 1000.0), extend("unit" = "counts"))]
     pub warmup_counts: f64,
     /// Warm-up: the time constant of the approach to the warm baseline (s; each electrode's
     /// own within +-50 % of it, the fluid being no one temperature).
+    #[schemars(range(max = 1e5), extend("exclusiveMinimum" = 0.0, "unit" = "s"))]
     pub warmup_tau_s: f64,
     /// Creep: under a held load the drop of a reading grows by this fraction of itself, and
     /// relaxes the same way when the load goes (hysteresis).
+    #[schemars(range(min = 0.0, max = 1.0), extend("unit" = "relative"))]
     pub creep_fraction: f64,
     /// Creep: its time constant (s).
+    #[schemars(range(max = 1e4), extend("exclusiveMinimum" = 0.0, "unit" = "s"))]
     pub creep_tau_s: f64,
     /// A failed electrode (1 to 19; 0: none).
+    #[schemars(range(min = 0, max = 19))]
     pub failed_electrode: u32,
     /// How it fails.
     pub failure: ElectrodeFailure,
     /// When it fails (s after power-on).
+    #[schemars(range(min = 0.0, max = 1e7), extend("unit" = "s"))]
     pub failure_at_s: f64,
 }
 
 /// How a failed electrode reads ([`SkinSection::failed_electrode`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum ElectrodeFailure {
     /// Frozen at the reading it had when it failed.
@@ -166,14 +184,17 @@ impl Default for SkinSection {
 }
 
 /// `[handle]`: a fixed horizontal cylinder.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct HandleSection {
     /// Radius (m).
+    #[schemars(range(max = 0.2), extend("exclusiveMinimum" = 0.0, "unit" = "m"))]
     pub radius: f64,
     /// A point on the axis, base frame (m).
+    #[schemars(inner(range(min = -2.0, max = 2.0)), extend("unit" = "m"))]
     pub position: [f64; 3],
     /// Axis direction, base frame (need not be unit length; must be horizontal).
+    #[schemars(inner(range(min = -1e3, max = 1e3)), extend("unit" = "direction"))]
     pub axis: [f64; 3],
 }
 
@@ -188,23 +209,29 @@ impl Default for HandleSection {
 }
 
 /// `[arm]`.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ArmSection {
     /// Joint positions at start (rad).
+    #[schemars(inner(range(min = -5.0, max = 5.0)), extend("unit" = "rad"))]
     pub initial_joints: [f64; 7],
     /// Damping of the damped least-squares twist tracking.
+    #[schemars(range(max = 1.0), extend("exclusiveMinimum" = 0.0))]
     pub dls_damping: f64,
     /// Fastest linear speed a twist command may ask for (m/s), as a real arm's driver would
     /// enforce it; a faster command is refused (counted; the last good one stays in force until
     /// it goes stale).
+    #[schemars(range(max = 0.5), extend("exclusiveMinimum" = 0.0, "unit" = "m/s"))]
     pub max_linear_speed: f64,
     /// Fastest angular speed a twist command may ask for (rad/s).
+    #[schemars(range(max = 3.0), extend("exclusiveMinimum" = 0.0, "unit" = "rad/s"))]
     pub max_angular_speed: f64,
     /// Largest change of the commanded linear velocity the arm follows (m/s²): a command that
     /// jumps further is ramped to. A stop (zero twist, or the watchdog) is never ramped.
+    #[schemars(range(max = 100.0), extend("exclusiveMinimum" = 0.0, "unit" = "m/s²"))]
     pub max_linear_accel: f64,
     /// Largest change of the commanded angular velocity the arm follows (rad/s²).
+    #[schemars(range(max = 1000.0), extend("exclusiveMinimum" = 0.0, "unit" = "rad/s²"))]
     pub max_angular_accel: f64,
 }
 
@@ -227,15 +254,9 @@ impl Default for ArmSection {
 impl Config for SimConfig {
     const PROCESS: &'static str = "sim";
 
-    #[allow(
-        clippy::too_many_lines,
-        reason = "one range check per key, in the order of the file's sections."
-    )]
     fn check(&self, c: &mut Check) {
         self.ipc.check(c);
         let s = &self.sim;
-        c.int("sim.tactile_rate_hz", s.tactile_rate_hz, 1, 10_000);
-        c.int("sim.robot_rate_hz", s.robot_rate_hz, 1, 10_000);
         c.require(
             "sim.robot_rate_hz",
             s.robot_rate_hz >= s.tactile_rate_hz,
@@ -251,114 +272,14 @@ impl Config for SimConfig {
                 s.tactile_rate_hz
             ),
         );
-        c.int("sim.watchdog_periods", s.watchdog_periods, 1, 1000);
-        c.int("sim.lockstep_timeout_ms", s.lockstep_timeout_ms, 0, 60_000);
-        let a = &self.arm;
-        c.float(
-            "arm.max_linear_speed",
-            a.max_linear_speed,
-            0.0,
-            false,
-            0.5,
-            "m/s",
-        );
-        c.float(
-            "arm.max_angular_speed",
-            a.max_angular_speed,
-            0.0,
-            false,
-            3.0,
-            "rad/s",
-        );
-        c.float(
-            "arm.max_linear_accel",
-            a.max_linear_accel,
-            0.0,
-            false,
-            100.0,
-            "m/s²",
-        );
-        c.float(
-            "arm.max_angular_accel",
-            a.max_angular_accel,
-            0.0,
-            false,
-            1000.0,
-            "rad/s²",
-        );
         let k = &self.skin;
-        c.float(
-            "skin.noise_counts",
-            k.noise_counts,
-            0.0,
-            true,
-            200.0,
-            "counts",
-        );
-        c.float(
-            "skin.drift_counts_per_s",
-            k.drift_counts_per_s,
-            0.0,
-            true,
-            100.0,
-            "counts/s",
-        );
-        c.int("skin.offset_min", k.offset_min, 0, 4095);
-        c.int("skin.offset_max", k.offset_max, 0, 4095);
         c.require(
             "skin.offset_max",
             k.offset_max >= k.offset_min,
             k.offset_max,
             format!("at least skin.offset_min ({})", k.offset_min),
         );
-        c.float(
-            "skin.gain_spread",
-            k.gain_spread,
-            0.0,
-            true,
-            0.9,
-            "relative",
-        );
-        c.float(
-            "skin.spike_rate_hz",
-            k.spike_rate_hz,
-            0.0,
-            true,
-            100.0,
-            "per s",
-        );
-        c.float(
-            "skin.spike_counts",
-            k.spike_counts,
-            0.0,
-            true,
-            4095.0,
-            "counts",
-        );
-        c.float(
-            "skin.warmup_counts",
-            k.warmup_counts,
-            0.0,
-            true,
-            1000.0,
-            "counts",
-        );
-        c.float("skin.warmup_tau_s", k.warmup_tau_s, 0.0, false, 1e5, "s");
-        c.float(
-            "skin.creep_fraction",
-            k.creep_fraction,
-            0.0,
-            true,
-            1.0,
-            "relative",
-        );
-        c.float("skin.creep_tau_s", k.creep_tau_s, 0.0, false, 1e4, "s");
-        c.int("skin.failed_electrode", k.failed_electrode, 0, 19);
-        c.float("skin.failure_at_s", k.failure_at_s, 0.0, true, 1e7, "s");
         let h = &self.handle;
-        c.float("handle.radius", h.radius, 0.0, false, 0.2, "m");
-        c.finite_array("handle.position", &h.position, 2.0, "m");
-        c.finite_array("handle.axis", &h.axis, 1e3, "direction");
         let norm = h.axis.iter().map(|v| v * v).sum::<f64>().sqrt();
         c.require(
             "handle.axis",
@@ -366,7 +287,5 @@ impl Config for SimConfig {
             format!("{:?}", h.axis),
             "a horizontal direction (z component 0, not all zero)",
         );
-        c.finite_array("arm.initial_joints", &self.arm.initial_joints, 5.0, "rad");
-        c.float("arm.dls_damping", self.arm.dls_damping, 0.0, false, 1.0, "");
     }
 }

@@ -277,3 +277,136 @@ fn a_bad_condition_or_override_says_what_and_where() {
     let e = apply_skin_overrides(&base, &["failure=molten".into()]).expect_err("variant");
     assert!(e.to_string().contains("failure"), "{e}");
 }
+
+/// Every bound the schema of `T` declares on a key: `(section, key, JSON type, keyword, bound)`.
+fn declared_bounds<T: Config>() -> Vec<(String, String, String, &'static str, f64)> {
+    use serde_json::{Map, Value};
+    let schema = schemars::schema_for!(T);
+    let root = schema.as_value().clone();
+    let defs = root["$defs"].as_object().cloned().unwrap_or_default();
+    let resolve = |s: &Value| match s.get("$ref").and_then(Value::as_str) {
+        Some(r) => defs[r.trim_start_matches("#/$defs/")].clone(),
+        None => s.clone(),
+    };
+    let mut out = Vec::new();
+    let mut add = |section: &str, props: &Map<String, Value>| {
+        for (name, s) in props {
+            let s = match s.get("anyOf").and_then(Value::as_array) {
+                Some(a) => a.iter().find(|b| b["type"] != "null").cloned(),
+                None => Some(s.clone()),
+            };
+            let Some(s) = s else { continue };
+            // Arrays: their items' bounds are tried by the test below (their lengths are fixed).
+            let Some(ty) = s["type"].as_str().filter(|t| *t != "array") else {
+                continue;
+            };
+            for keyword in ["maximum", "exclusiveMaximum", "minimum", "exclusiveMinimum"] {
+                let Some(b) = s.get(keyword).and_then(Value::as_f64) else {
+                    continue;
+                };
+                // An unsigned integer's implicit `minimum: 0` cannot be written past.
+                if !(ty == "integer" && keyword == "minimum" && b <= 0.0) {
+                    out.push((section.to_owned(), name.clone(), ty.to_owned(), keyword, b));
+                }
+            }
+        }
+    };
+    for (section, s) in root["properties"].as_object().cloned().unwrap_or_default() {
+        let s = resolve(&s);
+        match s.get("properties").and_then(Value::as_object) {
+            Some(props) => add(&section, props),
+            None => add("", &Map::from_iter([(section.clone(), s.clone())])),
+        }
+    }
+    out
+}
+
+/// Writes a value just past each bound `T`'s schema declares; returns how many were refused at
+/// their key as out of range (and panics naming one that was not).
+fn every_bound_refuses_a_value_past_it<T: Config + std::fmt::Debug>() -> usize {
+    let bounds = declared_bounds::<T>();
+    for (section, name, ty, keyword, b) in &bounds {
+        let v = match *keyword {
+            "maximum" => b + b.abs().max(1.0),
+            "minimum" => b - b.abs().max(1.0),
+            _ => *b,
+        };
+        #[allow(
+            clippy::cast_possible_truncation,
+            reason = "the bounds are whole numbers"
+        )]
+        let v = if ty == "integer" {
+            format!("{}", v as i64)
+        } else {
+            format!("{v:?}")
+        };
+        let (text, key) = if section.is_empty() {
+            (format!("{name} = {v}\n"), name.clone())
+        } else {
+            (
+                format!("[{section}]\n{name} = {v}\n"),
+                format!("{section}.{name}"),
+            )
+        };
+        let e = parse::<T>(&text, "t.toml").expect_err(&text);
+        assert_eq!(e.kind, ErrorKind::Range, "{text}: {e}");
+        assert_eq!(e.key.as_deref(), Some(key.as_str()), "{text}: {e}");
+        assert_eq!(e.line, if section.is_empty() { 1 } else { 2 }, "{e}");
+    }
+    bounds.len()
+}
+
+#[test]
+fn every_declared_range_is_checked_at_its_key() {
+    let n = every_bound_refuses_a_value_past_it::<DaemonConfig>()
+        + every_bound_refuses_a_value_past_it::<SimConfig>()
+        + every_bound_refuses_a_value_past_it::<TrainerConfig>()
+        + every_bound_refuses_a_value_past_it::<ClientConfig>();
+    // The ranges of the hand-written checks this replaced: 92 bounds at least.
+    assert!(n >= 92, "{n} bounds declared");
+}
+
+#[test]
+fn ranges_cover_options_array_items_and_numbers_that_are_not_finite() {
+    let refused = |text: &str, key: &str, allowed: &str| {
+        let e = parse::<DaemonConfig>(text, "d.toml").expect_err(text);
+        assert_eq!(
+            (&e.kind, e.key.as_deref()),
+            (&ErrorKind::Range, Some(key)),
+            "{e}"
+        );
+        assert!(e.message.contains(allowed), "{e}");
+    };
+    refused(
+        "[servo]\nmax_linear_speed = nan\n",
+        "servo.max_linear_speed",
+        "0 < value <= 1 (m/s)",
+    );
+    refused(
+        "[servo]\ndeadband = inf\n",
+        "servo.deadband",
+        "0 <= value <= 10",
+    );
+    refused(
+        "[servo]\nmax_linear_speed = 0.0\n",
+        "servo.max_linear_speed",
+        "0 < value",
+    );
+    refused(
+        "[servo]\naction_scale = [1.0, 1.0, 1.0, 1.0, 1.0, -1.0]\n",
+        "servo.action_scale",
+        "each element",
+    );
+    refused(
+        "[realtime]\ncpu = 4000\n",
+        "realtime.cpu",
+        "0 <= value <= 1023",
+    );
+    // Inclusive bounds admit the bound; an absent option is not a violation.
+    assert!(parse::<DaemonConfig>("[servo]\ndeadband = 0.0\n", "d").is_ok());
+    assert!(parse::<DaemonConfig>("[realtime]\ncpu = 1023\n", "d").is_ok());
+    // Of several, the first in the file is reported.
+    let text = "[realtime]\npriority = 0\n[servo]\nmax_linear_speed = 9.0\n";
+    let e = parse::<DaemonConfig>(text, "d").expect_err("two");
+    assert_eq!(e.key.as_deref(), Some("realtime.priority"), "{e}");
+}

@@ -1,5 +1,6 @@
 //! `tactile-train`'s configuration.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use tactile_core::dynamics::DynamicsKind;
 use tactile_core::dynamics::Method;
@@ -8,7 +9,7 @@ use tactile_core::model::MAX_STEP_SAMPLES;
 use crate::{Check, Config, IpcSection};
 
 /// `tactile-train`'s configuration file.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainerConfig {
     /// Services.
@@ -22,7 +23,7 @@ pub struct TrainerConfig {
 }
 
 /// How recordings are low-pass filtered.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum FilterMode {
     /// Forward-backward, no lag (default).
@@ -33,23 +34,29 @@ pub enum FilterMode {
 }
 
 /// `[data]`.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct DataSection {
     /// Model steps (samples) of the training tuples.
+    #[schemars(inner(range(min = 1, max = MAX_STEP_SAMPLES)), extend("unit" = "samples"))]
     pub step_samples: Vec<u32>,
     /// Model step the servo runs at (samples).
+    #[schemars(range(min = 1, max = MAX_STEP_SAMPLES), extend("unit" = "samples"))]
     pub servo_step_samples: u32,
     /// Low-pass filtering of recordings.
     pub filter: FilterMode,
     /// Cutoff of the low-pass (Hz).
+    #[schemars(range(max = 49.0), extend("exclusiveMinimum" = 0.0, "unit" = "Hz, below the 50 Hz Nyquist frequency"))]
     pub cutoff_hz: f64,
     /// Pressure `p` below which a sample is off contact (counts).
+    #[schemars(range(min = 0.0, max = 4095.0), extend("unit" = "counts"))]
     pub contact_threshold: f64,
     /// Train / validation / test fractions.
+    #[schemars(inner(range(min = 0.0, max = 1.0)), extend("unit" = "fractions"))]
     pub split: [f64; 3],
     /// The split's unit: blocks of this long (s) of each contact segment; 0: whole contact
     /// segments (the paper's split).
+    #[schemars(range(min = 0.0, max = 3600.0), extend("unit" = "s"))]
     pub split_block_s: f64,
     /// Seed of the split.
     pub seed: u64,
@@ -71,14 +78,17 @@ impl Default for DataSection {
 }
 
 /// `[geodesic]`.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct GeodesicSection {
     /// Nearest neighbours in the graph (the paper's M).
+    #[schemars(range(min = 2, max = 256))]
     pub neighbours: u32,
     /// Points per geodesic matrix (the paper's N').
+    #[schemars(range(min = 3, max = 100_000))]
     pub bin_size: u32,
     /// Worker threads; 0: one per core.
+    #[schemars(range(min = 0, max = 1024))]
     pub threads: u32,
 }
 
@@ -93,7 +103,7 @@ impl Default for GeodesicSection {
 }
 
 /// Floating-point precision of training (the model file is always `f64`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Precision {
     /// Single precision: about a third faster on the CPU for these small networks.
@@ -106,7 +116,7 @@ pub enum Precision {
 /// How a training step is computed; both give the same losses and gradients (to rounding:
 /// `trainer/tests/fused.rs`), but not the same bits, so a model is reproduced bit for bit
 /// only with the backend it was trained with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Backend {
     /// The step written out by hand (`trainer/src/fused`), several times faster.
@@ -124,18 +134,23 @@ pub enum Backend {
 /// iterations, above the paper's 0.02 (trainer/README.md).
 /// `w_ID` is `100`, not the paper's `1e7`: our `L_ID` is a mean of `O(1)` terms, and `1e7`
 /// would leave `L_LFD` no say (the paper asks for weights that make the terms comparable).
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct LossWeights {
     /// `w_AER`.
+    #[schemars(range(min = 0.0, max = 1e12))]
     pub aer: f64,
     /// `w_MDS`.
+    #[schemars(range(min = 0.0, max = 1e12))]
     pub mds: f64,
     /// `w_CDP`.
+    #[schemars(range(min = 0.0, max = 1e12))]
     pub cdp: f64,
     /// `w_LFD`.
+    #[schemars(range(min = 0.0, max = 1e12))]
     pub lfd: f64,
     /// `w_ID`.
+    #[schemars(range(min = 0.0, max = 1e12))]
     pub id: f64,
 }
 
@@ -152,7 +167,7 @@ impl Default for LossWeights {
 }
 
 /// `[training]`.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainingSection {
     /// Latent dynamics variant.
@@ -160,19 +175,26 @@ pub struct TrainingSection {
     /// Inverse dynamics trained through `L_ID` and written as the model's default.
     pub inverse_dynamics: Method,
     /// Iterations.
+    #[schemars(range(min = 1, max = 100_000_000))]
     pub iterations: u64,
     /// Batch size.
+    #[schemars(range(min = 2, max = 65_536))]
     pub batch_size: u32,
     /// Chained prediction steps (`C_train`).
+    #[schemars(range(min = 1, max = 16))]
     pub chain: u32,
     /// RMSProp learning rate of both optimizers.
+    #[schemars(range(max = 1.0), extend("exclusiveMinimum" = 0.0))]
     pub learning_rate: f64,
     /// Learning rate at the last iteration: the rate decays exponentially from
     /// `learning_rate` to this over `iterations` (0 or equal: constant).
+    #[schemars(range(min = 0.0, max = 1.0))]
     pub final_learning_rate: f64,
     /// RMSProp decay.
+    #[schemars(range(max = 0.999_999), extend("exclusiveMinimum" = 0.0))]
     pub rmsprop_decay: f64,
     /// `beta` of the inverse dynamics.
+    #[schemars(range(min = 0.0, max = 1e3))]
     pub beta: f64,
     /// Impose latent structure (`L_MDS`, `L_CDP`).
     pub lat_struct: bool,
@@ -184,24 +206,30 @@ pub struct TrainingSection {
     /// Models trained, each from its own seed, of which the one with the best servo agreement
     /// on the held-out demonstrations is kept (`tactile_trainer::validation`); 1: one model,
     /// as the paper trains.
+    #[schemars(range(min = 1, max = 64))]
     pub candidates: u32,
     /// Candidates trained at once (threads, each runs one); 0: one per core.
+    #[schemars(range(min = 0, max = 1024))]
     pub jobs: u32,
     /// Precision of the training computation.
     pub precision: Precision,
     /// How the step is computed.
     pub backend: Backend,
     /// Write a checkpoint every this many iterations; 0: only at the end.
+    #[schemars(range(min = 0, max = 100_000_000), extend("unit" = "iterations"))]
     pub checkpoint_every: u64,
     /// Latent x-y units per metre of skin geodesic (100: the latent x-y is in centimetres,
     /// so latent states are of order one, which suits RMSProp's absolute step sizes).
+    #[schemars(range(max = 1e6), extend("exclusiveMinimum" = 0.0, "unit" = "latent units per metre"))]
     pub latent_per_metre: f64,
     /// Latent units per pressure count: `L_CDP` pulls the latent z toward
     /// `p * latent_pressure_scale`, so that pressure and the x-y geodesics have comparable
     /// ranges (1e-2: 100 counts, a firm touch, is one latent unit, as 1 cm of skin is).
+    #[schemars(range(max = 1.0), extend("exclusiveMinimum" = 0.0, "unit" = "latent units per count"))]
     pub latent_pressure_scale: f64,
     /// Tuples whose demonstrated action `a_t` is shorter than this (m/s and rad/s together)
     /// have no direction and are left out of `L_ID`.
+    #[schemars(range(min = 0.0, max = 10.0))]
     pub min_action_norm: f64,
     /// Loss weights.
     pub weights: LossWeights,
@@ -238,73 +266,29 @@ impl Default for TrainingSection {
 impl Config for TrainerConfig {
     const PROCESS: &'static str = "trainer";
 
-    #[allow(
-        clippy::too_many_lines,
-        reason = "one range check per key, in the order of the file's sections."
-    )]
     fn check(&self, c: &mut Check) {
         self.ipc.check(c);
         let d = &self.data;
         c.require(
             "data.step_samples",
-            !d.step_samples.is_empty()
-                && d.step_samples
-                    .iter()
-                    .all(|s| (1..=MAX_STEP_SAMPLES).contains(s)),
-            format!("{:?}", d.step_samples),
+            !d.step_samples.is_empty(),
+            "[]",
             format!("a non-empty list of steps, each 1..={MAX_STEP_SAMPLES} samples"),
-        );
-        c.int(
-            "data.servo_step_samples",
-            d.servo_step_samples,
-            1,
-            MAX_STEP_SAMPLES,
-        );
-        c.float(
-            "data.cutoff_hz",
-            d.cutoff_hz,
-            0.0,
-            false,
-            49.0,
-            "Hz, below the 50 Hz Nyquist frequency",
-        );
-        c.float(
-            "data.contact_threshold",
-            d.contact_threshold,
-            0.0,
-            true,
-            4095.0,
-            "counts",
         );
         let sum: f64 = d.split.iter().sum();
         c.require(
             "data.split",
-            d.split
-                .iter()
-                .all(|f| f.is_finite() && (0.0..=1.0).contains(f))
-                && d.split[0] > 0.0
-                && (sum - 1.0).abs() < 1e-9,
+            d.split[0] > 0.0 && (sum - 1.0).abs() < 1e-9,
             format!("{:?}", d.split),
             "three fractions in [0, 1], training > 0, adding up to 1",
         );
-        c.float(
-            "data.split_block_s",
-            d.split_block_s,
-            0.0,
-            true,
-            3600.0,
-            "s",
-        );
         let g = &self.geodesic;
-        c.int("geodesic.neighbours", g.neighbours, 2, 256);
-        c.int("geodesic.bin_size", g.bin_size, 3, 100_000);
         c.require(
             "geodesic.bin_size",
             g.bin_size > g.neighbours,
             g.bin_size,
             format!("more than geodesic.neighbours ({})", g.neighbours),
         );
-        c.int("geodesic.threads", g.threads, 0, 1024);
         let t = &self.training;
         let kind: DynamicsKind = t.dynamics;
         let method: Method = t.inverse_dynamics;
@@ -314,75 +298,11 @@ impl Config for TrainerConfig {
             method,
             format!("a method for {kind} dynamics ({})", kind.method_names()),
         );
-        c.int("training.iterations", t.iterations, 1, 100_000_000);
-        c.int("training.chain", t.chain, 1, 16);
-        c.int("training.candidates", t.candidates, 1, 64);
-        c.int("training.jobs", t.jobs, 0, 1024);
-        c.float(
-            "training.learning_rate",
-            t.learning_rate,
-            0.0,
-            false,
-            1.0,
-            "",
-        );
         c.require(
             "training.final_learning_rate",
-            t.final_learning_rate.is_finite()
-                && t.final_learning_rate >= 0.0
-                && t.final_learning_rate <= t.learning_rate,
+            t.final_learning_rate <= t.learning_rate,
             t.final_learning_rate,
             "0 <= value <= training.learning_rate",
         );
-        c.float(
-            "training.rmsprop_decay",
-            t.rmsprop_decay,
-            0.0,
-            false,
-            0.999_999,
-            "",
-        );
-        c.float("training.beta", t.beta, 0.0, true, 1e3, "");
-        c.int(
-            "training.checkpoint_every",
-            t.checkpoint_every,
-            0,
-            100_000_000,
-        );
-        c.float(
-            "training.latent_per_metre",
-            t.latent_per_metre,
-            0.0,
-            false,
-            1e6,
-            "latent units per metre",
-        );
-        c.float(
-            "training.latent_pressure_scale",
-            t.latent_pressure_scale,
-            0.0,
-            false,
-            1.0,
-            "latent units per count",
-        );
-        c.float(
-            "training.min_action_norm",
-            t.min_action_norm,
-            0.0,
-            true,
-            10.0,
-            "",
-        );
-        c.int("training.batch_size", t.batch_size, 2, 65_536);
-        let w = &t.weights;
-        for (k, v) in [
-            ("training.weights.aer", w.aer),
-            ("training.weights.mds", w.mds),
-            ("training.weights.cdp", w.cdp),
-            ("training.weights.lfd", w.lfd),
-            ("training.weights.id", w.id),
-        ] {
-            c.float(k, v, 0.0, true, 1e12, "");
-        }
     }
 }

@@ -163,6 +163,7 @@ impl LocallyLinearDynamics {
     Default,
     serde::Serialize,
     serde::Deserialize,
+    schemars::JsonSchema,
     strum::EnumString,
     strum::IntoStaticStr,
     strum::Display,

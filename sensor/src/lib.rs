@@ -18,7 +18,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
-use serde::Deserialize;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use tactile_config::{Check, ConfigError, ErrorKind};
 use tactile_core::N_ELECTRODES;
@@ -143,7 +144,7 @@ impl From<&CoordinatesToml> for Coordinates {
 #[error("{0}")]
 pub struct PlaceError(pub String);
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct FileToml {
     format: u32,
@@ -161,65 +162,72 @@ struct FileToml {
     electrodes: BTreeMap<String, ElectrodeToml>,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct DemonstrationsToml {
     rotation_u: [f64; 2],
     rotation_v: [f64; 2],
     translation_v: [f64; 2],
     translation_u: [f64; 2],
+    #[schemars(range(max = 1000.0), extend("exclusiveMinimum" = 0.0, "unit" = "degrees/s"))]
     rotation_speed: f64,
+    #[schemars(range(max = 1000.0), extend("exclusiveMinimum" = 0.0, "unit" = "mm/s"))]
     translation_speed: f64,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields, rename_all = "lowercase")]
 enum ChartToml {
     Meridian,
     Planar,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct CoordinatesToml {
     kind: ChartToml,
+    #[schemars(inner(range(min = -1000.0, max = 1000.0)), extend("unit" = "mm"))]
     u: [f64; 2],
+    #[schemars(inner(range(min = -360.0, max = 360.0)), extend("unit" = "degrees"))]
     v: [f64; 2],
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct CountsToml {
     min: u16,
     max: u16,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct RegionToml {
     axis: [f64; 3],
+    #[schemars(range(max = 180.0), extend("exclusiveMinimum" = 0.0, "unit" = "degrees"))]
     within_deg: f64,
+    #[schemars(range(max = 20.0), extend("exclusiveMinimum" = 0.0, "unit" = "mm"))]
     thickness: Option<f64>,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct ElectrodeToml {
+    #[schemars(inner(range(min = -1000.0, max = 1000.0)), extend("unit" = "mm"))]
     position: [f64; 3],
     normal: [f64; 3],
 }
 
 /// The `[coordinates]` and `[demonstrations]` ranges.
 fn check_places(f: &FileToml, c: &mut Check) {
-    for (key, r, bound) in [
-        ("coordinates.u", f.coordinates.u, 1000.0),
-        ("coordinates.v", f.coordinates.v, 360.0),
+    for (key, r) in [
+        ("coordinates.u", f.coordinates.u),
+        ("coordinates.v", f.coordinates.v),
     ] {
         c.require(
             key,
-            r.iter().all(|x| x.is_finite() && x.abs() <= bound) && r[0] < r[1],
+            r[0] < r[1],
             format!("{r:?}"),
-            format!("[min, max] with min < max, |each| <= {bound}"),
+            "[min, max] with min < max",
         );
     }
     if let Some(d) = &f.demonstrations {
@@ -245,22 +253,6 @@ fn check_places(f: &FileToml, c: &mut Check) {
                 format!("[min, max] with min < max inside the coordinates' {within:?} ({unit})"),
             );
         }
-        c.float(
-            "demonstrations.rotation_speed",
-            d.rotation_speed,
-            0.0,
-            false,
-            1000.0,
-            "degrees/s",
-        );
-        c.float(
-            "demonstrations.translation_speed",
-            d.translation_speed,
-            0.0,
-            false,
-            1000.0,
-            "mm/s",
-        );
     }
 }
 
@@ -292,20 +284,14 @@ fn check_file(f: &FileToml, c: &mut Check) {
             format!("{:?}", r.axis),
             "a non-zero direction [x, y, z] (finger frame)",
         );
-        c.float(
-            &format!("{key}.within_deg"),
-            r.within_deg,
-            0.0,
-            false,
-            180.0,
-            "degrees",
-        );
     }
     check_places(f, c);
-    match f.skin.thickness {
-        Some(t) => c.float("skin.thickness", t, 0.0, false, 20.0, "mm"),
-        None => c.require("skin.thickness", false, "(none)", "0 < value <= 20 (mm)"),
-    }
+    c.require(
+        "skin.thickness",
+        f.skin.thickness.is_some(),
+        "(none)",
+        "0 < value <= 20 (mm)",
+    );
     c.require(
         "nail.thickness",
         f.nail.as_ref().is_none_or(|n| n.thickness.is_none()),
@@ -313,12 +299,6 @@ fn check_file(f: &FileToml, c: &mut Check) {
         "no thickness (the nail is rigid)",
     );
     for (id, e) in &f.electrodes {
-        c.finite_array(
-            &format!("electrodes.{id}.position"),
-            &e.position,
-            1000.0,
-            "mm",
-        );
         let n = e.normal.iter().map(|x| x * x).sum::<f64>().sqrt();
         c.require(
             &format!("electrodes.{id}.normal"),

@@ -15,43 +15,55 @@ pub struct ServoTuning {
     /// Largest linear speed commanded (m/s).
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(max = 1.0), extend("exclusiveMinimum" = 0.0, "unit" = "m/s"))]
     pub max_linear_speed: f64,
     /// Largest angular speed commanded (rad/s).
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(max = 10.0), extend("exclusiveMinimum" = 0.0, "unit" = "rad/s"))]
     pub max_angular_speed: f64,
     /// Largest speed along the end-effector z axis, the pad's normal (m/s).
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(max = 1.0), extend("exclusiveMinimum" = 0.0, "unit" = "m/s"))]
     pub max_normal_speed: f64,
     /// Largest change of linear velocity per second (m/s^2).
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(max = 20.0), extend("exclusiveMinimum" = 0.0, "unit" = "m/s^2"))]
     pub max_linear_accel: f64,
     /// Largest change of angular velocity per second (rad/s^2).
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(max = 200.0), extend("exclusiveMinimum" = 0.0, "unit" = "rad/s^2"))]
     pub max_angular_accel: f64,
     /// Latent distance to the target under which the target counts as reached (zero twist).
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(min = 0.0, max = 10.0), extend("unit" = "latent units"))]
     pub deadband: f64,
     /// Weight of the latent pressure error against the latent contact-location error in the
     /// inverse dynamics' objective (the paper: 1). See docs/DEVIATIONS.md, "The servo differs
     /// from the paper's".
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(max = 1000.0), extend("exclusiveMinimum" = 0.0))]
     pub pressure_weight: f64,
     /// Pressure hold (m/s per latent unit of pressure error); 0: off, the paper's servo. When
     /// on, the motion along the end-effector z axis (the pad's normal) is
     /// `-pressure_gain * (z_T,p - z_p)` instead of the inverse dynamics' own.
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(min = 0.0, max = 1.0), extend("unit" = "m/s per latent unit"))]
     pub pressure_gain: f64,
     /// Scale of each action component `(v_x, v_y, v_z, w_x, w_y, w_z)` in the inverse
     /// dynamics' effort term (the paper: all 1): components with a small scale cost more.
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "[f64; 6]")]
+    #[schemars(extend(
+        "items" = { "type": "number", "exclusiveMinimum": 0.0, "maximum": 1000.0 },
+        "unit" = "each element"
+    ))]
     pub action_scale: [f64; 6],
     /// A contact fading while servoing: when the pressure falls under the model's contact
     /// threshold but stays at or above this fraction of it, the finger is still touching, and
@@ -60,12 +72,14 @@ pub struct ServoTuning {
     /// when the surface is gone. 0 < x <= 1.
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(max = 1.0), extend("exclusiveMinimum" = 0.0, "unit" = "of the contact threshold"))]
     pub regain_fraction: f64,
     /// Longest a fading contact is pressed for (s); 0: never (zero twist as soon as the pressure
     /// falls under the threshold, the paper's servo). Bounds the distance: `regain_s` times
     /// half `max_normal_speed` (2 mm by default).
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(min = 0.0, max = 60.0), extend("unit" = "s"))]
     pub regain_s: f64,
     /// Closed-loop time constant of the approach (s), under
     /// [`ServoTuning::delay_compensation`]: the inverse dynamics' action is scaled so that the
@@ -75,6 +89,7 @@ pub struct ServoTuning {
     /// servo).
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(min = 0.0, max = 60.0), extend("unit" = "s (0: one model step)"))]
     pub time_constant_s: f64,
     /// The filter's delay compensated with the model's own dynamics: the servo decides on the
     /// latent state now, `z + B lead` (`lead` the commanded motion the filtered readings do not
@@ -92,6 +107,7 @@ pub struct ServoTuning {
     /// band). At least 1.
     #[serde(with = "crate::serde_num")]
     #[schemars(with = "f64")]
+    #[schemars(range(min = 1.0, max = 100.0), extend("unit" = "times the dead band"))]
     pub resume_factor: f64,
 }
 
