@@ -16,7 +16,7 @@ use anyhow::{Context, bail};
 use serde::Serialize;
 use tactile_core::model::Model;
 use tactile_daemon::rt::{Rt, RtPorts, RtRings, RtSettings, Turn};
-use tactile_daemon::shared::{COMMANDS, Cmd, REPORTS};
+use tactile_daemon::shared::Cmd;
 use tactile_ipc::ServiceNames;
 use tactile_ipc::clock::{monotonic_ns, sleep_until_ns};
 
@@ -62,20 +62,14 @@ impl LoopSide {
         ready: &AtomicBool,
     ) -> anyhow::Result<FootprintResult> {
         let ports = RtPorts::open(names)?;
-        let (mut cmd_tx, cmd_rx) = rtrb::RingBuffer::new(COMMANDS);
-        let (rep_tx, _rep_rx) = rtrb::RingBuffer::new(REPORTS);
-        let (gar_tx, _gar_rx) = rtrb::RingBuffer::new(8);
+        let (rings, mut control) = RtRings::new();
         let hash = self.model.content_hash();
-        let rings = RtRings {
-            commands: cmd_rx,
-            reports: rep_tx,
-            garbage: gar_tx,
-        };
         let loaded = Some((Box::new(self.model), hash));
         let progress = Arc::new(AtomicU64::new(0));
         let mut rt = Rt::new(ports, self.settings, rings, progress, self.params, loaded);
         for c in [Cmd::SetTarget(self.target), Cmd::Enable(true)] {
-            cmd_tx
+            control
+                .commands
                 .push(c)
                 .map_err(|_| anyhow::anyhow!("command ring full"))?;
         }

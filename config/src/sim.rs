@@ -259,13 +259,7 @@ impl Config for SimConfig {
         let s = &self.sim;
         c.require(
             "sim.robot_rate_hz",
-            s.robot_rate_hz >= s.tactile_rate_hz,
-            s.robot_rate_hz,
-            format!("at least sim.tactile_rate_hz ({})", s.tactile_rate_hz),
-        );
-        c.require(
-            "sim.robot_rate_hz",
-            s.tactile_rate_hz == 0 || s.robot_rate_hz.is_multiple_of(s.tactile_rate_hz),
+            s.robot_rate_hz.is_multiple_of(s.tactile_rate_hz),
             s.robot_rate_hz,
             format!(
                 "a whole multiple of sim.tactile_rate_hz ({})",

@@ -156,11 +156,11 @@ impl LocallyLinearDynamics {
 /// possible values, [`strum::VariantNames`], derive from it).
 #[derive(
     Debug,
+    Default,
     Clone,
     Copy,
     PartialEq,
     Eq,
-    Default,
     serde::Serialize,
     serde::Deserialize,
     schemars::JsonSchema,
@@ -254,11 +254,11 @@ impl Dynamics {
 /// possible values, [`strum::VariantNames`], derive from it).
 #[derive(
     Debug,
+    Hash,
     Clone,
     Copy,
     PartialEq,
     Eq,
-    Hash,
     serde::Serialize,
     serde::Deserialize,
     schemars::JsonSchema,

@@ -13,7 +13,6 @@ use tactile_ipc::ServiceNames;
 
 use crate::control::{Control, ControlPorts, Loaded, load_model_file};
 use crate::rt::{Rt, RtPorts, RtRings, RtSettings};
-use crate::shared::{COMMANDS, REPORTS};
 use crate::system;
 
 /// The real-time tactile servo daemon: reads tactile samples and robot state over iceoryx2,
@@ -354,20 +353,12 @@ pub fn run() -> anyhow::Result<ExitCode> {
     };
     init_logging(cfg.logging.level);
     let names = ServiceNames::new(&cfg.ipc.prefix)?;
-    let cleaned = tactile_ipc::clean_dead_nodes();
-    if cleaned > 0 {
-        tracing::info!(
-            cleaned,
-            "removed stale iceoryx2 resources of dead processes"
-        );
-    }
+    tactile_ipc::clean_dead_nodes();
     let method = cfg.model.inverse_dynamics;
     let model = startup_model(&cfg, method)?;
     let (stop, reload) = signal_flags()?;
 
-    let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(COMMANDS);
-    let (rep_tx, rep_rx) = rtrb::RingBuffer::new(REPORTS);
-    let (gar_tx, gar_rx) = rtrb::RingBuffer::new(8);
+    let (rt_rings, control_rings) = RtRings::new();
     let progress = Arc::new(AtomicU64::new(0));
     // The control thread's heartbeat, which the loop watches (and the watch thread reports).
     let beat = Arc::new(AtomicU64::new(0));
@@ -406,11 +397,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             )
             .0,
         settings,
-        rings: RtRings {
-            commands: cmd_rx,
-            reports: rep_tx,
-            garbage: gar_tx,
-        },
+        rings: rt_rings,
         progress: Arc::clone(&progress),
         beat: Arc::clone(&beat),
         control_timeout_ns,
@@ -442,9 +429,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         cfg.clone(),
         config_path,
         ports,
-        cmd_tx,
-        rep_rx,
-        gar_rx,
+        control_rings,
         model,
         Arc::clone(&progress),
     )?;

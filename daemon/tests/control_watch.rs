@@ -7,6 +7,7 @@
 //! atomic this test keeps fresh, or lets go stale as a stuck control thread would.
 
 mod common;
+use common::Push as _;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};

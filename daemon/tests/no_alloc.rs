@@ -16,6 +16,7 @@
 //! likes). The allocator counts on the thread that runs the turns only.
 
 mod common;
+use common::Push as _;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

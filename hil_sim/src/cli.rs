@@ -252,15 +252,9 @@ enum CtlRequest {
     /// Move the finger to a position (m, base frame) with the rotation "identity" (finger along
     /// base x, pad down).
     PlacePose {
-        /// x (m).
-        #[arg(allow_hyphen_values = true)]
-        x: f64,
-        /// y (m).
-        #[arg(allow_hyphen_values = true)]
-        y: f64,
-        /// z (m).
-        #[arg(allow_hyphen_values = true)]
-        z: f64,
+        /// The position `X Y Z` (m).
+        #[arg(required = true, num_args = 3, value_names = ["X", "Y", "Z"], allow_hyphen_values = true)]
+        position: Vec<f64>,
     },
     /// Run demonstration N of the set.
     Demo {
@@ -710,9 +704,10 @@ fn ctl(cfg: &SimConfig, request: &CtlRequest, timeout: Duration) -> anyhow::Resu
             req.skin_location = [*u, *v];
             req.force = *force;
         }
-        CtlRequest::PlacePose { x, y, z } => {
+        CtlRequest::PlacePose { position } => {
             req.kind = SimControlKind::PlacePose as u32;
-            req.position = [*x, *y, *z];
+            req.position = <[f64; 3]>::try_from(position.as_slice())
+                .map_err(|_| anyhow::anyhow!("place-pose takes three numbers: X Y Z (m)"))?;
         }
         CtlRequest::Demo { index } => {
             req.kind = SimControlKind::RunDemo as u32;

@@ -586,13 +586,7 @@ pub fn run(
         )));
     }
     let names = ServiceNames::new(&cfg.ipc.prefix)?;
-    let cleaned = tactile_ipc::clean_dead_nodes();
-    if cleaned > 0 {
-        tracing::info!(
-            cleaned,
-            "removed stale iceoryx2 resources of dead processes"
-        );
-    }
+    tactile_ipc::clean_dead_nodes();
     let ports = Ports::open(&names)?;
     let mut live = Live::new(cfg, World::new(cfg)?)?;
     live.queue = plan.indices.iter().copied().collect();

@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use tactile_ipc::services::{self, Access, Publisher, Subscriber};
 use tactile_ipc::*;
 
 fn prefix(test: &str) -> ServiceNames {
@@ -20,40 +21,64 @@ fn node() -> Node<ipc::Service> {
         .expect("node")
 }
 
+/// This test's publisher of `T` (it plays the daemon).
+fn publisher<T: services::Stream>(node: &Node<ipc::Service>, names: &ServiceNames) -> Publisher<T> {
+    services::publisher::<T>(node, names, Access::OpenOrCreate).expect("publisher")
+}
+
+/// A subscriber of the simulator's `T`.
+fn subscriber<T: services::Stream>(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+) -> Subscriber<T> {
+    services::subscriber::<T>(node, names, Access::OpenOrCreate).expect("subscriber")
+}
+
+/// A test's services' names (under its own prefix), its directory with the simulator's
+/// default configuration file, and a node.
+fn setup(
+    test: &str,
+) -> (
+    ServiceNames,
+    tempfile::TempDir,
+    std::path::PathBuf,
+    Node<ipc::Service>,
+) {
+    let names = prefix(test);
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = config(&dir, &names, "");
+    (names, dir, cfg, node())
+}
+
+/// The control client of the simulator's control service.
+type SimClient =
+    iceoryx2::port::client::Client<ipc::Service, SimControlRequest, (), SimControlResponse, ()>;
+
+/// What must live as long as a test's simulator: its directory and the test's node.
+type Keep = (tempfile::TempDir, Node<ipc::Service>);
+
+/// A simulator running for `seconds` under the test's own prefix, with this test's ends of the
+/// arm (it plays the daemon: twists; and watches the robot states), its control client, the
+/// child, and what must live as long (the directory, the node).
+fn arm(
+    test: &str,
+    seconds: &str,
+) -> (
+    Publisher<TwistCommand>,
+    Subscriber<RobotState>,
+    SimClient,
+    Child,
+    Keep,
+) {
+    let (names, dir, cfg, node) = setup(test);
+    let twist_pub = publisher::<TwistCommand>(&node, &names);
+    let state_sub = subscriber::<RobotState>(&node, &names);
+    let client = control_client(&node, &names);
+    let child = spawn(&cfg, &["run", "--seconds", seconds]);
+    (twist_pub, state_sub, client, child, (dir, node))
+}
+
 /// A config file for the simulator under `names`.
-type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
-type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
-
-/// This test's twist publisher (it plays the daemon).
-fn twist_publisher(node: &Node<ipc::Service>, names: &ServiceNames) -> Pub<TwistCommand> {
-    tactile_ipc::services::publisher::<tactile_ipc::TwistCommand>(
-        node,
-        names,
-        tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("pub")
-}
-
-/// A subscriber of the simulator's robot states.
-fn state_subscriber(node: &Node<ipc::Service>, names: &ServiceNames) -> Sub<RobotState> {
-    tactile_ipc::services::subscriber::<tactile_ipc::RobotState>(
-        node,
-        names,
-        tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("sub")
-}
-
-/// A subscriber of the simulator's tactile samples.
-fn sample_subscriber(node: &Node<ipc::Service>, names: &ServiceNames) -> Sub<TactileSample> {
-    tactile_ipc::services::subscriber::<tactile_ipc::TactileSample>(
-        node,
-        names,
-        tactile_ipc::services::Access::OpenOrCreate,
-    )
-    .expect("sub")
-}
-
 fn config(dir: &tempfile::TempDir, names: &ServiceNames, extra: &str) -> std::path::PathBuf {
     let path = dir.path().join("sim.toml");
     let mut f = std::fs::File::create(&path).expect("config");
@@ -95,9 +120,9 @@ fn lockstep_run(test: &str, samples: u64) -> (Vec<TactileSample>, Vec<RobotState
     let dir = tempfile::tempdir().expect("tmp");
     let cfg = config(&dir, &names, "mode = \"lockstep\"\nseed = 11");
     let node = node();
-    let sample_sub = sample_subscriber(&node, &names);
-    let state_sub = state_subscriber(&node, &names);
-    let twist_pub = twist_publisher(&node, &names);
+    let sample_sub = subscriber::<TactileSample>(&node, &names);
+    let state_sub = subscriber::<RobotState>(&node, &names);
+    let twist_pub = publisher::<TwistCommand>(&node, &names);
     let n = samples.to_string();
     let child = spawn(&cfg, &["run", "--samples", &n]);
     let mut got = Vec::new();
@@ -194,10 +219,7 @@ fn request(
     }
 }
 
-fn control_client(
-    node: &Node<ipc::Service>,
-    names: &ServiceNames,
-) -> iceoryx2::port::client::Client<ipc::Service, SimControlRequest, (), SimControlResponse, ()> {
+fn control_client(node: &Node<ipc::Service>, names: &ServiceNames) -> SimClient {
     tactile_ipc::services::client::<tactile_ipc::services::SimControl>(
         node,
         names,
@@ -208,10 +230,7 @@ fn control_client(
 
 #[test]
 fn the_control_service_places_refuses_and_reports() {
-    let names = prefix("control");
-    let dir = tempfile::tempdir().expect("tmp");
-    let cfg = config(&dir, &names, "");
-    let node = node();
+    let (names, _dir, cfg, node) = setup("control");
     let client = control_client(&node, &names);
     let child = spawn(&cfg, &["run", "--seconds", "2.5"]);
 
@@ -298,14 +317,7 @@ fn the_control_service_places_refuses_and_reports() {
 
 #[test]
 fn the_watchdog_stops_the_arm_when_commands_stop() {
-    let names = prefix("watchdog");
-    let dir = tempfile::tempdir().expect("tmp");
-    let cfg = config(&dir, &names, "");
-    let node = node();
-    let twist_pub = twist_publisher(&node, &names);
-    let state_sub = state_subscriber(&node, &names);
-    let client = control_client(&node, &names);
-    let child = spawn(&cfg, &["run", "--seconds", "2.0"]);
+    let (twist_pub, state_sub, client, child, _keep) = arm("watchdog", "2.0");
     let _ = request(&client, SimControlRequest::new(1, SimControlKind::Status));
     // Command upward motion at 100 Hz for 0.3 s, then fall silent.
     for seq in 0..30 {
@@ -361,7 +373,7 @@ fn a_metered_lockstep_publishes_exactly_the_granted_samples() {
     )
     .expect("config");
     let node = node();
-    let sample_sub = sample_subscriber(&node, &names);
+    let sample_sub = subscriber::<TactileSample>(&node, &names);
     let client = control_client(&node, &names);
     let mut child = spawn(&path, &["run"]);
     let count = |sub: &iceoryx2::port::subscriber::Subscriber<ipc::Service, TactileSample, ()>| {
@@ -410,10 +422,7 @@ fn a_metered_lockstep_publishes_exactly_the_granted_samples() {
 /// In real time the clock cannot be metered: an advance is refused with the reason.
 #[test]
 fn advance_is_refused_in_real_time() {
-    let names = prefix("advance-rt");
-    let dir = tempfile::tempdir().expect("tmp");
-    let cfg = config(&dir, &names, "");
-    let node = node();
+    let (names, _dir, cfg, node) = setup("advance-rt");
     let client = control_client(&node, &names);
     let child = spawn(&cfg, &["run", "--seconds", "1.5"]);
     let mut req = SimControlRequest::new(1, SimControlKind::Advance);
@@ -433,14 +442,7 @@ fn advance_is_refused_in_real_time() {
 /// before), and a jump in velocity is ramped to within `arm.max_linear_accel`.
 #[test]
 fn commands_beyond_the_arms_limits_are_refused_or_ramped() {
-    let names = prefix("arm-limits");
-    let dir = tempfile::tempdir().expect("tmp");
-    let cfg = config(&dir, &names, "");
-    let node = node();
-    let twist_pub = twist_publisher(&node, &names);
-    let state_sub = state_subscriber(&node, &names);
-    let client = control_client(&node, &names);
-    let child = spawn(&cfg, &["run", "--seconds", "3.0"]);
+    let (twist_pub, state_sub, client, child, _keep) = arm("arm-limits", "3.0");
     let before = request(&client, SimControlRequest::new(1, SimControlKind::Status));
     let send = |seq: u64, vz: f64| {
         twist_pub.update_connections().expect("connections");

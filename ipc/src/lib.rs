@@ -700,7 +700,7 @@ pub fn type_name_of<T: ZeroCopySend>() -> &'static str {
 
 /// Remove what processes killed earlier left in shared memory (iceoryx2's dead-node API), so no
 /// restart needs a manual clean-up. Every long-running process calls it at start-up. Returns
-/// how many dead nodes were cleaned.
+/// how many dead nodes were cleaned, and logs the number (info) when there were any.
 pub fn clean_dead_nodes() -> usize {
     let mut cleaned = 0;
     let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
@@ -711,6 +711,12 @@ pub fn clean_dead_nodes() -> usize {
         }
         CallbackProgression::Continue
     });
+    if cleaned > 0 {
+        tracing::info!(
+            cleaned,
+            "removed stale iceoryx2 resources of dead processes"
+        );
+    }
     cleaned
 }
 

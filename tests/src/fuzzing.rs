@@ -10,7 +10,7 @@ use tactile_config::{ClientConfig, DaemonConfig, SimConfig, TrainerConfig};
 use tactile_core::Reading;
 use tactile_core::model::Model;
 use tactile_daemon::control::{Control, ControlPorts, check_model};
-use tactile_daemon::shared::{COMMANDS, Cmd, CycleReport, REPORTS};
+use tactile_daemon::rt::RtRings;
 use tactile_ipc::{ControlRequest, FixedText, N_ELECTRODES, PATH_CAPACITY, ServiceNames};
 
 /// Parse `data` as each process's configuration.
@@ -44,9 +44,8 @@ pub fn recording(data: &[u8]) {
 /// and the other ends of its rings, emptied after every request.
 pub struct ControlHarness {
     control: Control,
-    commands: rtrb::Consumer<Cmd>,
-    _reports: rtrb::Producer<CycleReport>,
-    _garbage: rtrb::Producer<Box<Model>>,
+    /// The loop's ends of the rings (no loop runs: commands are drained, nothing reported).
+    rings: RtRings,
 }
 
 impl ControlHarness {
@@ -56,26 +55,20 @@ impl ControlHarness {
         let mut cfg = DaemonConfig::default();
         cfg.ipc.prefix = names.prefix().to_owned();
         let ports = ControlPorts::open(&names).map_err(|e| e.to_string())?;
-        let (cmd_tx, commands) = rtrb::RingBuffer::new(COMMANDS);
-        let (reports, rep_rx) = rtrb::RingBuffer::new(REPORTS);
-        let (garbage, gar_rx) = rtrb::RingBuffer::new(8);
+        let (rt_rings, control_rings) = RtRings::new();
         let loaded = check_model(model, None).map_err(|e| e.to_string())?;
         let control = Control::new(
             cfg,
             None,
             ports,
-            cmd_tx,
-            rep_rx,
-            gar_rx,
+            control_rings,
             Some(loaded),
             Arc::new(AtomicU64::new(0)),
         )
         .map_err(|e| e.to_string())?;
         Ok(Self {
             control,
-            commands,
-            _reports: reports,
-            _garbage: garbage,
+            rings: rt_rings,
         })
     }
 }
@@ -115,7 +108,7 @@ impl ControlHarness {
     /// Answer `req` as the control thread does; the loop's queue is emptied after it.
     pub fn handle(&mut self, req: &ControlRequest) -> tactile_ipc::ControlResponse {
         let r = self.control.handle(req);
-        while self.commands.pop().is_ok() {}
+        while self.rings.commands.pop().is_ok() {}
         r
     }
 }
@@ -124,5 +117,5 @@ impl ControlHarness {
 pub fn control(h: &mut ControlHarness, data: &[u8]) {
     let req = request_from(data);
     let _ = h.control.handle(&req);
-    while h.commands.pop().is_ok() {}
+    while h.rings.commands.pop().is_ok() {}
 }

@@ -214,7 +214,8 @@ fn checked(cfg: &TrainerConfig) -> anyhow::Result<TrainerConfig> {
 /// Parse the command line and run it.
 #[allow(
     clippy::too_many_lines,
-    reason = "one match arm per subcommand, each a few lines that hand over to its module."
+    reason = "one match arm per subcommand (record, prepare, train, eval, ...), each handing over \
+              to its module."
 )]
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();

@@ -19,19 +19,17 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+use crate::rt::ControlRings;
 use hdrhistogram::Histogram;
-use rtrb::{Consumer, Producer};
 
 use tactile_config::DaemonConfig;
 use tactile_core::dynamics::Method;
-
-use tactile_core::model::Model;
 
 use tactile_core::Latent;
 use tactile_ipc::ControlStatus;
 
 use crate::recorder::FlightControl;
-use crate::shared::{Cmd, CycleReport, Reason};
+use crate::shared::{CycleReport, Reason};
 
 mod model_file;
 mod models;
@@ -78,9 +76,7 @@ pub struct Control {
     cfg: DaemonConfig,
     config_path: Option<PathBuf>,
     ports: ControlPorts,
-    commands: Producer<Cmd>,
-    reports: Consumer<CycleReport>,
-    garbage: Consumer<Box<Model>>,
+    rings: ControlRings,
     model: Option<Loaded>,
     /// The target, and what it was given as (a reading or a place keeps its meaning when the
     /// model changes).
@@ -103,15 +99,13 @@ pub struct Control {
 }
 
 impl Control {
-    /// The control thread's state; `model` is what the loop starts with.
-    #[allow(clippy::too_many_arguments)]
+    /// The control thread's state over its ends of the loop's `rings`; `model` is what the
+    /// loop starts with.
     pub fn new(
         cfg: DaemonConfig,
         config_path: Option<PathBuf>,
         ports: ControlPorts,
-        commands: Producer<Cmd>,
-        reports: Consumer<CycleReport>,
-        garbage: Consumer<Box<Model>>,
+        rings: ControlRings,
         model: Option<Loaded>,
         progress: Arc<AtomicU64>,
     ) -> anyhow::Result<Self> {
@@ -120,9 +114,7 @@ impl Control {
             cfg,
             config_path,
             ports,
-            commands,
-            reports,
-            garbage,
+            rings,
             model,
             target: None,
             last: None,
@@ -172,7 +164,7 @@ impl Control {
         while !stop.load(Ordering::Relaxed) {
             self.beat();
             self.drain_reports();
-            while let Ok(old) = self.garbage.pop() {
+            while let Ok(old) = self.rings.garbage.pop() {
                 drop(old);
             }
             while let Some(active) = self
@@ -235,7 +227,7 @@ impl Control {
     }
 
     fn drain_reports(&mut self) {
-        while let Ok(r) = self.reports.pop() {
+        while let Ok(r) = self.rings.reports.pop() {
             let places = self.model.as_ref().and_then(|m| m.model.places.as_ref());
             self.ports.publish_readings(&r, places);
             if r.compute_ns > 0 {

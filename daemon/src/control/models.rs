@@ -19,7 +19,7 @@ use crate::shared::Cmd;
 
 impl Control {
     pub(super) fn send(&mut self, cmd: Cmd) -> Result<(), Refusal> {
-        self.commands.push(cmd).map_err(|_| {
+        self.rings.commands.push(cmd).map_err(|_| {
             Refusal::error(
                 "the servo loop is not taking commands (its queue is full); is it running?",
             )

@@ -52,7 +52,7 @@ use tactile_ipc::{
 
 use crate::machine::{Answer, Machine, Rules};
 use crate::recorder::FlightTx;
-use crate::shared::{Cmd, CycleReport};
+use crate::shared::{COMMANDS, Cmd, CycleReport, REPORTS};
 
 mod wait;
 
@@ -216,6 +216,38 @@ pub struct RtRings {
     pub reports: Producer<CycleReport>,
     /// Replaced models, to be freed by the control thread.
     pub garbage: Producer<Box<Model>>,
+}
+
+/// The ends of the rings the control thread holds.
+pub struct ControlRings {
+    /// Commands to the loop.
+    pub commands: Producer<Cmd>,
+    /// The loop's reports.
+    pub reports: Consumer<CycleReport>,
+    /// Models the loop replaced, to be freed here.
+    pub garbage: Consumer<Box<Model>>,
+}
+
+impl RtRings {
+    /// The rings between the loop and the control thread ([`COMMANDS`] commands, [`REPORTS`]
+    /// reports, 8 replaced models): the loop's ends and the control thread's.
+    #[must_use]
+    pub fn new() -> (Self, ControlRings) {
+        let (commands, cmd_rx) = rtrb::RingBuffer::new(COMMANDS);
+        let (rep_tx, reports) = rtrb::RingBuffer::new(REPORTS);
+        let (gar_tx, garbage) = rtrb::RingBuffer::new(8);
+        let rt = Self {
+            commands: cmd_rx,
+            reports: rep_tx,
+            garbage: gar_tx,
+        };
+        let control = ControlRings {
+            commands,
+            reports,
+            garbage,
+        };
+        (rt, control)
+    }
 }
 
 /// What one turn did.

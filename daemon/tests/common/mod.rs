@@ -9,7 +9,7 @@ use tactile_core::model::Model;
 use tactile_core::servo::ServoParams;
 use tactile_daemon::machine::Rules;
 use tactile_daemon::rt::{Rt, RtPorts, RtRings, RtSettings, WaitMode};
-use tactile_daemon::shared::{Cmd, CycleReport};
+use tactile_daemon::shared::Cmd;
 use tactile_ipc::services::Publisher;
 use tactile_ipc::{N_ELECTRODES, RobotState, TactileSample};
 
@@ -45,18 +45,16 @@ pub fn rules(set: &RtSettings) -> Rules {
 }
 
 /// The control thread's ends of a loop's rings.
-pub struct ControlEnds {
-    /// Commands to the loop.
-    pub commands: rtrb::Producer<Cmd>,
-    /// The loop's reports.
-    pub reports: rtrb::Consumer<CycleReport>,
-    /// Models the loop replaced.
-    pub garbage: rtrb::Consumer<Box<Model>>,
+pub use tactile_daemon::rt::ControlRings as ControlEnds;
+
+/// Queue a command for the loop (a test's ring never fills).
+pub trait Push {
+    /// Queue `cmd`.
+    fn push(&mut self, cmd: Cmd);
 }
 
-impl ControlEnds {
-    /// Queue `cmd` for the loop.
-    pub fn push(&mut self, cmd: Cmd) {
+impl Push for ControlEnds {
+    fn push(&mut self, cmd: Cmd) {
         self.commands.push(cmd).map_err(|_| ()).expect("push");
     }
 }
@@ -68,29 +66,16 @@ pub fn rt(
     set: RtSettings,
     model: Option<(Box<Model>, [u8; 32])>,
 ) -> (Rt, ControlEnds) {
-    let (commands, cmd_rx) = rtrb::RingBuffer::new(64);
-    let (rep_tx, reports) = rtrb::RingBuffer::new(256);
-    let (gar_tx, garbage) = rtrb::RingBuffer::new(8);
+    let (rings, ends) = RtRings::new();
     let rt = Rt::new(
         ports,
         set,
-        RtRings {
-            commands: cmd_rx,
-            reports: rep_tx,
-            garbage: gar_tx,
-        },
+        rings,
         Arc::new(AtomicU64::new(0)),
         ServoParams::default(),
         model,
     );
-    (
-        rt,
-        ControlEnds {
-            commands,
-            reports,
-            garbage,
-        },
-    )
+    (rt, ends)
 }
 
 /// Robot state `seq` stamped `ts`: the finger still, its frame aligned with the base's.

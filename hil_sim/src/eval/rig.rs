@@ -92,14 +92,15 @@ pub(super) struct Rig<'a> {
     _dir: tempfile::TempDir,
 }
 
-/// This process's ports of a rig.
-struct Endpoints {
-    names: ServiceNames,
-    node: Node<ipc::Service>,
-    truth: TruthSub,
-    status: StatusSub,
-    sim_client: SimClient,
-}
+/// This process's ports of a rig: the services' names, its node, the ground-truth and status
+/// subscribers, the simulator's control client.
+struct Endpoints(
+    ServiceNames,
+    Node<ipc::Service>,
+    TruthSub,
+    StatusSub,
+    SimClient,
+);
 
 /// Whether a child this evaluation started is still running ([`ChildGuard::check`]); nothing to
 /// check when attached.
@@ -186,13 +187,7 @@ impl<'a> Rig<'a> {
 
         let sim_client = sim_client(&node, &names)?;
         let mut rig = Self::assemble(
-            Endpoints {
-                names,
-                node,
-                truth,
-                status,
-                sim_client,
-            },
+            Endpoints(names, node, truth, status, sim_client),
             (Some(sim), Some(daemon)),
             opts.sim.sim.mode == SimMode::Lockstep,
             stop,
@@ -204,27 +199,27 @@ impl<'a> Rig<'a> {
 
     /// The rig from its parts, nothing read yet.
     fn assemble(
-        e: Endpoints,
+        Endpoints(names, node, truth, status, sim_client): Endpoints,
         (sim, daemon): (Option<ChildGuard>, Option<ChildGuard>),
         lockstep: bool,
         stop: &'a AtomicBool,
         dir: tempfile::TempDir,
     ) -> anyhow::Result<Self> {
         Ok(Self {
-            names: e.names,
+            names,
             ctl: sibling("tactilectl")?,
             sim,
             daemon,
-            truth: e.truth,
-            status: e.status,
+            truth,
+            status,
             truths: std::collections::VecDeque::new(),
             statuses: std::collections::VecDeque::new(),
-            sim_client: e.sim_client,
+            sim_client,
             last: None,
             lockstep,
             misses: 0,
             stop,
-            _node: e.node,
+            _node: node,
             _dir: dir,
         })
     }
@@ -249,13 +244,7 @@ impl<'a> Rig<'a> {
             .tempdir()
             .context("creating the evaluation's directory")?;
         let mut rig = Self::assemble(
-            Endpoints {
-                names,
-                node,
-                truth,
-                status,
-                sim_client,
-            },
+            Endpoints(names, node, truth, status, sim_client),
             (None, None),
             false,
             stop,

@@ -174,12 +174,12 @@ pub(super) fn render_latent_xy(path: &Path, map: &LatentMap) -> Result<Rendered,
             note.as_deref(),
         )
     })?;
-    Ok(Rendered {
-        path: path.to_owned(),
+    Ok(Rendered::new(
+        path,
         png,
-        drawn: map.points.len() - skipped,
+        map.points.len() - skipped,
         skipped,
-    })
+    ))
 }
 
 /// A chain curve split into runs of finite values, with its chain lengths as x.
@@ -259,12 +259,7 @@ pub(super) fn render_chain_nmse(
         let note = skip_note(skipped, "values");
         draw_legend(&legend, "model", &entries, note.as_deref())
     })?;
-    Ok(Rendered {
-        path: path.to_owned(),
-        png,
-        drawn,
-        skipped,
-    })
+    Ok(Rendered::new(path, png, drawn, skipped))
 }
 
 pub(super) fn draw_chain_chart<Y>(
@@ -475,10 +470,5 @@ pub(super) fn render_id_cosine(path: &Path, bars: &CosineBars) -> Result<Rendere
         let note = skip_note(skipped, "values");
         draw_legend(&legend, "method, part", &entries, note.as_deref())
     })?;
-    Ok(Rendered {
-        path: path.to_owned(),
-        png,
-        drawn,
-        skipped,
-    })
+    Ok(Rendered::new(path, png, drawn, skipped))
 }

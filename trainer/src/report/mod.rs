@@ -337,6 +337,15 @@ pub(super) struct Rendered {
 }
 
 impl Rendered {
+    pub(super) fn new(path: &Path, png: Vec<u8>, drawn: usize, skipped: usize) -> Self {
+        Self {
+            path: path.to_owned(),
+            png,
+            drawn,
+            skipped,
+        }
+    }
+
     fn write(self) -> Result<Figure, ReportError> {
         write_atomic(&self.path, &self.png)?;
         Ok(Figure {
