@@ -11,12 +11,12 @@
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use tactile_ipc::clock::monotonic_ns;
+use tactile_ipc::services::Publisher as Pub;
+use tactile_ipc::services::Subscriber as Sub;
 use tactile_ipc::{RobotState, ServiceNames, TactileSample, TwistCommand};
 
 use crate::script::Frame;
 
-type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
-type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 type PubSub<T> = tactile_ipc::services::Topic<T>;
 
 /// The ports of one driver, on the calling thread (iceoryx2 ports are not `Send`).

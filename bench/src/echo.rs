@@ -14,7 +14,10 @@ use iceoryx2::prelude::ipc;
 use tactile_daemon::rt::{Schedule, StreamWake, WaitMode, wait_scheduled};
 use tactile_daemon::system;
 use tactile_ipc::clock::{monotonic_ns, precise_timers};
+use tactile_ipc::services::Subscriber as Sub;
 use tactile_ipc::{ServiceNames, TactileSample, TwistCommand};
+
+use crate::driver::transport;
 
 /// How the echo runs.
 #[derive(Debug, Clone)]
@@ -32,10 +35,6 @@ pub struct EchoSettings {
     /// Ask for SCHED_FIFO at this priority (as the daemon's `realtime.priority`).
     pub fifo_priority: Option<u8>,
 }
-
-use crate::driver::transport;
-
-type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
 /// The echo's ends of the daemon's services.
 struct EchoPorts {

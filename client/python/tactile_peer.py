@@ -205,7 +205,7 @@ KIND_SET_TARGET_LATENT = 3
 KIND_NAMES = {
     1: "set_target_capture", 2: "set_target_reading", 3: "set_target_latent", 4: "clear_target",
     5: "enable", 6: "disable", 7: "calibrate", 8: "load_model", 9: "model_info", 10: "stats",
-    11: "record_dump", 12: "set_target_place",
+    11: "record_dump", 12: "set_target_place", 13: "model_rollback",
 }
 STATUS_OK, STATUS_REFUSED, STATUS_ERROR = 0, 1, 2
 STATUS_NAMES = {0: "ok", 1: "refused", 2: "error"}

@@ -249,6 +249,16 @@ Examples:
   tactilectl model info
   tactilectl model info --json | jq .model.hash")]
     Info,
+    /// Put back the model that ran before the one in use (a model a trainer published, or one
+    /// loaded by hand, undone); the one in use becomes the one before, so a second rollback
+    /// undoes the first. Refused when no other model ran since the daemon started.
+    #[command(after_help = "\
+A target set by capture or by place keeps its meaning across the swap (re-encoded from its
+reading, or re-mapped through the model's place map); a latent target is cleared.
+
+Example:
+  tactilectl model rollback")]
+    Rollback,
 }
 
 /// Parse the command line and run it. Errors that have an exit code of their own
@@ -393,6 +403,7 @@ fn execute(cli: &Cli, cfg: &ClientConfig) -> Result<ExitCode, ClientError> {
             control(ControlKind::LoadModel, &|r| r.path = path)
         }
         Command::Model(ModelCommand::Info) => control(ControlKind::ModelInfo, &|_| {}),
+        Command::Model(ModelCommand::Rollback) => control(ControlKind::ModelRollback, &|_| {}),
         Command::Stats => control(ControlKind::Stats, &|_| {}),
         Command::Record(RecordCommand::Dump) => {
             // Writing the ring takes the daemon a moment (30 s of cycles: about 0.1 s); it

@@ -360,7 +360,9 @@ pub fn response_text(r: &ControlResponse) -> String {
             | ControlKind::Disable,
         ) => Some(target_text(r)),
         Some(ControlKind::Calibrate | ControlKind::RecordDump) => None,
-        Some(ControlKind::LoadModel | ControlKind::ModelInfo) => Some(model_text(r)),
+        Some(ControlKind::LoadModel | ControlKind::ModelInfo | ControlKind::ModelRollback) => {
+            Some(model_text(r))
+        }
         Some(ControlKind::Stats) => Some(stats_text(r)),
         None => Some(format!(
             "{}\n{}\n{}",

@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 use foxglove::schemas::{FrameTransform, Quaternion, Timestamp, Vector3};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema};
 use iceoryx2::prelude::*;
+use tactile_ipc::services::Subscriber as Sub;
 use tactile_ipc::services::{self, Access};
 use tactile_ipc::{
     GroundTruth, RobotState, ServiceNames, ServoReadings, ServoStatus, TactileSample, TwistCommand,
@@ -34,8 +35,6 @@ use crate::client::ClientError;
 const POLL: Duration = Duration::from_millis(2);
 /// How often it looks for a service that does not exist yet.
 const REOPEN: Duration = Duration::from_millis(500);
-
-type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
 /// One topic: its iceoryx2 subscription (once the service exists) and its Foxglove channel.
 struct Topic<T: std::fmt::Debug + ZeroCopySend + 'static> {

@@ -34,6 +34,8 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use tactile_config::{SimConfig, SimMode};
 use tactile_ipc::clock::{monotonic_ns, precise_timers, sleep_until_ns};
+use tactile_ipc::services::Publisher as Pub;
+use tactile_ipc::services::Subscriber as Sub;
 use tactile_ipc::{
     ControlStatus, FixedText, GroundTruth, RobotState, ServiceNames, SimControlKind,
     SimControlRequest, SimControlResponse, TactileSample, TwistCommand,
@@ -145,9 +147,6 @@ impl ServeError {
         }
     }
 }
-
-type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
-type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
 struct Ports {
     _node: Node<ipc::Service>,

@@ -375,6 +375,10 @@ pub enum ControlKind {
     /// (a place on the skin and a pressure); refused, with the demonstrated range, for a place
     /// or pressure the demonstrations did not reach, or a model without a place map.
     SetTargetPlace = 12,
+    /// Put back the model that ran before the one in use (refused when there was none); the
+    /// one in use becomes the one before, so a second rollback undoes the first. A target given
+    /// as a reading or a place keeps its meaning, as on every model swap.
+    ModelRollback = 13,
 }
 
 /// A request to the daemon's control service ([`ServiceNames::control`], request-response).

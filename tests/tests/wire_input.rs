@@ -14,11 +14,10 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use tactile_bench::script::{Frame, Script};
 use tactile_client::Client;
+use tactile_ipc::services::Publisher as Pub;
+use tactile_ipc::services::Subscriber as Sub;
 use tactile_ipc::*;
 use tactile_tests::{Proc, workspace_root};
-
-type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
-type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
 const PERIOD: u64 = 10_000_000;
 /// The daemon's default limits (config/daemon.toml).

@@ -78,6 +78,8 @@ pub struct Control {
     ports: ControlPorts,
     rings: ControlRings,
     model: Option<Loaded>,
+    /// The model that ran before `model`, which `ModelRollback` puts back.
+    previous: Option<Loaded>,
     /// The target, and what it was given as (a reading or a place keeps its meaning when the
     /// model changes).
     target: Option<(Latent, TargetSource)>,
@@ -116,6 +118,7 @@ impl Control {
             ports,
             rings,
             model,
+            previous: None,
             target: None,
             last: None,
             compute: hist()?,

@@ -95,7 +95,7 @@ impl Control {
         };
         self.target = keep;
         tracing::info!(hash = %hex::encode(loaded.hash), "model swapped in");
-        self.model = Some(loaded);
+        self.previous = self.model.replace(loaded);
         Ok(())
     }
 

@@ -5,13 +5,12 @@ use iceoryx2::prelude::*;
 
 use tactile_core::Latent;
 use tactile_core::place::PlaceMap;
+pub(super) use tactile_ipc::services::Subscriber as Sub;
 use tactile_ipc::{ControlRequest, ControlResponse, ModelUpdate, ServiceNames};
 
 use crate::shared::CycleReport;
 
-pub(super) type Server =
-    iceoryx2::port::server::Server<ipc::Service, ControlRequest, (), ControlResponse, ()>;
-pub(super) type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+pub(super) type Server = tactile_ipc::services::Server<ControlRequest, ControlResponse>;
 
 /// The control thread's ports.
 pub struct ControlPorts {

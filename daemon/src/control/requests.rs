@@ -272,6 +272,20 @@ impl Control {
                 self.swap(loaded)?;
                 Ok(format!("model {h} loaded from {path}"))
             }
+            ControlKind::ModelRollback => {
+                let Some(previous) = self.previous.clone() else {
+                    return Err(Refusal::refused(
+                        "no model ran before the one in use since the daemon started",
+                    ));
+                };
+                let current = self.model.as_ref().map(|m| hex::encode(m.hash));
+                let h = hex::encode(previous.hash);
+                self.swap(previous)?;
+                Ok(format!(
+                    "model {h} put back (it replaces {}; rollback again to undo)",
+                    current.as_deref().unwrap_or("none")
+                ))
+            }
             ControlKind::ModelInfo => Ok(match &self.model {
                 Some(m) => {
                     let (p, source) = Self::params_of(&self.cfg, Some(m));

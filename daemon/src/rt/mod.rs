@@ -46,6 +46,7 @@ use tactile_core::model::Model;
 use tactile_core::servo::{ServoParams, ServoState};
 use tactile_core::{Latent, Reading};
 use tactile_ipc::clock::monotonic_ns;
+use tactile_ipc::services::{Publisher as Pub, Subscriber as Sub};
 use tactile_ipc::{
     RobotState, ServiceNames, ServoStateCode, ServoStatus, TactileSample, TwistCommand,
 };
@@ -60,14 +61,12 @@ pub use wait::{Schedule, StreamWake, wait_scheduled};
 
 pub use crate::machine::MAX_COUNT;
 
-type Pub<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
 /// A twist sample loaned ahead of its command ([`RtPorts::twist_loan`]).
 type TwistLoan = iceoryx2::sample_mut_uninit::SampleMutUninit<
     ipc::Service,
     core::mem::MaybeUninit<TwistCommand>,
     (),
 >;
-type Sub<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
 /// Failure of the loop's transport.
 #[derive(Debug, thiserror::Error)]

@@ -231,10 +231,17 @@ fn run_trial(
         };
         match named {
             Ok(named) => break (motion, target, start, force, named),
-            Err(e) if attempt < 20 => {
+            Err(e) if attempt < MAX_TARGET_DRAWS => {
                 eprintln!("trial {i}: target drawn again: {e:#}");
             }
-            Err(e) => return Err(e.context(format!("trial {i}: 20 targets refused"))),
+            // The servo would not take a target here: a failed trial (the user could not set
+            // one), not the end of the evaluation.
+            Err(e) => {
+                eprintln!("trial {i}: failed, {MAX_TARGET_DRAWS} targets refused; the last: {e:#}");
+                let ended_at_s = rig.advance(1)?.sample_seq as f64 / rate;
+                let trial = Trial::refused(i, ended_at_s, motion, target, start, force);
+                return Ok(Some((trial, TrialTrace::default())));
+            }
         }
     };
     let from = rig.place(start, force)?;
@@ -337,6 +344,9 @@ fn run_trial(
     };
     Ok(Some((trial, course)))
 }
+
+/// Targets drawn for one trial before it counts as failed, none taken.
+const MAX_TARGET_DRAWS: u32 = 20;
 
 /// The options' numbers in range, or an error naming the flag.
 fn check_options(opts: &EvalOptions) -> anyhow::Result<()> {

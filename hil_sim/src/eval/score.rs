@@ -216,6 +216,51 @@ pub struct Trial {
     pub deadline_misses: u64,
 }
 
+impl Trial {
+    /// Trial `index`, ended at `ended_at_s`, in which the servo took none of the targets drawn
+    /// (each refused: below the model's contact threshold, or not demonstrated there); the
+    /// last one drawn is `target` from `start` at `force_n`. A failure: nothing reached, no
+    /// error measured (NaN), no hold.
+    #[must_use]
+    pub fn refused(
+        index: u32,
+        ended_at_s: f64,
+        motion: &'static str,
+        target: [f64; 2],
+        start: [f64; 2],
+        force_n: f64,
+    ) -> Self {
+        Self {
+            index,
+            ended_at_s,
+            motion,
+            target,
+            start,
+            force_n,
+            target_pressure: None,
+            targets_refused: super::MAX_TARGET_DRAWS,
+            start_error_mm: f64::NAN,
+            final_error_mm: f64::NAN,
+            best_error_mm: f64::NAN,
+            force_error_n: f64::NAN,
+            orientation_error_rad: f64::NAN,
+            converged_s: None,
+            reached: false,
+            holding: Holding {
+                settled_s: None,
+                travel_mm: f64::INFINITY,
+                rms_speed_mm_s: f64::NAN,
+                rms_angular_speed_rad_s: f64::NAN,
+            },
+            still: false,
+            success: false,
+            disturbed_error_mm: None,
+            lost_contact: false,
+            deadline_misses: 0,
+        }
+    }
+}
+
 /// Per motion type: trials, successes and medians.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
@@ -426,6 +471,28 @@ mod tests {
         let text = table(&t, &super::super::tests::opts());
         assert!(text.contains("translation    2/3"), "{text}");
         assert!(text.contains("FAILED"), "{text}");
+    }
+
+    #[test]
+    fn a_trial_whose_targets_were_all_refused_is_a_failure_the_summary_counts() {
+        let mut t = vec![Trial::refused(
+            3,
+            12.0,
+            "rotation",
+            [1.0, 0.5],
+            [2.0, 0.4],
+            2.0,
+        )];
+        let s = summarize(&t);
+        assert_eq!((s[0].trials, s[0].successes, s[0].reached), (1, 0, 0));
+        assert_eq!(t[0].targets_refused, super::super::MAX_TARGET_DRAWS);
+        assert!(!t[0].still && t[0].final_error_mm.is_nan());
+        let text = table(&t, &super::super::tests::opts());
+        assert!(text.contains("rotation       0/1"), "{text}");
+        // The JSON has every field (the non-finite numbers as null).
+        t.push(t[0].clone());
+        let json = serde_json::to_string(&t).expect("json");
+        assert!(json.contains("\"targets_refused\":20"), "{json}");
     }
 
     /// A course sampled as the evaluation samples it: a contact point every 0.1 s and a command
