@@ -250,11 +250,11 @@ fn enum_codes_are_pinned() {
         assert_eq!(ServoStateCode::from_repr(v), Some(code));
     }
     assert_eq!(ServoStateCode::from_repr(5), None);
-    for v in 1..=12 {
+    for v in 1..=13 {
         assert_eq!(ControlKind::from_repr(v).map(|k| k as u32), Some(v));
     }
     assert_eq!(ControlKind::from_repr(0), None);
-    assert_eq!(ControlKind::from_repr(13), None);
+    assert_eq!(ControlKind::from_repr(14), None);
     for v in 0..=2 {
         assert_eq!(ControlStatus::from_repr(v).map(|k| k as u32), Some(v));
     }
