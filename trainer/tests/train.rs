@@ -397,3 +397,51 @@ fn the_servo_agreement_trusts_the_shipped_model_and_flags_one_without_latent_str
     // hold reads.
     assert!(bad.translational > 0.5 && bad.pressure < 0.5, "{bad:?}");
 }
+
+/// A warm start takes a checkpoint's networks whatever data and settings made it (a fine-tune's
+/// start): the exported model is the checkpoint's, the optimiser starts afresh at iteration 0,
+/// and training on goes on from there.
+#[test]
+fn a_warm_start_takes_a_checkpoints_networks_with_a_fresh_optimiser() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rec = write_recording(dir.path());
+    let cfg = small_config(30);
+    let prep = prepare(&rec, &cfg, None).expect("prepare");
+    let meta = || tactile_trainer::pipeline::model_meta(&cfg, &prep);
+
+    let mut first = Trainer::new(&cfg.training).expect("trainer");
+    for _ in 0..30 {
+        first.step(&prep.data).expect("step");
+    }
+    let ckpt = dir.path().join("trained.ckpt");
+    first
+        .save_checkpoint(&ckpt, &prep.fingerprint)
+        .expect("save");
+    let trained = first.export(&prep.data, meta()).expect("export");
+
+    // Other settings (another seed: other initial weights and batches), as a fine-tune has.
+    let mut other = cfg.training.clone();
+    other.seed = 11;
+    let mut tuned = Trainer::new(&other).expect("trainer");
+    let fresh = tuned.export(&prep.data, meta()).expect("export");
+    assert_ne!(fresh.content_hash(), trained.content_hash());
+    tuned.warm_start(&ckpt).expect("warm start");
+    assert_eq!(tuned.iteration(), 0, "a fresh run");
+    let started = tuned.export(&prep.data, meta()).expect("export");
+    assert_eq!(
+        started.content_hash(),
+        trained.content_hash(),
+        "the checkpoint's networks"
+    );
+    let losses = tuned.step(&prep.data).expect("step");
+    assert_eq!(losses.non_finite(), None);
+    // A checkpoint of other networks (LL dynamics) is refused with its path.
+    let mut ll = cfg.training.clone();
+    ll.dynamics = tactile_core::dynamics::DynamicsKind::LocallyLinear;
+    ll.inverse_dynamics = tactile_core::dynamics::Method::LocallyLinear;
+    let e = Trainer::new(&ll)
+        .expect("trainer")
+        .warm_start(&ckpt)
+        .expect_err("other networks");
+    assert!(format!("{e:#}").contains("trained.ckpt"), "{e:#}");
+}

@@ -77,21 +77,8 @@ impl Trainer {
     /// Restore a checkpoint written by [`Self::save_checkpoint`] with the same training
     /// settings (but for `iterations` and `checkpoint_every`) and data `fingerprint`.
     pub fn load_checkpoint(&mut self, path: &Path, fingerprint: &str) -> anyhow::Result<()> {
-        let map = candle_core::safetensors::load(path, &self.device).with_context(|| {
-            format!(
-                "reading the checkpoint {} (delete it to start afresh)",
-                path.display()
-            )
-        })?;
-        let get = |name: &str| -> anyhow::Result<&Tensor> {
-            map.get(name).with_context(|| {
-                format!(
-                    "checkpoint {}: no tensor {name}; it is not a checkpoint of this trainer",
-                    path.display()
-                )
-            })
-        };
-        let ident = get("state.identity")?.to_vec1::<u8>()?;
+        let map = read(path, &self.device)?;
+        let ident = tensor(&map, path, "state.identity")?.to_vec1::<u8>()?;
         let want = checkpoint_identity(&self.cfg, fingerprint);
         if ident != want.as_bytes() {
             bail!(
@@ -103,8 +90,41 @@ impl Trainer {
                 want.replace('\n', " ")
             );
         }
+        self.set_weights(&map, path)?;
+        for opt in [&mut self.ae, &mut self.dynamics] {
+            for ((name, _), avg) in opt.vars.iter().zip(opt.square_avg.iter_mut()) {
+                let t = tensor(&map, path, &format!("rmsprop.{name}"))?;
+                let v = t.flatten_all()?.to_dtype(DType::F64)?.to_vec1::<f64>()?;
+                if v.len() != avg.len() {
+                    bail!(
+                        "checkpoint {}: rmsprop.{name} has {} values, expected {}",
+                        path.display(),
+                        v.len(),
+                        avg.len()
+                    );
+                }
+                *avg = v;
+            }
+        }
+        let it = tensor(&map, path, "state.iteration")?.to_vec1::<f64>()?;
+        self.iteration = it.first().copied().unwrap_or(0.0) as u64;
+        self.sync_fused(path)
+    }
+
+    /// Start from the networks of a checkpoint (its parameters and batch-normalisation
+    /// statistics) whatever data and settings it was trained with, with this trainer's
+    /// optimiser state and iteration (fresh): a fine-tune of a trained model on other data. The
+    /// networks must have the same shapes (the same dynamics variant).
+    pub fn warm_start(&mut self, path: &Path) -> anyhow::Result<()> {
+        let map = read(path, &self.device)?;
+        self.set_weights(&map, path)?;
+        self.sync_fused(path)
+    }
+
+    /// Every parameter and buffer from `map` (read from `path`, for the errors).
+    fn set_weights(&self, map: &HashMap<String, Tensor>, path: &Path) -> anyhow::Result<()> {
         let set = |name: String, var: &Var| -> anyhow::Result<()> {
-            let t = get(&name)?;
+            let t = tensor(map, path, &name)?;
             if t.shape() != var.shape() {
                 bail!(
                     "checkpoint {}: {name} has shape {:?}, expected {:?}",
@@ -122,23 +142,11 @@ impl Trainer {
         for (name, var) in self.nets.buffer_vars() {
             set(format!("buffer.{name}"), &var)?;
         }
-        for opt in [&mut self.ae, &mut self.dynamics] {
-            for ((name, _), avg) in opt.vars.iter().zip(opt.square_avg.iter_mut()) {
-                let t = get(&format!("rmsprop.{name}"))?;
-                let v = t.flatten_all()?.to_dtype(DType::F64)?.to_vec1::<f64>()?;
-                if v.len() != avg.len() {
-                    bail!(
-                        "checkpoint {}: rmsprop.{name} has {} values, expected {}",
-                        path.display(),
-                        v.len(),
-                        avg.len()
-                    );
-                }
-                *avg = v;
-            }
-        }
-        let it = get("state.iteration")?.to_vec1::<f64>()?;
-        self.iteration = it.first().copied().unwrap_or(0.0) as u64;
+        Ok(())
+    }
+
+    /// The fused step's copy of the state, from candle's.
+    fn sync_fused(&mut self, path: &Path) -> anyhow::Result<()> {
         if let Some(mut f) = self.fused.take() {
             let set = f.set(&|name, which| self.candle_value(name, which));
             self.fused = Some(f);
@@ -146,4 +154,28 @@ impl Trainer {
         }
         Ok(())
     }
+}
+
+/// The tensors of the checkpoint at `path`, on `device`.
+fn read(path: &Path, device: &candle_core::Device) -> anyhow::Result<HashMap<String, Tensor>> {
+    candle_core::safetensors::load(path, device).with_context(|| {
+        format!(
+            "reading the checkpoint {} (delete it to start afresh)",
+            path.display()
+        )
+    })
+}
+
+/// Tensor `name` of the checkpoint `map` read from `path`.
+fn tensor<'a>(
+    map: &'a HashMap<String, Tensor>,
+    path: &Path,
+    name: &str,
+) -> anyhow::Result<&'a Tensor> {
+    map.get(name).with_context(|| {
+        format!(
+            "checkpoint {}: no tensor {name}; it is not a checkpoint of this trainer",
+            path.display()
+        )
+    })
 }
