@@ -4,7 +4,7 @@
 //! cycle report and the HDR histograms of compute time and latency, logs state changes, reloads
 //! the configuration on SIGHUP, pings the systemd watchdog while the loop turns, and frees the
 //! models the loop has replaced. Requests are validated here; what the loop must do is queued as
-//! a [`Cmd`], so a request never delays a cycle.
+//! a [`Cmd`](crate::shared::Cmd), so a request never delays a cycle.
 //!
 //! **Nothing here blocks without a bound.** Each turn stores a heartbeat that the loop watches
 //! (`Rt::with_control_watch`): if this thread stops turning for `realtime.control_timeout_ms`,
