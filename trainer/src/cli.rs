@@ -76,6 +76,11 @@ enum Command {
         /// Continue from the checkpoint.
         #[arg(long)]
         resume: bool,
+        /// Fine-tune: start every candidate from the networks of this checkpoint (a trained
+        /// model's, which `train` writes beside it and names when it finishes) instead of
+        /// random weights. The input normalisation is this recording's.
+        #[arg(long, value_name = "CKPT", conflicts_with = "resume")]
+        init: Option<PathBuf>,
         /// Iterations (overrides training.iterations).
         #[arg(long)]
         iterations: Option<u64>,
@@ -279,6 +284,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             out,
             checkpoint,
             resume,
+            init,
             iterations,
             dynamics,
             no_lat_struct,
@@ -327,18 +333,18 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 bins = prep.data.bins.len(),
                 "prepared"
             );
+            let plain = crate::pipeline::RunOptions::to(out.clone());
             let opts = crate::pipeline::RunOptions {
-                out: out.clone(),
-                checkpoint: checkpoint.clone().unwrap_or_else(|| {
-                    let mut p = out.clone().into_os_string();
-                    p.push(".ckpt");
-                    PathBuf::from(p)
-                }),
+                checkpoint: checkpoint
+                    .clone()
+                    .unwrap_or_else(|| plain.checkpoint.clone()),
                 resume: *resume,
+                init: init.clone(),
                 metrics: metrics.clone(),
                 log_every: *log_every,
                 progress: !*no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()),
                 keep_candidates: *keep_candidates,
+                ..plain
             };
             match crate::pipeline::train(&prep, &cfg, &opts, &stop)? {
                 None => Ok(ExitCode::from(130)),
@@ -514,6 +520,10 @@ fn print_run(out: &std::path::Path, s: &crate::pipeline::RunSummary) {
             ),
         }
     }
+    println!(
+        "  the kept candidate's networks: {} (fine-tune from them with --init)",
+        s.kept_checkpoint.display()
+    );
     match &s.candidates[s.kept].agreement {
         Some(a) => println!("{}", crate::validation::describe(a)),
         None => println!(

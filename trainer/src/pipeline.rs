@@ -132,6 +132,9 @@ pub struct RunOptions {
     pub checkpoint: PathBuf,
     /// Continue from the checkpoint.
     pub resume: bool,
+    /// Start every candidate from this checkpoint's networks instead of random weights (a
+    /// fine-tune: [`Trainer::warm_start`]); a resumed candidate continues its own checkpoint.
+    pub init: Option<PathBuf>,
     /// Losses as JSON lines, every `log_every` iterations.
     pub metrics: Option<PathBuf>,
     /// Iterations between metric lines.
@@ -141,6 +144,26 @@ pub struct RunOptions {
     /// Also write every candidate's model, as `<out>.candidate<c>.safetensors`
     /// ([`candidate_model`]), each with its own validation.
     pub keep_candidates: bool,
+}
+
+impl RunOptions {
+    /// A plain run writing `out`: its checkpoint beside it (`<out>.ckpt`), not resumed, from
+    /// random weights, no metrics file (a metric line every 1000 iterations when one is set),
+    /// no progress bar, only the kept model written.
+    pub fn to(out: PathBuf) -> Self {
+        let mut checkpoint = out.clone().into_os_string();
+        checkpoint.push(".ckpt");
+        Self {
+            out,
+            checkpoint: PathBuf::from(checkpoint),
+            resume: false,
+            init: None,
+            metrics: None,
+            log_every: 1000,
+            progress: false,
+            keep_candidates: false,
+        }
+    }
 }
 
 /// What a finished run reports.
@@ -162,6 +185,8 @@ pub struct RunSummary {
     pub candidates: Vec<CandidateSummary>,
     /// Which of them was kept.
     pub kept: usize,
+    /// The kept candidate's last checkpoint: its networks, which `--init` fine-tunes from.
+    pub kept_checkpoint: PathBuf,
     /// Candidates trained at once (threads).
     pub jobs: usize,
 }
@@ -355,6 +380,10 @@ fn run_candidate(sh: &Shared, t: &TrainingSection, c: u32) -> anyhow::Result<Out
         if let Some(b) = &sh.bar {
             b.inc(trainer.iteration());
         }
+    } else if let Some(init) = &sh.opts.init {
+        trainer
+            .warm_start(init)
+            .context("--init: the checkpoint to fine-tune from")?;
     }
     let start_iteration = trainer.iteration();
     let total = t.iterations;
@@ -577,6 +606,7 @@ fn keep_best(
         model,
         candidates: summaries,
         kept,
+        kept_checkpoint: candidate_checkpoint(opts, kept as u32),
         jobs: jobs(cfg, cfg.training.candidates.max(1)),
     })
 }

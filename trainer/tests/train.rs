@@ -54,6 +54,7 @@ fn run_options(dir: &Path) -> RunOptions {
         out: dir.join("model.safetensors"),
         checkpoint: dir.join("model.ckpt"),
         resume: false,
+        init: None,
         metrics: Some(dir.join("metrics.jsonl")),
         log_every: 10,
         progress: false,
@@ -444,4 +445,51 @@ fn a_warm_start_takes_a_checkpoints_networks_with_a_fresh_optimiser() {
         .warm_start(&ckpt)
         .expect_err("other networks");
     assert!(format!("{e:#}").contains("trained.ckpt"), "{e:#}");
+}
+
+/// `train --init CKPT`: every candidate starts from the checkpoint's networks, so a fine-tune's
+/// first iterations are where the trained run ended, not where a fresh one starts; the summary
+/// names the kept candidate's checkpoint to fine-tune from.
+#[test]
+fn a_run_from_init_starts_where_the_trained_networks_are() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rec = write_recording(dir.path());
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let cfg = small_config(200);
+    let prep = prepare(&rec, &cfg, None).expect("prepare");
+    let trained = train(&prep, &cfg, &run_options(dir.path()), &stop)
+        .expect("train")
+        .expect("finished");
+    assert_eq!(trained.kept_checkpoint, dir.path().join("model.ckpt"));
+
+    let one = small_config(1);
+    let run = |name: &str, init: Option<PathBuf>| {
+        let sub = dir.path().join(name);
+        std::fs::create_dir_all(&sub).expect("dir");
+        let opts = RunOptions {
+            init,
+            ..run_options(&sub)
+        };
+        train(&prep, &one, &opts, &stop)
+            .expect("train")
+            .expect("finished")
+            .losses
+    };
+    let fresh = run("fresh", None);
+    let tuned = run("tuned", Some(trained.kept_checkpoint.clone()));
+    assert!(
+        tuned.total_ae < 0.5 * fresh.total_ae && tuned.total_dyn < fresh.total_dyn,
+        "a fine-tune starts trained: {tuned:?} against {fresh:?}"
+    );
+    // A checkpoint that is not one is refused, named.
+    let bad = dir.path().join("not.ckpt");
+    std::fs::write(&bad, b"no").expect("write");
+    let sub = dir.path().join("bad");
+    std::fs::create_dir_all(&sub).expect("dir");
+    let opts = RunOptions {
+        init: Some(bad),
+        ..run_options(&sub)
+    };
+    let e = train(&prep, &one, &opts, &stop).expect_err("not a checkpoint");
+    assert!(format!("{e:#}").contains("not.ckpt"), "{e:#}");
 }

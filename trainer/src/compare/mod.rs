@@ -275,13 +275,9 @@ fn one(
                 c.training.iterations
             );
             let run = RunOptions {
-                out: out.clone(),
                 checkpoint: models_dir.join(format!("{name}.ckpt")),
-                resume: false,
                 metrics: Some(models_dir.join(format!("{name}.metrics.jsonl"))),
-                log_every: 1000,
-                progress: false,
-                keep_candidates: false,
+                ..RunOptions::to(out.clone())
             };
             let started = Instant::now();
             let summary = match train(prep, &c, &run, stop) {
