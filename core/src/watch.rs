@@ -16,7 +16,10 @@
 //! noise-free source (a test's constant samples) or the whole sensor moving, not failures.
 //!
 //! **Re-tare.** Off contact means a pressure, with the offsets in use, below half the contact
-//! threshold. After [`TARE_GUARD`] such samples in a row (the skin relaxing after a release),
+//! threshold; while the servo is enabled, a re-tare that would take readings heavier than the
+//! offsets in use (a light touch looks so: the finger resting on the surface under half the
+//! threshold) is dropped, so a servo that ends on a light touch cannot ratchet the offsets into
+//! the touch. After [`TARE_GUARD`] such samples in a row (the skin relaxing after a release),
 //! the next `samples` are averaged into new offsets, which take over; contact at any point
 //! drops the average, so no reading in or near contact ever becomes an offset. Failed
 //! electrodes keep theirs. A drift larger than half the contact threshold between two
@@ -42,6 +45,11 @@ pub const NOISY_RATIO: u32 = 6;
 pub const NOISY_FLOOR: u16 = 10;
 /// More electrodes than this meeting a rule at once: none is flagged by it.
 pub const MAX_FAILED: usize = 3;
+/// While servoing, the largest mean pressure (a fraction of the contact threshold) a re-tare may
+/// take for the baseline: the noise of an off-contact average, not a touch (1/20: half a count
+/// for the shipped models' threshold of 10).
+pub const SERVOING_TARE_MARGIN: f64 = 0.05;
+
 /// Off-contact samples in a row before a re-tare starts averaging.
 pub const TARE_GUARD: u32 = 20;
 /// The largest converter count.
@@ -214,13 +222,18 @@ impl SensorWatch {
 
     /// One step of the re-tare with `raw` (failed electrodes already filled in), the offsets in
     /// use, the contact threshold and the samples to average; new offsets when a re-tare
-    /// completes (failed electrodes keep theirs).
+    /// completes (failed electrodes keep theirs). While `servoing` (the servo enabled, so the
+    /// finger is expected to touch), a re-tare whose samples read heavier than the offsets in use
+    /// (a mean pressure above [`SERVOING_TARE_MARGIN`] of the threshold: a light touch under half
+    /// the threshold looks just so) is dropped; a baseline that rose (lighter readings) is
+    /// followed.
     pub fn tare_step(
         &mut self,
         raw: &Reading,
         offsets: &Reading,
         threshold: f64,
         samples: u32,
+        servoing: bool,
     ) -> Option<Reading> {
         let off = raw.iter().all(|v| v.is_finite())
             && crate::pressure(&(raw - offsets)) < 0.5 * threshold;
@@ -242,6 +255,12 @@ impl SensorWatch {
             return None;
         }
         let n = f64::from(self.tare_count);
+        let mean = Reading::from_fn(|i, _| self.tare_sum[i] / n);
+        if servoing && crate::pressure(&(mean - offsets)) > SERVOING_TARE_MARGIN * threshold {
+            self.tare_count = 0;
+            self.tare_sum = [0.0; N_ELECTRODES];
+            return None;
+        }
         let mut out = *offsets;
         for i in 0..N_ELECTRODES {
             if self.faults[i] == 0 {
@@ -351,7 +370,7 @@ mod tests {
         let raw = Reading::from_element(2003.0);
         let mut got = None;
         for k in 0..(TARE_GUARD + 50) {
-            got = w.tare_step(&raw, &offsets, 10.0, 50);
+            got = w.tare_step(&raw, &offsets, 10.0, 50, false);
             assert_eq!(got.is_some(), k == TARE_GUARD + 49, "sample {k}");
         }
         assert_eq!(got, Some(raw));
@@ -362,7 +381,7 @@ mod tests {
         let mut retares = 0;
         for k in 0..200 {
             let r = if k == 60 { pressed } else { raw };
-            if let Some(o) = w.tare_step(&r, &offsets, 10.0, 50) {
+            if let Some(o) = w.tare_step(&r, &offsets, 10.0, 50, false) {
                 assert!(
                     k >= 60 + TARE_GUARD + 50,
                     "re-tared at {k}, across the contact"
@@ -376,7 +395,31 @@ mod tests {
         // Always in contact: never.
         let mut w = SensorWatch::default();
         for _ in 0..1000 {
-            assert!(w.tare_step(&pressed, &offsets, 10.0, 50).is_none());
+            assert!(w.tare_step(&pressed, &offsets, 10.0, 50, false).is_none());
         }
+    }
+
+    #[test]
+    fn while_servoing_a_light_touch_is_never_taken_for_the_baseline() {
+        let offsets = Reading::from_element(2000.0);
+        // A light touch: 3 counts of pressure, under half the threshold (5).
+        let touch = Reading::from_element(1997.0);
+        let mut w = SensorWatch::default();
+        for _ in 0..1000 {
+            assert!(w.tare_step(&touch, &offsets, 10.0, 50, true).is_none());
+        }
+        // Disabled, the same readings are a baseline that fell (as before).
+        let mut w = SensorWatch::default();
+        let n = (0..(TARE_GUARD + 50))
+            .filter_map(|_| w.tare_step(&touch, &offsets, 10.0, 50, false))
+            .count();
+        assert_eq!(n, 1);
+        // Servoing, a baseline that rose (readings lighter than the offsets) is followed.
+        let risen = Reading::from_element(2003.0);
+        let mut w = SensorWatch::default();
+        let got = (0..(TARE_GUARD + 50))
+            .filter_map(|_| w.tare_step(&risen, &offsets, 10.0, 50, true))
+            .last();
+        assert_eq!(got, Some(risen));
     }
 }

@@ -424,6 +424,7 @@ impl Machine {
                 self.servo.offsets(),
                 model.meta.contact_threshold,
                 self.rules.auto_tare_samples,
+                self.enabled,
             )
         {
             self.servo.set_offsets(off);

@@ -283,6 +283,12 @@ fn turns_allocate_only_iceoryx2s(
         }
         let ts = 1_000_000_000 + k * 10_000_000;
         common::publish(&states, &samples, k, ts, counts);
+        if k == 550 {
+            // The finger lifted, the servo disabled, as a user does between targets (servoing,
+            // the loop takes no baseline heavier than the one in use, and the random model's
+            // fill-in of the stuck electrode may read so).
+            ends.push(Cmd::Enable(false));
+        }
         if k == 300 {
             // A model swap mid-run: the new box is made here, the old one comes back to be freed.
             let m = random_model(4, DynamicsKind::NonLinear);

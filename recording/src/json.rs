@@ -464,7 +464,7 @@ mod tests {
                     let offsets = tactile_core::Reading::from_element(2000.0);
                     for k in 0..40u16 {
                         w.observe(&std::array::from_fn(|i| 2000 + (i as u16 + k * k) % 7));
-                        w.tare_step(&(offsets * 1.001), &offsets, 10.0, 50);
+                        w.tare_step(&(offsets * 1.001), &offsets, 10.0, 50, false);
                     }
                     w
                 },

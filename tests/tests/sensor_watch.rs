@@ -158,7 +158,9 @@ fn a_compressed_session_under_warm_up_drift_holds_with_the_re_tare_and_never_tar
     assert!(w >= 11, "with the re-tare: {with}");
     assert!(wo < w, "without the re-tare: {without}");
 
-    // Re-tares happened, each off contact (the ground truth of its sample).
+    // Re-tares happened, each off contact: the daemon's view and the ground truth of its
+    // sample (a light touch under half the threshold once passed the daemon's view and was taken
+    // for the baseline while servoing).
     let retared = tactile_ipc::ServoReason::OffsetsRetared as u64;
     let text = std::fs::read_to_string(&trace).expect("trace");
     let mut retares = 0;
@@ -167,6 +169,7 @@ fn a_compressed_session_under_warm_up_drift_holds_with_the_re_tare_and_never_tar
         if v["reason"].as_u64() == Some(retared) {
             retares += 1;
             assert_eq!(v["in_contact"], 0, "a re-tare in contact: {v}");
+            assert_eq!(v["normal_force"].as_f64(), Some(0.0), "a re-tare on a touch: {v}");
         }
     }
     assert!(retares >= 10, "{retares} re-tares in 12 trials");
