@@ -169,7 +169,11 @@ fn a_compressed_session_under_warm_up_drift_holds_with_the_re_tare_and_never_tar
         if v["reason"].as_u64() == Some(retared) {
             retares += 1;
             assert_eq!(v["in_contact"], 0, "a re-tare in contact: {v}");
-            assert_eq!(v["normal_force"].as_f64(), Some(0.0), "a re-tare on a touch: {v}");
+            assert_eq!(
+                v["normal_force"].as_f64(),
+                Some(0.0),
+                "a re-tare on a touch: {v}"
+            );
         }
     }
     assert!(retares >= 10, "{retares} re-tares in 12 trials");
