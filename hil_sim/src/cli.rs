@@ -161,7 +161,8 @@ enum Command {
         hold_window: f64,
         /// Off contact at the start of each trial, after the arm's reset, for this long (s of
         /// simulated time): the finger in free space between two targets, as when a person
-        /// works through a list of them (the daemon re-tares there, `servo.auto_tare`).
+        /// works through a list of them (from 0.7 s, 20 + 50 samples at 100 Hz, the daemon
+        /// re-tares there, `servo.auto_tare`; the default is too short for it).
         #[arg(long, default_value_t = 0.05, value_name = "S")]
         rest: f64,
         /// Push the finger back to the trial's start contact this long after enabling (s),
