@@ -256,20 +256,19 @@ impl SensorWatch {
         }
         let n = f64::from(self.tare_count);
         let mean = Reading::from_fn(|i, _| self.tare_sum[i] / n);
-        if servoing && crate::pressure(&(mean - offsets)) > SERVOING_TARE_MARGIN * threshold {
-            self.tare_count = 0;
-            self.tare_sum = [0.0; N_ELECTRODES];
-            return None;
-        }
-        let mut out = *offsets;
-        for i in 0..N_ELECTRODES {
-            if self.faults[i] == 0 {
-                out[i] = self.tare_sum[i] / n;
-            }
-        }
         self.tare_count = 0;
         self.tare_sum = [0.0; N_ELECTRODES];
-        Some(out)
+        if servoing && crate::pressure(&(mean - offsets)) > SERVOING_TARE_MARGIN * threshold {
+            return None;
+        }
+        // Failed electrodes keep their offsets.
+        Some(Reading::from_fn(|i, _| {
+            if self.faults[i] == 0 {
+                mean[i]
+            } else {
+                offsets[i]
+            }
+        }))
     }
 
     /// Forget the re-tare under way (after a calibration).
