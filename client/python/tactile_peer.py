@@ -30,6 +30,7 @@ import json
 import math
 import os
 import re
+import stat
 import sys
 import time
 
@@ -283,6 +284,41 @@ def incompatible(service, why, what):
          "may use this prefix (compare ipc/README.md with the daemon's version)")
 
 
+def remove_unfinished_segments(grace_s=3.0):
+    """Remove what a process killed while iceoryx2 created a segment left: an empty
+    `/dev/shm/iox2_*` file of this user that nobody may read, untouched for `grace_s`.
+    iceoryx2 0.10 waits for such a file forever when it creates a node or opens the service
+    (ipc/README.md, "A segment left half made"); a younger one is waited for, at most `grace_s`.
+    """
+    deadline = time.monotonic() + grace_s
+    while True:
+        out_of_time = time.monotonic() >= deadline
+        young = False
+        try:
+            names = os.listdir("/dev/shm")
+        except OSError:
+            return
+        for name in names:
+            path = os.path.join("/dev/shm", name)
+            try:
+                st = os.lstat(path)
+            except OSError:
+                continue
+            if (not name.startswith("iox2_") or not stat.S_ISREG(st.st_mode) or st.st_size
+                    or st.st_uid != os.geteuid() or st.st_mode & 0o444):
+                continue
+            if time.time() - max(st.st_mtime, st.st_ctime) < grace_s:
+                young = True
+                continue
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
+        if not young or out_of_time:
+            return
+        time.sleep(0.01)
+
+
 class Interrupted(Exception):
     """Ctrl-C or SIGTERM arrived (iceoryx2's node reports it from `wait`)."""
 
@@ -291,6 +327,7 @@ def make_node():
     # HandleTerminationRequests: iceoryx2 catches SIGINT and SIGTERM, and Node.wait() reports
     # them, so the loops below end cleanly and the ports are released (a process killed in the
     # middle leaves stale files that the next daemon start cleans up anyway).
+    remove_unfinished_segments()
     try:
         return (iox2.NodeBuilder.new()
                 .name(iox2.NodeName.new("tactile_peer.py"))

@@ -13,7 +13,7 @@ use std::cell::Cell;
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeWaitFailure;
-use iceoryx2::prelude::{Node, NodeBuilder, SignalHandlingMode, ipc};
+use iceoryx2::prelude::{Node, SignalHandlingMode, ipc};
 use tactile_ipc::services::Access;
 use tactile_ipc::{
     ControlKind, ControlRequest, ControlResponse, ControlStatus, ServiceNames, ServoStatus,
@@ -118,10 +118,7 @@ pub fn check_status(resp: &ControlResponse) -> Result<(), ClientError> {
 
 /// A node of this process, with `mode` for its signals.
 pub(crate) fn node(mode: SignalHandlingMode) -> Result<Node<ipc::Service>, ClientError> {
-    NodeBuilder::new()
-        .signal_handling_mode(mode)
-        .create::<ipc::Service>()
-        .map_err(|e| ClientError::Ipc(format!("cannot create a node: {e:?}")))
+    tactile_ipc::services::node_with(mode).map_err(|e| ClientError::Ipc(e.to_string()))
 }
 
 /// A service that could not be opened: nobody serves it, or it is not this system's.

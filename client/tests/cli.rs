@@ -10,7 +10,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::{Node, NodeBuilder, SignalHandlingMode, ipc};
+use iceoryx2::prelude::{Node, ipc};
 use serde_json::Value;
 use tactile_ipc::{
     ControlKind, ControlRequest, ControlResponse, ControlStatus, N_ELECTRODES, ServiceNames,
@@ -22,10 +22,7 @@ fn prefix(test: &str) -> ServiceNames {
 }
 
 fn node() -> Node<ipc::Service> {
-    NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .expect("node")
+    tactile_ipc::services::node().expect("node")
 }
 
 /// What one run of `tactilectl` did.

@@ -15,10 +15,7 @@ fn prefix(test: &str) -> ServiceNames {
 }
 
 fn node() -> Node<ipc::Service> {
-    NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .expect("node")
+    tactile_ipc::services::node().expect("node")
 }
 
 /// This test's publisher of `T` (it plays the daemon).

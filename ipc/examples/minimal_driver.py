@@ -19,7 +19,9 @@ did when it ends (after --seconds, on Ctrl-C or SIGTERM).
 import argparse
 import ctypes
 import math
+import os
 import signal
+import stat
 import sys
 import time
 
@@ -155,6 +157,30 @@ def open_services(node, prefix, stop):
     sys.exit(0)
 
 
+def remove_unfinished_segments(grace_s=3.0):
+    """Remove the empty, unreadable /dev/shm/iox2_* files of this user that a process killed
+    while iceoryx2 created them left (untouched for grace_s): iceoryx2 0.10 would wait for them
+    forever when it creates the node (ipc/README.md, "A segment left half made")."""
+    deadline = time.monotonic() + grace_s
+    while True:
+        out_of_time, young = time.monotonic() >= deadline, False
+        for name in os.listdir("/dev/shm"):
+            path = os.path.join("/dev/shm", name)
+            try:
+                st = os.lstat(path)
+                if (name.startswith("iox2_") and stat.S_ISREG(st.st_mode) and st.st_size == 0
+                        and st.st_uid == os.geteuid() and not st.st_mode & 0o444):
+                    if time.time() - max(st.st_mtime, st.st_ctime) < grace_s:
+                        young = True
+                    else:
+                        os.unlink(path)
+            except OSError:
+                continue
+        if not young or out_of_time:
+            return
+        time.sleep(0.01)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--prefix", default="tactile")
@@ -164,6 +190,7 @@ def main():
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.__setitem__(0, True))
     iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
+    remove_unfinished_segments()
     node = (iox2.NodeBuilder.new().signal_handling_mode(iox2.SignalHandlingMode.Disabled)
             .create(iox2.ServiceType.Ipc))
     samples, wake, states, twists = open_services(node, args.prefix, stop)

@@ -24,6 +24,7 @@ pub mod clock;
 mod names;
 pub mod services;
 mod text;
+pub mod unfinished;
 
 pub use names::{PrefixError, ServiceNames};
 pub use text::FixedText;
@@ -705,7 +706,11 @@ pub fn type_name_of<T: ZeroCopySend>() -> &'static str {
 /// Remove what processes killed earlier left in shared memory (iceoryx2's dead-node API), so no
 /// restart needs a manual clean-up. Every long-running process calls it at start-up. Returns
 /// how many dead nodes were cleaned, and logs the number (info) when there were any.
+///
+/// Segments a process was killed while creating are removed first
+/// ([`unfinished::remove_unfinished_segments`]): iceoryx2 would wait for them forever.
 pub fn clean_dead_nodes() -> usize {
+    unfinished::remove_unfinished_segments();
     let mut cleaned = 0;
     let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state

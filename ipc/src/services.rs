@@ -203,6 +203,7 @@ fn topic<T: ZeroCopySend + std::fmt::Debug + 'static>(
     shape: TopicShape,
     access: Access,
 ) -> Result<Topic<T>, IpcError> {
+    crate::unfinished::remove_unfinished_segments();
     let builder = node
         .service_builder(&service_name(name)?)
         .publish_subscribe::<T>()
@@ -234,6 +235,7 @@ fn wake(
     shape: WakeShape,
     access: Access,
 ) -> Result<Wake, IpcError> {
+    crate::unfinished::remove_unfinished_segments();
     let builder = node
         .service_builder(&service_name(name)?)
         .event()
@@ -259,6 +261,7 @@ where
     Q: ZeroCopySend + std::fmt::Debug + 'static,
     R: ZeroCopySend + std::fmt::Debug + 'static,
 {
+    crate::unfinished::remove_unfinished_segments();
     let builder = node
         .service_builder(&service_name(name)?)
         .request_response::<Q, R>()
@@ -376,8 +379,17 @@ pub fn sim_control(
 /// An iceoryx2 node for this project's processes: iceoryx2's own signal handling off (each
 /// process installs its own, `signal-hook`).
 pub fn node() -> Result<Node<ipc::Service>, IpcError> {
+    node_with(SignalHandlingMode::Disabled)
+}
+
+/// An iceoryx2 node with iceoryx2's signal handling `mode`. Every node of this project is made
+/// here: the segments a killed process left unfinished are removed first
+/// ([`crate::unfinished`]), since iceoryx2's clean-up of dead nodes on creation would wait for
+/// them forever.
+pub fn node_with(mode: SignalHandlingMode) -> Result<Node<ipc::Service>, IpcError> {
+    crate::unfinished::remove_unfinished_segments();
     NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .signal_handling_mode(mode)
         .create::<ipc::Service>()
         .map_err(|e| IpcError::Node {
             reason: format!("{e:?}"),

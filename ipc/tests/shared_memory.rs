@@ -14,10 +14,7 @@ fn unique_prefix(test: &str) -> ServiceNames {
 }
 
 fn node() -> Node<ipc::Service> {
-    NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .expect("node")
+    tactile_ipc::services::node().expect("node")
 }
 
 fn round_trip<T: ZeroCopySend + Copy + Debug + PartialEq + 'static>(

@@ -10,10 +10,7 @@ use tactile_ipc::{ServiceNames, ServoStatus};
 
 /// A node that leaves signals to the test harness.
 pub fn node() -> Node<ipc::Service> {
-    NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .expect("node")
+    tactile_ipc::services::node().expect("node")
 }
 
 /// A subscriber of the daemon's status.

@@ -296,10 +296,7 @@ pub fn publish(
     timeout: Duration,
 ) -> anyhow::Result<Verdict> {
     let deadline = Instant::now() + timeout;
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("cannot create an iceoryx2 node: {e:?}"))?;
+    let node = tactile_ipc::services::node_with(SignalHandlingMode::HandleTerminationRequests)?;
     let Some(control) = connect(&node, names, deadline)? else {
         return Ok(Verdict::NoVerdict(NoVerdict::NoService));
     };

@@ -13,7 +13,6 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use iceoryx2::prelude::*;
 use tactile_ipc::{GroundTruth, RobotState, ServiceNames, TactileSample, TwistCommand};
 use tactile_recording::{Header, Record, Writer};
 
@@ -47,10 +46,7 @@ pub fn record(
     duration: Option<Duration>,
     stop: &AtomicBool,
 ) -> anyhow::Result<RecordReport> {
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+    let node = tactile_ipc::services::node()?;
     // The buffers are those of the services (opened with the project's settings); a second of
     // the fastest stream fits.
     use tactile_ipc::services::{self, Access::OpenOrCreate};
