@@ -165,6 +165,54 @@ enum Command {
         #[arg(long)]
         sim: Option<PathBuf>,
     },
+    /// Adapt the model in force to the sensor in front of it while the servo works: rounds of
+    /// live data (as `record`), each fine-tuning the model from its checkpoint, validated beside
+    /// it on the round's held-out demonstrations and published to tactiled only when better
+    /// (trainer/README.md, "Adapting while it works"). Example: `tactile-train adapt --model
+    /// models/default.safetensors --init models/default.ckpt --sensor sensors/biotac.toml
+    /// --dir adapt/`.
+    Adapt {
+        /// The model tactiled runs.
+        #[arg(long)]
+        model: PathBuf,
+        /// Its checkpoint, the networks it was exported from (default: MODEL.ckpt).
+        #[arg(long, value_name = "CKPT")]
+        init: Option<PathBuf>,
+        /// The sensor's description file, written into each round's recording.
+        #[arg(long, value_name = "FILE")]
+        sensor: PathBuf,
+        /// Where the rounds' recordings (the last 3), candidates, checkpoints and adapt.jsonl go.
+        #[arg(long)]
+        dir: PathBuf,
+        /// Seconds of live data per round.
+        #[arg(long, default_value_t = 60.0)]
+        round_seconds: f64,
+        /// Stop after this many rounds (default: until Ctrl-C).
+        #[arg(long)]
+        rounds: Option<u32>,
+        /// Fine-tuning iterations per round.
+        #[arg(long, default_value_t = 20_000)]
+        iterations: u64,
+        /// Candidates per round, the best kept.
+        #[arg(long, default_value_t = 1)]
+        candidates: u32,
+        /// Publish a candidate whose servo agreement beats the model in force's by this.
+        #[arg(long, default_value_t = 0.02)]
+        margin: f64,
+        /// Fewest in-contact training tuples a round needs (fewer: the round pauses).
+        #[arg(long, default_value_t = 300)]
+        min_tuples: usize,
+        /// Fewest of them in which the finger moves at 0.5 mm/s or faster (fewer: the round
+        /// pauses; a servo holding still teaches no dynamics).
+        #[arg(long, default_value_t = 200)]
+        min_moving: usize,
+        /// Say what would be published, publish nothing.
+        #[arg(long)]
+        dry_run: bool,
+        /// Seconds to wait for the daemon's verdict on a publish.
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
+    },
     /// Send a model file to a running tactiled over iceoryx2 and report whether it was
     /// accepted. Example: `tactile-train publish models/nj.safetensors`.
     Publish {
@@ -206,6 +254,109 @@ fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
             .context("installing signal handlers")?;
     }
     Ok(stop)
+}
+
+/// The header of a recording of the live streams by `tactile-train COMMAND`.
+fn live_header(
+    cfg: &TrainerConfig,
+    sensor: Option<&tactile_sensor::Sensor>,
+    command: &str,
+) -> Header {
+    Header {
+        producer: format!("tactile-train {command} {}", env!("CARGO_PKG_VERSION")),
+        seed: None,
+        config_toml: tactile_config::to_toml(cfg),
+        extra: [("prefix".to_owned(), cfg.ipc.prefix.clone())]
+            .into_iter()
+            .chain(
+                sensor
+                    .into_iter()
+                    .flat_map(tactile_sensor::Sensor::header_entries),
+            )
+            .collect(),
+    }
+}
+
+/// `tactile-train adapt`.
+fn adapt(cfg: &TrainerConfig, cmd: &Command) -> anyhow::Result<ExitCode> {
+    let Command::Adapt {
+        model,
+        init,
+        sensor,
+        dir,
+        round_seconds,
+        rounds,
+        iterations,
+        candidates,
+        margin,
+        min_tuples,
+        min_moving,
+        dry_run,
+        timeout,
+    } = cmd
+    else {
+        bail!("not the adapt command");
+    };
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let positive = |name: &str, v: f64| {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(anyhow::anyhow!(
+                "--{name} {v}: give a positive number of seconds"
+            ))
+        }
+    };
+    if !(margin.is_finite() && *margin >= 0.0) {
+        bail!("--margin {margin}: give a number of at least 0 (agreement is 0 to 1)");
+    }
+    if *iterations == 0 || *candidates == 0 {
+        bail!("--iterations and --candidates: give at least 1");
+    }
+    let settings = crate::adapt::Settings {
+        round_seconds: positive("round-seconds", *round_seconds)?,
+        rounds: *rounds,
+        iterations: *iterations,
+        candidates: *candidates,
+        margin: *margin,
+        min_tuples: *min_tuples,
+        min_moving: *min_moving,
+        publish: !dry_run,
+        timeout: Duration::from_secs_f64(positive("timeout", *timeout)?),
+        ..crate::adapt::Settings::default()
+    };
+    let ckpt = init.clone().unwrap_or_else(|| {
+        let mut p = model.clone().into_os_string();
+        p.push(".ckpt");
+        PathBuf::from(p)
+    });
+    let incumbent = crate::adapt::Incumbent::load(model, &ckpt)?;
+    let sensor = tactile_sensor::Sensor::load(sensor)?;
+    let header = live_header(cfg, Some(&sensor), "adapt");
+    let names = ServiceNames::new(&cfg.ipc.prefix)?;
+    eprintln!(
+        "tactile-train adapt: rounds of {} s of live data on prefix {} (the buffer: the round's \
+         recording), {} iterations from {}, publishing a candidate whose servo agreement beats \
+         the model in force's by {margin}{}",
+        settings.round_seconds,
+        names.prefix(),
+        settings.iterations,
+        ckpt.display(),
+        if *dry_run {
+            " (dry run: nothing published)"
+        } else {
+            ""
+        }
+    );
+    let stop = stop_flag()?;
+    let reports = crate::adapt::run(cfg, &names, &header, &settings, dir, incumbent, &stop)?;
+    let published = reports.iter().filter(|r| r.published.is_some()).count();
+    eprintln!(
+        "tactile-train adapt: {} rounds, {published} published; each in {}",
+        reports.len(),
+        dir.join("adapt.jsonl").display()
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `cfg` after command-line overrides, checked as a configuration file would be.
@@ -251,19 +402,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             };
             let stop = stop_flag()?;
             let names = ServiceNames::new(&cfg.ipc.prefix)?;
-            let header = Header {
-                producer: format!("tactile-train record {}", env!("CARGO_PKG_VERSION")),
-                seed: None,
-                config_toml: tactile_config::to_toml(&cfg),
-                extra: [("prefix".to_owned(), cfg.ipc.prefix.clone())]
-                    .into_iter()
-                    .chain(
-                        sensor
-                            .iter()
-                            .flat_map(tactile_sensor::Sensor::header_entries),
-                    )
-                    .collect(),
-            };
+            let header = live_header(&cfg, sensor.as_ref(), "record");
             if sensor.is_none() {
                 eprintln!(
                     "tactile-train record: no --sensor: the recording will carry no sensor \
@@ -423,6 +562,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Publish { model, timeout } => crate::publish::run(&cfg, model, *timeout),
+        c @ Command::Adapt { .. } => adapt(&cfg, c),
         Command::PlotReplay { csv, out } => {
             let text = std::fs::read_to_string(csv)
                 .with_context(|| format!("reading {}", csv.display()))?;

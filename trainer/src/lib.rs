@@ -1,6 +1,7 @@
 //! The learning half of the paper: recordings to a trained model.
 //!
 //! - [`cli`]: the `tactile-train` command line;
+//! - [`adapt`]: rounds of live data fine-tuning the model in force, published when better;
 //! - [`record`]: live streams to a recording;
 //! - [`preprocess`]: offsets, filtering, segmentation, training tuples, the split;
 //! - [`contact`]: contact points estimated from electrode values and the recorded sensor
@@ -23,6 +24,7 @@
 // tests may read as one long scenario.
 #![cfg_attr(not(test), warn(clippy::too_many_lines))]
 
+pub mod adapt;
 pub mod cli;
 pub mod compare;
 pub mod contact;

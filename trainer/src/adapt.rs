@@ -1,0 +1,575 @@
+//! `tactile-train adapt`: the servo learns while it works. Rounds of live data, each
+//! fine-tuning the model in force and publishing the result only when it is better.
+//!
+//! One round:
+//! 1. **Record** `round_seconds` of the live streams (as `tactile-train record`) into
+//!    `DIR/round-NNN.mcap`: the round's recording is the rolling buffer, bounded by its
+//!    duration; the recordings of the last [`KEEP_RECORDINGS`] rounds are kept, older ones
+//!    removed, so a day of rounds takes a bounded disk.
+//! 2. **Check the data** ([`quality`]): enough in-contact tuples, enough of them moving, no failed
+//!    electrode (the daemon's own watch run over the raw counts). Poor data pauses the round,
+//!    and says why; nothing is trained on it.
+//! 3. **Fine-tune** the model in force from its checkpoint's networks
+//!    ([`crate::train::Trainer::warm_start`]; every loss kept, the latent structure's too, so the
+//!    latent space keeps its meaning and a target set by reading or place keeps its place: the
+//!    daemon re-encodes a reading target and re-maps a place target at the swap).
+//! 4. **Validate** the candidate beside the model in force on the same round's held-out
+//!    demonstrations: the servo agreement ([`crate::validation`]: the servo's closed loop along
+//!    the demonstrations, the figure that predicts the closed loop), and the one-step and
+//!    chained prediction and reconstruction errors ([`crate::eval`]), printed for both.
+//! 5. **Publish** only a candidate whose agreement beats the model in force's by more than
+//!    `margin`
+//!    ([`decide`]); a diverged or worse one never is. After an accepted publish the candidate is
+//!    the model in force (its checkpoint the next round's start). The daemon keeps the model it
+//!    replaced: `tactilectl model rollback` puts it back, and the flight recorder records each
+//!    model it runs.
+//!
+//! Every round is one line on stdout and one JSON object in `DIR/adapt.jsonl`.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use tactile_config::TrainerConfig;
+use tactile_core::model::Model;
+use tactile_core::watch::SensorWatch;
+use tactile_ipc::ServiceNames;
+use tactile_recording::{Header, Record, Recording};
+
+use crate::pipeline::{Prepared, RunOptions, prepare, train};
+use crate::preprocess::Split;
+use crate::validation::Agreement;
+
+/// Round recordings kept in the directory (the newest); older ones are removed.
+pub const KEEP_RECORDINGS: usize = 3;
+
+/// How `adapt` runs.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    /// Live data per round (s).
+    pub round_seconds: f64,
+    /// Stop after this many rounds (`None`: until Ctrl-C or SIGTERM).
+    pub rounds: Option<u32>,
+    /// Fine-tuning iterations per round.
+    pub iterations: u64,
+    /// Candidates fine-tuned per round (the best kept, as `train --candidates`).
+    pub candidates: u32,
+    /// A candidate is published when its agreement is above the incumbent's plus this.
+    pub margin: f64,
+    /// Fewest in-contact training tuples a round must have.
+    pub min_tuples: usize,
+    /// Fewest of those in which the finger moves at `min_speed` or faster.
+    pub min_moving: usize,
+    /// The speed (m/s) from which a tuple counts as moving.
+    pub min_speed: f64,
+    /// Publish (`false`: say what would be published, keep the model in force).
+    pub publish: bool,
+    /// Seconds to wait for the daemon's verdict on a publish.
+    pub timeout: Duration,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            round_seconds: 60.0,
+            rounds: None,
+            iterations: 20_000,
+            candidates: 1,
+            margin: 0.02,
+            min_tuples: 300,
+            min_moving: 200,
+            min_speed: 0.5e-3,
+            publish: true,
+            timeout: Duration::from_secs(5),
+        }
+    }
+}
+
+/// The model in force: its file, the model, and the checkpoint whose networks it was exported
+/// from (what a fine-tune starts from).
+#[derive(Debug, Clone)]
+pub struct Incumbent {
+    /// The model file.
+    pub file: PathBuf,
+    /// The model.
+    pub model: Model,
+    /// Its checkpoint.
+    pub checkpoint: PathBuf,
+}
+
+impl Incumbent {
+    /// Read the model file; the checkpoint must exist (it is read when the first round
+    /// fine-tunes).
+    ///
+    /// # Errors
+    ///
+    /// A missing or unreadable model file, or a missing checkpoint, each named.
+    pub fn load(file: &Path, checkpoint: &Path) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(file)
+            .with_context(|| format!("reading the model in force {}", file.display()))?;
+        let model = Model::from_safetensors(&bytes)
+            .with_context(|| format!("reading the model in force {}", file.display()))?;
+        if !checkpoint.is_file() {
+            anyhow::bail!(
+                "no checkpoint {}: adapt fine-tunes the networks the model was exported from; \
+                 `tactile-train train` writes them beside its model (OUT.ckpt) and names the \
+                 kept one when it finishes",
+                checkpoint.display()
+            );
+        }
+        Ok(Self {
+            file: file.to_owned(),
+            model,
+            checkpoint: checkpoint.to_owned(),
+        })
+    }
+}
+
+/// Whether a candidate replaces the model in force.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Decision {
+    /// Publish it.
+    Publish,
+    /// Keep the model in force, for this reason.
+    Keep(String),
+}
+
+/// [`Decision::Publish`] when the candidate's agreement is above the incumbent's plus
+/// `margin`, or the incumbent cannot be measured on this round's data and the candidate is
+/// trusted; a candidate that cannot be measured (it diverged, or nothing was held out) is never
+/// published.
+pub fn decide(
+    incumbent: Option<&Agreement>,
+    candidate: Option<&Agreement>,
+    margin: f64,
+) -> Decision {
+    let Some(c) = candidate.filter(|c| c.score.is_finite()) else {
+        return Decision::Keep(
+            "the candidate could not be measured (it diverged, or nothing was held out)".into(),
+        );
+    };
+    match incumbent.filter(|i| i.score.is_finite()) {
+        Some(i) if c.score > i.score + margin => Decision::Publish,
+        Some(i) => Decision::Keep(format!(
+            "the candidate's agreement {:.3} does not beat the incumbent's {:.3} by {margin}",
+            c.score, i.score
+        )),
+        None if c.trusted() => Decision::Publish,
+        None => Decision::Keep(format!(
+            "the incumbent cannot be measured on this round and the candidate's agreement {:.3} \
+             is below the trusted level {}",
+            c.score,
+            crate::validation::TRUSTED_AGREEMENT
+        )),
+    }
+}
+
+/// Why a round's data is too poor to adapt on (`Err`), from its recording and preparation.
+///
+/// # Errors
+///
+/// The reason, as the round's line says it.
+pub fn quality(rec: &Recording, prep: &Prepared, s: &Settings) -> Result<(), String> {
+    let mut watch = SensorWatch::default();
+    for r in &rec.records {
+        if let Record::Tactile(t) = r {
+            watch.observe(&t.counts);
+        }
+    }
+    if let Some((i, fault)) = watch.first_failure() {
+        return Err(format!(
+            "electrode E{} failed ({fault:?}): adapting would learn the fault; replace or \
+             repair the sensor, then calibrate",
+            i + 1
+        ));
+    }
+    let tuples = prep.dataset.tuples_of(Split::Train);
+    if tuples.len() < s.min_tuples {
+        return Err(format!(
+            "{} in-contact training tuples, fewer than {}: too little contact (is the servo \
+             reaching targets?)",
+            tuples.len(),
+            s.min_tuples
+        ));
+    }
+    // The servo holds still most of the time once it reaches: what teaches the dynamics is the
+    // tuples in which the finger moved.
+    let moving = moving_tuples(prep, s.min_speed);
+    if moving < s.min_moving {
+        return Err(format!(
+            "{moving} in-contact tuples moving at {:.2} mm/s or more, fewer than {}: the arm \
+             hardly moved, nothing to learn the dynamics from",
+            s.min_speed * 1e3,
+            s.min_moving
+        ));
+    }
+    Ok(())
+}
+
+/// The in-contact training tuples of `prep` whose end-effector speed is at least `min_speed`.
+pub fn moving_tuples(prep: &Prepared, min_speed: f64) -> usize {
+    prep.dataset
+        .tuples_of(Split::Train)
+        .iter()
+        .filter(|t| t.a_t[..3].iter().map(|v| v * v).sum::<f64>().sqrt() >= min_speed)
+        .count()
+}
+
+/// What one round did (a line of `adapt.jsonl`).
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct RoundReport {
+    /// Round number, from 1.
+    pub round: u32,
+    /// Its recording.
+    pub recording: String,
+    /// In-contact training tuples in it.
+    pub tuples: usize,
+    /// Those in which the finger moved ([`moving_tuples`]).
+    pub moving: usize,
+    /// Why the round did not train, when it did not.
+    pub paused: Option<String>,
+    /// The model in force's agreement on the round's held-out demonstrations.
+    pub incumbent: Option<Agreement>,
+    /// The candidate's.
+    pub candidate: Option<Agreement>,
+    /// One-step prediction error (latent NMSE, held-out) of the incumbent, then of the
+    /// candidate.
+    pub prediction: Option<[f64; 2]>,
+    /// The longest chained prediction's error (latent NMSE, held-out), the same two.
+    pub chained: Option<[f64; 2]>,
+    /// Reconstruction error (NMSE) of the incumbent, then of the candidate.
+    pub reconstruction: Option<[f64; 2]>,
+    /// Why the candidate was or was not published.
+    pub decision: String,
+    /// The content hash of the model published, when the daemon accepted it.
+    pub published: Option<String>,
+    /// The candidate's model file.
+    pub candidate_file: Option<String>,
+    /// Seconds of fine-tuning and validating.
+    pub train_seconds: f64,
+}
+
+/// Fine-tune `inc` on `prep`, validate the candidate beside it, decide (no publish): the
+/// report and the candidate (as the next incumbent, should it be published).
+///
+/// # Errors
+///
+/// Training errors other than divergence (a diverged candidate is a kept incumbent).
+pub fn fine_tune_round(
+    prep: &Prepared,
+    cfg: &TrainerConfig,
+    s: &Settings,
+    inc: &Incumbent,
+    out: &Path,
+    stop: &Arc<AtomicBool>,
+) -> anyhow::Result<(RoundReport, Option<Incumbent>)> {
+    let started = Instant::now();
+    let mut cfg = cfg.clone();
+    cfg.training.iterations = s.iterations;
+    cfg.training.candidates = s.candidates;
+    cfg.training.checkpoint_every = 0;
+    let mut opts = RunOptions::to(out.to_owned());
+    opts.init = Some(inc.checkpoint.clone());
+    let lpm = cfg.training.latent_per_metre;
+    let before = measure(&inc.model, prep, lpm);
+    let mut report = RoundReport {
+        tuples: prep.dataset.tuples_of(Split::Train).len(),
+        moving: moving_tuples(prep, s.min_speed),
+        incumbent: before.agreement,
+        ..RoundReport::default()
+    };
+    let summary = match train(prep, &cfg, &opts, stop) {
+        Ok(Some(s)) => s,
+        Ok(None) => {
+            report.decision = "interrupted".into();
+            return Ok((report, None));
+        }
+        Err(e) => {
+            report.decision = format!("the candidate diverged ({e:#}): not published");
+            report.train_seconds = started.elapsed().as_secs_f64();
+            return Ok((report, None));
+        }
+    };
+    let after = measure(&summary.model, prep, lpm);
+    report.candidate = after.agreement;
+    report.candidate_file = Some(out.display().to_string());
+    let both = |a: Option<f64>, b: Option<f64>| a.zip(b).map(|(a, b)| [a, b]);
+    report.prediction = both(before.one_step, after.one_step);
+    report.chained = both(before.chained, after.chained);
+    report.reconstruction = both(before.reconstruction, after.reconstruction);
+    report.decision = match decide(
+        report.incumbent.as_ref(),
+        report.candidate.as_ref(),
+        s.margin,
+    ) {
+        Decision::Publish => "better by the margin".into(),
+        Decision::Keep(why) => why,
+    };
+    report.train_seconds = started.elapsed().as_secs_f64();
+    let next = matches!(
+        decide(
+            report.incumbent.as_ref(),
+            report.candidate.as_ref(),
+            s.margin
+        ),
+        Decision::Publish
+    )
+    .then(|| Incumbent {
+        file: out.to_owned(),
+        model: summary.model,
+        checkpoint: summary.kept_checkpoint,
+    });
+    Ok((report, next))
+}
+
+/// Run rounds on the live streams of `names` until `stop`, or `s.rounds` rounds; the rounds'
+/// reports.
+///
+/// # Errors
+///
+/// A directory or recording that cannot be written, a failure of iceoryx2.
+pub fn run(
+    cfg: &TrainerConfig,
+    names: &ServiceNames,
+    header: &Header,
+    s: &Settings,
+    dir: &Path,
+    mut inc: Incumbent,
+    stop: &Arc<AtomicBool>,
+) -> anyhow::Result<Vec<RoundReport>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let log_path = dir.join("adapt.jsonl");
+    let mut reports = Vec::new();
+    let round_time = Duration::try_from_secs_f64(s.round_seconds)
+        .context("--round-seconds: give a positive number of seconds")?;
+    for round in 1.. {
+        if stop.load(Ordering::Relaxed) || s.rounds.is_some_and(|n| round > n) {
+            break;
+        }
+        let rec_path = dir.join(format!("round-{round:03}.mcap"));
+        crate::record::record(names, &rec_path, header, Some(round_time), stop)
+            .with_context(|| format!("recording round {round} to {}", rec_path.display()))?;
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let mut report = one_round(cfg, s, &inc, &rec_path, round, stop)?;
+        if let Some(next) = report.1.take() {
+            report.0.published = publish(names, s, &next, &mut report.0)?;
+            if report.0.published.is_some() {
+                inc = next;
+            }
+        }
+        let mut report = report.0;
+        report.round = round;
+        report.recording = rec_path.display().to_string();
+        println!("{}", line(&report));
+        append_json(&log_path, &report)?;
+        reports.push(report);
+        prune(dir, round);
+    }
+    Ok(reports)
+}
+
+/// What [`fine_tune_round`] measures of a model on the round's held-out demonstrations.
+struct Measured {
+    agreement: Option<Agreement>,
+    one_step: Option<f64>,
+    chained: Option<f64>,
+    reconstruction: Option<f64>,
+}
+
+/// The agreement, prediction and reconstruction errors of `m` on `prep` ([`crate::eval`], with
+/// fewer MDS pairs than the paper's table: they are not reported here).
+fn measure(m: &Model, prep: &Prepared, latent_per_metre: f64) -> Measured {
+    let opts = crate::eval::EvalOptions {
+        mds_pairs: 1000,
+        step_samples: m.meta.step_samples as usize,
+        latent_per_metre,
+        ..crate::eval::EvalOptions::default()
+    };
+    match crate::eval::evaluate(m, prep, &opts) {
+        Ok(e) => Measured {
+            agreement: e.agreement,
+            one_step: e.chain_nmse.first().copied(),
+            chained: e.chain_nmse.last().copied(),
+            reconstruction: Some(e.ae_nmse.test),
+        },
+        Err(_) => Measured {
+            agreement: crate::validation::agreement(m, prep, latent_per_metre).ok(),
+            one_step: None,
+            chained: None,
+            reconstruction: None,
+        },
+    }
+}
+
+/// Check, fine-tune and validate one round's recording.
+fn one_round(
+    cfg: &TrainerConfig,
+    s: &Settings,
+    inc: &Incumbent,
+    rec_path: &Path,
+    round: u32,
+    stop: &Arc<AtomicBool>,
+) -> anyhow::Result<(RoundReport, Option<Incumbent>)> {
+    let paused = |why: String| {
+        Ok((
+            RoundReport {
+                paused: Some(why.clone()),
+                decision: format!("paused: {why}"),
+                ..RoundReport::default()
+            },
+            None,
+        ))
+    };
+    let bytes = std::fs::read(rec_path)
+        .with_context(|| format!("reading round {round}'s {}", rec_path.display()))?;
+    let rec = Recording::from_bytes(&bytes)
+        .with_context(|| format!("reading round {round}'s {}", rec_path.display()))?;
+    let prep = match prepare(rec_path, cfg, None) {
+        Ok(p) => p,
+        Err(e) => return paused(format!("{e:#}")),
+    };
+    if let Err(why) = quality(&rec, &prep, s) {
+        let mut r = paused(why)?;
+        r.0.tuples = prep.dataset.tuples_of(Split::Train).len();
+        r.0.moving = moving_tuples(&prep, s.min_speed);
+        return Ok(r);
+    }
+    let out = rec_path.with_extension("safetensors");
+    fine_tune_round(&prep, cfg, s, inc, &out, stop)
+}
+
+/// Publish `next` when the settings say so: its hash when the daemon accepted it; the decision
+/// amended with what happened.
+fn publish(
+    names: &ServiceNames,
+    s: &Settings,
+    next: &Incumbent,
+    report: &mut RoundReport,
+) -> anyhow::Result<Option<String>> {
+    if !s.publish {
+        report.decision.push_str("; not published (--dry-run)");
+        return Ok(None);
+    }
+    let checked = crate::publish::check_model_file(&next.file)?;
+    let hash = hex::encode(checked.content_hash);
+    match crate::publish::publish(names, &checked, s.timeout)? {
+        crate::publish::Verdict::Accepted => {
+            report.decision.push_str("; published, the daemon runs it");
+            Ok(Some(hash))
+        }
+        v => {
+            report.decision.push_str(&format!(
+                "; published but not running ({v:?}): the model in force stays"
+            ));
+            Ok(None)
+        }
+    }
+}
+
+/// The round's line on stdout.
+fn line(r: &RoundReport) -> String {
+    let score = |a: &Option<Agreement>| a.map_or("-".to_owned(), |a| format!("{:.3}", a.score));
+    let pair =
+        |p: &Option<[f64; 2]>| p.map_or("-".to_owned(), |p| format!("{:.4} -> {:.4}", p[0], p[1]));
+    format!(
+        "round {}: {} tuples ({} moving); agreement incumbent {} candidate {}; prediction {}; chained {}; \
+         reconstruction {}; {:.1} s; {}",
+        r.round,
+        r.tuples,
+        r.moving,
+        score(&r.incumbent),
+        score(&r.candidate),
+        pair(&r.prediction),
+        pair(&r.chained),
+        pair(&r.reconstruction),
+        r.train_seconds,
+        r.decision
+    )
+}
+
+fn append_json(path: &Path, r: &RoundReport) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    writeln!(f, "{}", serde_json::to_string(r)?)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Remove the recordings of rounds before the last [`KEEP_RECORDINGS`].
+fn prune(dir: &Path, round: u32) {
+    if let Some(old) = round.checked_sub(KEEP_RECORDINGS as u32) {
+        let _ = std::fs::remove_file(dir.join(format!("round-{old:03}.mcap")));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn agreement(score: f64) -> Agreement {
+        Agreement {
+            score,
+            along: score,
+            along_held_out: score,
+            along_trials: 300,
+            translational: 0.9,
+            rotational: 0.9,
+            distance: 1.0,
+            pressure: 1.0,
+            pairs: 100,
+            segments: 4,
+        }
+    }
+
+    #[test]
+    fn only_a_candidate_better_by_the_margin_is_published() {
+        let (i, better, slightly, worse) = (
+            agreement(0.80),
+            agreement(0.85),
+            agreement(0.81),
+            agreement(0.60),
+        );
+        assert_eq!(decide(Some(&i), Some(&better), 0.02), Decision::Publish);
+        assert!(matches!(
+            decide(Some(&i), Some(&slightly), 0.02),
+            Decision::Keep(_)
+        ));
+        // A tie is no improvement, even with no margin.
+        assert!(matches!(decide(Some(&i), Some(&i), 0.0), Decision::Keep(_)));
+        assert!(matches!(
+            decide(Some(&i), Some(&worse), 0.02),
+            Decision::Keep(_)
+        ));
+        assert!(matches!(decide(Some(&i), None, 0.0), Decision::Keep(_)));
+        assert!(matches!(
+            decide(Some(&i), Some(&agreement(f64::NAN)), 0.0),
+            Decision::Keep(_)
+        ));
+        // No incumbent figure: only a trusted candidate.
+        assert_eq!(decide(None, Some(&better), 0.02), Decision::Publish);
+        assert!(matches!(
+            decide(None, Some(&agreement(0.3)), 0.02),
+            Decision::Keep(_)
+        ));
+    }
+
+    #[test]
+    fn old_round_recordings_are_pruned() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        for r in 1..=5u32 {
+            std::fs::write(dir.path().join(format!("round-{r:03}.mcap")), b"x").expect("write");
+            prune(dir.path(), r);
+        }
+        let left: Vec<_> = (1..=5u32)
+            .filter(|r| dir.path().join(format!("round-{r:03}.mcap")).exists())
+            .collect();
+        assert_eq!(left, vec![3, 4, 5]);
+    }
+}
