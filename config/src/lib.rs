@@ -24,6 +24,7 @@ mod client;
 pub mod condition;
 mod daemon;
 mod error;
+mod ros2;
 mod sim;
 mod trainer;
 mod validate;
@@ -40,6 +41,9 @@ pub use daemon::{
     RecorderMode, RecorderSection, ServoSection, SettingSource, StatusSection, WaitMode,
 };
 pub use error::{ConfigError, ErrorKind};
+pub use ros2::{
+    PoseSource, Ros2Config, RosNodeSection, RosPoseSection, RosTactileSection, RosTwistSection,
+};
 pub use sim::{
     ArmSection, ElectrodeFailure, HandleSection, SimConfig, SimMode, SimSection, SkinGeometry,
     SkinSection,

@@ -25,6 +25,10 @@ fn example_files_parse_and_equal_the_defaults() {
         load::<ClientConfig>(&example("client.toml")).expect("client.toml"),
         ClientConfig::default()
     );
+    assert_eq!(
+        load::<Ros2Config>(&example("ros2.toml")).expect("ros2.toml"),
+        Ros2Config::default()
+    );
 }
 
 fn round_trip<T: Config + PartialEq + std::fmt::Debug>() {
@@ -41,6 +45,7 @@ fn printed_configuration_parses_back() {
     round_trip::<SimConfig>();
     round_trip::<TrainerConfig>();
     round_trip::<ClientConfig>();
+    round_trip::<Ros2Config>();
 }
 
 #[test]
@@ -361,7 +366,8 @@ fn every_declared_range_is_checked_at_its_key() {
     let n = every_bound_refuses_a_value_past_it::<DaemonConfig>()
         + every_bound_refuses_a_value_past_it::<SimConfig>()
         + every_bound_refuses_a_value_past_it::<TrainerConfig>()
-        + every_bound_refuses_a_value_past_it::<ClientConfig>();
+        + every_bound_refuses_a_value_past_it::<ClientConfig>()
+        + every_bound_refuses_a_value_past_it::<Ros2Config>();
     // The ranges of the hand-written checks this replaced: 92 bounds at least.
     assert!(n >= 92, "{n} bounds declared");
 }
@@ -409,4 +415,17 @@ fn ranges_cover_options_array_items_and_numbers_that_are_not_finite() {
     let text = "[realtime]\npriority = 0\n[servo]\nmax_linear_speed = 9.0\n";
     let e = parse::<DaemonConfig>(text, "d").expect_err("two");
     assert_eq!(e.key.as_deref(), Some("realtime.priority"), "{e}");
+}
+
+#[test]
+fn ros2_names_and_frames_are_checked_at_their_keys() {
+    let e = parse::<Ros2Config>("[tactile]\ntopic = \"/bio tac\"\n", "r.toml").expect_err("space");
+    assert_eq!(e.key.as_deref(), Some("tactile.topic"), "{e}");
+    let e = parse::<Ros2Config>("[pose]\ntool_frame = \"base_link\"\n", "r.toml")
+        .expect_err("the same frame");
+    assert_eq!(e.key.as_deref(), Some("pose.tool_frame"), "{e}");
+    let e = parse::<Ros2Config>("[node]\ndomain_id = 300\n", "r.toml").expect_err("domain");
+    assert_eq!(e.key.as_deref(), Some("node.domain_id"), "{e}");
+    let e = parse::<Ros2Config>("[pose]\nsource = \"odom\"\n", "r.toml").expect_err("source");
+    assert!(e.to_string().contains("r.toml"), "{e}");
 }

@@ -2,10 +2,12 @@
 //! fine-tuning the model in force and publishing the result only when it is better.
 //!
 //! One round:
-//! 1. **Record** `round_seconds` of the live streams (as `tactile-train record`) into
-//!    `DIR/round-NNN.mcap`: the round's recording is the rolling buffer, bounded by its
-//!    duration; the recordings of the last [`KEEP_RECORDINGS`] rounds are kept, older ones
-//!    removed, so a day of rounds takes a bounded disk.
+//! 1. **Record** the live streams (as `tactile-train record`) without a break, a file of
+//!    `round_seconds` per round (`DIR/round-NNN.mcap`), in a thread of its own; the round
+//!    trains on the last `window_rounds` of them merged (the rolling buffer, bounded by
+//!    `window_rounds x round_seconds`: one round alone is too little for the split and the
+//!    geodesic bins), while the next round records. Older recordings are removed, so a day
+//!    of rounds takes a bounded disk.
 //! 2. **Check the data** ([`quality`]): enough in-contact tuples, enough of them moving, no failed
 //!    electrode (the daemon's own watch run over the raw counts). Poor data pauses the round,
 //!    and says why; nothing is trained on it.
@@ -50,6 +52,9 @@ pub const KEEP_RECORDINGS: usize = 3;
 pub struct Settings {
     /// Live data per round (s).
     pub round_seconds: f64,
+    /// Rounds of live data each round trains on (the rolling buffer: the newest this many
+    /// rounds' recordings, merged).
+    pub window_rounds: u32,
     /// Stop after this many rounds (`None`: until Ctrl-C or SIGTERM).
     pub rounds: Option<u32>,
     /// Fine-tuning iterations per round.
@@ -74,6 +79,7 @@ impl Default for Settings {
     fn default() -> Self {
         Self {
             round_seconds: 60.0,
+            window_rounds: 3,
             rounds: None,
             iterations: 20_000,
             candidates: 1,
@@ -325,7 +331,10 @@ pub fn fine_tune_round(
 }
 
 /// Run rounds on the live streams of `names` until `stop`, or `s.rounds` rounds; the rounds'
-/// reports.
+/// reports. A thread records the streams without a break, one file per round; each round
+/// trains on the last `s.window_rounds` of them (merged), while the next one records. A round
+/// that finishes recording while the one before still trains waits; when several wait, the
+/// newest is taken.
 ///
 /// # Errors
 ///
@@ -341,35 +350,119 @@ pub fn run(
 ) -> anyhow::Result<Vec<RoundReport>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let log_path = dir.join("adapt.jsonl");
-    let mut reports = Vec::new();
     let round_time = Duration::try_from_secs_f64(s.round_seconds)
         .context("--round-seconds: give a positive number of seconds")?;
-    for round in 1.. {
-        if stop.load(Ordering::Relaxed) || s.rounds.is_some_and(|n| round > n) {
-            break;
-        }
-        let rec_path = dir.join(format!("round-{round:03}.mcap"));
-        crate::record::record(names, &rec_path, header, Some(round_time), stop)
-            .with_context(|| format!("recording round {round} to {}", rec_path.display()))?;
+    // Set by Ctrl-C (through `stop`) or when the rounds are done: the recorder's stop.
+    let halt = AtomicBool::new(false);
+    let (tx, rx) = std::sync::mpsc::channel::<anyhow::Result<u32>>();
+    std::thread::scope(|scope| {
+        scope.spawn(|| {
+            for k in 1.. {
+                if halt.load(Ordering::Relaxed) || s.rounds.is_some_and(|n| k > n) {
+                    break;
+                }
+                let path = round_path(dir, k);
+                let r = crate::record::record(names, &path, header, Some(round_time), &halt)
+                    .with_context(|| format!("recording round {k} to {}", path.display()));
+                let failed = r.is_err();
+                if tx.send(r.map(|_| k)).is_err() || failed {
+                    break;
+                }
+            }
+        });
+        let reports = rounds(cfg, names, s, dir, &mut inc, stop, &halt, &rx, &log_path);
+        halt.store(true, Ordering::Relaxed);
+        reports
+    })
+}
+
+/// The trainer's side of [`run`]: each recorded round, in turn.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the parts of `run` its two threads share"
+)]
+fn rounds(
+    cfg: &TrainerConfig,
+    names: &ServiceNames,
+    s: &Settings,
+    dir: &Path,
+    inc: &mut Incumbent,
+    stop: &Arc<AtomicBool>,
+    halt: &AtomicBool,
+    rx: &std::sync::mpsc::Receiver<anyhow::Result<u32>>,
+    log_path: &Path,
+) -> anyhow::Result<Vec<RoundReport>> {
+    let mut reports = Vec::new();
+    loop {
         if stop.load(Ordering::Relaxed) {
-            break;
+            halt.store(true, Ordering::Relaxed);
+            return Ok(reports);
         }
-        let mut report = one_round(cfg, s, &inc, &rec_path, round, stop)?;
-        if let Some(next) = report.1.take() {
-            report.0.published = publish(names, s, &next, &mut report.0)?;
-            if report.0.published.is_some() {
-                inc = next;
+        let mut k = match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(k) => k?,
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => continue,
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Ok(reports),
+        };
+        // Rounds recorded while the last one trained: the newest is the one to train on.
+        while let Ok(next) = rx.try_recv() {
+            k = next?;
+        }
+        let window = window(dir, k, s.window_rounds)?;
+        let (mut report, next) = one_round(cfg, s, inc, &window, k, stop)?;
+        if let Some(next) = next {
+            report.published = publish(names, s, &next, &mut report)?;
+            if report.published.is_some() {
+                *inc = next;
             }
         }
-        let mut report = report.0;
-        report.round = round;
-        report.recording = rec_path.display().to_string();
+        report.round = k;
+        report.recording = window.display().to_string();
         println!("{}", line(&report));
-        append_json(&log_path, &report)?;
+        append_json(log_path, &report)?;
         reports.push(report);
-        prune(dir, round);
+        prune(dir, k, s.window_rounds);
+        if s.rounds.is_some_and(|n| k >= n) {
+            return Ok(reports);
+        }
     }
-    Ok(reports)
+}
+
+/// Round `k`'s recording.
+fn round_path(dir: &Path, k: u32) -> PathBuf {
+    dir.join(format!("round-{k:03}.mcap"))
+}
+
+/// The recordings of rounds `k - rounds + 1 ..= k` merged into one (`window-K.mcap`; round
+/// `k`'s own file when `rounds` is 1). The rounds follow each other without a break, so the
+/// merge is one recording of their whole time.
+fn window(dir: &Path, k: u32, rounds: u32) -> anyhow::Result<PathBuf> {
+    if rounds <= 1 {
+        return Ok(round_path(dir, k));
+    }
+    let out = dir.join(format!("window-{k:03}.mcap"));
+    let mut writer: Option<tactile_recording::Writer<std::io::BufWriter<std::fs::File>>> = None;
+    for r in k.saturating_sub(rounds - 1).max(1)..=k {
+        let path = round_path(dir, r);
+        let Ok(bytes) = std::fs::read(&path) else {
+            continue;
+        };
+        let rec = Recording::from_bytes(&bytes)
+            .with_context(|| format!("reading round {r}'s {}", path.display()))?;
+        let w = match &mut writer {
+            Some(w) => w,
+            None => writer.insert(
+                tactile_recording::Writer::create(&out, &rec.header)
+                    .with_context(|| format!("writing {}", out.display()))?,
+            ),
+        };
+        for record in &rec.records {
+            w.write(record)?;
+        }
+    }
+    if let Some(w) = writer {
+        w.finish()?;
+    }
+    Ok(out)
 }
 
 /// What [`fine_tune_round`] measures of a model on the round's held-out demonstrations.
@@ -502,10 +595,15 @@ fn append_json(path: &Path, r: &RoundReport) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
-/// Remove the recordings of rounds before the last [`KEEP_RECORDINGS`].
-fn prune(dir: &Path, round: u32) {
-    if let Some(old) = round.checked_sub(KEEP_RECORDINGS as u32) {
-        let _ = std::fs::remove_file(dir.join(format!("round-{old:03}.mcap")));
+/// Remove the recordings of rounds before the last `max(KEEP_RECORDINGS, window)` and the
+/// window merged for the round before.
+fn prune(dir: &Path, round: u32, window: u32) {
+    let keep = (KEEP_RECORDINGS as u32).max(window);
+    if let Some(old) = round.checked_sub(keep) {
+        let _ = std::fs::remove_file(round_path(dir, old));
+    }
+    if let Some(prev) = round.checked_sub(1) {
+        let _ = std::fs::remove_file(dir.join(format!("window-{prev:03}.mcap")));
     }
 }
 
@@ -565,7 +663,7 @@ mod tests {
         let dir = tempfile::tempdir().expect("tempdir");
         for r in 1..=5u32 {
             std::fs::write(dir.path().join(format!("round-{r:03}.mcap")), b"x").expect("write");
-            prune(dir.path(), r);
+            prune(dir.path(), r, 1);
         }
         let left: Vec<_> = (1..=5u32)
             .filter(|r| dir.path().join(format!("round-{r:03}.mcap")).exists())

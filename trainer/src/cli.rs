@@ -181,12 +181,16 @@ enum Command {
         /// The sensor's description file, written into each round's recording.
         #[arg(long, value_name = "FILE")]
         sensor: PathBuf,
-        /// Where the rounds' recordings (the last 3), candidates, checkpoints and adapt.jsonl go.
+        /// Where the rounds' recordings (the window's), candidates, checkpoints and adapt.jsonl go.
         #[arg(long)]
         dir: PathBuf,
         /// Seconds of live data per round.
         #[arg(long, default_value_t = 60.0)]
         round_seconds: f64,
+        /// Rounds of live data each round trains on (the rolling buffer: the newest this many
+        /// rounds' recordings).
+        #[arg(long, default_value_t = 3)]
+        window_rounds: u32,
         /// Stop after this many rounds (default: until Ctrl-C).
         #[arg(long)]
         rounds: Option<u32>,
@@ -285,6 +289,7 @@ fn adapt(cfg: &TrainerConfig, cmd: &Command) -> anyhow::Result<ExitCode> {
         sensor,
         dir,
         round_seconds,
+        window_rounds,
         rounds,
         iterations,
         candidates,
@@ -299,13 +304,9 @@ fn adapt(cfg: &TrainerConfig, cmd: &Command) -> anyhow::Result<ExitCode> {
     };
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let positive = |name: &str, v: f64| {
-        if v.is_finite() && v > 0.0 {
-            Ok(v)
-        } else {
-            Err(anyhow::anyhow!(
-                "--{name} {v}: give a positive number of seconds"
-            ))
-        }
+        (v.is_finite() && v > 0.0)
+            .then_some(v)
+            .ok_or_else(|| anyhow::anyhow!("--{name} {v}: give a positive number of seconds"))
     };
     if !(margin.is_finite() && *margin >= 0.0) {
         bail!("--margin {margin}: give a number of at least 0 (agreement is 0 to 1)");
@@ -315,6 +316,7 @@ fn adapt(cfg: &TrainerConfig, cmd: &Command) -> anyhow::Result<ExitCode> {
     }
     let settings = crate::adapt::Settings {
         round_seconds: positive("round-seconds", *round_seconds)?,
+        window_rounds: (*window_rounds).max(1),
         rounds: *rounds,
         iterations: *iterations,
         candidates: *candidates,
@@ -334,19 +336,21 @@ fn adapt(cfg: &TrainerConfig, cmd: &Command) -> anyhow::Result<ExitCode> {
     let sensor = tactile_sensor::Sensor::load(sensor)?;
     let header = live_header(cfg, Some(&sensor), "adapt");
     let names = ServiceNames::new(&cfg.ipc.prefix)?;
+    let dry = if *dry_run {
+        " (dry run: nothing published)"
+    } else {
+        ""
+    };
     eprintln!(
-        "tactile-train adapt: rounds of {} s of live data on prefix {} (the buffer: the round's \
-         recording), {} iterations from {}, publishing a candidate whose servo agreement beats \
-         the model in force's by {margin}{}",
+        "tactile-train adapt: rounds of {} s of live data on prefix {}, each training on the \
+         last {} rounds' ({} s), {} iterations from {}, publishing a candidate whose servo \
+         agreement beats the model in force's by more than {margin}{dry}",
         settings.round_seconds,
         names.prefix(),
+        settings.window_rounds,
+        f64::from(settings.window_rounds) * settings.round_seconds,
         settings.iterations,
         ckpt.display(),
-        if *dry_run {
-            " (dry run: nothing published)"
-        } else {
-            ""
-        }
     );
     let stop = stop_flag()?;
     let reports = crate::adapt::run(cfg, &names, &header, &settings, dir, incumbent, &stop)?;

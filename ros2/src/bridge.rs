@@ -1,0 +1,317 @@
+//! The bridge's loop: ROS 2 in, iceoryx2 out, and back.
+//!
+//! Every pass (every 200 µs):
+//! - the newest BioTac hand message becomes a `TactileSample` (the electrodes of
+//!   `tactile.finger`, stamped with `CLOCK_MONOTONIC` on arrival as the contract requires,
+//!   sequence numbers counting up by one), published with its event, never sooner than half a
+//!   period after the last (the daemon refuses closer ones as a burst); the message's header
+//!   stamp is kept for the twist that answers it;
+//! - each pose (TF or `PoseStamped`) becomes a `RobotState` (position, `R_e`, the executed twist
+//!   from the previous pose);
+//! - at `twist.rate_hz`, a `TwistStamped` on `twist.topic`: the daemon's newest command, or zero
+//!   when none came for `twist.watchdog_periods` periods (the daemon stopped, or answers no
+//!   more). Its stamp is the header stamp of the tactile message the command answers, so a ROS
+//!   node measures the loop's latency from the sensor's stamp; zero twists are stamped now.
+//!
+//! A malformed or out-of-range message is refused, logged (the first of each kind, then every
+//! 100th) and counted; it is never passed on.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::Context as _;
+use ros2_client::qos::History;
+use ros2_client::{
+    Context, ContextOptions, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile,
+    Subscription,
+};
+use tactile_config::{PoseSource, Ros2Config};
+use tactile_ipc::clock::monotonic_ns;
+use tactile_ipc::services::{self, Access::OpenOrCreate};
+use tactile_ipc::{
+    N_JOINTS, RobotState, ServiceNames, TACTILE_RATE_HZ, TactileSample, TwistCommand,
+};
+
+use crate::convert;
+use crate::msgs::{BioTacHand, Header, PoseStamped, RosType, TfMessage, Time, Twist, TwistStamped};
+
+/// What the bridge did, printed when it stops.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Tally {
+    /// Tactile samples published.
+    pub samples: u64,
+    /// Robot states published.
+    pub states: u64,
+    /// Twists published.
+    pub twists: u64,
+    /// Of those, zero because no fresh command came (the watchdog).
+    pub watchdog_zeros: u64,
+    /// Messages refused (tactile, pose, command, or not decodable).
+    pub refused: u64,
+}
+
+/// A refusal's log line: the first of each kind, then every 100th.
+#[derive(Default)]
+struct Refusals {
+    counts: [u64; 4],
+}
+
+impl Refusals {
+    fn refuse(&mut self, tally: &mut Tally, kind: usize, what: &str, why: &str) {
+        tally.refused += 1;
+        self.counts[kind] += 1;
+        let n = self.counts[kind];
+        if n == 1 || n.is_multiple_of(100) {
+            tracing::warn!(refused = n, "{what} refused, not passed on: {why}");
+        }
+    }
+}
+
+/// A topic's ROS 2 name and type, with the errors naming the key.
+fn topic<M: RosType>(
+    node: &ros2_client::Node,
+    key: &str,
+    name: &str,
+    qos: &QosProfile,
+) -> anyhow::Result<ros2_client::dds::rustdds::Topic> {
+    let (ns, base) = name.rsplit_once('/').unwrap_or(("", name));
+    let ns = if ns.is_empty() { "/" } else { ns };
+    let n = Name::new(ns, base).map_err(|e| anyhow::anyhow!("{key} {name:?}: {e:?}"))?;
+    node.create_topic(&n, MessageTypeName::new(M::PACKAGE, M::NAME), qos)
+        .map_err(|e| anyhow::anyhow!("{key} {name:?}: cannot create the topic: {e:?}"))
+}
+
+/// The bridge's ROS 2 ends.
+struct Ros {
+    _node: ros2_client::Node,
+    tactile: Subscription<BioTacHand>,
+    pose: Option<Subscription<PoseStamped>>,
+    tf: Option<Subscription<TfMessage>>,
+    twist: Publisher<TwistStamped>,
+}
+
+impl Ros {
+    fn open(cfg: &Ros2Config) -> anyhow::Result<Self> {
+        let ctx = Context::with_options(ContextOptions::new().domain_id(cfg.node.domain_id))
+            .map_err(|e| {
+                anyhow::anyhow!("cannot start DDS on domain {}: {e:?}", cfg.node.domain_id)
+            })?;
+        let name = NodeName::new(&cfg.node.namespace, &cfg.node.name)
+            .map_err(|e| anyhow::anyhow!("node.name {:?}: {e:?}", cfg.node.name))?;
+        let mut node = ctx
+            .new_node(name, NodeOptions::new())
+            .map_err(|e| anyhow::anyhow!("cannot create the ROS 2 node: {e:?}"))?;
+        // Sensor data: best effort (a best-effort reader matches reliable and best-effort
+        // writers), the last few kept between two passes.
+        let sensor_qos =
+            QosProfile::subscription_default().history(History::KeepLast { depth: 10 });
+        let t = topic::<BioTacHand>(&node, "tactile.topic", &cfg.tactile.topic, &sensor_qos)?;
+        let tactile = node
+            .create_subscription(&t, None)
+            .map_err(|e| anyhow::anyhow!("subscribing to {}: {e:?}", cfg.tactile.topic))?;
+        let (mut pose, mut tf) = (None, None);
+        match cfg.pose.source {
+            PoseSource::PoseStamped => {
+                let t = topic::<PoseStamped>(&node, "pose.topic", &cfg.pose.topic, &sensor_qos)?;
+                pose =
+                    Some(node.create_subscription(&t, None).map_err(|e| {
+                        anyhow::anyhow!("subscribing to {}: {e:?}", cfg.pose.topic)
+                    })?);
+            }
+            PoseSource::Tf => {
+                let t = topic::<TfMessage>(&node, "pose.topic", &cfg.pose.topic, &sensor_qos)?;
+                tf =
+                    Some(node.create_subscription(&t, None).map_err(|e| {
+                        anyhow::anyhow!("subscribing to {}: {e:?}", cfg.pose.topic)
+                    })?);
+            }
+        }
+        // Reliable (MoveIt Servo's reader may be either), the newest only.
+        let out_qos = QosProfile::publisher_default();
+        let t = topic::<TwistStamped>(&node, "twist.topic", &cfg.twist.topic, &out_qos)?;
+        let twist = node
+            .create_publisher(&t, None)
+            .map_err(|e| anyhow::anyhow!("publishing on {}: {e:?}", cfg.twist.topic))?;
+        Ok(Self {
+            _node: node,
+            tactile,
+            pose,
+            tf,
+            twist,
+        })
+    }
+}
+
+/// The arm's last pose, for the executed twist.
+struct LastPose {
+    at_ns: u64,
+    pose: ([f64; 3], [f64; 9]),
+}
+
+/// Run until `stop`.
+///
+/// # Errors
+///
+/// iceoryx2 or DDS failing to start or to publish.
+#[allow(
+    clippy::too_many_lines,
+    reason = "one pass of the loop: tactile in, poses in, twist out, each a few lines"
+)]
+pub fn run(cfg: &Ros2Config, stop: &AtomicBool) -> anyhow::Result<Tally> {
+    let names = ServiceNames::new(&cfg.ipc.prefix)?;
+    let node = services::node()?;
+    let samples = services::publisher::<TactileSample>(&node, &names, OpenOrCreate)
+        .context("the tactile sample service (is another driver running with this prefix?)")?;
+    let wake = services::notifier(&node, &names, services::Event::TactileWake, OpenOrCreate)?;
+    let states = services::publisher::<RobotState>(&node, &names, OpenOrCreate)
+        .context("the robot state service (is another driver running with this prefix?)")?;
+    let commands = services::subscriber::<TwistCommand>(&node, &names, OpenOrCreate)?;
+    let ros = Ros::open(cfg)?;
+    let frame_id = if cfg.twist.frame_id.is_empty() {
+        cfg.pose.base_frame.clone()
+    } else {
+        cfg.twist.frame_id.clone()
+    };
+    tracing::info!(
+        prefix = names.prefix(),
+        domain = cfg.node.domain_id,
+        tactile = %cfg.tactile.topic,
+        pose = %cfg.pose.topic,
+        twist = %cfg.twist.topic,
+        "bridging"
+    );
+
+    let sample_period = 1_000_000_000 / u64::from(TACTILE_RATE_HZ);
+    let twist_period = 1_000_000_000 / u64::from(cfg.twist.rate_hz);
+    let watchdog_ns = u64::from(cfg.twist.watchdog_periods) * twist_period;
+    let finger = cfg.tactile.finger as usize;
+    let mut tally = Tally::default();
+    let mut refusals = Refusals::default();
+    let mut pending: Option<(BioTacHand, [u16; 19])> = None;
+    let mut last_sample_ns = 0u64;
+    // The header stamps of the last samples, by sequence number (a ring).
+    let mut stamps = [(u64::MAX, Time::default()); 64];
+    let mut last_pose: Option<LastPose> = None;
+    let mut newest: Option<(TwistCommand, u64)> = None;
+    let mut next_twist = monotonic_ns();
+    while !stop.load(Ordering::Relaxed) {
+        // Tactile in: the newest valid message waits for its slot.
+        loop {
+            match ros.tactile.take() {
+                Ok(Some((hand, _))) => match convert::counts_of(&hand, finger) {
+                    Ok(counts) => pending = Some((hand, counts)),
+                    Err(why) => refusals.refuse(&mut tally, 0, "BioTac message", &why),
+                },
+                Ok(None) => break,
+                Err(e) => refusals.refuse(&mut tally, 0, "BioTac message", &format!("{e:?}")),
+            }
+        }
+        let now = monotonic_ns();
+        if pending.is_some() && now >= last_sample_ns + sample_period / 2 {
+            let (hand, counts) = pending.take().unwrap_or_default();
+            let seq = tally.samples;
+            stamps[(seq % 64) as usize] = (seq, hand.header.stamp);
+            samples.send_copy(TactileSample {
+                seq,
+                timestamp_ns: now,
+                counts,
+                _reserved: 0,
+            })?;
+            wake.notify()?;
+            last_sample_ns = now;
+            tally.samples += 1;
+        }
+        // Poses in.
+        let mut poses = Vec::new();
+        if let Some(sub) = &ros.pose {
+            loop {
+                match sub.take() {
+                    Ok(Some((p, _))) => poses.push(
+                        convert::position_of(&p.pose.position)
+                            .and_then(|pos| Ok((pos, convert::rotation_of(&p.pose.orientation)?))),
+                    ),
+                    Ok(None) => break,
+                    Err(e) => poses.push(Err(format!("{e:?}"))),
+                }
+            }
+        }
+        if let Some(sub) = &ros.tf {
+            loop {
+                match sub.take() {
+                    Ok(Some((tf, _))) => {
+                        if let Some(p) =
+                            convert::tool_in_base(&tf, &cfg.pose.base_frame, &cfg.pose.tool_frame)
+                        {
+                            poses.push(p);
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(e) => poses.push(Err(format!("{e:?}"))),
+                }
+            }
+        }
+        for p in poses {
+            let pose = match p {
+                Ok(p) => p,
+                Err(why) => {
+                    refusals.refuse(&mut tally, 1, "pose", &why);
+                    continue;
+                }
+            };
+            let at = monotonic_ns();
+            let ee_twist = last_pose.as_ref().map_or([0.0; 6], |l| {
+                convert::executed_twist(l.pose, pose, (at.saturating_sub(l.at_ns)) as f64 * 1e-9)
+            });
+            states.send_copy(RobotState {
+                seq: tally.states,
+                timestamp_ns: at,
+                joint_positions: [0.0; N_JOINTS],
+                ee_position: pose.0,
+                ee_rotation: pose.1,
+                joint_velocities: [0.0; N_JOINTS],
+                ee_twist,
+            })?;
+            tally.states += 1;
+            last_pose = Some(LastPose { at_ns: at, pose });
+        }
+        // Commands in: the newest.
+        while let Some(c) = commands.receive()? {
+            newest = Some((*c, monotonic_ns()));
+        }
+        // Twist out.
+        let now = monotonic_ns();
+        if now >= next_twist {
+            next_twist = next_twist.max(now.saturating_sub(twist_period)) + twist_period;
+            let fresh = newest.filter(|(_, at)| now.saturating_sub(*at) <= watchdog_ns);
+            let (twist, stamp) = match fresh.map(|(c, _)| (convert::twist_of(&c), c.sample_seq)) {
+                Some((Ok(t), seq)) => {
+                    let (s, stamp) = stamps[(seq % 64) as usize];
+                    (t, if s == seq { stamp } else { convert::ros_now() })
+                }
+                Some((Err(why), _)) => {
+                    refusals.refuse(&mut tally, 2, "twist command", &why);
+                    newest = None;
+                    (Twist::default(), convert::ros_now())
+                }
+                None => {
+                    tally.watchdog_zeros += 1;
+                    (Twist::default(), convert::ros_now())
+                }
+            };
+            let msg = TwistStamped {
+                header: Header {
+                    stamp,
+                    frame_id: frame_id.clone(),
+                },
+                twist,
+            };
+            if let Err(e) = ros.twist.publish(msg) {
+                tracing::warn!("publishing the twist on {}: {e:?}", cfg.twist.topic);
+            } else {
+                tally.twists += 1;
+            }
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    Ok(tally)
+}

@@ -1,0 +1,234 @@
+//! ROS 2 messages to the wire contract's and back. Every check that refuses a message is here;
+//! a refused message is never passed on (the bridge logs it and counts it).
+
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3 as V3};
+use tactile_ipc::{N_ELECTRODES, TwistCommand};
+
+use crate::msgs::{BioTacHand, Quaternion, TfMessage, Time, Twist, Vector3};
+
+/// The largest electrode count (12-bit converter).
+pub const MAX_COUNT: u16 = 4095;
+/// How far from 1 a quaternion's norm may be (ROS publishers normalise in floats).
+pub const QUATERNION_TOLERANCE: f64 = 1e-3;
+
+/// The electrodes of BioTac `finger` of `hand`.
+///
+/// # Errors
+///
+/// The hand has no such BioTac, or a count is above [`MAX_COUNT`].
+pub fn counts_of(hand: &BioTacHand, finger: usize) -> Result<[u16; N_ELECTRODES], String> {
+    let Some(bt) = hand.bt_data.get(finger) else {
+        return Err(format!(
+            "the hand message has {} BioTac(s), not finger {finger} (tactile.finger)",
+            hand.bt_data.len()
+        ));
+    };
+    if let Some((i, c)) = bt
+        .electrode_data
+        .iter()
+        .enumerate()
+        .find(|(_, c)| **c > MAX_COUNT)
+    {
+        return Err(format!(
+            "electrode E{} of BioTac {finger} reads {c}, above {MAX_COUNT} (a 12-bit count)",
+            i + 1
+        ));
+    }
+    Ok(bt.electrode_data)
+}
+
+/// The row-major rotation matrix of `q`.
+///
+/// # Errors
+///
+/// A component not finite, or a norm off 1 by more than [`QUATERNION_TOLERANCE`].
+pub fn rotation_of(q: &Quaternion) -> Result<[f64; 9], String> {
+    let v = [q.x, q.y, q.z, q.w];
+    if v.iter().any(|c| !c.is_finite()) {
+        return Err(format!("quaternion {v:?} is not finite"));
+    }
+    let norm = v.iter().map(|c| c * c).sum::<f64>().sqrt();
+    if (norm - 1.0).abs() > QUATERNION_TOLERANCE {
+        return Err(format!(
+            "quaternion {v:?} has norm {norm:.4}, not 1 (within {QUATERNION_TOLERANCE})"
+        ));
+    }
+    let r = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z))
+        .to_rotation_matrix();
+    let m = r.matrix();
+    Ok(std::array::from_fn(|k| m[(k / 3, k % 3)]))
+}
+
+/// A position, refused when not finite.
+///
+/// # Errors
+///
+/// A component not finite.
+pub fn position_of(p: &Vector3) -> Result<[f64; 3], String> {
+    let v = [p.x, p.y, p.z];
+    if v.iter().all(|c| c.is_finite()) {
+        Ok(v)
+    } else {
+        Err(format!("position {v:?} is not finite"))
+    }
+}
+
+/// A pose: position (m) and row-major rotation, both in the base frame.
+pub type PoseArrays = ([f64; 3], [f64; 9]);
+
+/// The tool frame in the base frame from a TF message: the transform whose parent is `base`
+/// and child `tool` (`None`: the message has none).
+pub fn tool_in_base(tf: &TfMessage, base: &str, tool: &str) -> Option<Result<PoseArrays, String>> {
+    let t = tf
+        .transforms
+        .iter()
+        .find(|t| t.header.frame_id == base && t.child_frame_id == tool)?;
+    Some(
+        position_of(&t.transform.translation)
+            .and_then(|p| Ok((p, rotation_of(&t.transform.rotation)?))),
+    )
+}
+
+/// The end-effector twist (base frame) between two poses `dt` seconds apart: the position's
+/// difference over `dt` and the rotation vector of `R_now R_before^T` over `dt`.
+pub fn executed_twist(before: PoseArrays, now: PoseArrays, dt: f64) -> [f64; 6] {
+    if dt.is_nan() || dt <= 0.0 {
+        return [0.0; 6];
+    }
+    let r = |m: &[f64; 9]| Rotation3::from_matrix_unchecked(Matrix3::from_row_slice(m));
+    let w = (r(&now.1) * r(&before.1).inverse()).scaled_axis() / dt;
+    let v = (V3::from(now.0) - V3::from(before.0)) / dt;
+    [v.x, v.y, v.z, w.x, w.y, w.z]
+}
+
+/// The ROS twist of a daemon's command.
+///
+/// # Errors
+///
+/// A component not finite (the daemon never sends one; a refusal, not a pass-on, should one
+/// come).
+pub fn twist_of(cmd: &TwistCommand) -> Result<Twist, String> {
+    let t = cmd.twist;
+    if t.iter().any(|c| !c.is_finite()) {
+        return Err(format!(
+            "command {} has a twist that is not finite: {t:?}",
+            cmd.seq
+        ));
+    }
+    Ok(Twist {
+        linear: Vector3 {
+            x: t[0],
+            y: t[1],
+            z: t[2],
+        },
+        angular: Vector3 {
+            x: t[3],
+            y: t[4],
+            z: t[5],
+        },
+    })
+}
+
+/// ROS time now (the system clock, as ROS 2 stamps headers).
+pub fn ros_now() -> Time {
+    let d = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    Time {
+        sec: i32::try_from(d.as_secs()).unwrap_or(i32::MAX),
+        nanosec: d.subsec_nanos(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msgs::{BioTacData, Header, Transform, TransformStamped};
+
+    #[test]
+    fn a_hand_gives_its_fingers_counts_and_refuses_what_is_not_a_count() {
+        let mut hand = BioTacHand::default();
+        assert!(counts_of(&hand, 0).expect_err("empty").contains("0 BioTac"));
+        let bt = BioTacData {
+            electrode_data: std::array::from_fn(|i| 2000 + i as u16),
+            ..BioTacData::default()
+        };
+        hand.bt_data = vec![BioTacData::default(), bt.clone()];
+        assert_eq!(counts_of(&hand, 1).expect("counts"), bt.electrode_data);
+        hand.bt_data[1].electrode_data[4] = 5000;
+        let e = counts_of(&hand, 1).expect_err("5000");
+        assert!(e.contains("E5") && e.contains("5000"), "{e}");
+    }
+
+    #[test]
+    fn quaternions_become_rotations_and_bad_ones_are_refused() {
+        let s = std::f64::consts::FRAC_1_SQRT_2;
+        // 90 degrees about z.
+        let r = rotation_of(&Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: s,
+            w: s,
+        })
+        .expect("rotation");
+        let expected = [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        assert!(
+            r.iter().zip(expected).all(|(a, b)| (a - b).abs() < 1e-12),
+            "{r:?}"
+        );
+        assert!(
+            rotation_of(&Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 2.0
+            })
+            .is_err()
+        );
+        assert!(
+            rotation_of(&Quaternion {
+                x: f64::NAN,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0
+            })
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn the_tool_transform_is_found_by_its_frames_and_differences_give_the_twist() {
+        let tf = TfMessage {
+            transforms: vec![TransformStamped {
+                header: Header {
+                    frame_id: "base_link".into(),
+                    ..Header::default()
+                },
+                child_frame_id: "tool0".into(),
+                transform: Transform {
+                    translation: Vector3 {
+                        x: 0.5,
+                        y: 0.0,
+                        z: 0.3,
+                    },
+                    rotation: Quaternion::default(),
+                },
+            }],
+        };
+        let (p, r) = tool_in_base(&tf, "base_link", "tool0")
+            .expect("found")
+            .expect("valid");
+        assert_eq!(p, [0.5, 0.0, 0.3]);
+        assert!(tool_in_base(&tf, "base_link", "other").is_none());
+        // 1 mm along x and 0.01 rad about z in 10 ms.
+        let rz = Rotation3::from_axis_angle(&V3::z_axis(), 0.01);
+        let m = rz.matrix();
+        let r2: [f64; 9] = std::array::from_fn(|k| m[(k / 3, k % 3)]);
+        let t = executed_twist((p, r), ([0.501, 0.0, 0.3], r2), 0.01);
+        let expected = [0.1, 0.0, 0.0, 0.0, 0.0, 1.0];
+        assert!(
+            t.iter().zip(expected).all(|(a, b)| (a - b).abs() < 1e-9),
+            "{t:?}"
+        );
+    }
+}
