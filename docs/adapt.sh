@@ -7,7 +7,7 @@
 # of ROUND_S s of live data, ITERATIONS fine-tuning iterations each, published when better).
 # Prints the success of each block of BLOCK_MIN live minutes for both arms, and the adapter's
 # rounds; the files stay in WORKDIR (eval JSON, adapt.jsonl, the round models).
-# Usage: docs/adapt.sh WORKDIR   (SEED, CONDITION, TRIALS, ROUND_S, ITERATIONS, BLOCK_MIN;
+# Usage: docs/adapt.sh WORKDIR   (SEED, CONDITION, TRIALS, ROUND_S, ITERATIONS, BLOCK_MIN, ARMS;
 # about 7 minutes per seed: real time. Build the release binaries first, as the README's demo
 # command does.)
 set -euo pipefail
@@ -55,7 +55,8 @@ arm() {
     sleep 2
     if [ "$adapt" = 1 ]; then
         "$bin/tactile-train" --prefix "$prefix" --config config/trainer.toml adapt --model "$base" \
-            --sensor sensors/biotac.toml --dir "$dir" --round-seconds "$round_s" \
+            --sensor sensors/biotac.toml --demos "$work/demos.mcap" --dir "$dir" \
+            --round-seconds "$round_s" \
             --iterations "$iterations" >"$dir/adapt.out" 2>"$dir/adapt.err" &
         pids+=($!)
     fi
@@ -63,12 +64,15 @@ arm() {
         --rest 1 --json >"$work/$name.json" 2>"$dir/eval.err"
 }
 
-(arm "fixed-$seed" 0) &
-fixed=$!
-(arm "adapt-$seed" 1) &
-adapted=$!
-trap 'kill "$fixed" "$adapted" 2>/dev/null || true' EXIT INT TERM
-wait "$fixed" "$adapted"
+# ARMS="adapt" runs the adapting arm alone (beside a fixed arm measured before).
+arms=${ARMS:-fixed adapt}
+pids=()
+for a in $arms; do
+    (arm "$a-$seed" "$([ "$a" = adapt ] && echo 1 || echo 0)") &
+    pids+=($!)
+done
+trap 'kill "${pids[@]}" 2>/dev/null || true' EXIT INT TERM
+wait "${pids[@]}"
 
 python3 - "$work" "$seed" "$block_min" <<'EOF'
 import json, sys

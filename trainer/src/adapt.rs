@@ -20,7 +20,8 @@
 //!    the demonstrations, the figure that predicts the closed loop), and the one-step and
 //!    chained prediction and reconstruction errors ([`crate::eval`]), printed for both.
 //! 5. **Publish** only a candidate whose agreement beats the model in force's by more than
-//!    `margin`
+//!    `margin` on the live window and is not worse by more than `margin` on the reference
+//!    demonstrations (those the model in force learned from: [`guard`])
 //!    ([`decide`]); a diverged or worse one never is. After an accepted publish the candidate is
 //!    the model in force (its checkpoint the next round's start). The daemon keeps the model it
 //!    replaced: `tactilectl model rollback` puts it back, and the flight recorder records each
@@ -172,6 +173,31 @@ pub fn decide(
     }
 }
 
+/// Why a candidate better on the live window is still not published: it is worse by more than
+/// `margin` on the reference demonstrations (those the model in force learned from), or cannot
+/// be measured there. Measured (docs/adapt.sh, spikes, seed 2): without this guard a candidate
+/// better on a live window (0.300 -> 0.423) was published and the servo fell from 36 of 40
+/// targets to 15; the live windows are the servo's own short moves and holds, a noisy judge.
+pub fn guard(
+    incumbent: Option<&Agreement>,
+    candidate: Option<&Agreement>,
+    margin: f64,
+) -> Option<String> {
+    let Some(c) = candidate.filter(|c| c.score.is_finite()) else {
+        return Some(
+            "better on the live window, but not measurable on the reference demonstrations".into(),
+        );
+    };
+    let i = incumbent.filter(|i| i.score.is_finite())?;
+    (c.score < i.score - margin).then(|| {
+        format!(
+            "better on the live window, but worse on the reference demonstrations ({:.3} \
+             against the incumbent's {:.3})",
+            c.score, i.score
+        )
+    })
+}
+
 /// Why a round's data is too poor to adapt on (`Err`), from its recording and preparation.
 ///
 /// # Errors
@@ -240,6 +266,9 @@ pub struct RoundReport {
     pub incumbent: Option<Agreement>,
     /// The candidate's.
     pub candidate: Option<Agreement>,
+    /// The incumbent's and the candidate's agreement on the reference demonstrations, when the
+    /// candidate was better on the live window ([`guard`]).
+    pub reference: Option<[f64; 2]>,
     /// One-step prediction error (latent NMSE, held-out) of the incumbent, then of the
     /// candidate.
     pub prediction: Option<[f64; 2]>,
@@ -265,6 +294,7 @@ pub struct RoundReport {
 /// Training errors other than divergence (a diverged candidate is a kept incumbent).
 pub fn fine_tune_round(
     prep: &Prepared,
+    reference: Option<&Prepared>,
     cfg: &TrainerConfig,
     s: &Settings,
     inc: &Incumbent,
@@ -305,28 +335,34 @@ pub fn fine_tune_round(
     report.prediction = both(before.one_step, after.one_step);
     report.chained = both(before.chained, after.chained);
     report.reconstruction = both(before.reconstruction, after.reconstruction);
-    report.decision = match decide(
+    let mut decision = decide(
         report.incumbent.as_ref(),
         report.candidate.as_ref(),
         s.margin,
-    ) {
-        Decision::Publish => "better by the margin".into(),
-        Decision::Keep(why) => why,
-    };
+    );
+    if let (Decision::Publish, Some(r)) = (&decision, reference) {
+        let i = crate::validation::agreement(&inc.model, r, lpm).ok();
+        let c = crate::validation::agreement(&summary.model, r, lpm).ok();
+        report.reference = i.zip(c).map(|(i, c)| [i.score, c.score]);
+        if let Some(why) = guard(i.as_ref(), c.as_ref(), s.margin) {
+            decision = Decision::Keep(why);
+        }
+    }
     report.train_seconds = started.elapsed().as_secs_f64();
-    let next = matches!(
-        decide(
-            report.incumbent.as_ref(),
-            report.candidate.as_ref(),
-            s.margin
-        ),
-        Decision::Publish
-    )
-    .then(|| Incumbent {
-        file: out.to_owned(),
-        model: summary.model,
-        checkpoint: summary.kept_checkpoint,
-    });
+    let next = match decision {
+        Decision::Publish => {
+            report.decision = "better by the margin".into();
+            Some(Incumbent {
+                file: out.to_owned(),
+                model: summary.model,
+                checkpoint: summary.kept_checkpoint,
+            })
+        }
+        Decision::Keep(why) => {
+            report.decision = why;
+            None
+        }
+    };
     Ok((report, next))
 }
 
@@ -339,8 +375,13 @@ pub fn fine_tune_round(
 /// # Errors
 ///
 /// A directory or recording that cannot be written, a failure of iceoryx2.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the live side, the model side and the settings"
+)]
 pub fn run(
     cfg: &TrainerConfig,
+    reference: Option<&Prepared>,
     names: &ServiceNames,
     header: &Header,
     s: &Settings,
@@ -370,7 +411,9 @@ pub fn run(
                 }
             }
         });
-        let reports = rounds(cfg, names, s, dir, &mut inc, stop, &halt, &rx, &log_path);
+        let reports = rounds(
+            cfg, reference, names, s, dir, &mut inc, stop, &halt, &rx, &log_path,
+        );
         halt.store(true, Ordering::Relaxed);
         reports
     })
@@ -383,6 +426,7 @@ pub fn run(
 )]
 fn rounds(
     cfg: &TrainerConfig,
+    reference: Option<&Prepared>,
     names: &ServiceNames,
     s: &Settings,
     dir: &Path,
@@ -408,7 +452,7 @@ fn rounds(
             k = next?;
         }
         let window = window(dir, k, s.window_rounds)?;
-        let (mut report, next) = one_round(cfg, s, inc, &window, k, stop)?;
+        let (mut report, next) = one_round(cfg, reference, s, inc, &window, k, stop)?;
         if let Some(next) = next {
             report.published = publish(names, s, &next, &mut report)?;
             if report.published.is_some() {
@@ -501,6 +545,7 @@ fn measure(m: &Model, prep: &Prepared, latent_per_metre: f64) -> Measured {
 /// Check, fine-tune and validate one round's recording.
 fn one_round(
     cfg: &TrainerConfig,
+    reference: Option<&Prepared>,
     s: &Settings,
     inc: &Incumbent,
     rec_path: &Path,
@@ -532,7 +577,7 @@ fn one_round(
         return Ok(r);
     }
     let out = rec_path.with_extension("safetensors");
-    fine_tune_round(&prep, cfg, s, inc, &out, stop)
+    fine_tune_round(&prep, reference, cfg, s, inc, &out, stop)
 }
 
 /// Publish `next` when the settings say so: its hash when the daemon accepted it; the decision
@@ -656,6 +701,17 @@ mod tests {
             decide(None, Some(&agreement(0.3)), 0.02),
             Decision::Keep(_)
         ));
+    }
+
+    #[test]
+    fn a_candidate_worse_on_the_reference_demonstrations_is_held_back() {
+        let (i, same, worse) = (agreement(0.68), agreement(0.67), agreement(0.40));
+        assert_eq!(guard(Some(&i), Some(&same), 0.02), None);
+        let why = guard(Some(&i), Some(&worse), 0.02).expect("held back");
+        assert!(why.contains("worse on the reference"), "{why}");
+        assert!(guard(Some(&i), None, 0.02).is_some());
+        // The incumbent not measurable there: nothing to hold against.
+        assert_eq!(guard(None, Some(&worse), 0.02), None);
     }
 
     #[test]

@@ -169,54 +169,8 @@ enum Command {
     /// live data (as `record`), each fine-tuning the model from its checkpoint, validated beside
     /// it on the round's held-out demonstrations and published to tactiled only when better
     /// (trainer/README.md, "Adapting while it works"). Example: `tactile-train adapt --model
-    /// models/default.safetensors --init models/default.ckpt --sensor sensors/biotac.toml
-    /// --dir adapt/`.
-    Adapt {
-        /// The model tactiled runs.
-        #[arg(long)]
-        model: PathBuf,
-        /// Its checkpoint, the networks it was exported from (default: MODEL.ckpt).
-        #[arg(long, value_name = "CKPT")]
-        init: Option<PathBuf>,
-        /// The sensor's description file, written into each round's recording.
-        #[arg(long, value_name = "FILE")]
-        sensor: PathBuf,
-        /// Where the rounds' recordings (the window's), candidates, checkpoints and adapt.jsonl go.
-        #[arg(long)]
-        dir: PathBuf,
-        /// Seconds of live data per round.
-        #[arg(long, default_value_t = 60.0)]
-        round_seconds: f64,
-        /// Rounds of live data each round trains on (the rolling buffer: the newest this many
-        /// rounds' recordings).
-        #[arg(long, default_value_t = 3)]
-        window_rounds: u32,
-        /// Stop after this many rounds (default: until Ctrl-C).
-        #[arg(long)]
-        rounds: Option<u32>,
-        /// Fine-tuning iterations per round.
-        #[arg(long, default_value_t = 20_000)]
-        iterations: u64,
-        /// Candidates per round, the best kept.
-        #[arg(long, default_value_t = 1)]
-        candidates: u32,
-        /// Publish a candidate whose servo agreement beats the model in force's by this.
-        #[arg(long, default_value_t = 0.02)]
-        margin: f64,
-        /// Fewest in-contact training tuples a round needs (fewer: the round pauses).
-        #[arg(long, default_value_t = 300)]
-        min_tuples: usize,
-        /// Fewest of them in which the finger moves at 0.5 mm/s or faster (fewer: the round
-        /// pauses; a servo holding still teaches no dynamics).
-        #[arg(long, default_value_t = 200)]
-        min_moving: usize,
-        /// Say what would be published, publish nothing.
-        #[arg(long)]
-        dry_run: bool,
-        /// Seconds to wait for the daemon's verdict on a publish.
-        #[arg(long, default_value_t = 5.0)]
-        timeout: f64,
-    },
+    /// base.safetensors --sensor sensors/biotac.toml --demos demos.mcap --dir adapt/`.
+    Adapt(AdaptArgs),
     /// Send a model file to a running tactiled over iceoryx2 and report whether it was
     /// accepted. Example: `tactile-train publish models/nj.safetensors`.
     Publish {
@@ -238,6 +192,92 @@ enum Command {
     },
     /// Print the effective configuration.
     Config,
+}
+
+/// `tactile-train adapt`'s arguments.
+#[derive(clap::Args, Debug)]
+pub struct AdaptArgs {
+    /// The model tactiled runs.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Its checkpoint, the networks it was exported from (default: MODEL.ckpt).
+    #[arg(long, value_name = "CKPT")]
+    pub init: Option<PathBuf>,
+    /// The sensor's description file, written into each round's recording.
+    #[arg(long, value_name = "FILE")]
+    pub sensor: PathBuf,
+    /// The reference demonstrations (the recording the model in force learned from): a
+    /// candidate better on the live data but worse on these is not published.
+    #[arg(long, value_name = "RECORDING")]
+    pub demos: PathBuf,
+    /// Where the rounds' recordings (the window's), candidates, checkpoints and adapt.jsonl go.
+    #[arg(long)]
+    pub dir: PathBuf,
+    /// Seconds of live data per round.
+    #[arg(long, default_value_t = 60.0)]
+    pub round_seconds: f64,
+    /// Rounds of live data each round trains on (the rolling buffer: the newest this many
+    /// rounds' recordings).
+    #[arg(long, default_value_t = 3)]
+    pub window_rounds: u32,
+    /// Stop after this many rounds (default: until Ctrl-C).
+    #[arg(long)]
+    pub rounds: Option<u32>,
+    /// Fine-tuning iterations per round.
+    #[arg(long, default_value_t = 20_000)]
+    pub iterations: u64,
+    /// Candidates per round, the best kept.
+    #[arg(long, default_value_t = 1)]
+    pub candidates: u32,
+    /// Publish a candidate whose servo agreement beats the model in force's by this.
+    #[arg(long, default_value_t = 0.02)]
+    pub margin: f64,
+    /// Fewest in-contact training tuples a round needs (fewer: the round pauses).
+    #[arg(long, default_value_t = 300)]
+    pub min_tuples: usize,
+    /// Fewest of them in which the finger moves at 0.5 mm/s or faster (fewer: the round
+    /// pauses; a servo holding still teaches no dynamics).
+    #[arg(long, default_value_t = 200)]
+    pub min_moving: usize,
+    /// Say what would be published, publish nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Seconds to wait for the daemon's verdict on a publish.
+    #[arg(long, default_value_t = 5.0)]
+    pub timeout: f64,
+}
+
+impl AdaptArgs {
+    /// The adapter's settings, checked.
+    fn settings(&self) -> anyhow::Result<crate::adapt::Settings> {
+        let positive = |name: &str, v: f64| {
+            (v.is_finite() && v > 0.0)
+                .then_some(v)
+                .ok_or_else(|| anyhow::anyhow!("--{name} {v}: give a positive number of seconds"))
+        };
+        if !(self.margin.is_finite() && self.margin >= 0.0) {
+            bail!(
+                "--margin {}: give a number of at least 0 (agreement is 0 to 1)",
+                self.margin
+            );
+        }
+        if self.iterations == 0 || self.candidates == 0 {
+            bail!("--iterations and --candidates: give at least 1");
+        }
+        Ok(crate::adapt::Settings {
+            round_seconds: positive("round-seconds", self.round_seconds)?,
+            window_rounds: self.window_rounds.max(1),
+            rounds: self.rounds,
+            iterations: self.iterations,
+            candidates: self.candidates,
+            margin: self.margin,
+            min_tuples: self.min_tuples,
+            min_moving: self.min_moving,
+            publish: !self.dry_run,
+            timeout: Duration::from_secs_f64(positive("timeout", self.timeout)?),
+            ..crate::adapt::Settings::default()
+        })
+    }
 }
 
 fn init_logging() {
@@ -282,51 +322,19 @@ fn live_header(
 }
 
 /// `tactile-train adapt`.
-fn adapt(cfg: &TrainerConfig, cmd: &Command) -> anyhow::Result<ExitCode> {
-    let Command::Adapt {
+fn adapt(cfg: &TrainerConfig, args: &AdaptArgs) -> anyhow::Result<ExitCode> {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let settings = args.settings()?;
+    let AdaptArgs {
         model,
         init,
         sensor,
+        demos,
         dir,
-        round_seconds,
-        window_rounds,
-        rounds,
-        iterations,
-        candidates,
         margin,
-        min_tuples,
-        min_moving,
         dry_run,
-        timeout,
-    } = cmd
-    else {
-        bail!("not the adapt command");
-    };
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    let positive = |name: &str, v: f64| {
-        (v.is_finite() && v > 0.0)
-            .then_some(v)
-            .ok_or_else(|| anyhow::anyhow!("--{name} {v}: give a positive number of seconds"))
-    };
-    if !(margin.is_finite() && *margin >= 0.0) {
-        bail!("--margin {margin}: give a number of at least 0 (agreement is 0 to 1)");
-    }
-    if *iterations == 0 || *candidates == 0 {
-        bail!("--iterations and --candidates: give at least 1");
-    }
-    let settings = crate::adapt::Settings {
-        round_seconds: positive("round-seconds", *round_seconds)?,
-        window_rounds: (*window_rounds).max(1),
-        rounds: *rounds,
-        iterations: *iterations,
-        candidates: *candidates,
-        margin: *margin,
-        min_tuples: *min_tuples,
-        min_moving: *min_moving,
-        publish: !dry_run,
-        timeout: Duration::from_secs_f64(positive("timeout", *timeout)?),
-        ..crate::adapt::Settings::default()
-    };
+        ..
+    } = args;
     let ckpt = init.clone().unwrap_or_else(|| {
         let mut p = model.clone().into_os_string();
         p.push(".ckpt");
@@ -353,7 +361,18 @@ fn adapt(cfg: &TrainerConfig, cmd: &Command) -> anyhow::Result<ExitCode> {
         ckpt.display(),
     );
     let stop = stop_flag()?;
-    let reports = crate::adapt::run(cfg, &names, &header, &settings, dir, incumbent, &stop)?;
+    let reference = crate::pipeline::prepare(demos, cfg, Some(&sensor))
+        .with_context(|| format!("the reference demonstrations --demos {}", demos.display()))?;
+    let reports = crate::adapt::run(
+        cfg,
+        Some(&reference),
+        &names,
+        &header,
+        &settings,
+        dir,
+        incumbent,
+        &stop,
+    )?;
     let published = reports.iter().filter(|r| r.published.is_some()).count();
     eprintln!(
         "tactile-train adapt: {} rounds, {published} published; each in {}",
@@ -566,7 +585,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Publish { model, timeout } => crate::publish::run(&cfg, model, *timeout),
-        c @ Command::Adapt { .. } => adapt(&cfg, c),
+        Command::Adapt(args) => adapt(&cfg, args),
         Command::PlotReplay { csv, out } => {
             let text = std::fs::read_to_string(csv)
                 .with_context(|| format!("reading {}", csv.display()))?;

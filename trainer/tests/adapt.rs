@@ -64,7 +64,8 @@ fn a_round_publishes_only_a_better_candidate() {
         ..Settings::default()
     };
     let out = dir.path().join("round-001.safetensors");
-    let (report, next) = fine_tune_round(&prep, &cfg, &settings, &inc, &out, &stop).expect("round");
+    let (report, next) =
+        fine_tune_round(&prep, None, &cfg, &settings, &inc, &out, &stop).expect("round");
     let (i, c) = (
         report.incumbent.expect("incumbent measured"),
         report.candidate.expect("candidate measured"),
@@ -95,7 +96,8 @@ fn a_round_publishes_only_a_better_candidate() {
         ..settings.clone()
     };
     let out2 = dir.path().join("round-002.safetensors");
-    let (report, next) = fine_tune_round(&prep, &cfg, &strict, &inc, &out2, &stop).expect("round");
+    let (report, next) =
+        fine_tune_round(&prep, None, &cfg, &strict, &inc, &out2, &stop).expect("round");
     assert!(next.is_none(), "{report:?}");
     assert!(
         report.decision.contains("does not beat"),
@@ -110,7 +112,7 @@ fn a_round_publishes_only_a_better_candidate() {
     }
     let out3 = dir.path().join("round-003.safetensors");
     let (report, next) =
-        fine_tune_round(&broken, &cfg, &settings, &inc, &out3, &stop).expect("round");
+        fine_tune_round(&broken, None, &cfg, &settings, &inc, &out3, &stop).expect("round");
     assert!(next.is_none(), "{report:?}");
     assert!(report.decision.contains("diverged"), "{}", report.decision);
     assert!(!out3.exists());
