@@ -8,14 +8,16 @@
 # Prints the success of each block of BLOCK_MIN live minutes for both arms, and the adapter's
 # rounds; the files stay in WORKDIR (eval JSON, adapt.jsonl, the round models).
 # Usage: docs/adapt.sh WORKDIR   (SEED, CONDITION, TRIALS, ROUND_S, ITERATIONS, BLOCK_MIN, ARMS;
-# about 7 minutes per seed: real time. Build the release binaries first, as the README's demo
-# command does.)
+# about 8 minutes per seed: real time. Needs the release binaries: cargo build --release -p
+# tactile-trainer -p tactile-hil-sim -p tactile-daemon.)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 work=$(realpath -m "${1:?usage: docs/adapt.sh WORKDIR}")
 mkdir -p "$work"
 bin=target/release
-[ -x "$bin/tactile-train" ] || { echo "adapt.sh: $bin/tactile-train is missing: run the README's demo command first" >&2; exit 1; }
+for b in tactile-train tactile-sim tactiled; do
+    [ -x "$bin/$b" ] || { echo "adapt.sh: $bin/$b is missing: cargo build --release -p tactile-trainer -p tactile-hil-sim -p tactile-daemon" >&2; exit 1; }
+done
 seed=${SEED:-2}
 condition=${CONDITION:-spikes}
 trials=${TRIALS:-30}
