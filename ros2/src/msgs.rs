@@ -167,15 +167,15 @@ pub struct BioTacTime {
     pub frame_start_time: Time,
     /// When it ended.
     pub frame_end_time: Time,
-    /// Offsets of the samples in the frame (ns).
+    /// When in the frame the temperature was sampled (ns after its start).
     pub tdc_ns_offset: u32,
-    /// .
+    /// The heat flow's offset (ns).
     pub tac_ns_offset: u32,
-    /// .
+    /// The static pressure's offset (ns).
     pub pdc_ns_offset: u32,
-    /// .
+    /// The dynamic pressure samples' offsets (ns).
     pub pac_ns_offset: [u32; 22],
-    /// .
+    /// The electrodes' offsets (ns).
     pub electrode_ns_offset: [u32; 19],
 }
 
