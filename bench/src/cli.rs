@@ -134,6 +134,14 @@ enum Command {
         #[arg(long)]
         python: Option<PathBuf>,
     },
+    /// Sample to twist through the ROS 2 bridge (tactile-ros2) beside the iceoryx2 path, in one
+    /// run: two tactiled alike, one fed over iceoryx2, one through the bridge by this process as
+    /// a ROS 2 robot; the bridge's CPU. Not part of `all`.
+    Ros2 {
+        /// Measured seconds per run (default 60; 3 with --short).
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
     /// The floor's bare echo (started by `latency`).
     #[command(hide = true)]
     Echo {
@@ -232,6 +240,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         footprint: None,
         offline: None,
         peers: None,
+        ros2: None,
     };
     let started = std::time::Instant::now();
     let progress = |m: &str| {
@@ -251,6 +260,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Command::Footprint { .. } => "footprint",
         Command::Offline { .. } => "offline",
         Command::Peers { .. } => "peers",
+        Command::Ros2 { .. } => "ros2",
         Command::Echo { .. } => "echo",
     };
     if all || matches!(cli.command, Command::Step { .. }) {
@@ -393,6 +403,16 @@ pub fn run() -> anyhow::Result<ExitCode> {
             python: python.clone(),
         };
         report.peers = Some(peers::run(&set, progress)?);
+    }
+    if let Command::Ros2 { seconds } = &cli.command {
+        let set = crate::ros2::Ros2Settings {
+            seconds: seconds.unwrap_or(if short { 3.0 } else { 60.0 }),
+            runs,
+            bin_dir: bin_dir.clone(),
+            model: model.clone(),
+            settle_seconds: if short { 1.0 } else { 3.0 },
+        };
+        report.ros2 = Some(crate::ros2::run(&set, progress)?);
     }
     print!("{}", report.tables());
     let path = cli.out.join(format!("{name}.json"));

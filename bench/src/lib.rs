@@ -16,6 +16,7 @@
 //! - [`peers`]: our training step against the same step in JAX (issue 18);
 //! - `recorder` (in [`latency`]): the same latency with `tactiled`'s flight recorder off and on
 //!   (issue 9);
+//! - [`ros2`]: sample to twist through `tactile-ros2` beside the iceoryx2 path (issue 35);
 //! - [`soak`]: the closed loop in real time for an hour, with the recording checked (issue 8);
 //! - [`cli`]: the command line; `main` only calls [`cli::run`].
 // Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
@@ -33,6 +34,7 @@ pub mod offline;
 pub mod peers;
 pub mod procfs;
 pub mod report;
+pub mod ros2;
 pub mod script;
 pub mod soak;
 pub mod stats;

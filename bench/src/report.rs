@@ -103,6 +103,9 @@ pub struct Report {
     /// The training step against its JAX peer (issue 18).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub peers: Option<crate::peers::PeersResult>,
+    /// Through the ROS 2 bridge beside iceoryx2 (issue 35).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ros2: Option<crate::ros2::Ros2Result>,
 }
 
 fn pct(p: &Percentiles) -> String {
@@ -373,6 +376,45 @@ impl Report {
         if let Some(p) = &self.peers {
             s += &p.table();
         }
+        if let Some(r) = &self.ros2 {
+            s += &ros2_table(r);
+        }
         s
     }
+}
+
+/// The bridge's table: each run and the median, both paths.
+fn ros2_table(r: &crate::ros2::Ros2Result) -> String {
+    let mut s = format!(
+        "\nsample to twist at 100 Hz, {} runs of {:.0} s: iceoryx2 (TactileSample -> \
+         TwistCommand) beside ROS 2 (BioTacHand -> tactile-ros2 -> tactiled -> TwistStamped); µs\n",
+        r.runs.len(),
+        r.seconds
+    );
+    s += "  run  path            p50      p99    p99.9       max  unanswered  bridge CPU  \
+          daemon misses\n";
+    for (i, run) in r.runs.iter().enumerate() {
+        s += &format!(
+            "  {:<4} iceoryx2   {}  {:>10}              {:>5}\n",
+            i + 1,
+            pct(&run.iceoryx2),
+            run.iceoryx2_unanswered,
+            run.daemon_deadline_misses[0]
+        );
+        s += &format!(
+            "  {:<4} ROS 2      {}  {:>10}  {:>9.1} %  {:>5}\n",
+            "",
+            pct(&run.ros2),
+            run.ros2_unanswered,
+            run.bridge_cpu_percent,
+            run.daemon_deadline_misses[1]
+        );
+    }
+    s += &format!("  median iceoryx2   {}\n", pct(&r.iceoryx2));
+    s += &format!(
+        "  median ROS 2      {}              {:>9.1} %\n",
+        pct(&r.ros2),
+        r.bridge_cpu_percent
+    );
+    s
 }

@@ -42,7 +42,9 @@ pub use daemon::{
 };
 pub use error::{ConfigError, ErrorKind};
 pub use ros2::{
-    PoseSource, Ros2Config, RosNodeSection, RosPoseSection, RosTactileSection, RosTwistSection,
+    PoseSource, Reliability, Ros2Config, RosDiagnosticsSection, RosJointsSection, RosNodeSection,
+    RosPoseSection, RosQosSection, RosServicesSection, RosTactileSection, RosTwistSection,
+    ServiceMappingSetting, TactileMessage,
 };
 pub use sim::{
     ArmSection, ElectrodeFailure, HandleSection, SimConfig, SimMode, SimSection, SkinGeometry,

@@ -19,6 +19,130 @@ pub struct Ros2Config {
     pub pose: RosPoseSection,
     /// The twist the bridge publishes for MoveIt Servo.
     pub twist: RosTwistSection,
+    /// The arm's joints (`sensor_msgs/msg/JointState`), optional.
+    pub joints: RosJointsSection,
+    /// The enable, disable, calibrate and capture-target services.
+    pub services: RosServicesSection,
+    /// The servo's status as `diagnostic_msgs/msg/DiagnosticArray`.
+    pub diagnostics: RosDiagnosticsSection,
+    /// Quality of service of the topics.
+    pub qos: RosQosSection,
+}
+
+/// Which tactile message the topic carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TactileMessage {
+    /// `biotac_sensors/msg/BioTacHand` (Penn's `biotac_sensors`): `bt_data[finger]`.
+    BiotacHand,
+    /// `sr_robot_msgs/msg/BiotacAll` (the Shadow Hand, `/rh/tactile`): `tactiles[finger]`.
+    BiotacAll,
+}
+
+/// The arm's joint states (`sensor_msgs/msg/JointState`): copied into the robot state's joint
+/// positions and velocities (the daemon servoes in Cartesian terms; the flight recorder and
+/// `tactile-train record` keep them).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct RosJointsSection {
+    /// The topic (`/joint_states`); empty: none.
+    pub topic: String,
+    /// The arm's joints in order, at most 7; empty: the message's first 7.
+    pub names: Vec<String>,
+}
+
+/// How ROS 2 requests and replies are laid out on DDS, which depends on the caller's RMW.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ServiceMappingSetting {
+    /// `rmw_fastrtps_cpp` (ROS 2's default RMW) and `rmw_connextdds`: the request's identity in
+    /// the DDS sample, the payload alone.
+    Enhanced,
+    /// `rmw_cyclonedds_cpp`: a 16-byte request header before the payload.
+    Cyclone,
+}
+
+/// The services, answered through the daemon's control service.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct RosServicesSection {
+    /// Offer them.
+    pub enabled: bool,
+    /// Their namespace: `<namespace>/enable` (`std_srvs/srv/SetBool`: true enables, false
+    /// disables), `<namespace>/calibrate` and `<namespace>/capture_target`
+    /// (`std_srvs/srv/Trigger`). Empty: `/<node.name>`.
+    pub namespace: String,
+    /// The callers' RMW's layout: `enhanced` or `cyclone`.
+    pub mapping: ServiceMappingSetting,
+}
+
+impl Default for RosServicesSection {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            namespace: String::new(),
+            mapping: ServiceMappingSetting::Enhanced,
+        }
+    }
+}
+
+/// The servo's status on ROS 2.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct RosDiagnosticsSection {
+    /// The topic (`/diagnostics`, where `rqt_robot_monitor` and the diagnostic aggregator
+    /// look).
+    pub topic: String,
+    /// Statuses per second; 0: none.
+    #[schemars(range(min = 0, max = 100), extend("unit" = "Hz"))]
+    pub rate_hz: u32,
+}
+
+impl Default for RosDiagnosticsSection {
+    fn default() -> Self {
+        Self {
+            topic: "/diagnostics".into(),
+            rate_hz: 1,
+        }
+    }
+}
+
+/// DDS reliability.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Reliability {
+    /// Best effort: matches best-effort and reliable peers; nothing resent.
+    BestEffort,
+    /// Reliable: a reader matches only reliable writers.
+    Reliable,
+}
+
+/// Quality of service.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct RosQosSection {
+    /// The readers of the tactile, pose and joint topics (best effort matches every writer;
+    /// reliable only reliable ones).
+    pub sensor_reliability: Reliability,
+    /// Their history (messages kept between two passes of the bridge, 200 µs apart).
+    #[schemars(range(min = 1, max = 100))]
+    pub sensor_depth: u32,
+    /// The twist's writer (reliable matches every reader; best effort only best-effort ones).
+    pub twist_reliability: Reliability,
+    /// Its history.
+    #[schemars(range(min = 1, max = 100))]
+    pub twist_depth: u32,
+}
+
+impl Default for RosQosSection {
+    fn default() -> Self {
+        Self {
+            sensor_reliability: Reliability::BestEffort,
+            sensor_depth: 10,
+            twist_reliability: Reliability::Reliable,
+            twist_depth: 1,
+        }
+    }
 }
 
 /// The bridge's ROS 2 node.
@@ -45,13 +169,16 @@ impl Default for RosNodeSection {
 }
 
 /// The tactile topic: `biotac_sensors/msg/BioTacHand` (Penn's `biotac_sensors` driver, ported
-/// to ROS 2 with the same fields).
+/// to ROS 2 with the same fields) or `sr_robot_msgs/msg/BiotacAll` (the Shadow Hand).
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RosTactileSection {
-    /// The topic (`biotac_pub` in Penn's driver).
+    /// The topic (`/biotac_pub` in Penn's driver, `/rh/tactile` on a Shadow Hand).
     pub topic: String,
-    /// Which BioTac of the hand message (`bt_data[finger]`) is the servo's finger.
+    /// `biotac_hand` or `biotac_all`.
+    pub message: TactileMessage,
+    /// Which BioTac of the message (`bt_data[finger]`, `tactiles[finger]`) is the servo's
+    /// finger.
     #[schemars(range(min = 0, max = 15))]
     pub finger: u32,
 }
@@ -60,6 +187,7 @@ impl Default for RosTactileSection {
     fn default() -> Self {
         Self {
             topic: "/biotac_pub".into(),
+            message: TactileMessage::BiotacHand,
             finger: 0,
         }
     }
@@ -154,9 +282,33 @@ impl Config for Ros2Config {
             ("tactile.topic", &self.tactile.topic),
             ("pose.topic", &self.pose.topic),
             ("twist.topic", &self.twist.topic),
+            ("diagnostics.topic", &self.diagnostics.topic),
         ] {
             c.require(key, ros_name(v, true), format!("{v:?}"), names);
         }
+        for (key, v) in [
+            ("joints.topic", &self.joints.topic),
+            ("services.namespace", &self.services.namespace),
+        ] {
+            c.require(
+                key,
+                v.is_empty() || ros_name(v, true),
+                format!("{v:?}"),
+                "empty, or a ROS 2 name",
+            );
+        }
+        c.require(
+            "joints.names",
+            self.joints.names.len() <= 7,
+            format!("{} names", self.joints.names.len()),
+            "at most 7 (the robot state's joints)",
+        );
+        c.require(
+            "tactile.finger",
+            self.tactile.message == TactileMessage::BiotacHand || self.tactile.finger < 5,
+            self.tactile.finger.to_string(),
+            "0 to 4 (a BiotacAll has five)",
+        );
         c.require(
             "node.name",
             ros_name(&self.node.name, false) && !self.node.name.contains('/'),

@@ -209,6 +209,12 @@ enum Command {
         /// the skin).
         #[arg(long, conflicts_with_all = ["record", "fifo", "servo", "inverse_dynamics"])]
         attach: bool,
+        /// With --attach: the servo (tactiled) runs under this prefix, not the simulator's:
+        /// something carries the simulator's streams to it, as `tactile-ros2` and a ROS 2 robot
+        /// do (docs/HARDWARE.md, "With ROS 2"). Its statuses are paired with the simulator's
+        /// samples by time stamp (real time only).
+        #[arg(long, requires = "attach", value_name = "PREFIX")]
+        servo_prefix: Option<String>,
         /// How each trial's target is given: `capture` (touch it, `tactilectl target
         /// capture`) or `by-place` (name its true place and pressure, `tactilectl target at U
         /// V --pressure P`, which the model's place map turns into a latent state; the daemon
@@ -367,6 +373,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             servo,
             controller,
             attach,
+            servo_prefix,
             targets,
         } => {
             let mut sim = cfg.clone();
@@ -395,6 +402,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
                 fifo: *fifo,
                 geometry_aware: *controller == Controller::Geometry,
                 attach: *attach,
+                servo_prefix: servo_prefix.clone(),
                 by_place: targets == "by-place",
                 servo: servo
                     .iter()

@@ -8,9 +8,11 @@
 //!   stamp is kept for the twist that answers it;
 //! - each pose (TF or `PoseStamped`) becomes a `RobotState` (position, `R_e`, the executed twist
 //!   from the previous pose);
-//! - at `twist.rate_hz`, a `TwistStamped` on `twist.topic`: the daemon's newest command, or zero
-//!   when none came for `twist.watchdog_periods` periods (the daemon stopped, or answers no
-//!   more). Its stamp is the header stamp of the tactile message the command answers, so a ROS
+//! - a `TwistStamped` on `twist.topic` as soon as a command of the daemon's arrives, and, when
+//!   none arrives, once every period of `twist.rate_hz`: the last command while it is younger
+//!   than `twist.watchdog_periods` periods, then zero (the daemon stopped, or answers no more;
+//!   logged once per stop). So after the daemon's last command at most `watchdog_periods - 1`
+//!   ticks repeat it, and the zero follows `watchdog_periods` periods after it. Its stamp is the header stamp of the tactile message the command answers, so a ROS
 //!   node measures the loop's latency from the sensor's stamp; zero twists are stamped now.
 //!
 //! A malformed or out-of-range message is refused, logged (the first of each kind, then every
@@ -25,7 +27,7 @@ use ros2_client::{
     Context, ContextOptions, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile,
     Subscription,
 };
-use tactile_config::{PoseSource, Ros2Config};
+use tactile_config::{PoseSource, Reliability, Ros2Config, TactileMessage};
 use tactile_ipc::clock::monotonic_ns;
 use tactile_ipc::services::{self, Access::OpenOrCreate};
 use tactile_ipc::{
@@ -33,7 +35,11 @@ use tactile_ipc::{
 };
 
 use crate::convert;
-use crate::msgs::{BioTacHand, Header, PoseStamped, RosType, TfMessage, Time, Twist, TwistStamped};
+use crate::msgs::{
+    BioTacHand, BiotacAll, Header, JointState, PoseStamped, RosType, TfMessage, Time, Twist,
+    TwistStamped,
+};
+use crate::services::{Counters, Services};
 
 /// What the bridge did, printed when it stops.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -46,6 +52,8 @@ pub struct Tally {
     pub twists: u64,
     /// Of those, zero because no fresh command came (the watchdog).
     pub watchdog_zeros: u64,
+    /// Times the watchdog tripped: commands stopped coming for `twist.watchdog_periods`.
+    pub watchdog_trips: u64,
     /// Messages refused (tactile, pose, command, or not decodable).
     pub refused: u64,
 }
@@ -81,17 +89,71 @@ fn topic<M: RosType>(
         .map_err(|e| anyhow::anyhow!("{key} {name:?}: cannot create the topic: {e:?}"))
 }
 
-/// The bridge's ROS 2 ends.
+/// The tactile topic's reader, of the message `tactile.message` names.
+enum TactileSub {
+    Hand(Subscription<BioTacHand>),
+    All(Subscription<BiotacAll>),
+}
+
+impl TactileSub {
+    /// The next message's header stamp and finger's counts (`None`: no message waiting).
+    fn take(&self, finger: usize) -> Option<Result<(Time, [u16; 19]), String>> {
+        match self {
+            Self::Hand(s) => match s.take() {
+                Ok(Some((m, _))) => {
+                    Some(convert::counts_of(&m, finger).map(|c| (m.header.stamp, c)))
+                }
+                Ok(None) => None,
+                Err(e) => Some(Err(format!("{e:?}"))),
+            },
+            Self::All(s) => match s.take() {
+                Ok(Some((m, _))) => {
+                    Some(convert::counts_of_all(&m, finger).map(|c| (m.header.stamp, c)))
+                }
+                Ok(None) => None,
+                Err(e) => Some(Err(format!("{e:?}"))),
+            },
+        }
+    }
+}
+
+/// The bridge's ROS 2 ends. Fields drop in order: the readers and writer before their node
+/// (RustDDS logs an error for each one its node no longer knows of).
 struct Ros {
-    _node: ros2_client::Node,
-    tactile: Subscription<BioTacHand>,
+    tactile: TactileSub,
     pose: Option<Subscription<PoseStamped>>,
     tf: Option<Subscription<TfMessage>>,
+    joints: Option<Subscription<JointState>>,
     twist: Publisher<TwistStamped>,
+    _node: ros2_client::Node,
+    _context: Context,
+}
+
+/// A QoS profile of `reliability` keeping the last `depth`.
+fn qos(reliability: Reliability, depth: u32) -> QosProfile {
+    let base = match reliability {
+        Reliability::BestEffort => QosProfile::subscription_default(),
+        Reliability::Reliable => QosProfile::publisher_default(),
+    };
+    base.history(History::KeepLast {
+        depth: depth as usize,
+    })
+}
+
+/// A subscription to `name` (`key` names the setting in errors).
+fn subscribe<M: RosType + ros2_client::Message + serde::de::DeserializeOwned + 'static>(
+    node: &mut ros2_client::Node,
+    key: &str,
+    name: &str,
+    qos: &QosProfile,
+) -> anyhow::Result<Subscription<M>> {
+    let t = topic::<M>(node, key, name, qos)?;
+    node.create_subscription(&t, None)
+        .map_err(|e| anyhow::anyhow!("{key}: subscribing to {name}: {e:?}"))
 }
 
 impl Ros {
-    fn open(cfg: &Ros2Config) -> anyhow::Result<Self> {
+    fn open(cfg: &Ros2Config) -> anyhow::Result<(Self, Services)> {
         let ctx = Context::with_options(ContextOptions::new().domain_id(cfg.node.domain_id))
             .map_err(|e| {
                 anyhow::anyhow!("cannot start DDS on domain {}: {e:?}", cfg.node.domain_id)
@@ -101,44 +163,66 @@ impl Ros {
         let mut node = ctx
             .new_node(name, NodeOptions::new())
             .map_err(|e| anyhow::anyhow!("cannot create the ROS 2 node: {e:?}"))?;
-        // Sensor data: best effort (a best-effort reader matches reliable and best-effort
-        // writers), the last few kept between two passes.
-        let sensor_qos =
-            QosProfile::subscription_default().history(History::KeepLast { depth: 10 });
-        let t = topic::<BioTacHand>(&node, "tactile.topic", &cfg.tactile.topic, &sensor_qos)?;
-        let tactile = node
-            .create_subscription(&t, None)
-            .map_err(|e| anyhow::anyhow!("subscribing to {}: {e:?}", cfg.tactile.topic))?;
+        // Sensor data: best effort by default (a best-effort reader matches reliable and
+        // best-effort writers), the last few kept between two passes.
+        let sensor_qos = qos(cfg.qos.sensor_reliability, cfg.qos.sensor_depth);
+        let (key, topic_name) = ("tactile.topic", &cfg.tactile.topic);
+        let tactile = match cfg.tactile.message {
+            TactileMessage::BiotacHand => {
+                TactileSub::Hand(subscribe(&mut node, key, topic_name, &sensor_qos)?)
+            }
+            TactileMessage::BiotacAll => {
+                TactileSub::All(subscribe(&mut node, key, topic_name, &sensor_qos)?)
+            }
+        };
         let (mut pose, mut tf) = (None, None);
         match cfg.pose.source {
             PoseSource::PoseStamped => {
-                let t = topic::<PoseStamped>(&node, "pose.topic", &cfg.pose.topic, &sensor_qos)?;
-                pose =
-                    Some(node.create_subscription(&t, None).map_err(|e| {
-                        anyhow::anyhow!("subscribing to {}: {e:?}", cfg.pose.topic)
-                    })?);
+                pose = Some(subscribe(
+                    &mut node,
+                    "pose.topic",
+                    &cfg.pose.topic,
+                    &sensor_qos,
+                )?);
             }
             PoseSource::Tf => {
-                let t = topic::<TfMessage>(&node, "pose.topic", &cfg.pose.topic, &sensor_qos)?;
-                tf =
-                    Some(node.create_subscription(&t, None).map_err(|e| {
-                        anyhow::anyhow!("subscribing to {}: {e:?}", cfg.pose.topic)
-                    })?);
+                tf = Some(subscribe(
+                    &mut node,
+                    "pose.topic",
+                    &cfg.pose.topic,
+                    &sensor_qos,
+                )?);
             }
         }
-        // Reliable (MoveIt Servo's reader may be either), the newest only.
-        let out_qos = QosProfile::publisher_default();
+        let joints = if cfg.joints.topic.is_empty() {
+            None
+        } else {
+            Some(subscribe(
+                &mut node,
+                "joints.topic",
+                &cfg.joints.topic,
+                &sensor_qos,
+            )?)
+        };
+        // Reliable by default (MoveIt Servo's reader may be either), the newest only.
+        let out_qos = qos(cfg.qos.twist_reliability, cfg.qos.twist_depth);
         let t = topic::<TwistStamped>(&node, "twist.topic", &cfg.twist.topic, &out_qos)?;
         let twist = node
             .create_publisher(&t, None)
             .map_err(|e| anyhow::anyhow!("publishing on {}: {e:?}", cfg.twist.topic))?;
-        Ok(Self {
-            _node: node,
-            tactile,
-            pose,
-            tf,
-            twist,
-        })
+        let services = Services::open(&mut node, cfg)?;
+        Ok((
+            Self {
+                tactile,
+                pose,
+                tf,
+                joints,
+                twist,
+                _node: node,
+                _context: ctx,
+            },
+            services,
+        ))
     }
 }
 
@@ -153,10 +237,6 @@ struct LastPose {
 /// # Errors
 ///
 /// iceoryx2 or DDS failing to start or to publish.
-#[allow(
-    clippy::too_many_lines,
-    reason = "one pass of the loop: tactile in, poses in, twist out, each a few lines"
-)]
 pub fn run(cfg: &Ros2Config, stop: &AtomicBool) -> anyhow::Result<Tally> {
     let names = ServiceNames::new(&cfg.ipc.prefix)?;
     let node = services::node()?;
@@ -166,7 +246,59 @@ pub fn run(cfg: &Ros2Config, stop: &AtomicBool) -> anyhow::Result<Tally> {
     let states = services::publisher::<RobotState>(&node, &names, OpenOrCreate)
         .context("the robot state service (is another driver running with this prefix?)")?;
     let commands = services::subscriber::<TwistCommand>(&node, &names, OpenOrCreate)?;
-    let ros = Ros::open(cfg)?;
+    let (ros, ros_services) = Ros::open(cfg)?;
+    let counters = Counters::default();
+    let done = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        std::thread::Builder::new()
+            .name("tactile-ros2-services".into())
+            .spawn_scoped(scope, || ros_services.run(cfg, &counters, &done))
+            .context("starting the services' thread")?;
+        let r = serve(
+            cfg,
+            stop,
+            &ros,
+            &counters,
+            Ports {
+                names: &names,
+                samples,
+                wake,
+                states,
+                commands,
+            },
+        );
+        done.store(true, Ordering::Relaxed);
+        r
+    })
+}
+
+/// The loop's iceoryx2 ports.
+struct Ports<'a> {
+    names: &'a ServiceNames,
+    samples: services::Publisher<TactileSample>,
+    wake: iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>,
+    states: services::Publisher<RobotState>,
+    commands: services::Subscriber<TwistCommand>,
+}
+
+#[allow(
+    clippy::too_many_lines,
+    reason = "one pass of the loop: tactile in, poses in, twist out, each a few lines"
+)]
+fn serve(
+    cfg: &Ros2Config,
+    stop: &AtomicBool,
+    ros: &Ros,
+    counters: &Counters,
+    ports: Ports<'_>,
+) -> anyhow::Result<Tally> {
+    let Ports {
+        names,
+        samples,
+        wake,
+        states,
+        commands,
+    } = ports;
     let frame_id = if cfg.twist.frame_id.is_empty() {
         cfg.pose.base_frame.clone()
     } else {
@@ -187,30 +319,29 @@ pub fn run(cfg: &Ros2Config, stop: &AtomicBool) -> anyhow::Result<Tally> {
     let finger = cfg.tactile.finger as usize;
     let mut tally = Tally::default();
     let mut refusals = Refusals::default();
-    let mut pending: Option<(BioTacHand, [u16; 19])> = None;
+    let mut pending: Option<(Time, [u16; 19])> = None;
+    let mut joints = ([0.0; N_JOINTS], [0.0; N_JOINTS]);
     let mut last_sample_ns = 0u64;
     // The header stamps of the last samples, by sequence number (a ring).
     let mut stamps = [(u64::MAX, Time::default()); 64];
     let mut last_pose: Option<LastPose> = None;
     let mut newest: Option<(TwistCommand, u64)> = None;
     let mut next_twist = monotonic_ns();
+    // Zero since the watchdog tripped (or since the start: no command yet).
+    let mut stopped = true;
     while !stop.load(Ordering::Relaxed) {
         // Tactile in: the newest valid message waits for its slot.
-        loop {
-            match ros.tactile.take() {
-                Ok(Some((hand, _))) => match convert::counts_of(&hand, finger) {
-                    Ok(counts) => pending = Some((hand, counts)),
-                    Err(why) => refusals.refuse(&mut tally, 0, "BioTac message", &why),
-                },
-                Ok(None) => break,
-                Err(e) => refusals.refuse(&mut tally, 0, "BioTac message", &format!("{e:?}")),
+        while let Some(m) = ros.tactile.take(finger) {
+            match m {
+                Ok(m) => pending = Some(m),
+                Err(why) => refusals.refuse(&mut tally, 0, "BioTac message", &why),
             }
         }
         let now = monotonic_ns();
         if pending.is_some() && now >= last_sample_ns + sample_period / 2 {
-            let (hand, counts) = pending.take().unwrap_or_default();
+            let (stamp, counts) = pending.take().unwrap_or_default();
             let seq = tally.samples;
-            stamps[(seq % 64) as usize] = (seq, hand.header.stamp);
+            stamps[(seq % 64) as usize] = (seq, stamp);
             samples.send_copy(TactileSample {
                 seq,
                 timestamp_ns: now,
@@ -220,6 +351,21 @@ pub fn run(cfg: &Ros2Config, stop: &AtomicBool) -> anyhow::Result<Tally> {
             wake.notify()?;
             last_sample_ns = now;
             tally.samples += 1;
+        }
+        // Joints in: the newest, for the robot states that follow.
+        if let Some(sub) = &ros.joints {
+            loop {
+                match sub.take() {
+                    Ok(Some((js, _))) => match convert::joints_of(&js, &cfg.joints.names) {
+                        Ok(j) => joints = j,
+                        Err(why) => refusals.refuse(&mut tally, 3, "joint state", &why),
+                    },
+                    Ok(None) => break,
+                    Err(e) => {
+                        refusals.refuse(&mut tally, 3, "joint state", &format!("{e:?}"));
+                    }
+                }
+            }
         }
         // Poses in.
         let mut poses = Vec::new();
@@ -265,26 +411,30 @@ pub fn run(cfg: &Ros2Config, stop: &AtomicBool) -> anyhow::Result<Tally> {
             states.send_copy(RobotState {
                 seq: tally.states,
                 timestamp_ns: at,
-                joint_positions: [0.0; N_JOINTS],
+                joint_positions: joints.0,
                 ee_position: pose.0,
                 ee_rotation: pose.1,
-                joint_velocities: [0.0; N_JOINTS],
+                joint_velocities: joints.1,
                 ee_twist,
             })?;
             tally.states += 1;
             last_pose = Some(LastPose { at_ns: at, pose });
         }
-        // Commands in: the newest.
+        // Commands in: the newest, published at once (a fresh command waits for no tick).
+        let mut arrived = false;
         while let Some(c) = commands.receive()? {
             newest = Some((*c, monotonic_ns()));
+            arrived = true;
         }
-        // Twist out.
+        // Twist out: on a new command, else once a period (the last command while it is
+        // fresh, else zero).
         let now = monotonic_ns();
-        if now >= next_twist {
-            next_twist = next_twist.max(now.saturating_sub(twist_period)) + twist_period;
-            let fresh = newest.filter(|(_, at)| now.saturating_sub(*at) <= watchdog_ns);
+        if arrived || now >= next_twist {
+            next_twist = now + twist_period;
+            let fresh = newest.filter(|(_, at)| now.saturating_sub(*at) < watchdog_ns);
             let (twist, stamp) = match fresh.map(|(c, _)| (convert::twist_of(&c), c.sample_seq)) {
                 Some((Ok(t), seq)) => {
+                    stopped = false;
                     let (s, stamp) = stamps[(seq % 64) as usize];
                     (t, if s == seq { stamp } else { convert::ros_now() })
                 }
@@ -294,6 +444,19 @@ pub fn run(cfg: &Ros2Config, stop: &AtomicBool) -> anyhow::Result<Tally> {
                     (Twist::default(), convert::ros_now())
                 }
                 None => {
+                    if !stopped {
+                        stopped = true;
+                        tally.watchdog_trips += 1;
+                        if let Some((c, at)) = newest {
+                            tracing::warn!(
+                                "no command from tactiled for {:.1} ms (twist.watchdog_periods \
+                                 {}): zero twist (last command {})",
+                                now.saturating_sub(at) as f64 * 1e-6,
+                                cfg.twist.watchdog_periods,
+                                c.seq
+                            );
+                        }
+                    }
                     tally.watchdog_zeros += 1;
                     (Twist::default(), convert::ros_now())
                 }
@@ -311,6 +474,14 @@ pub fn run(cfg: &Ros2Config, stop: &AtomicBool) -> anyhow::Result<Tally> {
                 tally.twists += 1;
             }
         }
+        counters.samples.store(tally.samples, Ordering::Relaxed);
+        counters.refused.store(tally.refused, Ordering::Relaxed);
+        counters
+            .watchdog_trips
+            .store(tally.watchdog_trips, Ordering::Relaxed);
+        counters
+            .holding
+            .store(u64::from(stopped), Ordering::Relaxed);
         std::thread::sleep(Duration::from_micros(200));
     }
     Ok(tally)

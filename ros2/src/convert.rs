@@ -4,7 +4,8 @@
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3 as V3};
 use tactile_ipc::{N_ELECTRODES, TwistCommand};
 
-use crate::msgs::{BioTacHand, Quaternion, TfMessage, Time, Twist, Vector3};
+use crate::msgs::{BioTacHand, BiotacAll, JointState, Quaternion, TfMessage, Time, Twist, Vector3};
+use tactile_ipc::N_JOINTS;
 
 /// The largest electrode count (12-bit converter).
 pub const MAX_COUNT: u16 = 4095;
@@ -35,6 +36,83 @@ pub fn counts_of(hand: &BioTacHand, finger: usize) -> Result<[u16; N_ELECTRODES]
         ));
     }
     Ok(bt.electrode_data)
+}
+
+/// The electrodes of BioTac `finger` of a Shadow Hand's message.
+///
+/// # Errors
+///
+/// No such finger, not 19 electrodes, or a count outside 0..=[`MAX_COUNT`].
+pub fn counts_of_all(all: &BiotacAll, finger: usize) -> Result<[u16; N_ELECTRODES], String> {
+    let Some(bt) = all.tactiles.get(finger) else {
+        return Err(format!(
+            "a BiotacAll has 5 BioTacs, not finger {finger} (tactile.finger)"
+        ));
+    };
+    if bt.electrodes.len() != N_ELECTRODES {
+        return Err(format!(
+            "BioTac {finger} has {} electrodes, not {N_ELECTRODES}",
+            bt.electrodes.len()
+        ));
+    }
+    let mut out = [0u16; N_ELECTRODES];
+    for (i, (o, c)) in out.iter_mut().zip(&bt.electrodes).enumerate() {
+        *o = u16::try_from(*c)
+            .ok()
+            .filter(|c| *c <= MAX_COUNT)
+            .ok_or_else(|| {
+                format!(
+                    "electrode E{} of BioTac {finger} reads {c}, outside 0..={MAX_COUNT} (a \
+                     12-bit count)",
+                    i + 1
+                )
+            })?;
+    }
+    Ok(out)
+}
+
+/// The joint positions and velocities (up to 7, zero-filled) of `names` in `js` (empty: its
+/// first 7; a message without velocities gives zeros).
+///
+/// # Errors
+///
+/// A named joint missing, lengths that differ, or a value not finite.
+pub fn joints_of(
+    js: &JointState,
+    names: &[String],
+) -> Result<([f64; N_JOINTS], [f64; N_JOINTS]), String> {
+    if js.position.len() != js.name.len()
+        || !(js.velocity.is_empty() || js.velocity.len() == js.name.len())
+    {
+        return Err(format!(
+            "{} names, {} positions and {} velocities",
+            js.name.len(),
+            js.position.len(),
+            js.velocity.len()
+        ));
+    }
+    let index: Vec<usize> = if names.is_empty() {
+        (0..js.name.len().min(N_JOINTS)).collect()
+    } else {
+        names
+            .iter()
+            .map(|n| {
+                js.name
+                    .iter()
+                    .position(|m| m == n)
+                    .ok_or_else(|| format!("no joint {n:?} in the message (joints.names)"))
+            })
+            .collect::<Result<_, _>>()?
+    };
+    let (mut q, mut qd) = ([0.0; N_JOINTS], [0.0; N_JOINTS]);
+    for (k, i) in index.into_iter().enumerate().take(N_JOINTS) {
+        q[k] = js.position[i];
+        qd[k] = js.velocity.get(i).copied().unwrap_or(0.0);
+        if !q[k].is_finite() || !qd[k].is_finite() {
+            return Err(format!("joint {:?} is not finite", js.name[i]));
+        }
+    }
+    Ok((q, qd))
 }
 
 /// The row-major rotation matrix of `q`.
@@ -158,6 +236,54 @@ mod tests {
         hand.bt_data[1].electrode_data[4] = 5000;
         let e = counts_of(&hand, 1).expect_err("5000");
         assert!(e.contains("E5") && e.contains("5000"), "{e}");
+    }
+
+    #[test]
+    fn a_shadow_hand_gives_its_fingers_counts_and_refuses_what_is_not_19_counts() {
+        let mut all = BiotacAll::default();
+        assert!(
+            counts_of_all(&all, 1)
+                .expect_err("none")
+                .contains("0 electrodes")
+        );
+        all.tactiles[1].electrodes = (0..19).map(|i| 2000 + i).collect();
+        let c = counts_of_all(&all, 1).expect("counts");
+        assert_eq!(c[18], 2018);
+        assert!(counts_of_all(&all, 5).is_err());
+        all.tactiles[1].electrodes[2] = -3;
+        let e = counts_of_all(&all, 1).expect_err("negative");
+        assert!(e.contains("E3") && e.contains("-3"), "{e}");
+        all.tactiles[1].electrodes.push(1);
+        assert!(
+            counts_of_all(&all, 1)
+                .expect_err("20")
+                .contains("20 electrodes")
+        );
+    }
+
+    #[test]
+    fn joints_are_taken_by_name_and_bad_ones_refused() {
+        let js = JointState {
+            name: vec!["a".into(), "b".into(), "c".into()],
+            position: vec![0.1, 0.2, 0.3],
+            velocity: vec![1.0, 2.0, 3.0],
+            ..JointState::default()
+        };
+        let (q, qd) = joints_of(&js, &["c".into(), "a".into()]).expect("by name");
+        assert_eq!((q[0], q[1], q[2], qd[0]), (0.3, 0.1, 0.0, 3.0));
+        let (q, _) = joints_of(&js, &[]).expect("in order");
+        assert_eq!(&q[..3], &[0.1, 0.2, 0.3]);
+        assert!(
+            joints_of(&js, &["d".into()])
+                .expect_err("missing")
+                .contains("\"d\"")
+        );
+        let mut bad = js.clone();
+        bad.position.pop();
+        assert!(joints_of(&bad, &[]).is_err());
+        let mut nan = js;
+        nan.velocity[1] = f64::NAN;
+        assert!(joints_of(&nan, &[]).is_err());
     }
 
     #[test]

@@ -14,7 +14,9 @@
 //! - [`msgs`]: the ROS 2 messages the bridge reads and writes;
 //! - [`convert`]: ROS messages to the wire contract's and back, with the checks that refuse a
 //!   malformed or out-of-range message;
-//! - [`bridge`]: the loop.
+//! - [`bridge`]: the loop;
+//! - [`services`]: enable, disable, calibrate and capture-target as ROS 2 services, and the
+//!   servo's status as diagnostics, on a thread beside the loop.
 // Functions stay under 80 lines or say why (`#[allow(clippy::too_many_lines, reason = ...)]`);
 // tests may read as one long scenario.
 #![cfg_attr(not(test), warn(clippy::too_many_lines))]
@@ -22,3 +24,4 @@
 pub mod bridge;
 pub mod convert;
 pub mod msgs;
+pub mod services;

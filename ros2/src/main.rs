@@ -53,9 +53,14 @@ fn run() -> anyhow::Result<ExitCode> {
     }
     let tally = tactile_ros2::bridge::run(&cfg, &stop)?;
     eprintln!(
-        "tactile-ros2: {} samples, {} robot states, {} twists ({} zero by the watchdog), {} \
-         messages refused",
-        tally.samples, tally.states, tally.twists, tally.watchdog_zeros, tally.refused
+        "tactile-ros2: {} samples, {} robot states, {} twists ({} zero by the watchdog, which \
+         tripped {} times), {} messages refused",
+        tally.samples,
+        tally.states,
+        tally.twists,
+        tally.watchdog_zeros,
+        tally.watchdog_trips,
+        tally.refused
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -193,3 +193,107 @@ pub struct BioTacHand {
     pub bt_time: BioTacTime,
 }
 ros_type!(BioTacHand, "biotac_sensors", "BioTacHand");
+
+/// `sr_robot_msgs/msg/Biotac`: one BioTac of the Shadow Hand.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Biotac {
+    /// Dynamic pressure, first sample.
+    pub pac0: i16,
+    /// Dynamic pressure, second sample.
+    pub pac1: i16,
+    /// Static pressure.
+    pub pdc: i16,
+    /// Heat flow.
+    pub tac: i16,
+    /// Temperature.
+    pub tdc: i16,
+    /// The electrodes (19 on a BioTac; the servo reads 19).
+    pub electrodes: Vec<i16>,
+}
+
+/// `sr_robot_msgs/msg/BiotacAll`: the five BioTacs of a Shadow Hand (`/rh/tactile`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct BiotacAll {
+    /// Stamp and frame.
+    pub header: Header,
+    /// Thumb, first, middle, ring, little finger.
+    pub tactiles: [Biotac; 5],
+}
+ros_type!(BiotacAll, "sr_robot_msgs", "BiotacAll");
+
+/// `sensor_msgs/msg/JointState`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct JointState {
+    /// Stamp.
+    pub header: Header,
+    /// The joints' names.
+    pub name: Vec<String>,
+    /// Positions (rad or m).
+    pub position: Vec<f64>,
+    /// Velocities.
+    pub velocity: Vec<f64>,
+    /// Efforts.
+    pub effort: Vec<f64>,
+}
+ros_type!(JointState, "sensor_msgs", "JointState");
+
+/// `diagnostic_msgs/msg/KeyValue`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct KeyValue {
+    /// The key.
+    pub key: String,
+    /// The value.
+    pub value: String,
+}
+
+/// `diagnostic_msgs/msg/DiagnosticStatus`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticStatus {
+    /// 0 OK, 1 WARN, 2 ERROR, 3 STALE.
+    pub level: u8,
+    /// What is reported on (`tactile_ros2: servo`).
+    pub name: String,
+    /// A human-readable summary.
+    pub message: String,
+    /// The hardware (the daemon's service prefix).
+    pub hardware_id: String,
+    /// The figures.
+    pub values: Vec<KeyValue>,
+}
+
+/// `diagnostic_msgs/msg/DiagnosticArray` (on `/diagnostics`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticArray {
+    /// Stamp.
+    pub header: Header,
+    /// One status per component.
+    pub status: Vec<DiagnosticStatus>,
+}
+ros_type!(DiagnosticArray, "diagnostic_msgs", "DiagnosticArray");
+
+/// `std_srvs/srv/SetBool` request.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SetBoolRequest {
+    /// true: enable; false: disable.
+    pub data: bool,
+}
+impl ros2_client::Message for SetBoolRequest {}
+
+/// `std_srvs/srv/SetBool` and `std_srvs/srv/Trigger` response.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ServiceResponse {
+    /// Whether the daemon did it.
+    pub success: bool,
+    /// The daemon's answer, or why it was not asked.
+    pub message: String,
+}
+impl ros2_client::Message for ServiceResponse {}
+
+/// `std_srvs/srv/Trigger` request: no fields (ROS 2 gives an empty message one byte,
+/// `structure_needs_at_least_one_member`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TriggerRequest {
+    /// Always 0.
+    pub structure_needs_at_least_one_member: u8,
+}
+impl ros2_client::Message for TriggerRequest {}

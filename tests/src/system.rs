@@ -140,3 +140,29 @@ pub fn python_or_skip(what: &str) -> bool {
         }
     }
 }
+
+/// Whether python3 has Cyclone DDS's binding (`ros2/peers/cyclone_robot.py`, the ROS 2 side of
+/// the `tactile-ros2` tests): true when it does; otherwise it says why and the test is skipped,
+/// unless `TACTILE_REQUIRE_PYTHON=1` (as in `.ci/run`), where it fails.
+#[allow(clippy::panic)] // a test helper
+pub fn cyclone_or_skip(what: &str) -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", "import cyclonedds.domain"])
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        let why = "python3 cannot import cyclonedds (python3 -m pip install cyclonedds==11.0.1)";
+        if std::env::var("TACTILE_REQUIRE_PYTHON").as_deref() == Ok("1") {
+            panic!("TACTILE_REQUIRE_PYTHON=1 but {what} cannot run: {why}");
+        }
+        eprintln!("skipping {what}: {why}");
+    }
+    ok
+}
+
+/// A DDS domain of this test process's own (0..=232 are valid), so that parallel runs do not
+/// hear each other; `offset` tells two tests of one process apart.
+pub fn dds_domain(offset: u32) -> u32 {
+    100 + (std::process::id() + offset) % 100
+}

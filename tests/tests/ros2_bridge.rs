@@ -1,12 +1,15 @@
 //! `tactile-ros2` against an independent ROS 2 implementation: a "ROS 2 robot" written with
-//! Eclipse Cyclone DDS's Python binding (`ros2/peers/cyclone_robot.py`) publishes a BioTac hand
-//! message and the tool's pose at 100 Hz and prints the `TwistStamped` it receives; this test
-//! plays the daemon on the iceoryx2 side (reads the samples and robot states, sends twist
-//! commands). Checked: the chosen finger's electrodes arrive as `TactileSample`s and the pose
-//! as `RobotState`s; an electrode above 4095 is refused with a log line and never passed on;
-//! the daemon's twist reaches ROS in its frame, and once the daemon stops commanding, the
-//! bridge's watchdog publishes zero. Each run takes a DDS domain and a service prefix of its
-//! own. Skipped without cyclonedds, unless `TACTILE_REQUIRE_PYTHON=1` (as in `.ci/run`).
+//! Eclipse Cyclone DDS's Python binding (`ros2/peers/cyclone_robot.py`) publishes a tactile
+//! message, the tool's pose and the arm's joints at 100 Hz and prints the `TwistStamped` it
+//! receives; this test plays the daemon on the iceoryx2 side (reads the samples and robot
+//! states, sends twist commands). Checked, for `biotac_sensors/msg/BioTacHand` and for
+//! `sr_robot_msgs/msg/BiotacAll`: the chosen finger's electrodes arrive as `TactileSample`s,
+//! the pose and the named joints as `RobotState`s; a count outside 0..=4095 is refused with a
+//! log line and never passed on; the daemon's twist reaches ROS in its frame, repeated on at
+//! most one tick once the daemon stops commanding, and then the bridge's watchdog publishes
+//! zero. Each run takes a DDS domain and a service prefix of its own. Skipped without
+//! cyclonedds, unless `TACTILE_REQUIRE_PYTHON=1` (as in `.ci/run`). The services and the
+//! diagnostics are checked against a real `tactiled` in `ros2_closed_loop.rs`.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
@@ -16,40 +19,28 @@ use tactile_ipc::services::{self, Access::OpenOrCreate};
 use tactile_ipc::{RobotState, ServiceNames, TactileSample, TwistCommand};
 use tactile_tests::{Proc, workspace_root};
 
-/// Whether python3 has cyclonedds (else the test is skipped, or fails under CI).
-#[allow(clippy::panic)]
-fn cyclone_or_skip() -> bool {
-    let ok = Command::new("python3")
-        .args(["-c", "import cyclonedds.domain"])
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        let why = "python3 cannot import cyclonedds (python3 -m pip install cyclonedds==11.0.1)";
-        if std::env::var("TACTILE_REQUIRE_PYTHON").as_deref() == Ok("1") {
-            panic!("TACTILE_REQUIRE_PYTHON=1 but {why}");
-        }
-        eprintln!("skipping the ROS 2 bridge test: {why}");
-    }
-    ok
+/// What one run of the bridge gave.
+struct Carried {
+    samples: Vec<TactileSample>,
+    states: Vec<RobotState>,
+    /// The twists the robot received, as JSON.
+    twists: Vec<serde_json::Value>,
+    commands_sent: u64,
+    stderr: String,
 }
 
-#[test]
-#[allow(clippy::too_many_lines)]
-fn the_bridge_carries_a_ros_biotac_and_pose_in_and_the_twist_out_and_stops_it() {
-    if !cyclone_or_skip() {
-        return;
-    }
+/// The bridge with `config` (its prefix and domain added) beside the robot run with `args`,
+/// this test playing the daemon: it answers samples with a twist for 2 s once 50 came, then
+/// stops commanding.
+fn carry(config: &str, args: &[&str], offset: u32) -> Carried {
     let names = ServiceNames::unique("test-ros2").expect("prefix");
-    // A domain of this run's own (0..=232 are valid), so parallel runs do not hear each other.
-    let domain = 100 + std::process::id() % 100;
+    let domain = tactile_tests::system::dds_domain(offset);
     let dir = tempfile::tempdir().expect("tmp");
     let cfg = dir.path().join("ros2.toml");
     std::fs::write(
         &cfg,
         format!(
-            "[ipc]\nprefix = \"{}\"\n[node]\ndomain_id = {domain}\n[tactile]\nfinger = 1\n\
-             [pose]\nsource = \"pose_stamped\"\ntopic = \"/tool_pose\"\n",
+            "[ipc]\nprefix = \"{}\"\n[node]\ndomain_id = {domain}\n{config}",
             names.prefix()
         ),
     )
@@ -63,14 +54,9 @@ fn the_bridge_carries_a_ros_biotac_and_pose_in_and_the_twist_out_and_stops_it() 
     let peer = workspace_root().join("ros2/peers/cyclone_robot.py");
     let mut robot = Command::new("python3")
         .arg(&peer)
-        .args([
-            "--domain",
-            &domain.to_string(),
-            "--seconds",
-            "6",
-            "--bad-at",
-            "150",
-        ])
+        .args(["--domain", &domain.to_string(), "--seconds", "6"])
+        .args(["--bad-at", "150"])
+        .args(args)
         .stdout(Stdio::piped())
         .spawn()
         .expect("python3 cyclone_robot.py");
@@ -81,8 +67,6 @@ fn the_bridge_carries_a_ros_biotac_and_pose_in_and_the_twist_out_and_stops_it() 
             .map_while(Result::ok)
             .collect::<Vec<String>>()
     });
-
-    // Play the daemon: answer samples with a twist for 2 s once they flow, then stop.
     let mut got = Vec::new();
     let mut poses = Vec::new();
     let mut commanding: Option<Instant> = None;
@@ -122,10 +106,29 @@ fn the_bridge_carries_a_ros_biotac_and_pose_in_and_the_twist_out_and_stops_it() 
     bridge.signal(libc::SIGTERM);
     let (code, stderr) = bridge.stop();
     assert_eq!(code, Some(0), "{stderr}");
+    Carried {
+        samples: got,
+        states: poses,
+        twists: lines
+            .iter()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter(|v| v.get("linear").is_some())
+            .collect(),
+        commands_sent: sent,
+        stderr,
+    }
+}
 
-    // In: finger 1's electrodes (1000 + k % 10 + i), never the refused message's 5000.
-    assert!(got.len() > 200, "{} samples: {stderr}", got.len());
-    for s in &got {
+/// The samples are finger 1's electrodes (1000 + k % 10 + i), numbered by one, and the refused
+/// message's count never among them.
+fn check_samples(c: &Carried) {
+    assert!(
+        c.samples.len() > 200,
+        "{} samples: {}",
+        c.samples.len(),
+        c.stderr
+    );
+    for s in &c.samples {
         let base = s.counts[0];
         assert!((1000..1010).contains(&base), "{s:?}");
         assert!(
@@ -137,16 +140,31 @@ fn the_bridge_carries_a_ros_biotac_and_pose_in_and_the_twist_out_and_stops_it() 
         );
     }
     assert!(
-        got.windows(2).all(|w| w[1].seq == w[0].seq + 1),
+        c.samples.windows(2).all(|w| w[1].seq == w[0].seq + 1),
         "sequence numbers count by one"
     );
-    assert!(
-        stderr.contains("refused") && stderr.contains("E5") && stderr.contains("5000"),
-        "{stderr}"
+}
+
+#[test]
+fn the_bridge_carries_a_ros_biotac_pose_and_joints_in_and_the_twist_out_and_stops_it() {
+    if !tactile_tests::system::cyclone_or_skip("the ROS 2 bridge test") {
+        return;
+    }
+    let c = carry(
+        "[tactile]\nfinger = 1\n[pose]\nsource = \"pose_stamped\"\ntopic = \"/tool_pose\"\n\
+         [joints]\ntopic = \"/joint_states\"\nnames = [\"j3\", \"j1\"]\n",
+        &[],
+        0,
     );
-    // The pose: (0.5, 0, 0.3), rotated 180 degrees about x.
-    assert!(poses.len() > 200, "{} robot states", poses.len());
-    let p = poses[poses.len() - 1];
+    check_samples(&c);
+    assert!(
+        c.stderr.contains("refused") && c.stderr.contains("E5") && c.stderr.contains("5000"),
+        "{}",
+        c.stderr
+    );
+    // The pose: (0.5, 0, 0.3), rotated 180 degrees about x; the joints j3 and j1 in that order.
+    assert!(c.states.len() > 200, "{} robot states", c.states.len());
+    let p = c.states[c.states.len() - 1];
     assert_eq!(p.ee_position, [0.5, 0.0, 0.3]);
     let expected = [1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0];
     assert!(
@@ -156,26 +174,73 @@ fn the_bridge_carries_a_ros_biotac_and_pose_in_and_the_twist_out_and_stops_it() 
             .all(|(a, b)| (a - b).abs() < 1e-12),
         "{p:?}"
     );
+    assert_eq!(
+        p.joint_positions[..3],
+        [0.30000000000000004, 0.1, 0.0],
+        "{p:?}"
+    );
+    assert_eq!(p.joint_velocities[..2], [0.03, 0.01], "{p:?}");
 
     // Out: the daemon's twist in the base frame, then zero once it stopped.
-    let twists: Vec<serde_json::Value> = lines
-        .iter()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|v| v.get("linear").is_some())
-        .collect();
     let moving = |v: &serde_json::Value| v["linear"][0].as_f64() == Some(0.001);
-    let first = twists
+    let first = c
+        .twists
         .iter()
         .position(moving)
         .expect("the daemon's twist reached ROS");
-    let last = twists.iter().rposition(moving).expect("moving");
-    assert_eq!(twists[first]["angular"][2].as_f64(), Some(0.02));
-    assert_eq!(twists[first]["frame"], "base_link");
-    assert!(sent > 100 && last > first, "{sent} commands");
-    let after = &twists[last + 1..];
+    let last = c.twists.iter().rposition(moving).expect("moving");
+    assert_eq!(c.twists[first]["angular"][2].as_f64(), Some(0.02));
+    assert_eq!(c.twists[first]["frame"], "base_link");
+    assert!(
+        c.commands_sent > 100 && last > first,
+        "{} commands",
+        c.commands_sent
+    );
+    // The last command's twist (its stamp) comes at most twice: when it arrived and on one
+    // tick while it was younger than watchdog_periods (2) periods.
+    let stamp = |v: &serde_json::Value| (v["sec"].as_i64(), v["nanosec"].as_i64());
+    let repeats = c.twists[..=last]
+        .iter()
+        .filter(|v| stamp(v) == stamp(&c.twists[last]))
+        .count();
+    assert!(
+        repeats <= 2,
+        "the last command's twist came {repeats} times"
+    );
+    let after = &c.twists[last + 1..];
     assert!(
         after.len() > 50 && after.iter().all(|v| v["linear"][0].as_f64() == Some(0.0)),
         "{} twists after the last command, all zero?",
         after.len()
+    );
+    assert!(
+        c.stderr.contains("no command from tactiled for"),
+        "{}",
+        c.stderr
+    );
+}
+
+#[test]
+fn the_bridge_reads_a_shadow_hand_biotac_all_and_refuses_a_negative_count() {
+    if !tactile_tests::system::cyclone_or_skip("the ROS 2 bridge test") {
+        return;
+    }
+    let c = carry(
+        "[tactile]\ntopic = \"/rh/tactile\"\nmessage = \"biotac_all\"\nfinger = 1\n\
+         [pose]\nsource = \"pose_stamped\"\ntopic = \"/tool_pose\"\n",
+        &["--message", "biotac_all", "--tactile-topic", "/rh/tactile"],
+        1,
+    );
+    check_samples(&c);
+    assert!(
+        c.stderr.contains("refused") && c.stderr.contains("E5") && c.stderr.contains("-3"),
+        "{}",
+        c.stderr
+    );
+    assert!(c.states.len() > 200, "{} robot states", c.states.len());
+    assert!(
+        c.twists
+            .iter()
+            .any(|v| v["linear"][0].as_f64() == Some(0.001))
     );
 }

@@ -13,7 +13,7 @@ use tactile_ipc::{ControlKind, ServiceNames, ServoStateCode};
 use crate::stats;
 
 /// What the control thread reports.
-pub(super) enum Control {
+pub(crate) enum Control {
     /// Target set and servoing enabled.
     Enabled,
     /// The daemon's status at the end: deadline misses, and the step's compute times (ns) of
@@ -21,7 +21,7 @@ pub(super) enum Control {
     Final(u64, u64, Box<Histogram<u64>>),
 }
 
-pub(super) fn control_thread(
+pub(crate) fn control_thread(
     names: ServiceNames,
     target: [f64; tactile_ipc::N_ELECTRODES],
     done: Arc<AtomicBool>,

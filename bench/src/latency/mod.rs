@@ -29,7 +29,7 @@ use crate::script::Script;
 use crate::stats::median;
 use crate::stats::{self, Percentiles, Ratios};
 
-mod control;
+pub(crate) mod control;
 mod exchange;
 mod peers;
 use control::control_thread;

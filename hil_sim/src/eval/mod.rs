@@ -93,6 +93,9 @@ pub struct EvalOptions {
     /// daemon's settings are its own; `model`, `inverse_dynamics`, `servo`, `record` and
     /// `fifo` are then unused.
     pub attach: bool,
+    /// When attached: the servo's own prefix, when it is not the simulator's (its statuses are
+    /// then paired with the simulator's samples by time stamp).
+    pub servo_prefix: Option<String>,
     /// The demonstrations of the skin under test ([`crate::skin::Skin::ranges`]): the
     /// trials' targets and starts lie inside them.
     pub ranges: crate::demo::Ranges,
@@ -479,6 +482,7 @@ mod tests {
             inverse_dynamics: None,
             geometry_aware: false,
             attach: false,
+            servo_prefix: None,
             by_place: false,
             ranges: crate::demo::ranges(tactile_config::SkinGeometry::Biotac),
             planar: false,

@@ -85,6 +85,10 @@ pub(super) struct Rig<'a> {
     last: Option<GroundTruth>,
     /// The simulator runs in lockstep, metered by [`Rig::advance`].
     lockstep: bool,
+    /// The servo numbers its samples its own way (it runs under another prefix, fed through a
+    /// bridge): each status's `sample_seq` is replaced by the simulator's sample it served, the
+    /// newest published before the status (by their monotonic time stamps).
+    paired_by_time: bool,
     /// The daemon's deadline misses, as its latest status read says.
     pub(super) misses: u64,
     stop: &'a AtomicBool,
@@ -217,6 +221,7 @@ impl<'a> Rig<'a> {
             sim_client,
             last: None,
             lockstep,
+            paired_by_time: false,
             misses: 0,
             stop,
             _node: node,
@@ -227,10 +232,14 @@ impl<'a> Rig<'a> {
     /// The rig of a running simulator and servo under `opts.sim`'s prefix: the finger back at
     /// the initial joints (off contact), the daemon calibrated there.
     fn attach(opts: &EvalOptions, stop: &'a AtomicBool) -> anyhow::Result<Self> {
-        let names = ServiceNames::new(&opts.sim.ipc.prefix)?;
+        let sim_names = ServiceNames::new(&opts.sim.ipc.prefix)?;
+        let names = match &opts.servo_prefix {
+            Some(p) => ServiceNames::new(p)?,
+            None => sim_names.clone(),
+        };
         use tactile_ipc::services::{self, Access::OpenOrCreate};
         let node = services::node()?;
-        let truth = services::subscriber(&node, &names, OpenOrCreate)?;
+        let truth = services::subscriber(&node, &sim_names, OpenOrCreate)?;
         let status = services::subscriber(&node, &names, services::Access::Open).map_err(|e| {
             anyhow::anyhow!(
                 "no servo is running under the prefix {:?} ({e}); start tactiled (same \
@@ -238,7 +247,7 @@ impl<'a> Rig<'a> {
                 names.prefix()
             )
         })?;
-        let sim_client = sim_client(&node, &names)?;
+        let sim_client = sim_client(&node, &sim_names)?;
         let dir = tempfile::Builder::new()
             .prefix("tactile-eval-attach-")
             .tempdir()
@@ -258,6 +267,13 @@ impl<'a> Rig<'a> {
             );
         }
         rig.lockstep = s.lockstep == 1;
+        rig.paired_by_time = opts.servo_prefix.is_some();
+        if rig.lockstep && rig.paired_by_time {
+            bail!(
+                "--servo-prefix needs the simulator in real time (a servo fed through a bridge \
+                 does not answer the simulator's samples by their numbers)"
+            );
+        }
         rig.sim_request(SimControlRequest::new(1, SimControlKind::Reset))?;
         // Off contact now, but the daemon's 1 Hz filter still remembers the last touch.
         rig.advance(SETTLE_SAMPLES)?;
@@ -300,17 +316,7 @@ impl<'a> Rig<'a> {
         };
         let deadline = Instant::now() + Duration::from_secs(30 + samples / 20);
         loop {
-            while let Some(t) = self
-                .truth
-                .receive()
-                .map_err(|e| anyhow::anyhow!("receiving ground truth: {e:?}"))?
-            {
-                self.last = Some(*t);
-                if self.truths.len() == 256 {
-                    self.truths.pop_front();
-                }
-                self.truths.push_back(*t);
-            }
+            self.pump_truth()?;
             if let Some(t) = self.last
                 && t.sample_seq >= until
             {
@@ -383,18 +389,49 @@ impl<'a> Rig<'a> {
         Ok(self.statuses.back().map_or(f64::NAN, |s| s.latent_error))
     }
 
-    /// Move the statuses received into [`Rig::statuses`] (the newest 256), noting the misses.
+    /// Move the ground truths received into [`Rig::truths`] (the newest 256) and
+    /// [`Rig::last`].
+    fn pump_truth(&mut self) -> anyhow::Result<()> {
+        while let Some(t) = self
+            .truth
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving ground truth: {e:?}"))?
+        {
+            self.last = Some(*t);
+            if self.truths.len() == 256 {
+                self.truths.pop_front();
+            }
+            self.truths.push_back(*t);
+        }
+        Ok(())
+    }
+
+    /// Move the statuses received into [`Rig::statuses`] (the newest 256), noting the misses;
+    /// numbered by the simulator's samples when [`Rig::paired_by_time`].
     fn pump_status(&mut self) -> anyhow::Result<()> {
+        if self.paired_by_time {
+            // Every truth published before these statuses, to pair them with.
+            self.pump_truth()?;
+        }
         while let Some(s) = self
             .status
             .receive()
             .map_err(|e| anyhow::anyhow!("status: {e:?}"))?
         {
+            let mut s = *s;
             self.misses = s.deadline_misses;
+            if self.paired_by_time {
+                s.sample_seq = self
+                    .truths
+                    .iter()
+                    .rev()
+                    .find(|t| t.timestamp_ns <= s.timestamp_ns)
+                    .map_or(0, |t| t.sample_seq);
+            }
             if self.statuses.len() == 256 {
                 self.statuses.pop_front();
             }
-            self.statuses.push_back(*s);
+            self.statuses.push_back(s);
         }
         Ok(())
     }
