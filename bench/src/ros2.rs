@@ -146,7 +146,11 @@ fn topic<M: RosType>(
     name: &str,
     qos: &QosProfile,
 ) -> anyhow::Result<ros2_client::dds::rustdds::Topic> {
-    let n = Name::new("/", name).map_err(|e| anyhow::anyhow!("{name}: {e:?}"))?;
+    let (ns, base) = name
+        .rsplit_once('/')
+        .map_or(("/", name), |(ns, base)| (ns, base));
+    let ns = if ns.is_empty() { "/" } else { ns };
+    let n = Name::new(ns, base).map_err(|e| anyhow::anyhow!("{name}: {e:?}"))?;
     node.create_topic(&n, MessageTypeName::new(M::PACKAGE, M::NAME), qos)
         .map_err(|e| anyhow::anyhow!("topic {name}: {e:?}"))
 }
@@ -163,14 +167,14 @@ impl Robot {
         // As a sensor driver publishes: best effort, the newest.
         let sensor = QosProfile::subscription_default();
         let hands = node
-            .create_publisher(&topic::<BioTacHand>(&node, "biotac_pub", &sensor)?, None)
+            .create_publisher(&topic::<BioTacHand>(&node, "/biotac_pub", &sensor)?, None)
             .map_err(|e| anyhow::anyhow!("publishing BioTacHand: {e:?}"))?;
         let poses = node
-            .create_publisher(&topic::<PoseStamped>(&node, "tool_pose", &sensor)?, None)
+            .create_publisher(&topic::<PoseStamped>(&node, "/tool_pose", &sensor)?, None)
             .map_err(|e| anyhow::anyhow!("publishing PoseStamped: {e:?}"))?;
         let reliable = QosProfile::publisher_default()
             .history(ros2_client::qos::History::KeepLast { depth: 16 });
-        let t = topic::<TwistStamped>(&node, "servo_node/delta_twist_cmds", &reliable)?;
+        let t = topic::<TwistStamped>(&node, "/servo_node/delta_twist_cmds", &reliable)?;
         let twists = node
             .create_subscription(&t, None)
             .map_err(|e| anyhow::anyhow!("subscribing to TwistStamped: {e:?}"))?;
@@ -230,19 +234,67 @@ impl Robot {
             .map_err(|e| anyhow::anyhow!("publishing the hand message: {e:?}"))?;
         Ok((stamp, before))
     }
+}
 
-    /// Poll for the twist stamped `stamp` until `until_ns`; when it arrived (monotonic ns).
-    fn answer(&self, stamp: Time, until_ns: u64) -> Option<u64> {
+/// The messages whose answers are awaited: the iceoryx2 side's sample (its sequence number,
+/// stamp, whether measured) and the ROS 2 side's hand messages (stamp, publish time, whether
+/// measured).
+#[derive(Default)]
+struct Waiting {
+    iceoryx2: Option<(u64, u64, bool)>,
+    ros2: std::collections::VecDeque<(Time, u64, bool)>,
+}
+
+impl Waiting {
+    /// Look for answers until `until_ns`: spinning while the iceoryx2 side's is awaited (it
+    /// comes within microseconds), else in steps of 20 µs (the ROS 2 side's take a
+    /// millisecond or more; the step is the resolution of its arrival times). An answer is
+    /// recorded in `hist` (0 iceoryx2, 1 ROS 2) when measured; a message a period old without
+    /// one is counted in `unanswered`.
+    fn poll_until(
+        &mut self,
+        until_ns: u64,
+        driver: &Driver,
+        robot: &Robot,
+        hist: &mut [Histogram<u64>; 2],
+        unanswered: &mut [u64; 2],
+    ) -> anyhow::Result<()> {
         loop {
-            while let Ok(Some((t, _))) = self.twists.take() {
-                if t.header.stamp == stamp {
-                    return Some(monotonic_ns());
+            let now = monotonic_ns();
+            if let Some((seq, sent, measured)) = self.iceoryx2 {
+                if let Some(a) = driver.answer(seq, 0, false)? {
+                    if measured {
+                        stats::record(&mut hist[0], a.arrived_ns.saturating_sub(sent));
+                    }
+                    self.iceoryx2 = None;
+                } else if now > sent + PERIOD_NS {
+                    unanswered[0] += u64::from(measured);
+                    self.iceoryx2 = None;
                 }
             }
-            if monotonic_ns() >= until_ns {
-                return None;
+            while let Ok(Some((t, _))) = robot.twists.take() {
+                let at = monotonic_ns();
+                if let Some(i) = self.ros2.iter().position(|w| w.0 == t.header.stamp)
+                    && let Some((_, sent, measured)) = self.ros2.remove(i)
+                    && measured
+                {
+                    stats::record(&mut hist[1], at.saturating_sub(sent));
+                }
             }
-            std::hint::spin_loop();
+            while self.ros2.front().is_some_and(|w| now > w.1 + PERIOD_NS) {
+                if let Some((_, _, measured)) = self.ros2.pop_front() {
+                    unanswered[1] += u64::from(measured);
+                }
+            }
+            let now = monotonic_ns();
+            if now >= until_ns {
+                return Ok(());
+            }
+            if self.iceoryx2.is_some() || until_ns - now < SPIN_NS {
+                std::hint::spin_loop();
+            } else {
+                sleep_until_ns(now + 20_000);
+            }
         }
     }
 }
@@ -313,6 +365,7 @@ fn run_once(set: &Ros2Settings, script: &Script, run: u32) -> anyhow::Result<Ros
     let mut measure: Option<(u64, f64)> = None;
     let bridge_pid = bridge.pid().context("the bridge's pid")?;
     let mut k = 0u64;
+    let mut waiting = Waiting::default();
     loop {
         let slot = start + k * PERIOD_NS;
         k += 1;
@@ -325,41 +378,27 @@ fn run_once(set: &Ros2Settings, script: &Script, run: u32) -> anyhow::Result<Ros
         if now > slot + PERIOD_NS / 4 {
             continue; // woken late: skip the slot rather than publish closer than half a period
         }
-        sleep_until_ns(slot.saturating_sub(SPIN_NS));
-        while monotonic_ns() < slot {
-            std::hint::spin_loop();
-        }
+        waiting.poll_until(slot, &driver, &robot, &mut hist, &mut unanswered)?;
         let frame = if enabled == 2 {
             &script.on[(k as usize) % script.on.len()]
         } else {
             &script.off[(k as usize) % script.off.len()]
         };
         let measuring = measure.is_some_and(|(from, _)| slot >= from);
-        // The iceoryx2 side.
+        // The iceoryx2 side at the slot, the ROS 2 side half a period later; each answer is
+        // looked for until a period after its message (then it is unanswered), meanwhile.
         let p = driver.publish(frame)?;
-        let a = driver.answer(p.seq, slot + PERIOD_NS / 2 - SPIN_NS, false)?;
-        if measuring {
-            match a {
-                Some(a) => {
-                    stats::record(&mut hist[0], a.arrived_ns.saturating_sub(p.timestamp_ns));
-                }
-                None => unanswered[0] += 1,
-            }
+        if let Some((_, _, m)) = waiting.iceoryx2.replace((p.seq, p.timestamp_ns, measuring))
+            && m
+        {
+            unanswered[0] += 1;
         }
-        // The ROS 2 side, half a period later.
         let half = slot + PERIOD_NS / 2;
-        sleep_until_ns(half.saturating_sub(SPIN_NS));
-        while monotonic_ns() < half {
-            std::hint::spin_loop();
-        }
+        waiting.poll_until(half, &driver, &robot, &mut hist, &mut unanswered)?;
         let (stamp, sent) = robot.publish(frame)?;
-        let a = robot.answer(stamp, slot + PERIOD_NS - SPIN_NS);
-        if measuring {
-            match a {
-                Some(at) => stats::record(&mut hist[1], at.saturating_sub(sent)),
-                None => unanswered[1] += 1,
-            }
-        }
+        waiting.ros2.push_back((stamp, sent, measuring));
+        let next = slot + PERIOD_NS - SPIN_NS;
+        waiting.poll_until(next, &driver, &robot, &mut hist, &mut unanswered)?;
         for rx in &rxs {
             while let Ok(m) = rx.try_recv() {
                 if let Control::Enabled = m? {
