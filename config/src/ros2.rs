@@ -216,6 +216,9 @@ pub struct RosPoseSection {
     pub base_frame: String,
     /// The finger's frame (the end effector of the servo).
     pub tool_frame: String,
+    /// A `geometry_msgs/msg/TwistStamped` of the tool's executed twist in `base_frame` (an arm
+    /// controller's state); empty: the twist is differenced from consecutive poses.
+    pub twist_topic: String,
 }
 
 impl Default for RosPoseSection {
@@ -225,6 +228,7 @@ impl Default for RosPoseSection {
             topic: "/tf".into(),
             base_frame: "base_link".into(),
             tool_frame: "tool0".into(),
+            twist_topic: String::new(),
         }
     }
 }
@@ -244,6 +248,18 @@ pub struct RosTwistSection {
     /// Periods of `rate_hz` without a new command from the daemon before the twist is zero.
     #[schemars(range(min = 1, max = 100))]
     pub watchdog_periods: u32,
+    /// The arm's linear speed limit: a command above it is refused (zero twist instead).
+    #[schemars(range(min = 0.001, max = 10.0), extend("unit" = "m/s"))]
+    pub max_linear_speed: f64,
+    /// The arm's angular speed limit.
+    #[schemars(range(min = 0.01, max = 100.0), extend("unit" = "rad/s"))]
+    pub max_angular_speed: f64,
+    /// A step in linear velocity is ramped within this (a stop never is).
+    #[schemars(range(min = 0.01, max = 1000.0), extend("unit" = "m/s^2"))]
+    pub max_linear_accel: f64,
+    /// A step in angular velocity is ramped within this.
+    #[schemars(range(min = 0.1, max = 10000.0), extend("unit" = "rad/s^2"))]
+    pub max_angular_accel: f64,
 }
 
 impl Default for RosTwistSection {
@@ -253,6 +269,10 @@ impl Default for RosTwistSection {
             frame_id: String::new(),
             rate_hz: 100,
             watchdog_periods: 2,
+            max_linear_speed: 0.05,
+            max_angular_speed: 1.0,
+            max_linear_accel: 2.0,
+            max_angular_accel: 50.0,
         }
     }
 }
@@ -288,6 +308,7 @@ impl Config for Ros2Config {
         }
         for (key, v) in [
             ("joints.topic", &self.joints.topic),
+            ("pose.twist_topic", &self.pose.twist_topic),
             ("services.namespace", &self.services.namespace),
         ] {
             c.require(

@@ -14,7 +14,9 @@ line: {"frame": ..., "sec": ..., "nanosec": ..., "linear": [...], "angular": [..
 
 `--message biotac_all` publishes a `sr_robot_msgs/msg/BiotacAll` instead (the second BioTac's
 electrodes as above; the bad message's E5 reads -3), and every message number a
-`sensor_msgs/msg/JointState` of j1..j7 on `--joints-topic` (positions 0.1 i, velocities 0.01 i).
+`sensor_msgs/msg/JointState` of j1..j7 on `--joints-topic` (positions 0.1 i, velocities 0.01 i)
+and a `TwistStamped` of the tool's executed twist on `--tool-twist-topic` (0.004 m/s along x,
+-0.2 rad/s about z).
 
 `--call /tactile_ros2/enable [--data false]` (std_srvs/srv/SetBool) or `--call
 /tactile_ros2/calibrate` (std_srvs/srv/Trigger) calls a service once and prints the reply as JSON
@@ -249,6 +251,8 @@ def synthetic(args, dp, hands, poses, twists):
     """The robot of the message test: made-up readings, a fixed pose and joints."""
     joints = DataWriter(dp, Topic(dp, dds_name(args.joints_topic), JointState),
                         Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(10)))
+    tool_twists = DataWriter(dp, Topic(dp, dds_name(args.tool_twist_topic), TwistStamped),
+                             Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(10)))
     start = time.monotonic()
     k = 0
     while time.monotonic() - start < args.seconds:
@@ -259,6 +263,9 @@ def synthetic(args, dp, hands, poses, twists):
                                 name=[f"j{i + 1}" for i in range(7)],
                                 position=[0.1 * (i + 1) for i in range(7)],
                                 velocity=[0.01 * (i + 1) for i in range(7)]))
+        tool_twists.write(TwistStamped(header=Header(stamp=now(), frame_id="base_link"),
+                                       twist=Twist(linear=Vector3(x=0.004),
+                                                   angular=Vector3(z=-0.2))))
         poses.write(PoseStamped(header=Header(stamp=now(), frame_id="base_link"),
                                 pose=Pose(position=Point(x=0.5, y=0.0, z=0.3),
                                           orientation=Quaternion(x=1.0, y=0.0, z=0.0, w=0.0))))
@@ -544,6 +551,7 @@ def main():
     ap.add_argument("--finger", type=int, default=0)
     ap.add_argument("--message", choices=["biotac_hand", "biotac_all"], default="biotac_hand")
     ap.add_argument("--joints-topic", default="/joint_states")
+    ap.add_argument("--tool-twist-topic", default="/tool_twist")
     ap.add_argument("--call", metavar="SERVICE", help="call this service once (e.g. "
                     "/tactile_ros2/enable) and print the reply")
     ap.add_argument("--data", choices=["true", "false"], default="true")

@@ -6,9 +6,11 @@
 //!   sequence numbers counting up by one), published with its event, never sooner than half a
 //!   period after the last (the daemon refuses closer ones as a burst); the message's header
 //!   stamp is kept for the twist that answers it;
-//! - each pose (TF or `PoseStamped`) becomes a `RobotState` (position, `R_e`, the executed twist
-//!   from the previous pose);
-//! - a `TwistStamped` on `twist.topic` as soon as a command of the daemon's arrives, and, when
+//! - each pose (TF or `PoseStamped`) becomes a `RobotState` (position, `R_e`, the executed twist:
+//!   the newest of `pose.twist_topic`, else differenced from the previous pose; the newest joint
+//!   state's positions and velocities);
+//! - a `TwistStamped` on `twist.topic` as soon as a command of the daemon's arrives (checked
+//!   against the contract and the arm's speed limits, ramped within its acceleration limits), and, when
 //!   none arrives, once every period of `twist.rate_hz`: the last command while it is younger
 //!   than `twist.watchdog_periods` periods, then zero (the daemon stopped, or answers no more;
 //!   logged once per stop). So after the daemon's last command at most `watchdog_periods - 1`
@@ -36,8 +38,7 @@ use tactile_ipc::{
 
 use crate::convert;
 use crate::msgs::{
-    BioTacHand, BiotacAll, Header, JointState, PoseStamped, RosType, TfMessage, Time, Twist,
-    TwistStamped,
+    BioTacHand, BiotacAll, Header, JointState, PoseStamped, RosType, TfMessage, Time, TwistStamped,
 };
 use crate::services::{Counters, Services};
 
@@ -124,6 +125,7 @@ struct Ros {
     pose: Option<Subscription<PoseStamped>>,
     tf: Option<Subscription<TfMessage>>,
     joints: Option<Subscription<JointState>>,
+    executed: Option<Subscription<TwistStamped>>,
     twist: Publisher<TwistStamped>,
     _node: ros2_client::Node,
     _context: Context,
@@ -204,6 +206,16 @@ impl Ros {
                 &sensor_qos,
             )?)
         };
+        let executed = if cfg.pose.twist_topic.is_empty() {
+            None
+        } else {
+            Some(subscribe(
+                &mut node,
+                "pose.twist_topic",
+                &cfg.pose.twist_topic,
+                &sensor_qos,
+            )?)
+        };
         // Reliable by default (MoveIt Servo's reader may be either), the newest only.
         let out_qos = qos(cfg.qos.twist_reliability, cfg.qos.twist_depth);
         let t = topic::<TwistStamped>(&node, "twist.topic", &cfg.twist.topic, &out_qos)?;
@@ -217,6 +229,7 @@ impl Ros {
                 pose,
                 tf,
                 joints,
+                executed,
                 twist,
                 _node: node,
                 _context: ctx,
@@ -321,6 +334,8 @@ fn serve(
     let mut refusals = Refusals::default();
     let mut pending: Option<(Time, [u16; 19])> = None;
     let mut joints = ([0.0; N_JOINTS], [0.0; N_JOINTS]);
+    // The newest executed twist of `pose.twist_topic` (none: differenced from the poses).
+    let mut executed: Option<[f64; 6]> = None;
     let mut last_sample_ns = 0u64;
     // The header stamps of the last samples, by sequence number (a ring).
     let mut stamps = [(u64::MAX, Time::default()); 64];
@@ -329,6 +344,15 @@ fn serve(
     let mut next_twist = monotonic_ns();
     // Zero since the watchdog tripped (or since the start: no command yet).
     let mut stopped = true;
+    // The twist last published and when, for the ramp.
+    let mut last_out = ([0.0; 6], monotonic_ns());
+    let t = &cfg.twist;
+    let limits = convert::Limits {
+        linear_speed: t.max_linear_speed,
+        angular_speed: t.max_angular_speed,
+        linear_accel: t.max_linear_accel,
+        angular_accel: t.max_angular_accel,
+    };
     while !stop.load(Ordering::Relaxed) {
         // Tactile in: the newest valid message waits for its slot.
         while let Some(m) = ros.tactile.take(finger) {
@@ -363,6 +387,33 @@ fn serve(
                     Ok(None) => break,
                     Err(e) => {
                         refusals.refuse(&mut tally, 3, "joint state", &format!("{e:?}"));
+                    }
+                }
+            }
+        }
+        // The executed twist in, when the arm publishes it.
+        if let Some(sub) = &ros.executed {
+            loop {
+                match sub.take() {
+                    Ok(Some((t, _))) => {
+                        let v = [
+                            t.twist.linear.x,
+                            t.twist.linear.y,
+                            t.twist.linear.z,
+                            t.twist.angular.x,
+                            t.twist.angular.y,
+                            t.twist.angular.z,
+                        ];
+                        if v.iter().all(|c| c.is_finite()) {
+                            executed = Some(v);
+                        } else {
+                            let why = format!("executed twist {v:?} is not finite");
+                            refusals.refuse(&mut tally, 1, "executed twist", &why);
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(e) => {
+                        refusals.refuse(&mut tally, 1, "executed twist", &format!("{e:?}"));
                     }
                 }
             }
@@ -405,8 +456,11 @@ fn serve(
                 }
             };
             let at = monotonic_ns();
-            let ee_twist = last_pose.as_ref().map_or([0.0; 6], |l| {
-                convert::executed_twist(l.pose, pose, (at.saturating_sub(l.at_ns)) as f64 * 1e-9)
+            let ee_twist = executed.unwrap_or_else(|| {
+                last_pose.as_ref().map_or([0.0; 6], |l| {
+                    let dt = at.saturating_sub(l.at_ns) as f64 * 1e-9;
+                    convert::executed_twist(l.pose, pose, dt)
+                })
             });
             states.send_copy(RobotState {
                 seq: tally.states,
@@ -432,35 +486,42 @@ fn serve(
         if arrived || now >= next_twist {
             next_twist = now + twist_period;
             let fresh = newest.filter(|(_, at)| now.saturating_sub(*at) < watchdog_ns);
-            let (twist, stamp) = match fresh.map(|(c, _)| (convert::twist_of(&c), c.sample_seq)) {
-                Some((Ok(t), seq)) => {
-                    stopped = false;
-                    let (s, stamp) = stamps[(seq % 64) as usize];
-                    (t, if s == seq { stamp } else { convert::ros_now() })
-                }
-                Some((Err(why), _)) => {
-                    refusals.refuse(&mut tally, 2, "twist command", &why);
-                    newest = None;
-                    (Twist::default(), convert::ros_now())
-                }
-                None => {
-                    if !stopped {
-                        stopped = true;
-                        tally.watchdog_trips += 1;
-                        if let Some((c, at)) = newest {
-                            tracing::warn!(
-                                "no command from tactiled for {:.1} ms (twist.watchdog_periods \
-                                 {}): zero twist (last command {})",
-                                now.saturating_sub(at) as f64 * 1e-6,
-                                cfg.twist.watchdog_periods,
-                                c.seq
-                            );
-                        }
+            let dt = now.saturating_sub(last_out.1) as f64 * 1e-9;
+            let (twist, stamp) =
+                match fresh.map(|(c, _)| (convert::checked(&c, &limits), c.sample_seq)) {
+                    Some((Ok(t), seq)) => {
+                        stopped = false;
+                        let (s, stamp) = stamps[(seq % 64) as usize];
+                        (
+                            convert::ramp(last_out.0, t, dt, &limits),
+                            if s == seq { stamp } else { convert::ros_now() },
+                        )
                     }
-                    tally.watchdog_zeros += 1;
-                    (Twist::default(), convert::ros_now())
-                }
-            };
+                    Some((Err(why), _)) => {
+                        refusals.refuse(&mut tally, 2, "twist command", &why);
+                        newest = None;
+                        ([0.0; 6], convert::ros_now())
+                    }
+                    None => {
+                        if !stopped {
+                            stopped = true;
+                            tally.watchdog_trips += 1;
+                            if let Some((c, at)) = newest {
+                                tracing::warn!(
+                                    "no command from tactiled for {:.1} ms (twist.watchdog_periods \
+                                 {}): zero twist (last command {})",
+                                    now.saturating_sub(at) as f64 * 1e-6,
+                                    cfg.twist.watchdog_periods,
+                                    c.seq
+                                );
+                            }
+                        }
+                        tally.watchdog_zeros += 1;
+                        ([0.0; 6], convert::ros_now())
+                    }
+                };
+            last_out = (twist, now);
+            let twist = convert::twist_of(twist);
             let msg = TwistStamped {
                 header: Header {
                     stamp,

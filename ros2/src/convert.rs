@@ -179,21 +179,79 @@ pub fn executed_twist(before: PoseArrays, now: PoseArrays, dt: f64) -> [f64; 6] 
     [v.x, v.y, v.z, w.x, w.y, w.z]
 }
 
-/// The ROS twist of a daemon's command.
+/// The arm's limits the bridge enforces on the daemon's commands (`docs/HARDWARE.md`, "What the
+/// driver must enforce itself").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// m/s.
+    pub linear_speed: f64,
+    /// rad/s.
+    pub angular_speed: f64,
+    /// m/s².
+    pub linear_accel: f64,
+    /// rad/s².
+    pub angular_accel: f64,
+}
+
+fn norm3(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+/// A daemon's command checked against the contract and the arm's speed limits.
 ///
 /// # Errors
 ///
-/// A component not finite (the daemon never sends one; a refusal, not a pass-on, should one
-/// come).
-pub fn twist_of(cmd: &TwistCommand) -> Result<Twist, String> {
+/// Another protocol version (`_reserved` not 0), a component not finite, or a speed over the
+/// limit (the daemon never sends one; a refusal, not a pass-on, should one come).
+pub fn checked(cmd: &TwistCommand, limits: &Limits) -> Result<[f64; 6], String> {
     let t = cmd.twist;
+    if cmd._reserved != 0 {
+        return Err(format!(
+            "command {} is of another protocol version (_reserved {})",
+            cmd.seq, cmd._reserved
+        ));
+    }
     if t.iter().any(|c| !c.is_finite()) {
         return Err(format!(
             "command {} has a twist that is not finite: {t:?}",
             cmd.seq
         ));
     }
-    Ok(Twist {
+    let (v, w) = (norm3(&t[..3]), norm3(&t[3..]));
+    if v > limits.linear_speed || w > limits.angular_speed {
+        return Err(format!(
+            "command {} asks {v:.4} m/s and {w:.3} rad/s, over the arm's {} m/s or {} rad/s \
+             (twist.max_linear_speed, twist.max_angular_speed)",
+            cmd.seq, limits.linear_speed, limits.angular_speed
+        ));
+    }
+    Ok(t)
+}
+
+/// From the twist last published, `prev`, toward `target` over `dt` seconds within the
+/// acceleration limits; a stop (a zero target) at once.
+pub fn ramp(prev: [f64; 6], target: [f64; 6], dt: f64, limits: &Limits) -> [f64; 6] {
+    if target.iter().all(|c| *c == 0.0) {
+        return target;
+    }
+    let mut out = target;
+    for (lo, step) in [
+        (0, limits.linear_accel * dt.max(0.0)),
+        (3, limits.angular_accel * dt.max(0.0)),
+    ] {
+        let d: Vec<f64> = (lo..lo + 3).map(|i| target[i] - prev[i]).collect();
+        let n = norm3(&d);
+        let s = if n > step { step / n } else { 1.0 };
+        for j in 0..3 {
+            out[lo + j] = prev[lo + j] + d[j] * s;
+        }
+    }
+    out
+}
+
+/// A ROS twist of a base-frame twist.
+pub fn twist_of(t: [f64; 6]) -> Twist {
+    Twist {
         linear: Vector3 {
             x: t[0],
             y: t[1],
@@ -204,7 +262,7 @@ pub fn twist_of(cmd: &TwistCommand) -> Result<Twist, String> {
             y: t[4],
             z: t[5],
         },
-    })
+    }
 }
 
 /// ROS time now (the system clock, as ROS 2 stamps headers).
@@ -320,6 +378,45 @@ mod tests {
             })
             .is_err()
         );
+    }
+
+    #[test]
+    fn commands_over_the_arms_limits_or_of_another_version_are_refused_and_steps_ramped() {
+        let limits = Limits {
+            linear_speed: 0.05,
+            angular_speed: 1.0,
+            linear_accel: 2.0,
+            angular_accel: 50.0,
+        };
+        let mut cmd = TwistCommand {
+            seq: 7,
+            timestamp_ns: 0,
+            sample_seq: 0,
+            sample_timestamp_ns: 0,
+            twist: [0.03, 0.0, 0.0, 0.0, 0.0, 0.5],
+            state: 1,
+            _reserved: 0,
+        };
+        assert_eq!(checked(&cmd, &limits), Ok(cmd.twist));
+        cmd.twist[1] = 0.04; // 0.05 m/s exactly
+        assert!(checked(&cmd, &limits).is_ok());
+        cmd.twist[1] = 0.041;
+        let e = checked(&cmd, &limits).expect_err("fast");
+        assert!(e.contains("max_linear_speed"), "{e}");
+        cmd.twist = [0.0, 0.0, 0.0, 0.0, 1.5, 0.0];
+        assert!(checked(&cmd, &limits).is_err());
+        cmd.twist = [0.0; 6];
+        cmd._reserved = 1;
+        assert!(checked(&cmd, &limits).expect_err("v2").contains("protocol"));
+        cmd._reserved = 0;
+        cmd.twist[0] = f64::NAN;
+        assert!(checked(&cmd, &limits).is_err());
+        // A step of 0.05 m/s in 10 ms is ramped to 0.02; a stop is not ramped.
+        let r = ramp([0.0; 6], [0.05, 0.0, 0.0, 0.0, 0.0, 0.0], 0.01, &limits);
+        assert!((r[0] - 0.02).abs() < 1e-12, "{r:?}");
+        assert_eq!(ramp(r, [0.0; 6], 0.01, &limits), [0.0; 6]);
+        let small = [0.001, 0.0, 0.0, 0.0, 0.0, 0.1];
+        assert_eq!(ramp([0.0; 6], small, 0.01, &limits), small);
     }
 
     #[test]

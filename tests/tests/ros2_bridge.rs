@@ -4,7 +4,7 @@
 //! receives; this test plays the daemon on the iceoryx2 side (reads the samples and robot
 //! states, sends twist commands). Checked, for `biotac_sensors/msg/BioTacHand` and for
 //! `sr_robot_msgs/msg/BiotacAll`: the chosen finger's electrodes arrive as `TactileSample`s,
-//! the pose and the named joints as `RobotState`s; a count outside 0..=4095 is refused with a
+//! the pose, the named joints and the arm's executed twist as `RobotState`s; a count outside 0..=4095 is refused with a
 //! log line and never passed on; the daemon's twist reaches ROS in its frame, repeated on at
 //! most one tick once the daemon stops commanding, and then the bridge's watchdog publishes
 //! zero. Each run takes a DDS domain and a service prefix of its own. Skipped without
@@ -152,7 +152,8 @@ fn the_bridge_carries_a_ros_biotac_pose_and_joints_in_and_the_twist_out_and_stop
     }
     let c = carry(
         "[tactile]\nfinger = 1\n[pose]\nsource = \"pose_stamped\"\ntopic = \"/tool_pose\"\n\
-         [joints]\ntopic = \"/joint_states\"\nnames = [\"j3\", \"j1\"]\n",
+         twist_topic = \"/tool_twist\"\n[joints]\ntopic = \"/joint_states\"\n\
+         names = [\"j3\", \"j1\"]\n",
         &[],
         0,
     );
@@ -180,6 +181,8 @@ fn the_bridge_carries_a_ros_biotac_pose_and_joints_in_and_the_twist_out_and_stop
         "{p:?}"
     );
     assert_eq!(p.joint_velocities[..2], [0.03, 0.01], "{p:?}");
+    // The executed twist from the arm's own topic, not differenced from the (fixed) pose.
+    assert_eq!(p.ee_twist, [0.004, 0.0, 0.0, 0.0, 0.0, -0.2], "{p:?}");
 
     // Out: the daemon's twist in the base frame, then zero once it stopped.
     let moving = |v: &serde_json::Value| v["linear"][0].as_f64() == Some(0.001);
