@@ -264,7 +264,7 @@ pub fn preprocess(rec: &Recording, cfg: &DataSection) -> Result<Dataset, Preproc
 /// the stretch without its edges (the finger may still be lifting), held until the next one.
 fn offsets(raw: &[Reading], threshold: f64) -> Vec<Reading> {
     let n = raw.len();
-    let first = median_reading(&raw[..FIRST_OFFSET_SAMPLES.min(n)]);
+    let first = first_estimate(raw, threshold);
     let off: Vec<bool> = raw
         .iter()
         .map(|r| tactile_core::pressure(&(r - first)) < 0.5 * threshold)
@@ -290,6 +290,22 @@ fn offsets(raw: &[Reading], threshold: f64) -> Vec<Reading> {
         }
     }
     offsets
+}
+
+/// The first offset estimate: the median of the first [`FIRST_OFFSET_SAMPLES`], unless a later
+/// block of as many is pressed less than they are by more than half the threshold: then the
+/// recording began in contact (a window of a working servo, `tactile-train adapt`, starts where
+/// the servo holds a target), and that least pressed block's median is the estimate. A recording
+/// that starts off contact, as a demonstration does, keeps its first samples' estimate.
+fn first_estimate(raw: &[Reading], threshold: f64) -> Reading {
+    let k = FIRST_OFFSET_SAMPLES.min(raw.len()).max(1);
+    let first = median_reading(&raw[..k.min(raw.len())]);
+    let relief = |m: &Reading| tactile_core::pressure(&(m - first));
+    raw.chunks_exact(k)
+        .map(median_reading)
+        .min_by(|a, b| relief(a).total_cmp(&relief(b)))
+        .filter(|m| relief(m) < -0.5 * threshold)
+        .unwrap_or(first)
 }
 
 /// Step 2, the low-pass per electrode (zero-phase, or causal as the daemon's).
@@ -533,4 +549,45 @@ fn per_sample_twists(
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A resting level with a little per-electrode spread, `pressed` counts lower in contact.
+    fn reading(pressed: f64) -> Reading {
+        Reading::from_fn(|e, _| 2000.0 + e as f64 - pressed)
+    }
+
+    #[test]
+    fn a_recording_that_starts_in_contact_is_tared_from_its_off_contact_stretch() {
+        // 100 samples pressed by 40 counts, 100 at rest, 100 pressed again.
+        let raw: Vec<Reading> = (0..300)
+            .map(|i| reading(if (100..200).contains(&i) { 0.0 } else { 40.0 }))
+            .collect();
+        let off = offsets(&raw, 10.0);
+        for (i, o) in off.iter().enumerate() {
+            let p = tactile_core::pressure(&(raw[i] - o));
+            let expected = if (100..200).contains(&i) { 0.0 } else { 40.0 };
+            assert!((p - expected).abs() < 1e-9, "sample {i}: pressure {p}");
+        }
+    }
+
+    #[test]
+    fn a_recording_that_starts_off_contact_keeps_its_first_estimate() {
+        // At rest, then pressed, then at rest 3 counts higher (drift): the first 50 samples'
+        // median is the estimate, as before.
+        let raw: Vec<Reading> = (0..300)
+            .map(|i| match i {
+                0..100 => reading(0.0),
+                100..200 => reading(40.0),
+                _ => reading(-3.0),
+            })
+            .collect();
+        assert_eq!(first_estimate(&raw, 10.0), reading(0.0));
+        let off = offsets(&raw, 10.0);
+        assert_eq!(off[150], reading(0.0));
+        assert_eq!(off[250], reading(-3.0));
+    }
 }
