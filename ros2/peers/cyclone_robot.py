@@ -37,12 +37,10 @@ twist after it).
 """
 
 import argparse
-import ctypes
 import json
 import math
 import os
 import signal
-import stat
 import sys
 import time
 from dataclasses import dataclass, field
@@ -291,41 +289,14 @@ def synthetic(args, dp, hands, poses, twists):
     print(json.dumps({"published": k}), flush=True)
 
 
-# The simulator's side of the closed loop: the wire contract of ipc/README.md in ctypes (as
-# ipc/examples/minimal_driver.py declares it).
-u16, u32, u64, f64 = ctypes.c_uint16, ctypes.c_uint32, ctypes.c_uint64, ctypes.c_double
-
-
-class TactileSample(ctypes.Structure):
-    _fields_ = [("seq", u64), ("timestamp_ns", u64), ("counts", u16 * 19), ("_reserved", u16)]
-
-    @staticmethod
-    def type_name():
-        return "tactile::TactileSample"
-
-
-class RobotState(ctypes.Structure):
-    _fields_ = [("seq", u64), ("timestamp_ns", u64), ("joint_positions", f64 * 7),
-                ("ee_position", f64 * 3), ("ee_rotation", f64 * 9),
-                ("joint_velocities", f64 * 7), ("ee_twist", f64 * 6)]
-
-    @staticmethod
-    def type_name():
-        return "tactile::RobotState"
-
-
-class TwistCommand(ctypes.Structure):
-    _fields_ = [("seq", u64), ("timestamp_ns", u64), ("sample_seq", u64),
-                ("sample_timestamp_ns", u64), ("twist", f64 * 6), ("state", u32),
-                ("_reserved", u32)]
-
-    @staticmethod
-    def type_name():
-        return "tactile::TwistCommand"
-
-
-for cls, size in ((TactileSample, 56), (RobotState, 272), (TwistCommand, 88)):
-    assert ctypes.sizeof(cls) == size, f"{cls.__name__} is {ctypes.sizeof(cls)} bytes"
+def wire_contract():
+    """The simulator's side of the closed loop: the payloads of ipc/README.md in ctypes and the
+    clean-up before a node, from ipc/examples/minimal_driver.py (a driver's declarations; this
+    robot is the daemon's counterpart on the same services)."""
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..",
+                                    "ipc", "examples"))
+    import minimal_driver
+    return minimal_driver
 
 
 def quaternion(r):
@@ -348,28 +319,6 @@ def quaternion(r):
     return Quaternion(x=q[0] / n, y=q[1] / n, z=q[2] / n, w=q[3] / n)
 
 
-def remove_unfinished_segments(grace_s=3.0):
-    """As ipc/examples/minimal_driver.py (ipc/README.md, "A segment left half made")."""
-    deadline = time.monotonic() + grace_s
-    while True:
-        out_of_time, young = time.monotonic() >= deadline, False
-        for name in os.listdir("/dev/shm"):
-            path = os.path.join("/dev/shm", name)
-            try:
-                st = os.lstat(path)
-                if (name.startswith("iox2_") and stat.S_ISREG(st.st_mode) and st.st_size == 0
-                        and st.st_uid == os.geteuid() and not st.st_mode & 0o444):
-                    if time.time() - max(st.st_mtime, st.st_ctime) < grace_s:
-                        young = True
-                    else:
-                        os.unlink(path)
-            except OSError:
-                continue
-        if not young or out_of_time:
-            return
-        time.sleep(0.01)
-
-
 def percentile(sorted_values, p):
     if not sorted_values:
         return None
@@ -383,11 +332,14 @@ def closed_loop(args, dp, hands, poses, twists):
     except ImportError as exc:
         sys.exit(f"cyclone_robot.py: cannot import iceoryx2 ({exc}); "
                  "python3 -m pip install iceoryx2==0.10.0")
+    wire = wire_contract()
+    TactileSample, RobotState, TwistCommand = wire.TactileSample, wire.RobotState, wire.TwistCommand
+    f64 = wire.f64
     stop = [False]
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.__setitem__(0, True))
     iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
-    remove_unfinished_segments()
+    wire.remove_unfinished_segments()
     node = (iox2.NodeBuilder.new().signal_handling_mode(iox2.SignalHandlingMode.Disabled)
             .create(iox2.ServiceType.Ipc))
 
