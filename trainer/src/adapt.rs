@@ -576,6 +576,12 @@ fn one_round(
         r.0.moving = moving_tuples(&prep, s.min_speed);
         return Ok(r);
     }
+    // The incumbent's input normalisation, not the window's: a window covers a small part of
+    // the skin, and its own statistics would rescale every input the networks were trained on
+    // (a fine-tune under the window's scored 0.15 against the incumbent's 0.64 on that window).
+    let mut prep = prep;
+    prep.data
+        .renormalize(&prep.dataset, inc.model.input_norm.clone());
     let out = rec_path.with_extension("safetensors");
     fine_tune_round(&prep, reference, cfg, s, inc, &out, stop)
 }

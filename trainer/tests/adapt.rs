@@ -163,3 +163,35 @@ fn poor_data_pauses_the_round() {
     let why = quality(&stuck, &prep, &settings).expect_err("a failed electrode");
     assert!(why.contains("E7") && why.contains("Stuck"), "{why}");
 }
+
+#[test]
+fn a_fine_tune_keeps_the_normalisation_it_is_given_and_its_model_carries_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let bytes = tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, 0.2)
+        .expect("demonstrations");
+    let rec = write_recording(dir.path(), &bytes);
+    let cfg = small_config(1);
+    let mut prep = prepare(&rec, &cfg, None).expect("prepare");
+    assert_ne!(prep.data.norm.mean, tactile_core::Reading::zeros());
+    let norm = tactile_core::network::InputNormalization {
+        mean: tactile_core::Reading::from_element(-20.0),
+        scale: tactile_core::Reading::from_element(8.0),
+    };
+    prep.data.renormalize(&prep.dataset, norm.clone());
+    for (x, s) in prep.data.x.iter().zip(&prep.dataset.samples) {
+        for (a, b) in x.iter().zip(&s.reading) {
+            assert!((a - (b + 20.0) / 8.0).abs() < 1e-12);
+        }
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let summary = train(
+        &prep,
+        &cfg,
+        &RunOptions::to(dir.path().join("m.safetensors")),
+        &stop,
+    )
+    .expect("train")
+    .expect("finished");
+    assert_eq!(summary.model.input_norm.mean, norm.mean);
+    assert_eq!(summary.model.input_norm.scale, norm.scale);
+}

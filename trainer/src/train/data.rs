@@ -64,16 +64,7 @@ impl TrainingData {
             );
         }
         let norm = normalization(data, &train_samples);
-        let x = data
-            .samples
-            .iter()
-            .map(|s| {
-                let r = norm.apply(&Reading::from_column_slice(&s.reading));
-                let mut out = [0.0; N_ELECTRODES];
-                out.copy_from_slice(r.as_slice());
-                out
-            })
-            .collect();
+        let x = normalized(data, &norm);
         let pressure_target = data
             .samples
             .iter()
@@ -130,6 +121,19 @@ impl TrainingData {
 }
 
 /// Mean and standard deviation per electrode of the given samples' readings.
+/// Every sample's reading of `data` under `norm`.
+fn normalized(data: &Dataset, norm: &InputNormalization) -> Vec<[f64; N_ELECTRODES]> {
+    data.samples
+        .iter()
+        .map(|s| {
+            let r = norm.apply(&Reading::from_column_slice(&s.reading));
+            let mut out = [0.0; N_ELECTRODES];
+            out.copy_from_slice(r.as_slice());
+            out
+        })
+        .collect()
+}
+
 pub(super) fn normalization(data: &Dataset, samples: &[usize]) -> InputNormalization {
     let n = samples.len().max(1) as f64;
     let mut mean = Reading::zeros();
@@ -150,6 +154,14 @@ pub(super) fn normalization(data: &Dataset, samples: &[usize]) -> InputNormaliza
 }
 
 impl TrainingData {
+    /// Normalise `data` (the dataset this was gathered from) with `norm` instead of its own: a
+    /// fine-tune keeps its model's normalisation, so that the networks it starts from see their
+    /// inputs as in their training, and the model it writes keeps it too.
+    pub fn renormalize(&mut self, data: &Dataset, norm: InputNormalization) {
+        self.x = normalized(data, &norm);
+        self.norm = norm;
+    }
+
     pub(super) fn samples_reading(&self, i: usize) -> [f64; N_ELECTRODES] {
         let r = self.norm.invert(&Reading::from_column_slice(&self.x[i]));
         let mut out = [0.0; N_ELECTRODES];
