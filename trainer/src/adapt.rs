@@ -74,6 +74,12 @@ pub struct Settings {
     pub publish: bool,
     /// Seconds to wait for the daemon's verdict on a publish.
     pub timeout: Duration,
+    /// Rehearsal: these demonstrations (the reference) are appended to every round's window
+    /// for training, so that the dynamics keep seeing motions the servo's own data lacks (a
+    /// servo that holds still gives tuples whose actions are near zero: fine-tuned on them
+    /// alone, the forward model learns that actions do not matter and its Jacobian, the inverse
+    /// dynamics, collapses). The candidate is still measured on the window alone.
+    pub rehearse: Option<PathBuf>,
 }
 
 impl Default for Settings {
@@ -90,6 +96,7 @@ impl Default for Settings {
             min_speed: 0.5e-3,
             publish: true,
             timeout: Duration::from_secs(5),
+            rehearse: None,
         }
     }
 }
@@ -286,14 +293,15 @@ pub struct RoundReport {
     pub train_seconds: f64,
 }
 
-/// Fine-tune `inc` on `prep`, validate the candidate beside it, decide (no publish): the
-/// report and the candidate (as the next incumbent, should it be published).
+/// Fine-tune `inc` on `train_on` (the window `prep`, or the window with the reference appended:
+/// [`Settings::rehearse`]), validate the candidate beside it on `prep`, decide (no publish):
+/// the report and the candidate (as the next incumbent, should it be published).
 ///
 /// # Errors
 ///
 /// Training errors other than divergence (a diverged candidate is a kept incumbent).
 pub fn fine_tune_round(
-    prep: &Prepared,
+    (prep, train_on): (&Prepared, &Prepared),
     reference: Option<&Prepared>,
     cfg: &TrainerConfig,
     s: &Settings,
@@ -316,7 +324,7 @@ pub fn fine_tune_round(
         incumbent: before.agreement,
         ..RoundReport::default()
     };
-    let summary = match train(prep, &cfg, &opts, stop) {
+    let summary = match train(train_on, &cfg, &opts, stop) {
         Ok(Some(s)) => s,
         Ok(None) => {
             report.decision = "interrupted".into();
@@ -509,6 +517,65 @@ fn window(dir: &Path, k: u32, rounds: u32) -> anyhow::Result<PathBuf> {
     Ok(out)
 }
 
+/// `window` followed by the tactile samples and robot states of the recording `demos`, moved in
+/// time to begin a second after the window ends and numbered on from it, written to `out`: one
+/// recording the trainer prepares as a whole (the demonstrations start off contact, so the
+/// preprocessing re-tares there).
+///
+/// # Errors
+///
+/// `demos` unreadable, `out` not writable.
+pub fn rehearsal(window: &Recording, demos: &Path, out: &Path) -> anyhow::Result<()> {
+    let bytes = std::fs::read(demos).with_context(|| format!("reading {}", demos.display()))?;
+    let demo =
+        Recording::from_bytes(&bytes).with_context(|| format!("reading {}", demos.display()))?;
+    let end = window
+        .records
+        .iter()
+        .map(Record::log_time_ns)
+        .max()
+        .unwrap_or(0);
+    let (mut seq, mut robot_seq) = (0, 0);
+    for r in &window.records {
+        match r {
+            Record::Tactile(t) => seq = seq.max(t.seq + 1),
+            Record::Robot(t) => robot_seq = robot_seq.max(t.seq + 1),
+            _ => {}
+        }
+    }
+    let start = demo
+        .records
+        .iter()
+        .map(Record::log_time_ns)
+        .min()
+        .unwrap_or(0);
+    let shift = |t: u64| t - start + end + 1_000_000_000;
+    let mut w = tactile_recording::Writer::create(out, &window.header)
+        .with_context(|| format!("writing {}", out.display()))?;
+    for r in &window.records {
+        w.write(r)?;
+    }
+    for r in &demo.records {
+        match r {
+            Record::Tactile(t) => {
+                let mut t = *t;
+                t.seq += seq;
+                t.timestamp_ns = shift(t.timestamp_ns);
+                w.write(&Record::Tactile(t))?;
+            }
+            Record::Robot(t) => {
+                let mut t = *t;
+                t.seq += robot_seq;
+                t.timestamp_ns = shift(t.timestamp_ns);
+                w.write(&Record::Robot(t))?;
+            }
+            _ => {}
+        }
+    }
+    w.finish()?;
+    Ok(())
+}
+
 /// What [`fine_tune_round`] measures of a model on the round's held-out demonstrations.
 struct Measured {
     agreement: Option<Agreement>,
@@ -579,11 +646,30 @@ fn one_round(
     // The incumbent's input normalisation, not the window's: a window covers a small part of
     // the skin, and its own statistics would rescale every input the networks were trained on
     // (a fine-tune under the window's scored 0.15 against the incumbent's 0.64 on that window).
+    let mut train_on = match &s.rehearse {
+        None => None,
+        Some(demos) => {
+            let path = rec_path.with_extension("rehearsal.mcap");
+            let merged = rehearsal(&rec, demos, &path).and_then(|()| {
+                prepare(&path, cfg, None)
+                    .with_context(|| format!("the window with the reference {}", demos.display()))
+            });
+            let _ = std::fs::remove_file(&path);
+            match merged {
+                Ok(p) => Some(p),
+                Err(e) => return paused(format!("{e:#}")),
+            }
+        }
+    };
     let mut prep = prep;
     prep.data
         .renormalize(&prep.dataset, inc.model.input_norm.clone());
+    if let Some(t) = &mut train_on {
+        t.data.renormalize(&t.dataset, inc.model.input_norm.clone());
+    }
     let out = rec_path.with_extension("safetensors");
-    fine_tune_round(&prep, reference, cfg, s, inc, &out, stop)
+    let on = train_on.as_ref().unwrap_or(&prep);
+    fine_tune_round((&prep, on), reference, cfg, s, inc, &out, stop)
 }
 
 /// Publish `next` when the settings say so: its hash when the daemon accepted it; the decision

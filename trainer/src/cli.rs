@@ -239,6 +239,11 @@ pub struct AdaptArgs {
     /// pauses; a servo holding still teaches no dynamics).
     #[arg(long, default_value_t = 200)]
     pub min_moving: usize,
+    /// Train each round on the live window alone, without the reference demonstrations
+    /// appended (rehearsal, the default: a servo's own data lacks the motions the inverse
+    /// dynamics is learned from).
+    #[arg(long)]
+    pub no_rehearsal: bool,
     /// Say what would be published, publish nothing.
     #[arg(long)]
     pub dry_run: bool,
@@ -275,6 +280,7 @@ impl AdaptArgs {
             min_moving: self.min_moving,
             publish: !self.dry_run,
             timeout: Duration::from_secs_f64(positive("timeout", self.timeout)?),
+            rehearse: (!self.no_rehearsal).then(|| self.demos.clone()),
             ..crate::adapt::Settings::default()
         })
     }

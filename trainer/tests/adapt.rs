@@ -8,7 +8,7 @@ use std::sync::atomic::AtomicBool;
 
 use tactile_config::{SimConfig, TrainerConfig};
 use tactile_recording::{Record, Recording, Writer};
-use tactile_trainer::adapt::{Incumbent, Settings, fine_tune_round, quality};
+use tactile_trainer::adapt::{Incumbent, Settings, fine_tune_round, quality, rehearsal};
 use tactile_trainer::pipeline::{RunOptions, prepare, train};
 
 const DEMOS: [u32; 10] = [0, 3, 8, 15, 20, 24, 29, 33, 40, 46];
@@ -65,7 +65,7 @@ fn a_round_publishes_only_a_better_candidate() {
     };
     let out = dir.path().join("round-001.safetensors");
     let (report, next) =
-        fine_tune_round(&prep, None, &cfg, &settings, &inc, &out, &stop).expect("round");
+        fine_tune_round((&prep, &prep), None, &cfg, &settings, &inc, &out, &stop).expect("round");
     let (i, c) = (
         report.incumbent.expect("incumbent measured"),
         report.candidate.expect("candidate measured"),
@@ -97,7 +97,7 @@ fn a_round_publishes_only_a_better_candidate() {
     };
     let out2 = dir.path().join("round-002.safetensors");
     let (report, next) =
-        fine_tune_round(&prep, None, &cfg, &strict, &inc, &out2, &stop).expect("round");
+        fine_tune_round((&prep, &prep), None, &cfg, &strict, &inc, &out2, &stop).expect("round");
     assert!(next.is_none(), "{report:?}");
     assert!(
         report.decision.contains("does not beat"),
@@ -111,8 +111,16 @@ fn a_round_publishes_only_a_better_candidate() {
         x[0] = f64::NAN;
     }
     let out3 = dir.path().join("round-003.safetensors");
-    let (report, next) =
-        fine_tune_round(&broken, None, &cfg, &settings, &inc, &out3, &stop).expect("round");
+    let (report, next) = fine_tune_round(
+        (&broken, &broken),
+        None,
+        &cfg,
+        &settings,
+        &inc,
+        &out3,
+        &stop,
+    )
+    .expect("round");
     assert!(next.is_none(), "{report:?}");
     assert!(report.decision.contains("diverged"), "{}", report.decision);
     assert!(!out3.exists());
@@ -194,4 +202,37 @@ fn a_fine_tune_keeps_the_normalisation_it_is_given_and_its_model_carries_it() {
     .expect("finished");
     assert_eq!(summary.model.input_norm.mean, norm.mean);
     assert_eq!(summary.model.input_norm.scale, norm.scale);
+}
+
+#[test]
+fn rehearsal_appends_the_demonstrations_after_the_window_numbered_on_from_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let bytes = tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, 0.2)
+        .expect("demonstrations");
+    let demos = write_recording(dir.path(), &bytes);
+    let window = Recording::from_bytes(&bytes).expect("read");
+    let out = dir.path().join("merged.mcap");
+    rehearsal(&window, &demos, &out).expect("rehearsal");
+    let merged = Recording::from_bytes(&std::fs::read(&out).expect("read")).expect("parse");
+    let tactile = |r: &Recording| -> Vec<(u64, u64)> {
+        r.records
+            .iter()
+            .filter_map(|r| match r {
+                Record::Tactile(t) => Some((t.seq, t.timestamp_ns)),
+                _ => None,
+            })
+            .collect()
+    };
+    let (w, m) = (tactile(&window), tactile(&merged));
+    assert_eq!(m.len(), 2 * w.len());
+    // Numbered on by one, and later in time, without a sample between.
+    assert!(m.windows(2).all(|p| p[1].0 == p[0].0 + 1), "sequence numbers");
+    assert!(m.windows(2).all(|p| p[1].1 > p[0].1), "time stamps");
+    let gap = m[w.len()].1 - m[w.len() - 1].1;
+    assert!(gap >= 1_000_000_000, "a second between them: {gap} ns");
+    // The merge prepares as one recording, with the contact of both.
+    let cfg = small_config(1);
+    let one = prepare(&demos, &cfg, None).expect("prepare");
+    let both = prepare(&out, &cfg, None).expect("prepare merged");
+    assert!(both.dataset.segments.len() >= 2 * one.dataset.segments.len() - 1);
 }
