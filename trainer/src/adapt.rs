@@ -180,6 +180,33 @@ pub fn decide(
     }
 }
 
+/// How much lower (relative) the candidate's one-step prediction error on the window must be
+/// when the window cannot judge the servo ([`decide_by_prediction`]).
+pub const PREDICTION_MARGIN: f64 = 0.05;
+
+/// [`Decision::Publish`] when the candidate predicts the window's next readings better than the
+/// incumbent by [`PREDICTION_MARGIN`] (one-step NMSE, `[incumbent, candidate]`). For a window
+/// whose servo agreement judges nothing: a working servo's window has no held-out motion to
+/// test the servo on (`Agreement::along_trials` 0; measured: 0.05 for the model in force and
+/// every candidate alike), but it does show how the sensor in front of the servo responds,
+/// which is what adapting is for; the reference demonstrations' guard then keeps the servo's
+/// skill ([`guard`]).
+pub fn decide_by_prediction(prediction: Option<[f64; 2]>) -> Decision {
+    match prediction {
+        Some([i, c]) if i.is_finite() && c.is_finite() && c < i * (1.0 - PREDICTION_MARGIN) => {
+            Decision::Publish
+        }
+        Some([i, c]) if c.is_finite() => Decision::Keep(format!(
+            "the window cannot judge the servo (no held-out motion), and the candidate's \
+             prediction error {c:.4} is not {:.0} % below the incumbent's {i:.4}",
+            PREDICTION_MARGIN * 100.0
+        )),
+        _ => Decision::Keep(
+            "the candidate could not be measured (it diverged, or nothing was held out)".into(),
+        ),
+    }
+}
+
 /// Why a candidate better on the live window is still not published: it is worse by more than
 /// `margin` on the reference demonstrations (those the model in force learned from), or cannot
 /// be measured there. Measured (docs/adapt.sh, spikes, seed 2): without this guard a candidate
@@ -343,11 +370,16 @@ pub fn fine_tune_round(
     report.prediction = both(before.one_step, after.one_step);
     report.chained = both(before.chained, after.chained);
     report.reconstruction = both(before.reconstruction, after.reconstruction);
-    let mut decision = decide(
-        report.incumbent.as_ref(),
-        report.candidate.as_ref(),
-        s.margin,
-    );
+    let window_judges = report.incumbent.as_ref().is_none_or(|i| i.along_trials > 0);
+    let mut decision = if window_judges {
+        decide(
+            report.incumbent.as_ref(),
+            report.candidate.as_ref(),
+            s.margin,
+        )
+    } else {
+        decide_by_prediction(report.prediction)
+    };
     if let (Decision::Publish, Some(r)) = (&decision, reference) {
         let i = crate::validation::agreement(&inc.model, r, lpm).ok();
         let c = crate::validation::agreement(&summary.model, r, lpm).ok();
@@ -747,6 +779,23 @@ fn prune(dir: &Path, round: u32, window: u32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_window_that_cannot_judge_the_servo_decides_by_prediction() {
+        assert_eq!(decide_by_prediction(Some([0.10, 0.09])), Decision::Publish);
+        // 4 % lower is not enough; higher, NaN or none never is.
+        for p in [
+            Some([0.10, 0.096]),
+            Some([0.10, 0.2]),
+            Some([0.10, f64::NAN]),
+            None,
+        ] {
+            assert!(
+                matches!(decide_by_prediction(p), Decision::Keep(_)),
+                "{p:?}"
+            );
+        }
+    }
 
     fn agreement(score: f64) -> Agreement {
         Agreement {

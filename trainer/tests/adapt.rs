@@ -226,7 +226,10 @@ fn rehearsal_appends_the_demonstrations_after_the_window_numbered_on_from_it() {
     let (w, m) = (tactile(&window), tactile(&merged));
     assert_eq!(m.len(), 2 * w.len());
     // Numbered on by one, and later in time, without a sample between.
-    assert!(m.windows(2).all(|p| p[1].0 == p[0].0 + 1), "sequence numbers");
+    assert!(
+        m.windows(2).all(|p| p[1].0 == p[0].0 + 1),
+        "sequence numbers"
+    );
     assert!(m.windows(2).all(|p| p[1].1 > p[0].1), "time stamps");
     let gap = m[w.len()].1 - m[w.len() - 1].1;
     assert!(gap >= 1_000_000_000, "a second between them: {gap} ns");
