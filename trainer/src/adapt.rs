@@ -391,7 +391,14 @@ pub fn fine_tune_round(
     report.train_seconds = started.elapsed().as_secs_f64();
     let next = match decision {
         Decision::Publish => {
-            report.decision = "better by the margin".into();
+            report.decision = if window_judges {
+                "better by the margin".into()
+            } else {
+                format!(
+                    "predicts the window at least {:.0} % better, not worse on the reference",
+                    PREDICTION_MARGIN * 100.0
+                )
+            };
             Some(Incumbent {
                 file: out.to_owned(),
                 model: summary.model,
