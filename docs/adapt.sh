@@ -39,9 +39,10 @@ fi
 # the list of targets; its trials in $work/NAME.json.
 arm() {
     local name=$1 adapt=$2
-    local pids=()
-    # Whatever ends the arm (its last trial, an error, a signal) stops its processes.
-    trap 'kill "${pids[@]}" 2>/dev/null || true' EXIT
+    # Whatever ends the arm (its last trial, an error, a signal) stops its processes: the list
+    # is the subshell's own, not the function's (a local is gone when the EXIT trap runs).
+    arm_pids=()
+    trap 'kill "${arm_pids[@]}" 2>/dev/null || true' EXIT
     trap 'exit 130' INT TERM
     local prefix="adapt-$name-$$"
     local dir="$work/$name"
@@ -50,17 +51,17 @@ arm() {
     printf '[ipc]\nprefix = "%s"\n[model]\npath = "%s"\n[realtime]\nsched_fifo = false\nlock_memory = false\n' \
         "$prefix" "$base" >"$dir/daemon.toml"
     "$bin/tactiled" --config "$dir/daemon.toml" 2>"$dir/daemon.log" &
-    pids+=($!)
+    arm_pids+=($!)
     "$bin/tactile-sim" --prefix "$prefix" --seed "$seed" --condition "$condition" \
         run --mode realtime 2>"$dir/sim.log" &
-    pids+=($!)
+    arm_pids+=($!)
     sleep 2
     if [ "$adapt" = 1 ]; then
         "$bin/tactile-train" --prefix "$prefix" --config config/trainer.toml adapt --model "$base" \
             --sensor sensors/biotac.toml --demos "$work/demos.mcap" --dir "$dir" \
             --round-seconds "$round_s" \
             --iterations "$iterations" >"$dir/adapt.out" 2>"$dir/adapt.err" &
-        pids+=($!)
+        arm_pids+=($!)
     fi
     "$bin/tactile-sim" --prefix "$prefix" --seed "$seed" eval --attach --trials "$trials" \
         --rest 1 --json >"$work/$name.json" 2>"$dir/eval.err"
