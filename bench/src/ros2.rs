@@ -25,16 +25,15 @@ use anyhow::{Context as _, bail};
 use hdrhistogram::Histogram;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 use ros2_client::{
-    Context, ContextOptions, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile,
-    Subscription,
+    Context, ContextOptions, NodeName, NodeOptions, Publisher, QosProfile, Subscription,
 };
 use serde::Serialize;
 use tactile_hil_sim::supervise::ChildGuard;
 use tactile_ipc::ServiceNames;
 use tactile_ipc::clock::{monotonic_ns, precise_timers, sleep_until_ns};
+use tactile_ros2::bridge::topic;
 use tactile_ros2::msgs::{
-    BioTacData, BioTacHand, Header, Pose, PoseStamped, Quaternion, RosType, Time, TwistStamped,
-    Vector3,
+    BioTacData, BioTacHand, Header, Pose, PoseStamped, Quaternion, Time, TwistStamped, Vector3,
 };
 
 use crate::driver::Driver;
@@ -141,20 +140,6 @@ struct Robot {
     _node: ros2_client::Node,
 }
 
-fn topic<M: RosType>(
-    node: &ros2_client::Node,
-    name: &str,
-    qos: &QosProfile,
-) -> anyhow::Result<ros2_client::dds::rustdds::Topic> {
-    let (ns, base) = name
-        .rsplit_once('/')
-        .map_or(("/", name), |(ns, base)| (ns, base));
-    let ns = if ns.is_empty() { "/" } else { ns };
-    let n = Name::new(ns, base).map_err(|e| anyhow::anyhow!("{name}: {e:?}"))?;
-    node.create_topic(&n, MessageTypeName::new(M::PACKAGE, M::NAME), qos)
-        .map_err(|e| anyhow::anyhow!("topic {name}: {e:?}"))
-}
-
 impl Robot {
     fn open(domain: u16) -> anyhow::Result<Self> {
         let ctx = Context::with_options(ContextOptions::new().domain_id(domain))
@@ -167,14 +152,20 @@ impl Robot {
         // As a sensor driver publishes: best effort, the newest.
         let sensor = QosProfile::subscription_default();
         let hands = node
-            .create_publisher(&topic::<BioTacHand>(&node, "/biotac_pub", &sensor)?, None)
+            .create_publisher(
+                &topic::<BioTacHand>(&node, "bench", "/biotac_pub", &sensor)?,
+                None,
+            )
             .map_err(|e| anyhow::anyhow!("publishing BioTacHand: {e:?}"))?;
         let poses = node
-            .create_publisher(&topic::<PoseStamped>(&node, "/tool_pose", &sensor)?, None)
+            .create_publisher(
+                &topic::<PoseStamped>(&node, "bench", "/tool_pose", &sensor)?,
+                None,
+            )
             .map_err(|e| anyhow::anyhow!("publishing PoseStamped: {e:?}"))?;
         let reliable = QosProfile::publisher_default()
             .history(ros2_client::qos::History::KeepLast { depth: 16 });
-        let t = topic::<TwistStamped>(&node, "/servo_node/delta_twist_cmds", &reliable)?;
+        let t = topic::<TwistStamped>(&node, "bench", "/servo_node/delta_twist_cmds", &reliable)?;
         let twists = node
             .create_subscription(&t, None)
             .map_err(|e| anyhow::anyhow!("subscribing to TwistStamped: {e:?}"))?;

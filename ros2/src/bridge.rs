@@ -76,8 +76,13 @@ impl Refusals {
     }
 }
 
-/// A topic's ROS 2 name and type, with the errors naming the key.
-fn topic<M: RosType>(
+/// The topic `name` (`/ns/base`) of message `M` on `node`, the errors naming the setting `key`
+/// (the bridge's topics, its diagnostics, and `tactile-bench ros2`'s robot).
+///
+/// # Errors
+///
+/// Not a ROS 2 name, or DDS refusing the topic.
+pub fn topic<M: RosType>(
     node: &ros2_client::Node,
     key: &str,
     name: &str,

@@ -24,15 +24,13 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use ros2_client::service::Server;
-use ros2_client::{
-    MessageTypeName, Name, Node, Publisher, QosProfile, ServiceMapping, ServiceTypeName,
-};
+use ros2_client::{Name, Node, Publisher, QosProfile, ServiceMapping, ServiceTypeName};
 use tactile_client::{Client, StatusReader};
 use tactile_config::{Ros2Config, ServiceMappingSetting};
 use tactile_ipc::{ControlKind, ServiceNames, ServoReason, ServoStateCode, ServoStatus};
 
 use crate::msgs::{
-    DiagnosticArray, DiagnosticStatus, Header, KeyValue, RosType, ServiceResponse, SetBoolRequest,
+    DiagnosticArray, DiagnosticStatus, Header, KeyValue, ServiceResponse, SetBoolRequest,
     TriggerRequest,
 };
 
@@ -107,17 +105,12 @@ impl Services {
         }
         if cfg.diagnostics.rate_hz > 0 {
             let topic = &cfg.diagnostics.topic;
-            let (ns, base) = topic.rsplit_once('/').unwrap_or(("", topic));
-            let ns = if ns.is_empty() { "/" } else { ns };
-            let n = Name::new(ns, base)
-                .map_err(|e| anyhow::anyhow!("diagnostics.topic {topic:?}: {e:?}"))?;
-            let t = node
-                .create_topic(
-                    &n,
-                    MessageTypeName::new(DiagnosticArray::PACKAGE, DiagnosticArray::NAME),
-                    &QosProfile::publisher_default(),
-                )
-                .map_err(|e| anyhow::anyhow!("diagnostics.topic {topic:?}: {e:?}"))?;
+            let t = crate::bridge::topic::<DiagnosticArray>(
+                node,
+                "diagnostics.topic",
+                topic,
+                &QosProfile::publisher_default(),
+            )?;
             s.diagnostics = Some(
                 node.create_publisher(&t, None)
                     .map_err(|e| anyhow::anyhow!("publishing on {topic}: {e:?}"))?,

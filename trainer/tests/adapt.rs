@@ -24,10 +24,14 @@ fn small_config(iterations: u64) -> TrainerConfig {
     cfg
 }
 
-fn write_recording(dir: &Path, bytes: &[u8]) -> PathBuf {
+/// The test's demonstrations (DEMOS at scale 0.2) written to `dir/demos.mcap`: the file and
+/// its bytes.
+fn demos(dir: &Path) -> (PathBuf, Vec<u8>) {
+    let bytes = tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, 0.2)
+        .expect("demonstrations");
     let path = dir.join("demos.mcap");
-    std::fs::write(&path, bytes).expect("write recording");
-    path
+    std::fs::write(&path, &bytes).expect("write recording");
+    (path, bytes)
 }
 
 /// A model trained `iterations` on `rec` in `dir`, as the model in force.
@@ -50,9 +54,7 @@ fn incumbent(dir: &Path, rec: &Path, iterations: u64) -> Incumbent {
 #[test]
 fn a_round_publishes_only_a_better_candidate() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let bytes = tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, 0.2)
-        .expect("demonstrations");
-    let rec = write_recording(dir.path(), &bytes);
+    let (rec, _) = demos(dir.path());
     let cfg = small_config(1);
     let prep = prepare(&rec, &cfg, None).expect("prepare");
     let stop = Arc::new(AtomicBool::new(false));
@@ -129,9 +131,7 @@ fn a_round_publishes_only_a_better_candidate() {
 #[test]
 fn poor_data_pauses_the_round() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let bytes = tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, 0.2)
-        .expect("demonstrations");
-    let rec_path = write_recording(dir.path(), &bytes);
+    let (rec_path, bytes) = demos(dir.path());
     let cfg = small_config(1);
     let prep = prepare(&rec_path, &cfg, None).expect("prepare");
     let rec = Recording::from_bytes(&bytes).expect("read");
@@ -175,9 +175,7 @@ fn poor_data_pauses_the_round() {
 #[test]
 fn a_fine_tune_keeps_the_normalisation_it_is_given_and_its_model_carries_it() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let bytes = tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, 0.2)
-        .expect("demonstrations");
-    let rec = write_recording(dir.path(), &bytes);
+    let (rec, _) = demos(dir.path());
     let cfg = small_config(1);
     let mut prep = prepare(&rec, &cfg, None).expect("prepare");
     assert_ne!(prep.data.norm.mean, tactile_core::Reading::zeros());
@@ -207,9 +205,7 @@ fn a_fine_tune_keeps_the_normalisation_it_is_given_and_its_model_carries_it() {
 #[test]
 fn rehearsal_appends_the_demonstrations_after_the_window_numbered_on_from_it() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let bytes = tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, 0.2)
-        .expect("demonstrations");
-    let demos = write_recording(dir.path(), &bytes);
+    let (demos, bytes) = demos(dir.path());
     let window = Recording::from_bytes(&bytes).expect("read");
     let out = dir.path().join("merged.mcap");
     rehearsal(&window, &demos, &out).expect("rehearsal");
