@@ -2,9 +2,10 @@
 
 use std::process::ExitCode;
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
+use nix::sys::signal::{SigSet, Signal};
 use tactile_config::Ros2Config;
 
 /// The servo on ROS 2: reads a BioTac hand message and the arm's tool frame from ROS 2, feeds
@@ -48,9 +49,7 @@ fn run() -> anyhow::Result<ExitCode> {
     }
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))?;
-    }
+    stop_on_signals(Arc::clone(&stop))?;
     let tally = tactile_ros2::bridge::run(&cfg, &stop)?;
     eprintln!(
         "tactile-ros2: {} samples, {} robot states, {} twists ({} zero by the watchdog, which \
@@ -63,6 +62,37 @@ fn run() -> anyhow::Result<ExitCode> {
         tally.refused
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// SIGINT and SIGTERM set `stop`, taken on a thread of their own: every other thread blocks them
+/// (the mask is set before any exists, and threads inherit it). A stop signal landing in RustDDS's
+/// event-loop thread ends that loop ("dp_event_loop poll failed: Interrupted system call": it
+/// treats EINTR as fatal), and the node's shutdown then fails entity by entity.
+fn stop_on_signals(stop: Arc<AtomicBool>) -> anyhow::Result<()> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM])?;
+    stop_signals().thread_block()?;
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            // Unblocked here only, so the handler runs on this thread, whose wait retries EINTR.
+            if let Err(e) = stop_signals().thread_unblock() {
+                tracing::error!("cannot take SIGINT and SIGTERM on the signal thread: {e}");
+                return;
+            }
+            for _ in signals.forever() {
+                stop.store(true, Ordering::SeqCst);
+            }
+        })?;
+    Ok(())
+}
+
+/// SIGINT and SIGTERM, the signals that stop the bridge.
+fn stop_signals() -> SigSet {
+    let mut set = SigSet::empty();
+    set.add(Signal::SIGINT);
+    set.add(Signal::SIGTERM);
+    set
 }
 
 fn main() -> ExitCode {

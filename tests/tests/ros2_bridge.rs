@@ -103,9 +103,17 @@ fn carry(config: &str, args: &[&str], offset: u32) -> Carried {
         std::thread::sleep(Duration::from_millis(1));
     }
     let lines = lines.join().expect("reader");
+    // Stop signals in a burst, as a supervisor may repeat them: each one landing on a thread of
+    // RustDDS rather than the bridge's signal thread ended its event loop with EINTR and the
+    // shutdown logged an error per entity (4 of 30 stops before the signal thread).
+    bridge.signal(libc::SIGTERM);
     bridge.signal(libc::SIGTERM);
     let (code, stderr) = bridge.stop();
     assert_eq!(code, Some(0), "{stderr}");
+    assert!(
+        !stderr.contains("ERROR"),
+        "the bridge logged an error: {stderr}"
+    );
     Carried {
         samples: got,
         states: poses,
