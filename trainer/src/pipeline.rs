@@ -42,7 +42,7 @@ pub struct Prepared {
 }
 
 /// Read `recording` and prepare it with `cfg`: preprocessing, contact estimation from the
-/// electrodes, geodesic bins.
+/// electrodes, geodesic bins; on the skin of `sensor` when given (else the recording's).
 ///
 /// # Errors
 ///
@@ -77,7 +77,19 @@ pub fn prepare(
     }
     let dataset = preprocess(&rec, &cfg.data)
         .with_context(|| format!("preprocessing {}", recording.display()))?;
-    let skin = SkinModel::from_header(&rec.header)
+    // The skin the user names is the one trained on: a simulator's file carries its built-in
+    // skin, a live recording the recorder's sensor file (checked the same sensor above), and
+    // their skin points differ (an analytic surface, a sampled mesh), so the contact points and
+    // geodesics of the same demonstrations did, and with them the models of the two paths.
+    let header = match sensor {
+        Some(s) => {
+            let mut h = rec.header.clone();
+            h.extra.extend(s.header_entries());
+            h
+        }
+        None => rec.header.clone(),
+    };
+    let skin = SkinModel::from_header(&header)
         .with_context(|| format!("the sensor geometry of {}", recording.display()))?;
     let estimates = skin.estimate_all(&dataset.samples);
     let contact_points: Vec<(usize, [f64; 3])> = dataset
