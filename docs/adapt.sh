@@ -7,16 +7,19 @@
 # of ROUND_S s of live data, ITERATIONS fine-tuning iterations each, published when better).
 # Prints the success of each block of BLOCK_MIN live minutes for both arms, and the adapter's
 # rounds; the files stay in WORKDIR (eval JSON, adapt.jsonl, the round models).
-# Usage: docs/adapt.sh WORKDIR   (SEED, CONDITION, TRIALS, ROUND_S, ITERATIONS, BLOCK_MIN, ARMS;
-# about 8 minutes per seed: real time. Needs the release binaries: cargo build --release -p
-# tactile-trainer -p tactile-hil-sim -p tactile-daemon.)
+# Each arm's tactiled statistics at its end (`tactilectl stats`: cycles, deadline misses, latency
+# percentiles) are printed too; ALONE=1 runs the arms one after the other, so that the two
+# daemons' figures compare the loop beside the adapter with the loop without it.
+# Usage: docs/adapt.sh WORKDIR   (SEED, CONDITION, TRIALS, ROUND_S, ITERATIONS, BLOCK_MIN, ARMS,
+# ALONE; about 8 minutes per seed: real time. Needs the release binaries: cargo build --release
+# -p tactile-trainer -p tactile-hil-sim -p tactile-daemon -p tactile-client.)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 work=$(realpath -m "${1:?usage: docs/adapt.sh WORKDIR}")
 mkdir -p "$work"
 bin=target/release
-for b in tactile-train tactile-sim tactiled; do
-    [ -x "$bin/$b" ] || { echo "adapt.sh: $bin/$b is missing: cargo build --release -p tactile-trainer -p tactile-hil-sim -p tactile-daemon" >&2; exit 1; }
+for b in tactile-train tactile-sim tactiled tactilectl; do
+    [ -x "$bin/$b" ] || { echo "adapt.sh: $bin/$b is missing: cargo build --release -p tactile-trainer -p tactile-hil-sim -p tactile-daemon -p tactile-client" >&2; exit 1; }
 done
 seed=${SEED:-2}
 condition=${CONDITION:-spikes}
@@ -29,7 +32,8 @@ export RAYON_NUM_THREADS=1
 # The model in force: the default recipe (one candidate), with the checkpoint adapt starts from.
 base="$work/base.safetensors"
 if [ ! -s "$base.ckpt" ]; then
-    sed -e "s/^candidates = .*/candidates = 1/" config/trainer.toml >"$work/trainer.toml"
+    sed -e "s/^candidates = .*/candidates = 1/" -e "s/^extra_candidates = .*/extra_candidates = 0/" \
+        config/trainer.toml >"$work/trainer.toml"
     "$bin/tactile-sim" --config config/sim.toml demos --out "$work/demos.mcap" >&2
     "$bin/tactile-train" --config "$work/trainer.toml" train "$work/demos.mcap" \
         --sensor sensors/biotac.toml --out "$base" --no-progress >&2
@@ -65,6 +69,7 @@ arm() {
     fi
     "$bin/tactile-sim" --prefix "$prefix" --seed "$seed" eval --attach --trials "$trials" \
         --rest 1 --json >"$work/$name.json" 2>"$dir/eval.err"
+    "$bin/tactilectl" --prefix "$prefix" stats --json >"$dir/stats.json"
 }
 
 # ARMS="adapt" runs the adapting arm alone (beside a fixed arm measured before).
@@ -73,6 +78,7 @@ pids=()
 for a in $arms; do
     (arm "$a-$seed" "$([ "$a" = adapt ] && echo 1 || echo 0)") &
     pids+=($!)
+    if [ "${ALONE:-0}" = 1 ]; then wait "${pids[-1]}"; fi
 done
 trap 'kill "${pids[@]}" 2>/dev/null || true' EXIT INT TERM
 wait "${pids[@]}"
@@ -103,4 +109,13 @@ try:
               f"{r['train_seconds']:.1f} s: {r['decision']}")
 except FileNotFoundError:
     print("the adapter wrote no round")
+for arm in ("fixed", "adapt"):
+    try:
+        st = json.load(open(f"{work}/{arm}-{seed}/stats.json"))["stats"]
+    except FileNotFoundError:
+        continue
+    lat = {k: v / 1e3 for k, v in st["latency_ns"].items()}
+    print(f"tactiled, {arm}: {st['cycles']} cycles, {st['deadline_misses']} deadline misses, "
+          f"latency p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, p99.9 {lat['p99_9']:.0f} us, "
+          f"max {lat['max']:.0f} us")
 EOF

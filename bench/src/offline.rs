@@ -180,6 +180,7 @@ fn trainer(set: &OfflineSettings, dir: &Path) -> anyhow::Result<TrainerCost> {
     cfg.data.split = [0.6, 0.2, 0.2];
     // One model per run: the figure is one training's cost (the candidates multiply it).
     cfg.training.candidates = 1;
+    cfg.training.extra_candidates = 0;
     let cfg_path = dir.join("trainer.toml");
     std::fs::write(&cfg_path, tactile_config::to_toml(&cfg))?;
     let mut runs = Vec::new();

@@ -208,6 +208,11 @@ pub struct TrainingSection {
     /// as the paper trains.
     #[schemars(range(min = 1, max = 64))]
     pub candidates: u32,
+    /// When the best of the `candidates` scores under the warning level of the servo
+    /// agreement (`tactile_core::model::TRUSTED_AGREEMENT`), this many more are trained, and
+    /// the best of all is kept; 0: never.
+    #[schemars(range(min = 0, max = 64))]
+    pub extra_candidates: u32,
     /// Candidates trained at once (threads, each runs one); 0: one per core.
     #[schemars(range(min = 0, max = 1024))]
     pub jobs: u32,
@@ -251,6 +256,7 @@ impl Default for TrainingSection {
             id_loss: true,
             seed: 0,
             candidates: 3,
+            extra_candidates: 3,
             jobs: 0,
             precision: Precision::default(),
             backend: Backend::default(),

@@ -75,11 +75,10 @@ fn a_live_recording_gives_the_tuples_of_the_simulators_file() {
     let dir = tempfile::tempdir().expect("tmp");
     let live = live(dir.path());
     // The simulator's defaults, as the live `tactile-sim run` above has them.
-    let offline = Recording::from_bytes(
-        &tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, SCALE)
-            .expect("demos"),
-    )
-    .expect("read the offline recording");
+    let offline_bytes =
+        tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, SCALE)
+            .expect("demos");
+    let offline = Recording::from_bytes(&offline_bytes).expect("read the offline recording");
 
     let samples = |r: &Recording| -> Vec<tactile_ipc::TactileSample> {
         r.records
@@ -169,4 +168,55 @@ fn a_live_recording_gives_the_tuples_of_the_simulators_file() {
         worst_reading < 0.5,
         "readings differ by {worst_reading} counts"
     );
+
+    // The skin trained on: with `--sensor`, the file's for both (the simulator's file carries
+    // its built-in skin, an analytic surface; the live one the recorder's sensor file, a sampled
+    // mesh), so the contact points estimated from the same readings are the same points.
+    let sensor = tactile_sensor::Sensor::load(&workspace_root().join("sensors/biotac.toml"))
+        .expect("the BioTac's sensor file");
+    let offline_path = dir.path().join("offline.mcap");
+    std::fs::write(&offline_path, &offline_bytes).expect("write the offline recording");
+    let mut tcfg = tactile_config::TrainerConfig::default();
+    tcfg.data = cfg;
+    tcfg.geodesic.bin_size = 100;
+    let points = |path: &Path, sensor: Option<&tactile_sensor::Sensor>| {
+        let p = tactile_trainer::pipeline::prepare(path, &tcfg, sensor).expect("prepare");
+        p.contact_points
+            .iter()
+            .map(|(i, x)| (p.dataset.samples[*i].seq, nalgebra::Vector3::from(*x)))
+            .collect::<BTreeMap<u64, _>>()
+    };
+    let (pl, pf) = (
+        points(&dir.path().join("live.mcap"), Some(&sensor)),
+        points(&offline_path, Some(&sensor)),
+    );
+    let own = points(&offline_path, None);
+    assert_eq!(
+        pl.keys().collect::<Vec<_>>(),
+        pf.keys().collect::<Vec<_>>()
+    );
+    let apart = |a: &BTreeMap<u64, nalgebra::Vector3<f64>>,
+                 b: &BTreeMap<u64, nalgebra::Vector3<f64>>| {
+        let d: Vec<f64> = a
+            .iter()
+            .filter_map(|(k, x)| b.get(k).map(|y| (x - y).norm()))
+            .collect();
+        (
+            d.iter().sum::<f64>() / d.len().max(1) as f64,
+            d.iter().copied().fold(0.0, f64::max),
+        )
+    };
+    let (mean, max) = apart(&pl, &pf);
+    let (own_mean, own_max) = apart(&own, &pf);
+    println!(
+        "{} contact points: live and offline on the sensor file's skin {:.4} mm apart on \
+         average ({:.4} mm at most); the file's built-in skin against the sensor file's {:.4} mm \
+         ({:.4} mm)",
+        pf.len(),
+        mean * 1e3,
+        max * 1e3,
+        own_mean * 1e3,
+        own_max * 1e3
+    );
+    assert!(mean < 1e-5, "live and offline contact points {mean} m apart");
 }

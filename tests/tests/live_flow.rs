@@ -121,6 +121,8 @@ fn record_live_demonstrations_train_publish_and_servo() {
             // candidates), and CI's time is its cost.
             "--candidates",
             "1",
+            "--extra-candidates",
+            "0",
             "--no-progress",
         ],
     );

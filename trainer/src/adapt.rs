@@ -340,6 +340,8 @@ pub fn fine_tune_round(
     let mut cfg = cfg.clone();
     cfg.training.iterations = s.iterations;
     cfg.training.candidates = s.candidates;
+    // A round's candidate is judged against the incumbent, not the warning level.
+    cfg.training.extra_candidates = 0;
     cfg.training.checkpoint_every = 0;
     let mut opts = RunOptions::to(out.to_owned());
     opts.init = Some(inc.checkpoint.clone());

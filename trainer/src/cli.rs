@@ -101,6 +101,11 @@ enum Command {
         /// model, as the paper trains).
         #[arg(long)]
         candidates: Option<u32>,
+        /// More candidates to train when even the best scores under the warning level (0.5),
+        /// the best of all kept (overrides training.extra_candidates; 0: never; with
+        /// `--candidates 1`, the paper's single model).
+        #[arg(long)]
+        extra_candidates: Option<u32>,
         /// Also write every candidate's model beside OUT, as OUT.candidateN.safetensors (to
         /// compare them, or keep another).
         #[arg(long)]
@@ -459,6 +464,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
             no_id_loss,
             seed,
             candidates,
+            extra_candidates,
             keep_candidates,
             metrics,
             log_every,
@@ -484,6 +490,9 @@ pub fn run() -> anyhow::Result<ExitCode> {
             }
             if let Some(n) = candidates {
                 t.candidates = *n;
+            }
+            if let Some(n) = extra_candidates {
+                t.extra_candidates = *n;
             }
             let cfg = checked(&cfg)?;
             let stop = stop_flag()?;

@@ -313,6 +313,7 @@ struct Shared<'a> {
     stop: &'a AtomicBool,
     bar: Option<indicatif::ProgressBar>,
     metrics: Option<std::sync::Mutex<std::io::BufWriter<std::fs::File>>>,
+    /// `training.candidates`: the first round; those after it are extra.
     candidates: u32,
 }
 
@@ -387,7 +388,9 @@ enum Outcome {
 fn run_candidate(sh: &Shared, t: &TrainingSection, c: u32) -> anyhow::Result<Outcome> {
     let checkpoint = candidate_checkpoint(sh.opts, c);
     let mut trainer = Trainer::new(t)?;
-    if sh.opts.resume {
+    // An extra candidate (trained when the first ones warned) starts afresh when the run was
+    // stopped before it began.
+    if sh.opts.resume && (c < sh.candidates || checkpoint.exists()) {
         resume(&mut trainer, sh.prep, &checkpoint, c)?;
         if let Some(b) = &sh.bar {
             b.inc(trainer.iteration());
@@ -437,9 +440,13 @@ fn jobs(cfg: &TrainerConfig, n: u32) -> usize {
     .clamp(1, n as usize)
 }
 
-/// Run every candidate of `cfg`, [`jobs`] at a time; their outcomes in order.
-fn run_candidates(sh: &Shared, cfg: &TrainerConfig) -> anyhow::Result<Vec<Outcome>> {
-    let n = sh.candidates;
+/// Run candidates `range` of `cfg`, [`jobs`] at a time; their outcomes in order.
+fn run_candidates(
+    sh: &Shared,
+    cfg: &TrainerConfig,
+    range: std::ops::Range<u32>,
+) -> anyhow::Result<Vec<Outcome>> {
+    let n = range.len() as u32;
     let jobs = jobs(cfg, n);
     let next = std::sync::atomic::AtomicU32::new(0);
     let outcomes: std::sync::Mutex<Vec<Option<anyhow::Result<Outcome>>>> =
@@ -448,15 +455,16 @@ fn run_candidates(sh: &Shared, cfg: &TrainerConfig) -> anyhow::Result<Vec<Outcom
         for _ in 0..jobs {
             s.spawn(|| {
                 loop {
-                    let c = next.fetch_add(1, Ordering::Relaxed);
-                    if c >= n {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    if i >= n {
                         break;
                     }
+                    let c = range.start + i;
                     let mut t = cfg.training.clone();
                     t.seed = candidate_seed(cfg.training.seed, c);
                     let out = run_candidate(sh, &t, c);
                     if let Ok(mut o) = outcomes.lock() {
-                        o[c as usize] = Some(out);
+                        o[i as usize] = Some(out);
                     }
                 }
             });
@@ -466,8 +474,8 @@ fn run_candidates(sh: &Shared, cfg: &TrainerConfig) -> anyhow::Result<Vec<Outcom
         .into_inner()
         .map_err(|_| anyhow::anyhow!("a candidate's thread panicked"))?
         .into_iter()
-        .enumerate()
-        .map(|(c, o)| o.unwrap_or_else(|| Err(anyhow::anyhow!("candidate {c} did not run"))))
+        .zip(range)
+        .map(|(o, c)| o.unwrap_or_else(|| Err(anyhow::anyhow!("candidate {c} did not run"))))
         .collect()
 }
 
@@ -487,8 +495,9 @@ fn diverged(e: anyhow::Error, opts: &RunOptions) -> anyhow::Error {
 /// Train on `prep` with `cfg` and write the model to `opts.out`: `training.candidates` models,
 /// each from its own seed ([`candidate_seed`]), `training.jobs` at a time, of which the one
 /// with the best servo agreement on the held-out demonstrations ([`crate::validation`]) is
-/// kept; its metadata carries the agreement and the candidates'. `stop` ends the run early
-/// (each candidate writes its checkpoint, no model is written).
+/// kept; when even the best is under the warning level, `training.extra_candidates` more, and
+/// the best of all kept. Its metadata carries the agreement and the candidates'. `stop` ends
+/// the run early (each candidate writes its checkpoint, no model is written).
 pub fn train(
     prep: &Prepared,
     cfg: &TrainerConfig,
@@ -508,86 +517,145 @@ pub fn train(
         candidates: n,
     };
     let started = Instant::now();
-    let outcomes = run_candidates(&sh, cfg)?;
-    sh.flush_metrics()?;
-    let seconds = started.elapsed().as_secs_f64();
-    if let Some(at) = outcomes.iter().find_map(|o| match o {
-        Outcome::Stopped(at) => Some(*at),
-        _ => None,
-    }) {
-        if let Some(b) = &sh.bar {
-            b.abandon_with_message("interrupted");
+    let meta = model_meta(cfg, prep);
+    let mut measured = Vec::new();
+    let mut first = 0;
+    for (round, count) in [n, t.extra_candidates].into_iter().enumerate() {
+        if round > 0 {
+            let best = measured
+                .iter()
+                .filter_map(|m: &Measured| m.summary.agreement.map(|a| a.score))
+                .fold(f64::NEG_INFINITY, f64::max);
+            if count == 0 || best >= crate::validation::TRUSTED_AGREEMENT {
+                break;
+            }
+            // A poor best is the seeds' luck more often than the data's (docs/VALIDATION.md,
+            // "Training more candidates when the best warns"): a few more are cheaper than a
+            // user retraining by hand.
+            eprintln!(
+                "tactile-train: the best of {n} candidates scored {} (under {}): training {count} \
+                 more",
+                if best.is_finite() { format!("{best:.3}") } else { "nothing".to_owned() },
+                crate::validation::TRUSTED_AGREEMENT
+            );
+            if let Some(b) = &sh.bar {
+                b.inc_length(t.iterations * u64::from(count));
+            }
         }
-        eprintln!(
-            "tactile-train: interrupted (candidate at iteration {at}); the checkpoints {}{} are \
-             written, no model; continue with --resume",
-            opts.checkpoint.display(),
-            if n > 1 { " (and .1, .2, ...)" } else { "" }
-        );
-        return Ok(None);
+        let outcomes = run_candidates(&sh, cfg, first..first + count)?;
+        sh.flush_metrics()?;
+        if let Some(at) = outcomes.iter().find_map(|o| match o {
+            Outcome::Stopped(at) => Some(*at),
+            _ => None,
+        }) {
+            if let Some(b) = &sh.bar {
+                b.abandon_with_message("interrupted");
+            }
+            eprintln!(
+                "tactile-train: interrupted (candidate at iteration {at}); the checkpoints {}{} \
+                 are written, no model; continue with --resume",
+                opts.checkpoint.display(),
+                if n > 1 { " (and .1, .2, ...)" } else { "" }
+            );
+            return Ok(None);
+        }
+        for (c, outcome) in (first..).zip(outcomes) {
+            measured.push(measure(prep, cfg, opts, &meta, c, outcome)?);
+        }
+        first += count;
     }
     if let Some(b) = &sh.bar {
         b.finish();
     }
-    keep_best(prep, cfg, opts, outcomes, seconds).map(Some)
+    let seconds = started.elapsed().as_secs_f64();
+    keep_best(opts, measured, seconds, jobs(cfg, n)).map(Some)
 }
 
-/// Export every candidate that finished, measure its agreement, write the best one's model.
-fn keep_best(
+/// A candidate after its training: its summary, and its model when it has one.
+struct Measured {
+    summary: CandidateSummary,
+    /// The model, its running losses, its iterations.
+    model: Option<(Model, Option<Losses>, u64)>,
+    /// Iterations this process ran for it.
+    ran: u64,
+}
+
+/// Export candidate `c`'s model when it finished and measure its agreement (written as a
+/// file of its own with `--keep-candidates`).
+fn measure(
     prep: &Prepared,
     cfg: &TrainerConfig,
     opts: &RunOptions,
-    outcomes: Vec<Outcome>,
-    seconds: f64,
-) -> anyhow::Result<RunSummary> {
-    let meta = model_meta(cfg, prep);
-    let mut summaries = Vec::new();
-    let mut best: Option<(usize, Model, Option<Losses>, u64, f64)> = None;
-    let mut first_error = None;
-    let mut ran_all = 0;
-    for (c, outcome) in outcomes.into_iter().enumerate() {
-        let seed = candidate_seed(cfg.training.seed, c as u32);
-        let (trainer, losses, ran) = match outcome {
-            Outcome::Done(t, l, r) => (t, l, r),
-            Outcome::Failed(e) => {
-                tracing::warn!(candidate = c, seed, error = %format!("{e:#}"), "candidate diverged");
-                summaries.push(CandidateSummary {
+    meta: &ModelMeta,
+    c: u32,
+    outcome: Outcome,
+) -> anyhow::Result<Measured> {
+    let seed = candidate_seed(cfg.training.seed, c);
+    let (trainer, losses, ran) = match outcome {
+        Outcome::Done(t, l, r) => (t, l, r),
+        Outcome::Failed(e) => {
+            tracing::warn!(candidate = c, seed, error = %format!("{e:#}"), "candidate diverged");
+            return Ok(Measured {
+                summary: CandidateSummary {
                     seed,
                     losses: None,
                     agreement: None,
                     failed: Some(format!("{e:#}")),
-                });
-                first_error.get_or_insert(e);
-                continue;
-            }
-            Outcome::Stopped(_) => bail!("candidate {c} stopped after the others finished"),
-        };
-        ran_all += ran;
-        let mut model = trainer.export(&prep.data, meta.clone())?;
-        model.places = crate::place_map::fit(&model, prep);
-        let agreement =
-            crate::validation::agreement(&model, prep, cfg.training.latent_per_metre).ok();
-        // Unmeasurable candidates rank last; among them the first is kept.
-        let score = agreement.map_or(f64::NEG_INFINITY, |a| a.score);
-        summaries.push(CandidateSummary {
+                },
+                model: None,
+                ran: 0,
+            });
+        }
+        Outcome::Stopped(_) => bail!("candidate {c} stopped after the others finished"),
+    };
+    let mut model = trainer.export(&prep.data, meta.clone())?;
+    model.places = crate::place_map::fit(&model, prep);
+    let agreement = crate::validation::agreement(&model, prep, cfg.training.latent_per_metre).ok();
+    if opts.keep_candidates {
+        let mut own = model.clone();
+        if let Some(a) = &agreement {
+            own.meta.validation = Some(tactile_core::model::Validation {
+                agreement: a.score,
+                source: crate::validation::describe(a),
+            });
+        }
+        crate::files::write_atomic(&candidate_model(opts, c), &own.to_safetensors()?)?;
+    }
+    Ok(Measured {
+        summary: CandidateSummary {
             seed,
             losses,
             agreement,
             failed: None,
-        });
-        if opts.keep_candidates {
-            let mut own = model.clone();
-            if let Some(a) = &agreement {
-                own.meta.validation = Some(tactile_core::model::Validation {
-                    agreement: a.score,
-                    source: crate::validation::describe(a),
-                });
+        },
+        model: Some((model, losses, trainer.iteration())),
+        ran,
+    })
+}
+
+/// Write the candidate with the best agreement (unmeasurable ones rank last; among equals the
+/// first is kept).
+fn keep_best(
+    opts: &RunOptions,
+    measured: Vec<Measured>,
+    seconds: f64,
+    jobs: usize,
+) -> anyhow::Result<RunSummary> {
+    let mut summaries = Vec::new();
+    let mut best: Option<(usize, Model, Option<Losses>, u64, f64)> = None;
+    let mut first_error = None;
+    let mut ran_all = 0;
+    for (c, m) in measured.into_iter().enumerate() {
+        ran_all += m.ran;
+        if let Some((model, losses, iterations)) = m.model {
+            let score = m.summary.agreement.map_or(f64::NEG_INFINITY, |a| a.score);
+            if best.as_ref().is_none_or(|b| score > b.4) {
+                best = Some((c, model, losses, iterations, score));
             }
-            crate::files::write_atomic(&candidate_model(opts, c as u32), &own.to_safetensors()?)?;
+        } else if let Some(e) = &m.summary.failed {
+            first_error.get_or_insert_with(|| anyhow::anyhow!("{e}"));
         }
-        if best.as_ref().is_none_or(|b| score > b.4) {
-            best = Some((c, model, losses, trainer.iteration(), score));
-        }
+        summaries.push(m.summary);
     }
     let Some((kept, mut model, losses, iterations, _)) = best else {
         let e = first_error.unwrap_or_else(|| anyhow::anyhow!("no candidate trained"));
@@ -619,7 +687,7 @@ fn keep_best(
         candidates: summaries,
         kept,
         kept_checkpoint: candidate_checkpoint(opts, kept as u32),
-        jobs: jobs(cfg, cfg.training.candidates.max(1)),
+        jobs,
     })
 }
 

@@ -21,6 +21,7 @@ fn small_config(iterations: u64) -> TrainerConfig {
     cfg.training.batch_size = 64;
     cfg.training.checkpoint_every = 0;
     cfg.training.candidates = 1;
+    cfg.training.extra_candidates = 0;
     cfg
 }
 

@@ -38,8 +38,10 @@ fn small_config(iterations: u64) -> TrainerConfig {
     cfg.training.iterations = iterations;
     cfg.training.batch_size = 64;
     cfg.training.checkpoint_every = 0;
-    // One model per run, as the paper trains; the candidates' test asks for two.
+    // One model per run, as the paper trains (none more when it warns, as these small ones
+    // do); the candidates' tests ask for more.
     cfg.training.candidates = 1;
+    cfg.training.extra_candidates = 0;
     cfg
 }
 
@@ -154,6 +156,52 @@ fn a_small_run_improves_finite_losses_and_writes_a_model_core_reads() {
     }
     assert_eq!(e.chain_nmse.len(), 3);
     assert_eq!(e.inverse_dynamics.len(), 6, "NJ and NG in three settings");
+}
+
+/// When even the best candidate scores under the warning level, `extra_candidates` more are
+/// trained, from seeds of their own, and the best of all is kept.
+#[test]
+fn candidates_that_warn_are_followed_by_more_and_the_best_of_all_is_kept() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rec = write_recording(dir.path());
+    let mut cfg = small_config(100);
+    cfg.training.extra_candidates = 2;
+    let prep = prepare(&rec, &cfg, None).expect("prepare");
+    let opts = run_options(dir.path());
+    let summary = train(&prep, &cfg, &opts, &Arc::new(AtomicBool::new(false)))
+        .expect("train")
+        .expect("not interrupted");
+    let scores: Vec<f64> = summary
+        .candidates
+        .iter()
+        .map(|c| c.agreement.map_or(f64::NEG_INFINITY, |a| a.score))
+        .collect();
+    assert!(
+        scores[0] < tactile_trainer::validation::TRUSTED_AGREEMENT,
+        "100 iterations were expected to give a model that warns: {scores:?}"
+    );
+    assert_eq!(summary.candidates.len(), 3, "{scores:?}");
+    let seeds: Vec<u64> = summary.candidates.iter().map(|c| c.seed).collect();
+    assert_eq!(
+        seeds,
+        (0..3)
+            .map(|c| tactile_trainer::pipeline::candidate_seed(cfg.training.seed, c))
+            .collect::<Vec<_>>()
+    );
+    let best = (0..3)
+        .max_by(|a, b| scores[*a].total_cmp(&scores[*b]).then(b.cmp(a)))
+        .expect("three");
+    assert_eq!(summary.kept, best, "{scores:?}");
+    assert!(dir.path().join("model.ckpt.2").exists());
+    assert!(
+        summary
+            .model
+            .meta
+            .description
+            .contains(&format!("candidate {best} of 3 kept")),
+        "{}",
+        summary.model.meta.description
+    );
 }
 
 #[test]

@@ -91,6 +91,7 @@ impl Variant {
         // The paper's protocol: one model per variant and seed (the report itself is the
         // spread over seeds), each run on one thread (the report runs `jobs` of them).
         c.training.candidates = 1;
+        c.training.extra_candidates = 0;
         c.training.jobs = 1;
         c
     }
