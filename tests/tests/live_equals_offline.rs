@@ -76,8 +76,7 @@ fn a_live_recording_gives_the_tuples_of_the_simulators_file() {
     let live = live(dir.path());
     // The simulator's defaults, as the live `tactile-sim run` above has them.
     let offline_bytes =
-        tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, SCALE)
-            .expect("demos");
+        tactile_hil_sim::cli::demos_recording(&SimConfig::default(), &DEMOS, SCALE).expect("demos");
     let offline = Recording::from_bytes(&offline_bytes).expect("read the offline recording");
 
     let samples = |r: &Recording| -> Vec<tactile_ipc::TactileSample> {
@@ -191,10 +190,7 @@ fn a_live_recording_gives_the_tuples_of_the_simulators_file() {
         points(&offline_path, Some(&sensor)),
     );
     let own = points(&offline_path, None);
-    assert_eq!(
-        pl.keys().collect::<Vec<_>>(),
-        pf.keys().collect::<Vec<_>>()
-    );
+    assert_eq!(pl.keys().collect::<Vec<_>>(), pf.keys().collect::<Vec<_>>());
     let apart = |a: &BTreeMap<u64, nalgebra::Vector3<f64>>,
                  b: &BTreeMap<u64, nalgebra::Vector3<f64>>| {
         let d: Vec<f64> = a
@@ -218,5 +214,8 @@ fn a_live_recording_gives_the_tuples_of_the_simulators_file() {
         own_mean * 1e3,
         own_max * 1e3
     );
-    assert!(mean < 1e-5, "live and offline contact points {mean} m apart");
+    assert!(
+        mean < 1e-5,
+        "live and offline contact points {mean} m apart"
+    );
 }

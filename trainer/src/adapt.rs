@@ -80,6 +80,10 @@ pub struct Settings {
     /// alone, the forward model learns that actions do not matter and its Jacobian, the inverse
     /// dynamics, collapses). The candidate is still measured on the window alone.
     pub rehearse: Option<PathBuf>,
+    /// The fine-tuning's nice value (0 to 19; the recorder's thread keeps the one it was started
+    /// with): the background work beside a real-time loop on the same cores, so that it takes
+    /// what the loop leaves.
+    pub nice: i32,
 }
 
 impl Default for Settings {
@@ -97,6 +101,7 @@ impl Default for Settings {
             publish: true,
             timeout: Duration::from_secs(5),
             rehearse: None,
+            nice: 19,
         }
     }
 }
@@ -468,6 +473,25 @@ pub fn run(
     })
 }
 
+/// Sets the calling thread's nice value to `nice` (Linux's nice is a thread's: the threads it
+/// starts after inherit it, the others keep theirs). By hand: one libc call, which no crate in
+/// the tree wraps.
+fn lower_priority(nice: i32) -> std::io::Result<()> {
+    // SAFETY: integer arguments only; `gettid` cannot fail.
+    let rc = unsafe {
+        libc::setpriority(
+            libc::PRIO_PROCESS,
+            libc::gettid() as libc::id_t,
+            nice.clamp(0, 19),
+        )
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
 /// The trainer's side of [`run`]: each recorded round, in turn.
 #[allow(
     clippy::too_many_arguments,
@@ -485,6 +509,16 @@ fn rounds(
     rx: &std::sync::mpsc::Receiver<anyhow::Result<u32>>,
     log_path: &Path,
 ) -> anyhow::Result<Vec<RoundReport>> {
+    // This thread trains, and the candidates' threads it starts inherit its nice value; the
+    // recorder's thread, started before, keeps its own.
+    if s.nice > 0
+        && let Err(e) = lower_priority(s.nice)
+    {
+        tracing::warn!(
+            "cannot lower the fine-tuning's priority to nice {}: {e}",
+            s.nice
+        );
+    }
     let mut reports = Vec::new();
     loop {
         if stop.load(Ordering::Relaxed) {
@@ -788,6 +822,45 @@ fn prune(dir: &Path, round: u32, window: u32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The fine-tuning's nice value is its thread's and the threads it starts: the recorder's,
+    /// started before, keeps its own.
+    #[test]
+    fn the_fine_tuning_runs_at_its_own_nice_value() {
+        // SAFETY: integer arguments only.
+        let nice_of =
+            |tid: libc::pid_t| unsafe { libc::getpriority(libc::PRIO_PROCESS, tid as libc::id_t) };
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
+        let before = std::thread::spawn(move || {
+            // SAFETY: `gettid` cannot fail.
+            tx.send(unsafe { libc::gettid() }).expect("send");
+            let _ = done_rx.recv();
+        });
+        let recorder = rx.recv().expect("the first thread's id");
+        let start = nice_of(recorder);
+        // Never below where the test runs (raising a priority needs a privilege).
+        let target = start.max(15);
+        let (mine, child) = std::thread::spawn(move || {
+            lower_priority(target).expect("setpriority");
+            // SAFETY: `gettid` cannot fail.
+            let mine = nice_of(unsafe { libc::gettid() });
+            let child = std::thread::spawn(move || nice_of(unsafe { libc::gettid() }))
+                .join()
+                .expect("child");
+            (mine, child)
+        })
+        .join()
+        .expect("trainer");
+        assert_eq!((mine, child), (target, target));
+        assert_eq!(
+            nice_of(recorder),
+            start,
+            "the thread started before keeps its nice"
+        );
+        let _ = done_tx.send(());
+        before.join().expect("first thread");
+    }
 
     #[test]
     fn a_window_that_cannot_judge_the_servo_decides_by_prediction() {

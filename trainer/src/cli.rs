@@ -255,6 +255,10 @@ pub struct AdaptArgs {
     /// Seconds to wait for the daemon's verdict on a publish.
     #[arg(long, default_value_t = 5.0)]
     pub timeout: f64,
+    /// The fine-tuning's nice value, 0 to 19 (19: it takes only what tactiled and the driver
+    /// leave of the cores; 0: as started).
+    #[arg(long, default_value_t = 19, value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub nice: i32,
 }
 
 impl AdaptArgs {
@@ -286,6 +290,7 @@ impl AdaptArgs {
             publish: !self.dry_run,
             timeout: Duration::from_secs_f64(positive("timeout", self.timeout)?),
             rehearse: (!self.no_rehearsal).then(|| self.demos.clone()),
+            nice: self.nice,
             ..crate::adapt::Settings::default()
         })
     }

@@ -516,7 +516,8 @@ pub fn train(
         metrics: open_metrics(opts)?.map(std::sync::Mutex::new),
         candidates: n,
     };
-    let started = Instant::now();
+    // The training's wall time, without the candidates' measurement between the rounds.
+    let mut seconds = 0.0;
     let meta = model_meta(cfg, prep);
     let mut measured = Vec::new();
     let mut first = 0;
@@ -530,19 +531,25 @@ pub fn train(
                 break;
             }
             // A poor best is the seeds' luck more often than the data's (docs/VALIDATION.md,
-            // "Training more candidates when the best warns"): a few more are cheaper than a
-            // user retraining by hand.
+            // "Every training seed": live seed 5's three warned, one of three more reached
+            // 96 %): a few more are cheaper than a user retraining by hand.
             eprintln!(
                 "tactile-train: the best of {n} candidates scored {} (under {}): training {count} \
                  more",
-                if best.is_finite() { format!("{best:.3}") } else { "nothing".to_owned() },
+                if best.is_finite() {
+                    format!("{best:.3}")
+                } else {
+                    "nothing".to_owned()
+                },
                 crate::validation::TRUSTED_AGREEMENT
             );
             if let Some(b) = &sh.bar {
                 b.inc_length(t.iterations * u64::from(count));
             }
         }
+        let started = Instant::now();
         let outcomes = run_candidates(&sh, cfg, first..first + count)?;
+        seconds += started.elapsed().as_secs_f64();
         sh.flush_metrics()?;
         if let Some(at) = outcomes.iter().find_map(|o| match o {
             Outcome::Stopped(at) => Some(*at),
@@ -567,7 +574,6 @@ pub fn train(
     if let Some(b) = &sh.bar {
         b.finish();
     }
-    let seconds = started.elapsed().as_secs_f64();
     keep_best(opts, measured, seconds, jobs(cfg, n)).map(Some)
 }
 
