@@ -175,8 +175,10 @@ fn a_live_recording_gives_the_tuples_of_the_simulators_file() {
         .expect("the BioTac's sensor file");
     let offline_path = dir.path().join("offline.mcap");
     std::fs::write(&offline_path, &offline_bytes).expect("write the offline recording");
-    let mut tcfg = tactile_config::TrainerConfig::default();
-    tcfg.data = cfg;
+    let mut tcfg = tactile_config::TrainerConfig {
+        data: cfg,
+        ..Default::default()
+    };
     tcfg.geodesic.bin_size = 100;
     let points = |path: &Path, sensor: Option<&tactile_sensor::Sensor>| {
         let p = tactile_trainer::pipeline::prepare(path, &tcfg, sensor).expect("prepare");
