@@ -584,6 +584,8 @@ struct Measured {
     model: Option<(Model, Option<Losses>, u64)>,
     /// Iterations this process ran for it.
     ran: u64,
+    /// Why it has no model (it diverged): the error itself, which the report reads.
+    error: Option<anyhow::Error>,
 }
 
 /// Export candidate `c`'s model when it finished and measure its agreement (written as a
@@ -610,6 +612,7 @@ fn measure(
                 },
                 model: None,
                 ran: 0,
+                error: Some(e),
             });
         }
         Outcome::Stopped(_) => bail!("candidate {c} stopped after the others finished"),
@@ -636,6 +639,7 @@ fn measure(
         },
         model: Some((model, losses, trainer.iteration())),
         ran,
+        error: None,
     })
 }
 
@@ -658,8 +662,8 @@ fn keep_best(
             if best.as_ref().is_none_or(|b| score > b.4) {
                 best = Some((c, model, losses, iterations, score));
             }
-        } else if let Some(e) = &m.summary.failed {
-            first_error.get_or_insert_with(|| anyhow::anyhow!("{e}"));
+        } else if let Some(e) = m.error {
+            first_error.get_or_insert(e);
         }
         summaries.push(m.summary);
     }
