@@ -64,18 +64,29 @@ fn run_options(dir: &Path) -> RunOptions {
     }
 }
 
+/// The recording written into `dir`, prepared, and trained with `cfg` to its end.
+fn train_to_end(
+    dir: &Path,
+    cfg: &TrainerConfig,
+) -> (
+    tactile_trainer::pipeline::Prepared,
+    RunOptions,
+    tactile_trainer::pipeline::RunSummary,
+) {
+    let prep = prepare(&write_recording(dir), cfg, None).expect("prepare");
+    let opts = run_options(dir);
+    let summary = train(&prep, cfg, &opts, &Arc::new(AtomicBool::new(false)))
+        .expect("train")
+        .expect("not interrupted");
+    (prep, opts, summary)
+}
+
 #[test]
 fn a_small_run_improves_finite_losses_and_writes_a_model_core_reads() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let rec = write_recording(dir.path());
     let mut cfg = small_config(400);
     cfg.training.candidates = 2;
-    let prep = prepare(&rec, &cfg, None).expect("prepare");
-    let opts = run_options(dir.path());
-    let stop = Arc::new(AtomicBool::new(false));
-    let summary = train(&prep, &cfg, &opts, &stop)
-        .expect("train")
-        .expect("not interrupted");
+    let (prep, opts, summary) = train_to_end(dir.path(), &cfg);
     assert_eq!(summary.iterations, 400);
 
     // Two candidates of their own seeds; the one with the better servo agreement kept, its
@@ -163,14 +174,9 @@ fn a_small_run_improves_finite_losses_and_writes_a_model_core_reads() {
 #[test]
 fn candidates_that_warn_are_followed_by_more_and_the_best_of_all_is_kept() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let rec = write_recording(dir.path());
     let mut cfg = small_config(100);
     cfg.training.extra_candidates = 2;
-    let prep = prepare(&rec, &cfg, None).expect("prepare");
-    let opts = run_options(dir.path());
-    let summary = train(&prep, &cfg, &opts, &Arc::new(AtomicBool::new(false)))
-        .expect("train")
-        .expect("not interrupted");
+    let (_, _, summary) = train_to_end(dir.path(), &cfg);
     let scores: Vec<f64> = summary
         .candidates
         .iter()
